@@ -1,0 +1,1 @@
+//! valex learner library.

@@ -1,0 +1,56 @@
+//! Zenoh key expressions. Run and actor names are restricted to `[A-Za-z0-9_.-]` so a name can
+//! never inject a wildcard (`*`, `**`, `$*`) or an extra chunk (`/`).
+
+use crate::ProtocolError;
+
+/// Checks a run or actor name for use as one key-expression chunk.
+pub fn check_name(what: &'static str, name: &str) -> Result<(), ProtocolError> {
+    let ok = !name.is_empty()
+        && name.len() <= 128
+        && name.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-' || b == b'.');
+    if ok {
+        Ok(())
+    } else {
+        Err(ProtocolError::Invalid {
+            field: what,
+            reason: format!("{name:?} must be 1-128 characters of A-Z a-z 0-9 _ - ."),
+        })
+    }
+}
+
+pub fn hello(run: &str, actor: &str) -> String { format!("valex/{run}/hello/{actor}") }
+pub fn rollout(run: &str, actor: &str) -> String { format!("valex/{run}/rollout/{actor}") }
+pub fn episode(run: &str, actor: &str) -> String { format!("valex/{run}/episode/{actor}") }
+pub fn alive(run: &str, actor: &str) -> String { format!("valex/{run}/alive/{actor}") }
+pub fn weights(run: &str) -> String { format!("valex/{run}/weights") }
+pub fn control(run: &str) -> String { format!("valex/{run}/control") }
+/// Every actor's key under one stream, for the learner's subscribers: `valex/<run>/<stream>/*`.
+pub fn all(run: &str, stream: &str) -> String { format!("valex/{run}/{stream}/*") }
+/// The last chunk of a per-actor key: the actor id.
+pub fn actor_of(key: &str) -> Option<&str> { key.rsplit('/').next().filter(|s| !s.is_empty()) }
+/// Environment-server endpoints: `valex/<run>/env/<name>/{spec,reset,step,close}`.
+pub fn env(run: &str, name: &str, op: &str) -> String { format!("valex/{run}/env/{name}/{op}") }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_cannot_inject_wildcards() {
+        for bad in ["", "a/b", "*", "**", "$*", "a b", "é", &"x".repeat(129)] {
+            assert!(check_name("run", bad).is_err(), "{bad:?} accepted");
+        }
+        for good in ["run-1", "hopper_m1.s0", "A"] {
+            assert!(check_name("run", good).is_ok());
+        }
+    }
+
+    #[test]
+    fn keys_have_the_documented_shape() {
+        assert_eq!(rollout("r", "a0"), "valex/r/rollout/a0");
+        assert_eq!(weights("r"), "valex/r/weights");
+        assert_eq!(all("r", "hello"), "valex/r/hello/*");
+        assert_eq!(actor_of("valex/r/rollout/a0"), Some("a0"));
+        assert_eq!(env("r", "hopper", "step"), "valex/r/env/hopper/step");
+    }
+}
