@@ -1,0 +1,39 @@
+"""Python mirror of the valex wire protocol (``protocol/`` crate in Rust; bytes in protocol/README.md).
+
+Decoding checks the size limit, the header, the body, that no bytes trail, then every length
+against its shape fields and every float for finiteness, and raises only :class:`ProtocolError`.
+Decoded arrays are read-only ``numpy.frombuffer`` views on the received bytes (no copy).
+"""
+
+from .errors import ProtocolError
+from .messages import (
+    DEFAULT_MAX_PAYLOAD,
+    HEADER_LEN,
+    MAGIC,
+    PROTOCOL_VERSION,
+    Activation,
+    Control,
+    Dense,
+    EpisodeStats,
+    Evaluate,
+    Hello,
+    Kind,
+    Method,
+    ObsNorm,
+    PolicyParams,
+    Rollout,
+    RolloutPlan,
+    Stop,
+    Weights,
+    decode,
+    decode_any,
+    encode,
+    peek_header,
+)
+
+__all__ = [
+    "DEFAULT_MAX_PAYLOAD", "HEADER_LEN", "MAGIC", "PROTOCOL_VERSION", "Activation", "Control",
+    "Dense", "EpisodeStats", "Evaluate", "Hello", "Kind", "Method", "ObsNorm", "PolicyParams",
+    "ProtocolError", "Rollout", "RolloutPlan", "Stop", "Weights", "decode", "decode_any", "encode",
+    "peek_header",
+]

@@ -1,0 +1,23 @@
+"""Zenoh key expressions, as in the Rust ``valex_protocol::keys``."""
+
+import re
+
+from .errors import ProtocolError
+
+_NAME = re.compile(r"[A-Za-z0-9_.\-]{1,128}")
+
+
+def check_name(what: str, name: str) -> str:
+    """Run and actor names are one key chunk: no wildcard or '/' can be injected."""
+    if not _NAME.fullmatch(name):
+        raise ProtocolError("invalid", f"{what}: {name!r} must be 1-128 characters of A-Z a-z 0-9 _ - .")
+    return name
+
+
+def hello(run: str, actor: str) -> str: return f"valex/{run}/hello/{actor}"
+def rollout(run: str, actor: str) -> str: return f"valex/{run}/rollout/{actor}"
+def episode(run: str, actor: str) -> str: return f"valex/{run}/episode/{actor}"
+def alive(run: str, actor: str) -> str: return f"valex/{run}/alive/{actor}"
+def weights(run: str) -> str: return f"valex/{run}/weights"
+def control(run: str) -> str: return f"valex/{run}/control"
+def env(run: str, name: str, op: str) -> str: return f"valex/{run}/env/{name}/{op}"

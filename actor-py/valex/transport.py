@@ -1,0 +1,63 @@
+"""The actor's zenoh session. Bytes in, bytes out: no numerics here, no decoding either."""
+
+from __future__ import annotations
+
+import json
+import time
+from typing import Optional, Sequence
+
+import zenoh
+
+DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+
+
+def open_session(connect: Sequence[str] = (DEFAULT_CONNECT,), mode: str = "client",
+                 config_file: Optional[str] = None) -> zenoh.Session:
+    """Opens a client session to the learner (or a zenohd router). Multicast scouting is off:
+    explicit endpoints only, so runs and tests on one host never find each other."""
+    zenoh.init_log_from_env_or("error")
+    conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    try:
+        return zenoh.open(conf)
+    except zenoh.ZError as e:
+        raise ConnectionError(f"cannot reach a learner or router at {list(connect)}: {e}") from None
+
+
+def open_session_retry(connect: Sequence[str], timeout_s: float, **kw) -> zenoh.Session:
+    """:func:`open_session`, retried until ``timeout_s``: the learner may still be starting."""
+    end = time.monotonic() + timeout_s
+    while True:
+        try:
+            return open_session(connect, **kw)
+        except ConnectionError:
+            if time.monotonic() >= end:
+                raise
+            time.sleep(0.25)
+
+
+def reliable_publisher(session: zenoh.Session, key: str):
+    """Blocks instead of dropping under congestion: rollouts must arrive."""
+    return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+
+
+def get_one(session: zenoh.Session, key: str, timeout_s: float) -> Optional[bytes]:
+    """The first successful reply of a query, or None if nothing answered in time."""
+    for reply in session.get(key, timeout=timeout_s):
+        if reply.ok is not None:
+            return reply.ok.payload.to_bytes()
+    return None
+
+
+def recv_timeout(subscriber, timeout_s: float):
+    """The next sample of a FIFO subscriber, or None after ``timeout_s`` (polls ``try_recv``:
+    the Python handler's ``recv`` has no timeout)."""
+    end = time.monotonic() + timeout_s
+    while True:
+        sample = subscriber.try_recv()
+        if sample is not None or time.monotonic() >= end:
+            return sample
+        time.sleep(0.002)

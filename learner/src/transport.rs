@@ -1,0 +1,106 @@
+//! The zenoh session and the keys valex uses on it. Bytes in, bytes out: this module never looks
+//! inside a message (the protocol crate decodes) and never touches numerics.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use zenoh::{
+    handlers::FifoChannelHandler,
+    pubsub::{Publisher, Subscriber},
+    qos::CongestionControl,
+    sample::Sample,
+    Session,
+};
+
+/// How the learner's session joins the network.
+#[derive(Debug, Clone, serde::Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct TransportConfig {
+    /// `router` (default: one machine needs no other service), `peer`, or `client` (connect to a
+    /// zenohd router or mesh, see deploy/).
+    #[serde(default = "default_mode")]
+    pub mode: String,
+    /// Endpoints to listen on, e.g. `tcp/0.0.0.0:7447`.
+    #[serde(default = "default_listen")]
+    pub listen: Vec<String>,
+    /// Endpoints to connect to (routers), e.g. `tcp/10.0.0.5:7447`.
+    #[serde(default)]
+    pub connect: Vec<String>,
+    /// A zenoh JSON5 config file (TLS, ACL, ...), applied first; the fields above override it.
+    #[serde(default)]
+    pub zenoh_config: Option<PathBuf>,
+}
+
+fn default_mode() -> String {
+    "router".into()
+}
+fn default_listen() -> Vec<String> {
+    vec!["tcp/127.0.0.1:7447".into()]
+}
+
+impl Default for TransportConfig {
+    fn default() -> Self {
+        TransportConfig { mode: default_mode(), listen: default_listen(), connect: vec![], zenoh_config: None }
+    }
+}
+
+/// Bounded depth of every subscriber's queue: when the learner falls behind, zenoh's receive path
+/// waits (and actors' blocking puts with it) instead of memory growing without bound.
+pub const QUEUE_DEPTH: usize = 256;
+
+/// Opens the session. Multicast scouting is off: explicit endpoints only, so concurrent runs and
+/// tests on one host never find each other.
+pub async fn open(cfg: &TransportConfig) -> Result<Session> {
+    let mut config = match &cfg.zenoh_config {
+        Some(path) => zenoh::Config::from_file(path)
+            .map_err(|e| anyhow::anyhow!("{e}"))
+            .with_context(|| format!("reading zenoh config {}", path.display()))?,
+        None => zenoh::Config::default(),
+    };
+    let set = |config: &mut zenoh::Config, key: &str, value: String| {
+        config.insert_json5(key, &value).map_err(|e| anyhow::anyhow!("zenoh config {key} = {value}: {e}"))
+    };
+    if !matches!(cfg.mode.as_str(), "router" | "peer" | "client") {
+        anyhow::bail!("transport.mode must be router, peer or client, not {:?}", cfg.mode);
+    }
+    set(&mut config, "mode", format!("{:?}", cfg.mode))?;
+    set(&mut config, "scouting/multicast/enabled", "false".into())?;
+    if !cfg.listen.is_empty() && cfg.mode != "client" {
+        set(&mut config, "listen/endpoints", serde_json::to_string(&cfg.listen)?)?;
+    }
+    if !cfg.connect.is_empty() {
+        set(&mut config, "connect/endpoints", serde_json::to_string(&cfg.connect)?)?;
+    }
+    zenoh::open(config)
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))
+        .with_context(|| format!("opening zenoh session ({} on {:?}, connect {:?})", cfg.mode, cfg.listen, cfg.connect))
+}
+
+pub type Inbox = Subscriber<FifoChannelHandler<Sample>>;
+
+/// Subscribes to one stream of every actor: `valex/<run>/<stream>/*`.
+pub async fn subscribe(session: &Session, key: String) -> Result<Inbox> {
+    session
+        .declare_subscriber(key.clone())
+        .with(zenoh::handlers::FifoChannel::new(QUEUE_DEPTH))
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))
+        .with_context(|| format!("subscribing to {key}"))
+}
+
+/// A publisher that blocks rather than drops under congestion (zenoh's default is Drop): weights
+/// and control messages must arrive.
+pub async fn reliable_publisher(session: &Session, key: String) -> Result<Publisher<'static>> {
+    session
+        .declare_publisher(key.clone())
+        .congestion_control(CongestionControl::Block)
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))
+        .with_context(|| format!("declaring publisher {key}"))
+}
+
+/// The bytes of a sample, contiguous (zero-copy when zenoh received it in one slice).
+pub fn payload(sample: &Sample) -> std::borrow::Cow<'_, [u8]> {
+    sample.payload().to_bytes()
+}

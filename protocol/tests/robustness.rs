@@ -1,0 +1,205 @@
+//! Round trips of arbitrary valid messages, and hostile bytes: decoding returns the protocol's
+//! own error and never panics, hangs or allocates beyond the payload.
+
+use proptest::prelude::*;
+use valex_protocol::*;
+
+fn finite() -> impl Strategy<Value = f32> {
+    -1e6f32..1e6f32
+}
+
+fn rollout() -> impl Strategy<Value = Rollout> {
+    (1u32..5, 1u32..4, 1u32..6, 1u32..4, any::<u64>(), any::<u64>(), "[a-z0-9-]{1,12}")
+        .prop_flat_map(|(t, k, d, a, version, seq, actor)| {
+            let steps = (t * k) as usize;
+            (
+                prop::collection::vec(finite(), ((t + 1) * k * d) as usize),
+                prop::collection::vec(finite(), steps * a as usize),
+                prop::collection::vec(finite(), steps),
+                prop::collection::vec(0u8..2, steps),
+                prop::collection::vec(0u8..2, steps),
+                prop::collection::vec(0u8..2, steps),
+                prop::collection::vec(finite(), steps),
+            )
+                .prop_flat_map(move |(obs, actions, logp, selected, term, trunc, rewards)| {
+                    let done = term.iter().zip(&trunc).filter(|(a, b)| **a | **b != 0).count();
+                    let actor = actor.clone();
+                    prop::collection::vec(finite(), done * d as usize).prop_map(move |final_obs| Rollout {
+                        actor_id: actor.clone(),
+                        policy_version: version,
+                        chunk_seq: seq,
+                        t,
+                        k,
+                        obs_dim: d,
+                        act_dim: a,
+                        obs: obs.clone(),
+                        actions: actions.clone(),
+                        behavior_logp: logp.clone(),
+                        selected: selected.clone(),
+                        kl: logp.iter().map(|x| x.abs()).collect(),
+                        rewards: rewards.clone(),
+                        terminated: term.clone(),
+                        truncated: trunc.clone(),
+                        final_obs,
+                    })
+                })
+        })
+}
+
+fn policy(obs: u32, act: u32) -> impl Strategy<Value = PolicyParams> {
+    (1u32..5).prop_flat_map(move |h| {
+        (
+            prop::collection::vec(finite(), (obs * h) as usize),
+            prop::collection::vec(finite(), h as usize),
+            prop::collection::vec(finite(), (h * act) as usize),
+            prop::collection::vec(finite(), act as usize),
+            prop::collection::vec(-5f32..1.0, act as usize),
+        )
+            .prop_map(move |(w1, b1, w2, b2, log_std)| PolicyParams {
+                layers: vec![
+                    Dense { in_dim: obs, out_dim: h, activation: Activation::Tanh, weight: w1, bias: b1 },
+                    Dense { in_dim: h, out_dim: act, activation: Activation::Identity, weight: w2, bias: b2 },
+                ],
+                log_std,
+            })
+    })
+}
+
+fn weights() -> impl Strategy<Value = Weights> {
+    (1u32..6, 1u32..4, any::<u64>(), prop_oneof![Just(Method::M1), Just(Method::M2), Just(Method::M3)], any::<bool>())
+        .prop_flat_map(|(d, a, version, method, sync)| {
+            (policy(d, a), policy(d, a), prop::collection::vec(finite(), d as usize), 0f32..10.0).prop_map(
+                move |(exploit, explore, mean, lambda)| Weights {
+                    version,
+                    method,
+                    lambda,
+                    obs_dim: d,
+                    act_dim: a,
+                    act_low: vec![-1.0; a as usize],
+                    act_high: vec![1.0; a as usize],
+                    obs_norm: ObsNorm { mean: mean.clone(), var: mean.iter().map(|x| x.abs()).collect(), eps: 1e-8, clip: 10.0 },
+                    plan: RolloutPlan { steps_per_chunk: 64, sync },
+                    exploit,
+                    explore: (method != Method::M1).then_some(explore),
+                },
+            )
+        })
+}
+
+proptest! {
+    #[test]
+    fn rollout_round_trips(r in rollout()) {
+        let bytes = encode(&r);
+        prop_assert_eq!(decode::<Rollout>(&bytes).unwrap(), r);
+    }
+
+    #[test]
+    fn weights_round_trip(w in weights()) {
+        let bytes = encode(&w);
+        prop_assert_eq!(decode::<Weights>(&bytes).unwrap(), w);
+    }
+
+    #[test]
+    fn episode_and_control_round_trip(ret in -1e9f64..1e9, len in any::<u32>(), share in 0f32..=1.0,
+                                      success in any::<Option<bool>>(), req in any::<Option<u64>>(),
+                                      target in prop::option::of("[a-z]{1,8}"), episodes in 1u32..100) {
+        let e = EpisodeStats { actor_id: "a".into(), policy_version: 1, env_index: 0, episode_return: ret,
+                               length: len, success, exploit_share: share, eval_request: req };
+        prop_assert_eq!(decode::<EpisodeStats>(&encode(&e)).unwrap(), e);
+        let c = Control { target, command: Command::Evaluate { request_id: 9, episodes, policy_version: 3 } };
+        prop_assert_eq!(decode::<Control>(&encode(&c)).unwrap(), c);
+    }
+
+    /// Any byte string the decoder accepts re-encodes to exactly those bytes: no two encodings
+    /// of one message, no ignored bytes.
+    #[test]
+    fn accepted_bytes_are_canonical(r in rollout(), pos in any::<prop::sample::Index>(), byte in any::<u8>()) {
+        let mut bytes = encode(&r);
+        let i = pos.index(bytes.len());
+        bytes[i] = byte;
+        if let Ok(m) = decode_any(&bytes) {
+            prop_assert_eq!(m.encode(), bytes);
+        }
+    }
+}
+
+/// SplitMix64: a tiny deterministic generator so the 100k cases are the same on every run.
+struct Rng(u64);
+impl Rng {
+    fn next(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    fn below(&mut self, n: usize) -> usize {
+        (self.next() % n as u64) as usize
+    }
+}
+
+/// Random bytes, golden messages with bytes flipped, truncated, extended, and length fields
+/// overwritten with huge counts: 100k inputs, each must give Ok or a ProtocolError, no panic.
+#[test]
+fn hostile_bytes_never_panic() {
+    let seeds: Vec<Vec<u8>> = golden::samples().iter().map(|(_, m)| m.encode()).collect();
+    let mut rng = Rng(0x5eed);
+    let mut errors = std::collections::BTreeMap::<String, usize>::new();
+    for case in 0..100_000 {
+        let mut bytes = seeds[rng.below(seeds.len())].clone();
+        match case % 5 {
+            0 => bytes = (0..rng.below(256)).map(|_| rng.next() as u8).collect(),
+            1 => {
+                for _ in 0..1 + rng.below(4) {
+                    let i = rng.below(bytes.len());
+                    bytes[i] = rng.next() as u8;
+                }
+            }
+            2 => bytes.truncate(rng.below(bytes.len())),
+            3 => bytes.extend((0..1 + rng.below(16)).map(|_| rng.next() as u8)),
+            _ => {
+                // A u64 length-like field claiming a huge count at a random 8-byte-aligned offset.
+                let i = HEADER_LEN + rng.below(bytes.len().saturating_sub(HEADER_LEN + 8).max(1));
+                if i + 8 <= bytes.len() {
+                    bytes[i..i + 8].copy_from_slice(&(rng.next() >> rng.below(64)).to_le_bytes());
+                }
+            }
+        }
+        if let Err(e) = decode_any(&bytes) {
+            let name = format!("{e:?}");
+            *errors.entry(name.split([' ', '(', '{']).next().unwrap().to_string()).or_default() += 1;
+        }
+    }
+    // Every class of refusal was exercised, so the cases reach past the header.
+    for class in ["ShortHeader", "BadMagic", "Malformed", "Shape", "Invalid"] {
+        assert!(errors.contains_key(class), "no {class} among {errors:?}");
+    }
+}
+
+#[test]
+fn refusals_name_what_is_wrong() {
+    let (_, hello) = &golden::samples()[0];
+    let good = hello.encode();
+
+    let mut v2 = good.clone();
+    v2[4] = 2;
+    let e = decode_any(&v2).unwrap_err();
+    assert_eq!(e, ProtocolError::UnsupportedVersion { found: 2, supported: 1 });
+    assert!(e.to_string().contains("version 2") && e.to_string().contains("version 1"));
+
+    assert!(matches!(decode::<Rollout>(&good), Err(ProtocolError::WrongKind { expected: "Rollout", found: "Hello" })));
+    assert!(matches!(decode_with_limit::<Hello>(&good, 16), Err(ProtocolError::TooLarge { .. })));
+    let mut trailing = good.clone();
+    trailing.push(0);
+    assert!(matches!(decode_any(&trailing), Err(ProtocolError::Malformed { .. })));
+
+    let mut r = match &golden::samples()[1].1 { AnyMessage::Rollout(r) => r.clone(), _ => unreachable!() };
+    r.rewards[2] = f32::NAN;
+    assert_eq!(decode::<Rollout>(&encode(&r)), Err(ProtocolError::NonFinite { field: "rewards", index: 2 }));
+    r.rewards[2] = 0.0;
+    r.final_obs.pop();
+    assert!(matches!(decode::<Rollout>(&encode(&r)), Err(ProtocolError::Shape { field: "final_obs", .. })));
+    r.final_obs.push(0.0);
+    r.terminated[0] = 2;
+    assert!(matches!(decode::<Rollout>(&encode(&r)), Err(ProtocolError::Invalid { field: "terminated", .. })));
+}
