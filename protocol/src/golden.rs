@@ -125,5 +125,12 @@ pub fn samples() -> Vec<(&'static str, AnyMessage)> {
                 command: Command::Evaluate { request_id: 3, episodes: 10, policy_version: 9 },
             }),
         ),
+        (
+            "control_reject",
+            AnyMessage::Control(Control {
+                target: Some("actor-2".into()),
+                command: Command::Reject { reason: "obs_dim 11 differs from the run's 17".into() },
+            }),
+        ),
     ]
 }

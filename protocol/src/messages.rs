@@ -157,6 +157,9 @@ pub enum Command {
     /// Run `episodes` episodes with πi's mean action under weights `policy_version` (or newer)
     /// and report each as [`EpisodeStats`] with `eval_request = Some(request_id)`.
     Evaluate { request_id: u64, episodes: u32, policy_version: u64 },
+    /// The learner refused this actor's Hello (spaces or environment do not match the run); the
+    /// actor prints the reason and exits.
+    Reject { reason: String },
 }
 
 /// An order from the learner to one actor (`target = Some(id)`) or to all.

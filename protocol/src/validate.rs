@@ -188,7 +188,7 @@ impl Message for Control {
     const KIND: Kind = Kind::Control;
     fn validate(&self) -> Result<(), ProtocolError> {
         match self.command {
-            Command::Stop => Ok(()),
+            Command::Stop | Command::Reject { .. } => Ok(()),
             Command::Evaluate { episodes, .. } => positive("episodes", episodes),
         }
     }

@@ -21,6 +21,7 @@ from .messages import (
     Method,
     ObsNorm,
     PolicyParams,
+    Reject,
     Rollout,
     RolloutPlan,
     Stop,
@@ -33,7 +34,7 @@ from .messages import (
 
 __all__ = [
     "DEFAULT_MAX_PAYLOAD", "HEADER_LEN", "MAGIC", "PROTOCOL_VERSION", "Activation", "Control",
-    "Dense", "EpisodeStats", "Evaluate", "Hello", "Kind", "Method", "ObsNorm", "PolicyParams",
+    "Dense", "EpisodeStats", "Evaluate", "Hello", "Kind", "Method", "ObsNorm", "PolicyParams", "Reject",
     "ProtocolError", "Rollout", "RolloutPlan", "Stop", "Weights", "decode", "decode_any", "encode",
     "peek_header",
 ]

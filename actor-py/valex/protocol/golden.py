@@ -60,8 +60,12 @@ def to_json(msg) -> dict:
                 "exploit_share": float(np.float32(msg.exploit_share)), "eval_request": msg.eval_request}
     elif isinstance(msg, m.Control):
         c = msg.command
-        cmd = "Stop" if isinstance(c, m.Stop) else {"Evaluate": {
-            "request_id": c.request_id, "episodes": c.episodes, "policy_version": c.policy_version}}
+        if isinstance(c, m.Stop):
+            cmd = "Stop"
+        elif isinstance(c, m.Evaluate):
+            cmd = {"Evaluate": {"request_id": c.request_id, "episodes": c.episodes, "policy_version": c.policy_version}}
+        else:
+            cmd = {"Reject": {"reason": c.reason}}
         body = {"target": msg.target, "command": cmd}
     else:
         raise TypeError(f"not a message: {type(msg)}")
@@ -101,7 +105,7 @@ def from_json(obj: dict):
         return m.EpisodeStats(**b)
     if name == "Control":
         c = b["command"]
-        cmd = m.Stop() if c == "Stop" else m.Evaluate(**c["Evaluate"])
+        cmd = m.Stop() if c == "Stop" else m.Evaluate(**c["Evaluate"]) if "Evaluate" in c else m.Reject(**c["Reject"])
         return m.Control(target=b["target"], command=cmd)
     raise ValueError(f"unknown message {name!r}")
 
@@ -148,6 +152,7 @@ def samples() -> list:
         ("episode_eval", m.EpisodeStats("py-actor", 12, 0, 93.5, 120, None, 0.0, 4)),
         ("control_stop", m.Control("py-actor", m.Stop())),
         ("control_eval", m.Control(None, m.Evaluate(4, 5, 12))),
+        ("control_reject", m.Control("py-actor", m.Reject("env Hopper-v5 differs from the run's HalfCheetah-v5 ✗"))),
     ]
 
 

@@ -160,9 +160,14 @@ class Evaluate:
 
 
 @dataclass
+class Reject:
+    reason: str
+
+
+@dataclass
 class Control:
     target: Optional[str]
-    command: Union[Stop, Evaluate]
+    command: Union[Stop, Evaluate, Reject]
     KIND = Kind.CONTROL
 
 
@@ -362,18 +367,23 @@ def _r_episode(r: _Reader) -> EpisodeStats:
 
 def _w_control(w: _Writer, m: Control):
     w.option(m.target, w.str)
-    if isinstance(m.command, Stop):
+    c = m.command
+    if isinstance(c, Stop):
         w.u32(0)
-    else:
-        c = m.command
+    elif isinstance(c, Evaluate):
         w.u32(1); w.u64(c.request_id); w.u32(c.episodes); w.u64(c.policy_version)
+    else:
+        w.u32(2); w.str(c.reason)
 
 
 def _r_control(r: _Reader) -> Control:
     target = r.option(r.str)
-    if r.variant(2) == 0:
+    v = r.variant(3)
+    if v == 0:
         return Control(target=target, command=Stop())
-    return Control(target=target, command=Evaluate(request_id=r.u64(), episodes=r.u32(), policy_version=r.u64()))
+    if v == 1:
+        return Control(target=target, command=Evaluate(request_id=r.u64(), episodes=r.u32(), policy_version=r.u64()))
+    return Control(target=target, command=Reject(reason=r.str()))
 
 
 _CODECS = {
