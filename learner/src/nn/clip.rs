@@ -1,0 +1,52 @@
+//! Global gradient-norm clipping as `torch.nn.utils.clip_grad_norm_`: the L2 norm is taken over
+//! ALL parameter tensors together, and every gradient is scaled by
+//! `min(1, max_norm / (norm + 1e-6))`.
+
+/// L2 norm over several gradient tensors (accumulated in f64).
+pub fn global_norm(grads: &[&[f32]]) -> f32 {
+    let mut s = 0.0f64;
+    for g in grads {
+        s += g.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>();
+    }
+    s.sqrt() as f32
+}
+
+/// Scale all gradients in place so their global norm is at most `max_norm`; returns the norm
+/// BEFORE clipping (what CleanRL-style logs report).
+pub fn clip_grad_norm(grads: &mut [&mut [f32]], max_norm: f32) -> f32 {
+    let norm = {
+        let views: Vec<&[f32]> = grads.iter().map(|g| &**g).collect();
+        global_norm(&views)
+    };
+    let coef = max_norm / (norm + 1e-6);
+    if coef < 1.0 {
+        for g in grads.iter_mut() {
+            g.iter_mut().for_each(|x| *x *= coef);
+        }
+    }
+    norm
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn clips_to_max_norm_across_tensors() {
+        let mut a = vec![3.0f32, 0.0];
+        let mut b = vec![4.0f32];
+        let n = clip_grad_norm(&mut [&mut a, &mut b], 0.5);
+        assert!((n - 5.0).abs() < 1e-6);
+        let after = global_norm(&[&a, &b]);
+        assert!((after - 0.5).abs() < 1e-5, "{after}");
+        assert!((a[0] / b[0] - 0.75).abs() < 1e-6, "direction kept");
+    }
+
+    #[test]
+    fn leaves_small_gradients_alone() {
+        let mut a = vec![0.1f32, 0.2];
+        let n = clip_grad_norm(&mut [&mut a], 0.5);
+        assert!(n < 0.5);
+        assert_eq!(a, vec![0.1, 0.2]);
+    }
+}

@@ -1,0 +1,23 @@
+//! Dense neural-network numerics on faer: layers, MLPs, activations, orthogonal init, Adam,
+//! gradient clipping and safetensors I/O. faer is used only inside this module.
+//!
+//! Storage conventions (shared with the wire format, DESIGN §4):
+//! - activations are f32, batch-major, row-major `(batch, features)`;
+//! - a layer's weight is row-major `(out_dim, in_dim)` and its bias is `(out_dim)`;
+//!   the layer computes `y = act(x · Wᵀ + b)`.
+
+pub mod activation;
+pub mod adam;
+pub mod clip;
+mod gemm;
+pub mod init;
+pub mod io;
+pub mod mlp;
+
+pub use activation::{tanh_fast, Activation};
+pub use adam::{Adam, AdamConfig, AdamMoments};
+pub use clip::{clip_grad_norm, global_norm};
+pub use gemm::{set_zeroupper, zeroupper_enabled};
+pub use init::orthogonal;
+pub use io::{load_tensors, save_tensors, NamedTensor, TensorIoError};
+pub use mlp::{LayerView, Mlp, MlpError, MlpWork};

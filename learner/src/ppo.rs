@@ -1,0 +1,602 @@
+//! PPO (clipped surrogate, dual-clip, clipped value loss) for one actor-critic, CleanRL
+//! `ppo_continuous_action` style: every hyperparameter is in [`PpoConfig`], every equation is
+//! written here.
+//!
+//! For a minibatch of n samples (advantages Â normalised per minibatch when `norm_adv`):
+//! ```text
+//! r_i      = π_θ(a_i|s_i) / exp(behavior_logp_i)       (behaviour = the policy that acted)
+//! Â_i      = (A_i − mean A) / (std A + 1e-8)           (std with n − 1, as torch; n ≥ 2)
+//! ℓ_i      = max(−Â_i r_i, −Â_i clip(r_i, 1−ε, 1+ε))   (CleanRL's pg_loss, = −min surrogate)
+//! dual     : if Â_i < 0:  ℓ_i ← min(ℓ_i, −c·Â_i)       (objective bounded below by c·Â, c = 3)
+//! L_pg     = mean ℓ_i
+//! L_v      = ½ mean max((V − R)², (V_old + clip(V − V_old, −ε, ε) − R)²)   (clip_vloss)
+//!          = ½ mean (V − R)²                                              (otherwise)
+//! H        = mean entropy
+//! L        = L_pg − ent_coef·H + vf_coef·L_v
+//! approx_kl = mean((r − 1) − log r)        clip_frac = mean(|r − 1| > ε)
+//! ```
+//! then global gradient-norm clipping to `max_grad_norm` and one Adam step over all parameters
+//! (policy MLP, log σ, value MLP) together, as CleanRL's single optimiser does.
+
+use crate::dist;
+use crate::nn::{
+    clip_grad_norm, io, load_tensors, save_tensors, Activation, Adam, AdamConfig, AdamMoments, LayerView, Mlp,
+    MlpError, MlpWork, TensorIoError,
+};
+use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::collections::{BTreeMap, HashMap};
+
+/// PPO hyperparameters; defaults are CleanRL `ppo_continuous_action.py`.
+///
+/// Minibatching follows CleanRL: `num_minibatches` (32) fixes how many minibatches an epoch
+/// has, and the minibatch size is `batch / num_minibatches` (64 for CleanRL's 1 env × 2048
+/// steps). The runner owns the rollout size and the LR schedule
+/// (`lr = (1 − (iteration − 1)/num_iterations) · learning_rate` when `anneal_lr`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PpoConfig {
+    pub learning_rate: f32,
+    pub anneal_lr: bool,
+    pub gamma: f32,
+    pub gae_lambda: f32,
+    pub update_epochs: usize,
+    pub num_minibatches: usize,
+    pub norm_adv: bool,
+    /// ε of the surrogate and of value clipping.
+    pub clip_coef: f32,
+    /// c of dual-clip (DESIGN §2); `None` disables it.
+    pub dual_clip: Option<f32>,
+    pub clip_vloss: bool,
+    pub ent_coef: f32,
+    pub vf_coef: f32,
+    pub max_grad_norm: f32,
+    /// Stop the epochs early once the last minibatch's approx KL exceeds this.
+    pub target_kl: Option<f32>,
+    pub adam_eps: f32,
+    /// Hidden layer sizes of both the policy and the value MLP (tanh).
+    pub hidden: Vec<usize>,
+}
+
+impl Default for PpoConfig {
+    fn default() -> Self {
+        PpoConfig {
+            learning_rate: 3e-4,
+            anneal_lr: true,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            update_epochs: 10,
+            num_minibatches: 32,
+            norm_adv: true,
+            clip_coef: 0.2,
+            dual_clip: Some(3.0),
+            clip_vloss: true,
+            ent_coef: 0.0,
+            vf_coef: 0.5,
+            max_grad_norm: 0.5,
+            target_kl: None,
+            adam_eps: 1e-5,
+            hidden: vec![64, 64],
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum PpoError {
+    #[error("batch field {what}: length {got}, expected {expected}")]
+    Shape { what: &'static str, got: usize, expected: usize },
+    #[error("batch field {0} holds a non-finite value")]
+    NonFinite(&'static str),
+    #[error("empty batch")]
+    Empty,
+    #[error(transparent)]
+    Mlp(#[from] MlpError),
+    #[error(transparent)]
+    Io(#[from] TensorIoError),
+}
+
+/// Policy MLP obs→hidden→act (tanh, identity head, gains √2 / 0.01), state-independent log σ
+/// (init 0), separate value MLP obs→hidden→1 (gains √2 / 1.0). Biases 0.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ActorCritic {
+    pub policy: Mlp,
+    pub log_std: Vec<f32>,
+    pub value: Mlp,
+}
+
+/// Gradients with the layout of [`ActorCritic`]'s three parameter tensors.
+#[derive(Clone, Debug, PartialEq)]
+pub struct AcGrads {
+    pub policy: Vec<f32>,
+    pub log_std: Vec<f32>,
+    pub value: Vec<f32>,
+}
+
+impl ActorCritic {
+    pub fn new(obs_dim: usize, act_dim: usize, hidden: &[usize], seed: u64) -> Result<Self, MlpError> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let sizes = |out: usize| [&[obs_dim][..], hidden, &[out]].concat();
+        let mut policy = Mlp::new(&sizes(act_dim), Activation::Tanh, Activation::Identity)?;
+        let mut value = Mlp::new(&sizes(1), Activation::Tanh, Activation::Identity)?;
+        // CleanRL builds the critic first, then the actor; order only matters for the stream.
+        value.init_orthogonal(2f32.sqrt(), 1.0, &mut rng);
+        policy.init_orthogonal(2f32.sqrt(), 0.01, &mut rng);
+        Ok(ActorCritic { policy, log_std: vec![0.0; act_dim], value })
+    }
+
+    pub fn obs_dim(&self) -> usize {
+        self.policy.in_dim()
+    }
+
+    pub fn act_dim(&self) -> usize {
+        self.policy.out_dim()
+    }
+
+    pub fn zero_grads(&self) -> AcGrads {
+        AcGrads {
+            policy: vec![0.0; self.policy.num_params()],
+            log_std: vec![0.0; self.log_std.len()],
+            value: vec![0.0; self.value.num_params()],
+        }
+    }
+
+    /// μ(s) for `obs (n, obs_dim)` (already normalised) → `(n, act_dim)`.
+    pub fn policy_mean<'w>(&self, obs: &[f32], n: usize, work: &'w mut MlpWork) -> Result<&'w [f32], MlpError> {
+        self.policy.forward(obs, n, work)
+    }
+
+    /// V(s) for `obs (n, obs_dim)` → `(n)`.
+    pub fn values<'w>(&self, obs: &[f32], n: usize, work: &'w mut MlpWork) -> Result<&'w [f32], MlpError> {
+        self.value.forward(obs, n, work)
+    }
+
+    /// Sample a ~ π(·|s) row by row into `actions (n, act_dim)` with log-probs into `logp (n)`.
+    pub fn sample<R: Rng + ?Sized>(
+        &self,
+        obs: &[f32],
+        n: usize,
+        rng: &mut R,
+        work: &mut MlpWork,
+        actions: &mut [f32],
+        logp: &mut [f32],
+    ) -> Result<(), MlpError> {
+        let a = self.act_dim();
+        if actions.len() != n * a || logp.len() != n {
+            return Err(MlpError::Len { what: "actions/logp", got: actions.len(), expected: n * a });
+        }
+        let mu = self.policy.forward(obs, n, work)?;
+        for i in 0..n {
+            let (m, out) = (&mu[i * a..(i + 1) * a], &mut actions[i * a..(i + 1) * a]);
+            dist::sample(m, &self.log_std, rng, out);
+            logp[i] = dist::log_prob(out, m, &self.log_std);
+        }
+        Ok(())
+    }
+
+    /// Named tensors of a buffer triple with this model's layout:
+    /// `policy.{i}.weight|bias`, `policy.log_std`, `value.{i}.weight|bias`.
+    pub fn named<'a>(&self, p: &'a [f32], ls: &'a [f32], v: &'a [f32]) -> Vec<(String, Vec<usize>, &'a [f32])> {
+        let mut t = self.policy.named("policy", p);
+        t.push(("policy.log_std".into(), vec![ls.len()], ls));
+        t.extend(self.value.named("value", v));
+        t
+    }
+
+    fn arch_metadata(&self) -> HashMap<String, String> {
+        let hidden: Vec<usize> = self.policy.layers().map(|l| l.out_dim).take(self.policy.num_layers() - 1).collect();
+        HashMap::from([
+            ("obs_dim".into(), self.obs_dim().to_string()),
+            ("act_dim".into(), self.act_dim().to_string()),
+            ("hidden".into(), serde_json::to_string(&hidden).unwrap_or_default()),
+            ("activation".into(), Activation::Tanh.name().into()),
+        ])
+    }
+
+    /// Parameters as safetensors bytes (policy export; architecture in the metadata).
+    pub fn to_safetensors(&self) -> Result<Vec<u8>, TensorIoError> {
+        save_tensors(&self.named(self.policy.params(), &self.log_std, self.value.params()), self.arch_metadata())
+    }
+
+    /// Rebuild from [`ActorCritic::to_safetensors`] bytes.
+    pub fn from_safetensors(bytes: &[u8]) -> Result<Self, PpoError> {
+        let (mut map, meta) = load_tensors(bytes)?;
+        let get = |k: &str| meta.get(k).ok_or_else(|| TensorIoError::Metadata(k.into(), "missing".into()));
+        let parse_err = |k: &str, e: String| TensorIoError::Metadata(k.into(), e);
+        let obs: usize = get("obs_dim")?.parse().map_err(|e: std::num::ParseIntError| parse_err("obs_dim", e.to_string()))?;
+        let act: usize = get("act_dim")?.parse().map_err(|e: std::num::ParseIntError| parse_err("act_dim", e.to_string()))?;
+        let hidden: Vec<usize> = serde_json::from_str(get("hidden")?).map_err(|e| parse_err("hidden", e.to_string()))?;
+        let mut ac = ActorCritic::new(obs, act, &hidden, 0)?;
+        ac.load_tensor_map(&mut map)?;
+        Ok(ac)
+    }
+
+    fn load_tensor_map(&mut self, map: &mut BTreeMap<String, io::NamedTensor>) -> Result<(), TensorIoError> {
+        let mut p = vec![0.0; self.policy.num_params()];
+        let mut v = vec![0.0; self.value.num_params()];
+        self.policy.load_named("policy", map, &mut p)?;
+        let ls = io::take(map, "policy.log_std", &[self.act_dim()])?;
+        self.value.load_named("value", map, &mut v)?;
+        self.policy.params_mut().copy_from_slice(&p);
+        self.value.params_mut().copy_from_slice(&v);
+        self.log_std = ls;
+        Ok(())
+    }
+
+    /// Policy layers for the wire (W out×in row-major, b) — log σ is [`ActorCritic::log_std`].
+    pub fn policy_layers(&self) -> Vec<LayerView<'_>> {
+        self.policy.layers().collect()
+    }
+}
+
+/// A PPO batch, `N` samples, row-major. `obs` is already normalised.
+#[derive(Clone, Copy, Debug)]
+pub struct PpoBatch<'a> {
+    pub obs: &'a [f32],
+    pub actions: &'a [f32],
+    pub behavior_logp: &'a [f32],
+    pub advantages: &'a [f32],
+    pub returns: &'a [f32],
+    pub old_values: &'a [f32],
+}
+
+impl PpoBatch<'_> {
+    /// Number of samples, after checking every field against the model dimensions.
+    pub fn validate(&self, obs_dim: usize, act_dim: usize) -> Result<usize, PpoError> {
+        let n = self.behavior_logp.len();
+        if n == 0 {
+            return Err(PpoError::Empty);
+        }
+        let fields: [(&'static str, &[f32], usize); 6] = [
+            ("obs", self.obs, n * obs_dim),
+            ("actions", self.actions, n * act_dim),
+            ("behavior_logp", self.behavior_logp, n),
+            ("advantages", self.advantages, n),
+            ("returns", self.returns, n),
+            ("old_values", self.old_values, n),
+        ];
+        for (what, data, expected) in fields {
+            if data.len() != expected {
+                return Err(PpoError::Shape { what, got: data.len(), expected });
+            }
+            if data.iter().any(|x| !x.is_finite()) {
+                return Err(PpoError::NonFinite(what));
+            }
+        }
+        Ok(n)
+    }
+}
+
+/// Loss terms of one minibatch (before the optimiser step).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct LossTerms {
+    pub policy_loss: f64,
+    pub value_loss: f64,
+    pub entropy: f64,
+    pub loss: f64,
+    pub approx_kl: f64,
+    pub clip_frac: f64,
+}
+
+/// Statistics of one [`PpoLearner::update`]: loss terms are means over the minibatches run,
+/// `grad_norm` the mean pre-clip global norm, `explained_variance` is CleanRL's
+/// `1 − Var(R − V_old)/Var(R)` over the whole batch (NaN when Var(R) = 0, as CleanRL).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct PpoStats {
+    pub policy_loss: f64,
+    pub value_loss: f64,
+    pub entropy: f64,
+    pub approx_kl: f64,
+    pub clip_frac: f64,
+    pub explained_variance: f64,
+    pub grad_norm: f64,
+    pub epochs: usize,
+    pub minibatches: usize,
+}
+
+/// Buffers reused across minibatches (no allocation per minibatch once sized).
+#[derive(Clone, Debug, Default)]
+pub struct PpoWork {
+    pw: MlpWork,
+    vw: MlpWork,
+    adv: Vec<f32>,
+    dmu: Vec<f32>,
+    dv: Vec<f32>,
+    gather: [Vec<f32>; 6],
+    idx: Vec<usize>,
+}
+
+/// L and ∂L/∂θ for one minibatch; OVERWRITES `grads`. Public so tests and benchmarks can check
+/// the loss independently of the optimiser.
+pub fn loss_and_grad(
+    ac: &ActorCritic,
+    mb: &PpoBatch<'_>,
+    cfg: &PpoConfig,
+    work: &mut PpoWork,
+    grads: &mut AcGrads,
+) -> Result<LossTerms, PpoError> {
+    let n = mb.validate(ac.obs_dim(), ac.act_dim())?;
+    let a = ac.act_dim();
+    let eps = cfg.clip_coef;
+
+    // Â: per-minibatch normalisation (torch's unbiased std; a single sample is left as is).
+    work.adv.clear();
+    work.adv.extend_from_slice(mb.advantages);
+    if cfg.norm_adv && n >= 2 {
+        let mean = mb.advantages.iter().map(|&x| x as f64).sum::<f64>() / n as f64;
+        let var = mb.advantages.iter().map(|&x| (x as f64 - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
+        let inv = 1.0 / (var.sqrt() + 1e-8);
+        work.adv.iter_mut().for_each(|x| *x = ((*x as f64 - mean) * inv) as f32);
+    }
+
+    let mu = ac.policy.forward(mb.obs, n, &mut work.pw)?;
+    work.dmu.resize(n * a, 0.0);
+    grads.log_std.fill(0.0);
+    let inv_n = 1.0 / n as f32;
+    let (mut pg, mut kl, mut clipped) = (0.0f64, 0.0f64, 0usize);
+    for i in 0..n {
+        let (act, m) = (&mb.actions[i * a..(i + 1) * a], &mu[i * a..(i + 1) * a]);
+        let logratio = dist::log_prob(act, m, &ac.log_std) - mb.behavior_logp[i];
+        let ratio = logratio.exp();
+        kl += ((ratio - 1.0) - logratio) as f64;
+        clipped += ((ratio - 1.0).abs() > eps) as usize;
+        let adv = work.adv[i];
+        let l1 = -adv * ratio;
+        let l2 = -adv * ratio.clamp(1.0 - eps, 1.0 + eps);
+        // d ℓ / d r: the unclipped branch carries −Â; the clipped branch is flat in r whenever
+        // it is strictly the larger one.
+        let (mut li, mut dl_dr) = if l1 >= l2 { (l1, -adv) } else { (l2, 0.0) };
+        if let Some(c) = cfg.dual_clip {
+            if adv < 0.0 && li > -c * adv {
+                li = -c * adv;
+                dl_dr = 0.0;
+            }
+        }
+        pg += li as f64;
+        // d r / d logπ = r.
+        let g = dl_dr * ratio * inv_n;
+        dist::log_prob_backward(act, m, &ac.log_std, g, &mut work.dmu[i * a..(i + 1) * a], &mut grads.log_std);
+    }
+    let entropy = dist::entropy(&ac.log_std) as f64;
+    grads.log_std.iter_mut().for_each(|g| *g -= cfg.ent_coef);
+    ac.policy.backward(mb.obs, &work.dmu, &mut work.pw, &mut grads.policy, None)?;
+
+    let v = ac.value.forward(mb.obs, n, &mut work.vw)?;
+    work.dv.resize(n, 0.0);
+    let mut vl = 0.0f64;
+    let scale = cfg.vf_coef * 0.5 * inv_n;
+    for i in 0..n {
+        let (vi, ret) = (v[i], mb.returns[i]);
+        let unclipped = (vi - ret) * (vi - ret);
+        let (li, dli) = if cfg.clip_vloss {
+            let dvo = vi - mb.old_values[i];
+            let vc = mb.old_values[i] + dvo.clamp(-eps, eps);
+            let clipped_l = (vc - ret) * (vc - ret);
+            if unclipped >= clipped_l {
+                (unclipped, 2.0 * (vi - ret))
+            } else {
+                let inside = (-eps..=eps).contains(&dvo) as u8 as f32;
+                (clipped_l, 2.0 * (vc - ret) * inside)
+            }
+        } else {
+            (unclipped, 2.0 * (vi - ret))
+        };
+        vl += li as f64;
+        work.dv[i] = scale * dli;
+    }
+    ac.value.backward(mb.obs, &work.dv, &mut work.vw, &mut grads.value, None)?;
+
+    let policy_loss = pg / n as f64;
+    let value_loss = 0.5 * vl / n as f64;
+    Ok(LossTerms {
+        policy_loss,
+        value_loss,
+        entropy,
+        loss: policy_loss - cfg.ent_coef as f64 * entropy + cfg.vf_coef as f64 * value_loss,
+        approx_kl: kl / n as f64,
+        clip_frac: clipped as f64 / n as f64,
+    })
+}
+
+/// The PPO learner for one policy: model, optimiser, shuffle RNG and reusable buffers.
+#[derive(Clone, Debug)]
+pub struct PpoLearner {
+    pub ac: ActorCritic,
+    pub cfg: PpoConfig,
+    pub adam: Adam,
+    moments: [AdamMoments; 3],
+    grads: AcGrads,
+    rng: ChaCha8Rng,
+    work: PpoWork,
+}
+
+impl PpoLearner {
+    /// A fresh model (CleanRL init, seeded) and optimiser.
+    pub fn new(obs_dim: usize, act_dim: usize, cfg: PpoConfig, seed: u64) -> Result<Self, PpoError> {
+        let ac = ActorCritic::new(obs_dim, act_dim, &cfg.hidden, seed)?;
+        Ok(Self::from_model(ac, cfg, seed))
+    }
+
+    /// Wrap an existing model; `seed` drives the minibatch shuffle.
+    pub fn from_model(ac: ActorCritic, cfg: PpoConfig, seed: u64) -> Self {
+        let adam = Adam::new(AdamConfig { lr: cfg.learning_rate, eps: cfg.adam_eps, ..AdamConfig::default() });
+        let moments = [
+            AdamMoments::zeros(ac.policy.num_params()),
+            AdamMoments::zeros(ac.log_std.len()),
+            AdamMoments::zeros(ac.value.num_params()),
+        ];
+        let grads = ac.zero_grads();
+        let rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5050_4f5f_5348_5546);
+        PpoLearner { ac, cfg, adam, moments, grads, rng, work: PpoWork::default() }
+    }
+
+    /// Learning rate for the next steps (the runner computes the annealing fraction).
+    pub fn set_lr(&mut self, lr: f32) {
+        self.adam.set_lr(lr);
+    }
+
+    /// V(s) for a batch of normalised observations, using the learner's own buffers.
+    pub fn values(&mut self, obs: &[f32], n: usize) -> Result<Vec<f32>, PpoError> {
+        Ok(self.ac.values(obs, n, &mut self.work.vw)?.to_vec())
+    }
+
+    /// One optimiser step on one minibatch: loss and gradients, global-norm clip, Adam.
+    /// Returns the loss terms and the pre-clip gradient norm.
+    pub fn minibatch_step(&mut self, mb: &PpoBatch<'_>) -> Result<(LossTerms, f32), PpoError> {
+        let terms = loss_and_grad(&self.ac, mb, &self.cfg, &mut self.work, &mut self.grads)?;
+        let g = &mut self.grads;
+        let norm = clip_grad_norm(&mut [&mut g.policy, &mut g.log_std, &mut g.value], self.cfg.max_grad_norm);
+        self.adam.begin_step();
+        let [mp, ml, mv] = &mut self.moments;
+        self.adam.update(self.ac.policy.params_mut(), &g.policy, mp);
+        self.adam.update(&mut self.ac.log_std, &g.log_std, ml);
+        self.adam.update(self.ac.value.params_mut(), &g.value, mv);
+        Ok((terms, norm))
+    }
+
+    /// A full PPO update: `update_epochs` passes over a seeded shuffle of the batch in
+    /// `num_minibatches` minibatches (the last one may be smaller), early stop on `target_kl`.
+    pub fn update(&mut self, batch: &PpoBatch<'_>) -> Result<PpoStats, PpoError> {
+        let (od, ad) = (self.ac.obs_dim(), self.ac.act_dim());
+        let n = batch.validate(od, ad)?;
+        let mb_size = (n / self.cfg.num_minibatches.max(1)).max(1);
+        let mut idx = std::mem::take(&mut self.work.idx);
+        let mut gather = std::mem::take(&mut self.work.gather);
+        idx.clear();
+        idx.extend(0..n);
+        let mut stats = PpoStats::default();
+        let mut result = Ok(());
+        'epochs: for _ in 0..self.cfg.update_epochs {
+            idx.shuffle(&mut self.rng);
+            let mut last_kl = 0.0;
+            for chunk in idx.chunks(mb_size) {
+                let sources: [(&[f32], usize); 6] = [
+                    (batch.obs, od),
+                    (batch.actions, ad),
+                    (batch.behavior_logp, 1),
+                    (batch.advantages, 1),
+                    (batch.returns, 1),
+                    (batch.old_values, 1),
+                ];
+                for (buf, (src, w)) in gather.iter_mut().zip(sources) {
+                    buf.clear();
+                    for &i in chunk {
+                        buf.extend_from_slice(&src[i * w..(i + 1) * w]);
+                    }
+                }
+                let mb = PpoBatch {
+                    obs: &gather[0],
+                    actions: &gather[1],
+                    behavior_logp: &gather[2],
+                    advantages: &gather[3],
+                    returns: &gather[4],
+                    old_values: &gather[5],
+                };
+                match self.minibatch_step(&mb) {
+                    Ok((t, norm)) => {
+                        stats.policy_loss += t.policy_loss;
+                        stats.value_loss += t.value_loss;
+                        stats.entropy += t.entropy;
+                        stats.approx_kl += t.approx_kl;
+                        stats.clip_frac += t.clip_frac;
+                        stats.grad_norm += norm as f64;
+                        stats.minibatches += 1;
+                        last_kl = t.approx_kl;
+                    }
+                    Err(e) => {
+                        result = Err(e);
+                        break 'epochs;
+                    }
+                }
+            }
+            stats.epochs += 1;
+            if matches!(self.cfg.target_kl, Some(t) if last_kl > t as f64) {
+                break;
+            }
+        }
+        self.work.idx = idx;
+        self.work.gather = gather;
+        result?;
+        let m = stats.minibatches.max(1) as f64;
+        for s in [
+            &mut stats.policy_loss,
+            &mut stats.value_loss,
+            &mut stats.entropy,
+            &mut stats.approx_kl,
+            &mut stats.clip_frac,
+            &mut stats.grad_norm,
+        ] {
+            *s /= m;
+        }
+        stats.explained_variance = explained_variance(batch.old_values, batch.returns);
+        Ok(stats)
+    }
+
+    /// Parameters plus Adam state (`adam.m.<name>`, `adam.v.<name>`, metadata `adam_t`, `lr`).
+    pub fn to_safetensors(&self) -> Result<Vec<u8>, TensorIoError> {
+        let ac = &self.ac;
+        let mut t = ac.named(ac.policy.params(), &ac.log_std, ac.value.params());
+        let [mp, ml, mv] = &self.moments;
+        t.extend(ac.named(&mp.m, &ml.m, &mv.m).into_iter().map(|(n, s, d)| (format!("adam.m.{n}"), s, d)));
+        t.extend(ac.named(&mp.v, &ml.v, &mv.v).into_iter().map(|(n, s, d)| (format!("adam.v.{n}"), s, d)));
+        let mut meta = ac.arch_metadata();
+        meta.insert("adam_t".into(), self.adam.t.to_string());
+        meta.insert("lr".into(), self.adam.cfg.lr.to_string());
+        save_tensors(&t, meta)
+    }
+
+    /// Restore parameters and Adam state saved by [`PpoLearner::to_safetensors`] into a learner
+    /// of the same architecture. On error nothing is changed.
+    pub fn load_safetensors(&mut self, bytes: &[u8]) -> Result<(), PpoError> {
+        let (mut map, meta) = load_tensors(bytes)?;
+        let mut ac = self.ac.clone();
+        ac.load_tensor_map(&mut map)?;
+        let mut moments = self.moments.clone();
+        for first in [true, false] {
+            let pre = if first { "adam.m." } else { "adam.v." };
+            let mut sub: BTreeMap<String, io::NamedTensor> =
+                map.iter().filter_map(|(k, v)| Some((k.strip_prefix(pre)?.to_string(), v.clone()))).collect();
+            let mut tmp = ac.clone();
+            tmp.load_tensor_map(&mut sub)?;
+            let [mp, ml, mv] = &mut moments;
+            moment(mp, first).copy_from_slice(tmp.policy.params());
+            moment(ml, first).copy_from_slice(&tmp.log_std);
+            moment(mv, first).copy_from_slice(tmp.value.params());
+        }
+        let t: u64 = meta
+            .get("adam_t")
+            .ok_or_else(|| TensorIoError::Metadata("adam_t".into(), "missing".into()))?
+            .parse()
+            .map_err(|e: std::num::ParseIntError| TensorIoError::Metadata("adam_t".into(), e.to_string()))?;
+        self.ac = ac;
+        self.moments = moments;
+        self.adam.t = t;
+        Ok(())
+    }
+}
+
+fn moment(m: &mut AdamMoments, first: bool) -> &mut Vec<f32> {
+    if first {
+        &mut m.m
+    } else {
+        &mut m.v
+    }
+}
+
+/// CleanRL's explained variance `1 − Var(y − ŷ)/Var(y)` (population variances; NaN if Var(y) = 0).
+pub fn explained_variance(pred: &[f32], target: &[f32]) -> f64 {
+    let n = target.len().min(pred.len()) as f64;
+    if n == 0.0 {
+        return f64::NAN;
+    }
+    let var = |f: &dyn Fn(usize) -> f64| {
+        let m = (0..n as usize).map(f).sum::<f64>() / n;
+        (0..n as usize).map(|i| (f(i) - m).powi(2)).sum::<f64>() / n
+    };
+    let vy = var(&|i| target[i] as f64);
+    if vy == 0.0 {
+        return f64::NAN;
+    }
+    1.0 - var(&|i| target[i] as f64 - pred[i] as f64) / vy
+}
