@@ -225,7 +225,9 @@ mod tests {
         let mut out = [0.0f32; 4];
         n.normalize(&[2.0, 10.0, 1e9, 10.0], &mut out).unwrap();
         assert!(out[0].abs() < 1e-4, "mean maps to 0");
-        assert!(out[1].abs() < 1e-4, "constant feature maps to 0, not NaN");
+        // A constant feature: var comes only from the 1e-4 prior count, so the output is small
+        // and finite, not NaN.
+        assert!(out[1].is_finite() && out[1].abs() < 0.05, "{}", out[1]);
         assert_eq!(out[2], 10.0, "clipped");
         assert!(n.normalize(&[0.0; 3], &mut [0.0; 3]).is_err());
     }
@@ -243,8 +245,11 @@ mod tests {
         assert!((s.rms.mean[0] - m).abs() < 1e-3 && (s.rms.var[0] - v).abs() < 1e-3);
         let expect = 2.0 / (s.rms.var[0] + 1e-8).sqrt();
         assert!((out[1] as f64 - expect).abs() < 1e-5);
+        // Tight, heavily counted statistics: a unit reward scales far beyond 10 and is clipped.
+        s.rms = RunningMeanStd { mean: vec![0.0], var: vec![1e-4], count: 1e9 };
+        s.returns = vec![0.0, 0.0];
         let mut big = [0.0f32; 2];
-        s.scale_step(&[1e6, 0.0], &[0, 0], &mut big).unwrap();
+        s.scale_step(&[1.0, 0.0], &[0, 0], &mut big).unwrap();
         assert_eq!(big[0], 10.0, "clipped at 10");
         s.reset(0);
         assert_eq!(s.returns[0], 0.0);

@@ -600,3 +600,6 @@ pub fn explained_variance(pred: &[f32], target: &[f32]) -> f64 {
     }
     1.0 - var(&|i| target[i] as f64 - pred[i] as f64) / vy
 }
+
+#[cfg(test)]
+mod tests;
