@@ -1,10 +1,17 @@
-//! valex learner library. Numerics (`nn`, `dist`, `gae`, `ppo`, `normalize`) never touch the
-//! network; `transport` never touches numerics; the runner joins them.
+//! valex learner library. Numerics (`nn`, `dist`, `gae`, `ppo`, `normalize`, `algo`) never touch
+//! the network; `transport` never touches numerics; `runner` joins them.
 
+pub mod algo;
+pub mod buffer;
+pub mod checkpoint;
+pub mod config;
 pub mod dist;
 pub mod gae;
+pub mod metrics;
 pub mod nn;
 pub mod normalize;
 pub mod ppo;
 pub mod probe;
+pub mod runner;
+pub mod supervisor;
 pub mod transport;

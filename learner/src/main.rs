@@ -1,9 +1,17 @@
 //! `valex-learner`: the command line. Everything it runs lives in the library.
 
+use std::path::PathBuf;
+use std::process::ExitCode;
 use std::time::Duration;
 
-use clap::{Args, Parser, Subcommand};
-use valex_learner::{probe, transport::TransportConfig};
+use anyhow::{Context, Result};
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use valex_learner::{
+    config::{Config, Mode},
+    probe, runner,
+    transport::TransportConfig,
+};
+use valex_protocol::Method;
 
 #[derive(Parser)]
 #[command(name = "valex-learner", version, about = "valex learner: trains exploitation and exploration policies from actors over Zenoh")]
@@ -25,7 +33,7 @@ struct Net {
     mode: String,
     /// A zenoh JSON5 config file (TLS, ACL, ...); the flags above override it.
     #[arg(long)]
-    zenoh_config: Option<std::path::PathBuf>,
+    zenoh_config: Option<PathBuf>,
 }
 
 impl Net {
@@ -34,8 +42,60 @@ impl Net {
     }
 }
 
+#[derive(Clone, Copy, ValueEnum)]
+enum MethodArg {
+    M1,
+    M2,
+    M3,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum ModeArg {
+    Sync,
+    Async,
+}
+
+#[derive(Args)]
+struct TrainArgs {
+    /// Experiment preset (TOML), e.g. configs/hopper-m1.toml.
+    #[arg(long, required_unless_present = "resume")]
+    config: Option<PathBuf>,
+    /// Continue the run in this folder from its newest checkpoint (its config.toml unless --config).
+    #[arg(long, value_name = "RUN_DIR")]
+    resume: Option<PathBuf>,
+    /// M1 = PPO; M2 = + selector and ICM; M3 = + GAIL.
+    #[arg(long, value_enum)]
+    method: Option<MethodArg>,
+    #[arg(long)]
+    seed: Option<u64>,
+    #[arg(long)]
+    total_steps: Option<u64>,
+    /// Run name (key namespace valex/<name>/..., default folder runs/<name>).
+    #[arg(long)]
+    name: Option<String>,
+    /// Run folder (default runs/<name>).
+    #[arg(long)]
+    run_dir: Option<PathBuf>,
+    /// Endpoint to listen on (repeatable); replaces the config's transport.listen.
+    #[arg(long)]
+    listen: Vec<String>,
+    /// Router endpoint to connect to (repeatable); replaces transport.connect.
+    #[arg(long)]
+    connect: Vec<String>,
+    /// Start N actor programs on loopback and share the batch among them.
+    #[arg(long, value_name = "N")]
+    local_actors: Option<u32>,
+    /// Environments per actor (K).
+    #[arg(long)]
+    envs_per_actor: Option<u32>,
+    #[arg(long, value_enum)]
+    rollout_mode: Option<ModeArg>,
+}
+
 #[derive(Subcommand)]
 enum Cmd {
+    /// Train: listen for actors (or start local ones), update, publish weights, evaluate, export.
+    Train(TrainArgs),
     /// Transport self-check: wait for one actor (`valex probe`), exchange Hello/Rollout/Weights.
     Probe {
         #[command(flatten)]
@@ -49,29 +109,110 @@ enum Cmd {
     },
 }
 
-fn main() -> std::process::ExitCode {
+fn resolve(a: TrainArgs) -> Result<(Config, bool)> {
+    let path = match (&a.config, &a.resume) {
+        (Some(c), _) => c.clone(),
+        (None, Some(dir)) => dir.join("config.toml"),
+        (None, None) => unreachable!("clap requires one"),
+    };
+    let mut cfg = Config::load(&path)?;
+    if let Some(dir) = &a.resume {
+        cfg.run.dir = Some(dir.clone());
+    }
+    if let Some(m) = a.method {
+        cfg.run.method = match m {
+            MethodArg::M1 => Method::M1,
+            MethodArg::M2 => Method::M2,
+            MethodArg::M3 => Method::M3,
+        };
+    }
+    if let Some(s) = a.seed {
+        cfg.run.seed = s;
+    }
+    if let Some(t) = a.total_steps {
+        cfg.run.total_steps = t;
+    }
+    if let Some(n) = a.name {
+        cfg.run.name = n;
+    }
+    if let Some(d) = a.run_dir {
+        cfg.run.dir = Some(d);
+    }
+    if !a.listen.is_empty() {
+        cfg.transport.listen = a.listen;
+    }
+    if !a.connect.is_empty() {
+        cfg.transport.connect = a.connect;
+    }
+    if let Some(n) = a.local_actors {
+        cfg.actors.local = n;
+    }
+    if cfg.actors.local > 0 {
+        cfg.rollout.actors = cfg.actors.local;
+    }
+    if let Some(k) = a.envs_per_actor {
+        cfg.rollout.envs_per_actor = k;
+    }
+    if let Some(m) = a.rollout_mode {
+        cfg.rollout.mode = match m {
+            ModeArg::Sync => Mode::Sync,
+            ModeArg::Async => Mode::Async,
+        };
+    }
+    cfg.validate().with_context(|| format!("in config {}", path.display()))?;
+    Ok((cfg, a.resume.is_some()))
+}
+
+async fn train(args: TrainArgs) -> Result<()> {
+    let (cfg, resume) = resolve(args)?;
+    eprintln!(
+        "valex: training {:?} on {} for {} steps (run {}, seed {}, {} actors x {} envs, {:?} mode), listening on {:?}",
+        cfg.run.method, cfg.env.id, cfg.run.total_steps, cfg.run.name, cfg.run.seed, cfg.rollout.actors,
+        cfg.rollout.envs_per_actor, cfg.rollout.mode, cfg.transport.listen
+    );
+    let summary = runner::train(cfg, resume).await?;
+    println!(
+        "trained {} steps in {} iterations, {:.0} s; run folder {}",
+        summary.global_step, summary.iterations, summary.wall_s, summary.run_dir.display()
+    );
+    if let Some(ev) = summary.eval {
+        println!(
+            "final evaluation (πi v{}, {} episodes, deterministic): return {:.1} ± {:.1}{}",
+            ev.policy_version, ev.episodes, ev.mean, ev.std,
+            ev.success_rate.map(|s| format!(", success {:.0}%", 100.0 * s)).unwrap_or_default()
+        );
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
     let cli = Cli::parse();
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()))
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,zenoh=warn".into()))
         .with_writer(std::io::stderr)
         .init();
     let runtime = match tokio::runtime::Runtime::new() {
         Ok(rt) => rt,
         Err(e) => {
             eprintln!("error: starting the async runtime: {e}");
-            return std::process::ExitCode::FAILURE;
+            return ExitCode::FAILURE;
         }
     };
     let result = runtime.block_on(async {
         match cli.command {
+            Cmd::Train(args) => train(args).await,
             Cmd::Probe { net, run, timeout } => probe::run(&net.config(), &run, Duration::from_secs(timeout)).await,
         }
     });
     match result {
-        Ok(()) => std::process::ExitCode::SUCCESS,
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) if e.is::<runner::Interrupted>() => {
+            eprintln!("interrupted: actors stopped, last checkpoint kept");
+            ExitCode::from(130)
+        }
         Err(e) => {
             eprintln!("error: {e:#}");
-            std::process::ExitCode::FAILURE
+            ExitCode::FAILURE
         }
     }
 }

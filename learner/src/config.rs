@@ -1,0 +1,286 @@
+//! Experiment configuration: one TOML file (`configs/*.toml`), CLI overrides on top, written back
+//! resolved to `runs/<name>/config.toml`. Unknown keys are errors, so a typo never silently
+//! trains with a default.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+use valex_protocol::Method;
+
+use crate::ppo::PpoConfig;
+use crate::transport::TransportConfig;
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    pub run: RunConfig,
+    pub env: EnvConfig,
+    #[serde(default)]
+    pub rollout: RolloutConfig,
+    #[serde(default)]
+    pub ppo: PpoConfig,
+    #[serde(default)]
+    pub reward: RewardConfig,
+    #[serde(default)]
+    pub selector: SelectorConfig,
+    #[serde(default)]
+    pub eval: EvalConfig,
+    #[serde(default)]
+    pub checkpoint: CheckpointConfig,
+    #[serde(default)]
+    pub transport: TransportConfig,
+    #[serde(default)]
+    pub actors: ActorsConfig,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunConfig {
+    /// Run name: key namespace `valex/<name>/...` and default folder `runs/<name>`.
+    pub name: String,
+    #[serde(default = "default_method")]
+    pub method: Method,
+    #[serde(default)]
+    pub seed: u64,
+    /// Environment steps to train for (all actors together).
+    pub total_steps: u64,
+    /// Defaults to `runs/<name>`.
+    #[serde(default)]
+    pub dir: Option<PathBuf>,
+}
+
+fn default_method() -> Method {
+    Method::M1
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EnvConfig {
+    /// Gymnasium id (any Box-observation, Box-action env), e.g. `Hopper-v5`.
+    pub id: String,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    /// Each actor sends one chunk per policy version and waits: exact on-policy, reproducible.
+    Sync,
+    /// Actors never wait; chunks up to `max_policy_lag` versions old are used.
+    Async,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RolloutConfig {
+    /// Steps per PPO update, all actors together (CleanRL: 1 env × 2048).
+    pub batch_steps: u64,
+    /// Actors the batch is shared among (with `--local-actors N` this is N).
+    pub actors: u32,
+    /// K, environments per actor.
+    pub envs_per_actor: u32,
+    pub mode: Mode,
+    /// Async mode: oldest accepted chunk, in versions behind the current one.
+    pub max_policy_lag: u64,
+}
+
+impl Default for RolloutConfig {
+    fn default() -> Self {
+        RolloutConfig { batch_steps: 2048, actors: 1, envs_per_actor: 1, mode: Mode::Sync, max_policy_lag: 2 }
+    }
+}
+
+impl RolloutConfig {
+    /// T, steps per environment per chunk: the batch split evenly over actors × envs.
+    pub fn steps_per_chunk(&self) -> Result<u32> {
+        let lanes = self.actors as u64 * self.envs_per_actor as u64;
+        if lanes == 0 {
+            bail!("rollout.actors and rollout.envs_per_actor must be at least 1");
+        }
+        if self.batch_steps % lanes != 0 || self.batch_steps < lanes {
+            bail!(
+                "rollout.batch_steps = {} does not split evenly over {} actors × {} envs",
+                self.batch_steps, self.actors, self.envs_per_actor
+            );
+        }
+        u32::try_from(self.batch_steps / lanes).context("steps per chunk exceed u32")
+    }
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RewardConfig {
+    /// Weight of the environment reward in πi's stream.
+    pub env_weight: f32,
+    /// Scale each stream by the running std of its discounted return, clip ±10 (NormalizeReward).
+    pub normalize: bool,
+}
+
+impl Default for RewardConfig {
+    fn default() -> Self {
+        RewardConfig { env_weight: 1.0, normalize: true }
+    }
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SelectorConfig {
+    /// λ: exploit when KL(πi ‖ πe) > λ (M2, M3).
+    pub lambda: f32,
+}
+
+impl Default for SelectorConfig {
+    fn default() -> Self {
+        SelectorConfig { lambda: 0.5 }
+    }
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EvalConfig {
+    /// Deterministic evaluation every this many iterations (0: only at the end).
+    pub every_iterations: u64,
+    pub episodes: u32,
+    /// Seconds to wait for an evaluation's episodes.
+    pub timeout_s: u64,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        EvalConfig { every_iterations: 0, episodes: 10, timeout_s: 600 }
+    }
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CheckpointConfig {
+    /// Write a checkpoint every this many iterations (0: only at the end).
+    pub every_iterations: u64,
+    /// Checkpoints kept (oldest deleted first).
+    pub keep: usize,
+}
+
+impl Default for CheckpointConfig {
+    fn default() -> Self {
+        CheckpointConfig { every_iterations: 50, keep: 3 }
+    }
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ActorsConfig {
+    /// Actor processes the learner starts itself on loopback (`--local-actors`).
+    pub local: u32,
+    /// Python interpreter for local actors; default: `.venv/bin/python` under the working
+    /// directory, then `python3`.
+    pub python: Option<PathBuf>,
+    /// Seconds without any message from the actors before the learner gives up.
+    pub stall_timeout_s: u64,
+}
+
+impl Default for ActorsConfig {
+    fn default() -> Self {
+        ActorsConfig { local: 0, python: None, stall_timeout_s: 300 }
+    }
+}
+
+impl Config {
+    pub fn load(path: &Path) -> Result<Config> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("reading config {}", path.display()))?;
+        Config::parse(&text).with_context(|| format!("in config {}", path.display()))
+    }
+
+    pub fn parse(text: &str) -> Result<Config> {
+        let cfg: Config = toml::from_str(text)?;
+        Ok(cfg)
+    }
+
+    /// Checks what serde cannot: names usable as keys, values in range, the batch split.
+    pub fn validate(&self) -> Result<()> {
+        valex_protocol::keys::check_name("run.name", &self.run.name)?;
+        if self.run.total_steps == 0 {
+            bail!("run.total_steps must be at least 1");
+        }
+        self.rollout.steps_per_chunk()?;
+        let p = &self.ppo;
+        if !(p.learning_rate > 0.0 && p.learning_rate.is_finite()) {
+            bail!("ppo.learning_rate must be a positive number, not {}", p.learning_rate);
+        }
+        if !(0.0..=1.0).contains(&p.gamma) || !(0.0..=1.0).contains(&p.gae_lambda) {
+            bail!("ppo.gamma and ppo.gae_lambda must lie in [0, 1]");
+        }
+        if p.update_epochs == 0 || p.num_minibatches == 0 {
+            bail!("ppo.update_epochs and ppo.num_minibatches must be at least 1");
+        }
+        if p.num_minibatches as u64 > self.rollout.batch_steps {
+            bail!("ppo.num_minibatches = {} exceeds rollout.batch_steps = {}", p.num_minibatches, self.rollout.batch_steps);
+        }
+        if p.hidden.is_empty() || p.hidden.contains(&0) {
+            bail!("ppo.hidden must list at least one positive layer width");
+        }
+        if !self.selector.lambda.is_finite() || self.selector.lambda < 0.0 {
+            bail!("selector.lambda must be a non-negative number");
+        }
+        if self.run.method != Method::M1 {
+            bail!("method {:?} is not available yet: this build trains M1 (PPO) only", self.run.method);
+        }
+        if self.eval.episodes == 0 {
+            bail!("eval.episodes must be at least 1");
+        }
+        Ok(())
+    }
+
+    pub fn run_dir(&self) -> PathBuf {
+        self.run.dir.clone().unwrap_or_else(|| PathBuf::from("runs").join(&self.run.name))
+    }
+
+    /// PPO iterations the budget allows (at least one).
+    pub fn num_iterations(&self) -> u64 {
+        self.run.total_steps.div_ceil(self.rollout.batch_steps).max(1)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MINIMAL: &str = "[run]\nname = \"t\"\ntotal_steps = 4096\n[env]\nid = \"Hopper-v5\"\n";
+
+    #[test]
+    fn minimal_config_gets_cleanrl_defaults() {
+        let c = Config::parse(MINIMAL).unwrap();
+        c.validate().unwrap();
+        assert_eq!(c.rollout.batch_steps, 2048);
+        assert_eq!(c.ppo.update_epochs, 10);
+        assert_eq!(c.rollout.steps_per_chunk().unwrap(), 2048);
+        assert_eq!(c.num_iterations(), 2);
+        assert_eq!(c.run_dir(), PathBuf::from("runs/t"));
+    }
+
+    #[test]
+    fn typos_and_bad_values_are_refused_with_the_key() {
+        let e = Config::parse(&format!("{MINIMAL}[ppo]\nlearning_rat = 1.0\n")).unwrap_err();
+        assert!(format!("{e:#}").contains("learning_rat"), "{e:#}");
+        let mut c = Config::parse(MINIMAL).unwrap();
+        c.rollout.actors = 3;
+        assert!(format!("{:#}", c.validate().unwrap_err()).contains("does not split evenly"));
+        let mut c = Config::parse(MINIMAL).unwrap();
+        c.run.name = "a/b".into();
+        assert!(c.validate().is_err());
+    }
+
+    #[test]
+    fn shipped_presets_parse_and_validate() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+        let mut n = 0;
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "toml") {
+                let c = Config::load(&path).unwrap();
+                c.validate().unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
+                n += 1;
+            }
+        }
+        assert!(n >= 5, "expected the shipped presets in {}", dir.display());
+    }
+}

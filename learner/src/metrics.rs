@@ -1,0 +1,71 @@
+//! What a run reports: one JSON object per iteration in `metrics.jsonl`, the same scalars in
+//! TensorBoard event files, and the counters the ingest path bumps for refused input.
+
+use std::fs::{File, OpenOptions};
+use std::io::{BufWriter, Write};
+use std::path::Path;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use anyhow::{Context, Result};
+use serde_json::{Map, Value};
+use tensorboard_rs::summary_writer::SummaryWriter;
+
+/// Counters shared between the ingest task and the runner.
+#[derive(Debug, Default)]
+pub struct Counters {
+    /// Messages that failed to decode or validate.
+    pub invalid: AtomicU64,
+    /// Chunks dropped for policy lag (or a second chunk of one version in sync mode).
+    pub stale: AtomicU64,
+    /// Chunks claiming a version never published, or with spaces other than the run's.
+    pub refused: AtomicU64,
+    pub bytes_in: AtomicU64,
+}
+
+impl Counters {
+    pub fn get(c: &AtomicU64) -> u64 {
+        c.load(Ordering::Relaxed)
+    }
+    pub fn bump(c: &AtomicU64, by: u64) {
+        c.fetch_add(by, Ordering::Relaxed);
+    }
+}
+
+pub struct MetricsWriter {
+    jsonl: BufWriter<File>,
+    tb: SummaryWriter,
+}
+
+impl MetricsWriter {
+    /// Appends to an existing `metrics.jsonl` (resume) or starts one.
+    pub fn open(run_dir: &Path) -> Result<MetricsWriter> {
+        let path = run_dir.join("metrics.jsonl");
+        let file = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .with_context(|| format!("opening {}", path.display()))?;
+        let tb_dir = run_dir.join("tensorboard");
+        std::fs::create_dir_all(&tb_dir).with_context(|| format!("creating {}", tb_dir.display()))?;
+        Ok(MetricsWriter { jsonl: BufWriter::new(file), tb: SummaryWriter::new(&tb_dir) })
+    }
+
+    /// Writes one row; every finite number except the step counters also goes to TensorBoard
+    /// under its key (with `/` grouping kept), at `global_step`.
+    pub fn record(&mut self, row: &Map<String, Value>) -> Result<()> {
+        serde_json::to_writer(&mut self.jsonl, row)?;
+        self.jsonl.write_all(b"\n")?;
+        self.jsonl.flush().context("writing metrics.jsonl")?;
+        let step = row.get("global_step").and_then(Value::as_u64).unwrap_or(0) as usize;
+        for (k, v) in row {
+            if k == "global_step" || k == "iteration" {
+                continue;
+            }
+            if let Some(x) = v.as_f64().filter(|x| x.is_finite()) {
+                self.tb.add_scalar(k, x as f32, step);
+            }
+        }
+        self.tb.flush();
+        Ok(())
+    }
+}

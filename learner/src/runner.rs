@@ -1,0 +1,627 @@
+//! The training loop: joins the transport (events in, weights and control out) with the
+//! numerics (`Algo`). Ingest runs as its own task on the async runtime and hands decoded,
+//! validated messages over a bounded channel; the update runs on a blocking thread, so serving
+//! weights and receiving never stall behind it and a flood cannot grow memory without bound.
+
+use std::collections::{BTreeMap, VecDeque};
+use std::path::PathBuf;
+use std::sync::{Arc, RwLock};
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde_json::{json, Map, Value};
+use tokio::sync::mpsc;
+use valex_protocol::{
+    decode, encode, keys, Command, Control, EpisodeStats, Hello, ProtocolError, Rollout, RolloutPlan,
+};
+use zenoh::sample::SampleKind;
+
+use crate::algo::{Algo, Spaces};
+use crate::buffer::{admit, Admission, Batch};
+use crate::checkpoint::{self, TrainState};
+use crate::config::{Config, Mode};
+use crate::metrics::{Counters, MetricsWriter};
+use crate::supervisor::{self, LocalActors};
+use crate::transport;
+
+/// Decoded, validated input, in arrival order.
+enum Event {
+    Hello(Hello),
+    Rollout(Rollout),
+    Episode(EpisodeStats),
+    Alive { actor: String, alive: bool },
+}
+
+/// Result of a finished run, printed by the CLI.
+#[derive(Debug)]
+pub struct Summary {
+    pub run_dir: PathBuf,
+    pub iterations: u64,
+    pub global_step: u64,
+    pub wall_s: f64,
+    pub eval: Option<EvalResult>,
+}
+
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct EvalResult {
+    pub policy_version: u64,
+    pub global_step: u64,
+    pub episodes: usize,
+    pub returns: Vec<f64>,
+    pub lengths: Vec<u32>,
+    pub mean: f64,
+    pub std: f64,
+    pub success_rate: Option<f64>,
+}
+
+impl EvalResult {
+    fn from_episodes(version: u64, global_step: u64, eps: &[EpisodeStats]) -> EvalResult {
+        let returns: Vec<f64> = eps.iter().map(|e| e.episode_return).collect();
+        let n = returns.len().max(1) as f64;
+        let mean = returns.iter().sum::<f64>() / n;
+        let std = (returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n).sqrt();
+        let successes: Vec<bool> = eps.iter().filter_map(|e| e.success).collect();
+        EvalResult {
+            policy_version: version,
+            global_step,
+            episodes: eps.len(),
+            lengths: eps.iter().map(|e| e.length).collect(),
+            returns,
+            mean,
+            std,
+            success_rate: (!successes.is_empty())
+                .then(|| successes.iter().filter(|&&s| s).count() as f64 / successes.len() as f64),
+        }
+    }
+}
+
+/// Logs a refused message at most once per sender per minute; counts all of them.
+struct RefusalLog {
+    last: BTreeMap<String, Instant>,
+}
+
+impl RefusalLog {
+    fn note(&mut self, counters: &Counters, key: &str, err: &ProtocolError) {
+        Counters::bump(&counters.invalid, 1);
+        let sender = keys::actor_of(key).unwrap_or(key).to_string();
+        let now = Instant::now();
+        if self.last.get(&sender).is_none_or(|t| now.duration_since(*t) > Duration::from_secs(60)) {
+            tracing::warn!("dropped a message on {key}: {err} (further ones from {sender} are counted, logged once a minute)");
+            self.last.insert(sender, now);
+        }
+    }
+}
+
+/// Subscribes to every actor stream and forwards decoded messages. Runs until the session closes.
+async fn ingest(session: zenoh::Session, run: String, tx: mpsc::Sender<Event>, counters: Arc<Counters>) -> Result<()> {
+    let hellos = transport::subscribe(&session, keys::all(&run, "hello")).await?;
+    let rollouts = transport::subscribe(&session, keys::all(&run, "rollout")).await?;
+    let episodes = transport::subscribe(&session, keys::all(&run, "episode")).await?;
+    let alive = session
+        .liveliness()
+        .declare_subscriber(keys::all(&run, "alive"))
+        .history(true)
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut refusals = RefusalLog { last: BTreeMap::new() };
+    loop {
+        let event = tokio::select! {
+            s = hellos.recv_async() => { let Ok(s) = s else { break }; let b = transport::payload(&s);
+                Counters::bump(&counters.bytes_in, b.len() as u64);
+                decode::<Hello>(&b).map(Event::Hello).map_err(|e| refusals.note(&counters, s.key_expr().as_str(), &e)) }
+            s = rollouts.recv_async() => { let Ok(s) = s else { break }; let b = transport::payload(&s);
+                Counters::bump(&counters.bytes_in, b.len() as u64);
+                decode::<Rollout>(&b).map(Event::Rollout).map_err(|e| refusals.note(&counters, s.key_expr().as_str(), &e)) }
+            s = episodes.recv_async() => { let Ok(s) = s else { break }; let b = transport::payload(&s);
+                decode::<EpisodeStats>(&b).map(Event::Episode).map_err(|e| refusals.note(&counters, s.key_expr().as_str(), &e)) }
+            s = alive.recv_async() => { let Ok(s) = s else { break };
+                match keys::actor_of(s.key_expr().as_str()) {
+                    Some(a) => Ok(Event::Alive { actor: a.to_string(), alive: s.kind() == SampleKind::Put }),
+                    None => Err(()),
+                } }
+        };
+        if let Ok(event) = event {
+            if tx.send(event).await.is_err() {
+                break;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// One registered actor.
+#[derive(Debug, Clone)]
+struct ActorInfo {
+    alive: bool,
+}
+
+struct Outbox {
+    weights: zenoh::pubsub::Publisher<'static>,
+    control: zenoh::pubsub::Publisher<'static>,
+    /// What the weights queryable serves: always the latest publication.
+    current: Arc<RwLock<Arc<Vec<u8>>>>,
+}
+
+impl Outbox {
+    async fn publish_weights(&self, bytes: Vec<u8>) -> Result<()> {
+        let bytes = Arc::new(bytes);
+        *self.current.write().expect("weights lock") = bytes.clone();
+        self.weights.put(bytes.as_ref().clone()).await.map_err(|e| anyhow::anyhow!("publishing weights: {e}"))
+    }
+
+    async fn control(&self, target: Option<String>, command: Command) -> Result<()> {
+        self.control
+            .put(encode(&Control { target, command }))
+            .await
+            .map_err(|e| anyhow::anyhow!("publishing control: {e}"))
+    }
+}
+
+/// Serves the current weights to late joiners.
+async fn serve_weights(session: zenoh::Session, key: String, current: Arc<RwLock<Arc<Vec<u8>>>>) -> Result<()> {
+    let queryable = session.declare_queryable(key.clone()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    while let Ok(query) = queryable.recv_async().await {
+        let bytes = current.read().expect("weights lock").clone();
+        if bytes.is_empty() {
+            continue; // nothing published yet: the actor retries
+        }
+        if let Err(e) = query.reply(key.clone(), bytes.as_ref().clone()).await {
+            tracing::debug!("weights reply failed: {e}");
+        }
+    }
+    Ok(())
+}
+
+/// Checks an actor's Hello against the run; the error text is what the actor is told.
+fn check_hello(cfg: &Config, spaces: Option<&Spaces>, h: &Hello) -> std::result::Result<(), String> {
+    if h.env_id != cfg.env.id {
+        return Err(format!("env {} differs from the run's {}", h.env_id, cfg.env.id));
+    }
+    if let Some(s) = spaces {
+        if h.obs_dim as usize != s.obs_dim || h.act_dim as usize != s.act_dim {
+            return Err(format!(
+                "spaces obs {} / act {} differ from the run's obs {} / act {}",
+                h.obs_dim, h.act_dim, s.obs_dim, s.act_dim
+            ));
+        }
+        if h.act_low != s.act_low || h.act_high != s.act_high {
+            return Err("action bounds differ from the run's".into());
+        }
+    }
+    Ok(())
+}
+
+struct Loop {
+    cfg: Config,
+    run_dir: PathBuf,
+    rx: mpsc::Receiver<Event>,
+    out: Outbox,
+    counters: Arc<Counters>,
+    actors: BTreeMap<String, ActorInfo>,
+    recent_returns: VecDeque<f64>,
+    recent_lengths: VecDeque<u32>,
+    episodes_total: u64,
+    evals: BTreeMap<u64, (u64, u64, Vec<EpisodeStats>)>,
+    next_eval_id: u64,
+    last_event: Instant,
+    progress: ProgressBar,
+}
+
+const RECENT: usize = 100;
+
+impl Loop {
+    /// Waits for the next event, failing after the stall timeout (actors gone or never came).
+    async fn next_event(&mut self, tick: Duration) -> Result<Option<Event>> {
+        tokio::select! {
+            e = self.rx.recv() => {
+                let e = e.context("ingest stopped")?;
+                self.last_event = Instant::now();
+                Ok(Some(e))
+            }
+            _ = tokio::time::sleep(tick) => {
+                let stall = Duration::from_secs(self.cfg.actors.stall_timeout_s);
+                if self.last_event.elapsed() > stall {
+                    bail!("no message from any actor for {} s (actors.stall_timeout_s): are actors running with --run {} and connected to {:?}?",
+                        stall.as_secs(), self.cfg.run.name, self.cfg.transport.listen);
+                }
+                Ok(None)
+            }
+            _ = tokio::signal::ctrl_c() => bail!(Interrupted),
+        }
+    }
+
+    /// Handles what is not a rollout; returns the rollout, if it was one.
+    async fn handle(&mut self, e: Event, spaces: Option<&Spaces>) -> Result<Option<Rollout>> {
+        match e {
+            Event::Hello(h) => {
+                match check_hello(&self.cfg, spaces, &h) {
+                    Ok(()) => {
+                        if !self.actors.contains_key(&h.actor_id) {
+                            self.progress.suspend(|| {
+                                tracing::info!("actor {} joined from {} ({} × {})", h.actor_id, h.host, h.num_envs, h.env_id)
+                            });
+                        }
+                        self.actors.insert(h.actor_id.clone(), ActorInfo { alive: true });
+                    }
+                    Err(reason) => {
+                        Counters::bump(&self.counters.refused, 1);
+                        self.progress.suspend(|| tracing::warn!("refused actor {}: {reason}", h.actor_id));
+                        self.out.control(Some(h.actor_id.clone()), Command::Reject { reason }).await?;
+                    }
+                }
+                Ok(None)
+            }
+            Event::Alive { actor, alive } => {
+                if let Some(a) = self.actors.get_mut(&actor) {
+                    if a.alive && !alive {
+                        self.progress.suspend(|| tracing::warn!("actor {actor} left"));
+                    }
+                    a.alive = alive;
+                }
+                Ok(None)
+            }
+            Event::Episode(ep) => {
+                match ep.eval_request {
+                    Some(id) => {
+                        if let Some((_, _, eps)) = self.evals.get_mut(&id) {
+                            eps.push(ep);
+                        }
+                    }
+                    None => {
+                        self.episodes_total += 1;
+                        self.recent_returns.push_back(ep.episode_return);
+                        self.recent_lengths.push_back(ep.length);
+                        if self.recent_returns.len() > RECENT {
+                            self.recent_returns.pop_front();
+                            self.recent_lengths.pop_front();
+                        }
+                    }
+                }
+                Ok(None)
+            }
+            Event::Rollout(r) => Ok(Some(r)),
+        }
+    }
+
+    fn recent_return(&self) -> Option<f64> {
+        (!self.recent_returns.is_empty())
+            .then(|| self.recent_returns.iter().sum::<f64>() / self.recent_returns.len() as f64)
+    }
+
+    /// Asks one live actor to evaluate πi of `version`; results arrive as events.
+    async fn request_eval(&mut self, version: u64, global_step: u64) -> Result<Option<u64>> {
+        let Some(target) = self.actors.iter().find(|(_, a)| a.alive).map(|(id, _)| id.clone()) else {
+            return Ok(None);
+        };
+        let id = self.next_eval_id;
+        self.next_eval_id += 1;
+        self.evals.insert(id, (version, global_step, Vec::new()));
+        let episodes = self.cfg.eval.episodes;
+        self.out.control(Some(target), Command::Evaluate { request_id: id, episodes, policy_version: version }).await?;
+        Ok(Some(id))
+    }
+
+    /// Evaluations whose episodes are all in.
+    fn finished_evals(&mut self) -> Vec<EvalResult> {
+        let need = self.cfg.eval.episodes as usize;
+        let done: Vec<u64> = self.evals.iter().filter(|(_, (_, _, e))| e.len() >= need).map(|(id, _)| *id).collect();
+        done.into_iter()
+            .filter_map(|id| self.evals.remove(&id))
+            .map(|(v, step, mut eps)| {
+                eps.truncate(need);
+                EvalResult::from_episodes(v, step, &eps)
+            })
+            .collect()
+    }
+}
+
+/// Marker error for Ctrl-C, so the CLI can exit 130 after a clean shutdown.
+#[derive(Debug, thiserror::Error)]
+#[error("interrupted")]
+pub struct Interrupted;
+
+/// Trains per `cfg`; with `resume`, continues from the newest checkpoint in the run folder.
+pub async fn train(cfg: Config, resume: bool) -> Result<Summary> {
+    cfg.validate()?;
+    let run_dir = cfg.run_dir();
+    std::fs::create_dir_all(&run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
+    std::fs::write(run_dir.join("config.toml"), toml::to_string_pretty(&cfg)?)?;
+
+    let restored = if resume {
+        let dir = checkpoint::latest(&run_dir)?
+            .with_context(|| format!("--resume: no checkpoint in {}", run_dir.join("checkpoints").display()))?;
+        let (algo, state) = checkpoint::load(&dir, &cfg)?;
+        tracing::info!("resuming from {} (iteration {}, version {}, step {})", dir.display(), state.iteration, state.version, state.global_step);
+        Some((algo, state))
+    } else {
+        None
+    };
+
+    let session = transport::open(&cfg.transport).await?;
+    let counters = Arc::new(Counters::default());
+    let (tx, rx) = mpsc::channel(64);
+    let ingest_task = tokio::spawn(ingest(session.clone(), cfg.run.name.clone(), tx, counters.clone()));
+    let current = Arc::new(RwLock::new(Arc::new(Vec::new())));
+    let serve_task = tokio::spawn(serve_weights(session.clone(), keys::weights(&cfg.run.name), current.clone()));
+    let out = Outbox {
+        weights: transport::reliable_publisher(&session, keys::weights(&cfg.run.name)).await?,
+        control: transport::reliable_publisher(&session, keys::control(&cfg.run.name)).await?,
+        current,
+    };
+
+    let local = if cfg.actors.local > 0 {
+        let launch = supervisor::Launch {
+            python: supervisor::find_python(cfg.actors.python.as_deref()),
+            env_id: cfg.env.id.clone(),
+            num_envs: cfg.rollout.envs_per_actor,
+            connect: loopback_endpoint(&cfg.transport.listen)?,
+            run: cfg.run.name.clone(),
+            seed: cfg.run.seed,
+            log_dir: run_dir.join("actors"),
+        };
+        Some(LocalActors::start(cfg.actors.local, &launch)?)
+    } else {
+        None
+    };
+
+    let progress = ProgressBar::new(cfg.run.total_steps);
+    progress.set_style(
+        ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} steps  {msg}")
+            .expect("static template"),
+    );
+    let mut lp = Loop {
+        cfg: cfg.clone(),
+        run_dir: run_dir.clone(),
+        rx,
+        out,
+        counters,
+        actors: BTreeMap::new(),
+        recent_returns: VecDeque::new(),
+        recent_lengths: VecDeque::new(),
+        episodes_total: 0,
+        evals: BTreeMap::new(),
+        next_eval_id: 0,
+        last_event: Instant::now(),
+        progress,
+    };
+    let result = run_loop(&mut lp, restored).await;
+    lp.progress.finish_and_clear();
+    // Tell remote actors to stop whatever happened; local ones are ended by their supervisor.
+    let _ = lp.out.control(None, Command::Stop).await;
+    if let Some(local) = local {
+        local.shutdown().await;
+    }
+    ingest_task.abort();
+    serve_task.abort();
+    let _ = session.close().await;
+    result
+}
+
+/// Local actors reach a wildcard listener through loopback.
+fn loopback_endpoint(listen: &[String]) -> Result<String> {
+    let first = listen.first().context("--local-actors needs a TCP listen endpoint")?;
+    let rest = first.strip_prefix("tcp/").context("--local-actors needs a tcp/ listen endpoint")?;
+    let port = rest.rsplit(':').next().context("listen endpoint has no port")?;
+    Ok(format!("tcp/127.0.0.1:{port}"))
+}
+
+async fn run_loop(lp: &mut Loop, restored: Option<(Algo, TrainState)>) -> Result<Summary> {
+    let cfg = lp.cfg.clone();
+    let started = Instant::now();
+    let plan = RolloutPlan { steps_per_chunk: cfg.rollout.steps_per_chunk()?, sync: cfg.rollout.mode == Mode::Sync };
+    let tick = Duration::from_millis(500);
+
+    // The run's spaces come from a checkpoint or from the first acceptable Hello.
+    let (mut algo, mut state) = match restored {
+        Some(r) => r,
+        None => {
+            let hello = loop {
+                if let Some(e) = lp.next_event(tick).await? {
+                    if let Event::Hello(h) = e {
+                        if check_hello(&cfg, None, &h).is_ok() {
+                            lp.handle(Event::Hello(h.clone()), None).await?;
+                            break h;
+                        }
+                        lp.handle(Event::Hello(h), None).await?;
+                    } else {
+                        lp.handle(e, None).await?;
+                    }
+                }
+            };
+            let spaces = Spaces {
+                env_id: hello.env_id.clone(),
+                obs_dim: hello.obs_dim as usize,
+                act_dim: hello.act_dim as usize,
+                act_low: hello.act_low.clone(),
+                act_high: hello.act_high.clone(),
+            };
+            let algo = Algo::new(&cfg, spaces.clone())?;
+            let state = TrainState {
+                iteration: 0,
+                version: 0,
+                global_step: 0,
+                wall_s: 0.0,
+                spaces,
+                obs_norm: algo.obs_norm.clone(),
+                reward_scalers: BTreeMap::new(),
+            };
+            (algo, state)
+        }
+    };
+    lp.progress.set_position(state.global_step);
+    let mut metrics = MetricsWriter::open(&lp.run_dir)?;
+    let num_iterations = cfg.num_iterations();
+    let wall_before = state.wall_s;
+    let start_step = state.global_step;
+
+    while state.global_step < cfg.run.total_steps {
+        let v = state.version;
+        lp.out.publish_weights(encode(&algo.weights(v, plan.clone()))).await?;
+        let collect_start = Instant::now();
+
+        // Collect the batch for version v.
+        let mut chunks: BTreeMap<String, Vec<Rollout>> = BTreeMap::new();
+        let mut steps = 0u64;
+        let mut last_chunk = Instant::now();
+        loop {
+            let ready = steps >= cfg.rollout.batch_steps
+                || (steps > 0 && plan.sync && last_chunk.elapsed() > Duration::from_secs(5) && {
+                    // Partial batch: every live registered actor has delivered (some died).
+                    lp.actors.iter().filter(|(_, a)| a.alive).all(|(id, _)| chunks.contains_key(id))
+                });
+            if ready {
+                break;
+            }
+            let Some(event) = lp.next_event(tick).await? else {
+                update_progress(lp, &state, started, start_step);
+                continue;
+            };
+            let Some(r) = lp.handle(event, Some(&algo.spaces)).await? else { continue };
+            if r.obs_dim as usize != algo.spaces.obs_dim || r.act_dim as usize != algo.spaces.act_dim {
+                Counters::bump(&lp.counters.refused, 1);
+                continue;
+            }
+            match admit(v, r.policy_version, cfg.rollout.mode, cfg.rollout.max_policy_lag) {
+                Admission::Accept => {}
+                Admission::Stale { .. } => {
+                    Counters::bump(&lp.counters.stale, 1);
+                    continue;
+                }
+                Admission::Future => {
+                    Counters::bump(&lp.counters.refused, 1);
+                    continue;
+                }
+            }
+            let entry = chunks.entry(r.actor_id.clone()).or_default();
+            if plan.sync && !entry.is_empty() {
+                Counters::bump(&lp.counters.stale, 1); // a second chunk of one version in sync mode
+                continue;
+            }
+            steps += (r.t * r.k) as u64;
+            entry.push(r);
+            last_chunk = Instant::now();
+        }
+        let collect_s = collect_start.elapsed().as_secs_f64();
+
+        // Fixed order (actor id, then arrival) makes a sync run reproducible from its seed.
+        let ordered: Vec<Rollout> = chunks.into_values().flatten().collect();
+        let batch = Batch::assemble(&ordered, v);
+        drop(ordered);
+        let progress = state.iteration as f64 / num_iterations as f64;
+        let update_start = Instant::now();
+        let (returned, stats) = tokio::task::spawn_blocking(move || {
+            let stats = algo.update(&batch, progress);
+            (algo, stats)
+        })
+        .await
+        .context("update thread panicked")?;
+        algo = returned;
+        let stats = stats.context("PPO update")?;
+        let update_s = update_start.elapsed().as_secs_f64();
+
+        state.iteration += 1;
+        state.version += 1;
+        state.global_step += stats.batch_steps as u64;
+        state.wall_s = wall_before + started.elapsed().as_secs_f64();
+        state.obs_norm = algo.obs_norm.clone();
+        state.reward_scalers = algo.reward_scalers.clone();
+
+        let mut row = Map::new();
+        row.insert("iteration".into(), json!(state.iteration));
+        row.insert("global_step".into(), json!(state.global_step));
+        row.insert("policy_version".into(), json!(state.version));
+        row.insert("wall_s".into(), json!(state.wall_s));
+        row.insert("time/collect_s".into(), json!(collect_s));
+        row.insert("time/update_s".into(), json!(update_s));
+        row.insert("time/sps".into(), json!(stats.batch_steps as f64 / (collect_s + update_s)));
+        row.insert("charts/episodes".into(), json!(lp.episodes_total));
+        if let Some(r) = lp.recent_return() {
+            row.insert("charts/episodic_return".into(), json!(r));
+            let l = lp.recent_lengths.iter().map(|&l| l as f64).sum::<f64>() / lp.recent_lengths.len() as f64;
+            row.insert("charts/episodic_length".into(), json!(l));
+        }
+        row.insert("charts/exploit_share".into(), json!(stats.exploit_share));
+        row.insert("charts/learning_rate".into(), json!(stats.learning_rate));
+        row.insert("charts/policy_lag".into(), json!(stats.policy_lag_mean));
+        row.insert("charts/reward_raw_mean".into(), json!(stats.reward_raw_mean));
+        row.insert("charts/reward_scaled_mean".into(), json!(stats.reward_scaled_mean));
+        let s = &stats.exploit;
+        for (k, x) in [
+            ("policy_loss", s.policy_loss),
+            ("value_loss", s.value_loss),
+            ("entropy", s.entropy),
+            ("approx_kl", s.approx_kl),
+            ("clipfrac", s.clip_frac),
+            ("explained_variance", s.explained_variance),
+            ("grad_norm", s.grad_norm),
+        ] {
+            row.insert(format!("exploit/{k}"), if x.is_finite() { json!(x) } else { Value::Null });
+        }
+        row.insert("ingest/invalid".into(), json!(Counters::get(&lp.counters.invalid)));
+        row.insert("ingest/stale".into(), json!(Counters::get(&lp.counters.stale)));
+        row.insert("ingest/refused".into(), json!(Counters::get(&lp.counters.refused)));
+        row.insert("ingest/mb".into(), json!(Counters::get(&lp.counters.bytes_in) as f64 / 1e6));
+        for ev in lp.finished_evals() {
+            row.insert("eval/return_mean".into(), json!(ev.mean));
+            row.insert("eval/return_std".into(), json!(ev.std));
+            row.insert("eval/policy_version".into(), json!(ev.policy_version));
+        }
+        metrics.record(&row)?;
+        update_progress(lp, &state, started, start_step);
+
+        let last = state.global_step >= cfg.run.total_steps;
+        if cfg.checkpoint.every_iterations > 0 && state.iteration % cfg.checkpoint.every_iterations == 0 && !last {
+            checkpoint::save(&lp.run_dir, &algo, &state, cfg.checkpoint.keep)?;
+        }
+        if cfg.eval.every_iterations > 0 && state.iteration % cfg.eval.every_iterations == 0 && !last {
+            // Results arrive while training goes on; the version is the one about to be published.
+            lp.request_eval(state.version, state.global_step).await?;
+        }
+    }
+
+    // Final weights, checkpoint, export, evaluation.
+    let final_weights = encode(&algo.weights(state.version, plan.clone()));
+    lp.out.publish_weights(final_weights).await?;
+    checkpoint::save(&lp.run_dir, &algo, &state, cfg.checkpoint.keep)?;
+    checkpoint::export_policy(&lp.run_dir, &algo, state.version, state.global_step)?;
+    let eval = final_eval(lp, &state).await?;
+    Ok(Summary {
+        run_dir: lp.run_dir.clone(),
+        iterations: state.iteration,
+        global_step: state.global_step,
+        wall_s: wall_before + started.elapsed().as_secs_f64(),
+        eval,
+    })
+}
+
+async fn final_eval(lp: &mut Loop, state: &TrainState) -> Result<Option<EvalResult>> {
+    let Some(id) = lp.request_eval(state.version, state.global_step).await? else {
+        tracing::warn!("no live actor for the final evaluation");
+        return Ok(None);
+    };
+    lp.progress.set_message(format!("evaluating πi v{} ({} episodes)", state.version, lp.cfg.eval.episodes));
+    let deadline = Instant::now() + Duration::from_secs(lp.cfg.eval.timeout_s);
+    loop {
+        let done: Vec<EvalResult> = lp.finished_evals();
+        if let Some(ev) = done.into_iter().find(|e| e.policy_version == state.version) {
+            std::fs::write(lp.run_dir.join("eval.json"), serde_json::to_vec_pretty(&ev)?)?;
+            return Ok(Some(ev));
+        }
+        if Instant::now() > deadline || !lp.evals.contains_key(&id) {
+            bail!("the final evaluation did not finish within {} s (eval.timeout_s)", lp.cfg.eval.timeout_s);
+        }
+        if let Some(e) = lp.next_event(Duration::from_millis(200)).await? {
+            lp.handle(e, None).await?;
+        }
+    }
+}
+
+fn update_progress(lp: &Loop, state: &TrainState, started: Instant, start_step: u64) {
+    lp.progress.set_position(state.global_step.min(lp.cfg.run.total_steps));
+    let elapsed = started.elapsed().as_secs_f64().max(1e-9);
+    let sps = (state.global_step - start_step) as f64 / elapsed;
+    let live = lp.actors.values().filter(|a| a.alive).count();
+    let ret = lp.recent_return().map(|r| format!("{r:.1}")).unwrap_or_else(|| "-".into());
+    lp.progress.set_message(format!("it {}  SPS {sps:.0}  return {ret}  actors {live}", state.iteration));
+}
