@@ -69,3 +69,23 @@ impl MetricsWriter {
         Ok(())
     }
 }
+
+/// On resume: drops the rows written after the checkpoint being resumed from, so the file holds
+/// each iteration once. Written to a temporary file and renamed.
+pub fn truncate_after(run_dir: &Path, iteration: u64) -> Result<()> {
+    let path = run_dir.join("metrics.jsonl");
+    let Ok(text) = std::fs::read_to_string(&path) else { return Ok(()) };
+    let kept: Vec<&str> = text
+        .lines()
+        .filter(|line| {
+            serde_json::from_str::<Value>(line)
+                .ok()
+                .and_then(|v| v.get("iteration").and_then(Value::as_u64))
+                .is_some_and(|it| it <= iteration)
+        })
+        .collect();
+    let tmp = run_dir.join(".metrics.jsonl.tmp");
+    std::fs::write(&tmp, kept.iter().map(|l| format!("{l}\n")).collect::<String>())?;
+    std::fs::rename(&tmp, &path).with_context(|| format!("rewriting {}", path.display()))?;
+    Ok(())
+}

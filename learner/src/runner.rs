@@ -332,6 +332,7 @@ pub async fn train(cfg: Config, resume: bool) -> Result<Summary> {
         let dir = checkpoint::latest(&run_dir)?
             .with_context(|| format!("--resume: no checkpoint in {}", run_dir.join("checkpoints").display()))?;
         let (algo, state) = checkpoint::load(&dir, &cfg)?;
+        crate::metrics::truncate_after(&run_dir, state.iteration)?;
         tracing::info!("resuming from {} (iteration {}, version {}, step {})", dir.display(), state.iteration, state.version, state.global_step);
         Some((algo, state))
     } else {

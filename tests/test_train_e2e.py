@@ -1,0 +1,121 @@
+"""End to end on loopback: the Rust learner with local Python actors (`--local-actors`)."""
+
+import json
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+from conftest import ROOT, free_port, run_name
+
+CONFIGS = ROOT / "tests" / "configs"
+TIMING = ("wall_s", "time/", "ingest/mb")
+
+
+def train(learner_bin, config, run_dir: Path, *extra, timeout=600, check=True):
+    """Runs `valex-learner train` to the end; `config=None` resumes the run in `run_dir`."""
+    source = ["--config", str(config), "--run-dir", str(run_dir), "--name", run_name(Path(config).stem)] \
+        if config else ["--resume", str(run_dir)]
+    cmd = [str(learner_bin), "train", *source, "--listen", f"tcp/127.0.0.1:{free_port()}", *extra]
+    env = {**os.environ, "VALEX_PYTHON": str(ROOT / ".venv" / "bin" / "python")}
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=ROOT, env=env)
+    if check:
+        assert r.returncode == 0, f"exit {r.returncode}\nstdout:\n{r.stdout}\nstderr:\n{r.stderr[-4000:]}"
+    return r
+
+
+def metrics(run_dir: Path) -> list:
+    return [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+
+
+def untimed(rows):
+    return [{k: v for k, v in r.items() if not k.startswith(TIMING)} for r in rows]
+
+
+def test_hopper_training_beats_the_barely_trained_policy(learner_bin, tmp_path):
+    cfg = CONFIGS / "hopper-e2e.toml"
+    train(learner_bin, cfg, tmp_path / "one", "--total-steps", "2048")
+    before = json.loads((tmp_path / "one" / "eval.json").read_text())
+    r = train(learner_bin, cfg, tmp_path / "full")
+    after = json.loads((tmp_path / "full" / "eval.json").read_text())
+    assert "final evaluation" in r.stdout
+    assert after["episodes"] == 5 and before["episodes"] == 5
+    # Untrained Hopper falls at once (return ≈ 10-100); 40k PPO steps make it hop.
+    assert after["mean"] > before["mean"] + 100 and after["mean"] > 1.5 * before["mean"], (before, after)
+    rows = metrics(tmp_path / "full")
+    assert [r["iteration"] for r in rows] == list(range(1, 21))
+    assert rows[-1]["global_step"] == 40960
+    # Exported policy and TensorBoard files are there.
+    assert (tmp_path / "full" / "policy" / "exploit.safetensors").exists()
+    assert any((tmp_path / "full" / "tensorboard").iterdir())
+
+
+def test_same_seed_in_sync_mode_gives_identical_metrics(learner_bin, tmp_path):
+    cfg = CONFIGS / "pendulum-short.toml"
+    train(learner_bin, cfg, tmp_path / "a")
+    train(learner_bin, cfg, tmp_path / "b")
+    a, b = untimed(metrics(tmp_path / "a")), untimed(metrics(tmp_path / "b"))
+    assert len(a) == 6 and a == b
+    assert json.loads((tmp_path / "a" / "eval.json").read_text())["returns"] == \
+        json.loads((tmp_path / "b" / "eval.json").read_text())["returns"]
+    train(learner_bin, cfg, tmp_path / "c", "--seed", "4")
+    c = untimed(metrics(tmp_path / "c"))
+    assert c != a, "another seed gave the same run"
+
+
+def test_resume_continues_versions_and_step_counters(learner_bin, tmp_path):
+    cfg = CONFIGS / "pendulum-short.toml"
+    run_dir = tmp_path / "run"
+    cmd = [str(learner_bin), "train", "--config", str(cfg), "--run-dir", str(run_dir), "--name", run_name("resume"),
+           "--listen", f"tcp/127.0.0.1:{free_port()}", "--total-steps", "20480"]
+    env = {**os.environ, "VALEX_PYTHON": str(ROOT / ".venv" / "bin" / "python")}
+    p = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.time() + 180
+        while not (run_dir / "checkpoints" / "00000004").exists():
+            assert p.poll() is None, p.communicate()[1][-3000:]
+            assert time.time() < deadline, "no checkpoint at iteration 4"
+            time.sleep(0.2)
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=60)
+    finally:
+        p.kill()
+    assert p.returncode == 130, err[-3000:]
+    done = metrics(run_dir)
+    assert len(done) >= 4
+    # Resume: iterations continue from the checkpoint (4), with the same versions and steps.
+    r = train(learner_bin, None, run_dir, "--total-steps", str(512 * 7))
+    assert "trained 3584 steps in 7 iterations" in r.stdout, r.stdout
+    rows = metrics(run_dir)
+    assert [x["iteration"] for x in rows] == list(range(1, 8)), [x["iteration"] for x in rows]
+    assert [x["policy_version"] for x in rows] == list(range(1, 8))
+    assert [x["global_step"] for x in rows] == [512 * i for i in range(1, 8)]
+    assert (run_dir / "checkpoints" / "00000007").exists()
+
+
+def test_training_carries_on_when_an_actor_is_killed(learner_bin, tmp_path):
+    cfg = CONFIGS / "pendulum-short.toml"
+    run_dir = tmp_path / "run"
+    env = {**os.environ, "VALEX_PYTHON": str(ROOT / ".venv" / "bin" / "python")}
+    name = run_name("kill")
+    cmd = [str(learner_bin), "train", "--config", str(cfg), "--run-dir", str(run_dir), "--name", name,
+           "--listen", f"tcp/127.0.0.1:{free_port()}", "--total-steps", str(512 * 12)]
+    p = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.time() + 180
+        while not (run_dir / "metrics.jsonl").exists() or len(metrics(run_dir)) < 2:
+            assert p.poll() is None and time.time() < deadline
+            time.sleep(0.2)
+        pids = subprocess.run(["pgrep", "-f", f"--run {name} --actor-id actor-1"], capture_output=True, text=True).stdout.split()
+        assert pids, "actor-1 not found"
+        for pid in pids:
+            os.kill(int(pid), signal.SIGKILL)
+        out, err = p.communicate(timeout=300)
+    finally:
+        p.kill()
+    assert p.returncode == 0, err[-3000:]
+    assert "trained 6144 steps in 12 iterations" in out
+    assert "actor-1: died" in err and "restarting" in err, err[-3000:]
