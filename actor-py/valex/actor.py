@@ -1,11 +1,307 @@
-"""``valex-actor``: steps Gymnasium environments and streams rollouts to the learner.
+"""``valex-actor``: steps Gymnasium environments and streams rollouts to the learner (DESIGN §3).
 
-The training actor arrives with the M1 end-to-end work; until then this entry point says so."""
+Start-up: client session (retried), liveliness token, subscriptions to weights and control, Hello,
+then the current Weights from the learner's queryable (Hello is re-sent while waiting, in case the
+learner started after us). Then chunk after chunk: collect T×K steps with the newest Behaviour,
+publish the Rollout, and in sync mode wait for strictly newer weights. Control messages are
+handled between chunks, while waiting, and every few dozen steps inside a chunk.
 
+Exit status: 0 after Stop, SIGTERM/SIGINT or --max-chunks; 1 on a user-facing error (bad env,
+weights that do not fit the env, no learner within --timeout); 3 when the learner rejects us.
+Run it as its own program: a zenoh session must never be inherited through fork (DESIGN §7).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import signal
+import socket
 import sys
+import time
+from typing import Optional
+
+import gymnasium as gym
+import numpy as np
+
+from . import __version__
+from . import protocol as p
+from .collector import Collector
+from .envs import EnvSpec, env_spec_summary, make_vector_env
+from .evaluation import Evaluator, eval_seed
+from .policy import Behaviour
+from .protocol import keys
+from .transport import DEFAULT_CONNECT, get_one, open_session_retry, reliable_publisher
+
+EXIT_OK, EXIT_ERROR, EXIT_REJECTED = 0, 1, 3
+HELLO_EVERY_S = 2.0  # re-send Hello this often while no weights have arrived
+QUERY_TIMEOUT_S = 1.0
+WAIT_POLL_S = 0.002
+
+
+class Shutdown(Exception):
+    """Stop command or SIGTERM/SIGINT: leave cleanly with status 0."""
+
+
+class Rejected(Exception):
+    """The learner refused our Hello (Control::Reject)."""
+
+
+class ActorError(Exception):
+    """A user-facing failure, reported as one line on stderr with status 1."""
+
+
+def default_actor_id() -> str:
+    host = re.sub(r"[^A-Za-z0-9_.\-]", "-", socket.gethostname())[:100] or "actor"
+    return f"{host}-{os.getpid()}"
+
+
+def check_compatible(w: p.Weights, spec: EnvSpec, env_id: str) -> None:
+    """Weights made for another env would act nonsense (or crash numpy): refuse them."""
+    problems = []
+    if (w.obs_dim, w.act_dim) != (spec.obs_dim, spec.act_dim):
+        problems.append(f"obs_dim/act_dim {w.obs_dim}/{w.act_dim} vs the env's {spec.obs_dim}/{spec.act_dim}")
+    elif not (np.array_equal(np.asarray(w.act_low, np.float32), spec.act_low)
+              and np.array_equal(np.asarray(w.act_high, np.float32), spec.act_high)):
+        problems.append(f"action bounds {list(w.act_low)}..{list(w.act_high)} vs the env's "
+                        f"{list(spec.act_low)}..{list(spec.act_high)}")
+    if problems:
+        raise ActorError(f"weights v{w.version} do not fit {env_id}: {'; '.join(problems)} "
+                         "(is the learner configured for another environment?)")
+
+
+class Actor:
+    def __init__(self, session, args, envs, first_obs):
+        self.args = args
+        self.run_name, self.actor_id = args.run, args.actor_id
+        self.session = session
+        self.spec = env_spec_summary(envs)
+        self.token = session.liveliness().declare_token(keys.alive(self.run_name, self.actor_id))
+        self.weights_sub = session.declare_subscriber(keys.weights(self.run_name))
+        self.control_sub = session.declare_subscriber(keys.control(self.run_name))
+        self.hello_pub = reliable_publisher(session, keys.hello(self.run_name, self.actor_id))
+        self.rollout_pub = reliable_publisher(session, keys.rollout(self.run_name, self.actor_id))
+        self.episode_pub = reliable_publisher(session, keys.episode(self.run_name, self.actor_id))
+        self.collector = Collector(envs, first_obs, self.spec, self.actor_id, args.seed, self._publish_episode)
+        self.evaluator = Evaluator(args.env, self.spec)
+        self.weights: Optional[p.Weights] = None
+        self.behaviour: Optional[Behaviour] = None
+        self.pending_evals: list = []
+        self._bad_logged: set = set()
+
+    # ------------------------------------------------------------------ messages in
+
+    def _decode(self, payload: bytes, cls):
+        try:
+            return p.decode(payload, cls)
+        except p.ProtocolError as e:
+            if (cls, e.reason) not in self._bad_logged:  # once per kind of fault, not per message
+                self._bad_logged.add((cls, e.reason))
+                self.warn(f"dropped a bad {cls.__name__} message: {e}")
+            return None
+
+    def _offer_weights(self, w: Optional[p.Weights]) -> None:
+        """Keeps the highest version seen (queries and publications may arrive in any order)."""
+        if w is None or (self.weights is not None and w.version <= self.weights.version):
+            return
+        check_compatible(w, self.spec, self.args.env)
+        self.weights, self.behaviour = w, Behaviour(w)
+
+    def poll_weights(self) -> None:
+        while (s := self.weights_sub.try_recv()) is not None:
+            self._offer_weights(self._decode(s.payload.to_bytes(), p.Weights))
+
+    def poll_control(self) -> None:
+        while (s := self.control_sub.try_recv()) is not None:
+            c = self._decode(s.payload.to_bytes(), p.Control)
+            if c is None or c.target not in (None, self.actor_id):
+                continue
+            if isinstance(c.command, p.Stop):
+                raise Shutdown("stop requested by the learner")
+            if isinstance(c.command, p.Reject):
+                raise Rejected(c.command.reason)
+            self.pending_evals.append(c.command)
+
+    # ------------------------------------------------------------------ messages out
+
+    def hello(self) -> p.Hello:
+        return p.Hello(self.actor_id, self.args.env, self.args.num_envs, self.spec.obs_dim, self.spec.act_dim,
+                       self.spec.act_low, self.spec.act_high, self.args.seed, socket.gethostname(), os.getpid(),
+                       f"valex {__version__} actor (gymnasium {gym.__version__})")
+
+    def _publish_episode(self, stats: p.EpisodeStats) -> None:
+        self.episode_pub.put(p.encode(stats))
+
+    # ------------------------------------------------------------------ waiting
+
+    def fetch_initial_weights(self) -> None:
+        deadline = time.monotonic() + self.args.timeout
+        hello, last_hello = p.encode(self.hello()), -HELLO_EVERY_S
+        while self.weights is None:
+            now = time.monotonic()
+            if now >= deadline:
+                raise ActorError(f"no weights from a learner on run {self.run_name!r} within {self.args.timeout:g} s "
+                                 f"(connected to {self.args.connect}; is valex-learner running with this --run?)")
+            if now - last_hello >= HELLO_EVERY_S:
+                self.hello_pub.put(hello)
+                last_hello = now
+            self.poll_control()
+            self.poll_weights()
+            if self.weights is None:
+                reply = get_one(self.session, keys.weights(self.run_name), QUERY_TIMEOUT_S)
+                self._offer_weights(None if reply is None else self._decode(reply, p.Weights))
+                if self.weights is None:
+                    time.sleep(0.1)
+
+    def wait_for_version(self, min_version: int, why: str) -> None:
+        """Blocks (handling control, running evaluations that are ready) until weights of at least
+        ``min_version`` are here, or fails after --timeout."""
+        deadline = time.monotonic() + self.args.timeout
+        while True:
+            self.poll_control()
+            self.poll_weights()
+            if self.weights.version >= min_version:
+                return
+            self.run_ready_evals()
+            if time.monotonic() >= deadline:
+                raise ActorError(f"no weights of version >= {min_version} ({why}) within {self.args.timeout:g} s; "
+                                 f"newest seen is v{self.weights.version}")
+            time.sleep(WAIT_POLL_S)
+
+    # ------------------------------------------------------------------ evaluation
+
+    def run_ready_evals(self) -> None:
+        """Runs the pending evaluations whose policy version is available, in arrival order."""
+        while self.pending_evals and self.pending_evals[0].policy_version <= self.weights.version:
+            self._evaluate(self.pending_evals.pop(0))
+
+    def run_all_evals(self) -> None:
+        while self.pending_evals:
+            self.wait_for_version(self.pending_evals[0].policy_version, "evaluation request")
+            self.run_ready_evals()
+
+    def _evaluate(self, req: p.Evaluate) -> None:
+        beh = self.behaviour
+        seed = eval_seed(self.args.seed, req.request_id)
+        for ret, length, success in self.evaluator.run(beh, req.episodes, seed):
+            self._publish_episode(p.EpisodeStats(self.actor_id, beh.version, 0, ret, length, success, 1.0,
+                                                 req.request_id))
+        self.log(f"evaluation {req.request_id}: {req.episodes} episodes with weights v{beh.version}")
+
+    # ------------------------------------------------------------------ main loop
+
+    def run(self) -> int:
+        self.fetch_initial_weights()
+        self.log(f"{self.actor_id}: {self.args.env} x{self.args.num_envs}, weights v{self.weights.version} "
+                 f"({self.weights.method.name}, {'sync' if self.weights.plan.sync else 'async'}, "
+                 f"T={self.weights.plan.steps_per_chunk})")
+        chunks, started = 0, time.monotonic()
+        while self.args.max_chunks is None or chunks < self.args.max_chunks:
+            self.run_all_evals()
+            rollout = self.collector.collect(self.behaviour, self.weights.plan.steps_per_chunk, self.poll_control)
+            self.rollout_pub.put(p.encode(rollout))
+            chunks += 1
+            if chunks % self.args.log_every == 0:
+                steps = chunks * rollout.t * rollout.k
+                self.log(f"chunk {rollout.chunk_seq}: {steps} steps, {steps / (time.monotonic() - started):.0f} "
+                         f"steps/s, weights v{rollout.policy_version}")
+            if self.weights.plan.sync:
+                self.wait_for_version(rollout.policy_version + 1, "sync mode: next weights after a chunk")
+            else:
+                self.poll_control()
+                self.poll_weights()
+        return EXIT_OK
+
+    def close(self) -> None:
+        self.evaluator.close()
+        self.token.undeclare()
+
+    def log(self, msg: str) -> None:
+        """Progress and start-up lines, silenced by --quiet."""
+        if not self.args.quiet:
+            self.warn(msg)
+
+    @staticmethod
+    def warn(msg: str) -> None:
+        print(f"valex-actor: {msg}", file=sys.stderr, flush=True)
+
+
+# ---------------------------------------------------------------------------- program
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog="valex-actor", description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap.add_argument("--env", required=True, metavar="ID", help="Gymnasium environment id (Box obs, bounded Box actions)")
+    ap.add_argument("--num-envs", type=int, default=1, metavar="K", help="environments stepped together")
+    ap.add_argument("--connect", action="append", metavar="ENDPOINT",
+                    help=f"learner or router endpoint, repeatable (default {DEFAULT_CONNECT})")
+    ap.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 config file (mode and endpoints are set on top)")
+    ap.add_argument("--run", default="default", metavar="NAME", help="run name: key namespace valex/<run>/...")
+    ap.add_argument("--actor-id", default=default_actor_id(), metavar="ID", help="this actor's name")
+    ap.add_argument("--seed", type=int, default=0, metavar="S", help="env i is seeded with S+i on its first reset")
+    ap.add_argument("--timeout", type=float, default=300.0, metavar="SECONDS",
+                    help="longest wait for the learner's (next) weights before giving up")
+    ap.add_argument("--max-chunks", type=int, metavar="N", help="stop after N chunks (tests)")
+    ap.add_argument("--log-every", type=int, default=50, metavar="N", help="progress line every N chunks")
+    ap.add_argument("--quiet", action="store_true", help="no progress lines (errors are still printed)")
+    args = ap.parse_args(argv)
+    args.connect = args.connect or [DEFAULT_CONNECT]
+    for name, value, low in (("--num-envs", args.num_envs, 1), ("--seed", args.seed, 0),
+                             ("--log-every", args.log_every, 1), ("--max-chunks", args.max_chunks or 1, 1)):
+        if value < low:
+            ap.error(f"{name} must be at least {low}, got {value}")
+    if args.timeout <= 0:
+        ap.error(f"--timeout must be positive, got {args.timeout}")
+    return args
+
+
+def _on_signal(signum, frame):
+    # Once is enough: a second signal during the clean-up must not interrupt it.
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    raise Shutdown(f"signal {signal.Signals(signum).name}")
+
+
+def run(args) -> int:
+    keys.check_name("run", args.run)
+    keys.check_name("actor", args.actor_id)
+    if args.zenoh_config and not os.path.isfile(args.zenoh_config):
+        raise ActorError(f"--zenoh-config {args.zenoh_config}: no such file")
+    try:
+        envs, first_obs = make_vector_env(args.env, args.num_envs, args.seed)
+    except ValueError as e:
+        raise ActorError(str(e)) from None
+    try:
+        session = open_session_retry(args.connect, args.timeout, config_file=args.zenoh_config)
+        try:
+            actor = Actor(session, args, envs, first_obs)
+            try:
+                return actor.run()
+            finally:
+                actor.close()
+        finally:
+            session.close()
+    finally:
+        envs.close()
 
 
 def main(argv=None) -> int:
-    print("valex-actor: the training actor is not implemented yet; `valex probe` checks the transport",
-          file=sys.stderr)
-    return 2
+    args = parse_args(argv)
+    signal.signal(signal.SIGTERM, _on_signal)
+    signal.signal(signal.SIGINT, _on_signal)
+    try:
+        return run(args)
+    except Shutdown:
+        return EXIT_OK
+    except Rejected as e:
+        print(f"valex-actor: rejected by the learner: {e}", file=sys.stderr)
+        return EXIT_REJECTED
+    except (ActorError, p.ProtocolError, ConnectionError) as e:
+        print(f"valex-actor: error: {e}", file=sys.stderr)
+        return EXIT_ERROR
+
+
+if __name__ == "__main__":
+    sys.exit(main())
