@@ -85,9 +85,14 @@ class FakeLearner:
             x.undeclare()
 
 
+def actor_env() -> dict:
+    """This worktree's package first on the path, whatever the venv has installed."""
+    return dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT / "actor-py"), os.environ.get("PYTHONPATH", "")]))
+
+
 def start_actor(port: int, run: str, *args: str) -> subprocess.Popen:
     """The real program, as its own process (never fork after zenoh: DESIGN §7)."""
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT / "actor-py"), os.environ.get("PYTHONPATH", "")]))
+    env = actor_env()
     return subprocess.Popen([sys.executable, "-m", "valex.actor", "--connect", f"tcp/127.0.0.1:{port}",
                              "--run", run, "--quiet", *args],
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

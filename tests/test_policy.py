@@ -61,6 +61,8 @@ def test_log_prob_matches_the_density(rng):
     log_std = rng.normal(-0.3, 0.5, 3)
     a = mu + rng.normal(0, 2, (20, 3))
     np.testing.assert_allclose(log_prob(a, mu, log_std), ref_logp(a, mu, log_std), rtol=1e-5, atol=1e-5)
+    per_row = np.tile(log_std, (20, 1))  # one σ per row, as when two policies are mixed
+    np.testing.assert_allclose(log_prob(a, mu, per_row), ref_logp(a, mu, per_row), rtol=1e-5, atol=1e-5)
 
 
 def test_kl_matches_a_monte_carlo_estimate(rng):

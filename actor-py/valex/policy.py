@@ -70,7 +70,8 @@ def log_prob(a: np.ndarray, mu: np.ndarray, log_std: np.ndarray) -> np.ndarray:
     """``−½ Σ ((a − μ)/σ)² − Σ log σ − ½ A log 2π`` over the last axis (reference form)."""
     a, mu, log_std = (np.asarray(v, _F32) for v in (a, mu, log_std))
     z = (a - mu) / np.exp(log_std)
-    return -_F32(0.5) * np.sum(z * z, axis=-1) - np.sum(log_std) - _F32(a.shape[-1]) * _HALF_LOG_2PI
+    return (-_F32(0.5) * np.sum(z * z, axis=-1) - np.sum(np.broadcast_to(log_std, z.shape), axis=-1)
+            - _F32(a.shape[-1]) * _HALF_LOG_2PI)
 
 
 def kl_divergence(mu_p, log_std_p, mu_q, log_std_q) -> np.ndarray:
