@@ -14,10 +14,12 @@ pub fn global_norm(grads: &[&[f32]]) -> f32 {
 /// Scale all gradients in place so their global norm is at most `max_norm`; returns the norm
 /// BEFORE clipping (what CleanRL-style logs report).
 pub fn clip_grad_norm(grads: &mut [&mut [f32]], max_norm: f32) -> f32 {
-    let norm = {
-        let views: Vec<&[f32]> = grads.iter().map(|g| &**g).collect();
-        global_norm(&views)
-    };
+    // Summed here rather than through `global_norm` so the hot path builds no slice list.
+    let norm = grads
+        .iter()
+        .map(|g| g.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>())
+        .sum::<f64>()
+        .sqrt() as f32;
     let coef = max_norm / (norm + 1e-6);
     if coef < 1.0 {
         for g in grads.iter_mut() {
