@@ -6,7 +6,7 @@ One update = forward of both MLPs, clipped/dual-clipped surrogate + clipped valu
 entropy, backward, global grad-norm clip 0.5, one Adam step — the same work on both sides.
 Samples/s = minibatch size × updates / wall time; the median of several timed windows.
 
-Run:  /work/bench-venv/bin/python bench/ppo_update.py      (torch is not a project dependency;
+Run:  /work/bench-venv/bin/python bench/ppo_update.py [--extra-note TEXT]     (torch is not a project dependency;
       without torch the torch figures are null). Writes bench/results/ppo-update.json.
 """
 
@@ -103,6 +103,9 @@ def cpu_model():
 
 def main():
     seconds, repeats = 1.0, 5
+    extra_note = ""
+    if "--extra-note" in sys.argv:
+        extra_note = " " + sys.argv[sys.argv.index("--extra-note") + 1]
     load_before = os.getloadavg()
     valex = run_valex(seconds, repeats)
     try:
@@ -132,7 +135,7 @@ def main():
         f"(no target-cpu), vzeroupper after each faer GEMM on. torch {version} CPU, 1 thread (the headline figures) "
         f"and 2 threads. Same update both sides: 17-64-64-6 policy + 17-64-64-1 value, dual-clip surrogate, clipped "
         f"value loss, grad-norm clip 0.5, Adam. 1-minute load average before/after: {extra['load_average_before_after']} "
-        f"(2 cores shared with another engineer's builds). Extra: {json.dumps(extra)}"
+        f"(2 cores shared with another engineer's builds). Extra: {json.dumps(extra)}.{extra_note}"
     )
     result = {
         "name": "ppo-update",

@@ -3,8 +3,10 @@
 //!
 //! tanh uses a rational approximation instead of libm `tanhf` (DESIGN §7 Trap 2: libm tanhf is
 //! a scalar call that dominated the step). The approximation (Eigen's `ptanh_float` minimax
-//! rational 13/6) has no branches besides the clamp, so the loop auto-vectorises; its measured
-//! maximum absolute error against f64 tanh is asserted in `tests::tanh_fast_max_error`.
+//! rational 13/6) has no branches besides the clamp, so the loop auto-vectorises. Measured
+//! maximum absolute error against f64 tanh over [−12, 12]: 4.0e-7 (at x ≈ −5.89), asserted
+//! < 1e-6 in `tests::tanh_fast_max_error`. The Python actor's numpy forward uses exact tanh;
+//! 4e-7 per activation is far inside the golden-vector tolerance (DESIGN §7 Trap 2).
 
 use serde::{Deserialize, Serialize};
 
@@ -44,6 +46,19 @@ impl Activation {
             Activation::Identity => {}
             Activation::Tanh => v.iter_mut().for_each(|x| *x = tanh_fast(*x)),
             Activation::Relu => v.iter_mut().for_each(|x| *x = x.max(0.0)),
+        }
+    }
+
+    /// In place on a `(rows, bias.len())` buffer: `y ← act(y + b)` row by row, in one pass
+    /// (the layer's bias add fused with its activation).
+    #[inline]
+    pub fn apply_bias(self, y: &mut [f32], bias: &[f32]) {
+        debug_assert!(!bias.is_empty() && y.len() % bias.len() == 0);
+        let rows = y.chunks_exact_mut(bias.len());
+        match self {
+            Activation::Identity => rows.for_each(|r| r.iter_mut().zip(bias).for_each(|(v, &b)| *v += b)),
+            Activation::Tanh => rows.for_each(|r| r.iter_mut().zip(bias).for_each(|(v, &b)| *v = tanh_fast(*v + b))),
+            Activation::Relu => rows.for_each(|r| r.iter_mut().zip(bias).for_each(|(v, &b)| *v = (*v + b).max(0.0))),
         }
     }
 

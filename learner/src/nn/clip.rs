@@ -2,24 +2,34 @@
 //! ALL parameter tensors together, and every gradient is scaled by
 //! `min(1, max_norm / (norm + 1e-6))`.
 
-/// L2 norm over several gradient tensors (accumulated in f64).
-pub fn global_norm(grads: &[&[f32]]) -> f32 {
-    let mut s = 0.0f64;
-    for g in grads {
-        s += g.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>();
+/// Σ x² of one tensor: 8 f32 lanes per block of 1024 (so the loop vectorises), blocks summed
+/// in f64 (so long tensors lose no precision).
+fn sum_sq(g: &[f32]) -> f64 {
+    let mut total = 0.0f64;
+    for block in g.chunks(1024) {
+        let mut acc = [0.0f32; 8];
+        let mut it = block.chunks_exact(8);
+        for c in &mut it {
+            for i in 0..8 {
+                acc[i] += c[i] * c[i];
+            }
+        }
+        total += acc.iter().map(|&a| a as f64).sum::<f64>();
+        total += it.remainder().iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>();
     }
-    s.sqrt() as f32
+    total
+}
+
+/// L2 norm over several gradient tensors together.
+pub fn global_norm(grads: &[&[f32]]) -> f32 {
+    grads.iter().map(|g| sum_sq(g)).sum::<f64>().sqrt() as f32
 }
 
 /// Scale all gradients in place so their global norm is at most `max_norm`; returns the norm
 /// BEFORE clipping (what CleanRL-style logs report).
 pub fn clip_grad_norm(grads: &mut [&mut [f32]], max_norm: f32) -> f32 {
     // Summed here rather than through `global_norm` so the hot path builds no slice list.
-    let norm = grads
-        .iter()
-        .map(|g| g.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>())
-        .sum::<f64>()
-        .sqrt() as f32;
+    let norm = grads.iter().map(|g| sum_sq(g)).sum::<f64>().sqrt() as f32;
     let coef = max_norm / (norm + 1e-6);
     if coef < 1.0 {
         for g in grads.iter_mut() {
@@ -42,6 +52,13 @@ mod tests {
         let after = global_norm(&[&a, &b]);
         assert!((after - 0.5).abs() < 1e-5, "{after}");
         assert!((a[0] / b[0] - 0.75).abs() < 1e-6, "direction kept");
+    }
+
+    #[test]
+    fn long_tensor_norm_matches_f64() {
+        let g: Vec<f32> = (0..10_007).map(|i| ((i as f32) * 0.013).sin()).collect();
+        let exact = g.iter().map(|&x| (x as f64).powi(2)).sum::<f64>().sqrt();
+        assert!((global_norm(&[&g]) as f64 - exact).abs() < 1e-5 * exact);
     }
 
     #[test]

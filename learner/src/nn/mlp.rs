@@ -156,11 +156,7 @@ impl Mlp {
             let input: &[f32] = if l == 0 { x } else { &before[l - 1] };
             let y = &mut rest[0][..];
             gemm::x_wt(y, input, &self.params[s.w_off..s.b_off], batch, s.in_dim, s.out_dim);
-            let bias = &self.params[s.b_off..s.b_off + s.out_dim];
-            for row in y.chunks_exact_mut(s.out_dim) {
-                row.iter_mut().zip(bias).for_each(|(v, &b)| *v += b);
-            }
-            s.activation.apply(y);
+            s.activation.apply_bias(y, &self.params[s.b_off..s.b_off + s.out_dim]);
         }
         Ok(&work.acts[self.layers.len() - 1])
     }

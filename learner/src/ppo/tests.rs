@@ -307,6 +307,18 @@ fn safetensors_round_trip_with_optimizer_state() {
 }
 
 #[test]
+fn config_defaults_are_cleanrl_and_unknown_keys_are_rejected() {
+    let c: PpoConfig = serde_json::from_str("{}").unwrap();
+    assert_eq!(c, PpoConfig::default());
+    assert_eq!((c.learning_rate, c.update_epochs, c.num_minibatches, c.clip_coef), (3e-4, 10, 32, 0.2));
+    assert_eq!((c.vf_coef, c.ent_coef, c.max_grad_norm, c.gamma, c.gae_lambda), (0.5, 0.0, 0.5, 0.99, 0.95));
+    assert_eq!((c.clip_vloss, c.norm_adv, c.dual_clip, c.adam_eps), (true, true, Some(3.0), 1e-5));
+    let c: PpoConfig = serde_json::from_str(r#"{"dual_clip": null, "target_kl": 0.02}"#).unwrap();
+    assert_eq!((c.dual_clip, c.target_kl), (None, Some(0.02)));
+    assert!(serde_json::from_str::<PpoConfig>(r#"{"clip": 0.1}"#).is_err());
+}
+
+#[test]
 fn cleanrl_init_gains() {
     let ac = ActorCritic::new(17, 6, &[64, 64], 3).unwrap();
     let head = ac.policy.layer(2).unwrap();
