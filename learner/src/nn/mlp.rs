@@ -18,8 +18,6 @@ pub enum MlpError {
     Len { what: &'static str, got: usize, expected: usize },
     #[error("layer {0} does not exist")]
     NoLayer(usize),
-    #[error("backward called with batch {got} but the cached forward had batch {cached}")]
-    StaleCache { got: usize, cached: usize },
 }
 
 fn check_len(what: &'static str, got: usize, expected: usize) -> Result<(), MlpError> {
@@ -172,11 +170,11 @@ impl Mlp {
         grads: &mut [f32],
         dx: Option<&mut [f32]>,
     ) -> Result<(), MlpError> {
+        // The batch is the one of the cached forward; a mismatching x or dout means the cache
+        // belongs to another call.
         let b = work.batch;
-        check_len("input", x.len(), b * self.in_dim())?;
-        if dout.len() != b * self.out_dim() {
-            return Err(MlpError::StaleCache { got: dout.len() / self.out_dim().max(1), cached: b });
-        }
+        check_len("input (batch of the cached forward)", x.len(), b * self.in_dim())?;
+        check_len("dout (batch of the cached forward)", dout.len(), b * self.out_dim())?;
         check_len("grads", grads.len(), self.params.len())?;
         if let Some(d) = &dx {
             check_len("dx", d.len(), b * self.in_dim())?;
@@ -378,6 +376,11 @@ mod tests {
         assert!(m.forward(&[0.0; 5], 2, &mut w).is_err());
         assert!(m.set_layer(0, &[0.0; 11], &[0.0; 4]).is_err());
         assert!(m.set_layer(5, &[], &[]).is_err());
+        let mut g = vec![0.0; m.num_params()];
+        assert!(m.backward(&[0.0; 3], &[0.0; 2], &mut w, &mut g, None).is_err(), "no forward cached");
+        m.forward(&[0.0; 6], 2, &mut w).unwrap();
+        assert!(m.backward(&[0.0; 6], &[0.0; 2], &mut w, &mut g, None).is_err(), "dout of another batch");
+        m.backward(&[0.0; 6], &[0.0; 4], &mut w, &mut g, None).unwrap();
         m.set_layer(1, &[1.0; 8], &[0.5, -0.5]).unwrap();
         let l = m.layer(1).unwrap();
         assert_eq!((l.in_dim, l.out_dim, l.activation), (4, 2, Activation::Identity));
