@@ -37,6 +37,9 @@ def torch_rates(threads, seconds, repeats):
 
     torch.set_num_threads(threads)
     torch.manual_seed(0)
+    # CleanRL's Normal, without argument validation (it only adds checks, not maths): the
+    # fastest honest torch form of the same update.
+    torch.distributions.Distribution.set_default_validate_args(False)
 
     def mlp(out):
         return nn.Sequential(nn.Linear(OBS, HIDDEN), nn.Tanh(), nn.Linear(HIDDEN, HIDDEN), nn.Tanh(), nn.Linear(HIDDEN, out))
@@ -133,7 +136,7 @@ def main():
     notes = (
         f"Median of {repeats} windows of ~{seconds}s per figure. valex: faer Par::Seq f32, portable x86-64 build "
         f"(no target-cpu), vzeroupper after each faer GEMM on. torch {version} CPU, 1 thread (the headline figures) "
-        f"and 2 threads. Same update both sides: 17-64-64-6 policy + 17-64-64-1 value, dual-clip surrogate, clipped "
+        f"and 2 threads, torch.distributions.Normal as CleanRL (validation off), torch.optim.Adam default (foreach). Same update both sides: 17-64-64-6 policy + 17-64-64-1 value, dual-clip surrogate, clipped "
         f"value loss, grad-norm clip 0.5, Adam. 1-minute load average before/after: {extra['load_average_before_after']} "
         f"(2 cores shared with another engineer's builds). Extra: {json.dumps(extra)}.{extra_note}"
     )
