@@ -41,21 +41,25 @@ pub fn gae(
         ("truncated", truncated.len()),
     ] {
         if got != n {
-            return Err(GaeShapeError { what, got, expected: n });
+            return Err(GaeShapeError {
+                what,
+                got,
+                expected: n,
+            });
         }
     }
     let mut adv = vec![0.0f32; n];
     let mut next_adv = vec![0.0f32; k];
     for ti in (0..t).rev() {
-        for ki in 0..k {
+        for (ki, carry_in) in next_adv.iter_mut().enumerate() {
             let i = ti * k + ki;
             let term = terminated[i] != 0;
             let done = term || truncated[i] != 0;
             let boot = if term { 0.0 } else { gamma * next_values[i] };
             let delta = rewards[i] + boot - values[i];
-            let carry = if done { 0.0 } else { gamma * lam * next_adv[ki] };
+            let carry = if done { 0.0 } else { gamma * lam * *carry_in };
             adv[i] = delta + carry;
-            next_adv[ki] = adv[i];
+            *carry_in = adv[i];
         }
     }
     let ret = adv.iter().zip(values).map(|(a, v)| a + v).collect();
@@ -77,7 +81,18 @@ mod tests {
         let next_values = [1.5, 2.0, 10.0, 3.0, 2.0, 99.0, 4.0, 6.0];
         let terminated = [0, 0, 0, 0, 0, 1, 0, 0];
         let truncated = [0, 0, 1, 0, 0, 0, 0, 0];
-        let (adv, ret) = gae(&rewards, &values, &next_values, &terminated, &truncated, t, k, g, l).unwrap();
+        let (adv, ret) = gae(
+            &rewards,
+            &values,
+            &next_values,
+            &terminated,
+            &truncated,
+            t,
+            k,
+            g,
+            l,
+        )
+        .unwrap();
         // env 0:
         //  t=3: δ = 1 + 0.9·4 − 2 = 2.6;             A = 2.6
         //  t=2: δ = 0 + 0.9·2 − 1 = 0.8;             A = 0.8 + 0.45·2.6 = 1.97
@@ -90,7 +105,12 @@ mod tests {
         //  t=0: δ = 0 + 0.9·2 − 1 = 0.8;             A = 0.8 + 0.45·2.6 = 1.97
         let expect = [6.125, 1.97, 9.5, 2.6, 1.97, 2.0, 2.6, 5.4];
         for i in 0..8 {
-            assert!((adv[i] - expect[i]).abs() < 1e-5, "adv[{i}] = {} expected {}", adv[i], expect[i]);
+            assert!(
+                (adv[i] - expect[i]).abs() < 1e-5,
+                "adv[{i}] = {} expected {}",
+                adv[i],
+                expect[i]
+            );
             assert!((ret[i] - (expect[i] + values[i])).abs() < 1e-5);
         }
     }
@@ -112,7 +132,10 @@ mod tests {
 
     #[test]
     fn shape_mismatch_is_an_error() {
-        let e = gae(&[0.0; 3], &[0.0; 4], &[0.0; 4], &[0; 4], &[0; 4], 2, 2, 0.99, 0.95).unwrap_err();
+        let e = gae(
+            &[0.0; 3], &[0.0; 4], &[0.0; 4], &[0; 4], &[0; 4], 2, 2, 0.99, 0.95,
+        )
+        .unwrap_err();
         assert_eq!(e.what, "rewards");
     }
 }

@@ -20,8 +20,8 @@
 
 use crate::dist;
 use crate::nn::{
-    clip_grad_norm, io, load_tensors, save_tensors, Activation, Adam, AdamConfig, AdamMoments, LayerView, Mlp,
-    MlpError, MlpWork, TensorIoError,
+    clip_grad_norm, io, load_tensors, save_tensors, Activation, Adam, AdamConfig, AdamMoments,
+    LayerView, Mlp, MlpError, MlpWork, TensorIoError,
 };
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
@@ -86,7 +86,11 @@ impl Default for PpoConfig {
 #[derive(Debug, thiserror::Error)]
 pub enum PpoError {
     #[error("batch field {what}: length {got}, expected {expected}")]
-    Shape { what: &'static str, got: usize, expected: usize },
+    Shape {
+        what: &'static str,
+        got: usize,
+        expected: usize,
+    },
     #[error("batch field {0} holds a non-finite value")]
     NonFinite(&'static str),
     #[error("empty batch")]
@@ -115,7 +119,12 @@ pub struct AcGrads {
 }
 
 impl ActorCritic {
-    pub fn new(obs_dim: usize, act_dim: usize, hidden: &[usize], seed: u64) -> Result<Self, MlpError> {
+    pub fn new(
+        obs_dim: usize,
+        act_dim: usize,
+        hidden: &[usize],
+        seed: u64,
+    ) -> Result<Self, MlpError> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let sizes = |out: usize| [&[obs_dim][..], hidden, &[out]].concat();
         let mut policy = Mlp::new(&sizes(act_dim), Activation::Tanh, Activation::Identity)?;
@@ -123,7 +132,11 @@ impl ActorCritic {
         // CleanRL builds the critic first, then the actor; order only matters for the stream.
         value.init_orthogonal(2f32.sqrt(), 1.0, &mut rng);
         policy.init_orthogonal(2f32.sqrt(), 0.01, &mut rng);
-        Ok(ActorCritic { policy, log_std: vec![0.0; act_dim], value })
+        Ok(ActorCritic {
+            policy,
+            log_std: vec![0.0; act_dim],
+            value,
+        })
     }
 
     pub fn obs_dim(&self) -> usize {
@@ -143,12 +156,22 @@ impl ActorCritic {
     }
 
     /// μ(s) for `obs (n, obs_dim)` (already normalised) → `(n, act_dim)`.
-    pub fn policy_mean<'w>(&self, obs: &[f32], n: usize, work: &'w mut MlpWork) -> Result<&'w [f32], MlpError> {
+    pub fn policy_mean<'w>(
+        &self,
+        obs: &[f32],
+        n: usize,
+        work: &'w mut MlpWork,
+    ) -> Result<&'w [f32], MlpError> {
         self.policy.forward(obs, n, work)
     }
 
     /// V(s) for `obs (n, obs_dim)` → `(n)`.
-    pub fn values<'w>(&self, obs: &[f32], n: usize, work: &'w mut MlpWork) -> Result<&'w [f32], MlpError> {
+    pub fn values<'w>(
+        &self,
+        obs: &[f32],
+        n: usize,
+        work: &'w mut MlpWork,
+    ) -> Result<&'w [f32], MlpError> {
         self.value.forward(obs, n, work)
     }
 
@@ -164,7 +187,11 @@ impl ActorCritic {
     ) -> Result<(), MlpError> {
         let a = self.act_dim();
         if actions.len() != n * a || logp.len() != n {
-            return Err(MlpError::Len { what: "actions/logp", got: actions.len(), expected: n * a });
+            return Err(MlpError::Len {
+                what: "actions/logp",
+                got: actions.len(),
+                expected: n * a,
+            });
         }
         let mu = self.policy.forward(obs, n, work)?;
         for i in 0..n {
@@ -177,7 +204,12 @@ impl ActorCritic {
 
     /// Named tensors of a buffer triple with this model's layout:
     /// `policy.{i}.weight|bias`, `policy.log_std`, `value.{i}.weight|bias`.
-    pub fn named<'a>(&self, p: &'a [f32], ls: &'a [f32], v: &'a [f32]) -> Vec<(String, Vec<usize>, &'a [f32])> {
+    pub fn named<'a>(
+        &self,
+        p: &'a [f32],
+        ls: &'a [f32],
+        v: &'a [f32],
+    ) -> Vec<(String, Vec<usize>, &'a [f32])> {
         let mut t = self.policy.named("policy", p);
         t.push(("policy.log_std".into(), vec![ls.len()], ls));
         t.extend(self.value.named("value", v));
@@ -185,34 +217,56 @@ impl ActorCritic {
     }
 
     fn arch_metadata(&self) -> HashMap<String, String> {
-        let hidden: Vec<usize> = self.policy.layers().map(|l| l.out_dim).take(self.policy.num_layers() - 1).collect();
+        let hidden: Vec<usize> = self
+            .policy
+            .layers()
+            .map(|l| l.out_dim)
+            .take(self.policy.num_layers() - 1)
+            .collect();
         HashMap::from([
             ("obs_dim".into(), self.obs_dim().to_string()),
             ("act_dim".into(), self.act_dim().to_string()),
-            ("hidden".into(), serde_json::to_string(&hidden).unwrap_or_default()),
+            (
+                "hidden".into(),
+                serde_json::to_string(&hidden).unwrap_or_default(),
+            ),
             ("activation".into(), Activation::Tanh.name().into()),
         ])
     }
 
     /// Parameters as safetensors bytes (policy export; architecture in the metadata).
     pub fn to_safetensors(&self) -> Result<Vec<u8>, TensorIoError> {
-        save_tensors(&self.named(self.policy.params(), &self.log_std, self.value.params()), self.arch_metadata())
+        save_tensors(
+            &self.named(self.policy.params(), &self.log_std, self.value.params()),
+            self.arch_metadata(),
+        )
     }
 
     /// Rebuild from [`ActorCritic::to_safetensors`] bytes.
     pub fn from_safetensors(bytes: &[u8]) -> Result<Self, PpoError> {
         let (mut map, meta) = load_tensors(bytes)?;
-        let get = |k: &str| meta.get(k).ok_or_else(|| TensorIoError::Metadata(k.into(), "missing".into()));
+        let get = |k: &str| {
+            meta.get(k)
+                .ok_or_else(|| TensorIoError::Metadata(k.into(), "missing".into()))
+        };
         let parse_err = |k: &str, e: String| TensorIoError::Metadata(k.into(), e);
-        let obs: usize = get("obs_dim")?.parse().map_err(|e: std::num::ParseIntError| parse_err("obs_dim", e.to_string()))?;
-        let act: usize = get("act_dim")?.parse().map_err(|e: std::num::ParseIntError| parse_err("act_dim", e.to_string()))?;
-        let hidden: Vec<usize> = serde_json::from_str(get("hidden")?).map_err(|e| parse_err("hidden", e.to_string()))?;
+        let obs: usize = get("obs_dim")?
+            .parse()
+            .map_err(|e: std::num::ParseIntError| parse_err("obs_dim", e.to_string()))?;
+        let act: usize = get("act_dim")?
+            .parse()
+            .map_err(|e: std::num::ParseIntError| parse_err("act_dim", e.to_string()))?;
+        let hidden: Vec<usize> =
+            serde_json::from_str(get("hidden")?).map_err(|e| parse_err("hidden", e.to_string()))?;
         let mut ac = ActorCritic::new(obs, act, &hidden, 0)?;
         ac.load_tensor_map(&mut map)?;
         Ok(ac)
     }
 
-    fn load_tensor_map(&mut self, map: &mut BTreeMap<String, io::NamedTensor>) -> Result<(), TensorIoError> {
+    fn load_tensor_map(
+        &mut self,
+        map: &mut BTreeMap<String, io::NamedTensor>,
+    ) -> Result<(), TensorIoError> {
         let mut p = vec![0.0; self.policy.num_params()];
         let mut v = vec![0.0; self.value.num_params()];
         self.policy.load_named("policy", map, &mut p)?;
@@ -258,7 +312,11 @@ impl PpoBatch<'_> {
         ];
         for (what, data, expected) in fields {
             if data.len() != expected {
-                return Err(PpoError::Shape { what, got: data.len(), expected });
+                return Err(PpoError::Shape {
+                    what,
+                    got: data.len(),
+                    expected,
+                });
             }
             if data.iter().any(|x| !x.is_finite()) {
                 return Err(PpoError::NonFinite(what));
@@ -325,9 +383,16 @@ pub fn loss_and_grad(
     work.adv.extend_from_slice(mb.advantages);
     if cfg.norm_adv && n >= 2 {
         let mean = mb.advantages.iter().map(|&x| x as f64).sum::<f64>() / n as f64;
-        let var = mb.advantages.iter().map(|&x| (x as f64 - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
+        let var = mb
+            .advantages
+            .iter()
+            .map(|&x| (x as f64 - mean).powi(2))
+            .sum::<f64>()
+            / (n - 1) as f64;
         let inv = 1.0 / (var.sqrt() + 1e-8);
-        work.adv.iter_mut().for_each(|x| *x = ((*x as f64 - mean) * inv) as f32);
+        work.adv
+            .iter_mut()
+            .for_each(|x| *x = ((*x as f64 - mean) * inv) as f32);
     }
 
     let mu = ac.policy.forward(mb.obs, n, &mut work.pw)?;
@@ -356,22 +421,34 @@ pub fn loss_and_grad(
         pg += li as f64;
         // d r / d logπ = r.
         let g = dl_dr * ratio * inv_n;
-        dist::log_prob_backward(act, m, &ac.log_std, g, &mut work.dmu[i * a..(i + 1) * a], &mut grads.log_std);
+        dist::log_prob_backward(
+            act,
+            m,
+            &ac.log_std,
+            g,
+            &mut work.dmu[i * a..(i + 1) * a],
+            &mut grads.log_std,
+        );
     }
     let entropy = dist::entropy(&ac.log_std) as f64;
     grads.log_std.iter_mut().for_each(|g| *g -= cfg.ent_coef);
-    ac.policy.backward(mb.obs, &work.dmu, &mut work.pw, &mut grads.policy, None)?;
+    ac.policy
+        .backward(mb.obs, &work.dmu, &mut work.pw, &mut grads.policy, None)?;
 
     let v = ac.value.forward(mb.obs, n, &mut work.vw)?;
     work.dv.resize(n, 0.0);
     let mut vl = 0.0f64;
     let scale = cfg.vf_coef * 0.5 * inv_n;
-    for i in 0..n {
-        let (vi, ret) = (v[i], mb.returns[i]);
+    for (((&vi, &ret), &old), dv) in v
+        .iter()
+        .zip(mb.returns)
+        .zip(mb.old_values)
+        .zip(work.dv.iter_mut())
+    {
         let unclipped = (vi - ret) * (vi - ret);
         let (li, dli) = if cfg.clip_vloss {
-            let dvo = vi - mb.old_values[i];
-            let vc = mb.old_values[i] + dvo.clamp(-eps, eps);
+            let dvo = vi - old;
+            let vc = old + dvo.clamp(-eps, eps);
             let clipped_l = (vc - ret) * (vc - ret);
             if unclipped >= clipped_l {
                 (unclipped, 2.0 * (vi - ret))
@@ -383,9 +460,10 @@ pub fn loss_and_grad(
             (unclipped, 2.0 * (vi - ret))
         };
         vl += li as f64;
-        work.dv[i] = scale * dli;
+        *dv = scale * dli;
     }
-    ac.value.backward(mb.obs, &work.dv, &mut work.vw, &mut grads.value, None)?;
+    ac.value
+        .backward(mb.obs, &work.dv, &mut work.vw, &mut grads.value, None)?;
 
     let policy_loss = pg / n as f64;
     let value_loss = 0.5 * vl / n as f64;
@@ -413,14 +491,23 @@ pub struct PpoLearner {
 
 impl PpoLearner {
     /// A fresh model (CleanRL init, seeded) and optimiser.
-    pub fn new(obs_dim: usize, act_dim: usize, cfg: PpoConfig, seed: u64) -> Result<Self, PpoError> {
+    pub fn new(
+        obs_dim: usize,
+        act_dim: usize,
+        cfg: PpoConfig,
+        seed: u64,
+    ) -> Result<Self, PpoError> {
         let ac = ActorCritic::new(obs_dim, act_dim, &cfg.hidden, seed)?;
         Ok(Self::from_model(ac, cfg, seed))
     }
 
     /// Wrap an existing model; `seed` drives the minibatch shuffle.
     pub fn from_model(ac: ActorCritic, cfg: PpoConfig, seed: u64) -> Self {
-        let adam = Adam::new(AdamConfig { lr: cfg.learning_rate, eps: cfg.adam_eps, ..AdamConfig::default() });
+        let adam = Adam::new(AdamConfig {
+            lr: cfg.learning_rate,
+            eps: cfg.adam_eps,
+            ..AdamConfig::default()
+        });
         let moments = [
             AdamMoments::zeros(ac.policy.num_params()),
             AdamMoments::zeros(ac.log_std.len()),
@@ -428,7 +515,15 @@ impl PpoLearner {
         ];
         let grads = ac.zero_grads();
         let rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5050_4f5f_5348_5546);
-        PpoLearner { ac, cfg, adam, moments, grads, rng, work: PpoWork::default() }
+        PpoLearner {
+            ac,
+            cfg,
+            adam,
+            moments,
+            grads,
+            rng,
+            work: PpoWork::default(),
+        }
     }
 
     /// Learning rate for the next steps (the runner computes the annealing fraction).
@@ -446,7 +541,10 @@ impl PpoLearner {
     pub fn minibatch_step(&mut self, mb: &PpoBatch<'_>) -> Result<(LossTerms, f32), PpoError> {
         let terms = loss_and_grad(&self.ac, mb, &self.cfg, &mut self.work, &mut self.grads)?;
         let g = &mut self.grads;
-        let norm = clip_grad_norm(&mut [&mut g.policy, &mut g.log_std, &mut g.value], self.cfg.max_grad_norm);
+        let norm = clip_grad_norm(
+            &mut [&mut g.policy, &mut g.log_std, &mut g.value],
+            self.cfg.max_grad_norm,
+        );
         self.adam.begin_step();
         let [mp, ml, mv] = &mut self.moments;
         self.adam.update(self.ac.policy.params_mut(), &g.policy, mp);
@@ -538,8 +636,16 @@ impl PpoLearner {
         let ac = &self.ac;
         let mut t = ac.named(ac.policy.params(), &ac.log_std, ac.value.params());
         let [mp, ml, mv] = &self.moments;
-        t.extend(ac.named(&mp.m, &ml.m, &mv.m).into_iter().map(|(n, s, d)| (format!("adam.m.{n}"), s, d)));
-        t.extend(ac.named(&mp.v, &ml.v, &mv.v).into_iter().map(|(n, s, d)| (format!("adam.v.{n}"), s, d)));
+        t.extend(
+            ac.named(&mp.m, &ml.m, &mv.m)
+                .into_iter()
+                .map(|(n, s, d)| (format!("adam.m.{n}"), s, d)),
+        );
+        t.extend(
+            ac.named(&mp.v, &ml.v, &mv.v)
+                .into_iter()
+                .map(|(n, s, d)| (format!("adam.v.{n}"), s, d)),
+        );
         let mut meta = ac.arch_metadata();
         meta.insert("adam_t".into(), self.adam.t.to_string());
         meta.insert("lr".into(), self.adam.cfg.lr.to_string());
@@ -555,8 +661,10 @@ impl PpoLearner {
         let mut moments = self.moments.clone();
         for first in [true, false] {
             let pre = if first { "adam.m." } else { "adam.v." };
-            let mut sub: BTreeMap<String, io::NamedTensor> =
-                map.iter().filter_map(|(k, v)| Some((k.strip_prefix(pre)?.to_string(), v.clone()))).collect();
+            let mut sub: BTreeMap<String, io::NamedTensor> = map
+                .iter()
+                .filter_map(|(k, v)| Some((k.strip_prefix(pre)?.to_string(), v.clone())))
+                .collect();
             let mut tmp = ac.clone();
             tmp.load_tensor_map(&mut sub)?;
             let [mp, ml, mv] = &mut moments;
@@ -568,7 +676,9 @@ impl PpoLearner {
             .get("adam_t")
             .ok_or_else(|| TensorIoError::Metadata("adam_t".into(), "missing".into()))?
             .parse()
-            .map_err(|e: std::num::ParseIntError| TensorIoError::Metadata("adam_t".into(), e.to_string()))?;
+            .map_err(|e: std::num::ParseIntError| {
+                TensorIoError::Metadata("adam_t".into(), e.to_string())
+            })?;
         self.ac = ac;
         self.moments = moments;
         self.adam.t = t;
@@ -586,19 +696,19 @@ fn moment(m: &mut AdamMoments, first: bool) -> &mut Vec<f32> {
 
 /// CleanRL's explained variance `1 − Var(y − ŷ)/Var(y)` (population variances; NaN if Var(y) = 0).
 pub fn explained_variance(pred: &[f32], target: &[f32]) -> f64 {
-    let n = target.len().min(pred.len()) as f64;
-    if n == 0.0 {
+    fn var(xs: impl Iterator<Item = f64> + Clone) -> f64 {
+        let n = xs.clone().count() as f64;
+        let m = xs.clone().sum::<f64>() / n;
+        xs.map(|x| (x - m).powi(2)).sum::<f64>() / n
+    }
+    if pred.len() != target.len() || target.is_empty() {
         return f64::NAN;
     }
-    let var = |f: &dyn Fn(usize) -> f64| {
-        let m = (0..n as usize).map(f).sum::<f64>() / n;
-        (0..n as usize).map(|i| (f(i) - m).powi(2)).sum::<f64>() / n
-    };
-    let vy = var(&|i| target[i] as f64);
+    let vy = var(target.iter().map(|&t| t as f64));
     if vy == 0.0 {
         return f64::NAN;
     }
-    1.0 - var(&|i| target[i] as f64 - pred[i] as f64) / vy
+    1.0 - var(target.iter().zip(pred).map(|(&t, &p)| t as f64 - p as f64)) / vy
 }
 
 #[cfg(test)]

@@ -56,9 +56,19 @@ impl Activation {
         debug_assert!(!bias.is_empty() && y.len() % bias.len() == 0);
         let rows = y.chunks_exact_mut(bias.len());
         match self {
-            Activation::Identity => rows.for_each(|r| r.iter_mut().zip(bias).for_each(|(v, &b)| *v += b)),
-            Activation::Tanh => rows.for_each(|r| r.iter_mut().zip(bias).for_each(|(v, &b)| *v = tanh_fast(*v + b))),
-            Activation::Relu => rows.for_each(|r| r.iter_mut().zip(bias).for_each(|(v, &b)| *v = (*v + b).max(0.0))),
+            Activation::Identity => {
+                rows.for_each(|r| r.iter_mut().zip(bias).for_each(|(v, &b)| *v += b))
+            }
+            Activation::Tanh => rows.for_each(|r| {
+                r.iter_mut()
+                    .zip(bias)
+                    .for_each(|(v, &b)| *v = tanh_fast(*v + b))
+            }),
+            Activation::Relu => rows.for_each(|r| {
+                r.iter_mut()
+                    .zip(bias)
+                    .for_each(|(v, &b)| *v = (*v + b).max(0.0))
+            }),
         }
     }
 
@@ -91,10 +101,10 @@ pub fn tanh_fast(x: f32) -> f32 {
     const A3: f32 = 6.372_619_3e-4;
     const A5: f32 = 1.485_722_4e-5;
     const A7: f32 = 5.122_297e-8;
-    const A9: f32 = -8.604_671_5e-11;
-    const A11: f32 = 2.000_187_9e-13;
+    const A9: f32 = -8.604_672e-11;
+    const A11: f32 = 2.000_188e-13;
     const A13: f32 = -2.760_768_5e-16;
-    const B0: f32 = 4.893_525_2e-3;
+    const B0: f32 = 4.893_525e-3;
     const B2: f32 = 2.268_434_6e-3;
     const B4: f32 = 1.185_347_1e-4;
     const B6: f32 = 1.198_258_4e-6;
@@ -135,14 +145,27 @@ mod tests {
                 worst = xf;
             }
         }
-        for &x in &[0.0f32, 1e-30, -1e-30, 1e-7, -1e-7, f32::MIN_POSITIVE, 1e-3, 100.0, -100.0] {
+        for &x in &[
+            0.0f32,
+            1e-30,
+            -1e-30,
+            1e-7,
+            -1e-7,
+            f32::MIN_POSITIVE,
+            1e-3,
+            100.0,
+            -100.0,
+        ] {
             let err = (tanh_fast(x) as f64 - (x as f64).tanh()).abs();
             max_err = max_err.max(err);
         }
         eprintln!("tanh_fast max abs error = {max_err:.3e} at x = {worst}");
         assert!(max_err < 1e-6, "tanh_fast max error {max_err:e} at {worst}");
         assert_eq!(tanh_fast(0.0), 0.0);
-        assert!((tanh_fast(-0.5) + tanh_fast(0.5)).abs() == 0.0, "odd symmetry");
+        assert!(
+            (tanh_fast(-0.5) + tanh_fast(0.5)).abs() == 0.0,
+            "odd symmetry"
+        );
     }
 
     #[test]
@@ -164,7 +187,12 @@ mod tests {
                 if act == Activation::Relu && pre[i] == 0.0 {
                     continue; // kink
                 }
-                assert!((fd - dz[i]).abs() < 2e-3, "{act:?} at {}: fd {fd} vs {}", pre[i], dz[i]);
+                assert!(
+                    (fd - dz[i]).abs() < 2e-3,
+                    "{act:?} at {}: fd {fd} vs {}",
+                    pre[i],
+                    dz[i]
+                );
             }
         }
     }

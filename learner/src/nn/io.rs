@@ -14,7 +14,11 @@ pub enum TensorIoError {
     #[error("tensor {0} missing")]
     Missing(String),
     #[error("tensor {name}: shape {got:?}, expected {expected:?}")]
-    Shape { name: String, got: Vec<usize>, expected: Vec<usize> },
+    Shape {
+        name: String,
+        got: Vec<usize>,
+        expected: Vec<usize>,
+    },
     #[error("metadata {0}: {1}")]
     Metadata(String, String),
 }
@@ -25,6 +29,9 @@ pub struct NamedTensor {
     pub shape: Vec<usize>,
     pub data: Vec<f32>,
 }
+
+/// Tensors by name, as read back by [`load_tensors`].
+pub type TensorMap = BTreeMap<String, NamedTensor>;
 
 /// Serialise named f32 tensors `(name, shape, data)` and metadata.
 pub fn save_tensors(
@@ -39,41 +46,58 @@ pub fn save_tensors(
     for ((name, shape, _), b) in tensors.iter().zip(&bytes) {
         views.push((name.clone(), TensorView::new(Dtype::F32, shape.clone(), b)?));
     }
-    let meta = if metadata.is_empty() { None } else { Some(metadata) };
+    let meta = if metadata.is_empty() {
+        None
+    } else {
+        Some(metadata)
+    };
     Ok(safetensors::tensor::serialize(views, meta)?)
 }
 
 /// Parse safetensors bytes into f32 tensors by name and the metadata map.
-pub fn load_tensors(
-    bytes: &[u8],
-) -> Result<(BTreeMap<String, NamedTensor>, HashMap<String, String>), TensorIoError> {
+pub fn load_tensors(bytes: &[u8]) -> Result<(TensorMap, HashMap<String, String>), TensorIoError> {
     let st = SafeTensors::deserialize(bytes)?;
     let (_, header) = SafeTensors::read_metadata(bytes)?;
     let meta = header.metadata().clone().unwrap_or_default();
     let mut out = BTreeMap::new();
     for (name, view) in st.tensors() {
         if view.dtype() != Dtype::F32 {
-            return Err(TensorIoError::Dtype { name, dtype: view.dtype() });
+            return Err(TensorIoError::Dtype {
+                name,
+                dtype: view.dtype(),
+            });
         }
         let data = view
             .data()
             .chunks_exact(4)
             .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
             .collect();
-        out.insert(name, NamedTensor { shape: view.shape().to_vec(), data });
+        out.insert(
+            name,
+            NamedTensor {
+                shape: view.shape().to_vec(),
+                data,
+            },
+        );
     }
     Ok((out, meta))
 }
 
 /// Take tensor `name` out of a loaded map, checking its shape.
 pub(crate) fn take(
-    map: &mut BTreeMap<String, NamedTensor>,
+    map: &mut TensorMap,
     name: &str,
     expected: &[usize],
 ) -> Result<Vec<f32>, TensorIoError> {
-    let t = map.remove(name).ok_or_else(|| TensorIoError::Missing(name.to_string()))?;
+    let t = map
+        .remove(name)
+        .ok_or_else(|| TensorIoError::Missing(name.to_string()))?;
     if t.shape != expected {
-        return Err(TensorIoError::Shape { name: name.into(), got: t.shape, expected: expected.to_vec() });
+        return Err(TensorIoError::Shape {
+            name: name.into(),
+            got: t.shape,
+            expected: expected.to_vec(),
+        });
     }
     Ok(t.data)
 }
@@ -89,16 +113,28 @@ mod tests {
         let mut meta = HashMap::new();
         meta.insert("k".to_string(), "v".to_string());
         let bytes = save_tensors(
-            &[("a".into(), vec![2, 3], &a[..]), ("b".into(), vec![1], &b[..])],
+            &[
+                ("a".into(), vec![2, 3], &a[..]),
+                ("b".into(), vec![1], &b[..]),
+            ],
             meta,
         )
         .unwrap();
         let (mut map, meta) = load_tensors(&bytes).unwrap();
         assert_eq!(meta.get("k").map(String::as_str), Some("v"));
         assert_eq!(take(&mut map, "a", &[2, 3]).unwrap(), a.to_vec());
-        assert!(matches!(take(&mut map, "b", &[2]), Err(TensorIoError::Shape { .. })));
-        assert!(matches!(take(&mut map, "zz", &[1]), Err(TensorIoError::Missing(_))));
-        assert!(load_tensors(&bytes[..bytes.len() - 3]).is_err(), "truncated input is an error");
+        assert!(matches!(
+            take(&mut map, "b", &[2]),
+            Err(TensorIoError::Shape { .. })
+        ));
+        assert!(matches!(
+            take(&mut map, "zz", &[1]),
+            Err(TensorIoError::Missing(_))
+        ));
+        assert!(
+            load_tensors(&bytes[..bytes.len() - 3]).is_err(),
+            "truncated input is an error"
+        );
         assert!(load_tensors(b"garbage").is_err());
     }
 }
