@@ -2,6 +2,8 @@
 
 pub mod dist;
 pub mod gae;
+#[cfg(test)]
+mod golden;
 pub mod nn;
 pub mod normalize;
 pub mod ppo;

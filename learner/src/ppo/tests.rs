@@ -228,10 +228,6 @@ fn dual_clip_bounds_negative_advantage_loss() {
 // ---------------------------------------------------------------------------------------------
 // Golden case for the independent numpy reference.
 
-fn golden_path() -> std::path::PathBuf {
-    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/golden/numerics/ppo_case.json")
-}
-
 fn layers_json(m: &Mlp, flat: &[f32]) -> serde_json::Value {
     let named = m.named("x", flat);
     let v: Vec<serde_json::Value> = named
@@ -281,61 +277,9 @@ fn golden_json() -> serde_json::Value {
     })
 }
 
-/// Same structure, and every number within 1e-5 relative (SIMD dispatch may move last bits).
-fn json_close(a: &serde_json::Value, b: &serde_json::Value, path: &str) -> Result<(), String> {
-    use serde_json::Value as V;
-    match (a, b) {
-        (V::Number(x), V::Number(y)) => {
-            let (x, y) = (
-                x.as_f64().unwrap_or(f64::NAN),
-                y.as_f64().unwrap_or(f64::NAN),
-            );
-            if (x - y).abs() <= 1e-5 * x.abs().max(y.abs()).max(1e-2) {
-                Ok(())
-            } else {
-                Err(format!("{path}: {x} vs {y}"))
-            }
-        }
-        (V::Array(x), V::Array(y)) if x.len() == y.len() => x
-            .iter()
-            .zip(y)
-            .enumerate()
-            .try_for_each(|(i, (p, q))| json_close(p, q, &format!("{path}[{i}]"))),
-        (V::Object(x), V::Object(y)) if x.len() == y.len() => x.iter().try_for_each(|(k, p)| {
-            json_close(
-                p,
-                y.get(k).ok_or(format!("{path}.{k} missing"))?,
-                &format!("{path}.{k}"),
-            )
-        }),
-        _ if a == b => Ok(()),
-        _ => Err(format!("{path}: {a} vs {b}")),
-    }
-}
-
 #[test]
 fn golden_case_is_current() {
-    let fresh = golden_json();
-    let path = golden_path();
-    if std::env::var("VALEX_REGEN_GOLDEN").is_ok_and(|v| v == "1") {
-        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
-        std::fs::write(&path, serde_json::to_string_pretty(&fresh).unwrap() + "\n").unwrap();
-        eprintln!("wrote {}", path.display());
-        return;
-    }
-    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| {
-        panic!(
-            "{}: {e}; regenerate with VALEX_REGEN_GOLDEN=1",
-            path.display()
-        )
-    });
-    let committed: serde_json::Value = serde_json::from_str(&text).unwrap();
-    if let Err(e) = json_close(&fresh, &committed, "") {
-        panic!(
-            "{} is stale ({e}); regenerate with VALEX_REGEN_GOLDEN=1 and rerun pytest",
-            path.display()
-        );
-    }
+    crate::golden::check_or_regenerate("ppo_case.json", &golden_json());
 }
 
 // ---------------------------------------------------------------------------------------------
