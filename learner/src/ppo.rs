@@ -27,7 +27,7 @@ use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use std::collections::{BTreeMap, HashMap};
+use std::collections::HashMap;
 
 /// PPO hyperparameters; defaults are CleanRL `ppo_continuous_action.py`.
 ///
@@ -263,10 +263,7 @@ impl ActorCritic {
         Ok(ac)
     }
 
-    fn load_tensor_map(
-        &mut self,
-        map: &mut BTreeMap<String, io::NamedTensor>,
-    ) -> Result<(), TensorIoError> {
+    fn load_tensor_map(&mut self, map: &mut io::TensorMap) -> Result<(), TensorIoError> {
         let mut p = vec![0.0; self.policy.num_params()];
         let mut v = vec![0.0; self.value.num_params()];
         self.policy.load_named("policy", map, &mut p)?;
@@ -661,7 +658,7 @@ impl PpoLearner {
         let mut moments = self.moments.clone();
         for first in [true, false] {
             let pre = if first { "adam.m." } else { "adam.v." };
-            let mut sub: BTreeMap<String, io::NamedTensor> = map
+            let mut sub: io::TensorMap = map
                 .iter()
                 .filter_map(|(k, v)| Some((k.strip_prefix(pre)?.to_string(), v.clone())))
                 .collect();

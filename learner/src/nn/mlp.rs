@@ -8,7 +8,6 @@
 
 use super::{activation::Activation, gemm, init::orthogonal, io};
 use rand::Rng;
-use std::collections::BTreeMap;
 
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum MlpError {
@@ -286,11 +285,12 @@ impl Mlp {
         v
     }
 
-    /// Inverse of [`Mlp::named`]: fill `flat` (parameter layout) from a loaded tensor map.
-    pub(crate) fn load_named(
+    /// Inverse of [`Mlp::named`]: fill `flat` (parameter layout) from a loaded tensor map,
+    /// checking every shape.
+    pub fn load_named(
         &self,
         prefix: &str,
-        map: &mut BTreeMap<String, io::NamedTensor>,
+        map: &mut io::TensorMap,
         flat: &mut [f32],
     ) -> Result<(), io::TensorIoError> {
         for (i, s) in self.layers.iter().enumerate() {
@@ -429,6 +429,43 @@ mod tests {
         for (a, e) in y.iter().zip(&h) {
             assert!((a - e).abs() < 1e-5, "{a} vs {e}");
         }
+    }
+
+    /// Parameters and Adam moments of a plain MLP through safetensors bytes and back.
+    #[test]
+    fn safetensors_round_trip_params_and_moments() {
+        use crate::nn::{load_tensors, save_tensors, Adam, AdamConfig, AdamMoments};
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let mut m = Mlp::new(&[3, 5, 2], Activation::Relu, Activation::Identity).unwrap();
+        m.init_orthogonal(1.0, 1.0, &mut rng);
+        let mut st = AdamMoments::zeros(m.num_params());
+        let mut adam = Adam::new(AdamConfig::default());
+        adam.begin_step();
+        let g = rand_vec(m.num_params(), &mut rng);
+        let mut p = m.params().to_vec();
+        adam.update(&mut p, &g, &mut st);
+        m.params_mut().copy_from_slice(&p);
+        let mut t = m.named("enc", m.params());
+        t.extend(m.named("adam.m.enc", &st.m));
+        t.extend(m.named("adam.v.enc", &st.v));
+        let bytes = save_tensors(&t, Default::default()).unwrap();
+        let (mut map, _) = load_tensors(&bytes).unwrap();
+        let mut back = Mlp::new(&[3, 5, 2], Activation::Relu, Activation::Identity).unwrap();
+        let mut flat = vec![0.0; back.num_params()];
+        back.load_named("enc", &mut map, &mut flat).unwrap();
+        back.params_mut().copy_from_slice(&flat);
+        let mut st2 = AdamMoments::zeros(back.num_params());
+        back.load_named("adam.m.enc", &mut map, &mut st2.m).unwrap();
+        back.load_named("adam.v.enc", &mut map, &mut st2.v).unwrap();
+        assert_eq!(back, m);
+        assert_eq!(st2, st);
+        let other = Mlp::new(&[3, 4, 2], Activation::Relu, Activation::Identity).unwrap();
+        let (mut map, _) = load_tensors(&bytes).unwrap();
+        let mut f = vec![0.0; other.num_params()];
+        assert!(
+            other.load_named("enc", &mut map, &mut f).is_err(),
+            "shape mismatch is an error"
+        );
     }
 
     #[test]
