@@ -258,6 +258,23 @@ impl ActorCritic {
             .map_err(|e: std::num::ParseIntError| parse_err("act_dim", e.to_string()))?;
         let hidden: Vec<usize> =
             serde_json::from_str(get("hidden")?).map_err(|e| parse_err("hidden", e.to_string()))?;
+        // The metadata is untrusted: before allocating a model of that size, require every
+        // layer it implies to be present with that shape (so memory stays bounded by the input).
+        let sizes = |out: usize| [&[obs][..], &hidden, &[out]].concat();
+        for (net, sz) in [("policy", sizes(act)), ("value", sizes(1))] {
+            for (i, w) in sz.windows(2).enumerate() {
+                let name = format!("{net}.{i}.weight");
+                let got = map.get(&name).map(|t| t.shape.clone());
+                if got.as_deref() != Some(&[w[1], w[0]][..]) {
+                    return Err(TensorIoError::Shape {
+                        name,
+                        got: got.unwrap_or_default(),
+                        expected: vec![w[1], w[0]],
+                    }
+                    .into());
+                }
+            }
+        }
         let mut ac = ActorCritic::new(obs, act, &hidden, 0)?;
         ac.load_tensor_map(&mut map)?;
         Ok(ac)

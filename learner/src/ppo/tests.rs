@@ -314,6 +314,18 @@ fn safetensors_round_trip_with_optimizer_state() {
     let policy_only = c.ac.to_safetensors().unwrap();
     assert_eq!(ActorCritic::from_safetensors(&policy_only).unwrap(), c.ac);
     assert!(ActorCritic::from_safetensors(&policy_only[..policy_only.len() / 2]).is_err());
+    // Metadata claiming a huge model is rejected before anything that size is allocated.
+    let (map, mut meta) = crate::nn::load_tensors(&policy_only).unwrap();
+    meta.insert("hidden".into(), "[100000000000, 8]".into());
+    let t: Vec<(String, Vec<usize>, &[f32])> = map
+        .iter()
+        .map(|(k, v)| (k.clone(), v.shape.clone(), &v.data[..]))
+        .collect();
+    let forged = crate::nn::save_tensors(&t, meta).unwrap();
+    assert!(matches!(
+        ActorCritic::from_safetensors(&forged),
+        Err(PpoError::Io(_))
+    ));
     let other = PpoLearner::new(5, 2, PpoConfig::default(), 0).unwrap();
     assert!(
         fresh
