@@ -7,6 +7,8 @@ pub mod checkpoint;
 pub mod config;
 pub mod dist;
 pub mod gae;
+#[cfg(test)]
+mod golden;
 pub mod metrics;
 pub mod nn;
 pub mod normalize;

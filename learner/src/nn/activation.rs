@@ -3,8 +3,10 @@
 //!
 //! tanh uses a rational approximation instead of libm `tanhf` (DESIGN §7 Trap 2: libm tanhf is
 //! a scalar call that dominated the step). The approximation (Eigen's `ptanh_float` minimax
-//! rational 13/6) has no branches besides the clamp, so the loop auto-vectorises; its measured
-//! maximum absolute error against f64 tanh is asserted in `tests::tanh_fast_max_error`.
+//! rational 13/6) has no branches besides the clamp, so the loop auto-vectorises. Measured
+//! maximum absolute error against f64 tanh over [−12, 12]: 4.0e-7 (at x ≈ −5.89), asserted
+//! < 1e-6 in `tests::tanh_fast_max_error`. The Python actor's numpy forward uses exact tanh;
+//! 4e-7 per activation is far inside the golden-vector tolerance (DESIGN §7 Trap 2).
 
 use serde::{Deserialize, Serialize};
 
@@ -47,6 +49,29 @@ impl Activation {
         }
     }
 
+    /// In place on a `(rows, bias.len())` buffer: `y ← act(y + b)` row by row, in one pass
+    /// (the layer's bias add fused with its activation).
+    #[inline]
+    pub fn apply_bias(self, y: &mut [f32], bias: &[f32]) {
+        debug_assert!(!bias.is_empty() && y.len() % bias.len() == 0);
+        let rows = y.chunks_exact_mut(bias.len());
+        match self {
+            Activation::Identity => {
+                rows.for_each(|r| r.iter_mut().zip(bias).for_each(|(v, &b)| *v += b))
+            }
+            Activation::Tanh => rows.for_each(|r| {
+                r.iter_mut()
+                    .zip(bias)
+                    .for_each(|(v, &b)| *v = tanh_fast(*v + b))
+            }),
+            Activation::Relu => rows.for_each(|r| {
+                r.iter_mut()
+                    .zip(bias)
+                    .for_each(|(v, &b)| *v = (*v + b).max(0.0))
+            }),
+        }
+    }
+
     /// `dz ← dy ⊙ act'(·)`, with the derivative written through the output `y`.
     #[inline]
     pub fn backward(self, y: &[f32], dy: &[f32], dz: &mut [f32]) {
@@ -76,25 +101,27 @@ pub fn tanh_fast(x: f32) -> f32 {
     const A3: f32 = 6.372_619_3e-4;
     const A5: f32 = 1.485_722_4e-5;
     const A7: f32 = 5.122_297e-8;
-    const A9: f32 = -8.604_671_5e-11;
-    const A11: f32 = 2.000_187_9e-13;
+    const A9: f32 = -8.604_672e-11;
+    const A11: f32 = 2.000_188e-13;
     const A13: f32 = -2.760_768_5e-16;
-    const B0: f32 = 4.893_525_2e-3;
+    const B0: f32 = 4.893_525e-3;
     const B2: f32 = 2.268_434_6e-3;
     const B4: f32 = 1.185_347_1e-4;
     const B6: f32 = 1.198_258_4e-6;
+    // Plain multiply-adds, not `f32::mul_add`: without a target FMA feature that is a libm
+    // call per operation and blocks vectorisation.
     let x = x.clamp(-CLAMP, CLAMP);
     let x2 = x * x;
-    let p = x2.mul_add(A13, A11);
-    let p = x2.mul_add(p, A9);
-    let p = x2.mul_add(p, A7);
-    let p = x2.mul_add(p, A5);
-    let p = x2.mul_add(p, A3);
-    let p = x2.mul_add(p, A1);
+    let p = x2 * A13 + A11;
+    let p = x2 * p + A9;
+    let p = x2 * p + A7;
+    let p = x2 * p + A5;
+    let p = x2 * p + A3;
+    let p = x2 * p + A1;
     let p = x * p;
-    let q = x2.mul_add(B6, B4);
-    let q = x2.mul_add(q, B2);
-    let q = x2.mul_add(q, B0);
+    let q = x2 * B6 + B4;
+    let q = x2 * q + B2;
+    let q = x2 * q + B0;
     p / q
 }
 
@@ -118,14 +145,27 @@ mod tests {
                 worst = xf;
             }
         }
-        for &x in &[0.0f32, 1e-30, -1e-30, 1e-7, -1e-7, f32::MIN_POSITIVE, 1e-3, 100.0, -100.0] {
+        for &x in &[
+            0.0f32,
+            1e-30,
+            -1e-30,
+            1e-7,
+            -1e-7,
+            f32::MIN_POSITIVE,
+            1e-3,
+            100.0,
+            -100.0,
+        ] {
             let err = (tanh_fast(x) as f64 - (x as f64).tanh()).abs();
             max_err = max_err.max(err);
         }
         eprintln!("tanh_fast max abs error = {max_err:.3e} at x = {worst}");
         assert!(max_err < 1e-6, "tanh_fast max error {max_err:e} at {worst}");
         assert_eq!(tanh_fast(0.0), 0.0);
-        assert!((tanh_fast(-0.5) + tanh_fast(0.5)).abs() == 0.0, "odd symmetry");
+        assert!(
+            (tanh_fast(-0.5) + tanh_fast(0.5)).abs() == 0.0,
+            "odd symmetry"
+        );
     }
 
     #[test]
@@ -147,7 +187,12 @@ mod tests {
                 if act == Activation::Relu && pre[i] == 0.0 {
                     continue; // kink
                 }
-                assert!((fd - dz[i]).abs() < 2e-3, "{act:?} at {}: fd {fd} vs {}", pre[i], dz[i]);
+                assert!(
+                    (fd - dz[i]).abs() < 2e-3,
+                    "{act:?} at {}: fd {fd} vs {}",
+                    pre[i],
+                    dz[i]
+                );
             }
         }
     }
