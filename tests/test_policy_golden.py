@@ -1,0 +1,38 @@
+"""The actor's numpy inference (valex.policy) against the learner's own numbers: the same wire
+weights, normaliser, observations and actions give the same normalised observations, means,
+log-probs and selector KL (1e-5). Case written by learner/src/algo.rs's tests."""
+
+import json
+
+import numpy as np
+
+from valex import policy
+from valex.protocol import golden
+
+from conftest import GOLDEN
+
+CASE = json.loads((GOLDEN / "numerics" / "actor_policy_case.json").read_text())
+
+
+def f32(x, *shape):
+    return np.asarray(x, np.float32).reshape(*shape)
+
+
+def test_actor_numpy_inference_matches_the_learner():
+    n, d, a = CASE["n"], CASE["obs_dim"], CASE["act_dim"]
+    exp = CASE["expected"]
+    pi = policy.Gaussian(golden._policy_from(CASE["exploit"]))
+    pe = policy.Gaussian(golden._policy_from(CASE["explore"]))
+    nrm = CASE["obs_norm"]
+    norm = policy.Normalizer(golden.m.ObsNorm(f32(nrm["mean"], d), f32(nrm["var"], d), nrm["eps"], nrm["clip"]))
+    obs = norm(f32(CASE["obs_raw"], n, d))
+    np.testing.assert_allclose(obs, f32(exp["obs"], n, d), rtol=1e-5, atol=1e-5)
+    assert np.abs(obs).max() == nrm["clip"]  # the case exercises the clip
+    mu_i, mu_e = pi.mean(obs), pe.mean(obs)
+    np.testing.assert_allclose(mu_i, f32(exp["mean_i"], n, a), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(mu_e, f32(exp["mean_e"], n, a), rtol=1e-5, atol=1e-5)
+    acts = f32(CASE["actions"], n, a)
+    ls_i, ls_e = f32(CASE["exploit"]["log_std"], a), f32(CASE["explore"]["log_std"], a)
+    np.testing.assert_allclose(policy.log_prob(acts, mu_i, ls_i), exp["logp_i"], rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(policy.log_prob(acts, mu_e, ls_e), exp["logp_e"], rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(policy.kl_divergence(mu_i, ls_i, mu_e, ls_e), exp["kl"], rtol=1e-5, atol=1e-5)
