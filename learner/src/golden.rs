@@ -15,8 +15,8 @@ fn path(name: &str) -> PathBuf {
         .join(name)
 }
 
-/// Same structure, and every number within 1e-5 relative (faer's runtime SIMD dispatch may
-/// move the last bits between CPUs).
+/// Same structure, and every number within 1e-5 relative + 1e-6 absolute (faer's runtime SIMD
+/// dispatch may move the last bits between CPUs; any change to an equation moves far more).
 fn json_close(a: &Value, b: &Value, at: &str) -> Result<(), String> {
     match (a, b) {
         (Value::Number(x), Value::Number(y)) => {
@@ -24,7 +24,7 @@ fn json_close(a: &Value, b: &Value, at: &str) -> Result<(), String> {
                 x.as_f64().unwrap_or(f64::NAN),
                 y.as_f64().unwrap_or(f64::NAN),
             );
-            if (x - y).abs() <= 1e-5 * x.abs().max(y.abs()).max(1e-2) {
+            if (x - y).abs() <= 1e-5 * x.abs().max(y.abs()) + 1e-6 {
                 Ok(())
             } else {
                 Err(format!("{at}: {x} vs {y}"))

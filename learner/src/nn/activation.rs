@@ -4,7 +4,7 @@
 //! tanh uses a rational approximation instead of libm `tanhf` (DESIGN §7 Trap 2: libm tanhf is
 //! a scalar call that dominated the step). The approximation (Eigen's `ptanh_float` minimax
 //! rational 13/6) has no branches besides the clamp, so the loop auto-vectorises. Measured
-//! maximum absolute error against f64 tanh over [−12, 12]: 4.0e-7 (at x ≈ −5.89), asserted
+//! maximum absolute error against f64 tanh over [−12, 12]: 3.5e-7, asserted
 //! < 1e-6 in `tests::tanh_fast_max_error`. The Python actor's numpy forward uses exact tanh;
 //! 4e-7 per activation is far inside the golden-vector tolerance (DESIGN §7 Trap 2).
 
@@ -109,20 +109,16 @@ pub fn tanh_fast(x: f32) -> f32 {
     const B4: f32 = 1.185_347_1e-4;
     const B6: f32 = 1.198_258_4e-6;
     // Plain multiply-adds, not `f32::mul_add`: without a target FMA feature that is a libm
-    // call per operation and blocks vectorisation.
+    // call per operation and blocks vectorisation. Estrin's scheme (powers x², x⁴, x⁸ and
+    // independent pairs) instead of Horner shortens the dependency chain: measured ≈ 20 % faster
+    // here, same coefficients. `clamp` keeps NaN as NaN, so a diverged network stays visible.
     let x = x.clamp(-CLAMP, CLAMP);
     let x2 = x * x;
-    let p = x2 * A13 + A11;
-    let p = x2 * p + A9;
-    let p = x2 * p + A7;
-    let p = x2 * p + A5;
-    let p = x2 * p + A3;
-    let p = x2 * p + A1;
-    let p = x * p;
-    let q = x2 * B6 + B4;
-    let q = x2 * q + B2;
-    let q = x2 * q + B0;
-    p / q
+    let x4 = x2 * x2;
+    let x8 = x4 * x4;
+    let p = (A1 + A3 * x2) + (A5 + A7 * x2) * x4 + ((A9 + A11 * x2) + A13 * x4) * x8;
+    let q = (B0 + B2 * x2) + (B4 + B6 * x2) * x4;
+    x * p / q
 }
 
 #[cfg(test)]
@@ -162,6 +158,7 @@ mod tests {
         eprintln!("tanh_fast max abs error = {max_err:.3e} at x = {worst}");
         assert!(max_err < 1e-6, "tanh_fast max error {max_err:e} at {worst}");
         assert_eq!(tanh_fast(0.0), 0.0);
+        assert!(tanh_fast(f32::NAN).is_nan(), "NaN propagates");
         assert!(
             (tanh_fast(-0.5) + tanh_fast(0.5)).abs() == 0.0,
             "odd symmetry"
