@@ -83,13 +83,14 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
     use rand_distr::StandardNormal;
 
-    /// πi and πe as the actor would receive them (17→64→64→6 tanh), observations spanning the
-    /// clip range ±10 so tanh saturation is covered, actions sampled from πi.
+    /// πi and πe as the actor would receive them, at the real obs/action sizes (17, 6) but
+    /// 16-16 hidden layers to keep the committed file small (same code paths as 64-64);
+    /// observations span the clip range ±10 so tanh saturation is covered; actions from πi.
     fn policy_case() -> Value {
         let (obs_dim, act_dim, n) = (17, 6, 8);
         let mut rng = ChaCha8Rng::seed_from_u64(77);
-        let mut pi = ActorCritic::new(obs_dim, act_dim, &[64, 64], 1).expect("model");
-        let mut pe = ActorCritic::new(obs_dim, act_dim, &[64, 64], 2).expect("model");
+        let mut pi = ActorCritic::new(obs_dim, act_dim, &[16, 16], 1).expect("model");
+        let mut pe = ActorCritic::new(obs_dim, act_dim, &[16, 16], 2).expect("model");
         // Head gain 1 so μ carries signal (the CleanRL 0.01 head gives μ ≈ 0).
         pi.policy.init_orthogonal(2f32.sqrt(), 1.0, &mut rng);
         pe.policy.init_orthogonal(2f32.sqrt(), 1.0, &mut rng);
