@@ -540,6 +540,17 @@ impl PpoLearner {
         }
     }
 
+    /// The minibatch-shuffle RNG. It is not part of the safetensors bytes: a checkpoint keeps
+    /// it in its JSON state (`get_seed`, `get_stream`, `get_word_pos` restore it exactly).
+    pub fn shuffle_rng(&self) -> &ChaCha8Rng {
+        &self.rng
+    }
+
+    /// Restore the minibatch-shuffle RNG (checkpoint resume).
+    pub fn set_shuffle_rng(&mut self, rng: ChaCha8Rng) {
+        self.rng = rng;
+    }
+
     /// Learning rate for the next steps (the runner computes the annealing fraction).
     pub fn set_lr(&mut self, lr: f32) {
         self.adam.set_lr(lr);

@@ -305,7 +305,11 @@ fn safetensors_round_trip_with_optimizer_state() {
     assert_eq!(fresh.adam.t, 4);
     // With the shuffle RNG carried separately (it belongs to the checkpoint's JSON state),
     // continuing from the restored state is bit-identical to continuing from the original.
-    fresh.rng = l.rng.clone();
+    let saved = l.shuffle_rng();
+    let mut rng = ChaCha8Rng::from_seed(saved.get_seed());
+    rng.set_stream(saved.get_stream());
+    rng.set_word_pos(saved.get_word_pos());
+    fresh.set_shuffle_rng(rng);
     l.update(&c.batch()).unwrap();
     fresh.update(&c.batch()).unwrap();
     assert_eq!(fresh.ac, l.ac);
