@@ -106,20 +106,23 @@ async fn ingest(session: zenoh::Session, run: String, tx: mpsc::Sender<Event>, c
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut refusals = RefusalLog { last: BTreeMap::new() };
     loop {
+        // Biased, in this order: an actor publishes a chunk's episodes before the chunk, and the
+        // runner attributes episodes to the version that played them when the chunk arrives.
         let event = tokio::select! {
-            s = hellos.recv_async() => { let Ok(s) = s else { break }; let b = transport::payload(&s);
-                Counters::bump(&counters.bytes_in, b.len() as u64);
-                decode::<Hello>(&b).map(Event::Hello).map_err(|e| refusals.note(&counters, s.key_expr().as_str(), &e)) }
-            s = rollouts.recv_async() => { let Ok(s) = s else { break }; let b = transport::payload(&s);
-                Counters::bump(&counters.bytes_in, b.len() as u64);
-                decode::<Rollout>(&b).map(Event::Rollout).map_err(|e| refusals.note(&counters, s.key_expr().as_str(), &e)) }
-            s = episodes.recv_async() => { let Ok(s) = s else { break }; let b = transport::payload(&s);
-                decode::<EpisodeStats>(&b).map(Event::Episode).map_err(|e| refusals.note(&counters, s.key_expr().as_str(), &e)) }
+            biased;
             s = alive.recv_async() => { let Ok(s) = s else { break };
                 match keys::actor_of(s.key_expr().as_str()) {
                     Some(a) => Ok(Event::Alive { actor: a.to_string(), alive: s.kind() == SampleKind::Put }),
                     None => Err(()),
                 } }
+            s = hellos.recv_async() => { let Ok(s) = s else { break }; let b = transport::payload(&s);
+                Counters::bump(&counters.bytes_in, b.len() as u64);
+                decode::<Hello>(&b).map(Event::Hello).map_err(|e| refusals.note(&counters, s.key_expr().as_str(), &e)) }
+            s = episodes.recv_async() => { let Ok(s) = s else { break }; let b = transport::payload(&s);
+                decode::<EpisodeStats>(&b).map(Event::Episode).map_err(|e| refusals.note(&counters, s.key_expr().as_str(), &e)) }
+            s = rollouts.recv_async() => { let Ok(s) = s else { break }; let b = transport::payload(&s);
+                Counters::bump(&counters.bytes_in, b.len() as u64);
+                decode::<Rollout>(&b).map(Event::Rollout).map_err(|e| refusals.note(&counters, s.key_expr().as_str(), &e)) }
         };
         if let Ok(event) = event {
             if tx.send(event).await.is_err() {
@@ -199,6 +202,10 @@ struct Loop {
     out: Outbox,
     counters: Arc<Counters>,
     actors: BTreeMap<String, ActorInfo>,
+    /// Training episodes not yet counted, by the version that played them, then actor, in
+    /// arrival order: counted in that order once the version's batch is in, so a sync run's
+    /// metrics do not depend on message timing.
+    pending_episodes: BTreeMap<u64, BTreeMap<String, Vec<(f64, u32)>>>,
     recent_returns: VecDeque<f64>,
     recent_lengths: VecDeque<u32>,
     episodes_total: u64,
@@ -268,19 +275,33 @@ impl Loop {
                             eps.push(ep);
                         }
                     }
-                    None => {
-                        self.episodes_total += 1;
-                        self.recent_returns.push_back(ep.episode_return);
-                        self.recent_lengths.push_back(ep.length);
-                        if self.recent_returns.len() > RECENT {
-                            self.recent_returns.pop_front();
-                            self.recent_lengths.pop_front();
-                        }
-                    }
+                    None => self
+                        .pending_episodes
+                        .entry(ep.policy_version)
+                        .or_default()
+                        .entry(ep.actor_id)
+                        .or_default()
+                        .push((ep.episode_return, ep.length)),
                 }
                 Ok(None)
             }
             Event::Rollout(r) => Ok(Some(r)),
+        }
+    }
+
+    /// Counts the episodes played by versions up to `version`.
+    fn count_episodes(&mut self, version: u64) {
+        let later = self.pending_episodes.split_off(&(version + 1));
+        for (_, by_actor) in std::mem::replace(&mut self.pending_episodes, later) {
+            for (ret, len) in by_actor.into_values().flatten() {
+                self.episodes_total += 1;
+                self.recent_returns.push_back(ret);
+                self.recent_lengths.push_back(len);
+                if self.recent_returns.len() > RECENT {
+                    self.recent_returns.pop_front();
+                    self.recent_lengths.pop_front();
+                }
+            }
         }
     }
 
@@ -378,6 +399,7 @@ pub async fn train(cfg: Config, resume: bool) -> Result<Summary> {
         out,
         counters,
         actors: BTreeMap::new(),
+        pending_episodes: BTreeMap::new(),
         recent_returns: VecDeque::new(),
         recent_lengths: VecDeque::new(),
         episodes_total: 0,
@@ -504,6 +526,7 @@ async fn run_loop(lp: &mut Loop, restored: Option<(Algo, TrainState)>) -> Result
             last_chunk = Instant::now();
         }
         let collect_s = collect_start.elapsed().as_secs_f64();
+        lp.count_episodes(v);
 
         // Fixed order (actor id, then arrival) makes a sync run reproducible from its seed.
         let ordered: Vec<Rollout> = chunks.into_values().flatten().collect();
