@@ -102,14 +102,14 @@ def test_training_carries_on_when_an_actor_is_killed(learner_bin, tmp_path):
     env = {**os.environ, "VALEX_PYTHON": str(ROOT / ".venv" / "bin" / "python")}
     name = run_name("kill")
     cmd = [str(learner_bin), "train", "--config", str(cfg), "--run-dir", str(run_dir), "--name", name,
-           "--listen", f"tcp/127.0.0.1:{free_port()}", "--total-steps", str(512 * 12)]
+           "--listen", f"tcp/127.0.0.1:{free_port()}", "--total-steps", str(512 * 40)]
     p = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.time() + 180
         while not (run_dir / "metrics.jsonl").exists() or len(metrics(run_dir)) < 2:
             assert p.poll() is None and time.time() < deadline
             time.sleep(0.2)
-        pids = subprocess.run(["pgrep", "-f", f"--run {name} --actor-id actor-1"], capture_output=True, text=True).stdout.split()
+        pids = subprocess.run(["pgrep", "-f", "--", f"--run {name} --actor-id actor-1"], capture_output=True, text=True).stdout.split()
         assert pids, "actor-1 not found"
         for pid in pids:
             os.kill(int(pid), signal.SIGKILL)
@@ -117,5 +117,5 @@ def test_training_carries_on_when_an_actor_is_killed(learner_bin, tmp_path):
     finally:
         p.kill()
     assert p.returncode == 0, err[-3000:]
-    assert "trained 6144 steps in 12 iterations" in out
+    assert "trained 20480 steps in 40 iterations" in out
     assert "actor-1: died" in err and "restarting" in err, err[-3000:]

@@ -90,6 +90,9 @@ struct TrainArgs {
     envs_per_actor: Option<u32>,
     #[arg(long, value_enum)]
     rollout_mode: Option<ModeArg>,
+    /// Replace an existing run in the run folder instead of refusing to start.
+    #[arg(long, conflicts_with = "resume")]
+    overwrite: bool,
 }
 
 #[derive(Subcommand)]
@@ -109,7 +112,7 @@ enum Cmd {
     },
 }
 
-fn resolve(a: TrainArgs) -> Result<(Config, bool)> {
+fn resolve(a: TrainArgs) -> Result<(Config, bool, bool)> {
     let path = match (&a.config, &a.resume) {
         (Some(c), _) => c.clone(),
         (None, Some(dir)) => dir.join("config.toml"),
@@ -160,17 +163,17 @@ fn resolve(a: TrainArgs) -> Result<(Config, bool)> {
         };
     }
     cfg.validate().with_context(|| format!("in config {}", path.display()))?;
-    Ok((cfg, a.resume.is_some()))
+    Ok((cfg, a.resume.is_some(), a.overwrite))
 }
 
 async fn train(args: TrainArgs) -> Result<()> {
-    let (cfg, resume) = resolve(args)?;
+    let (cfg, resume, overwrite) = resolve(args)?;
     eprintln!(
         "valex: training {:?} on {} for {} steps (run {}, seed {}, {} actors x {} envs, {:?} mode), listening on {:?}",
         cfg.run.method, cfg.env.id, cfg.run.total_steps, cfg.run.name, cfg.run.seed, cfg.rollout.actors,
         cfg.rollout.envs_per_actor, cfg.rollout.mode, cfg.transport.listen
     );
-    let summary = runner::train(cfg, resume).await?;
+    let summary = runner::train(cfg, resume, overwrite).await?;
     println!(
         "trained {} steps in {} iterations, {:.0} s; run folder {}",
         summary.global_step, summary.iterations, summary.wall_s, summary.run_dir.display()
@@ -190,6 +193,7 @@ fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,zenoh=warn".into()))
         .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     let runtime = match tokio::runtime::Runtime::new() {
         Ok(rt) => rt,

@@ -343,9 +343,18 @@ impl Loop {
 pub struct Interrupted;
 
 /// Trains per `cfg`; with `resume`, continues from the newest checkpoint in the run folder.
-pub async fn train(cfg: Config, resume: bool) -> Result<Summary> {
+pub async fn train(cfg: Config, resume: bool, overwrite: bool) -> Result<Summary> {
     cfg.validate()?;
     let run_dir = cfg.run_dir();
+    if !resume && (run_dir.join("metrics.jsonl").exists() || run_dir.join("checkpoints").exists()) {
+        if !overwrite {
+            bail!(
+                "{} already holds a run: continue it with --resume {0}, replace it with --overwrite, or pick another --name / --run-dir",
+                run_dir.display()
+            );
+        }
+        std::fs::remove_dir_all(&run_dir).with_context(|| format!("clearing {}", run_dir.display()))?;
+    }
     std::fs::create_dir_all(&run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
     std::fs::write(run_dir.join("config.toml"), toml::to_string_pretty(&cfg)?)?;
 
