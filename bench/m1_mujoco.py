@@ -70,7 +70,7 @@ def main():
     ap.add_argument("--env", default="Hopper-v5", choices=sorted(PRESET))
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     ap.add_argument("--total-steps", type=int, help="override the preset's 1M (partial runs are labelled by steps)")
-    ap.add_argument("--local-actors", type=int, default=1)
+    ap.add_argument("--local-actors", type=int, default=2)
     a = ap.parse_args()
     path = ROOT / "bench" / "results" / "m1-mujoco.json"
     previous = json.loads(path.read_text()) if path.exists() else {}
@@ -83,7 +83,7 @@ def main():
         write_result("m1-mujoco", figures,
                      "eval = mean of 10 deterministic episodes of πi after training (eval.json); "
                      "train = mean return of the last 100 training episodes (stochastic policy, CleanRL's figure). "
-                     "mean/std over seeds (population std). Preset configs/<env>-m1.toml, local actors on loopback.")
+                     "mean/std over seeds (population std). Preset configs/<env>-m1.toml (batch 2048 = 2 local actors x 1 env x 1024 steps, sync mode), on loopback.")
 
 
 if __name__ == "__main__":
