@@ -40,7 +40,7 @@ def run_seed(env_id: str, seed: int, total_steps: int | None, actors: int) -> di
     run_dir = ROOT / "runs" / "bench-m1" / f"{PRESET[env_id]}-s{seed}"
     cmd = [str(ROOT / "target/release/valex-learner"), "train", "--config", str(preset), "--seed", str(seed),
            "--local-actors", str(actors), "--run-dir", str(run_dir), "--name", f"bench-{PRESET[env_id]}-s{seed}",
-           "--listen", f"tcp/127.0.0.1:{free_port()}"]
+           "--listen", f"tcp/127.0.0.1:{free_port()}", "--overwrite"]
     if total_steps:
         cmd += ["--total-steps", str(total_steps)]
     print("+", " ".join(cmd), flush=True)

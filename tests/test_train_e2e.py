@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+from valex.exported import load_policy
+
 from conftest import ROOT, free_port, run_name
 
 CONFIGS = ROOT / "tests" / "configs"
@@ -48,9 +50,29 @@ def test_hopper_training_beats_the_barely_trained_policy(learner_bin, tmp_path):
     rows = metrics(tmp_path / "full")
     assert [r["iteration"] for r in rows] == list(range(1, 21))
     assert rows[-1]["global_step"] == 40960
-    # Exported policy and TensorBoard files are there.
-    assert (tmp_path / "full" / "policy" / "exploit.safetensors").exists()
     assert any((tmp_path / "full" / "tensorboard").iterdir())
+    # The exported policy loads in Python without the learner and plays like the evaluated one.
+    pol = load_policy(tmp_path / "full" / "policy")
+    from valex.evaluation import Evaluator
+    py_returns = [r for r, _, _ in Evaluator("Hopper-v5", pol.spec).run(pol, 3, seed=123)]
+    assert abs(sum(py_returns) / 3 - after["mean"]) < 0.25 * after["mean"] + 50, (py_returns, after)
+
+
+def test_async_mode_trains_with_bounded_policy_lag(learner_bin, tmp_path):
+    r = train(learner_bin, CONFIGS / "pendulum-short.toml", tmp_path / "run", "--rollout-mode", "async")
+    assert "trained" in r.stdout
+    rows = metrics(tmp_path / "run")
+    assert rows[-1]["global_step"] >= 3072
+    lags = [x["charts/policy_lag"] for x in rows]
+    assert all(0 <= lag <= 2 for lag in lags), lags  # max_policy_lag = 2 (default)
+    assert json.loads((tmp_path / "run" / "eval.json").read_text())["episodes"] == 2
+
+
+def test_a_second_run_into_the_same_folder_is_refused(learner_bin, tmp_path):
+    cfg = CONFIGS / "pendulum-short.toml"
+    train(learner_bin, cfg, tmp_path / "run", "--total-steps", "512")
+    r = train(learner_bin, cfg, tmp_path / "run", "--total-steps", "512", check=False)
+    assert r.returncode == 1 and "already holds a run" in r.stderr and "--resume" in r.stderr
 
 
 def test_same_seed_in_sync_mode_gives_identical_metrics(learner_bin, tmp_path):

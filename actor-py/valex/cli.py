@@ -16,15 +16,37 @@ def main(argv=None) -> int:
     pr.add_argument("--run", default="probe", help="run name (key namespace valex/<run>/...)")
     pr.add_argument("--actor", default="probe-actor", help="actor id")
     pr.add_argument("--timeout", type=float, default=30.0, help="seconds to wait for the learner")
+    ev = sub.add_parser("eval", help="evaluate an exported policy (runs/<name>/policy) with its mean action")
+    ev.add_argument("policy", help="policy folder written by valex-learner (runs/<name>/policy)")
+    ev.add_argument("--episodes", type=int, default=10)
+    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--env", help="environment id (default: the one the policy was trained on)")
     args = ap.parse_args(argv)
     try:
         if args.command == "probe":
             from . import probe
             probe.run(args.connect or [DEFAULT_CONNECT], args.run, args.actor, args.timeout)
-    except (TimeoutError, ConnectionError, AssertionError, ValueError) as e:
+        elif args.command == "eval":
+            _eval(args)
+    except (TimeoutError, ConnectionError, AssertionError, ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
     return 0
+
+
+def _eval(args) -> None:
+    import json
+
+    import numpy as np
+
+    from .evaluation import Evaluator
+    from .exported import load_policy
+
+    pol = load_policy(args.policy)
+    env_id = args.env or pol.env_id
+    returns = [r for r, _, _ in Evaluator(env_id, pol.spec).run(pol, args.episodes, args.seed)]
+    print(json.dumps({"env_id": env_id, "episodes": len(returns), "returns": returns,
+                      "mean": float(np.mean(returns)), "std": float(np.std(returns))}))
 
 
 if __name__ == "__main__":
