@@ -48,9 +48,12 @@ class Collector:
         self.rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5EED]))
         self.last_obs = np.asarray(first_obs, _F32).reshape(self.k, spec.obs_dim).copy()
         self.chunk_seq = 0
-        self.ep_return = np.zeros(self.k, np.float64)
-        self.ep_length = np.zeros(self.k, np.int64)
-        self.ep_exploit = np.zeros(self.k, np.int64)
+        # Each env's running episode: totals carried from earlier chunks, and the row of this chunk
+        # where its steps begin; summed from the chunk's arrays only when it ends (not per step).
+        self.carry_return = np.zeros(self.k, np.float64)
+        self.carry_length = np.zeros(self.k, np.int64)
+        self.carry_exploit = np.zeros(self.k, np.int64)
+        self.start = np.zeros(self.k, np.int64)
         self._buf: Optional[_Buffers] = None
 
     def collect(self, behaviour: Behaviour, t: int, poll: Optional[Callable[[], None]] = None) -> Rollout:
@@ -68,22 +71,22 @@ class Collector:
             b.behavior_logp[i] = logp
             b.selected[i] = sel
             b.kl[i] = kl
-            obs, rew, term, trunc, info = self.envs.step(np.clip(a, low, high))
+            obs, rew, term, trunc, info = self.envs.step(np.minimum(np.maximum(a, low), high))
             b.obs[i + 1] = obs
             b.rewards[i] = rew
             b.terminated[i] = term
             b.truncated[i] = trunc
-            self.ep_return += rew
-            self.ep_length += 1
-            self.ep_exploit += sel == 0
             if "final_obs" in info:
                 for k in np.flatnonzero(term | trunc):
                     b.final_obs[n_final] = info["final_obs"][k]
                     n_final += 1
-                    self._end_episode(k, info, behaviour.version)
+                    self._end_episode(b, i, k, info, behaviour.version)
             if poll is not None and i % POLL_EVERY == POLL_EVERY - 1:
                 poll()
         self.last_obs[:] = b.obs[t]
+        for k in range(self.k):
+            self._carry(b, t, k)
+        self.start[:] = 0
         # An empty (0, D) view makes the codec's memoryview cast fail (protocol.messages._Writer.array);
         # a flat empty array encodes to the same bytes.
         final_obs = b.final_obs[:n_final] if n_final else b.final_obs[:0].reshape(0)
@@ -93,13 +96,22 @@ class Collector:
         self.chunk_seq += 1
         return rollout
 
-    def _end_episode(self, k: int, info: dict, version: int) -> None:
-        length = int(self.ep_length[k])
-        self.on_episode(EpisodeStats(self.actor_id, version, k, float(self.ep_return[k]), length,
-                                     final_success(info, k), float(self.ep_exploit[k]) / length, None))
-        self.ep_return[k] = 0.0
-        self.ep_length[k] = 0
-        self.ep_exploit[k] = 0
+    def _carry(self, b: _Buffers, end: int, k: int) -> None:
+        """Adds env k's rows start..end (exclusive) of this chunk to its running episode."""
+        rows = slice(self.start[k], end)
+        self.carry_return[k] += b.rewards[rows, k].sum(dtype=np.float64)
+        self.carry_length[k] += end - self.start[k]
+        self.carry_exploit[k] += int(np.count_nonzero(b.selected[rows, k] == 0))
+
+    def _end_episode(self, b: _Buffers, i: int, k: int, info: dict, version: int) -> None:
+        self._carry(b, i + 1, k)
+        length = int(self.carry_length[k])
+        self.on_episode(EpisodeStats(self.actor_id, version, k, float(self.carry_return[k]), length,
+                                     final_success(info, k), float(self.carry_exploit[k]) / length, None))
+        self.carry_return[k] = 0.0
+        self.carry_length[k] = 0
+        self.carry_exploit[k] = 0
+        self.start[k] = i + 1
 
 
 def final_success(info: dict, k: int) -> Optional[bool]:

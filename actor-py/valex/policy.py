@@ -19,22 +19,47 @@ _HALF_LOG_2PI = _F32(0.5 * math.log(2.0 * math.pi))
 
 
 class Mlp:
-    """``y = act(W x + b)`` layer by layer, on a batch ``x (K, in)``; W is stored as (out, in) on
-    the wire and kept transposed here so a step is one ``x @ Wᵀ`` per layer."""
+    """``y = act(W x + b)`` layer by layer, on a batch ``x (K, in)``.
+
+    Each layer is kept as the augmented matrix ``[Wᵀ; b]`` (in+1, out) and each layer's input lives
+    in a per-K buffer whose last column is 1, so one matmul applies weight and bias: at K = 1 numpy's
+    per-call cost, not arithmetic, is the price of a step, and this halves the calls."""
 
     def __init__(self, params: PolicyParams):
-        self.layers = [(np.ascontiguousarray(np.asarray(d.weight, _F32).reshape(d.out_dim, d.in_dim).T),
-                        np.asarray(d.bias, _F32).copy(), Activation(d.activation)) for d in params.layers]
+        self.in_dim = params.layers[0].in_dim
+        self.mats = [np.ascontiguousarray(np.vstack([np.asarray(d.weight, _F32).reshape(d.out_dim, d.in_dim).T,
+                                                     np.asarray(d.bias, _F32)[None]])) for d in params.layers]
+        self.acts = [Activation(d.activation) for d in params.layers]
+        self._bufs: dict = {}
+
+    def _buffers(self, k: int) -> list:
+        bufs = self._bufs.get(k)
+        if bufs is None:
+            bufs = self._bufs[k] = [np.ones((k, m.shape[0]), _F32) for m in self.mats]
+        return bufs
+
+    def input(self, k: int) -> np.ndarray:
+        """The (K, in) view to write this batch's input into before :meth:`forward`."""
+        return self._buffers(k)[0][:, :-1]
+
+    def forward(self, k: int) -> np.ndarray:
+        """Runs the network on what :meth:`input` holds; returns a new (K, out) array."""
+        bufs = self._buffers(k)
+        last = len(self.mats) - 1
+        for i, (m, act) in enumerate(zip(self.mats, self.acts)):
+            y = bufs[i] @ m
+            out = y if i == last else bufs[i + 1][:, :-1]
+            if act == Activation.TANH:
+                np.tanh(y, out=out)
+            elif act == Activation.RELU:
+                np.maximum(y, 0, out=out)
+            elif i != last:
+                out[...] = y
+        return y
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
-        for wt, b, act in self.layers:
-            x = x @ wt
-            x += b
-            if act == Activation.TANH:
-                np.tanh(x, out=x)
-            elif act == Activation.RELU:
-                np.maximum(x, 0, out=x)
-        return x
+        self.input(len(x))[...] = x
+        return self.forward(len(x))
 
 
 class Normalizer:
@@ -45,10 +70,11 @@ class Normalizer:
         self.std = np.sqrt(np.asarray(norm.var, _F32) + _F32(norm.eps))
         self.clip = _F32(norm.clip)
 
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        x = np.subtract(obs, self.mean, dtype=_F32)
+    def __call__(self, obs: np.ndarray, out: np.ndarray = None) -> np.ndarray:
+        x = np.subtract(obs, self.mean, out=out, dtype=_F32)
         x /= self.std
-        return np.clip(x, -self.clip, self.clip, out=x)
+        np.maximum(x, -self.clip, out=x)
+        return np.minimum(x, self.clip, out=x)
 
 
 class Gaussian:
@@ -58,7 +84,6 @@ class Gaussian:
         self.mlp = Mlp(params)
         self.log_std = np.asarray(params.log_std, _F32).copy()
         self.std = np.exp(self.log_std)
-        self.inv_std = _F32(1.0) / self.std
         # Σ log σ + A/2 · log 2π: the part of −log p that does not depend on the action.
         self.log_norm = _F32(self.log_std.sum(dtype=_F32) + _F32(self.log_std.size) * _HALF_LOG_2PI)
 
@@ -101,13 +126,17 @@ class _SelectorKl:
 
 class Behaviour:
     """The behaviour policy one Weights message defines: πi alone (M1) or the Policy Selector
-    between πi and πe (M2/M3): exploit when D = KL(πi ‖ πe) > λ, else explore."""
+    between πi and πe (M2/M3): exploit when D = KL(πi ‖ πe) > λ, else explore.
+
+    The log-prob of a sampled action is computed from its standard-normal noise, ``z = (a − μ)/σ``
+    by construction, which is the formula's value without recomputing z."""
 
     def __init__(self, w: Weights):
         self.version = w.version
         self.norm = Normalizer(w.obs_norm)
         self.exploit = Gaussian(w.exploit)
         self.select = w.method != Method.M1
+        self._zeros: dict = {}
         if self.select:
             if w.explore is None:
                 raise ValueError(f"weights v{w.version}: method {w.method.name} needs an exploration policy")
@@ -115,36 +144,45 @@ class Behaviour:
             self.kl = _SelectorKl(self.exploit, self.explore)
             self.lam = _F32(w.lambda_)
             self._std = np.stack([self.exploit.std, self.explore.std])
-            self._inv_std = np.stack([self.exploit.inv_std, self.explore.inv_std])
             self._log_norm = np.array([self.exploit.log_norm, self.explore.log_norm], _F32)
+
+    def _normalised_mean(self, obs_raw: np.ndarray) -> np.ndarray:
+        k = len(obs_raw)
+        self.norm(obs_raw, out=self.exploit.mlp.input(k))
+        return self.exploit.mlp.forward(k)
 
     def act(self, obs_raw: np.ndarray, rng: np.random.Generator):
         """Samples one action per row of ``obs_raw (K, D)``. Returns ``(actions (K, A) as sampled,
-        logp (K,) under the selected policy, selected (K,) u8 with 0 = πi and 1 = πe, kl (K,))``."""
-        x = self.norm(obs_raw)
-        mu = self.exploit.mean(x)
+        logp (K,) under the selected policy, selected (K,) u8 with 0 = πi and 1 = πe, kl (K,))``;
+        for M1 the last two are shared read-only zeros."""
+        k = len(obs_raw)
+        mu = self._normalised_mean(obs_raw)
         noise = rng.standard_normal(mu.shape, dtype=_F32)
+        logp = np.vecdot(noise, noise)
+        logp *= _F32(-0.5)
         if not self.select:
             a = noise * self.exploit.std
             a += mu
-            z = (a - mu) * self.exploit.inv_std
-            logp = np.einsum("ka,ka->k", z, z)
-            logp *= _F32(-0.5)
             logp -= self.exploit.log_norm
-            return a, logp, np.zeros(len(a), np.uint8), np.zeros(len(a), _F32)
-        mu_e = self.explore.mean(x)
+            return (a, logp, *self._no_selection(k))
+        emlp = self.explore.mlp
+        emlp.input(k)[...] = self.exploit.mlp.input(k)
+        mu_e = emlp.forward(k)
         kl = self.kl(mu, mu_e)
         selected = (kl <= self.lam).view(np.uint8)
-        explore = selected.astype(bool)
-        mu[explore] = mu_e[explore]
         a = noise * self._std[selected]
-        a += mu
-        z = (a - mu) * self._inv_std[selected]
-        logp = np.einsum("ka,ka->k", z, z)
-        logp *= _F32(-0.5)
+        a += np.where(selected.astype(bool)[:, None], mu_e, mu)
         logp -= self._log_norm[selected]
         return a, logp, selected, kl
 
+    def _no_selection(self, k: int):
+        z = self._zeros.get(k)
+        if z is None:
+            z = self._zeros[k] = (np.zeros(k, np.uint8), np.zeros(k, _F32))
+            for arr in z:
+                arr.flags.writeable = False
+        return z
+
     def mean_action(self, obs_raw: np.ndarray) -> np.ndarray:
         """πi's mean: the deterministic action used for evaluation."""
-        return self.exploit.mean(self.norm(obs_raw))
+        return self._normalised_mean(obs_raw)
