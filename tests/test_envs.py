@@ -67,9 +67,11 @@ def test_multidimensional_observations_are_flattened_and_summarised():
     assert spec.act_low.dtype == np.float32 and (spec.act_low == -1).all() and (spec.act_high == 1).all()
 
 
-def test_hopper_summary():
-    spec = env_spec_summary(make_vector_env("Hopper-v5", 1, 0)[0])
+def test_hopper_summary_and_infos_reduced_to_success():
+    envs, _ = make_vector_env("Hopper-v5", 1, 0)
+    spec = env_spec_summary(envs)
     assert (spec.obs_dim, spec.act_dim) == (11, 3)
+    assert envs.step(np.zeros((1, 3), np.float32))[4] == {}  # Hopper's info keys are dropped (SuccessInfoOnly)
     np.testing.assert_array_equal(spec.act_high, [1, 1, 1])
 
 

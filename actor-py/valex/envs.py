@@ -36,6 +36,20 @@ def _check_spaces(env_id: str, obs_space, act_space) -> None:
         raise ValueError(f"{env_id}: action space {act_space} is unbounded; the actor clips actions to finite bounds")
 
 
+class SuccessInfoOnly(gym.Wrapper):
+    """Keeps only ``info["is_success"]``, the one info key the actor reports. SyncVectorEnv merges
+    every key of every sub-env's info into arrays on every step; for Hopper-v5's six keys that
+    cost ≈15-30 µs a step here, about a tenth of the env's own step."""
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return obs, reward, terminated, truncated, ({"is_success": info["is_success"]} if "is_success" in info else {})
+
+    def reset(self, **kwargs):
+        obs, _ = self.env.reset(**kwargs)
+        return obs, {}
+
+
 def make_env(env_id: str, **kwargs) -> gym.Env:
     """One environment, its Box observation flattened to 1-D when it is not already."""
     try:
@@ -54,11 +68,12 @@ def make_env(env_id: str, **kwargs) -> gym.Env:
 
 def make_vector_env(env_id: str, num_envs: int, seed: int):
     """``num_envs`` copies of ``env_id`` in a SyncVectorEnv with SAME_STEP autoreset, reset once with
-    seed ``seed + i`` for env i. Returns ``(envs, first_obs)``. ``copy=False``: the caller copies
+    seed ``seed + i`` for env i, infos reduced to ``is_success`` (:class:`SuccessInfoOnly`).
+    Returns ``(envs, first_obs)``. ``copy=False``: the caller copies
     each step's observations into its own buffers, so Gymnasium's defensive deepcopy is waste."""
     if num_envs < 1:
         raise ValueError(f"num_envs must be at least 1, got {num_envs}")
-    envs = SyncVectorEnv([lambda: make_env(env_id) for _ in range(num_envs)],
+    envs = SyncVectorEnv([lambda: SuccessInfoOnly(make_env(env_id)) for _ in range(num_envs)],
                          autoreset_mode=AutoresetMode.SAME_STEP, copy=False)
     obs, _ = envs.reset(seed=[seed + i for i in range(num_envs)])
     return envs, obs

@@ -16,6 +16,8 @@ from .protocol import Activation, Method, ObsNorm, PolicyParams, Weights
 
 _F32 = np.float32
 _HALF_LOG_2PI = _F32(0.5 * math.log(2.0 * math.pi))
+# Hot-path constants are 0-d arrays: numpy applies them faster than scalars (≈1.8 vs 2.5 µs a call).
+_MINUS_HALF = np.array(-0.5, _F32)
 
 
 class Mlp:
@@ -30,30 +32,33 @@ class Mlp:
         self.mats = [np.ascontiguousarray(np.vstack([np.asarray(d.weight, _F32).reshape(d.out_dim, d.in_dim).T,
                                                      np.asarray(d.bias, _F32)[None]])) for d in params.layers]
         self.acts = [Activation(d.activation) for d in params.layers]
-        self._bufs: dict = {}
+        self._plans: dict = {}
 
-    def _buffers(self, k: int) -> list:
-        bufs = self._bufs.get(k)
-        if bufs is None:
-            bufs = self._bufs[k] = [np.ones((k, m.shape[0]), _F32) for m in self.mats]
-        return bufs
+    def _plan(self, k: int):
+        """Per batch size: the input view, and for each layer (input buffer, matrix, activation,
+        view of the next layer's input to write into, or None for the output layer)."""
+        plan = self._plans.get(k)
+        if plan is None:
+            bufs = [np.ones((k, m.shape[0]), _F32) for m in self.mats]
+            outs = [buf[:, :-1] for buf in bufs[1:]] + [None]
+            plan = self._plans[k] = (bufs[0][:, :-1], list(zip(bufs, self.mats, self.acts, outs)))
+        return plan
 
     def input(self, k: int) -> np.ndarray:
         """The (K, in) view to write this batch's input into before :meth:`forward`."""
-        return self._buffers(k)[0][:, :-1]
+        return self._plan(k)[0]
 
     def forward(self, k: int) -> np.ndarray:
         """Runs the network on what :meth:`input` holds; returns a new (K, out) array."""
-        bufs = self._buffers(k)
-        last = len(self.mats) - 1
-        for i, (m, act) in enumerate(zip(self.mats, self.acts)):
-            y = bufs[i] @ m
-            out = y if i == last else bufs[i + 1][:, :-1]
+        for buf, m, act, out in self._plan(k)[1]:
+            y = buf @ m
+            if out is None:
+                out = y
             if act == Activation.TANH:
                 np.tanh(y, out=out)
             elif act == Activation.RELU:
                 np.maximum(y, 0, out=out)
-            elif i != last:
+            elif out is not y:
                 out[...] = y
         return y
 
@@ -68,12 +73,13 @@ class Normalizer:
     def __init__(self, norm: ObsNorm):
         self.mean = np.asarray(norm.mean, _F32).copy()
         self.std = np.sqrt(np.asarray(norm.var, _F32) + _F32(norm.eps))
-        self.clip = _F32(norm.clip)
+        self.clip = np.array(norm.clip, _F32)
+        self.neg_clip = -self.clip
 
     def __call__(self, obs: np.ndarray, out: np.ndarray = None) -> np.ndarray:
         x = np.subtract(obs, self.mean, out=out, dtype=_F32)
         x /= self.std
-        np.maximum(x, -self.clip, out=x)
+        np.maximum(x, self.neg_clip, out=x)
         return np.minimum(x, self.clip, out=x)
 
 
@@ -85,7 +91,7 @@ class Gaussian:
         self.log_std = np.asarray(params.log_std, _F32).copy()
         self.std = np.exp(self.log_std)
         # Σ log σ + A/2 · log 2π: the part of −log p that does not depend on the action.
-        self.log_norm = _F32(self.log_std.sum(dtype=_F32) + _F32(self.log_std.size) * _HALF_LOG_2PI)
+        self.log_norm = np.array(self.log_std.sum(dtype=_F32) + _F32(self.log_std.size) * _HALF_LOG_2PI, _F32)
 
     def mean(self, x: np.ndarray) -> np.ndarray:
         return self.mlp(x)
@@ -159,7 +165,7 @@ class Behaviour:
         mu = self._normalised_mean(obs_raw)
         noise = rng.standard_normal(mu.shape, dtype=_F32)
         logp = np.vecdot(noise, noise)
-        logp *= _F32(-0.5)
+        logp *= _MINUS_HALF
         if not self.select:
             a = noise * self.exploit.std
             a += mu
