@@ -74,6 +74,9 @@ def test_sync_actor_streams_exact_chunks_evaluates_and_stops(learner):
         assert (hello.actor_id, hello.env_id, hello.num_envs, hello.obs_dim, hello.act_dim, hello.seed) == \
             ("e2e-actor", ENV, K, 3, 1, SEED)
         assert hello.pid == actor.pid and list(hello.act_low) == [-2] and list(hello.act_high) == [2]
+        alive = [str(r.ok.key_expr) for r in fake.session.liveliness().get(f"valex/{fake.run}/alive/*", timeout=5)
+                 if r.ok is not None]
+        assert alive == [f"valex/{fake.run}/alive/e2e-actor"], alive
 
         chunks = []
         for n in range(28):  # 448 steps: two Pendulum episodes (200 steps) per env
@@ -197,6 +200,11 @@ def test_bad_env_exits_1_without_traceback():
     proc = start_actor(free_port(), run_name("bad"), "--env", "CartPole-v1", "--timeout", "2")
     code, err = wait_exit(proc)
     assert code == 1 and "CartPole-v1: action space Discrete(2) is not a Box" in err and "Traceback" not in err, err
+
+
+def test_missing_zenoh_config_exits_1():
+    code, err = wait_exit(start_actor(free_port(), run_name("cfg"), "--env", ENV, "--zenoh-config", "/nonexistent.json5"))
+    assert code == 1 and "--zenoh-config /nonexistent.json5: no such file" in err, err
 
 
 def test_actor_started_before_the_learner_connects_and_exits_0_on_sigterm():
