@@ -106,7 +106,11 @@ class Actor:
         if w is None or (self.weights is not None and w.version <= self.weights.version):
             return
         check_compatible(w, self.spec, self.args.env)
-        self.weights, self.behaviour = w, Behaviour(w)
+        try:
+            behaviour = Behaviour(w)
+        except ValueError as e:
+            raise ActorError(str(e)) from None
+        self.weights, self.behaviour = w, behaviour
 
     def poll_weights(self) -> None:
         while (s := self.weights_sub.try_recv()) is not None:
@@ -231,20 +235,21 @@ class Actor:
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    ap = argparse.ArgumentParser(prog="valex-actor", description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap = argparse.ArgumentParser(prog="valex-actor", description="Steps Gymnasium environments and streams "
+                                 "rollouts to the valex learner over zenoh. Exit status: 0 after Stop, SIGTERM/SIGINT "
+                                 "or --max-chunks; 1 on an error; 3 when the learner rejects this actor.")
     ap.add_argument("--env", required=True, metavar="ID", help="Gymnasium environment id (Box obs, bounded Box actions)")
-    ap.add_argument("--num-envs", type=int, default=1, metavar="K", help="environments stepped together")
+    ap.add_argument("--num-envs", type=int, default=1, metavar="K", help="environments stepped together (default 1)")
     ap.add_argument("--connect", action="append", metavar="ENDPOINT",
                     help=f"learner or router endpoint, repeatable (default {DEFAULT_CONNECT})")
     ap.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 config file (mode and endpoints are set on top)")
-    ap.add_argument("--run", default="default", metavar="NAME", help="run name: key namespace valex/<run>/...")
-    ap.add_argument("--actor-id", default=default_actor_id(), metavar="ID", help="this actor's name")
-    ap.add_argument("--seed", type=int, default=0, metavar="S", help="env i is seeded with S+i on its first reset")
+    ap.add_argument("--run", default="default", metavar="NAME", help="run name: key namespace valex/<run>/... (default 'default')")
+    ap.add_argument("--actor-id", default=default_actor_id(), metavar="ID", help="this actor's name (default <hostname>-<pid>)")
+    ap.add_argument("--seed", type=int, default=0, metavar="S", help="env i is seeded with S+i on its first reset (default 0)")
     ap.add_argument("--timeout", type=float, default=300.0, metavar="SECONDS",
-                    help="longest wait for the learner's (next) weights before giving up")
+                    help="longest wait for the learner's (next) weights before giving up (default 300)")
     ap.add_argument("--max-chunks", type=int, metavar="N", help="stop after N chunks (tests)")
-    ap.add_argument("--log-every", type=int, default=50, metavar="N", help="progress line every N chunks")
+    ap.add_argument("--log-every", type=int, default=50, metavar="N", help="progress line every N chunks (default 50)")
     ap.add_argument("--quiet", action="store_true", help="no progress lines (errors are still printed)")
     args = ap.parse_args(argv)
     args.connect = args.connect or [DEFAULT_CONNECT]
