@@ -41,30 +41,35 @@ def m1_weights(d: int, a: int, low, high) -> p.Weights:
     def dense(i, o, act):
         return p.Dense(i, o, act, rng.normal(0, 1 / np.sqrt(i), (o, i)).astype(np.float32), np.zeros(o, np.float32))
     pi = p.PolicyParams([dense(d, 64, p.Activation.TANH), dense(64, 64, p.Activation.TANH),
-                         dense(64, a, p.Activation.IDENTITY)], np.zeros(a, np.float32))
+                         dense(64, a, p.Activation.IDENTITY)],
+                        # σ = 1/√3, the std of the raw loop's uniform [-1, 1] actions: similar falls, so
+                        # both loops pay for about as many resets.
+                        np.full(a, -0.5 * np.log(3.0), np.float32))
     return p.Weights(1, p.Method.M1, 0.0, d, a, low, high,
                      p.ObsNorm(np.zeros(d, np.float32), np.ones(d, np.float32), 1e-8, 10.0),
                      p.RolloutPlan(T, True), pi, None)
 
 
-def raw_sps(seconds: float, sample: bool = False) -> float:
+def raw_sps(seconds: float, sample: bool = False):
     """env.step + reset with uniform random actions, drawn in advance (the strict baseline: only the
-    env is timed) or by ``action_space.sample()`` per step (the usual random-agent loop)."""
+    env is timed) or by ``action_space.sample()`` per step (the usual random-agent loop).
+    Returns steps/s and the mean episode length."""
     env = gym.make(ENV)
     env.reset(seed=0)
     env.action_space.seed(0)
     space = env.action_space
     actions = np.random.default_rng(0).uniform(space.low, space.high, (4096, *space.shape)).astype(space.dtype)
-    n, start = 0, time.perf_counter()
+    n, episodes, start = 0, 0, time.perf_counter()
     while time.perf_counter() - start < seconds:
         for i in range(256):
             _, _, term, trunc, _ = env.step(space.sample() if sample else actions[(n + i) % 4096])
             if term or trunc:
                 env.reset()
+                episodes += 1
         n += 256
     rate = n / (time.perf_counter() - start)
     env.close()
-    return rate
+    return rate, n / max(episodes, 1)
 
 
 class ActorLoop:
@@ -76,7 +81,12 @@ class ActorLoop:
         self.behaviour = Behaviour(m1_weights(spec.obs_dim, spec.act_dim, spec.act_low, spec.act_high))
         rollout_pub = reliable_publisher(client, keys.rollout(RUN, f"k{k}"))
         episode_pub = reliable_publisher(client, keys.episode(RUN, f"k{k}"))
-        self.collector = Collector(self.envs, obs, spec, f"k{k}", 0, lambda e: episode_pub.put(p.encode(e)))
+        self.episode_lengths = []
+
+        def on_episode(e: p.EpisodeStats):
+            self.episode_lengths.append(e.length)
+            episode_pub.put(p.encode(e))
+        self.collector = Collector(self.envs, obs, spec, f"k{k}", 0, on_episode)
         self.publish = rollout_pub.put
         self.k = k
 
@@ -140,8 +150,9 @@ def main():
             loop.sps(0.5)  # warm-up: first chunk, zenoh routes
         raw, raw_sample, k1, k8 = [], [], [], []
         for _ in range(args.rounds):
-            raw.append(raw_sps(args.seconds))
-            raw_sample.append(raw_sps(args.seconds / 2, sample=True))
+            rate, raw_episode_length = raw_sps(args.seconds)
+            raw.append(rate)
+            raw_sample.append(raw_sps(args.seconds / 2, sample=True)[0])
             k1.append(loops[1].sps(args.seconds))
             k8.append(loops[8].sps(args.seconds))
         raw_env_sps, actor_k1, actor_k8 = (statistics.median(x) for x in (raw, k1, k8))
@@ -162,6 +173,8 @@ def main():
         "actor_sps_k1": round(actor_k1),
         "actor_sps_k8": round(actor_k8),
         "chunk_steps": T,
+        "raw_mean_episode_length": round(raw_episode_length, 1),
+        "actor_mean_episode_length_k1": round(float(np.mean(loops[1].episode_lengths)), 1),
         "rounds_raw_sps": [round(x) for x in raw],
         "rounds_actor_sps_k1": [round(x) for x in k1],
         "rounds_actor_sps_k8": [round(x) for x in k8],
@@ -176,9 +189,13 @@ def main():
              f"Profile at K=1, µs per env-step: raw Hopper {prof['raw_step_us']}; SyncVectorEnv step incl. Hopper "
              f"{prof['vector_env_step_us']}; inference (normalise, MLP, sample, log-prob) {prof['inference_us']}; "
              f"collector bookkeeping (buffer writes, clipping, episode ends) {prof['collector_us']}; encode+publish "
-             f"{prof['encode_publish_us_per_step']}. Each numpy call costs ≈1.7 µs here whatever the size, so at K=1 "
-             "the actor's overhead is call count, and it is shared by K envs at K=8. Shared 2-core machine "
-             "(two other engineers building and testing): rounds listed to show the spread.")
+             f"{prof['encode_publish_us_per_step']} (collector = actor time per step minus the other three, so it "
+             "also holds the extra resets of the actor's shorter episodes). Each numpy call costs ≈1.7 µs here "
+             "whatever the array size, so at K=1 the overhead is the number of calls per step (≈20 in inference, "
+             "≈10 in SyncVectorEnv, ≈10 in the collector), shared by the K envs at K=8. Against the "
+             "action_space.sample() loop the K=1 ratio is "
+             f"{actor_k1 / statistics.median(raw_sample):.2f}. Shared 2-core machine (two other engineers building "
+             "and testing): rounds listed to show the spread.")
     write_result("actor-overhead", figures, notes)
 
 

@@ -93,9 +93,6 @@ class Gaussian:
         # Σ log σ + A/2 · log 2π: the part of −log p that does not depend on the action.
         self.log_norm = np.array(self.log_std.sum(dtype=_F32) + _F32(self.log_std.size) * _HALF_LOG_2PI, _F32)
 
-    def mean(self, x: np.ndarray) -> np.ndarray:
-        return self.mlp(x)
-
 
 def log_prob(a: np.ndarray, mu: np.ndarray, log_std: np.ndarray) -> np.ndarray:
     """``−½ Σ ((a − μ)/σ)² − Σ log σ − ½ A log 2π`` over the last axis (reference form)."""
