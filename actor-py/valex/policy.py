@@ -1,10 +1,11 @@
 """numpy inference of the learner's policies: MLP, observation normaliser, diagonal Gaussian, KL,
 and the Policy Selector (DESIGN §2).
 
-The maths mirrors the Rust learner term by term, in float32 with exact ``np.tanh``, so that the
-behaviour log-prob the actor records is the one the learner recomputes (PPO's first ratio is 1).
-Everything derived from a Weights message (transposed weights, σ, constant terms) is computed
-once in the constructors; a step only runs the forward passes.
+The formulas are the learner's, in float32 with exact ``np.tanh``, so the behaviour log-prob the
+actor records is the one the learner recomputes (PPO's first ratio is 1). The hot path regroups
+terms (bias inside the matmul, log-prob from the sampling noise), which moves results by float32
+rounding only (≈1e-6 relative), inside the golden-vector tolerance. Everything derived from a
+Weights message (transposed weights, σ, constant terms) is computed once in the constructors.
 """
 
 from __future__ import annotations
@@ -25,10 +26,9 @@ class Mlp:
 
     Each layer is kept as the augmented matrix ``[Wᵀ; b]`` (in+1, out) and each layer's input lives
     in a per-K buffer whose last column is 1, so one matmul applies weight and bias: at K = 1 numpy's
-    per-call cost, not arithmetic, is the price of a step, and this halves the calls."""
+    per-call cost, not arithmetic, is the price of a step, and this saves one call per layer."""
 
     def __init__(self, params: PolicyParams):
-        self.in_dim = params.layers[0].in_dim
         self.mats = [np.ascontiguousarray(np.vstack([np.asarray(d.weight, _F32).reshape(d.out_dim, d.in_dim).T,
                                                      np.asarray(d.bias, _F32)[None]])) for d in params.layers]
         self.acts = [Activation(d.activation) for d in params.layers]
@@ -92,6 +92,10 @@ class Gaussian:
         self.std = np.exp(self.log_std)
         # Σ log σ + A/2 · log 2π: the part of −log p that does not depend on the action.
         self.log_norm = np.array(self.log_std.sum(dtype=_F32) + _F32(self.log_std.size) * _HALF_LOG_2PI, _F32)
+
+    def mean(self, x: np.ndarray) -> np.ndarray:
+        """μ(x) for already-normalised observations (exported policies, golden checks)."""
+        return self.mlp(x)
 
 
 def log_prob(a: np.ndarray, mu: np.ndarray, log_std: np.ndarray) -> np.ndarray:
