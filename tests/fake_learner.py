@@ -7,7 +7,6 @@ import json
 import os
 import subprocess
 import sys
-import time
 
 import numpy as np
 import zenoh
@@ -107,10 +106,3 @@ def wait_exit(proc: subprocess.Popen, timeout: float = 15.0):
         raise AssertionError(f"actor did not exit within {timeout} s; stderr:\n{err}")
     return proc.returncode, err
 
-
-class Deadline:
-    def __init__(self, seconds: float):
-        self.end = time.monotonic() + seconds
-
-    def __bool__(self):
-        return time.monotonic() < self.end
