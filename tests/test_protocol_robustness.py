@@ -73,3 +73,11 @@ def test_refusals_name_what_is_wrong():
     r = _rollout(); r.terminated = r.terminated.copy(); r.terminated[0, 0] = 2
     with pytest.raises(p.ProtocolError, match="terminated: element 0 is 2"):
         p.decode_any(p.encode(r))
+
+
+def test_a_chunk_without_episode_ends_encodes_its_empty_final_obs():
+    r = _rollout()
+    r.terminated = np.zeros_like(r.terminated); r.truncated = np.zeros_like(r.truncated)
+    r.final_obs = np.zeros((0, r.obs_dim), np.float32)
+    back = p.decode_any(p.encode(r))
+    assert back.final_obs.shape == (0, r.obs_dim)

@@ -87,9 +87,7 @@ class Collector:
         for k in range(self.k):
             self._carry(b, t, k)
         self.start[:] = 0
-        # An empty (0, D) view makes the codec's memoryview cast fail (protocol.messages._Writer.array);
-        # a flat empty array encodes to the same bytes.
-        final_obs = b.final_obs[:n_final] if n_final else b.final_obs[:0].reshape(0)
+        final_obs = b.final_obs[:n_final]
         rollout = Rollout(self.actor_id, behaviour.version, self.chunk_seq, t, self.k, self.spec.obs_dim,
                           self.spec.act_dim, b.obs, b.actions, b.behavior_logp, b.selected, b.kl, b.rewards,
                           b.terminated, b.truncated, final_obs)

@@ -5,6 +5,8 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -23,6 +25,31 @@ pub struct TrainState {
     pub spaces: Spaces,
     pub obs_norm: ObsNormalizer,
     pub reward_scalers: BTreeMap<String, RewardScaler>,
+    /// πi's minibatch-shuffle generator, so a resumed run shuffles as an uninterrupted one.
+    #[serde(default)]
+    pub exploit_shuffle: Option<RngState>,
+}
+
+/// A ChaCha8 generator's exact position.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct RngState {
+    pub seed: [u8; 32],
+    pub stream: u64,
+    /// u128 as decimal text (JSON numbers stop at 2^53 in most readers).
+    pub word_pos: String,
+}
+
+impl RngState {
+    pub fn of(rng: &ChaCha8Rng) -> RngState {
+        RngState { seed: rng.get_seed(), stream: rng.get_stream(), word_pos: rng.get_word_pos().to_string() }
+    }
+
+    pub fn restore(&self) -> Result<ChaCha8Rng> {
+        let mut rng = ChaCha8Rng::from_seed(self.seed);
+        rng.set_stream(self.stream);
+        rng.set_word_pos(self.word_pos.parse::<u128>().context("checkpoint RNG word_pos")?);
+        Ok(rng)
+    }
 }
 
 fn write_atomically(final_dir: &Path, files: &[(&str, &[u8])]) -> Result<()> {
@@ -49,7 +76,8 @@ fn write_atomically(final_dir: &Path, files: &[(&str, &[u8])]) -> Result<()> {
 pub fn save(run_dir: &Path, algo: &Algo, state: &TrainState, keep: usize) -> Result<PathBuf> {
     let dir = run_dir.join("checkpoints").join(format!("{:08}", state.iteration));
     let model = algo.exploit.to_safetensors().context("serialising πi")?;
-    let json = serde_json::to_vec_pretty(state)?;
+    let state = TrainState { exploit_shuffle: Some(RngState::of(algo.exploit.shuffle_rng())), ..state.clone() };
+    let json = serde_json::to_vec_pretty(&state)?;
     write_atomically(&dir, &[("exploit.safetensors", &model), ("state.json", &json)])?;
     prune(run_dir, keep)?;
     Ok(dir)
@@ -101,6 +129,9 @@ pub fn load(dir: &Path, cfg: &Config) -> Result<(Algo, TrainState)> {
     algo.exploit.load_safetensors(&bytes).with_context(|| format!("loading {}", model_path.display()))?;
     algo.obs_norm = state.obs_norm.clone();
     algo.reward_scalers = state.reward_scalers.clone();
+    if let Some(rng) = &state.exploit_shuffle {
+        algo.exploit.set_shuffle_rng(rng.restore()?);
+    }
     Ok((algo, state))
 }
 
@@ -152,4 +183,22 @@ pub fn export_policy(run_dir: &Path, algo: &Algo, version: u64, global_step: u64
     let model = algo.exploit.ac.to_safetensors().context("serialising πi")?;
     write_atomically(&dir, &[("exploit.safetensors", &model), ("policy.json", &serde_json::to_vec_pretty(&meta)?)])?;
     Ok(dir)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::Rng;
+
+    #[test]
+    fn rng_state_restores_the_exact_stream_position() {
+        let mut a = ChaCha8Rng::seed_from_u64(9);
+        for _ in 0..1001 {
+            a.random::<u32>();
+        }
+        let mut b = RngState::of(&a).restore().unwrap();
+        let xs: Vec<u64> = (0..8).map(|_| a.random()).collect();
+        let ys: Vec<u64> = (0..8).map(|_| b.random()).collect();
+        assert_eq!(xs, ys);
+    }
 }

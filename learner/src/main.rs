@@ -82,6 +82,12 @@ struct TrainArgs {
     /// Router endpoint to connect to (repeatable); replaces transport.connect.
     #[arg(long)]
     connect: Vec<String>,
+    /// Zenoh session mode: router (default: actors connect here), peer, or client (of a zenohd router).
+    #[arg(long)]
+    zenoh_mode: Option<String>,
+    /// A zenoh JSON5 config file (TLS, ACL, ...), applied before the other transport settings.
+    #[arg(long)]
+    zenoh_config: Option<PathBuf>,
     /// Start N actor programs on loopback and share the batch among them.
     #[arg(long, value_name = "N")]
     local_actors: Option<u32>,
@@ -146,6 +152,12 @@ fn resolve(a: TrainArgs) -> Result<(Config, bool, bool)> {
     }
     if !a.connect.is_empty() {
         cfg.transport.connect = a.connect;
+    }
+    if let Some(m) = a.zenoh_mode {
+        cfg.transport.mode = m;
+    }
+    if let Some(z) = a.zenoh_config {
+        cfg.transport.zenoh_config = Some(z);
     }
     if let Some(n) = a.local_actors {
         cfg.actors.local = n;

@@ -213,6 +213,8 @@ struct Loop {
     next_eval_id: u64,
     last_event: Instant,
     progress: ProgressBar,
+    /// Share of the last batch's steps on which the selector chose πi.
+    exploit_share: Option<f64>,
 }
 
 const RECENT: usize = 100;
@@ -416,6 +418,7 @@ pub async fn train(cfg: Config, resume: bool, overwrite: bool) -> Result<Summary
         next_eval_id: 0,
         last_event: Instant::now(),
         progress,
+        exploit_share: None,
     };
     let result = run_loop(&mut lp, restored).await;
     lp.progress.finish_and_clear();
@@ -477,6 +480,7 @@ async fn run_loop(lp: &mut Loop, restored: Option<(Algo, TrainState)>) -> Result
                 spaces,
                 obs_norm: algo.obs_norm.clone(),
                 reward_scalers: BTreeMap::new(),
+                exploit_shuffle: None,
             };
             (algo, state)
         }
@@ -601,6 +605,7 @@ async fn run_loop(lp: &mut Loop, restored: Option<(Algo, TrainState)>) -> Result
             row.insert("eval/policy_version".into(), json!(ev.policy_version));
         }
         metrics.record(&row)?;
+        lp.exploit_share = Some(stats.exploit_share);
         update_progress(lp, &state, started, start_step);
 
         let last = state.global_step >= cfg.run.total_steps;
@@ -656,5 +661,6 @@ fn update_progress(lp: &Loop, state: &TrainState, started: Instant, start_step: 
     let sps = (state.global_step - start_step) as f64 / elapsed;
     let live = lp.actors.values().filter(|a| a.alive).count();
     let ret = lp.recent_return().map(|r| format!("{r:.1}")).unwrap_or_else(|| "-".into());
-    lp.progress.set_message(format!("it {}  SPS {sps:.0}  return {ret}  actors {live}", state.iteration));
+    let share = lp.exploit_share.map(|s| format!("{:.0}%", 100.0 * s)).unwrap_or_else(|| "-".into());
+    lp.progress.set_message(format!("it {}  SPS {sps:.0}  return {ret}  exploit {share}  actors {live}", state.iteration));
 }

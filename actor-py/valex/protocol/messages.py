@@ -198,7 +198,7 @@ class _Writer:
         self.parts.append(b)
 
     def array(self, a, dtype):
-        a = np.ascontiguousarray(a, dtype=dtype)
+        a = np.ascontiguousarray(a, dtype=dtype).reshape(-1)  # flat: a (0, D) view cannot be cast
         self.u64(a.size)
         self.parts.append(memoryview(a).cast("B"))
 
