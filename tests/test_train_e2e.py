@@ -141,3 +141,24 @@ def test_training_carries_on_when_an_actor_is_killed(learner_bin, tmp_path):
     assert p.returncode == 0, err[-3000:]
     assert "trained 20480 steps in 40 iterations" in out
     assert "actor-1: died" in err and "restarting" in err, err[-3000:]
+
+
+def test_learner_refuses_an_actor_of_another_environment(learner_bin, tmp_path):
+    port = free_port()
+    name = run_name("refuse")
+    env = {**os.environ, "VALEX_PYTHON": str(ROOT / ".venv" / "bin" / "python")}
+    learner = subprocess.Popen([str(learner_bin), "train", "--config", str(CONFIGS / "pendulum-short.toml"),
+                                "--run-dir", str(tmp_path / "run"), "--name", name, "--local-actors", "0",
+                                "--listen", f"tcp/127.0.0.1:{port}"],
+                               cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        actor = subprocess.run([str(ROOT / ".venv" / "bin" / "python"), "-m", "valex.actor", "--env",
+                                "MountainCarContinuous-v0", "--connect", f"tcp/127.0.0.1:{port}", "--run", name,
+                                "--actor-id", "stranger", "--timeout", "60"],
+                               capture_output=True, text=True, timeout=90, env=env)
+    finally:
+        learner.send_signal(signal.SIGINT)
+        _, err = learner.communicate(timeout=30)
+    assert actor.returncode == 3, actor.stderr
+    assert "MountainCarContinuous-v0 differs from the run's Pendulum-v1" in actor.stderr
+    assert "refused actor stranger" in err
