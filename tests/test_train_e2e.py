@@ -92,7 +92,7 @@ def test_resume_continues_versions_and_step_counters(learner_bin, tmp_path):
     cfg = CONFIGS / "pendulum-short.toml"
     run_dir = tmp_path / "run"
     cmd = [str(learner_bin), "train", "--config", str(cfg), "--run-dir", str(run_dir), "--name", run_name("resume"),
-           "--listen", f"tcp/127.0.0.1:{free_port()}", "--total-steps", "20480"]
+           "--listen", f"tcp/127.0.0.1:{free_port()}", "--total-steps", str(512 * 400)]
     env = {**os.environ, "VALEX_PYTHON": str(ROOT / ".venv" / "bin" / "python")}
     p = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -106,16 +106,20 @@ def test_resume_continues_versions_and_step_counters(learner_bin, tmp_path):
     finally:
         p.kill()
     assert p.returncode == 130, err[-3000:]
-    done = metrics(run_dir)
-    assert len(done) >= 4
-    # Resume: iterations continue from the checkpoint (4), with the same versions and steps.
-    r = train(learner_bin, None, run_dir, "--total-steps", str(512 * 7))
-    assert "trained 3584 steps in 7 iterations" in r.stdout, r.stdout
+    # SIGINT may land a few iterations after checkpoint 4: resume from the newest one, c.
+    c = max(int(d.name) for d in (run_dir / "checkpoints").iterdir() if d.name.isdigit())
+    assert c >= 4
+    total = c + 3
+    r = train(learner_bin, None, run_dir, "--total-steps", str(512 * total))
+    assert f"trained {512 * total} steps in {total} iterations" in r.stdout, r.stdout
     rows = metrics(run_dir)
-    assert [x["iteration"] for x in rows] == list(range(1, 8)), [x["iteration"] for x in rows]
-    assert [x["policy_version"] for x in rows] == list(range(1, 8))
-    assert [x["global_step"] for x in rows] == [512 * i for i in range(1, 8)]
-    assert (run_dir / "checkpoints" / "00000007").exists()
+    assert [x["iteration"] for x in rows] == list(range(1, total + 1)), [x["iteration"] for x in rows]
+    assert [x["policy_version"] for x in rows] == list(range(1, total + 1))
+    assert [x["global_step"] for x in rows] == [512 * i for i in range(1, total + 1)]
+    assert (run_dir / "checkpoints" / f"{total:08}").exists()
+    # A finished run resumed without a larger budget says so.
+    again = train(learner_bin, None, run_dir, "--total-steps", str(512 * total), check=False)
+    assert again.returncode == 1 and "raise --total-steps" in again.stderr, again.stderr
 
 
 def test_training_carries_on_when_an_actor_is_killed(learner_bin, tmp_path):

@@ -11,6 +11,7 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::{json, Map, Value};
+use tokio::signal::unix::{signal, Signal, SignalKind};
 use tokio::sync::mpsc;
 use valex_protocol::{
     decode, encode, keys, Command, Control, EpisodeStats, Hello, ProtocolError, Rollout, RolloutPlan,
@@ -215,6 +216,10 @@ struct Loop {
     progress: ProgressBar,
     /// Share of the last batch's steps on which the selector chose πi.
     exploit_share: Option<f64>,
+    /// SIGINT / SIGTERM listeners, installed once at start: a signal that arrives during an
+    /// update is kept until the loop next waits.
+    interrupt: Signal,
+    terminate: Signal,
 }
 
 const RECENT: usize = 100;
@@ -236,7 +241,8 @@ impl Loop {
                 }
                 Ok(None)
             }
-            _ = tokio::signal::ctrl_c() => bail!(Interrupted),
+            _ = self.interrupt.recv() => bail!(Interrupted),
+            _ = self.terminate.recv() => bail!(Interrupted),
         }
     }
 
@@ -364,6 +370,12 @@ pub async fn train(cfg: Config, resume: bool, overwrite: bool) -> Result<Summary
         let dir = checkpoint::latest(&run_dir)?
             .with_context(|| format!("--resume: no checkpoint in {}", run_dir.join("checkpoints").display()))?;
         let (algo, state) = checkpoint::load(&dir, &cfg)?;
+        if state.global_step >= cfg.run.total_steps {
+            bail!(
+                "{} has already trained {} of run.total_steps = {}: raise --total-steps to continue it",
+                run_dir.display(), state.global_step, cfg.run.total_steps
+            );
+        }
         crate::metrics::truncate_after(&run_dir, state.iteration)?;
         tracing::info!("resuming from {} (iteration {}, version {}, step {})", dir.display(), state.iteration, state.version, state.global_step);
         Some((algo, state))
@@ -371,6 +383,8 @@ pub async fn train(cfg: Config, resume: bool, overwrite: bool) -> Result<Summary
         None
     };
 
+    let interrupt = signal(SignalKind::interrupt()).context("installing the SIGINT handler")?;
+    let terminate = signal(SignalKind::terminate()).context("installing the SIGTERM handler")?;
     let session = transport::open(&cfg.transport).await?;
     let counters = Arc::new(Counters::default());
     let (tx, rx) = mpsc::channel(64);
@@ -419,6 +433,8 @@ pub async fn train(cfg: Config, resume: bool, overwrite: bool) -> Result<Summary
         last_event: Instant::now(),
         progress,
         exploit_share: None,
+        interrupt,
+        terminate,
     };
     let result = run_loop(&mut lp, restored).await;
     lp.progress.finish_and_clear();
