@@ -66,8 +66,10 @@ struct TrainArgs {
     /// M1 = PPO; M2 = + selector and ICM; M3 = + GAIL.
     #[arg(long, value_enum)]
     method: Option<MethodArg>,
+    /// Run seed: network init, minibatch shuffles, and (with --local-actors) the actors' seeds.
     #[arg(long)]
     seed: Option<u64>,
+    /// Environment steps to train for, all actors together.
     #[arg(long)]
     total_steps: Option<u64>,
     /// Run name (key namespace valex/<name>/..., default folder runs/<name>).
@@ -94,6 +96,8 @@ struct TrainArgs {
     /// Environments per actor (K).
     #[arg(long)]
     envs_per_actor: Option<u32>,
+    /// sync: one chunk per actor per policy version, exact on-policy and reproducible;
+    /// async: actors never wait, chunks up to rollout.max_policy_lag versions old are used.
     #[arg(long, value_enum)]
     rollout_mode: Option<ModeArg>,
     /// Replace an existing run in the run folder instead of refusing to start.
