@@ -166,3 +166,49 @@ def test_learner_refuses_an_actor_of_another_environment(learner_bin, tmp_path):
     assert actor.returncode == 3, actor.stderr
     assert "MountainCarContinuous-v0 differs from the run's Pendulum-v1" in actor.stderr
     assert "refused actor stranger" in err
+
+
+def test_hostile_messages_during_training_are_dropped_and_counted(learner_bin, tmp_path):
+    import numpy as np
+
+    from valex import protocol as p
+    from valex.protocol import keys
+    from valex.transport import open_session_retry
+
+    port, name, run_dir = free_port(), run_name("hostile"), tmp_path / "run"
+    env = {**os.environ, "VALEX_PYTHON": str(ROOT / ".venv" / "bin" / "python")}
+    proc = subprocess.Popen([str(learner_bin), "train", "--config", str(CONFIGS / "pendulum-short.toml"),
+                             "--run-dir", str(run_dir), "--name", name, "--listen", f"tcp/127.0.0.1:{port}",
+                             "--total-steps", str(512 * 200)],
+                            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.time() + 120
+        while not (run_dir / "metrics.jsonl").exists():
+            assert proc.poll() is None and time.time() < deadline
+            time.sleep(0.1)
+        session = open_session_retry([f"tcp/127.0.0.1:{port}"], 10)
+        t, k, d, a = 4, 1, 3, 1
+        nan_obs = np.zeros((t + 1, k, d), np.float32); nan_obs[2, 0, 1] = np.nan
+        z = lambda *s: np.zeros(s, np.float32)  # noqa: E731
+        u = lambda *s: np.zeros(s, np.uint8)  # noqa: E731
+        bad = p.Rollout("mallory", 0, 0, t, k, d, a, nan_obs, z(t, k, a), z(t, k), u(t, k), z(t, k), z(t, k),
+                        u(t, k), u(t, k), z(0, d))
+        spoof = p.Rollout("actor-0", 0, 0, t, k, d, a, z(t + 1, k, d), z(t, k, a), z(t, k), u(t, k), z(t, k),
+                          z(t, k), u(t, k), u(t, k), z(0, d))
+        pub = lambda key, b: session.put(key, b)  # noqa: E731
+        pub(keys.rollout(name, "mallory"), b"\x00garbage")
+        pub(keys.rollout(name, "mallory"), p.encode(bad))
+        pub(keys.rollout(name, "mallory"), p.encode(spoof))   # actor-0's id on mallory's key
+        v2 = bytearray(p.encode(spoof)); v2[4] = 2
+        pub(keys.hello(name, "mallory"), bytes(v2))
+        session.close()
+        out, err = proc.communicate(timeout=300)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err[-3000:]
+    last = metrics(run_dir)[-1]
+    assert last["ingest/invalid"] == 4, last
+    # Logged once per sender per minute (the first reason), all counted.
+    assert "dropped a message on valex/" in err and "malformed Rollout body" in err, err[-3000:]
+    assert "further ones from mallory are counted" in err
+    assert err.count("dropped a message") == 1

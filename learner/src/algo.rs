@@ -3,7 +3,8 @@
 //!
 //! One iteration, for the batch collected under version v:
 //! 1. normalise s and s' with the observation statistics shipped in v (so the first epoch's
-//!    ratio is exactly 1 for on-policy data);
+//!    ratio is exactly 1 for on-policy data; in async mode a chunk made under an older version
+//!    sees statistics that moved since, one more reason to bound the policy lag);
 //! 2. πi's reward r_x = w_env · r_env, scaled by the running std of its discounted return per
 //!    actor stream and clipped to ±10;
 //! 3. V(s), V(s') and GAE per chunk (truncation bootstraps with V(final obs));

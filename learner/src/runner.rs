@@ -94,6 +94,18 @@ impl RefusalLog {
     }
 }
 
+/// A message must name the actor whose key it was published on: one actor cannot fill
+/// another's share of a sync batch.
+fn same_actor(key: &str, actor_id: &str) -> std::result::Result<(), ProtocolError> {
+    match keys::actor_of(key) {
+        Some(k) if k == actor_id => Ok(()),
+        k => Err(ProtocolError::Invalid {
+            field: "actor_id",
+            reason: format!("{actor_id:?} published on the key of {:?}", k.unwrap_or("")),
+        }),
+    }
+}
+
 /// Subscribes to every actor stream and forwards decoded messages. Runs until the session closes.
 async fn ingest(session: zenoh::Session, run: String, tx: mpsc::Sender<Event>, counters: Arc<Counters>) -> Result<()> {
     let hellos = transport::subscribe(&session, keys::all(&run, "hello")).await?;
@@ -118,12 +130,15 @@ async fn ingest(session: zenoh::Session, run: String, tx: mpsc::Sender<Event>, c
                 } }
             s = hellos.recv_async() => { let Ok(s) = s else { break }; let b = transport::payload(&s);
                 Counters::bump(&counters.bytes_in, b.len() as u64);
-                decode::<Hello>(&b).map(Event::Hello).map_err(|e| refusals.note(&counters, s.key_expr().as_str(), &e)) }
+                decode::<Hello>(&b).and_then(|m| same_actor(s.key_expr().as_str(), &m.actor_id).map(|_| Event::Hello(m)))
+                    .map_err(|e| refusals.note(&counters, s.key_expr().as_str(), &e)) }
             s = episodes.recv_async() => { let Ok(s) = s else { break }; let b = transport::payload(&s);
-                decode::<EpisodeStats>(&b).map(Event::Episode).map_err(|e| refusals.note(&counters, s.key_expr().as_str(), &e)) }
+                decode::<EpisodeStats>(&b).and_then(|m| same_actor(s.key_expr().as_str(), &m.actor_id).map(|_| Event::Episode(m)))
+                    .map_err(|e| refusals.note(&counters, s.key_expr().as_str(), &e)) }
             s = rollouts.recv_async() => { let Ok(s) = s else { break }; let b = transport::payload(&s);
                 Counters::bump(&counters.bytes_in, b.len() as u64);
-                decode::<Rollout>(&b).map(Event::Rollout).map_err(|e| refusals.note(&counters, s.key_expr().as_str(), &e)) }
+                decode::<Rollout>(&b).and_then(|m| same_actor(s.key_expr().as_str(), &m.actor_id).map(|_| Event::Rollout(m)))
+                    .map_err(|e| refusals.note(&counters, s.key_expr().as_str(), &e)) }
         };
         if let Ok(event) = event {
             if tx.send(event).await.is_err() {
