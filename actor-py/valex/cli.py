@@ -1,4 +1,4 @@
-"""``valex``: the actor-side command line (probe, and later record-expert, eval, report)."""
+"""``valex``: the actor-side command line: `probe` (transport self-check) and `eval` (an exported policy)."""
 
 from __future__ import annotations
 
