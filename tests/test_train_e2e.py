@@ -209,7 +209,7 @@ def test_hostile_messages_during_training_are_dropped_and_counted(learner_bin, t
     last = metrics(run_dir)[-1]
     assert last["ingest/invalid"] == 4, last
     # Logged once per sender per minute (the first reason), all counted.
-    reasons = ("malformed Rollout body", "is not finite", "published on the key of", "version 2 is not supported")
+    reasons = ("bad magic", "is not finite", "published on the key of", "version 2 is not supported")
     assert "dropped a message on valex/" in err and any(r in err for r in reasons), err[-3000:]
     assert "further ones from mallory are counted" in err
     assert err.count("dropped a message") == 1
