@@ -49,7 +49,7 @@ pub struct Batch {
     pub rewards: Vec<f32>,
     pub terminated: Vec<u8>,
     pub truncated: Vec<u8>,
-    /// Per chunk: (actor id, T, K, first row). Rows of chunk c are `start .. start + T·K`.
+    /// Per chunk: (actor id, T, K, first row, version). Rows of chunk c are `start .. start + T·K`.
     pub segments: Vec<Segment>,
     /// Sum over chunks of (current version − chunk version).
     pub total_lag: u64,
@@ -61,6 +61,8 @@ pub struct Segment {
     pub t: usize,
     pub k: usize,
     pub start: usize,
+    /// Policy version that made the chunk.
+    pub version: u64,
 }
 
 impl Batch {
@@ -88,7 +90,7 @@ impl Batch {
         for c in chunks {
             debug_assert_eq!((c.obs_dim as usize, c.act_dim as usize), (d, a));
             let (t, k) = (c.t as usize, c.k as usize);
-            b.segments.push(Segment { actor: c.actor_id.clone(), t, k, start: b.len() });
+            b.segments.push(Segment { actor: c.actor_id.clone(), t, k, start: b.len(), version: c.policy_version });
             b.total_lag += current_version.saturating_sub(c.policy_version);
             let steps = t * k;
             b.obs.extend_from_slice(&c.obs[..steps * d]);
@@ -112,13 +114,6 @@ impl Batch {
         b
     }
 
-    /// Share of steps on which the selector chose πi.
-    pub fn exploit_share(&self) -> f64 {
-        if self.is_empty() {
-            return 0.0;
-        }
-        self.selected.iter().filter(|&&s| s == 0).count() as f64 / self.len() as f64
-    }
 }
 
 #[cfg(test)]
@@ -158,7 +153,7 @@ mod tests {
         assert_eq!(&b.next_obs[4 * d..5 * d], &r.final_obs[d..2 * d]);
         // (t=2,k=1): last step, not done -> obs row (t=3,k=1) = flat row 7.
         assert_eq!(&b.next_obs[5 * d..6 * d], &r.obs[7 * d..8 * d]);
-        assert_eq!(b.segments, vec![Segment { actor: "actor-0".into(), t: 3, k: 2, start: 0 }]);
+        assert_eq!(b.segments, vec![Segment { actor: "actor-0".into(), t: 3, k: 2, start: 0, version: r.policy_version }]);
         assert_eq!(b.total_lag, 0);
     }
 
@@ -171,6 +166,5 @@ mod tests {
         assert_eq!(b.len(), 12);
         assert_eq!(b.segments[1].start, 6);
         assert_eq!(b.total_lag, 2);
-        assert!((b.exploit_share() - 0.5).abs() < 1e-12);
     }
 }

@@ -24,10 +24,42 @@ pub struct TrainState {
     pub wall_s: f64,
     pub spaces: Spaces,
     pub obs_norm: ObsNormalizer,
+    /// Return scalers of the extrinsic stream (πi), by actor.
     pub reward_scalers: BTreeMap<String, RewardScaler>,
-    /// πi's minibatch-shuffle generator, so a resumed run shuffles as an uninterrupted one.
+    /// Return scalers of the intrinsic stream (πe, M2/M3), by actor.
+    #[serde(default)]
+    pub intrinsic_scalers: BTreeMap<String, RewardScaler>,
+    /// Minibatch-shuffle generators of πi, πe and the ICM, so a resumed run shuffles as an
+    /// uninterrupted one.
     #[serde(default)]
     pub exploit_shuffle: Option<RngState>,
+    #[serde(default)]
+    pub explore_shuffle: Option<RngState>,
+    #[serde(default)]
+    pub icm_shuffle: Option<RngState>,
+    /// Iterations in a row whose exploit share reached `selector.stop_exploit_share`.
+    #[serde(default)]
+    pub exploit_streak: u64,
+}
+
+impl TrainState {
+    /// A fresh run's state.
+    pub fn new(spaces: Spaces, obs_norm: ObsNormalizer) -> TrainState {
+        TrainState {
+            iteration: 0,
+            version: 0,
+            global_step: 0,
+            wall_s: 0.0,
+            spaces,
+            obs_norm,
+            reward_scalers: BTreeMap::new(),
+            intrinsic_scalers: BTreeMap::new(),
+            exploit_shuffle: None,
+            explore_shuffle: None,
+            icm_shuffle: None,
+            exploit_streak: 0,
+        }
+    }
 }
 
 /// A ChaCha8 generator's exact position.
@@ -73,12 +105,29 @@ fn write_atomically(final_dir: &Path, files: &[(&str, &[u8])]) -> Result<()> {
     Ok(())
 }
 
+/// Writes `checkpoints/<iteration>/`: `exploit.safetensors` (πi, Vi and their Adam state), for
+/// M2/M3 also `explore.safetensors` (πe, Ve) and `icm.safetensors`, and `state.json`.
 pub fn save(run_dir: &Path, algo: &Algo, state: &TrainState, keep: usize) -> Result<PathBuf> {
     let dir = run_dir.join("checkpoints").join(format!("{:08}", state.iteration));
-    let model = algo.exploit.to_safetensors().context("serialising πi")?;
-    let state = TrainState { exploit_shuffle: Some(RngState::of(algo.exploit.shuffle_rng())), ..state.clone() };
-    let json = serde_json::to_vec_pretty(&state)?;
-    write_atomically(&dir, &[("exploit.safetensors", &model), ("state.json", &json)])?;
+    let mut files = vec![("exploit.safetensors", algo.exploit.to_safetensors().context("serialising πi")?)];
+    if let Some(pe) = &algo.explore {
+        files.push(("explore.safetensors", pe.to_safetensors().context("serialising πe")?));
+    }
+    if let Some(icm) = &algo.icm {
+        files.push(("icm.safetensors", icm.to_safetensors().context("serialising the ICM")?));
+    }
+    let state = TrainState {
+        obs_norm: algo.obs_norm.clone(),
+        reward_scalers: algo.extrinsic_scalers.clone(),
+        intrinsic_scalers: algo.intrinsic_scalers.clone(),
+        exploit_shuffle: Some(RngState::of(algo.exploit.shuffle_rng())),
+        explore_shuffle: algo.explore.as_ref().map(|pe| RngState::of(pe.shuffle_rng())),
+        icm_shuffle: algo.icm.as_ref().map(|icm| RngState::of(icm.shuffle_rng())),
+        ..state.clone()
+    };
+    files.push(("state.json", serde_json::to_vec_pretty(&state)?));
+    let refs: Vec<(&str, &[u8])> = files.iter().map(|(n, b)| (*n, b.as_slice())).collect();
+    write_atomically(&dir, &refs)?;
     prune(run_dir, keep)?;
     Ok(dir)
 }
@@ -124,18 +173,36 @@ pub fn load(dir: &Path, cfg: &Config) -> Result<(Algo, TrainState)> {
         bail!("checkpoint {} is for {}, the config trains {}", dir.display(), state.spaces.env_id, cfg.env.id);
     }
     let mut algo = Algo::new(cfg, state.spaces.clone())?;
-    let model_path = dir.join("exploit.safetensors");
-    let bytes = std::fs::read(&model_path).with_context(|| format!("reading {}", model_path.display()))?;
-    algo.exploit.load_safetensors(&bytes).with_context(|| format!("loading {}", model_path.display()))?;
-    algo.obs_norm = state.obs_norm.clone();
-    algo.reward_scalers = state.reward_scalers.clone();
+    let read = |name: &str| -> Result<Vec<u8>> {
+        let path = dir.join(name);
+        std::fs::read(&path).with_context(|| {
+            format!("reading {} (a checkpoint of method {:?} needs it)", path.display(), cfg.run.method)
+        })
+    };
+    let loading = |name: &str| format!("loading {}", dir.join(name).display());
+    algo.exploit.load_safetensors(&read("exploit.safetensors")?).with_context(|| loading("exploit.safetensors"))?;
     if let Some(rng) = &state.exploit_shuffle {
         algo.exploit.set_shuffle_rng(rng.restore()?);
     }
+    if let Some(pe) = algo.explore.as_mut() {
+        pe.load_safetensors(&read("explore.safetensors")?).with_context(|| loading("explore.safetensors"))?;
+        if let Some(rng) = &state.explore_shuffle {
+            pe.set_shuffle_rng(rng.restore()?);
+        }
+    }
+    if let Some(icm) = algo.icm.as_mut() {
+        icm.load_safetensors(&read("icm.safetensors")?).with_context(|| loading("icm.safetensors"))?;
+        if let Some(rng) = &state.icm_shuffle {
+            icm.set_shuffle_rng(rng.restore()?);
+        }
+    }
+    algo.obs_norm = state.obs_norm.clone();
+    algo.extrinsic_scalers = state.reward_scalers.clone();
+    algo.intrinsic_scalers = state.intrinsic_scalers.clone();
     Ok((algo, state))
 }
 
-/// Description of an exported policy, read by `valex.policy.load_exported` in Python.
+/// Description of an exported policy, read by `valex.exported.load_policy` in Python.
 #[derive(Debug, Serialize, Deserialize)]
 pub struct ExportMeta {
     pub format: String,
@@ -155,11 +222,19 @@ pub struct ExportMeta {
     /// Activation of each policy layer, first to last (the tensors are `policy.{i}.weight|bias`,
     /// weight shape (out, in), and `policy.log_std`).
     pub activations: Vec<String>,
+    /// M2/M3: πe's layer activations; its tensors are in `explore.safetensors`, same names.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub explore_activations: Option<Vec<String>>,
+}
+
+fn activation_names(ac: &crate::ppo::ActorCritic) -> Vec<String> {
+    ac.policy_layers().iter().map(|l| l.activation.name().to_string()).collect()
 }
 
 pub const EXPORT_FORMAT: &str = "valex-policy-v1";
 
-/// Writes `runs/<name>/policy/`: `exploit.safetensors` (πi and its value net) and `policy.json`.
+/// Writes `runs/<name>/policy/`: `exploit.safetensors` (πi and its value net), for M2/M3 also
+/// `explore.safetensors` (πe and its value net), and `policy.json`.
 pub fn export_policy(run_dir: &Path, algo: &Algo, version: u64, global_step: u64) -> Result<PathBuf> {
     let dir = run_dir.join("policy");
     let rms = &algo.obs_norm.rms;
@@ -178,10 +253,16 @@ pub fn export_policy(run_dir: &Path, algo: &Algo, version: u64, global_step: u64
         obs_var: rms.var.clone(),
         obs_eps: algo.obs_norm.eps,
         obs_clip: algo.obs_norm.clip,
-        activations: algo.exploit.ac.policy_layers().iter().map(|l| l.activation.name().to_string()).collect(),
+        activations: activation_names(&algo.exploit.ac),
+        explore_activations: algo.explore.as_ref().map(|pe| activation_names(&pe.ac)),
     };
-    let model = algo.exploit.ac.to_safetensors().context("serialising πi")?;
-    write_atomically(&dir, &[("exploit.safetensors", &model), ("policy.json", &serde_json::to_vec_pretty(&meta)?)])?;
+    let mut files = vec![("exploit.safetensors", algo.exploit.ac.to_safetensors().context("serialising πi")?)];
+    if let Some(pe) = &algo.explore {
+        files.push(("explore.safetensors", pe.ac.to_safetensors().context("serialising πe")?));
+    }
+    files.push(("policy.json", serde_json::to_vec_pretty(&meta)?));
+    let refs: Vec<(&str, &[u8])> = files.iter().map(|(n, b)| (*n, b.as_slice())).collect();
+    write_atomically(&dir, &refs)?;
     Ok(dir)
 }
 

@@ -8,6 +8,8 @@ use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use valex_protocol::Method;
 
+use crate::algo::snapshot::SnapshotConfig;
+use crate::icm::IcmConfig;
 use crate::ppo::PpoConfig;
 use crate::transport::TransportConfig;
 
@@ -24,6 +26,11 @@ pub struct Config {
     pub reward: RewardConfig,
     #[serde(default)]
     pub selector: SelectorConfig,
+    /// The curiosity module of M2/M3 (πe's reward).
+    #[serde(default)]
+    pub icm: IcmConfig,
+    #[serde(default)]
+    pub snapshots: SnapshotConfig,
     #[serde(default)]
     pub eval: EvalConfig,
     #[serde(default)]
@@ -122,16 +129,31 @@ impl Default for RewardConfig {
     }
 }
 
+/// Which steps each policy's PPO update learns from (M2, M3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PolicyData {
+    /// Every step, weighted by π_new(a|s) / exp(behaviour log-prob), dual-clipped.
+    All,
+    /// Only the steps the policy itself chose (ablation).
+    Own,
+}
+
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SelectorConfig {
     /// λ: exploit when KL(πi ‖ πe) > λ (M2, M3).
     pub lambda: f32,
+    pub policy_data: PolicyData,
+    /// Algorithm 1's stop: end training once the exploit share has stayed at least this for
+    /// `stop_iterations` iterations in a row (off when absent).
+    pub stop_exploit_share: Option<f64>,
+    pub stop_iterations: u64,
 }
 
 impl Default for SelectorConfig {
     fn default() -> Self {
-        SelectorConfig { lambda: 0.5 }
+        SelectorConfig { lambda: 0.5, policy_data: PolicyData::All, stop_exploit_share: None, stop_iterations: 10 }
     }
 }
 
@@ -195,6 +217,17 @@ impl Config {
         Ok(cfg)
     }
 
+    /// [`Config::load`] with `key.path=value` overrides (values in TOML syntax) applied first, so
+    /// they pass the same checks as the file's own keys.
+    pub fn load_with(path: &Path, sets: &[String]) -> Result<Config> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("reading config {}", path.display()))?;
+        let mut doc: toml::Table = toml::from_str(&text).with_context(|| format!("in config {}", path.display()))?;
+        for set in sets {
+            apply_set(&mut doc, set).with_context(|| format!("--set {set}"))?;
+        }
+        toml::Value::Table(doc).try_into().with_context(|| format!("in config {} with --set overrides", path.display()))
+    }
+
     /// Checks what serde cannot: names usable as keys, values in range, the batch split.
     pub fn validate(&self) -> Result<()> {
         valex_protocol::keys::check_name("run.name", &self.run.name)?;
@@ -221,9 +254,25 @@ impl Config {
         if !self.selector.lambda.is_finite() || self.selector.lambda < 0.0 {
             bail!("selector.lambda must be a non-negative number");
         }
-        if self.run.method != Method::M1 {
-            bail!("method {:?} is not available yet: this build trains M1 (PPO) only", self.run.method);
+        if self.run.method == Method::M3 {
+            bail!("method M3 is not available yet: this build trains M1 (PPO) and M2 (+ selector and ICM); GAIL comes with M3");
         }
+        if let Some(x) = self.selector.stop_exploit_share {
+            if !(0.0..=1.0).contains(&x) || self.selector.stop_iterations == 0 {
+                bail!("selector.stop_exploit_share must lie in [0, 1] and selector.stop_iterations be at least 1");
+            }
+        }
+        let i = &self.icm;
+        if i.feature_dim == 0 || i.encoder_hidden.contains(&0) || i.model_hidden.contains(&0) {
+            bail!("icm.feature_dim and the icm hidden layer widths must be positive");
+        }
+        if !(0.0..=1.0).contains(&i.beta) || !(i.eta.is_finite() && i.eta > 0.0) {
+            bail!("icm.beta must lie in [0, 1] and icm.eta be a positive number");
+        }
+        if !(i.learning_rate.is_finite() && i.learning_rate > 0.0) || i.epochs == 0 || i.minibatch_size == 0 {
+            bail!("icm.learning_rate must be positive and icm.epochs, icm.minibatch_size at least 1");
+        }
+        self.snapshots.validate()?;
         if self.eval.episodes == 0 {
             bail!("eval.episodes must be at least 1");
         }
@@ -240,9 +289,52 @@ impl Config {
     }
 }
 
+/// Sets `a.b.c=value` in a TOML document, creating tables on the way.
+fn apply_set(doc: &mut toml::Table, set: &str) -> Result<()> {
+    let (key, raw) = set.split_once('=').context("expected KEY=VALUE")?;
+    let parts: Vec<&str> = key.trim().split('.').collect();
+    if parts.iter().any(|p| p.is_empty()) {
+        bail!("empty key segment in {key:?}");
+    }
+    // Parsed as the right-hand side of a TOML assignment; a bare word is taken as a string.
+    let value = match toml::from_str::<toml::Table>(&format!("v = {raw}")) {
+        Ok(mut t) => t.remove("v").context("no value")?,
+        Err(_) => toml::Value::String(raw.trim().to_string()),
+    };
+    let mut table = doc;
+    for p in &parts[..parts.len() - 1] {
+        table = table
+            .entry(p.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+            .as_table_mut()
+            .with_context(|| format!("{p} is not a table"))?;
+    }
+    table.insert(parts[parts.len() - 1].to_string(), value);
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn set_overrides_pass_the_same_checks() {
+        let dir = std::env::temp_dir().join(format!("valex-set-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("c.toml");
+        std::fs::write(&path, MINIMAL).unwrap();
+        let sets = ["reward.normalize=false", "icm.eta = 0.25", "selector.policy_data=own", "run.method=m2"].map(String::from);
+        let c = Config::load_with(&path, &sets).unwrap();
+        assert!(!c.reward.normalize);
+        assert_eq!(c.icm.eta, 0.25);
+        assert_eq!(c.selector.policy_data, PolicyData::Own);
+        assert_eq!(c.run.method, Method::M2);
+        let e = Config::load_with(&path, &["ppo.learning_rat=1".into()]).unwrap_err();
+        assert!(format!("{e:#}").contains("learning_rat"), "{e:#}");
+        assert!(Config::load_with(&path, &["novalue".into()]).is_err());
+        assert!(Config::load_with(&path, &["run.name.x=1".into()]).is_err());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     const MINIMAL: &str = "[run]\nname = \"t\"\ntotal_steps = 4096\n[env]\nid = \"Hopper-v5\"\n";
 

@@ -1,4 +1,4 @@
-//! valex learner library. Numerics (`nn`, `dist`, `gae`, `ppo`, `normalize`, `algo`) never touch
+//! valex learner library. Numerics (`nn`, `dist`, `gae`, `ppo`, `icm`, `selector`, `normalize`, `algo`) never touch
 //! the network; `transport` never touches numerics; `runner` joins them.
 
 pub mod algo;
@@ -7,6 +7,7 @@ pub mod checkpoint;
 pub mod config;
 pub mod dist;
 pub mod gae;
+pub mod icm;
 #[cfg(test)]
 mod golden;
 pub mod metrics;
@@ -15,5 +16,6 @@ pub mod normalize;
 pub mod ppo;
 pub mod probe;
 pub mod runner;
+pub mod selector;
 pub mod supervisor;
 pub mod transport;

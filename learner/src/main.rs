@@ -44,8 +44,11 @@ impl Net {
 
 #[derive(Clone, Copy, ValueEnum)]
 enum MethodArg {
+    #[value(alias = "M1")]
     M1,
+    #[value(alias = "M2")]
     M2,
+    #[value(alias = "M3")]
     M3,
 }
 
@@ -63,7 +66,7 @@ struct TrainArgs {
     /// Continue the run in this folder from its newest checkpoint (its config.toml unless --config).
     #[arg(long, value_name = "RUN_DIR")]
     resume: Option<PathBuf>,
-    /// M1 = PPO; M2 = + selector and ICM; M3 = + GAIL.
+    /// m1 = PPO on πi; m2 = + πe on the ICM reward and the Policy Selector; m3 = + GAIL (not built yet).
     #[arg(long, value_enum)]
     method: Option<MethodArg>,
     /// Run seed: network init, minibatch shuffles, and (with --local-actors) the actors' seeds.
@@ -100,6 +103,10 @@ struct TrainArgs {
     /// async: actors never wait, chunks up to rollout.max_policy_lag versions old are used.
     #[arg(long, value_enum)]
     rollout_mode: Option<ModeArg>,
+    /// Set any config key (repeatable), e.g. --set reward.normalize=false --set icm.eta=0.5;
+    /// the value is TOML (quote strings: --set 'selector.policy_data="own"').
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
     /// Replace an existing run in the run folder instead of refusing to start.
     #[arg(long, conflicts_with = "resume")]
     overwrite: bool,
@@ -128,7 +135,7 @@ fn resolve(a: TrainArgs) -> Result<(Config, bool, bool)> {
         (None, Some(dir)) => dir.join("config.toml"),
         (None, None) => unreachable!("clap requires one"),
     };
-    let mut cfg = Config::load(&path)?;
+    let mut cfg = Config::load_with(&path, &a.set)?;
     if let Some(dir) = &a.resume {
         cfg.run.dir = Some(dir.clone());
     }

@@ -70,10 +70,11 @@ impl MetricsWriter {
     }
 }
 
-/// On resume: drops the rows written after the checkpoint being resumed from, so the file holds
-/// each iteration once. Written to a temporary file and renamed.
-pub fn truncate_after(run_dir: &Path, iteration: u64) -> Result<()> {
-    let path = run_dir.join("metrics.jsonl");
+/// On resume: drops the rows of `file` (`metrics.jsonl`, `snapshots.jsonl`) written after the
+/// checkpoint being resumed from, so the file holds each iteration once. Written to a
+/// temporary file and renamed.
+pub fn truncate_after(run_dir: &Path, file: &str, iteration: u64) -> Result<()> {
+    let path = run_dir.join(file);
     let Ok(text) = std::fs::read_to_string(&path) else { return Ok(()) };
     let kept: Vec<&str> = text
         .lines()
@@ -84,7 +85,7 @@ pub fn truncate_after(run_dir: &Path, iteration: u64) -> Result<()> {
                 .is_some_and(|it| it <= iteration)
         })
         .collect();
-    let tmp = run_dir.join(".metrics.jsonl.tmp");
+    let tmp = run_dir.join(format!(".{file}.tmp"));
     std::fs::write(&tmp, kept.iter().map(|l| format!("{l}\n")).collect::<String>())?;
     std::fs::rename(&tmp, &path).with_context(|| format!("rewriting {}", path.display()))?;
     Ok(())

@@ -391,7 +391,9 @@ pub async fn train(cfg: Config, resume: bool, overwrite: bool) -> Result<Summary
                 run_dir.display(), state.global_step, cfg.run.total_steps
             );
         }
-        crate::metrics::truncate_after(&run_dir, state.iteration)?;
+        for file in ["metrics.jsonl", "snapshots.jsonl"] {
+            crate::metrics::truncate_after(&run_dir, file, state.iteration)?;
+        }
         tracing::info!("resuming from {} (iteration {}, version {}, step {})", dir.display(), state.iteration, state.version, state.global_step);
         Some((algo, state))
     } else {
@@ -503,16 +505,7 @@ async fn run_loop(lp: &mut Loop, restored: Option<(Algo, TrainState)>) -> Result
                 act_high: hello.act_high.clone(),
             };
             let algo = Algo::new(&cfg, spaces.clone())?;
-            let state = TrainState {
-                iteration: 0,
-                version: 0,
-                global_step: 0,
-                wall_s: 0.0,
-                spaces,
-                obs_norm: algo.obs_norm.clone(),
-                reward_scalers: BTreeMap::new(),
-                exploit_shuffle: None,
-            };
+            let state = TrainState::new(spaces, algo.obs_norm.clone());
             (algo, state)
         }
     };
@@ -521,6 +514,11 @@ async fn run_loop(lp: &mut Loop, restored: Option<(Algo, TrainState)>) -> Result
     let num_iterations = cfg.num_iterations();
     let wall_before = state.wall_s;
     let start_step = state.global_step;
+    let snapshot_states = if cfg.snapshots.every_iterations > 0 {
+        Some(cfg.snapshots.grid(algo.spaces.obs_dim).context("snapshots")?)
+    } else {
+        None
+    };
 
     while state.global_step < cfg.run.total_steps {
         let v = state.version;
@@ -579,21 +577,22 @@ async fn run_loop(lp: &mut Loop, restored: Option<(Algo, TrainState)>) -> Result
         let progress = state.iteration as f64 / num_iterations as f64;
         let update_start = Instant::now();
         let (returned, stats) = tokio::task::spawn_blocking(move || {
-            let stats = algo.update(&batch, progress);
+            let stats = algo.update(&batch, v, progress);
             (algo, stats)
         })
         .await
         .context("update thread panicked")?;
         algo = returned;
-        let stats = stats.context("PPO update")?;
+        let stats = stats.with_context(|| format!("update of iteration {}", state.iteration + 1))?;
         let update_s = update_start.elapsed().as_secs_f64();
 
         state.iteration += 1;
         state.version += 1;
         state.global_step += stats.batch_steps as u64;
         state.wall_s = wall_before + started.elapsed().as_secs_f64();
-        state.obs_norm = algo.obs_norm.clone();
-        state.reward_scalers = algo.reward_scalers.clone();
+        let share = stats.selector.exploit_share;
+        let stop_share = cfg.selector.stop_exploit_share.filter(|_| algo.explore.is_some());
+        state.exploit_streak = if stop_share.is_some_and(|t| share >= t) { state.exploit_streak + 1 } else { 0 };
 
         let mut row = Map::new();
         row.insert("iteration".into(), json!(state.iteration));
@@ -609,22 +608,8 @@ async fn run_loop(lp: &mut Loop, restored: Option<(Algo, TrainState)>) -> Result
             let l = lp.recent_lengths.iter().map(|&l| l as f64).sum::<f64>() / lp.recent_lengths.len() as f64;
             row.insert("charts/episodic_length".into(), json!(l));
         }
-        row.insert("charts/exploit_share".into(), json!(stats.exploit_share));
-        row.insert("charts/learning_rate".into(), json!(stats.learning_rate));
-        row.insert("charts/policy_lag".into(), json!(stats.policy_lag_mean));
-        row.insert("charts/reward_raw_mean".into(), json!(stats.reward_raw_mean));
-        row.insert("charts/reward_scaled_mean".into(), json!(stats.reward_scaled_mean));
-        let s = &stats.exploit;
-        for (k, x) in [
-            ("policy_loss", s.policy_loss),
-            ("value_loss", s.value_loss),
-            ("entropy", s.entropy),
-            ("approx_kl", s.approx_kl),
-            ("clipfrac", s.clip_frac),
-            ("explained_variance", s.explained_variance),
-            ("grad_norm", s.grad_norm),
-        ] {
-            row.insert(format!("exploit/{k}"), if x.is_finite() { json!(x) } else { Value::Null });
+        for (k, x) in stats.scalars() {
+            row.insert(k, if x.is_finite() { json!(x) } else { Value::Null });
         }
         row.insert("ingest/invalid".into(), json!(Counters::get(&lp.counters.invalid)));
         row.insert("ingest/stale".into(), json!(Counters::get(&lp.counters.stale)));
@@ -632,20 +617,39 @@ async fn run_loop(lp: &mut Loop, restored: Option<(Algo, TrainState)>) -> Result
         row.insert("ingest/mb".into(), json!(Counters::get(&lp.counters.bytes_in) as f64 / 1e6));
         for ev in lp.finished_evals() {
             row.insert("eval/return_mean".into(), json!(ev.mean));
+            row.insert("eval/return_min".into(), json!(ev.returns.iter().copied().fold(f64::INFINITY, f64::min)));
+            row.insert("eval/global_step".into(), json!(ev.global_step));
             row.insert("eval/return_std".into(), json!(ev.std));
             row.insert("eval/policy_version".into(), json!(ev.policy_version));
         }
         metrics.record(&row)?;
-        lp.exploit_share = Some(stats.exploit_share);
+        if let Some(states) = &snapshot_states {
+            if state.iteration % cfg.snapshots.every_iterations == 0 || state.iteration == 1 {
+                write_snapshot(&lp.run_dir, &algo, states, &state)?;
+            }
+        }
+        lp.exploit_share = algo.explore.is_some().then_some(share);
         update_progress(lp, &state, started, start_step);
 
-        let last = state.global_step >= cfg.run.total_steps;
+        let stop_early = state.exploit_streak >= cfg.selector.stop_iterations && stop_share.is_some();
+        if stop_early {
+            lp.progress.suspend(|| {
+                tracing::info!(
+                    "stopping early at step {}: exploit share ≥ {} for {} iterations (selector.stop_exploit_share)",
+                    state.global_step, stop_share.unwrap_or_default(), state.exploit_streak
+                )
+            });
+        }
+        let last = state.global_step >= cfg.run.total_steps || stop_early;
         if cfg.checkpoint.every_iterations > 0 && state.iteration % cfg.checkpoint.every_iterations == 0 && !last {
             checkpoint::save(&lp.run_dir, &algo, &state, cfg.checkpoint.keep)?;
         }
         if cfg.eval.every_iterations > 0 && state.iteration % cfg.eval.every_iterations == 0 && !last {
             // Results arrive while training goes on; the version is the one about to be published.
             lp.request_eval(state.version, state.global_step).await?;
+        }
+        if stop_early {
+            break;
         }
     }
 
@@ -662,6 +666,19 @@ async fn run_loop(lp: &mut Loop, restored: Option<(Algo, TrainState)>) -> Result
         wall_s: wall_before + started.elapsed().as_secs_f64(),
         eval,
     })
+}
+
+/// Appends one line to `snapshots.jsonl`: the policies over the configured grid after this
+/// iteration's update.
+fn write_snapshot(run_dir: &std::path::Path, algo: &Algo, states: &[f32], state: &TrainState) -> Result<()> {
+    use std::io::Write;
+    let mut v = algo.snapshot(states).context("policy snapshot")?;
+    v["iteration"] = json!(state.iteration);
+    v["global_step"] = json!(state.global_step);
+    v["policy_version"] = json!(state.version);
+    let path = run_dir.join("snapshots.jsonl");
+    let mut f = std::fs::OpenOptions::new().create(true).append(true).open(&path).with_context(|| format!("opening {}", path.display()))?;
+    writeln!(f, "{v}").with_context(|| format!("writing {}", path.display()))
 }
 
 async fn final_eval(lp: &mut Loop, state: &TrainState) -> Result<Option<EvalResult>> {

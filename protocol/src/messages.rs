@@ -62,14 +62,18 @@ pub struct Rollout {
     pub final_obs: Vec<f32>,
 }
 
-/// Which of the paper's methods a run trains.
+/// Which of the paper's methods a run trains. Text formats (TOML, JSON) accept `m2` as well as
+/// `M2`, the spelling of the learner's `--method`; the wire carries the variant index.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Method {
     /// PPO on πi alone.
+    #[serde(alias = "m1")]
     M1,
     /// M1 + Policy Selector + πe on the ICM reward.
+    #[serde(alias = "m2")]
     M2,
     /// M2 + GAIL reward for πi.
+    #[serde(alias = "m3")]
     M3,
 }
 

@@ -70,6 +70,13 @@ pub struct MlpWork {
     gb: Vec<f32>,
 }
 
+impl MlpWork {
+    /// The output `(batch, out_dim)` of the last forward run with this work.
+    pub fn output(&self) -> &[f32] {
+        self.acts.last().map_or(&[], |a| a.as_slice())
+    }
+}
+
 impl Mlp {
     /// Layers `sizes[0] → sizes[1] → … → sizes[n]`, `hidden` activation on every layer but the
     /// last, `output` on the last. Parameters start at zero: call [`Mlp::init_orthogonal`].
