@@ -21,6 +21,8 @@ def main(argv=None) -> int:
     ev.add_argument("--episodes", type=int, default=10)
     ev.add_argument("--seed", type=int, default=0)
     ev.add_argument("--env", help="environment id (default: the one the policy was trained on)")
+    ev.add_argument("--which", choices=["exploit", "explore"], default="exploit",
+                    help="πi (exploit, default) or, for M2/M3 runs, πe (explore)")
     args = ap.parse_args(argv)
     try:
         if args.command == "probe":
@@ -42,10 +44,10 @@ def _eval(args) -> None:
     from .evaluation import Evaluator
     from .exported import load_policy
 
-    pol = load_policy(args.policy)
+    pol = load_policy(args.policy, args.which)
     env_id = args.env or pol.env_id
     returns = [r for r, _, _ in Evaluator(env_id, pol.spec).run(pol, args.episodes, args.seed)]
-    print(json.dumps({"env_id": env_id, "episodes": len(returns), "returns": returns,
+    print(json.dumps({"env_id": env_id, "policy": args.which, "episodes": len(returns), "returns": returns,
                       "mean": float(np.mean(returns)), "std": float(np.std(returns))}))
 
 

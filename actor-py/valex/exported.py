@@ -3,7 +3,8 @@
 ``policy.json`` describes the policy (format ``valex-policy-v1``: env id, spaces, observation
 normaliser, layer activations); ``exploit.safetensors`` holds πi's tensors
 ``policy.{i}.weight`` (out, in), ``policy.{i}.bias``, ``policy.log_std`` (and the value net,
-unused here). safetensors is a u64 little-endian header length, a JSON header naming each
+unused here); M2/M3 runs add ``explore.safetensors`` (πe, same names) and
+``explore_activations``. safetensors is a u64 little-endian header length, a JSON header naming each
 tensor's dtype, shape and byte range, then the bytes; read directly with numpy.
 """
 
@@ -46,10 +47,14 @@ def read_safetensors(path: Path) -> dict:
     return out
 
 
-class ExportedPolicy:
-    """πi with its observation normaliser: ``mean_action`` is the deterministic action."""
+POLICIES = ("exploit", "explore")
 
-    def __init__(self, directory):
+
+class ExportedPolicy:
+    """πi (or, with ``which="explore"``, πe of an M2/M3 run) with its observation normaliser:
+    ``mean_action`` is the deterministic action."""
+
+    def __init__(self, directory, which: str = "exploit"):
         d = Path(directory)
         meta_path = d / "policy.json"
         if not meta_path.exists():
@@ -57,9 +62,15 @@ class ExportedPolicy:
         self.meta = meta = json.loads(meta_path.read_text())
         if meta.get("format") != FORMAT:
             raise ValueError(f"{meta_path}: format {meta.get('format')!r}, this valex reads {FORMAT!r}")
-        t = read_safetensors(d / "exploit.safetensors")
+        if which not in POLICIES:
+            raise ValueError(f"policy {which!r}: choose one of {', '.join(POLICIES)}")
+        activations = meta["activations"] if which == "exploit" else meta.get("explore_activations")
+        if activations is None:
+            raise ValueError(f"{d} holds no exploration policy (method {meta.get('method')}; πe exists for M2 and M3)")
+        self.which = which
+        t = read_safetensors(d / f"{which}.safetensors")
         layers = []
-        for i, act in enumerate(meta["activations"]):
+        for i, act in enumerate(activations):
             w, b = t[f"policy.{i}.weight"], t[f"policy.{i}.bias"]
             layers.append(Dense(w.shape[1], w.shape[0], _ACT[act], w, b))
         self.env_id = meta["env_id"]
@@ -82,5 +93,5 @@ class ExportedPolicy:
         return a[0] if x.ndim == 1 else a
 
 
-def load_policy(directory) -> ExportedPolicy:
-    return ExportedPolicy(directory)
+def load_policy(directory, which: str = "exploit") -> ExportedPolicy:
+    return ExportedPolicy(directory, which)

@@ -283,3 +283,135 @@ mod tests {
         assert_eq!(xs, ys);
     }
 }
+
+#[cfg(test)]
+mod m2_tests {
+    //! Every M2 component survives a checkpoint: an update on one fixed batch after save and
+    //! load equals the same update without them, to the bit.
+    use super::*;
+    use crate::algo::UpdateStats;
+    use crate::buffer::Batch;
+    use rand::Rng;
+    use valex_protocol::Rollout;
+
+    const D: usize = 3;
+    const A: usize = 2;
+
+    fn config() -> Config {
+        let c = Config::parse(
+            "[run]\nname = \"ck\"\nmethod = \"m2\"\nseed = 5\ntotal_steps = 4096\n[env]\nid = \"Test-v0\"\n\
+             [ppo]\nnum_minibatches = 4\nupdate_epochs = 2\nhidden = [8]\n[icm]\nminibatch_size = 16\nepochs = 2\n",
+        )
+        .unwrap();
+        c.validate().unwrap();
+        c
+    }
+
+    fn spaces() -> Spaces {
+        Spaces { env_id: "Test-v0".into(), obs_dim: D, act_dim: A, act_low: vec![-1.0; A], act_high: vec![1.0; A] }
+    }
+
+    /// A chunk of version `v` with random content, a termination and a truncation in it.
+    fn batch(v: u64, seed: u64) -> Batch {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let (t, k) = (16usize, 2usize);
+        let mut f = |n: usize, s: f32| -> Vec<f32> { (0..n).map(|_| rng.random_range(-s..s)).collect() };
+        let mut terminated = vec![0u8; t * k];
+        let mut truncated = vec![0u8; t * k];
+        terminated[5] = 1;
+        truncated[20] = 1;
+        let r = Rollout {
+            actor_id: "a0".into(),
+            policy_version: v,
+            chunk_seq: v,
+            t: t as u32,
+            k: k as u32,
+            obs_dim: D as u32,
+            act_dim: A as u32,
+            obs: f((t + 1) * k * D, 2.0),
+            actions: f(t * k * A, 1.5),
+            behavior_logp: f(t * k, 1.0).iter().map(|x| x - 2.0).collect(),
+            selected: (0..t * k).map(|i| (i % 3 == 0) as u8).collect(),
+            kl: f(t * k, 0.5).iter().map(|x| x.abs()).collect(),
+            rewards: f(t * k, 1.0),
+            terminated,
+            truncated,
+            final_obs: f(2 * D, 2.0),
+        };
+        Batch::assemble(std::slice::from_ref(&r), v)
+    }
+
+    fn untimed(mut s: UpdateStats) -> String {
+        s.timings.clear();
+        serde_json::to_string(&s).unwrap()
+    }
+
+    #[test]
+    fn checkpoint_round_trip_restores_every_m2_component() {
+        let cfg = config();
+        let mut a = Algo::new(&cfg, spaces()).unwrap();
+        assert!(a.explore.is_some() && a.icm.is_some());
+        a.update(&batch(0, 1), 0, 0.0).unwrap();
+        let state = TrainState { iteration: 1, version: 1, global_step: 32, ..TrainState::new(spaces(), a.obs_norm.clone()) };
+        let dir = std::env::temp_dir().join(format!("valex-ck-{}", std::process::id()));
+        let saved = save(&dir, &a, &state, 3).unwrap();
+        for f in ["exploit.safetensors", "explore.safetensors", "icm.safetensors", "state.json"] {
+            assert!(saved.join(f).exists(), "{f}");
+        }
+        let (mut b, st) = load(&saved, &cfg).unwrap();
+        assert_eq!((st.iteration, st.version, st.global_step), (1, 1, 32));
+        let next = batch(1, 2);
+        let sa = a.update(&next, 1, 0.5).unwrap();
+        let sb = b.update(&next, 1, 0.5).unwrap();
+        assert_eq!(untimed(sa), untimed(sb));
+        assert_eq!(a.exploit.ac, b.exploit.ac);
+        assert_eq!(a.explore.as_ref().unwrap().ac, b.explore.as_ref().unwrap().ac);
+        assert_eq!(a.icm.as_ref().unwrap().model, b.icm.as_ref().unwrap().model);
+        assert_eq!(a.obs_norm, b.obs_norm);
+        assert_eq!(a.extrinsic_scalers, b.extrinsic_scalers);
+        assert_eq!(a.intrinsic_scalers, b.intrinsic_scalers);
+        // Parameters alone (fresh optimisers and shuffles) give another update: the check has teeth.
+        let (mut c, _) = load(&saved, &cfg).unwrap();
+        let fresh = Algo::new(&cfg, spaces()).unwrap();
+        c.exploit = crate::ppo::PpoLearner::from_model(c.exploit.ac.clone(), cfg.ppo.clone(), 77);
+        c.icm = fresh.icm.map(|mut i| {
+            i.model = c.icm.as_ref().unwrap().model.clone();
+            i
+        });
+        c.update(&next, 1, 0.5).unwrap();
+        assert_ne!(c.exploit.ac, a.exploit.ac);
+        assert_ne!(c.icm.as_ref().unwrap().model, a.icm.as_ref().unwrap().model);
+        // An M1 checkpoint cannot be resumed as M2: the error names the missing file.
+        let m1 = Config { run: crate::config::RunConfig { method: valex_protocol::Method::M1, ..cfg.run.clone() }, ..cfg.clone() };
+        let m1_saved = save(&dir.join("m1"), &Algo::new(&m1, spaces()).unwrap(), &state, 3).unwrap();
+        let e = load(&m1_saved, &cfg).err().expect("M1 checkpoint loaded as M2");
+        assert!(format!("{e:#}").contains("explore.safetensors"), "{e:#}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn identical_seeds_would_never_exploit_so_components_draw_their_own() {
+        let cfg = config();
+        let a = Algo::new(&cfg, spaces()).unwrap();
+        let pe = &a.explore.as_ref().unwrap().ac;
+        assert_ne!(a.exploit.ac.policy, pe.policy, "πe draws its own seed");
+        let same = crate::ppo::ActorCritic::new(D, A, &cfg.ppo.hidden, cfg.run.seed).unwrap();
+        assert_eq!(same, a.exploit.ac, "πi keeps the run seed");
+        let obs = vec![0.3f32; 4 * D];
+        let kl = crate::selector::divergences(&a.exploit.ac, &same, &obs, 4, &mut crate::nn::MlpWork::default()).unwrap();
+        assert!(kl.iter().all(|&d| crate::selector::choose(d, cfg.selector.lambda) == crate::selector::EXPLORE));
+    }
+
+    #[test]
+    fn own_policy_data_trains_each_policy_on_its_own_steps() {
+        let cfg = Config { selector: crate::config::SelectorConfig { policy_data: crate::config::PolicyData::Own, ..Default::default() }, ..config() };
+        let mut a = Algo::new(&cfg, spaces()).unwrap();
+        let b = batch(0, 3);
+        let s = a.update(&b, 0, 0.0).unwrap();
+        let explore = b.selected.iter().filter(|&&x| x == 1).count();
+        assert_eq!(s.exploit.samples, b.len() - explore);
+        assert_eq!(s.explore.unwrap().samples, explore);
+        let all = Algo::new(&config(), spaces()).unwrap().update(&b, 0, 0.0).unwrap();
+        assert_eq!((all.exploit.samples, all.explore.unwrap().samples), (b.len(), b.len()));
+    }
+}
