@@ -142,7 +142,9 @@ pub enum PolicyData {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SelectorConfig {
-    /// λ: exploit when KL(πi ‖ πe) > λ (M2, M3).
+    /// λ: exploit when KL(πi ‖ πe) > λ (M2, M3). D sums over action dimensions and grows as
+    /// the policies' σ shrink; on MountainCarContinuous (one dimension) λ = 0.5 was never
+    /// reached and 0.1 explored too much, 0.01 worked.
     pub lambda: f32,
     pub policy_data: PolicyData,
     /// Algorithm 1's stop: end training once the exploit share has stayed at least this for
@@ -153,7 +155,7 @@ pub struct SelectorConfig {
 
 impl Default for SelectorConfig {
     fn default() -> Self {
-        SelectorConfig { lambda: 0.5, policy_data: PolicyData::All, stop_exploit_share: None, stop_iterations: 10 }
+        SelectorConfig { lambda: 0.01, policy_data: PolicyData::All, stop_exploit_share: None, stop_iterations: 10 }
     }
 }
 

@@ -392,6 +392,13 @@ impl Icm {
         self.model.rewards(b, self.cfg.eta, &mut self.work)
     }
 
+    /// Root mean square of the features φ of the last [`Icm::rewards`] batch: a collapsing
+    /// encoder shows here first (the forward error, and with it the reward, shrinks with it).
+    pub fn feature_rms(&self) -> f64 {
+        let phi = self.work.enc.output();
+        (phi.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>() / phi.len().max(1) as f64).sqrt()
+    }
+
     fn named<'a>(&self, e: &'a [f32], f: &'a [f32], i: &'a [f32]) -> Vec<(String, Vec<usize>, &'a [f32])> {
         let m = &self.model;
         let mut t = m.encoder.named("encoder", e);

@@ -84,6 +84,7 @@ pub struct UpdateStats {
     pub icm: Option<IcmStats>,
     pub intrinsic_raw_mean: f64,
     pub intrinsic_scaled_mean: f64,
+    pub icm_feature_rms: f64,
     pub selector: SelectorStats,
     /// Share of version-v steps whose recorded choice differs from the learner's own.
     pub selector_mismatch: Option<f64>,
@@ -124,6 +125,7 @@ impl UpdateStats {
             out.push(("icm/forward_loss".into(), i.forward_loss));
             out.push(("icm/inverse_loss".into(), i.inverse_loss));
             out.push(("icm/grad_norm".into(), i.grad_norm));
+            out.push(("icm/feature_rms".into(), self.icm_feature_rms));
             out.push(("icm/reward_raw_mean".into(), self.intrinsic_raw_mean));
             out.push(("icm/reward_scaled_mean".into(), self.intrinsic_scaled_mean));
             let s = &self.selector;
@@ -219,6 +221,7 @@ impl Algo {
             stats.icm = Some(icm.train(&b).context("ICM update")?);
             let r = icm.rewards(&b).context("ICM rewards")?;
             stats.intrinsic_raw_mean = mean(&r);
+            stats.icm_feature_rms = icm.feature_rms();
             intrinsic = Some(r);
             stages.done("icm");
         }
