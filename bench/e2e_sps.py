@@ -1,4 +1,4 @@
-"""End-to-end training SPS of M1 on Hopper-v5: valex (learner + local actors over zenoh) beside
+"""End-to-end training SPS on Hopper-v5: valex M1 and M2 (learner + local actors over zenoh) beside
 Stable-Baselines3 PPO, optionally CleanRL's ppo_continuous_action, and the raw single-process
 gymnasium loop with random actions — one script, one run, same machine.
 
@@ -36,9 +36,9 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def valex_sps(steps: int, actors: int, envs: int) -> float:
+def valex_sps(steps: int, actors: int, envs: int, method: str = "m1") -> float:
     run_dir = Path(tempfile.mkdtemp(prefix="valex-sps-"))
-    cmd = [str(ROOT / "target/release/valex-learner"), "train", "--config", str(ROOT / "configs/hopper-m1.toml"),
+    cmd = [str(ROOT / "target/release/valex-learner"), "train", "--config", str(ROOT / f"configs/hopper-{method}.toml"),
            "--local-actors", str(actors), "--envs-per-actor", str(envs), "--total-steps", str(steps),
            "--run-dir", str(run_dir), "--name", f"sps-{actors}x{envs}", "--listen", f"tcp/127.0.0.1:{free_port()}"]
     subprocess.run(cmd, cwd=ROOT, check=True, capture_output=True)
@@ -90,6 +90,8 @@ def main():
     v21 = valex_sps(a.steps, 2, 1)
     v28 = valex_sps(a.steps, 2, 8)
     v11 = valex_sps(a.steps, 1, 1)
+    m21 = valex_sps(a.steps, 2, 1, "m2")
+    m28 = valex_sps(a.steps, 2, 8, "m2")
     sb3 = run_py(a.bench_python, SB3.format(env=ENV, steps=a.steps, threads=1))
     sb3_2 = run_py(a.bench_python, SB3.format(env=ENV, steps=a.steps, threads=2))
     clean = cleanrl_sps(a.bench_python, a.cleanrl, a.steps) if a.cleanrl else None
@@ -98,6 +100,10 @@ def main():
         "valex_sps": round(v21, 1),
         "valex_sps_2x8": round(v28, 1),
         "valex_sps_1x1": round(v11, 1),
+        "m2_sps": round(m21, 1),
+        "m2_sps_2x8": round(m28, 1),
+        "m2_over_m1": round(m21 / v21, 3),
+        "m2_over_m1_2x8": round(m28 / v28, 3),
         "sb3_sps": round(best_sb3, 1),
         "sb3_sps_1thread": round(sb3, 1),
         "sb3_sps_2threads": round(sb3_2, 1),
@@ -111,7 +117,8 @@ def main():
     }
     write_result("e2e-sps", figures,
                  "valex_sps: the presets' layout, 2 local actors x 1 env (batch 2048 = 2 x 1024 steps); _2x8: 2 actors "
-                 "x 8 envs x 128 steps; _1x1: one actor, one env, as CleanRL/SB3. sb3_sps is the faster of 1 and 2 "
+                 "x 8 envs x 128 steps; _1x1: one actor, one env, as CleanRL/SB3. m2_*: the same layouts with "
+                 "configs/hopper-m2.toml (πi and πe, ICM, selector), m2_over_m1 their ratio to M1's. sb3_sps is the faster of 1 and 2 "
                  "torch threads. raw_env_sps: one process, random actions, env.step + reset only. cleanrl_sps null "
                  "unless --cleanrl is given.")
 

@@ -22,7 +22,7 @@ def test_m2_short_run_reports_every_component_and_exports_both_policies(learner_
                 "icm/forward_loss", "icm/inverse_loss", "icm/reward_raw_mean", "icm/reward_scaled_mean",
                 "exploit/policy_loss", "explore/policy_loss", "exploit/kl_to_old", "explore/kl_to_old",
                 "exploit/entropy", "explore/entropy", "exploit/std", "explore/std",
-                "time/update/icm", "time/update/exploit", "time/update/explore"):
+                "time/update/icm", "time/update/policies"):
         assert all(key in x for x in rows), key
     # The learner's selector agrees with the choices the actors recorded (same formula, same weights).
     assert max(x["selector/mismatch"] for x in rows) < 0.01

@@ -10,9 +10,9 @@
 //! 3. `rewards`: r_x = w_env · r_env and r_i, each scaled by its own per-actor return scaler;
 //! 4. `selector` (M2): D and the choices the actors recorded, checked against the learner's
 //!    own D on chunks of version v;
-//! 5. `exploit`: Vi, GAE, PPO on πi from r_x;
-//! 6. `explore` (M2): Ve, GAE, PPO on πe from r_i;
-//! 7. `obs_stats`: fold the batch's raw observations into the statistics shipped with v + 1.
+//! 5. `exploit` (M1) or `policies` (M2): Vi, GAE, PPO on πi from r_x, and for M2 beside it on
+//!    a second thread Ve, GAE, PPO on πe from r_i;
+//! 6. `obs_stats`: fold the batch's raw observations into the statistics shipped with v + 1.
 //!
 //! Both policies learn from every step with the behaviour log-prob in the PPO ratio
 //! (`policy_data = "all"`), or each from the steps it chose (`"own"`, an ablation); GAE always
@@ -249,13 +249,28 @@ impl Algo {
         let lr = if cfg.anneal_lr { ((1.0 - progress) * cfg.learning_rate as f64) as f32 } else { cfg.learning_rate };
         stats.learning_rate = lr;
         let own = self.policy_data == PolicyData::Own;
-        stats.exploit = train_policy(&mut self.exploit, &obs, &next_obs, &extrinsic, batch, own.then_some(EXPLOIT), lr)
-            .context("PPO update of πi")?;
-        stages.done("exploit");
-        if let (Some(pe), Some(r)) = (self.explore.as_mut(), intrinsic.as_ref()) {
-            stats.explore =
-                Some(train_policy(pe, &obs, &next_obs, r, batch, own.then_some(EXPLORE), lr).context("PPO update of πe")?);
-            stages.done("explore");
+        let exploit = &mut self.exploit;
+        let mut train_exploit = || {
+            train_policy(exploit, &obs, &next_obs, &extrinsic, batch, own.then_some(EXPLOIT), lr).context("PPO update of πi")
+        };
+        match (self.explore.as_mut(), intrinsic.as_ref()) {
+            (Some(pe), Some(r)) => {
+                // πi and πe learn from the same read-only batch into disjoint models: one thread
+                // each. In sync mode the actors wait for the weights, so both cores are free.
+                let (pi, pe) = std::thread::scope(|scope| {
+                    let other = scope.spawn(|| {
+                        train_policy(pe, &obs, &next_obs, r, batch, own.then_some(EXPLORE), lr).context("PPO update of πe")
+                    });
+                    (train_exploit(), other.join())
+                });
+                stats.exploit = pi?;
+                stats.explore = Some(pe.map_err(|_| anyhow::anyhow!("the πe update thread panicked"))??);
+                stages.done("policies");
+            }
+            _ => {
+                stats.exploit = train_exploit()?;
+                stages.done("exploit");
+            }
         }
         self.obs_norm.update(&batch.obs)?;
         stages.done("obs_stats");
