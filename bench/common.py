@@ -1,4 +1,4 @@
-"""Shared by the benchmark scripts: the results-file format of DESIGN §8."""
+"""Shared by the benchmark scripts: the results-file format of docs/design.md §8."""
 
 from __future__ import annotations
 

@@ -90,7 +90,7 @@ def actor_env() -> dict:
 
 
 def start_actor(port: int, run: str, *args: str) -> subprocess.Popen:
-    """The real program, as its own process (never fork after zenoh: DESIGN §7)."""
+    """The real program, as its own process (never fork after zenoh: docs/design.md §7)."""
     env = actor_env()
     return subprocess.Popen([sys.executable, "-m", "valex.actor", "--connect", f"tcp/127.0.0.1:{port}",
                              "--run", run, "--quiet", *args],

@@ -9,7 +9,7 @@
 //! KL(p‖q)       = Σ_j [ log(σq_j/σp_j) + (σp_j² + (μp_j − μq_j)²)/(2σq_j²) − ½ ]
 //! ```
 //!
-//! The KL is the Policy Selector's D (DESIGN §2, paper Eq. 2) with p = πi, q = πe.
+//! The KL is the Policy Selector's D (docs/design.md §2, paper Eq. 2) with p = πi, q = πe.
 //! Functions take one row; callers loop over the batch (μ is batch-major `(N, A)`).
 
 use rand::Rng;

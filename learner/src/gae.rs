@@ -9,7 +9,7 @@
 //! `next_values[t,k] = V(true s_{t+1})`: for a truncated step the runner passes V(final_obs),
 //! otherwise V(obs[t+1]); a terminated step's bootstrap is masked here whatever it holds. Any
 //! episode end (terminated or truncated) stops the advantage recursion, so advantages never
-//! leak across episodes; truncation still bootstraps δ with V(final_obs) (DESIGN §2 Episodes).
+//! leak across episodes; truncation still bootstraps δ with V(final_obs) (docs/design.md §2 Episodes).
 
 #[derive(Debug, thiserror::Error, PartialEq)]
 #[error("gae: {what} has length {got}, expected T·K = {expected}")]

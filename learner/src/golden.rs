@@ -1,4 +1,4 @@
-//! Golden case files shared with the numpy side (DESIGN §4 "Golden vectors"): Rust writes them,
+//! Golden case files shared with the numpy side (docs/design.md §4 "Golden vectors"): Rust writes them,
 //! pytest recomputes them from the equations. A test here fails when a committed file no longer
 //! matches what the code computes; `VALEX_REGEN_GOLDEN=1` rewrites it instead.
 //!

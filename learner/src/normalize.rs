@@ -10,7 +10,7 @@
 //! Like Gymnasium's RunningMeanStd it starts at mean 0, var 1, count 1e-4 (so the first batch
 //! dominates but division by zero cannot happen).
 //!
-//! Observations: `clip((x − μ)/sqrt(var + 1e-8), −10, 10)` (DESIGN §2).
+//! Observations: `clip((x − μ)/sqrt(var + 1e-8), −10, 10)` (docs/design.md §2).
 //! Rewards ([`RewardScaler`], Gymnasium NormalizeReward + CleanRL's clip): per env a running
 //! discounted return `G ← γ·G + r`, the std of G over all envs and steps, and
 //! `r̃ = clip(r / sqrt(var_G + 1e-8), −10, 10)`; G restarts at 0 after an episode end.

@@ -47,7 +47,7 @@ pub struct PpoConfig {
     pub norm_adv: bool,
     /// ε of the surrogate and of value clipping.
     pub clip_coef: f32,
-    /// c of dual-clip (DESIGN §2); `None` disables it.
+    /// c of dual-clip (docs/design.md §2); `None` disables it.
     pub dual_clip: Option<f32>,
     pub clip_vloss: bool,
     pub ent_coef: f32,

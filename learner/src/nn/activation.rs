@@ -1,12 +1,12 @@
 //! Activations and their derivatives, expressed through the layer OUTPUT y so backward needs
 //! no pre-activation buffer: tanh' = 1 − y², relu' = [y > 0], identity' = 1.
 //!
-//! tanh uses a rational approximation instead of libm `tanhf` (DESIGN §7 Trap 2: libm tanhf is
+//! tanh uses a rational approximation instead of libm `tanhf` (docs/design.md §7 Trap 2: libm tanhf is
 //! a scalar call that dominated the step). The approximation (Eigen's `ptanh_float` minimax
 //! rational 13/6) has no branches besides the clamp, so the loop auto-vectorises. Measured
 //! maximum absolute error against f64 tanh over [−12, 12]: 3.5e-7, asserted
 //! < 1e-6 in `tests::tanh_fast_max_error`. The Python actor's numpy forward uses exact tanh;
-//! 4e-7 per activation is far inside the golden-vector tolerance (DESIGN §7 Trap 2).
+//! 4e-7 per activation is far inside the golden-vector tolerance (docs/design.md §7 Trap 2).
 
 use serde::{Deserialize, Serialize};
 

@@ -1,9 +1,9 @@
-//! The three GEMM shapes a dense layer needs, on faer `matmul` with `Par::Seq`
-//! (DESIGN §7: `Par::rayon` was slower at every size on 2 cores).
+//! The three GEMM shapes a dense layer needs, on faer `matmul` with `Par::Seq`: the layers are
+//! 64 wide and the machine's other core belongs to an actor or to the other policy's update.
 //!
-//! DESIGN §7 Trap 1: faer's x86 kernels return with the upper halves of the AVX registers dirty,
-//! and the SSE code the compiler emits for the loops that follow (activations, Adam) then pays
-//! a state-transition penalty (measured 2–6× slower). Every wrapper therefore ends with
+//! docs/design.md §7 Trap 1: faer's x86 kernels can return with the upper halves of the AVX
+//! registers dirty, and the SSE code the compiler emits for the loops that follow (activations,
+//! Adam) then pays a state-transition penalty on CPUs that have one. Every wrapper therefore ends with
 //! `_mm256_zeroupper()` when the CPU has AVX. The switch exists only so the benchmark can
 //! measure with and without (see `bench/results/ppo-update.json`); it defaults to on.
 

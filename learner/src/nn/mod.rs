@@ -1,7 +1,7 @@
 //! Dense neural-network numerics on faer: layers, MLPs, activations, orthogonal init, Adam,
 //! gradient clipping and safetensors I/O. faer is used only inside this module.
 //!
-//! Storage conventions (shared with the wire format, DESIGN §4):
+//! Storage conventions (shared with the wire format, docs/design.md §4):
 //! - activations are f32, batch-major, row-major `(batch, features)`;
 //! - a layer's weight is row-major `(out_dim, in_dim)` and its bias is `(out_dim)`;
 //!   the layer computes `y = act(x · Wᵀ + b)`.
