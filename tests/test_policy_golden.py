@@ -1,12 +1,14 @@
 """The actor's numpy inference (valex.policy) against the learner's own numbers: the same wire
 weights, normaliser, observations and actions give the same normalised observations, means,
-log-probs and selector KL (1e-5). Case written by learner/src/algo.rs's tests."""
+log-probs and selector KL (1e-5), and the Policy Selector makes the same choices. Case written by
+learner/src/algo/mod.rs's tests."""
 
 import json
 
 import numpy as np
 
 from valex import policy
+from valex import protocol as p
 from valex.protocol import golden
 
 from conftest import GOLDEN
@@ -36,3 +38,16 @@ def test_actor_numpy_inference_matches_the_learner():
     np.testing.assert_allclose(policy.log_prob(acts, mu_i, ls_i), exp["logp_i"], rtol=1e-5, atol=1e-4)
     np.testing.assert_allclose(policy.log_prob(acts, mu_e, ls_e), exp["logp_e"], rtol=1e-5, atol=1e-4)
     np.testing.assert_allclose(policy.kl_divergence(mu_i, ls_i, mu_e, ls_e), exp["kl"], rtol=1e-5, atol=1e-5)
+
+
+def test_actor_selector_makes_the_learners_choices():
+    n, d, a = CASE["n"], CASE["obs_dim"], CASE["act_dim"]
+    nrm = CASE["obs_norm"]
+    w = p.Weights(1, p.Method.M2, CASE["lambda"], d, a, np.full(a, -1, np.float32), np.ones(a, np.float32),
+                  p.ObsNorm(f32(nrm["mean"], d), f32(nrm["var"], d), nrm["eps"], nrm["clip"]), p.RolloutPlan(8, True),
+                  golden._policy_from(CASE["exploit"]), golden._policy_from(CASE["explore"]))
+    _, _, sel, kl = policy.Behaviour(w).act(f32(CASE["obs_raw"], n, d), np.random.default_rng(0))
+    want = np.asarray(CASE["expected"]["selected"], np.uint8)
+    assert 0 < want.sum() < n, "the case has both choices"
+    np.testing.assert_array_equal(sel, want)
+    np.testing.assert_allclose(kl, CASE["expected"]["kl"], rtol=1e-5, atol=1e-5)

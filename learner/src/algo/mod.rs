@@ -433,7 +433,7 @@ mod tests {
     //! Golden inference case for the Python actor: πi and πe as the wire ships them
     //! ([`policy_params`]), an observation normaliser, raw observations and actions, and what the
     //! learner computes from them — normalised observations, both means, both log-probs, the
-    //! selector's KL. `tests/test_policy_golden.py` recomputes it with the actor's numpy code.
+    //! selector's KL and its choices at a λ inside the case's range of D. `tests/test_policy_golden.py` recomputes it with the actor's numpy code.
     use super::policy_params;
     use crate::{dist, nn::MlpWork, normalize::ObsNormalizer, ppo::ActorCritic};
     use rand::{Rng, SeedableRng};
@@ -478,8 +478,14 @@ mod tests {
         let kl: Vec<f64> = (0..N)
             .map(|n| dist::kl(&mean_i[n * ACT..(n + 1) * ACT], &pi_i.log_std, &mean_e[n * ACT..(n + 1) * ACT], &pi_e.log_std))
             .collect();
+        // λ between two of the case's D values, far from both (no float rounding can flip a
+        // choice), so the selector's choices are part of the case.
+        let mut sorted = kl.clone();
+        sorted.sort_by(f64::total_cmp);
+        let lambda = (0.5 * (sorted[N / 2 - 1] + sorted[N / 2])) as f32;
+        let selected: Vec<u8> = kl.iter().map(|&d| crate::selector::choose(d, lambda)).collect();
         json!({
-            "about": "Policy inference case written by learner/src/algo.rs (tests), checked by tests/test_policy_golden.py",
+            "about": "Policy inference case written by learner/src/algo/mod.rs (tests), checked by tests/test_policy_golden.py",
             "n": N, "obs_dim": OBS, "act_dim": ACT,
             "exploit": policy_params(&pi_i),
             "explore": policy_params(&pi_e),
@@ -488,8 +494,8 @@ mod tests {
                 "var": norm.rms.var.iter().map(|&v| v as f32).collect::<Vec<_>>(),
                 "eps": norm.eps as f32, "clip": norm.clip
             },
-            "obs_raw": obs_raw, "actions": actions,
-            "expected": { "obs": obs, "mean_i": mean_i, "mean_e": mean_e, "logp_i": logp_i, "logp_e": logp_e, "kl": kl }
+            "obs_raw": obs_raw, "actions": actions, "lambda": lambda,
+            "expected": { "obs": obs, "mean_i": mean_i, "mean_e": mean_e, "logp_i": logp_i, "logp_e": logp_e, "kl": kl, "selected": selected }
         })
     }
 
