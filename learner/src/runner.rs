@@ -229,8 +229,8 @@ struct Loop {
     next_eval_id: u64,
     last_event: Instant,
     progress: ProgressBar,
-    /// Share of the last batch's steps on which the selector chose πi.
-    exploit_share: Option<f64>,
+    /// M2: share of the last batch's steps on which the selector chose πi, and its mean D.
+    selector: Option<(f64, f64)>,
     /// SIGINT / SIGTERM listeners, installed once at start: a signal that arrives during an
     /// update is kept until the loop next waits.
     interrupt: Signal,
@@ -449,7 +449,7 @@ pub async fn train(cfg: Config, resume: bool, overwrite: bool) -> Result<Summary
         next_eval_id: 0,
         last_event: Instant::now(),
         progress,
-        exploit_share: None,
+        selector: None,
         interrupt,
         terminate,
     };
@@ -628,7 +628,7 @@ async fn run_loop(lp: &mut Loop, restored: Option<(Algo, TrainState)>) -> Result
                 write_snapshot(&lp.run_dir, &algo, states, &state)?;
             }
         }
-        lp.exploit_share = algo.explore.is_some().then_some(share);
+        lp.selector = algo.explore.is_some().then_some((share, stats.selector.kl_mean));
         update_progress(lp, &state, started, start_step);
 
         let stop_early = state.exploit_streak >= cfg.selector.stop_iterations && stop_share.is_some();
@@ -709,6 +709,6 @@ fn update_progress(lp: &Loop, state: &TrainState, started: Instant, start_step: 
     let sps = (state.global_step - start_step) as f64 / elapsed;
     let live = lp.actors.values().filter(|a| a.alive).count();
     let ret = lp.recent_return().map(|r| format!("{r:.1}")).unwrap_or_else(|| "-".into());
-    let share = lp.exploit_share.map(|s| format!("{:.0}%", 100.0 * s)).unwrap_or_else(|| "-".into());
-    lp.progress.set_message(format!("it {}  SPS {sps:.0}  return {ret}  exploit {share}  actors {live}", state.iteration));
+    let selector = lp.selector.map(|(s, d)| format!("  exploit {:.0}%  D {d:.3}", 100.0 * s)).unwrap_or_default();
+    lp.progress.set_message(format!("it {}  SPS {sps:.0}  return {ret}{selector}  actors {live}", state.iteration));
 }
