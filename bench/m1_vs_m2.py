@@ -98,7 +98,12 @@ def main():
     ap.add_argument("--eval-every", type=int, help="iterations between evaluations (mcc 5, mujoco 25)")
     ap.add_argument("--eval-episodes", type=int, default=5)
     ap.add_argument("--local-actors", type=int, help="mcc 1, mujoco 2")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="config override for every run (e.g. selector.lambda=0.02); needs --variant")
+    ap.add_argument("--variant", help="name under which --set runs are recorded: <method>:<variant>")
     a = ap.parse_args()
+    if bool(a.set) != bool(a.variant):
+        ap.error("--set and --variant go together (a variant is recorded beside the presets' runs)")
     mcc = a.suite == "mcc"
     env_id = "MountainCarContinuous-v0" if mcc else a.env
     a.seeds = a.seeds or (list(range(1, 11)) if mcc else [1, 2, 3])
@@ -108,14 +113,18 @@ def main():
         a.total_steps = a.total_steps or 300_000
     name = "mcc-m1-vs-m2" if mcc else "mujoco-m1-vs-m2"
     path = ROOT / "bench" / "results" / f"{name}.json"
-    figures = json.loads(path.read_text()).get("figures", {}) if path.exists() else {}
     settings = {k: MCC_SETTINGS[k] for k in a.settings} if mcc else {env_id: []}
+    sets = [x for kv in a.set for x in ("--set", kv)]
     for tag, extra in settings.items():
         for method in a.methods:
             runs = []
+            key = f"{method}:{a.variant}" if a.variant else method
             for seed in a.seeds:
-                runs.append(run(env_id, method, seed, tag if mcc else "mj", extra, a))
-                figures.setdefault(tag, {})[method] = summarise(runs, mcc)
+                runs.append(run(env_id, method, seed, (tag if mcc else "mj") + (f"-{a.variant}" if a.variant else ""),
+                                extra + sets, a))
+                # Re-read before writing: sweeps of other envs or variants may run beside this one.
+                figures = json.loads(path.read_text()).get("figures", {}) if path.exists() else {}
+                figures.setdefault(tag, {})[key] = {**summarise(runs, mcc), **({"sets": a.set} if a.set else {})}
                 write_result(name, figures, NOTES_MCC if mcc else NOTES_MUJOCO)
 
 
