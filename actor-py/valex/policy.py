@@ -2,10 +2,16 @@
 and the Policy Selector (DESIGN §2).
 
 The formulas are the learner's, in float32 with exact ``np.tanh``, so the behaviour log-prob the
-actor records is the one the learner recomputes (PPO's first ratio is 1). The hot path regroups
-terms (bias inside the matmul, log-prob from the sampling noise), which moves results by float32
-rounding only (≈1e-6 relative), inside the golden-vector tolerance. Everything derived from a
-Weights message (transposed weights, σ, constant terms) is computed once in the constructors.
+actor records is the one the learner recomputes (PPO's first ratio is 1). :class:`Behaviour`'s hot
+path regroups terms (see :class:`_Net`), which moves results by float32 rounding only (≈1e-6
+relative), inside the golden-vector tolerance.
+
+Why the hot path looks the way it does: at K = 1 a step's inference is ~20 tiny numpy calls, so
+their count and their fixed cost are the price, not arithmetic. A ufunc whose operands all have the
+same shape and are contiguous costs ≈0.3 µs; broadcasting a (D,) constant against a (K, D) batch,
+mixing dtypes or writing to a strided view takes the general iterator (≈0.8 µs). So every constant
+is materialised per batch size K, every buffer is preallocated and contiguous, and one matmul per
+layer does weights, bias, the sampling noise and the selector's KL terms at once.
 """
 
 from __future__ import annotations
@@ -15,56 +21,35 @@ import numpy as np
 
 from .protocol import Activation, Method, ObsNorm, PolicyParams, Weights
 
-_F32 = np.float32
+_F32, _F64 = np.float32, np.float64
 _HALF_LOG_2PI = _F32(0.5 * math.log(2.0 * math.pi))
-# Hot-path constants are 0-d arrays: numpy applies them faster than scalars (≈1.8 vs 2.5 µs a call).
-_MINUS_HALF = np.array(-0.5, _F32)
+_TANH, _RELU, _IDENTITY = Activation.TANH, Activation.RELU, Activation.IDENTITY
+# Pre-activation that each activation maps to exactly 1.0 in float32 (tanh(20) rounds to 1): the
+# constant-1 input that carries the next layer's bias is an output of the previous layer's matmul.
+_CARRIER = {_TANH: 20.0, _RELU: 1.0, _IDENTITY: 1.0}
+
+
+def _augmented(params: PolicyParams) -> list:
+    """Per layer ``([Wᵀ; b] (in+1, out) float64, activation)``."""
+    return [(np.vstack([np.asarray(d.weight, _F64).reshape(d.out_dim, d.in_dim).T, np.asarray(d.bias, _F64)[None]]),
+             Activation(d.activation)) for d in params.layers]
 
 
 class Mlp:
-    """``y = act(W x + b)`` layer by layer, on a batch ``x (K, in)``.
-
-    Each layer is kept as the augmented matrix ``[Wᵀ; b]`` (in+1, out) and each layer's input lives
-    in a per-K buffer whose last column is 1, so one matmul applies weight and bias: at K = 1 numpy's
-    per-call cost, not arithmetic, is the price of a step, and this saves one call per layer."""
+    """``y = act(W x + b)`` layer by layer, on a batch ``x (K, in)``: the reference form, for
+    exported policies and checks (the behaviour's hot path is :class:`_Net`)."""
 
     def __init__(self, params: PolicyParams):
-        self.mats = [np.ascontiguousarray(np.vstack([np.asarray(d.weight, _F32).reshape(d.out_dim, d.in_dim).T,
-                                                     np.asarray(d.bias, _F32)[None]])) for d in params.layers]
-        self.acts = [Activation(d.activation) for d in params.layers]
-        self._plans: dict = {}
-
-    def _plan(self, k: int):
-        """Per batch size: the input view, and for each layer (input buffer, matrix, activation,
-        view of the next layer's input to write into, or None for the output layer)."""
-        plan = self._plans.get(k)
-        if plan is None:
-            bufs = [np.ones((k, m.shape[0]), _F32) for m in self.mats]
-            outs = [buf[:, :-1] for buf in bufs[1:]] + [None]
-            plan = self._plans[k] = (bufs[0][:, :-1], list(zip(bufs, self.mats, self.acts, outs)))
-        return plan
-
-    def input(self, k: int) -> np.ndarray:
-        """The (K, in) view to write this batch's input into before :meth:`forward`."""
-        return self._plan(k)[0]
-
-    def forward(self, k: int) -> np.ndarray:
-        """Runs the network on what :meth:`input` holds; returns a new (K, out) array."""
-        for buf, m, act, out in self._plan(k)[1]:
-            y = buf @ m
-            if out is None:
-                out = y
-            if act == Activation.TANH:
-                np.tanh(y, out=out)
-            elif act == Activation.RELU:
-                np.maximum(y, 0, out=out)
-            elif out is not y:
-                out[...] = y
-        return y
+        self.layers = [(np.ascontiguousarray(m[:-1], _F32), m[-1].astype(_F32), act) for m, act in _augmented(params)]
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
-        self.input(len(x))[...] = x
-        return self.forward(len(x))
+        for wt, b, act in self.layers:
+            x = np.asarray(x, _F32) @ wt + b
+            if act == _TANH:
+                x = np.tanh(x)
+            elif act == _RELU:
+                x = np.maximum(x, _F32(0))
+        return x
 
 
 class Normalizer:
@@ -74,12 +59,11 @@ class Normalizer:
         self.mean = np.asarray(norm.mean, _F32).copy()
         self.std = np.sqrt(np.asarray(norm.var, _F32) + _F32(norm.eps))
         self.clip = np.array(norm.clip, _F32)
-        self.neg_clip = -self.clip
 
-    def __call__(self, obs: np.ndarray, out: np.ndarray = None) -> np.ndarray:
-        x = np.subtract(obs, self.mean, out=out, dtype=_F32)
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        x = np.subtract(obs, self.mean, dtype=_F32)
         x /= self.std
-        np.maximum(x, self.neg_clip, out=x)
+        np.maximum(x, -self.clip, out=x)
         return np.minimum(x, self.clip, out=x)
 
 
@@ -87,11 +71,12 @@ class Gaussian:
     """A diagonal Gaussian policy head: μ(s) from an MLP, state-independent log σ."""
 
     def __init__(self, params: PolicyParams):
+        self.params = params
         self.mlp = Mlp(params)
         self.log_std = np.asarray(params.log_std, _F32).copy()
         self.std = np.exp(self.log_std)
         # Σ log σ + A/2 · log 2π: the part of −log p that does not depend on the action.
-        self.log_norm = np.array(self.log_std.sum(dtype=_F32) + _F32(self.log_std.size) * _HALF_LOG_2PI, _F32)
+        self.log_norm = _F32(self.log_std.sum(dtype=_F32) + _F32(self.log_std.size) * _HALF_LOG_2PI)
 
     def mean(self, x: np.ndarray) -> np.ndarray:
         """μ(x) for already-normalised observations (exported policies, golden checks)."""
@@ -114,21 +99,73 @@ def kl_divergence(mu_p, log_std_p, mu_q, log_std_q) -> np.ndarray:
     return np.sum(log_std_q - log_std_p + (var_p + d * d) / (2 * var_q) - _F32(0.5), axis=-1)
 
 
-class _SelectorKl:
-    """KL(πi ‖ πe) per state with the σ terms precomputed (σ does not depend on the state)."""
+def _chain(g: Gaussian, kl_scale) -> list:
+    """The matrices :class:`_Net` multiplies through for one policy, as ``(matrix float64, act)``.
 
-    def __init__(self, pi: Gaussian, pe: Gaussian):
-        self.var_i = pi.std * pi.std
-        self.two_var_e = _F32(2) * pe.std * pe.std
-        self.offset = pe.log_std - pi.log_std - _F32(0.5)
+    The output is ``[μ + σz (A) | −log-norm (1) | μ·s (A)]``, the last two only when ``kl_scale``
+    s is given (M2/M3). The final matrix's input rows are ``[h, 1, z]``: the noise z sits in slots of
+    the last input, which the previous layer fills with exact zeros (zero weights) and the sampler
+    overwrites. An identity output layer is merged with that head (one matmul fewer); any other
+    output activation gets the head as an extra identity layer after it."""
+    a = g.std.size
+    width = a if kl_scale is None else 2 * a + 1
+    head = np.zeros((2 * a + 1, width))  # rows [μ, 1, z]
+    head[:a, :a] = np.eye(a)
+    head[a + 1:, :a] = np.diag(g.std.astype(_F64))
+    if kl_scale is not None:
+        head[a, a] = -float(g.log_norm)
+        head[:a, a + 1:] = np.diag(kl_scale)
+    mats = _augmented(g.params)
+    last, act = mats[-1]
+    if act == _IDENTITY:
+        top = np.zeros((last.shape[0], a + 1))
+        top[:, :a], top[-1, a] = last, 1.0
+        mats[-1] = (np.vstack([top @ head[:a + 1], head[a + 1:]]), _IDENTITY)
+    else:
+        mats.append((head, _IDENTITY))
+    for i in range(len(mats) - 1):
+        m, act = mats[i]
+        out = np.zeros((m.shape[0], m.shape[1] + 1 + (a if i == len(mats) - 2 else 0)))
+        out[:, :m.shape[1]] = m
+        out[-1, m.shape[1]] = _CARRIER[act]  # rows [h, 1]: the last row holds the bias
+        mats[i] = (out, act)
+    return mats
 
-    def __call__(self, mu_i: np.ndarray, mu_e: np.ndarray) -> np.ndarray:
-        d = mu_i - mu_e
-        d *= d
-        d += self.var_i
-        d /= self.two_var_e
-        d += self.offset
-        return d.sum(axis=-1)
+
+class _Net:
+    """One policy's network, or πi and πe stacked on a leading axis of 2 (one batched matmul per
+    layer for both; each batch element is the same BLAS call, so identical policies give identical
+    outputs and D = 0 exactly). Buffers per batch size K: the input ``(K, in+1[+A])`` and each
+    layer's output, which is the next layer's input as it stands (carrier column included)."""
+
+    def __init__(self, chains: list):
+        self.mats = [np.ascontiguousarray(np.stack([c[i][0] for c in chains]) if len(chains) > 1 else chains[0][i][0],
+                                          _F32) for i in range(len(chains[0]))]
+        self.acts = [act for _, act in chains[0]]
+        self.lead = (2,) if len(chains) > 1 else ()
+
+    @staticmethod
+    def stackable(a: list, b: list) -> bool:
+        return len(a) == len(b) and all(x.shape == y.shape and p == q for (x, p), (y, q) in zip(a, b))
+
+    def plan(self, k: int, act_dim: int):
+        """``(x, chain, slot, last_in, last, out)``: the (K, D) input view to normalise into, the
+        ``(matmul, input, matrix, output, activation, zeros)`` steps before the last layer, the
+        noise slots of the last layer's input, and that layer's operands and default output.
+        ``np.dot`` where there is no stacking axis: it skips the gufunc machinery (≈0.45 vs 0.95 µs)."""
+        inp = np.ones((k, self.mats[0].shape[-2]), _F32)
+        bufs = [inp] + [np.empty((*self.lead, k, m.shape[-1]), _F32) for m in self.mats]
+        mm = np.matmul if self.lead else np.dot
+        chain = [(mm, bufs[i], self.mats[i], bufs[i + 1], self.acts[i],
+                  np.zeros_like(bufs[i + 1]) if self.acts[i] == _RELU else None) for i in range(len(self.mats) - 1)]
+        d = inp.shape[1] - 1 - (act_dim if len(self.mats) == 1 else 0)
+        return inp[:, :d], chain, bufs[-2][..., -act_dim:], (mm, bufs[-2], self.mats[-1]), bufs[-1]
+
+
+class _Plan:
+    """Everything :meth:`Behaviour.act` touches for one batch size K, allocated once."""
+    __slots__ = ("mean", "std", "lo", "hi", "x", "copies", "nets", "z", "sq", "half", "mhalf", "neg_log_norm", "mu_i", "lam",
+                 "kl_i", "kl_e", "dk", "d", "selb", "selc", "cand_i", "cand_e", "pick", "pick_a", "pick_l")
 
 
 class Behaviour:
@@ -136,60 +173,121 @@ class Behaviour:
     between πi and πe (M2/M3): exploit when D = KL(πi ‖ πe) > λ, else explore.
 
     The log-prob of a sampled action is computed from its standard-normal noise, ``z = (a − μ)/σ``
-    by construction, which is the formula's value without recomputing z."""
+    by construction, which is the formula's value without recomputing z. For the selector,
+    ``D = Σ_j ((μi − μe)_j s_j)² + r²`` with ``s = 1/(√2 σe)`` and ``r² = KL(N(0, σi) ‖ N(0, σe))``
+    (≥ 0, the σ-only part): the last matmul yields μ·s for both policies, so D is one difference
+    and one dot product of ``[(μi − μe)·s, r]`` with itself."""
 
     def __init__(self, w: Weights):
         self.version = w.version
+        self.select = w.method != Method.M1
         self.norm = Normalizer(w.obs_norm)
         self.exploit = Gaussian(w.exploit)
-        self.select = w.method != Method.M1
-        self._zeros: dict = {}
-        if self.select:
-            if w.explore is None:
-                raise ValueError(f"weights v{w.version}: method {w.method.name} needs an exploration policy")
-            self.explore = Gaussian(w.explore)
-            self.kl = _SelectorKl(self.exploit, self.explore)
-            self.lam = _F32(w.lambda_)
-            self._std = np.stack([self.exploit.std, self.explore.std])
-            self._log_norm = np.array([self.exploit.log_norm, self.explore.log_norm], _F32)
-
-    def _normalised_mean(self, obs_raw: np.ndarray) -> np.ndarray:
-        k = len(obs_raw)
-        self.norm(obs_raw, out=self.exploit.mlp.input(k))
-        return self.exploit.mlp.forward(k)
-
-    def act(self, obs_raw: np.ndarray, rng: np.random.Generator):
-        """Samples one action per row of ``obs_raw (K, D)``. Returns ``(actions (K, A) as sampled,
-        logp (K,) under the selected policy, selected (K,) u8 with 0 = πi and 1 = πe, kl (K,))``;
-        for M1 the last two are shared read-only zeros."""
-        k = len(obs_raw)
-        mu = self._normalised_mean(obs_raw)
-        noise = rng.standard_normal(mu.shape, dtype=_F32)
-        logp = np.vecdot(noise, noise)
-        logp *= _MINUS_HALF
+        self.act_dim = self.exploit.std.size
+        self._plans: dict = {}
         if not self.select:
-            a = noise * self.exploit.std
-            a += mu
-            logp -= self.exploit.log_norm
-            return (a, logp, *self._no_selection(k))
-        emlp = self.explore.mlp
-        emlp.input(k)[...] = self.exploit.mlp.input(k)
-        mu_e = emlp.forward(k)
-        kl = self.kl(mu, mu_e)
-        selected = (kl <= self.lam).view(np.uint8)
-        a = noise * self._std[selected]
-        a += np.where(selected.astype(bool)[:, None], mu_e, mu)
-        logp -= self._log_norm[selected]
-        return a, logp, selected, kl
+            self._nets = [_Net([_chain(self.exploit, None)])]
+            return
+        if w.explore is None:
+            raise ValueError(f"weights v{w.version}: method {w.method.name} needs an exploration policy")
+        self.explore = Gaussian(w.explore)
+        self.lam = _F32(w.lambda_)
+        ls_i, ls_e = self.exploit.log_std.astype(_F64), self.explore.log_std.astype(_F64)
+        scale = np.exp(-ls_e) / math.sqrt(2.0)
+        t = np.exp(2 * (ls_i - ls_e))  # σi²/σe²; the σ-only KL is Σ ½(t − 1 − log t)
+        self._r = _F32(math.sqrt(max(0.0, float(np.sum(0.5 * (t - 1.0 - 2 * (ls_i - ls_e)))))))
+        ci, ce = _chain(self.exploit, scale), _chain(self.explore, scale)
+        self._nets = [_Net([ci, ce])] if _Net.stackable(ci, ce) else [_Net([ci]), _Net([ce])]
 
-    def _no_selection(self, k: int):
-        z = self._zeros.get(k)
-        if z is None:
-            z = self._zeros[k] = (np.zeros(k, np.uint8), np.zeros(k, _F32))
-            for arr in z:
-                arr.flags.writeable = False
-        return z
+    def _plan(self, k: int) -> _Plan:
+        q, a = _Plan(), self.act_dim
+        q.mean, q.std = (np.ascontiguousarray(np.broadcast_to(v, (k, v.size))) for v in (self.norm.mean, self.norm.std))
+        q.hi = np.full((k, self.norm.mean.size), self.norm.clip, _F32)
+        q.lo = -q.hi
+        plans = [net.plan(k, a) for net in self._nets]
+        q.x, q.copies = plans[0][0], [p[0] for p in plans[1:]]
+        q.nets = [p[1:] for p in plans]
+        q.z = np.empty((k, a), _F32)
+        q.sq, q.half = np.empty(k, _F32), np.empty(k, _F32)
+        q.mhalf = np.full(k, -0.5, _F32)
+        if not self.select:
+            q.neg_log_norm = np.full(k, -self.exploit.log_norm, _F32)
+            q.mu_i = plans[0][-1]
+            return q
+        o_i, o_e = [p[-1] for p in plans] if len(plans) == 2 else plans[0][-1]
+        q.mu_i, q.cand_i, q.cand_e = o_i[:, :a], o_i[:, :a + 1], o_e[:, :a + 1]
+        q.kl_i, q.kl_e = o_i[:, a + 1:], o_e[:, a + 1:]
+        q.d = np.full((k, a + 1), self._r, _F32)
+        q.dk = q.d[:, :a]
+        q.lam = np.full(k, self.lam, _F32)
+        q.selb = np.empty(k, np.bool_)
+        q.selc = q.selb[:, None]
+        q.pick = np.empty((k, a + 1), _F32)
+        q.pick_a, q.pick_l = q.pick[:, :a], q.pick[:, a]
+        return q
+
+    def _hidden(self, obs_raw: np.ndarray) -> _Plan:
+        """Normalises ``obs_raw`` into the network input and runs every layer but the last."""
+        k = len(obs_raw)
+        q = self._plans.get(k)
+        if q is None:
+            q = self._plans[k] = self._plan(k)
+        x = q.x
+        np.subtract(obs_raw, q.mean, x, dtype=_F32)
+        np.divide(x, q.std, x)
+        np.maximum(x, q.lo, out=x)
+        np.minimum(x, q.hi, out=x)
+        for c in q.copies:
+            c[...] = x
+        for chain, *_ in q.nets:
+            for mm, i, m, o, act, zero in chain:
+                mm(i, m, o)
+                if act is _TANH:
+                    np.tanh(o, o)
+                elif act is _RELU:
+                    np.maximum(o, zero, out=o)
+        return q
+
+    def act(self, obs_raw: np.ndarray, rng: np.random.Generator, out=None):
+        """Samples one action per row of ``obs_raw (K, D)``. Returns ``(actions (K, A) as sampled,
+        logp (K,) under the selected policy, selected (K,) u8 with 0 = πi and 1 = πe, kl (K,))``
+        (zeros for M1), written into ``out`` when given (e.g. rows of a rollout's arrays)."""
+        q = self._hidden(obs_raw)
+        if out is None:
+            k = len(obs_raw)
+            out = (np.empty((k, self.act_dim), _F32), np.empty(k, _F32), np.empty(k, np.uint8), np.empty(k, _F32))
+        a, logp, sel, kl = out
+        z, sq, half = q.z, q.sq, q.half
+        rng.standard_normal(dtype=_F32, out=z)
+        # Distinct in and out arrays throughout: an in-place ufunc on a 1-element array (K = 1) takes a
+        # slow path (≈0.8 instead of 0.3 µs).
+        np.vecdot(z, z, sq)
+        np.multiply(sq, q.mhalf, half)
+        if not self.select:
+            (_, slot, (mm, last_in, last), _), = q.nets
+            slot[...] = z
+            mm(last_in, last, a)
+            np.add(half, q.neg_log_norm, logp)
+            sel[...] = 0
+            kl[...] = 0
+            return out
+        for _, slot, (mm, last_in, last), o in q.nets:
+            slot[...] = z
+            mm(last_in, last, o)
+        np.subtract(q.kl_i, q.kl_e, q.dk)
+        np.vecdot(q.d, q.d, kl)
+        np.less_equal(kl, q.lam, q.selb)
+        q.pick[...] = q.cand_i
+        np.copyto(q.pick, q.cand_e, where=q.selc)
+        a[...] = q.pick_a
+        np.add(half, q.pick_l, logp)
+        sel[...] = q.selb
+        return out
 
     def mean_action(self, obs_raw: np.ndarray) -> np.ndarray:
         """πi's mean: the deterministic action used for evaluation."""
-        return self._normalised_mean(obs_raw)
+        q = self._hidden(obs_raw)
+        for _, slot, (mm, last_in, last), o in q.nets:
+            slot[...] = 0
+            mm(last_in, last, o)
+        return q.mu_i.copy()
