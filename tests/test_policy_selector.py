@@ -55,16 +55,17 @@ def reference(w, obs):
 
 
 def run(w, obs, k, seed=0):
-    """Steps the batch ``obs`` K rows at a time into preallocated rows (as the collector does);
-    returns the four outputs and the noise each step drew (replayed from the same generator)."""
-    beh, rng, replay = Behaviour(w), np.random.default_rng(seed), np.random.default_rng(seed)
-    n = len(obs)
-    out = (np.zeros((n, A), np.float32), np.zeros(n, np.float32), np.zeros(n, np.uint8), np.zeros(n, np.float32))
-    z = np.zeros((n, A), np.float32)
-    for i in range(0, n, k):
-        beh.act(obs[i:i + k], rng, tuple(o[i:i + k] for o in out))
-        z[i:i + k] = replay.standard_normal((k, A), dtype=np.float32)
-    return (*out, z)
+    """As the collector does: noise for all steps at once, :meth:`decide` K rows at a time into
+    preallocated rows, then :meth:`finish` on everything. Returns the four outputs and the noise."""
+    beh, n = Behaviour(w), len(obs)
+    z = np.random.default_rng(seed).standard_normal((n // k, k, A), dtype=np.float32)
+    # Stale values where nothing may be left: decide (M2) or finish (M1) overwrites all of them.
+    a, logp, sel, kl = (np.full((n // k, k, A), np.nan, np.float32), np.full((n // k, k), np.nan, np.float32),
+                        np.full((n // k, k), 7, np.uint8), np.full((n // k, k), np.nan, np.float32))
+    for i in range(n // k):
+        beh.decide(obs[i * k:(i + 1) * k], z[i], (a[i], sel[i], kl[i]))
+    beh.finish(z, sel, kl, logp)
+    return a.reshape(n, A), logp.ravel(), sel.ravel(), kl.ravel(), z.reshape(n, A)
 
 
 def check_against_reference(w, obs, k):
@@ -133,6 +134,16 @@ def test_identical_policies_give_d_zero_and_always_explore(obs, hidden, k):
     w.lambda_ = 0.0
     a, logp, sel, kl, z = run(w, obs, k)
     assert (kl == 0).all() and (sel == 1).all()
+
+
+def test_act_is_decide_then_finish(obs):
+    w = m2_weights(8)
+    w.lambda_ = float(np.median(reference(w, obs)[2]))
+    got = Behaviour(w).act(obs[:8], np.random.default_rng(3))
+    want = run(w, obs[:8], 8, seed=3)[:4]
+    for x, y in zip(got, want):
+        assert x.dtype == y.dtype
+        np.testing.assert_array_equal(x, y)
 
 
 def test_m1_writes_zeros_for_selection_and_matches_the_reference(obs):

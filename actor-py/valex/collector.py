@@ -2,8 +2,9 @@
 
 Episodes run across chunks (a chunk's ``obs[0]`` is the previous chunk's ``obs[T]``), so no step is
 lost or duplicated at a chunk boundary and every chunk has exactly T·K transitions. The env is a
-SAME_STEP vector env (:mod:`valex.envs`): ``obs[t+1]`` is the reset observation where step t ended
-an episode, and the true final observation goes to ``final_obs`` in (t, k) order.
+:class:`~valex.envs.SameStepVectorEnv`, which writes each step straight into the chunk's rows:
+``obs[t+1]`` is the reset observation where step t ended an episode, and the true final
+observation goes to ``final_obs`` in (t, k) order.
 No networking here: finished episodes go to a callback, the chunk is returned to the caller.
 """
 
@@ -22,10 +23,14 @@ POLL_EVERY = 64  # steps between calls of the poll callback inside a chunk
 
 
 class _Buffers:
-    """One chunk's arrays, reused chunk after chunk (encode copies them into the payload)."""
+    """One chunk's arrays, reused chunk after chunk (encode copies them into the payload), and per
+    step the views the loop writes through, made once: at K = 1 the loop's cost is its count of
+    numpy calls and indexing operations, not the bytes it moves."""
 
-    def __init__(self, t: int, k: int, d: int, a: int):
-        self.t = t
+    def __init__(self, t: int, k: int, d: int, a: int, select: bool):
+        # Per method kind too: M1 never writes selected (finish zeroes it only at the chunk's end),
+        # so episodes ending mid-chunk must not see a selector run's values.
+        self.t, self.select = t, select
         self.obs = np.zeros((t + 1, k, d), _F32)
         self.actions = np.zeros((t, k, a), _F32)
         self.behavior_logp = np.zeros((t, k), _F32)
@@ -35,6 +40,9 @@ class _Buffers:
         self.terminated = np.zeros((t, k), _U8)
         self.truncated = np.zeros((t, k), _U8)
         self.final_obs = np.zeros((t * k, d), _F32)
+        self.noise = np.zeros((t, k, a), _F32)
+        self.steps = [(self.obs[i], self.noise[i], (self.actions[i], self.selected[i], self.kl[i]),
+                       (self.obs[i + 1], self.rewards[i], self.terminated[i], self.truncated[i])) for i in range(t)]
 
 
 class Collector:
@@ -54,35 +62,38 @@ class Collector:
         self.carry_length = np.zeros(self.k, np.int64)
         self.carry_exploit = np.zeros(self.k, np.int64)
         self.start = np.zeros(self.k, np.int64)
+        # Bounds shaped like the batch, and distinct in/out arrays: the clip stays two ≈0.3 µs ufunc
+        # calls (np.clip costs ≈2 µs; broadcasting or an in-place 1-element array ≈0.8 µs each).
+        self._low, self._high = (np.tile(v, (self.k, 1)) for v in (spec.act_low, spec.act_high))
+        self._raised = np.zeros((self.k, spec.act_dim), _F32)
+        self._clipped = np.zeros((self.k, spec.act_dim), _F32)
         self._buf: Optional[_Buffers] = None
 
     def collect(self, behaviour: Behaviour, t: int, poll: Optional[Callable[[], None]] = None) -> Rollout:
         """Steps ``t`` times; returns a Rollout whose arrays stay valid until the next call.
         ``poll`` (e.g. control handling, which may raise to abort) runs every POLL_EVERY steps."""
-        if self._buf is None or self._buf.t != t:
-            self._buf = _Buffers(t, self.k, self.spec.obs_dim, self.spec.act_dim)
+        if self._buf is None or (self._buf.t, self._buf.select) != (t, behaviour.select):
+            self._buf = _Buffers(t, self.k, self.spec.obs_dim, self.spec.act_dim, behaviour.select)
         b = self._buf
-        low, high = self.spec.act_low, self.spec.act_high
+        decide, step = behaviour.decide, self.envs.step
+        low, high, raised, clipped = self._low, self._high, self._raised, self._clipped
         b.obs[0] = self.last_obs
+        self.rng.standard_normal(dtype=_F32, out=b.noise)  # the same stream as a draw per step
         n_final = 0
-        for i in range(t):
-            a, logp, sel, kl = behaviour.act(b.obs[i], self.rng)
-            b.actions[i] = a
-            b.behavior_logp[i] = logp
-            b.selected[i] = sel
-            b.kl[i] = kl
-            obs, rew, term, trunc, info = self.envs.step(np.minimum(np.maximum(a, low), high))
-            b.obs[i + 1] = obs
-            b.rewards[i] = rew
-            b.terminated[i] = term
-            b.truncated[i] = trunc
-            if "final_obs" in info:
-                for k in np.flatnonzero(term | trunc):
+        for i, (obs, z, out, env_out) in enumerate(b.steps):
+            decide(obs, z, out)
+            np.maximum(out[0], low, out=raised)
+            np.minimum(raised, high, out=clipped)
+            info = step(clipped, env_out)[4]
+            if info:
+                _, _, terminated, truncated = env_out
+                for k in np.flatnonzero(terminated | truncated):
                     b.final_obs[n_final] = info["final_obs"][k]
                     n_final += 1
                     self._end_episode(b, i, k, info, behaviour.version)
             if poll is not None and i % POLL_EVERY == POLL_EVERY - 1:
                 poll()
+        behaviour.finish(b.noise, b.selected, b.kl, b.behavior_logp)
         self.last_obs[:] = b.obs[t]
         for k in range(self.k):
             self._carry(b, t, k)

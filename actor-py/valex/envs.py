@@ -5,6 +5,8 @@ next episode's reset observation, and the true final observation is in ``infos["
 (masked by ``infos["_final_obs"]``). Gymnasium's default ``NEXT_STEP`` mode would instead return
 one extra reset step that must never be trained on. Only Box observations (flattened when not
 1-D) and bounded Box actions are accepted: that is what the learner's Gaussian policies handle.
+The vector env is valex's own :class:`SameStepVectorEnv`, which steps like Gymnasium's
+SyncVectorEnv in that mode without its per-step overhead.
 """
 
 from __future__ import annotations
@@ -13,7 +15,6 @@ from dataclasses import dataclass
 
 import gymnasium as gym
 import numpy as np
-from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from gymnasium.wrappers import FlattenObservation
 
 
@@ -36,20 +37,6 @@ def _check_spaces(env_id: str, obs_space, act_space) -> None:
         raise ValueError(f"{env_id}: action space {act_space} is unbounded; the actor clips actions to finite bounds")
 
 
-class SuccessInfoOnly(gym.Wrapper):
-    """Keeps only ``info["is_success"]``, the one info key the actor reports. SyncVectorEnv merges
-    every key of every sub-env's info into arrays on every step; for Hopper-v5's six keys that
-    cost ≈15-30 µs a step here, about a tenth of the env's own step."""
-
-    def step(self, action):
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        return obs, reward, terminated, truncated, ({"is_success": info["is_success"]} if "is_success" in info else {})
-
-    def reset(self, **kwargs):
-        obs, _ = self.env.reset(**kwargs)
-        return obs, {}
-
-
 def make_env(env_id: str, **kwargs) -> gym.Env:
     """One environment, its Box observation flattened to 1-D when it is not already."""
     try:
@@ -66,17 +53,70 @@ def make_env(env_id: str, **kwargs) -> gym.Env:
     return env
 
 
+class SameStepVectorEnv:
+    """K envs behind the part of Gymnasium's vector interface the actor uses (``num_envs``, the
+    ``single_*`` spaces, batched ``reset`` / ``step``, ``close``), SAME_STEP autoreset, stepped in a
+    plain loop that writes straight into its result arrays.
+
+    Gymnasium's SyncVectorEnv steps the same way but per step also iterates the batched action
+    space, merges every info dict into arrays and concatenates and copies the results: ≈30 µs a
+    step at K = 1 and ≈8 µs per env at K = 8, against Hopper's own ≈120 µs. Differences from it,
+    none of which the collector sees: all returned arrays are reused by the next call (SyncVectorEnv
+    with ``copy=False`` reuses only obs), and ``infos`` holds only the episode-end keys
+    (``final_obs``, ``final_info["is_success"]``, each with its ``_key`` mask), and only when an
+    episode ended."""
+
+    def __init__(self, envs: list):
+        self.envs = envs
+        self.num_envs = k = len(envs)
+        self.single_observation_space, self.single_action_space = envs[0].observation_space, envs[0].action_space
+        space = self.single_observation_space
+        self._obs = np.zeros((k, *space.shape), space.dtype)
+        self._reward = np.zeros(k, np.float64)
+        self._terminated, self._truncated = np.zeros(k, np.bool_), np.zeros(k, np.bool_)
+
+    def reset(self, *, seed=None):
+        """Resets env i with ``seed[i]`` (a list of K seeds or None)."""
+        for i, env in enumerate(self.envs):
+            self._obs[i], _ = env.reset(seed=None if seed is None else seed[i])
+        return self._obs, {}
+
+    def step(self, actions: np.ndarray, out=None):
+        """``out``: ``(obs, reward, terminated, truncated)`` arrays to write into instead of the env's
+        own (e.g. rows of a rollout's arrays: one copy fewer per array and step)."""
+        obs_out, reward, terminated, truncated = out or (self._obs, self._reward, self._terminated, self._truncated)
+        infos = {}
+        for i, env in enumerate(self.envs):
+            obs, reward[i], terminated[i], truncated[i], info = step = env.step(actions[i])
+            if step[2] or step[3]:
+                if not infos:
+                    infos = self._episode_end_infos()
+                infos["final_obs"][i], infos["_final_obs"][i], infos["_final_info"][i] = obs, True, True
+                if "is_success" in info:
+                    infos["final_info"]["is_success"][i] = info["is_success"]
+                    infos["final_info"]["_is_success"][i] = True
+                obs, _ = env.reset()
+            obs_out[i] = obs
+        return obs_out, reward, terminated, truncated, infos
+
+    def _episode_end_infos(self) -> dict:
+        k = self.num_envs
+        return {"final_obs": np.full(k, None, object), "_final_obs": np.zeros(k, np.bool_),
+                "final_info": {"is_success": np.zeros(k, np.bool_), "_is_success": np.zeros(k, np.bool_)},
+                "_final_info": np.zeros(k, np.bool_)}
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
+
+
 def make_vector_env(env_id: str, num_envs: int, seed: int):
-    """``num_envs`` copies of ``env_id`` in a SyncVectorEnv with SAME_STEP autoreset, reset once with
-    seed ``seed + i`` for env i, infos reduced to ``is_success`` (:class:`SuccessInfoOnly`).
-    Returns ``(envs, first_obs)``. ``copy=False``: the caller copies
-    each step's observations into its own buffers, so Gymnasium's defensive deepcopy is waste."""
+    """``num_envs`` copies of ``env_id`` in a :class:`SameStepVectorEnv`, reset once with seed
+    ``seed + i`` for env i. Returns ``(envs, first_obs)``."""
     if num_envs < 1:
         raise ValueError(f"num_envs must be at least 1, got {num_envs}")
-    envs = SyncVectorEnv([lambda: SuccessInfoOnly(make_env(env_id)) for _ in range(num_envs)],
-                         autoreset_mode=AutoresetMode.SAME_STEP, copy=False)
-    obs, _ = envs.reset(seed=[seed + i for i in range(num_envs)])
-    return envs, obs
+    envs = SameStepVectorEnv([make_env(env_id) for _ in range(num_envs)])
+    return envs, envs.reset(seed=[seed + i for i in range(num_envs)])[0]
 
 
 def env_spec_summary(envs) -> EnvSpec:

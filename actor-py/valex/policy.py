@@ -99,23 +99,23 @@ def kl_divergence(mu_p, log_std_p, mu_q, log_std_q) -> np.ndarray:
     return np.sum(log_std_q - log_std_p + (var_p + d * d) / (2 * var_q) - _F32(0.5), axis=-1)
 
 
-def _chain(g: Gaussian, kl_scale) -> list:
+def _chain(g: Gaussian, kl_scale, inv_std: np.ndarray) -> list:
     """The matrices :class:`_Net` multiplies through for one policy, as ``(matrix float64, act)``.
 
-    The output is ``[μ + σz (A) | −log-norm (1) | μ·s (A)]``, the last two only when ``kl_scale``
-    s is given (M2/M3). The final matrix's input rows are ``[h, 1, z]``: the noise z sits in slots of
-    the last input, which the previous layer fills with exact zeros (zero weights) and the sampler
-    overwrites. An identity output layer is merged with that head (one matmul fewer); any other
-    output activation gets the head as an extra identity layer after it."""
+    The input is ``obs − mean`` clipped at ±clip·std: the normaliser's division is folded into the
+    first layer's weights (``inv_std``). The output is ``[μ + σz (A) | μ·s (A)]``, the second part
+    only when ``kl_scale`` s is given (M2/M3). The final matrix's input rows are ``[h, 1, z]``: the
+    noise z sits in slots of the last input, which the previous layer fills with exact zeros (zero
+    weights) and the sampler overwrites. An identity output layer is merged with that head (one
+    matmul fewer); any other output activation gets the head as an extra identity layer after it."""
     a = g.std.size
-    width = a if kl_scale is None else 2 * a + 1
-    head = np.zeros((2 * a + 1, width))  # rows [μ, 1, z]
+    head = np.zeros((2 * a + 1, a if kl_scale is None else 2 * a))  # rows [μ, 1, z]
     head[:a, :a] = np.eye(a)
     head[a + 1:, :a] = np.diag(g.std.astype(_F64))
     if kl_scale is not None:
-        head[a, a] = -float(g.log_norm)
-        head[:a, a + 1:] = np.diag(kl_scale)
+        head[:a, a:] = np.diag(kl_scale)
     mats = _augmented(g.params)
+    mats[0][0][:-1] *= inv_std[:, None]
     last, act = mats[-1]
     if act == _IDENTITY:
         top = np.zeros((last.shape[0], a + 1))
@@ -163,17 +163,19 @@ class _Net:
 
 
 class _Plan:
-    """Everything :meth:`Behaviour.act` touches for one batch size K, allocated once."""
-    __slots__ = ("mean", "std", "lo", "hi", "x", "copies", "nets", "z", "sq", "half", "mhalf", "neg_log_norm", "mu_i", "lam",
-                 "kl_i", "kl_e", "dk", "d", "selb", "selc", "cand_i", "cand_e", "pick", "pick_a", "pick_l")
+    """Everything :meth:`Behaviour.decide` touches for one batch size K, allocated once."""
+    __slots__ = ("mean", "lo", "hi", "x", "copies", "nets", "mu_i", "lam", "kl_i", "kl_e", "dk", "d", "selb", "selc",
+                 "cand_i", "cand_e", "cands")
 
 
 class Behaviour:
     """The behaviour policy one Weights message defines: πi alone (M1) or the Policy Selector
     between πi and πe (M2/M3): exploit when D = KL(πi ‖ πe) > λ, else explore.
 
-    The log-prob of a sampled action is computed from its standard-normal noise, ``z = (a − μ)/σ``
-    by construction, which is the formula's value without recomputing z. For the selector,
+    A step's work is split so that per step only what depends on the observation runs
+    (:meth:`decide`), given standard-normal noise drawn for a whole chunk at once; the log-probs
+    follow from that noise for the whole chunk (:meth:`finish`), ``z = (a − μ)/σ`` by construction,
+    which is the formula's value without recomputing z. For the selector,
     ``D = Σ_j ((μi − μe)_j s_j)² + r²`` with ``s = 1/(√2 σe)`` and ``r² = KL(N(0, σi) ‖ N(0, σe))``
     (≥ 0, the σ-only part): the last matmul yields μ·s for both policies, so D is one difference
     and one dot product of ``[(μi − μe)·s, r]`` with itself."""
@@ -185,56 +187,52 @@ class Behaviour:
         self.exploit = Gaussian(w.exploit)
         self.act_dim = self.exploit.std.size
         self._plans: dict = {}
+        inv_std = 1.0 / self.norm.std.astype(_F64)
         if not self.select:
-            self._nets = [_Net([_chain(self.exploit, None)])]
+            self._nets = [_Net([_chain(self.exploit, None, inv_std)])]
             return
         if w.explore is None:
             raise ValueError(f"weights v{w.version}: method {w.method.name} needs an exploration policy")
         self.explore = Gaussian(w.explore)
         self.lam = _F32(w.lambda_)
+        self._log_norms = np.array([self.exploit.log_norm, self.explore.log_norm], _F32)
         ls_i, ls_e = self.exploit.log_std.astype(_F64), self.explore.log_std.astype(_F64)
         scale = np.exp(-ls_e) / math.sqrt(2.0)
         t = np.exp(2 * (ls_i - ls_e))  # σi²/σe²; the σ-only KL is Σ ½(t − 1 − log t)
         self._r = _F32(math.sqrt(max(0.0, float(np.sum(0.5 * (t - 1.0 - 2 * (ls_i - ls_e)))))))
-        ci, ce = _chain(self.exploit, scale), _chain(self.explore, scale)
+        ci, ce = _chain(self.exploit, scale, inv_std), _chain(self.explore, scale, inv_std)
         self._nets = [_Net([ci, ce])] if _Net.stackable(ci, ce) else [_Net([ci]), _Net([ce])]
 
     def _plan(self, k: int) -> _Plan:
-        q, a = _Plan(), self.act_dim
-        q.mean, q.std = (np.ascontiguousarray(np.broadcast_to(v, (k, v.size))) for v in (self.norm.mean, self.norm.std))
-        q.hi = np.full((k, self.norm.mean.size), self.norm.clip, _F32)
+        q, a, n = _Plan(), self.act_dim, self.norm
+        q.mean = np.ascontiguousarray(np.broadcast_to(n.mean, (k, n.mean.size)))
+        q.hi = np.ascontiguousarray(np.broadcast_to(n.clip * n.std, (k, n.mean.size)))
         q.lo = -q.hi
         plans = [net.plan(k, a) for net in self._nets]
         q.x, q.copies = plans[0][0], [p[0] for p in plans[1:]]
         q.nets = [p[1:] for p in plans]
-        q.z = np.empty((k, a), _F32)
-        q.sq, q.half = np.empty(k, _F32), np.empty(k, _F32)
-        q.mhalf = np.full(k, -0.5, _F32)
         if not self.select:
-            q.neg_log_norm = np.full(k, -self.exploit.log_norm, _F32)
             q.mu_i = plans[0][-1]
             return q
         o_i, o_e = [p[-1] for p in plans] if len(plans) == 2 else plans[0][-1]
-        q.mu_i, q.cand_i, q.cand_e = o_i[:, :a], o_i[:, :a + 1], o_e[:, :a + 1]
-        q.kl_i, q.kl_e = o_i[:, a + 1:], o_e[:, a + 1:]
+        q.mu_i, q.cand_i, q.cand_e = o_i[:, :a], o_i[:, :a], o_e[:, :a]
+        q.cands = (q.cand_i, q.cand_e) if k == 1 else None
+        q.kl_i, q.kl_e = o_i[:, a:], o_e[:, a:]
         q.d = np.full((k, a + 1), self._r, _F32)
         q.dk = q.d[:, :a]
         q.lam = np.full(k, self.lam, _F32)
         q.selb = np.empty(k, np.bool_)
         q.selc = q.selb[:, None]
-        q.pick = np.empty((k, a + 1), _F32)
-        q.pick_a, q.pick_l = q.pick[:, :a], q.pick[:, a]
         return q
 
     def _hidden(self, obs_raw: np.ndarray) -> _Plan:
-        """Normalises ``obs_raw`` into the network input and runs every layer but the last."""
+        """Writes ``obs − mean``, clipped, into the network input and runs every layer but the last."""
         k = len(obs_raw)
         q = self._plans.get(k)
         if q is None:
             q = self._plans[k] = self._plan(k)
         x = q.x
         np.subtract(obs_raw, q.mean, x, dtype=_F32)
-        np.divide(x, q.std, x)
         np.maximum(x, q.lo, out=x)
         np.minimum(x, q.hi, out=x)
         for c in q.copies:
@@ -248,41 +246,49 @@ class Behaviour:
                     np.maximum(o, zero, out=o)
         return q
 
-    def act(self, obs_raw: np.ndarray, rng: np.random.Generator, out=None):
-        """Samples one action per row of ``obs_raw (K, D)``. Returns ``(actions (K, A) as sampled,
-        logp (K,) under the selected policy, selected (K,) u8 with 0 = πi and 1 = πe, kl (K,))``
-        (zeros for M1), written into ``out`` when given (e.g. rows of a rollout's arrays)."""
+    def decide(self, obs_raw: np.ndarray, z: np.ndarray, out) -> None:
+        """One step for the rows of ``obs_raw (K, D)`` given their noise ``z (K, A)``: writes
+        ``out = (actions (K, A), selected (K,) u8 with 0 = πi and 1 = πe, kl (K,))``, C-contiguous
+        (rows of a rollout's arrays). M1 leaves selected and kl to :meth:`finish`."""
         q = self._hidden(obs_raw)
-        if out is None:
-            k = len(obs_raw)
-            out = (np.empty((k, self.act_dim), _F32), np.empty(k, _F32), np.empty(k, np.uint8), np.empty(k, _F32))
-        a, logp, sel, kl = out
-        z, sq, half = q.z, q.sq, q.half
-        rng.standard_normal(dtype=_F32, out=z)
-        # Distinct in and out arrays throughout: an in-place ufunc on a 1-element array (K = 1) takes a
-        # slow path (≈0.8 instead of 0.3 µs).
-        np.vecdot(z, z, sq)
-        np.multiply(sq, q.mhalf, half)
-        if not self.select:
-            (_, slot, (mm, last_in, last), _), = q.nets
-            slot[...] = z
-            mm(last_in, last, a)
-            np.add(half, q.neg_log_norm, logp)
-            sel[...] = 0
-            kl[...] = 0
-            return out
+        a, sel, kl = out
         for _, slot, (mm, last_in, last), o in q.nets:
             slot[...] = z
-            mm(last_in, last, o)
-        np.subtract(q.kl_i, q.kl_e, q.dk)
-        np.vecdot(q.d, q.d, kl)
-        np.less_equal(kl, q.lam, q.selb)
-        q.pick[...] = q.cand_i
-        np.copyto(q.pick, q.cand_e, where=q.selc)
-        a[...] = q.pick_a
-        np.add(half, q.pick_l, logp)
-        sel[...] = q.selb
-        return out
+            mm(last_in, last, o if self.select else a)
+        if self.select:
+            np.subtract(q.kl_i, q.kl_e, q.dk)
+            np.vecdot(q.d, q.d, kl)
+            if q.cands is not None:  # K = 1: a Python branch instead of four masked numpy calls
+                sel[0] = explore = int(kl[0] <= self.lam)
+                a[...] = q.cands[explore]
+            else:
+                np.less_equal(kl, q.lam, q.selb)
+                a[...] = q.cand_i
+                np.copyto(a, q.cand_e, where=q.selc)
+                sel[...] = q.selb
+
+    def finish(self, z: np.ndarray, selected: np.ndarray, kl: np.ndarray, logp: np.ndarray) -> None:
+        """Completes steps made by :meth:`decide` (any leading shape, e.g. a chunk's (T, K)):
+        ``logp = −½ Σ z² − Σ log σ − A/2 · log 2π`` of the selected policy, and for M1 zero
+        selection and KL. Vectorised here, these would be 3-4 more numpy calls per step."""
+        np.vecdot(z, z, out=logp)
+        logp *= _F32(-0.5)
+        if self.select:
+            logp -= self._log_norms[selected]
+        else:
+            logp -= self.exploit.log_norm
+            selected[...] = 0
+            kl[...] = 0
+
+    def act(self, obs_raw: np.ndarray, rng: np.random.Generator):
+        """Samples one action per row of ``obs_raw (K, D)``. Returns ``(actions (K, A) as sampled,
+        logp (K,) under the selected policy, selected (K,) u8 with 0 = πi and 1 = πe, kl (K,))``."""
+        k = len(obs_raw)
+        z = rng.standard_normal((k, self.act_dim), dtype=_F32)
+        a, logp, sel, kl = np.empty((k, self.act_dim), _F32), np.empty(k, _F32), np.empty(k, np.uint8), np.empty(k, _F32)
+        self.decide(obs_raw, z, (a, sel, kl))
+        self.finish(z, sel, kl, logp)
+        return a, logp, sel, kl
 
     def mean_action(self, obs_raw: np.ndarray) -> np.ndarray:
         """πi's mean: the deterministic action used for evaluation."""
