@@ -6,12 +6,13 @@ actor records is the one the learner recomputes (PPO's first ratio is 1). :class
 path regroups terms (see :class:`_Net`), which moves results by float32 rounding only (≈1e-6
 relative), inside the golden-vector tolerance.
 
-Why the hot path looks the way it does: at K = 1 a step's inference is ~20 tiny numpy calls, so
-their count and their fixed cost are the price, not arithmetic. A ufunc whose operands all have the
-same shape and are contiguous costs ≈0.3 µs; broadcasting a (D,) constant against a (K, D) batch,
-mixing dtypes or writing to a strided view takes the general iterator (≈0.8 µs). So every constant
-is materialised per batch size K, every buffer is preallocated and contiguous, and one matmul per
-layer does weights, bias, the sampling noise and the selector's KL terms at once.
+Why the hot path looks the way it does: at K = 1 a step's inference is a dozen tiny numpy calls,
+so their count and their fixed cost are the price, not arithmetic. A ufunc whose operands all have
+the same shape and are contiguous costs ≈0.3 µs; broadcasting a (D,) constant against a (K, D)
+batch, mixing dtypes, writing to a strided view or working in place on a 1-element array takes a
+slower path (≈0.8 µs). So every constant is materialised per batch size K, every buffer is
+preallocated and contiguous, and one matmul per layer does weights, bias, the sampling noise and
+the selector's KL terms at once.
 """
 
 from __future__ import annotations
