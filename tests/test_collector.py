@@ -83,7 +83,8 @@ def test_collected_chunks_replay_exactly_on_a_sync_vector_env(env_id, k, method)
     expected.sort()
     assert len(episodes) == len(expected) >= (1 if env_id == "Pendulum-v1" else 5)
     for got, (_, j, ret, length, share) in zip(episodes, expected):
-        assert (got.env_index, got.length, got.success, got.policy_version, got.eval_request) == (j, length, None, 1, None)
+        assert (got.env_index, got.length, got.success, got.policy_version, got.eval_request) == \
+            (j, length, None, 1, None)
         assert got.episode_return == pytest.approx(ret, rel=1e-5) and got.exploit_share == pytest.approx(share)
     if method != p.Method.M1:
         assert 0 < selected.mean() < 1, "both policies act"

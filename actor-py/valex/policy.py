@@ -150,9 +150,9 @@ class _Net:
         return len(a) == len(b) and all(x.shape == y.shape and p == q for (x, p), (y, q) in zip(a, b))
 
     def plan(self, k: int, act_dim: int):
-        """``(x, chain, slot, last_in, last, out)``: the (K, D) input view to normalise into, the
-        ``(matmul, input, matrix, output, activation, zeros)`` steps before the last layer, the
-        noise slots of the last layer's input, and that layer's operands and default output.
+        """``(x, hidden, (slot, matmul, last_in, last, out))``: the (K, D) input view to normalise
+        into, the ``(matmul, input, matrix, output, activation, zeros)`` steps before the last
+        layer, the noise slots of the last layer's input, and that layer's operands and output.
         ``np.dot`` where there is no stacking axis: it skips the gufunc machinery (≈0.45 vs 0.95 µs)."""
         inp = np.ones((k, self.mats[0].shape[-2]), _F32)
         bufs = [inp] + [np.empty((*self.lead, k, m.shape[-1]), _F32) for m in self.mats]
@@ -160,13 +160,13 @@ class _Net:
         chain = [(mm, bufs[i], self.mats[i], bufs[i + 1], self.acts[i],
                   np.zeros_like(bufs[i + 1]) if self.acts[i] == _RELU else None) for i in range(len(self.mats) - 1)]
         d = inp.shape[1] - 1 - (act_dim if len(self.mats) == 1 else 0)
-        return inp[:, :d], chain, bufs[-2][..., -act_dim:], (mm, bufs[-2], self.mats[-1]), bufs[-1]
+        return inp[:, :d], chain, (bufs[-2][..., -act_dim:], mm, bufs[-2], self.mats[-1], bufs[-1])
 
 
 class _Plan:
     """Everything :meth:`Behaviour.decide` touches for one batch size K, allocated once."""
-    __slots__ = ("mean", "lo", "hi", "x", "copies", "nets", "mu_i", "lam", "kl_i", "kl_e", "dk", "d", "selb", "selc",
-                 "cand_i", "cand_e", "cands")
+    __slots__ = ("mean", "lo", "hi", "x", "copies", "hidden", "lasts", "mu_i", "lam", "kl_i", "kl_e", "dk", "d",
+                 "selb", "selc", "cand_i", "cand_e", "cands")
 
 
 class Behaviour:
@@ -211,11 +211,13 @@ class Behaviour:
         q.lo = -q.hi
         plans = [net.plan(k, a) for net in self._nets]
         q.x, q.copies = plans[0][0], [p[0] for p in plans[1:]]
-        q.nets = [p[1:] for p in plans]
+        q.hidden = [step for p in plans for step in p[1]]
+        q.lasts = [p[2] for p in plans]
+        outs = [last[-1] for last in q.lasts]
         if not self.select:
-            q.mu_i = plans[0][-1]
+            q.mu_i = outs[0]
             return q
-        o_i, o_e = [p[-1] for p in plans] if len(plans) == 2 else plans[0][-1]
+        o_i, o_e = outs if len(outs) == 2 else outs[0]
         q.mu_i, q.cand_i, q.cand_e = o_i[:, :a], o_i[:, :a], o_e[:, :a]
         q.cands = (q.cand_i, q.cand_e) if k == 1 else None
         q.kl_i, q.kl_e = o_i[:, a:], o_e[:, a:]
@@ -238,13 +240,12 @@ class Behaviour:
         np.minimum(x, q.hi, out=x)
         for c in q.copies:
             c[...] = x
-        for chain, *_ in q.nets:
-            for mm, i, m, o, act, zero in chain:
-                mm(i, m, o)
-                if act is _TANH:
-                    np.tanh(o, o)
-                elif act is _RELU:
-                    np.maximum(o, zero, out=o)
+        for mm, i, m, o, act, zero in q.hidden:
+            mm(i, m, o)
+            if act is _TANH:
+                np.tanh(o, o)
+            elif act is _RELU:
+                np.maximum(o, zero, out=o)
         return q
 
     def decide(self, obs_raw: np.ndarray, z: np.ndarray, out) -> None:
@@ -253,7 +254,7 @@ class Behaviour:
         (rows of a rollout's arrays). M1 leaves selected and kl to :meth:`finish`."""
         q = self._hidden(obs_raw)
         a, sel, kl = out
-        for _, slot, (mm, last_in, last), o in q.nets:
+        for slot, mm, last_in, last, o in q.lasts:
             slot[...] = z
             mm(last_in, last, o if self.select else a)
         if self.select:
@@ -286,7 +287,8 @@ class Behaviour:
         logp (K,) under the selected policy, selected (K,) u8 with 0 = πi and 1 = πe, kl (K,))``."""
         k = len(obs_raw)
         z = rng.standard_normal((k, self.act_dim), dtype=_F32)
-        a, logp, sel, kl = np.empty((k, self.act_dim), _F32), np.empty(k, _F32), np.empty(k, np.uint8), np.empty(k, _F32)
+        a, logp = np.empty((k, self.act_dim), _F32), np.empty(k, _F32)
+        sel, kl = np.empty(k, np.uint8), np.empty(k, _F32)
         self.decide(obs_raw, z, (a, sel, kl))
         self.finish(z, sel, kl, logp)
         return a, logp, sel, kl
@@ -294,7 +296,7 @@ class Behaviour:
     def mean_action(self, obs_raw: np.ndarray) -> np.ndarray:
         """πi's mean: the deterministic action used for evaluation."""
         q = self._hidden(obs_raw)
-        for _, slot, (mm, last_in, last), o in q.nets:
+        for slot, mm, last_in, last, o in q.lasts:
             slot[...] = 0
             mm(last_in, last, o)
         return q.mu_i.copy()
