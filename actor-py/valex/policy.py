@@ -68,16 +68,19 @@ class Normalizer:
         return np.minimum(x, self.clip, out=x)
 
 
+def _log_norm(log_std: np.ndarray) -> np.float32:
+    """Σ log σ + A/2 · log 2π: the part of −log p that does not depend on the action."""
+    return _F32(log_std.sum(dtype=_F32) + _F32(log_std.size) * _HALF_LOG_2PI)
+
+
 class Gaussian:
     """A diagonal Gaussian policy head: μ(s) from an MLP, state-independent log σ."""
 
     def __init__(self, params: PolicyParams):
-        self.params = params
         self.mlp = Mlp(params)
         self.log_std = np.asarray(params.log_std, _F32).copy()
         self.std = np.exp(self.log_std)
-        # Σ log σ + A/2 · log 2π: the part of −log p that does not depend on the action.
-        self.log_norm = _F32(self.log_std.sum(dtype=_F32) + _F32(self.log_std.size) * _HALF_LOG_2PI)
+        self.log_norm = _log_norm(self.log_std)
 
     def mean(self, x: np.ndarray) -> np.ndarray:
         """μ(x) for already-normalised observations (exported policies, golden checks)."""
@@ -100,7 +103,7 @@ def kl_divergence(mu_p, log_std_p, mu_q, log_std_q) -> np.ndarray:
     return np.sum(log_std_q - log_std_p + (var_p + d * d) / (2 * var_q) - _F32(0.5), axis=-1)
 
 
-def _chain(g: Gaussian, kl_scale, inv_std: np.ndarray) -> list:
+def _chain(params: PolicyParams, kl_scale, inv_std: np.ndarray) -> list:
     """The matrices :class:`_Net` multiplies through for one policy, as ``(matrix float64, act)``.
 
     The input is ``obs − mean`` clipped at ±clip·std: the normaliser's division is folded into the
@@ -109,13 +112,13 @@ def _chain(g: Gaussian, kl_scale, inv_std: np.ndarray) -> list:
     noise z sits in slots of the last input, which the previous layer fills with exact zeros (zero
     weights) and the sampler overwrites. An identity output layer is merged with that head (one
     matmul fewer); any other output activation gets the head as an extra identity layer after it."""
-    a = g.std.size
+    a = len(params.log_std)
     head = np.zeros((2 * a + 1, a if kl_scale is None else 2 * a))  # rows [μ, 1, z]
     head[:a, :a] = np.eye(a)
-    head[a + 1:, :a] = np.diag(g.std.astype(_F64))
+    head[a + 1:, :a] = np.diag(np.exp(np.asarray(params.log_std, _F32)).astype(_F64))  # σ as Gaussian has it
     if kl_scale is not None:
         head[:a, a:] = np.diag(kl_scale)
-    mats = _augmented(g.params)
+    mats = _augmented(params)
     mats[0][0][:-1] *= inv_std[:, None]
     last, act = mats[-1]
     if act == _IDENTITY:
@@ -185,23 +188,22 @@ class Behaviour:
         self.version = w.version
         self.select = w.method != Method.M1
         self.norm = Normalizer(w.obs_norm)
-        self.exploit = Gaussian(w.exploit)
-        self.act_dim = self.exploit.std.size
+        log_std = [np.asarray(q.log_std, _F32) for q in (w.exploit, w.explore) if q is not None]
+        self.act_dim = log_std[0].size
+        self._log_norms = np.array([_log_norm(x) for x in log_std], _F32)
         self._plans: dict = {}
         inv_std = 1.0 / self.norm.std.astype(_F64)
         if not self.select:
-            self._nets = [_Net([_chain(self.exploit, None, inv_std)])]
+            self._nets = [_Net([_chain(w.exploit, None, inv_std)])]
             return
         if w.explore is None:
             raise ValueError(f"weights v{w.version}: method {w.method.name} needs an exploration policy")
-        self.explore = Gaussian(w.explore)
         self.lam = _F32(w.lambda_)
-        self._log_norms = np.array([self.exploit.log_norm, self.explore.log_norm], _F32)
-        ls_i, ls_e = self.exploit.log_std.astype(_F64), self.explore.log_std.astype(_F64)
+        ls_i, ls_e = (x.astype(_F64) for x in log_std)
         scale = np.exp(-ls_e) / math.sqrt(2.0)
         t = np.exp(2 * (ls_i - ls_e))  # σi²/σe²; the σ-only KL is Σ ½(t − 1 − log t)
         self._r = _F32(math.sqrt(max(0.0, float(np.sum(0.5 * (t - 1.0 - 2 * (ls_i - ls_e)))))))
-        ci, ce = _chain(self.exploit, scale, inv_std), _chain(self.explore, scale, inv_std)
+        ci, ce = _chain(w.exploit, scale, inv_std), _chain(w.explore, scale, inv_std)
         self._nets = [_Net([ci, ce])] if _Net.stackable(ci, ce) else [_Net([ci]), _Net([ce])]
 
     def _plan(self, k: int) -> _Plan:
@@ -278,7 +280,7 @@ class Behaviour:
         if self.select:
             logp -= self._log_norms[selected]
         else:
-            logp -= self.exploit.log_norm
+            logp -= self._log_norms[0]
             selected[...] = 0
             kl[...] = 0
 
