@@ -58,10 +58,11 @@ class Collector:
         self.chunk_seq = 0
         # Each env's running episode: totals carried from earlier chunks, and the row of this chunk
         # where its steps begin; summed from the chunk's arrays only when it ends (not per step).
-        self.carry_return = np.zeros(self.k, np.float64)
-        self.carry_length = np.zeros(self.k, np.int64)
-        self.carry_exploit = np.zeros(self.k, np.int64)
-        self.start = np.zeros(self.k, np.int64)
+        # Python lists: scalar access to them is several times cheaper than to numpy arrays.
+        self.carry_return = [0.0] * self.k
+        self.carry_length = [0] * self.k
+        self.carry_explored = [0] * self.k
+        self.start = [0] * self.k
         # Bounds shaped like the batch, and distinct in/out arrays: the clip stays two ≈0.3 µs ufunc
         # calls (np.clip costs ≈2 µs; broadcasting or an in-place 1-element array ≈0.8 µs each).
         self._low, self._high = (np.tile(v, (self.k, 1)) for v in (spec.act_low, spec.act_high))
@@ -86,8 +87,7 @@ class Collector:
             np.minimum(raised, high, out=clipped)
             info = step(clipped, env_out)[4]
             if info:
-                _, _, terminated, truncated = env_out
-                for k in np.flatnonzero(terminated | truncated):
+                for k in np.flatnonzero(info["_final_obs"]):
                     b.final_obs[n_final] = info["final_obs"][k]
                     n_final += 1
                     self._end_episode(b, i, k, info, behaviour.version)
@@ -97,7 +97,7 @@ class Collector:
         self.last_obs[:] = b.obs[t]
         for k in range(self.k):
             self._carry(b, t, k)
-        self.start[:] = 0
+        self.start = [0] * self.k
         final_obs = b.final_obs[:n_final]
         rollout = Rollout(self.actor_id, behaviour.version, self.chunk_seq, t, self.k, self.spec.obs_dim,
                           self.spec.act_dim, b.obs, b.actions, b.behavior_logp, b.selected, b.kl, b.rewards,
@@ -107,19 +107,17 @@ class Collector:
 
     def _carry(self, b: _Buffers, end: int, k: int) -> None:
         """Adds env k's rows start..end (exclusive) of this chunk to its running episode."""
-        rows = slice(self.start[k], end)
-        self.carry_return[k] += b.rewards[rows, k].sum(dtype=np.float64)
-        self.carry_length[k] += end - self.start[k]
-        self.carry_exploit[k] += int(np.count_nonzero(b.selected[rows, k] == 0))
+        start = self.start[k]
+        self.carry_return[k] += float(b.rewards[start:end, k].sum(dtype=np.float64))
+        self.carry_length[k] += end - start
+        self.carry_explored[k] += int(np.count_nonzero(b.selected[start:end, k]))
 
     def _end_episode(self, b: _Buffers, i: int, k: int, info: dict, version: int) -> None:
         self._carry(b, i + 1, k)
-        length = int(self.carry_length[k])
-        self.on_episode(EpisodeStats(self.actor_id, version, k, float(self.carry_return[k]), length,
-                                     final_success(info, k), float(self.carry_exploit[k]) / length, None))
-        self.carry_return[k] = 0.0
-        self.carry_length[k] = 0
-        self.carry_exploit[k] = 0
+        length = self.carry_length[k]
+        self.on_episode(EpisodeStats(self.actor_id, version, k, self.carry_return[k], length, final_success(info, k),
+                                     (length - self.carry_explored[k]) / length, None))
+        self.carry_return[k], self.carry_length[k], self.carry_explored[k] = 0.0, 0, 0
         self.start[k] = i + 1
 
 
@@ -127,6 +125,7 @@ def final_success(info: dict, k: int) -> Optional[bool]:
     """``info["is_success"]`` of env k's last step (SAME_STEP keeps it under ``final_info``), or
     None when the env does not report success."""
     final = info.get("final_info", {})
-    if "is_success" in final and final.get("_is_success", np.ones(k + 1, bool))[k]:
+    mask = final.get("_is_success")
+    if "is_success" in final and (mask is None or mask[k]):
         return bool(final["is_success"][k])
     return None
