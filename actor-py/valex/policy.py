@@ -143,9 +143,8 @@ class _Net:
     matmuls (block-diagonal after the first layer) are about as fast at K = 1 but slower at K = 8 and
     for wide layers (twice the arithmetic), and OpenBLAS rounds a column differently depending on
     its position, so identical policies would not give D = 0; two separate forwards are ≈25 %
-    slower at K = 1 (timed hot). Buffers per batch size K:
-    the input ``(K, in+1[+A])`` and each layer's output, which is the next layer's input as it
-    stands (carrier column included)."""
+    slower at K = 1 (timed hot). Buffers per batch size K: the input ``(K, in+1[+A])`` and each
+    layer's output, which is the next layer's input as it stands (carrier column included)."""
 
     def __init__(self, chains: list):
         self.mats = [np.ascontiguousarray(np.stack([c[i][0] for c in chains]) if len(chains) > 1 else chains[0][i][0],
