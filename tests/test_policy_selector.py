@@ -13,7 +13,7 @@ from valex.policy import Behaviour, Mlp, Normalizer, kl_divergence
 from valex.protocol import golden
 
 from conftest import GOLDEN
-from fake_learner import make_weights, random_policy
+from fake_learner import make_weights
 from test_policy import ref_logp, ref_norm
 
 D, A = 11, 3
