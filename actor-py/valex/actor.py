@@ -1,4 +1,4 @@
-"""``valex-actor``: steps Gymnasium environments and streams rollouts to the learner (DESIGN §3).
+"""``valex-actor``: steps Gymnasium environments and streams rollouts to the learner (docs/design.md §3).
 
 Start-up: client session (retried), liveliness token, subscriptions to weights and control, Hello,
 then the current Weights from the learner's queryable (Hello is re-sent while waiting, in case the
@@ -8,7 +8,7 @@ handled between chunks, while waiting, and every few dozen steps inside a chunk.
 
 Exit status: 0 after Stop, SIGTERM/SIGINT or --max-chunks; 1 on a user-facing error (bad env,
 weights that do not fit the env, no learner within --timeout); 3 when the learner rejects us.
-Run it as its own program: a zenoh session must never be inherited through fork (DESIGN §7).
+Run it as its own program: a zenoh session must never be inherited through fork (docs/design.md §7).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Gymnasium vector environments as the actor needs them (DESIGN §2 "Episodes", §6).
+"""Gymnasium vector environments as the actor needs them (docs/design.md §2 "Episodes", §6).
 
 ``SAME_STEP`` autoreset: the observation returned by the step that ends an episode is already the
 next episode's reset observation, and the true final observation is in ``infos["final_obs"]``

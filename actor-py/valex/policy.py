@@ -1,5 +1,5 @@
 """numpy inference of the learner's policies: MLP, observation normaliser, diagonal Gaussian, KL,
-and the Policy Selector (DESIGN §2).
+and the Policy Selector (docs/design.md §2).
 
 The formulas are the learner's, in float32 with exact ``np.tanh``, so the behaviour log-prob the
 actor records is the one the learner recomputes (PPO's first ratio is 1). :class:`Behaviour`'s hot
