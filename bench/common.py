@@ -15,15 +15,25 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def machine() -> dict:
-    cpu = platform.processor() or "unknown"
+    """CPU model, family/model numbers and AVX-512: these machines come with different CPUs, and
+    "AMD EPYC" alone covers several generations."""
+    cpu, family, model, flags = platform.processor() or "unknown", None, None, set()
     try:
         for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
+            key, _, value = (part.strip() for part in line.partition(":"))
+            if key == "model name":
+                cpu = value
+            elif key == "cpu family":
+                family = int(value)
+            elif key == "model":
+                model = int(value)
+            elif key == "flags":
+                flags = set(value.split())
                 break
-    except OSError:
+    except (OSError, ValueError):
         pass
-    return {"nproc": os.cpu_count(), "cpu": cpu, "loadavg_1m": os.getloadavg()[0]}
+    return {"nproc": os.cpu_count(), "cpu": cpu, "cpu_family": family, "cpu_model": model,
+            "avx512": "avx512f" in flags, "loadavg_1m": os.getloadavg()[0]}
 
 
 def write_result(name: str, figures: dict, notes: str = "") -> Path:

@@ -20,6 +20,8 @@ import sys
 import time
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "bench"))
+from common import machine  # noqa: E402
 OBS, ACT, HIDDEN = 17, 6, 64
 MBS = (64, 2048)
 
@@ -97,13 +99,6 @@ def torch_rates(threads, seconds, repeats):
     return rates, torch.__version__
 
 
-def cpu_model():
-    for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
-        if line.startswith("model name"):
-            return line.split(":", 1)[1].strip()
-    return "unknown"
-
-
 def main():
     seconds, repeats = 1.0, 5
     extra_note = ""
@@ -145,7 +140,7 @@ def main():
         "command": shlex.join([sys.executable] + sys.argv),
         "commit": subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip(),
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "machine": {"nproc": os.cpu_count(), "cpu": cpu_model()},
+        "machine": machine(),
         "figures": figures,
         "notes": notes,
     }
