@@ -6,6 +6,7 @@ import datetime
 import json
 import os
 import platform
+import re
 import shlex
 import subprocess
 import sys
@@ -52,6 +53,15 @@ def write_result(name: str, figures: dict, notes: str = "") -> Path:
     }
     path = ROOT / "bench" / "results" / f"{name}.json"
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(out, indent=2) + "\n")
-    print(json.dumps(out, indent=2))
+    text = dumps(out)
+    path.write_text(text + "\n")
+    print(text)
     return path
+
+
+_NUMBERS = re.compile(r"\[\s*((?:-?[0-9.eE+]+|null)(?:,\s*(?:-?[0-9.eE+]+|null))*)\s*\]")
+
+
+def dumps(obj) -> str:
+    """Indented JSON with every list of plain numbers on one line (curves stay readable and small)."""
+    return _NUMBERS.sub(lambda m: "[" + ", ".join(m.group(1).split()).replace(",,", ",") + "]", json.dumps(obj, indent=2))
