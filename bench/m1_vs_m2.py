@@ -124,7 +124,8 @@ def main():
                                 extra + sets, a))
                 # Re-read before writing: sweeps of other envs or variants may run beside this one.
                 figures = json.loads(path.read_text()).get("figures", {}) if path.exists() else {}
-                figures.setdefault(tag, {})[key] = {**summarise(runs, mcc), **({"sets": a.set} if a.set else {})}
+                figures.setdefault(tag, {})[key] = {**summarise(runs, mcc), **({"sets": a.set} if a.set else {}),
+                                                    "command": " ".join(["python", *sys.argv])}
                 write_result(name, figures, NOTES_MCC if mcc else NOTES_MUJOCO)
 
 
