@@ -100,10 +100,11 @@ def main():
     ap.add_argument("--local-actors", type=int, help="mcc 1, mujoco 2")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="config override for every run (e.g. selector.lambda=0.02); needs --variant")
-    ap.add_argument("--variant", help="name under which --set runs are recorded: <method>:<variant>")
+    ap.add_argument("--variant", help="name under which runs are recorded, <method>:<variant>: required with --set, "
+                    "and a label for any other departure (e.g. another seed set)")
     a = ap.parse_args()
-    if bool(a.set) != bool(a.variant):
-        ap.error("--set and --variant go together (a variant is recorded beside the presets' runs)")
+    if a.set and not a.variant:
+        ap.error("--set needs --variant: a variant is recorded beside the presets' runs")
     mcc = a.suite == "mcc"
     env_id = "MountainCarContinuous-v0" if mcc else a.env
     a.seeds = a.seeds or (list(range(1, 11)) if mcc else [1, 2, 3])
