@@ -29,14 +29,19 @@ pub struct TrainState {
     /// Return scalers of the intrinsic stream (πe, M2/M3), by actor.
     #[serde(default)]
     pub intrinsic_scalers: BTreeMap<String, RewardScaler>,
-    /// Minibatch-shuffle generators of πi, πe and the ICM, so a resumed run shuffles as an
-    /// uninterrupted one.
+    /// Return scalers of the GAIL stream (M3), by actor.
+    #[serde(default)]
+    pub gail_scalers: BTreeMap<String, RewardScaler>,
+    /// Minibatch-shuffle generators of πi, πe, the ICM and the discriminator (which also draws
+    /// the demonstration pairs), so a resumed run shuffles as an uninterrupted one.
     #[serde(default)]
     pub exploit_shuffle: Option<RngState>,
     #[serde(default)]
     pub explore_shuffle: Option<RngState>,
     #[serde(default)]
     pub icm_shuffle: Option<RngState>,
+    #[serde(default)]
+    pub gail_shuffle: Option<RngState>,
     /// Iterations in a row whose exploit share reached `selector.stop_exploit_share`.
     #[serde(default)]
     pub exploit_streak: u64,
@@ -54,9 +59,11 @@ impl TrainState {
             obs_norm,
             reward_scalers: BTreeMap::new(),
             intrinsic_scalers: BTreeMap::new(),
+            gail_scalers: BTreeMap::new(),
             exploit_shuffle: None,
             explore_shuffle: None,
             icm_shuffle: None,
+            gail_shuffle: None,
             exploit_streak: 0,
         }
     }
@@ -106,7 +113,8 @@ fn write_atomically(final_dir: &Path, files: &[(&str, &[u8])]) -> Result<()> {
 }
 
 /// Writes `checkpoints/<iteration>/`: `exploit.safetensors` (πi, Vi and their Adam state), for
-/// M2/M3 also `explore.safetensors` (πe, Ve) and `icm.safetensors`, and `state.json`.
+/// M2/M3 also `explore.safetensors` (πe, Ve) and `icm.safetensors`, for M3 `gail.safetensors`
+/// (the discriminator), and `state.json`.
 pub fn save(run_dir: &Path, algo: &Algo, state: &TrainState, keep: usize) -> Result<PathBuf> {
     let dir = run_dir.join("checkpoints").join(format!("{:08}", state.iteration));
     let mut files = vec![("exploit.safetensors", algo.exploit.to_safetensors().context("serialising πi")?)];
@@ -116,13 +124,18 @@ pub fn save(run_dir: &Path, algo: &Algo, state: &TrainState, keep: usize) -> Res
     if let Some(icm) = &algo.icm {
         files.push(("icm.safetensors", icm.to_safetensors().context("serialising the ICM")?));
     }
+    if let Some(im) = &algo.gail {
+        files.push(("gail.safetensors", im.gail.to_safetensors().context("serialising the discriminator")?));
+    }
     let state = TrainState {
         obs_norm: algo.obs_norm.clone(),
         reward_scalers: algo.extrinsic_scalers.clone(),
         intrinsic_scalers: algo.intrinsic_scalers.clone(),
+        gail_scalers: algo.gail_scalers.clone(),
         exploit_shuffle: Some(RngState::of(algo.exploit.shuffle_rng())),
         explore_shuffle: algo.explore.as_ref().map(|pe| RngState::of(pe.shuffle_rng())),
         icm_shuffle: algo.icm.as_ref().map(|icm| RngState::of(icm.shuffle_rng())),
+        gail_shuffle: algo.gail.as_ref().map(|im| RngState::of(im.gail.rng())),
         ..state.clone()
     };
     files.push(("state.json", serde_json::to_vec_pretty(&state)?));
@@ -196,9 +209,16 @@ pub fn load(dir: &Path, cfg: &Config) -> Result<(Algo, TrainState)> {
             icm.set_shuffle_rng(rng.restore()?);
         }
     }
+    if let Some(im) = algo.gail.as_mut() {
+        im.gail.load_safetensors(&read("gail.safetensors")?).with_context(|| loading("gail.safetensors"))?;
+        if let Some(rng) = &state.gail_shuffle {
+            im.gail.set_rng(rng.restore()?);
+        }
+    }
     algo.obs_norm = state.obs_norm.clone();
     algo.extrinsic_scalers = state.reward_scalers.clone();
     algo.intrinsic_scalers = state.intrinsic_scalers.clone();
+    algo.gail_scalers = state.gail_scalers.clone();
     Ok((algo, state))
 }
 
@@ -286,8 +306,8 @@ mod tests {
 
 #[cfg(test)]
 mod m2_tests {
-    //! Every M2 component survives a checkpoint: an update on one fixed batch after save and
-    //! load equals the same update without them, to the bit.
+    //! Every M2 and M3 component survives a checkpoint: an update on one fixed batch after save
+    //! and load equals the same update without them, to the bit.
     use super::*;
     use crate::algo::UpdateStats;
     use crate::buffer::Batch;
@@ -344,6 +364,64 @@ mod m2_tests {
     fn untimed(mut s: UpdateStats) -> String {
         s.timings.clear();
         serde_json::to_string(&s).unwrap()
+    }
+
+    /// M3 on demonstrations written into `dir`.
+    fn m3_config(dir: &Path) -> Config {
+        std::fs::create_dir_all(dir).unwrap();
+        let demos = dir.join("demos.npz");
+        crate::demos::testing::simple(&demos, "Test-v0", 40, D, A, &|i| ((i * 7919) % 13) as f32 * 0.2 - 1.0);
+        let mut c = config();
+        c.run.method = valex_protocol::Method::M3;
+        c.gail.demos = Some(demos);
+        c.gail.minibatch_size = 8;
+        c.validate().unwrap();
+        c
+    }
+
+    #[test]
+    fn checkpoint_round_trip_restores_every_m3_component() {
+        let dir = std::env::temp_dir().join(format!("valex-ck3-{}", std::process::id()));
+        let cfg = m3_config(&dir);
+        let mut a = Algo::new(&cfg, spaces()).unwrap();
+        assert!(a.gail.is_some());
+        let s0 = a.update(&batch(0, 1), 0, 0.0).unwrap();
+        let g = s0.gail.expect("M3 trains the discriminator");
+        assert!(g.minibatches == 4 && g.loss.is_finite(), "{g:?}");
+        let names: Vec<String> = s0.scalars().into_iter().map(|(k, _)| k).collect();
+        for k in ["gail/loss", "gail/expert_accuracy", "gail/reward_scaled_mean", "time/update/gail", "icm/forward_loss"] {
+            assert!(names.iter().any(|n| n == k), "{k} missing from {names:?}");
+        }
+        let state = TrainState { iteration: 1, version: 1, global_step: 32, ..TrainState::new(spaces(), a.obs_norm.clone()) };
+        let saved = save(&dir.join("run"), &a, &state, 3).unwrap();
+        assert!(saved.join("gail.safetensors").exists());
+        let (mut b, _) = load(&saved, &cfg).unwrap();
+        let next = batch(1, 2);
+        assert_eq!(untimed(a.update(&next, 1, 0.5).unwrap()), untimed(b.update(&next, 1, 0.5).unwrap()));
+        assert_eq!(a.gail.as_ref().unwrap().gail.disc, b.gail.as_ref().unwrap().gail.disc);
+        assert_eq!(a.gail_scalers, b.gail_scalers);
+        assert_eq!(a.exploit.ac, b.exploit.ac);
+        // An M2 checkpoint cannot be resumed as M3: the error names the missing file.
+        let m2 = save(&dir.join("m2"), &Algo::new(&config(), spaces()).unwrap(), &state, 3).unwrap();
+        let e = load(&m2, &cfg).err().expect("M2 checkpoint loaded as M3");
+        assert!(format!("{e:#}").contains("gail.safetensors"), "{e:#}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn m3_refuses_demonstrations_of_another_env_or_shape() {
+        let dir = std::env::temp_dir().join(format!("valex-ck3d-{}", std::process::id()));
+        let cfg = m3_config(&dir);
+        let other = Spaces { env_id: "Other-v0".into(), ..spaces() };
+        let e = Algo::new(&cfg, other).err().unwrap();
+        assert!(format!("{e:#}").contains("recorded on Test-v0"), "{e:#}");
+        let wide = Spaces { obs_dim: D + 1, ..spaces() };
+        let e = Algo::new(&cfg, wide).err().unwrap();
+        assert!(format!("{e:#}").contains("environment's are 4 and 2"), "{e:#}");
+        let mut none = cfg.clone();
+        none.gail.demos = None;
+        assert!(format!("{:#}", none.validate().unwrap_err()).contains("gail.demos"));
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

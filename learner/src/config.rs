@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 use valex_protocol::Method;
 
 use crate::algo::snapshot::SnapshotConfig;
+use crate::gail::GailConfig;
 use crate::icm::IcmConfig;
 use crate::ppo::PpoConfig;
 use crate::transport::TransportConfig;
@@ -29,6 +30,9 @@ pub struct Config {
     /// The curiosity module of M2/M3 (πe's reward).
     #[serde(default)]
     pub icm: IcmConfig,
+    /// The discriminator of M3 (an imitation term in πi's reward).
+    #[serde(default)]
+    pub gail: GailConfig,
     #[serde(default)]
     pub snapshots: SnapshotConfig,
     #[serde(default)]
@@ -117,15 +121,17 @@ impl RolloutConfig {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RewardConfig {
-    /// Weight of the environment reward in πi's stream.
+    /// w_env: weight of the environment reward in πi's stream.
     pub env_weight: f32,
+    /// w_gail: weight of the (scaled) GAIL reward in πi's stream (M3).
+    pub gail_weight: f32,
     /// Scale each stream by the running std of its discounted return, clip ±10 (NormalizeReward).
     pub normalize: bool,
 }
 
 impl Default for RewardConfig {
     fn default() -> Self {
-        RewardConfig { env_weight: 1.0, normalize: true }
+        RewardConfig { env_weight: 1.0, gail_weight: 1.0, normalize: true }
     }
 }
 
@@ -256,8 +262,19 @@ impl Config {
         if !self.selector.lambda.is_finite() || self.selector.lambda < 0.0 {
             bail!("selector.lambda must be a non-negative number");
         }
-        if self.run.method == Method::M3 {
-            bail!("method M3 is not available yet: this build trains M1 (PPO) and M2 (+ selector and ICM); GAIL comes with M3");
+        let (w_env, w_gail) = (self.reward.env_weight, self.reward.gail_weight);
+        if !(w_env.is_finite() && w_gail.is_finite() && w_env >= 0.0 && w_gail >= 0.0) {
+            bail!("reward.env_weight and reward.gail_weight must be non-negative numbers");
+        }
+        let g = &self.gail;
+        if self.run.method == Method::M3 && g.demos.is_none() {
+            bail!("method M3 needs expert demonstrations: set gail.demos to a .npz file from `valex record-expert`");
+        }
+        if g.hidden.is_empty() || g.hidden.contains(&0) {
+            bail!("gail.hidden must list at least one positive layer width");
+        }
+        if !(g.learning_rate.is_finite() && g.learning_rate > 0.0) || g.epochs == 0 || g.minibatch_size == 0 {
+            bail!("gail.learning_rate must be positive and gail.epochs, gail.minibatch_size at least 1");
         }
         if let Some(x) = self.selector.stop_exploit_share {
             if !(0.0..=1.0).contains(&x) || self.selector.stop_iterations == 0 {

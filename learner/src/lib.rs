@@ -5,8 +5,10 @@ pub mod algo;
 pub mod buffer;
 pub mod checkpoint;
 pub mod config;
+pub mod demos;
 pub mod dist;
 pub mod gae;
+pub mod gail;
 pub mod icm;
 #[cfg(test)]
 mod golden;

@@ -66,7 +66,7 @@ struct TrainArgs {
     /// Continue the run in this folder from its newest checkpoint (its config.toml unless --config).
     #[arg(long, value_name = "RUN_DIR")]
     resume: Option<PathBuf>,
-    /// m1 = PPO on πi; m2 = + πe on the ICM reward and the Policy Selector; m3 = + GAIL (not built yet).
+    /// m1 = PPO on πi; m2 = + πe on the ICM reward and the Policy Selector; m3 = + GAIL (needs gail.demos).
     #[arg(long, value_enum)]
     method: Option<MethodArg>,
     /// Run seed: network init, minibatch shuffles, and (with --local-actors) the actors' seeds.

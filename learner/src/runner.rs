@@ -14,7 +14,7 @@ use serde_json::{json, Map, Value};
 use tokio::signal::unix::{signal, Signal, SignalKind};
 use tokio::sync::mpsc;
 use valex_protocol::{
-    decode, encode, keys, Command, Control, EpisodeStats, Hello, ProtocolError, Rollout, RolloutPlan,
+    decode, encode, keys, Command, Control, EpisodeStats, Hello, Method, ProtocolError, Rollout, RolloutPlan,
 };
 use zenoh::sample::SampleKind;
 
@@ -221,8 +221,10 @@ struct Loop {
     /// Training episodes not yet counted, by the version that played them, then actor, in
     /// arrival order: counted in that order once the version's batch is in, so a sync run's
     /// metrics do not depend on message timing.
-    pending_episodes: BTreeMap<u64, BTreeMap<String, Vec<(f64, u32)>>>,
+    pending_episodes: BTreeMap<u64, BTreeMap<String, Vec<(f64, u32, Option<bool>)>>>,
     recent_returns: VecDeque<f64>,
+    /// `is_success` of the recent episodes whose env reports it.
+    recent_successes: VecDeque<bool>,
     recent_lengths: VecDeque<u32>,
     episodes_total: u64,
     evals: BTreeMap<u64, (u64, u64, Vec<EpisodeStats>)>,
@@ -304,7 +306,7 @@ impl Loop {
                         .or_default()
                         .entry(ep.actor_id)
                         .or_default()
-                        .push((ep.episode_return, ep.length)),
+                        .push((ep.episode_return, ep.length, ep.success)),
                 }
                 Ok(None)
             }
@@ -316,8 +318,14 @@ impl Loop {
     fn count_episodes(&mut self, version: u64) {
         let later = self.pending_episodes.split_off(&(version + 1));
         for (_, by_actor) in std::mem::replace(&mut self.pending_episodes, later) {
-            for (ret, len) in by_actor.into_values().flatten() {
+            for (ret, len, success) in by_actor.into_values().flatten() {
                 self.episodes_total += 1;
+                if let Some(s) = success {
+                    self.recent_successes.push_back(s);
+                    if self.recent_successes.len() > RECENT {
+                        self.recent_successes.pop_front();
+                    }
+                }
                 self.recent_returns.push_back(ret);
                 self.recent_lengths.push_back(len);
                 if self.recent_returns.len() > RECENT {
@@ -368,6 +376,10 @@ pub struct Interrupted;
 /// Trains per `cfg`; with `resume`, continues from the newest checkpoint in the run folder.
 pub async fn train(cfg: Config, resume: bool, overwrite: bool) -> Result<Summary> {
     cfg.validate()?;
+    if let (Method::M3, Some(path)) = (cfg.run.method, cfg.gail.demos.as_deref()) {
+        // Fail before any actor starts; the dimensions are checked once the spaces are known.
+        crate::demos::Demos::load(path, Some(&cfg.env.id))?;
+    }
     let run_dir = cfg.run_dir();
     if !resume && (run_dir.join("metrics.jsonl").exists() || run_dir.join("checkpoints").exists()) {
         if !overwrite {
@@ -443,6 +455,7 @@ pub async fn train(cfg: Config, resume: bool, overwrite: bool) -> Result<Summary
         actors: BTreeMap::new(),
         pending_episodes: BTreeMap::new(),
         recent_returns: VecDeque::new(),
+        recent_successes: VecDeque::new(),
         recent_lengths: VecDeque::new(),
         episodes_total: 0,
         evals: BTreeMap::new(),
@@ -608,6 +621,10 @@ async fn run_loop(lp: &mut Loop, restored: Option<(Algo, TrainState)>) -> Result
             let l = lp.recent_lengths.iter().map(|&l| l as f64).sum::<f64>() / lp.recent_lengths.len() as f64;
             row.insert("charts/episodic_length".into(), json!(l));
         }
+        if !lp.recent_successes.is_empty() {
+            let n = lp.recent_successes.len() as f64;
+            row.insert("charts/success_rate".into(), json!(lp.recent_successes.iter().filter(|&&s| s).count() as f64 / n));
+        }
         for (k, x) in stats.scalars() {
             row.insert(k, if x.is_finite() { json!(x) } else { Value::Null });
         }
@@ -621,6 +638,9 @@ async fn run_loop(lp: &mut Loop, restored: Option<(Algo, TrainState)>) -> Result
             row.insert("eval/global_step".into(), json!(ev.global_step));
             row.insert("eval/return_std".into(), json!(ev.std));
             row.insert("eval/policy_version".into(), json!(ev.policy_version));
+            if let Some(s) = ev.success_rate {
+                row.insert("eval/success_rate".into(), json!(s));
+            }
         }
         metrics.record(&row)?;
         if let Some(states) = &snapshot_states {

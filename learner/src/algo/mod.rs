@@ -1,5 +1,5 @@
-//! The method (paper's M1 and M2; M3 adds GAIL): from an assembled batch to updated policies,
-//! and from policies to the Weights actors act with (docs/design.md §2).
+//! The method (paper's M1, M2, M3): from an assembled batch to updated policies, and from
+//! policies to the Weights actors act with (docs/design.md §2).
 //!
 //! One iteration, for the batch collected under version v, in named stages, each timed
 //! (`time/update/<stage>`):
@@ -7,12 +7,15 @@
 //!    ratio is exactly 1 for on-policy data);
 //! 2. `icm` (M2): train the ICM on (s, a, s'), then r_i = η/2‖φ̂(s') − φ(s')‖² from the trained
 //!    model;
-//! 3. `rewards`: r_x = w_env · r_env and r_i, each scaled by its own per-actor return scaler;
-//! 4. `selector` (M2): D and the choices the actors recorded, checked against the learner's
+//! 3. `gail` (M3): train the discriminator on the batch against as many demonstration pairs,
+//!    then r_gail = −log(1 − D(s, a)) from the trained model;
+//! 4. `rewards`: r_x = w_env · r_env (+ w_gail · r_gail for M3) and r_i, each stream scaled by
+//!    its own per-actor return scaler before the weighted sum;
+//! 5. `selector` (M2, M3): D and the choices the actors recorded, checked against the learner's
 //!    own D on chunks of version v;
-//! 5. `exploit` (M1) or `policies` (M2): Vi, GAE, PPO on πi from r_x, and for M2 beside it on
+//! 6. `exploit` (M1) or `policies` (M2, M3): Vi, GAE, PPO on πi from r_x, and for M2 beside it on
 //!    a second thread Ve, GAE, PPO on πe from r_i;
-//! 6. `obs_stats`: fold the batch's raw observations into the statistics shipped with v + 1.
+//! 7. `obs_stats`: fold the batch's raw observations into the statistics shipped with v + 1.
 //!
 //! Both policies learn from every step with the behaviour log-prob in the PPO ratio
 //! (`policy_data = "all"`), or each from the steps it chose (`"own"`, an ablation); GAE always
@@ -29,8 +32,10 @@ use valex_protocol::{Activation as WireActivation, Dense, Method, ObsNorm, Polic
 
 use crate::buffer::Batch;
 use crate::config::{Config, PolicyData};
+use crate::demos::Demos;
 use crate::dist;
 use crate::gae::gae;
+use crate::gail::{Gail, GailStats, Pairs};
 use crate::icm::{Icm, IcmBatch, IcmStats};
 use crate::nn::{Activation, MlpWork};
 use crate::normalize::ObsNormalizer;
@@ -85,6 +90,9 @@ pub struct UpdateStats {
     pub intrinsic_raw_mean: f64,
     pub intrinsic_scaled_mean: f64,
     pub icm_feature_rms: f64,
+    pub gail: Option<GailStats>,
+    pub gail_raw_mean: f64,
+    pub gail_scaled_mean: f64,
     pub selector: SelectorStats,
     /// Share of version-v steps whose recorded choice differs from the learner's own.
     pub selector_mismatch: Option<f64>,
@@ -133,6 +141,20 @@ impl UpdateStats {
                 out.push((format!("selector/{k}"), x));
             }
         }
+        if let Some(g) = &self.gail {
+            for (k, x) in [
+                ("loss", g.loss),
+                ("expert_accuracy", g.expert_accuracy),
+                ("agent_accuracy", g.agent_accuracy),
+                ("expert_d", g.expert_d),
+                ("agent_d", g.agent_d),
+                ("grad_norm", g.grad_norm),
+                ("reward_raw_mean", self.gail_raw_mean),
+                ("reward_scaled_mean", self.gail_scaled_mean),
+            ] {
+                out.push((format!("gail/{k}"), x));
+            }
+        }
         if let Some(m) = self.selector_mismatch {
             out.push(("selector/mismatch".into(), m));
         }
@@ -148,13 +170,25 @@ pub struct Algo {
     /// πe and the ICM: present for M2 and M3.
     pub explore: Option<PpoLearner>,
     pub icm: Option<Icm>,
+    /// The discriminator and its demonstrations: present for M3.
+    pub gail: Option<Imitation>,
     pub obs_norm: ObsNormalizer,
     pub extrinsic_scalers: Scalers,
     pub intrinsic_scalers: Scalers,
+    pub gail_scalers: Scalers,
     pub lambda: f32,
     pub policy_data: PolicyData,
     env_weight: f32,
+    gail_weight: f32,
     normalize_reward: bool,
+}
+
+/// M3's discriminator with the demonstrations it learns from.
+pub struct Imitation {
+    pub gail: Gail,
+    pub demos: Demos,
+    /// The demonstrations' actions as the discriminator sees every action: clipped, in [−1, 1].
+    expert_actions: Vec<f32>,
 }
 
 /// Times the stages of one update.
@@ -179,6 +213,16 @@ impl Algo {
             let icm = Icm::new(d, a, cfg.icm.clone(), component_seed(seed, "icm")).context("building the ICM")?;
             (Some(pe), Some(icm))
         };
+        let gail = if cfg.run.method == Method::M3 {
+            let path = cfg.gail.demos.as_deref().context("method M3 needs gail.demos")?;
+            let demos = Demos::load(path, Some(&spaces.env_id))?;
+            demos.check_dims(d, a)?;
+            let gail = Gail::new(d, a, cfg.gail.clone(), component_seed(seed, "gail")).context("building the discriminator")?;
+            let expert_actions = unit_actions(&demos.actions, &spaces);
+            Some(Imitation { gail, demos, expert_actions })
+        } else {
+            None
+        };
         Ok(Algo {
             method: cfg.run.method,
             obs_norm: ObsNormalizer::new(d),
@@ -186,9 +230,12 @@ impl Algo {
             exploit,
             explore,
             icm,
+            gail,
             extrinsic_scalers: Scalers::new(),
             intrinsic_scalers: Scalers::new(),
+            gail_scalers: Scalers::new(),
             env_weight: cfg.reward.env_weight,
+            gail_weight: cfg.reward.gail_weight,
             normalize_reward: cfg.reward.normalize,
             lambda: cfg.selector.lambda,
             policy_data: cfg.selector.policy_data,
@@ -214,9 +261,9 @@ impl Algo {
             selector: SelectorStats::of(&batch.kl, &batch.selected),
             ..UpdateStats::default()
         };
+        let actions = unit_actions(&batch.actions, &self.spaces);
         let mut intrinsic = None;
         if let Some(icm) = self.icm.as_mut() {
-            let actions = unit_actions(&batch.actions, &self.spaces);
             let b = IcmBatch { obs: &obs, next_obs: &next_obs, actions: &actions };
             stats.icm = Some(icm.train(&b).context("ICM update")?);
             let r = icm.rewards(&b).context("ICM rewards")?;
@@ -225,11 +272,29 @@ impl Algo {
             intrinsic = Some(r);
             stages.done("icm");
         }
+        let mut imitation = None;
+        if let Some(Imitation { gail, demos, expert_actions }) = self.gail.as_mut() {
+            let pairs = Pairs { obs: &obs, actions: &actions };
+            let norm = &self.obs_norm;
+            let normalize = |raw: &[f32], out: &mut [f32]| -> Result<()> { Ok(norm.normalize(raw, out)?) };
+            stats.gail = Some(gail.train(&pairs, &demos.obs, expert_actions, &normalize).context("GAIL update")?);
+            let r = gail.rewards(&pairs).context("GAIL rewards")?;
+            stats.gail_raw_mean = mean(&r);
+            imitation = Some(r);
+            stages.done("gail");
+        }
 
         let gamma = self.exploit.cfg.gamma as f64;
         let mut extrinsic: Vec<f32> = batch.rewards.iter().map(|r| r * self.env_weight).collect();
         if self.normalize_reward {
             reward::scale(&mut self.extrinsic_scalers, &mut extrinsic, batch, gamma)?;
+        }
+        if let (Some(mut g), Some(im)) = (imitation, self.gail.as_ref()) {
+            if im.gail.cfg.normalize_reward {
+                reward::scale(&mut self.gail_scalers, &mut g, batch, gamma)?;
+            }
+            stats.gail_scaled_mean = mean(&g);
+            extrinsic.iter_mut().zip(&g).for_each(|(x, g)| *x += self.gail_weight * g);
         }
         stats.reward_scaled_mean = mean(&extrinsic);
         if let (Some(r), Some(icm)) = (intrinsic.as_mut(), self.icm.as_ref()) {
@@ -319,7 +384,8 @@ impl Algo {
 }
 
 /// Actions as the env executed them (clipped to its bounds; the wire carries them as sampled),
-/// mapped to [−1, 1] so the ICM's inverse loss weighs every action dimension alike.
+/// mapped to [−1, 1] so the ICM's inverse loss and the discriminator weigh every action
+/// dimension alike.
 fn unit_actions(actions: &[f32], spaces: &Spaces) -> Vec<f32> {
     let a = spaces.act_dim;
     actions
