@@ -119,7 +119,14 @@ fn read<T: npyz::Deserialize>(
     name: &str,
     bad: &dyn Fn(String) -> DemoError,
 ) -> Result<(Vec<u64>, Vec<T>), DemoError> {
-    let file = npz.by_name(name).map_err(|e| bad(format!("array {name}: {e}")))?.ok_or_else(|| bad(format!("missing array {name}")))?;
+    let file = npz
+        .by_name(name)
+        .map_err(|e| {
+            // The reader takes stored members only (no deflate dependency).
+            let hint = if e.to_string().to_lowercase().contains("compression") { " (write with np.savez, not np.savez_compressed)" } else { "" };
+            bad(format!("array {name}: {e}{hint}"))
+        })?
+        .ok_or_else(|| bad(format!("missing array {name}")))?;
     let shape = file.shape().to_vec();
     if file.order() != npyz::Order::C {
         return Err(bad(format!("array {name} is Fortran-ordered; write it in C order")));
