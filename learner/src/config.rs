@@ -170,6 +170,8 @@ impl Default for SelectorConfig {
 pub struct EvalConfig {
     /// Deterministic evaluation every this many iterations (0: only at the end).
     pub every_iterations: u64,
+    /// Episodes (trials) per evaluation; 50 as the paper's success rates (the MuJoCo presets
+    /// use 10 of their long episodes).
     pub episodes: u32,
     /// Seconds to wait for an evaluation's episodes.
     pub timeout_s: u64,
@@ -177,7 +179,7 @@ pub struct EvalConfig {
 
 impl Default for EvalConfig {
     fn default() -> Self {
-        EvalConfig { every_iterations: 0, episodes: 10, timeout_s: 600 }
+        EvalConfig { every_iterations: 0, episodes: 50, timeout_s: 600 }
     }
 }
 
