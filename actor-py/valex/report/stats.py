@@ -1,0 +1,63 @@
+"""Across-seed statistics shared by the figures and the tables.
+
+Standard deviations are population ones (``ddof = 0``), as ``bench/m1_vs_m2.py`` reports them,
+so a report of the same runs quotes the numbers of ``bench/results/*.json``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Optional
+
+import numpy as np
+
+
+def mean_std(values) -> tuple:
+    v = np.asarray([x for x in values if x is not None and math.isfinite(x)], float)
+    if v.size == 0:
+        return math.nan, math.nan, 0
+    return float(v.mean()), float(v.std()), int(v.size)
+
+
+def smooth(values, window: int) -> np.ndarray:
+    """Trailing moving average over ``window`` points (the first points average what there is)."""
+    v = np.asarray(values, float)
+    if window <= 1 or v.size == 0:
+        return v
+    c = np.cumsum(np.insert(v, 0, 0.0))
+    idx = np.arange(1, v.size + 1)
+    lo = np.maximum(0, idx - window)
+    return (c[idx] - c[lo]) / (idx - lo)
+
+
+def across_seeds(curves: list) -> Optional[tuple]:
+    """``(steps, mean, std, n)`` of several ``(steps, values)`` curves on the steps they share:
+    the union of their steps between the latest first step and the earliest last one, each curve
+    linearly interpolated there (seeds of one config evaluate at the same steps, so nothing is
+    interpolated then). None when no curve has a point."""
+    curves = [(np.asarray(s, float), np.asarray(v, float)) for s, v in curves if len(s)]
+    if not curves:
+        return None
+    lo, hi = max(s[0] for s, _ in curves), min(s[-1] for s, _ in curves)
+    grid = np.unique(np.concatenate([s[(s >= lo) & (s <= hi)] for s, _ in curves]))
+    if grid.size == 0:
+        grid = np.array([hi])
+    ys = np.stack([np.interp(grid, s, v) for s, v in curves])
+    return grid, ys.mean(0), ys.std(0), len(curves)
+
+
+def first_reaching(steps, values, threshold: float) -> Optional[int]:
+    """Env step of the first evaluation at or above ``threshold`` (None if never)."""
+    for s, v in zip(steps, values):
+        if v is not None and v >= threshold:
+            return int(s)
+    return None
+
+
+def median_with_never(firsts: list) -> Optional[float]:
+    """Median steps-to-threshold over seeds, a seed that never reached it counting as later than
+    any that did (bench/m1_vs_m2.py's rule); None when the median itself is "never"."""
+    if not firsts:
+        return None
+    med = float(np.median([f if f is not None else math.inf for f in firsts]))
+    return None if math.isinf(med) or math.isnan(med) else med
