@@ -90,15 +90,14 @@ def _suptitle(fig, text: str, size: float = 11) -> None:
     fig.suptitle(textwrap.fill(text, int(fig.get_figwidth() * 72 / (0.55 * size))), fontsize=size)
 
 
-def _save(plt, fig, path: Path, layout: bool = True) -> Path:
+def _save(plt, fig, path: Path) -> Path:
     """Writes a 256-colour PNG: line plots and heat maps lose nothing visible, and the file is
     about a third of the RGBA one (the figures are committed in docs/results/)."""
     import io
 
     from PIL import Image
 
-    if layout:
-        fig.tight_layout(rect=(0, 0, 1, 0.97))
+    fig.tight_layout(rect=(0, 0, 1, 0.97))
     buf = io.BytesIO()
     fig.savefig(buf, dpi=DPI, format="png")
     plt.close(fig)
@@ -309,15 +308,14 @@ def table1_success(groups: list, out: Path):
             ax.bar(x, m, width, yerr=sd if n > 1 else None, capsize=3, color=COLORS.get(g.method, "tab:gray"),
                    alpha=0.85 if not g.variant else 0.55, label=g.label if i == 0 or g.label not in
                    ax.get_legend_handles_labels()[1] else None)
-            ax.text(x, min(m + (sd if n > 1 else 0), 1.0) + 0.02, f"{m:.2f}\nn={n}", ha="center", va="bottom", fontsize=7)
+            ax.text(x, min(m + (sd if n > 1 else 0), 1.0) + 0.02, f"{m:.2f}\n{n} seed{'s' if n != 1 else ''}", ha="center", va="bottom", fontsize=7)
     ax.set_xticks(range(len(envs)), list(envs), fontsize=8)
     ax.set_ylim(0, 1.18)
     ax.set_ylabel("success rate of πi (final evaluation)")
     ax.legend(fontsize=8, loc="upper left")
     ax.grid(axis="y", alpha=0.3)
-    ax.set_title("Table I analog: success rate per scenario and method (mean ± std over seeds, n = seeds)", fontsize=10)
-    fig.tight_layout()
-    return _save(plt, fig, out / "table1_success_rate.png", layout=False), None
+    _suptitle(fig, "Table I analog: success rate of πi per scenario and method (mean ± std over seeds)", 10)
+    return _save(plt, fig, out / "table1_success_rate.png"), None
 
 
 FIGURES = {"fig4": fig4_mujoco, "eval_other": fig_eval_other, "fig1": fig1_exploit_share, "fig5": fig5_policies,
