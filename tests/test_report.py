@@ -96,6 +96,10 @@ def test_report_writes_every_figure_and_the_tables(tree, tmp_path):
     assert "| valex/RoundaboutOneCar-v0 | 0.05 ± 0.05 (2 seeds × 50 trials) | 0.55 ± 0.05 (2 seeds × 50 trials) | " \
            "0.95 ± 0.05 (2 seeds × 50 trials) |" in md
     assert "`hopper-lam-m2-s1`" in md and "valex report runs --out report" in md
+    # Each group's resolved config beside the figures.
+    configs = sorted(p.name for p in res["configs"])
+    assert len(configs) == 8 and "Hopper-v5-m2-lambda0.06.toml" in configs and "RoundaboutOneCar-v0-m3.toml" in configs
+    assert 'lambda = 0.06' in (out / "configs" / "Hopper-v5-m2-lambda0.06.toml").read_text()
 
 
 def test_thresholds_and_excludes_from_the_command_line(tree, tmp_path, capsys):

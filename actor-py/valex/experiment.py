@@ -200,11 +200,14 @@ def _run_one(p: Planned, suite: Suite, learner: Path, root: Path, bar: _Progress
         proc = subprocess.Popen(cmd, cwd=root, env=env, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
         shown = base
         try:
-            while proc.poll() is None:
-                time.sleep(1.0)
-                now = min(max(base, _last_step(p.dir / "metrics.jsonl")), p.run.total_steps)
-                bar.advance(now - shown)
-                shown = max(shown, now)
+            while True:
+                try:
+                    proc.wait(timeout=1.0)
+                    break
+                except subprocess.TimeoutExpired:
+                    now = min(max(base, _last_step(p.dir / "metrics.jsonl")), p.run.total_steps)
+                    bar.advance(now - shown)
+                    shown = max(shown, now)
         except KeyboardInterrupt:
             # Ctrl-C in a terminal reached the learner too; a signal sent to this process alone did not.
             proc.send_signal(signal.SIGINT)

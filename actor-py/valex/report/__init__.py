@@ -34,6 +34,7 @@ def build(paths, out, exclude=(), thresholds=None, fig5_run=None, command: str =
             written.append(path)
         else:
             skipped[path_name(key)] = why
+    configs = write_configs(groups, out / "configs")
     thresholds = thresholds or {}
     eff, no_threshold = tables.sample_efficiency(groups, thresholds)
     t1 = tables.table1(groups)
@@ -47,7 +48,7 @@ def build(paths, out, exclude=(), thresholds=None, fig5_run=None, command: str =
         "",
         "## Figures",
         "",
-        *[f"- `{p.name}`" for p in written],
+        *[f"- `{p.name}`" for p in written if p.suffix == ".png"],
         *[f"- {name}: **skipped** — {why}" for name, why in skipped.items()],
         "",
         "## Final evaluation return",
@@ -74,12 +75,34 @@ def build(paths, out, exclude=(), thresholds=None, fig5_run=None, command: str =
         "",
         "## Runs",
         "",
+        "Each group's resolved config is in `configs/` (the config.toml of its lowest seed).",
+        "",
         tables.run_list(groups),
         "",
     ]
     (out / "results.md").write_text("\n".join(md))
     written.append(out / "results.md")
-    return {"written": written, "skipped": skipped, "runs": len(runs)}
+    return {"written": written, "skipped": skipped, "runs": len(runs), "configs": configs}
+
+
+def _slug(g) -> str:
+    text = f"{g.env_id.split('/')[-1]}-{g.method}" + (f"-{g.variant}" if g.variant else "")
+    return "".join(c if c.isalnum() or c in "._-" else "_" for c in text.replace("λ", "lambda").replace("=", "")).strip("_")
+
+
+def write_configs(groups: list, folder: Path) -> list:
+    """Each group's resolved config (its lowest seed's config.toml), so the report keeps the
+    settings behind its numbers even where the run folders are not kept."""
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for g in groups:
+        r = g.runs[0]
+        path = folder / f"{_slug(g)}.toml"
+        path.write_text(f"# Resolved config of run folder {r.name} ({g.label}, seed {r.seed}); the group's other seeds "
+                        f"({', '.join(map(str, g.seeds))}) differ\n# only in run.seed, run.name, run.dir and the "
+                        f"transport. Written by valex report.\n" + (r.path / "config.toml").read_text())
+        paths.append(path)
+    return paths
 
 
 def path_name(key: str) -> str:
