@@ -85,8 +85,8 @@ def inspect(run: RunSpec, run_dir: Path, root: Path) -> Planned:
     if run.demos is not None:
         demos = Path(run.demos)
         if not (demos if demos.is_absolute() else root / demos).is_file():
-            return Planned(run, run_dir, "blocked", 0, f"demonstrations {run.demos} missing: record them first "
-                           f"(see the comment at the top of {run.preset.name})")
+            return Planned(run, run_dir, "blocked", 0, f"demonstrations {run.demos} missing: record them first, as "
+                           f"the comment at the top of {run.preset.name} says")
     ck = latest_checkpoint(run_dir)
     if ck is not None and ck[1] < run.total_steps:
         return Planned(run, run_dir, "resume", ck[1], f"from {ck[0].name} at step {ck[1]}")
