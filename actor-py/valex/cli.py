@@ -1,5 +1,4 @@
-"""``valex``: the actor-side command line: `probe` (transport self-check), `eval` (an exported policy),
-and `experiment` / `report` / `export-onnx` (in their own modules)."""
+"""``valex``: the actor-side command line: `probe` (transport self-check) and `eval` (an exported policy)."""
 
 from __future__ import annotations
 
@@ -12,6 +11,9 @@ from .transport import DEFAULT_CONNECT
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="valex", description="valex actor-side tools")
     sub = ap.add_subparsers(dest="command", required=True)
+    from . import experiment, onnx_export, report  # each adds its subcommand and runs it (args.func)
+    for tool in (experiment, report, onnx_export):
+        tool.add_parser(sub)
     pr = sub.add_parser("probe", help="transport self-check against `valex-learner probe`")
     pr.add_argument("--connect", action="append", help=f"learner or router endpoint (default {DEFAULT_CONNECT})")
     pr.add_argument("--run", default="probe", help="run name (key namespace valex/<run>/...)")
@@ -20,18 +22,15 @@ def main(argv=None) -> int:
     ev = sub.add_parser("eval", help="evaluate an exported policy (runs/<name>/policy) with its mean action")
     ev.add_argument("policy", help="policy folder written by valex-learner (runs/<name>/policy), or an .onnx file")
     ev.add_argument("--episodes", type=int, default=10)
+    ev.add_argument("--onnx", action="store_true", help="POLICY is an .onnx file (valex export-onnx): run it with onnxruntime")
     ev.add_argument("--seed", type=int, default=0)
     ev.add_argument("--env", help="environment id (default: the one the policy was trained on)")
     ev.add_argument("--which", choices=["exploit", "explore"], default="exploit",
                     help="πi (exploit, default) or, for M2/M3 runs, πe (explore)")
-    ev.add_argument("--onnx", action="store_true", help="POLICY is an .onnx file (valex export-onnx): run it with onnxruntime")
-    from . import experiment, onnx_export, report
-    for tool in (experiment, report, onnx_export):
-        tool.add_parser(sub)
     args = ap.parse_args(argv)
-    if hasattr(args, "func"):
-        return args.func(args)
     try:
+        if hasattr(args, "func"):
+            return args.func(args)
         if args.command == "probe":
             from . import probe
             probe.run(args.connect or [DEFAULT_CONNECT], args.run, args.actor, args.timeout)
