@@ -61,6 +61,15 @@ if os.environ.get("FAKE_FAIL") and os.environ["FAKE_FAIL"] in " ".join(argv):
 run_dir = Path(opt("--run-dir") or opt("--resume"))
 steps = int(opt("--total-steps", 4096))
 run_dir.mkdir(parents=True, exist_ok=True)
+if os.environ.get("FAKE_HANG"):
+    # One checkpoint, then train "forever"; SIGINT ends it like the learner (exit 130).
+    import signal, time
+    signal.signal(signal.SIGINT, lambda *_: (print("interrupted"), sys.exit(130)))
+    ck = run_dir / "checkpoints" / "00000001"
+    ck.mkdir(parents=True, exist_ok=True)
+    (ck / "state.json").write_text(json.dumps({{"iteration": 1, "global_step": 1024}}))
+    time.sleep(60)
+    sys.exit(0)
 (run_dir / "config.toml").write_text(f"[run]\\ntotal_steps = {{steps}}\\n")
 (run_dir / "metrics.jsonl").write_text("".join(json.dumps({{"iteration": i, "global_step": 1024 * i}}) + "\\n"
                                                for i in range(1, steps // 1024 + 1)))
@@ -225,6 +234,40 @@ def test_a_suite_runs_once_then_is_skipped(tmp_path, presets, capsys, monkeypatc
     assert valex(args) == 0
     assert len(calls.read_text().splitlines()) == 5
     assert "all 4 runs done" in capsys.readouterr().err
+
+
+def test_ctrl_c_stops_the_suite_and_the_next_call_resumes(tmp_path, presets, monkeypatch):
+    import signal
+    import subprocess
+    import time
+
+    fake = tmp_path / "fake-learner"
+    fake.write_text(FAKE.format(python=sys.executable))
+    fake.chmod(0o755)
+    calls = tmp_path / "calls.jsonl"
+    env = {**os.environ, "VALEX_LEARNER_BIN": str(fake), "FAKE_LOG": str(calls), "FAKE_HANG": "1",
+           "PYTHONPATH": os.pathsep.join(filter(None, [str(Path(__import__("valex").__file__).parent.parent),
+                                                       os.environ.get("PYTHONPATH")]))}
+    suite = suite_file(tmp_path, presets, '[[experiment]]\nenv = "mcc"\nmethods = ["m1"]\ntotal_steps = 2048\n')
+    args = [sys.executable, "-m", "valex.cli", "experiment", "--suite", str(suite), "--runs-dir", str(tmp_path / "runs")]
+    p = subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    ck = tmp_path / "runs" / "t" / "mcc-m1-s1" / "checkpoints" / "00000001" / "state.json"
+    deadline = time.time() + 30
+    while not ck.exists():
+        assert p.poll() is None and time.time() < deadline, p.communicate()
+        time.sleep(0.05)
+    time.sleep(0.3)
+    p.send_signal(signal.SIGINT)  # to the runner only: it passes the signal on to the learner
+    _, err = p.communicate(timeout=30)
+    assert p.returncode == 130 and "run the same command again" in err, err
+    assert "interrupted" in (ck.parents[2] / "learner.log").read_text()
+    env.pop("FAKE_HANG")
+    r = subprocess.run(args, env=env, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    last = json.loads(calls.read_text().splitlines()[-1])
+    assert last[:3] == ["train", "--resume", str(ck.parents[2])] and last[-2:] == ["--total-steps", "2048"]
+    log = (ck.parents[2] / "learner.log").read_text()
+    assert "interrupted" in log and "# valex experiment t: resume" in log  # appended, not replaced
 
 
 def test_a_real_short_run(tmp_path, presets, learner_bin, monkeypatch, capsys):
