@@ -11,20 +11,26 @@ from .transport import DEFAULT_CONNECT
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="valex", description="valex actor-side tools")
     sub = ap.add_subparsers(dest="command", required=True)
+    from . import experiment, onnx_export, report  # each adds its subcommand and runs it (args.func)
+    for tool in (experiment, report, onnx_export):
+        tool.add_parser(sub)
     pr = sub.add_parser("probe", help="transport self-check against `valex-learner probe`")
     pr.add_argument("--connect", action="append", help=f"learner or router endpoint (default {DEFAULT_CONNECT})")
     pr.add_argument("--run", default="probe", help="run name (key namespace valex/<run>/...)")
     pr.add_argument("--actor", default="probe-actor", help="actor id")
     pr.add_argument("--timeout", type=float, default=30.0, help="seconds to wait for the learner")
     ev = sub.add_parser("eval", help="evaluate an exported policy (runs/<name>/policy) with its mean action")
-    ev.add_argument("policy", help="policy folder written by valex-learner (runs/<name>/policy)")
+    ev.add_argument("policy", help="policy folder written by valex-learner (runs/<name>/policy), or an .onnx file")
     ev.add_argument("--episodes", type=int, default=10)
+    ev.add_argument("--onnx", action="store_true", help="POLICY is an .onnx file (valex export-onnx): run it with onnxruntime")
     ev.add_argument("--seed", type=int, default=0)
     ev.add_argument("--env", help="environment id (default: the one the policy was trained on)")
     ev.add_argument("--which", choices=["exploit", "explore"], default="exploit",
                     help="πi (exploit, default) or, for M2/M3 runs, πe (explore)")
     args = ap.parse_args(argv)
     try:
+        if hasattr(args, "func"):
+            return args.func(args)
         if args.command == "probe":
             from . import probe
             probe.run(args.connect or [DEFAULT_CONNECT], args.run, args.actor, args.timeout)
@@ -44,10 +50,14 @@ def _eval(args) -> None:
     from .evaluation import Evaluator
     from .exported import load_policy
 
-    pol = load_policy(args.policy, args.which)
+    if args.onnx or args.policy.endswith(".onnx"):
+        from .onnx_export import OnnxPolicy
+        pol = OnnxPolicy(args.policy)
+    else:
+        pol = load_policy(args.policy, args.which)
     env_id = args.env or pol.env_id
     returns = [r for r, _, _ in Evaluator(env_id, pol.spec).run(pol, args.episodes, args.seed)]
-    print(json.dumps({"env_id": env_id, "policy": args.which, "episodes": len(returns), "returns": returns,
+    print(json.dumps({"env_id": env_id, "policy": getattr(pol, "which", args.which), "episodes": len(returns), "returns": returns,
                       "mean": float(np.mean(returns)), "std": float(np.std(returns))}))
 
 
