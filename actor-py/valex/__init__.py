@@ -1,3 +1,24 @@
-"""valex: actors for validity-based exploration training (see the project README)."""
+"""valex: actors for validity-based exploration training (see the project README).
+
+Importing the package registers valex's own Gymnasium ids (docs/design.md §6) with string entry
+points, so that ``gym.make("valex/RoundaboutOneCar-v0")`` works after ``import valex`` while
+highway-env is imported only when a scenario is actually made.
+"""
 
 __version__ = "0.1.0"
+
+ROUNDABOUT_IDS = {"valex/RoundaboutOneCar-v0": 1, "valex/RoundaboutTwoCars-v0": 2}
+
+
+def register_envs() -> None:
+    """Register the roundabout scenarios (idempotent; a no-op without gymnasium)."""
+    try:
+        from gymnasium.envs.registration import register, registry
+    except ImportError:
+        return
+    for env_id, cars in ROUNDABOUT_IDS.items():
+        if env_id not in registry:
+            register(id=env_id, entry_point="valex.scenarios.roundabout:RoundaboutEnv", kwargs={"cars": cars})
+
+
+register_envs()
