@@ -1,4 +1,5 @@
-"""``valex``: the actor-side command line: `probe` (transport self-check) and `eval` (an exported policy)."""
+"""``valex``: the actor-side command line: `probe` (transport self-check), `eval` (an exported
+policy) and `record-expert` (demonstrations for GAIL)."""
 
 from __future__ import annotations
 
@@ -23,6 +24,16 @@ def main(argv=None) -> int:
     ev.add_argument("--env", help="environment id (default: the one the policy was trained on)")
     ev.add_argument("--which", choices=["exploit", "explore"], default="exploit",
                     help="πi (exploit, default) or, for M2/M3 runs, πe (explore)")
+    rec = sub.add_parser("record-expert", help="run an expert and write its demonstrations (.npz) for GAIL")
+    rec.add_argument("--env", help="environment id (default with --policy: the one it was trained on)")
+    rec.add_argument("--episodes", type=int, default=1000)
+    rec.add_argument("--out", required=True, help="demonstrations file to write, e.g. demos/<name>.npz")
+    rec.add_argument("--seed", type=int, default=0, help="episode i is reset with seed + i")
+    rec.add_argument("--keep", choices=["success", "all"],
+                     help="episodes to keep (default: success where the env reports it, else all)")
+    rec.add_argument("--policy", help="exported learner policy (runs/<run>/policy) as the expert, with its mean "
+                                      "action; without it the roundabout autopilot drives")
+    rec.add_argument("--no-yield", action="store_true", help="autopilot without its yield rule (a weaker baseline)")
     args = ap.parse_args(argv)
     try:
         if args.command == "probe":
@@ -30,6 +41,8 @@ def main(argv=None) -> int:
             probe.run(args.connect or [DEFAULT_CONNECT], args.run, args.actor, args.timeout)
         elif args.command == "eval":
             _eval(args)
+        elif args.command == "record-expert":
+            _record_expert(args)
     except (TimeoutError, ConnectionError, AssertionError, ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
@@ -49,6 +62,28 @@ def _eval(args) -> None:
     returns = [r for r, _, _ in Evaluator(env_id, pol.spec).run(pol, args.episodes, args.seed)]
     print(json.dumps({"env_id": env_id, "policy": args.which, "episodes": len(returns), "returns": returns,
                       "mean": float(np.mean(returns)), "std": float(np.std(returns))}))
+
+
+def _record_expert(args) -> None:
+    import json
+
+    import numpy as np
+
+    from .experts import record
+
+    env_id = args.env
+    if env_id is None:
+        if args.policy is None:
+            raise ValueError("--env is required without --policy")
+        from .exported import load_policy
+
+        env_id = load_policy(args.policy).env_id
+    s = record(env_id, args.episodes, args.out, seed=args.seed, keep=args.keep, policy_dir=args.policy,
+               yield_=not args.no_yield)
+    print(json.dumps({"env_id": s.env_id, "source": s.source, "out": str(args.out), "episodes": s.episodes,
+                      "successes": s.successes, "success_rate": s.success_rate, "kept": s.kept,
+                      "kept_episodes": s.kept_episodes, "transitions": s.transitions,
+                      "mean_return": float(np.mean(s.returns)), "seconds": round(s.seconds, 2)}))
 
 
 if __name__ == "__main__":

@@ -17,6 +17,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.wrappers import FlattenObservation
 
+from . import register_envs
+
 
 @dataclass
 class EnvSpec:
@@ -38,7 +40,9 @@ def _check_spaces(env_id: str, obs_space, act_space) -> None:
 
 
 def make_env(env_id: str, **kwargs) -> gym.Env:
-    """One environment, its Box observation flattened to 1-D when it is not already."""
+    """One environment, its Box observation flattened to 1-D when it is not already. valex's own
+    ids (``valex/Roundabout…``) are registered by the package; registering again is a no-op."""
+    register_envs()
     try:
         env = gym.make(env_id, **kwargs)
     except gym.error.Error as e:
