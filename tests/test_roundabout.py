@@ -220,8 +220,11 @@ def test_autopilot_succeeds_and_emits_actions_in_the_box(env_id):
 def test_random_actions_and_no_yield_fail(env_id):
     env = gym.make(env_id)
     env.action_space.seed(0)
-    random_ok = sum(_run(env, lambda e: e.action_space.sample())[3]["is_success"] for _ in [env.reset(seed=s) for s in range(20)])
-    assert random_ok == 0
+    random = []
+    for seed in range(20):
+        env.reset(seed=seed)
+        random.append(_run(env, lambda e: e.action_space.sample())[3]["outcome"])
+    assert "success" not in random and set(random) <= {"offroad", "wrong_way", "crash", "wrong_exit", "timeout"}
     no_yield = _autopilot(yield_=False)
     outcomes = []
     for seed in range(40):

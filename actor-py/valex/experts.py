@@ -43,9 +43,7 @@ def make_expert(env_id: str, env, policy_dir: Optional[str] = None, yield_: bool
     """``(act, source)``: ``act(env, obs) -> action`` and a label for the metadata; ``env`` is the
     environment the expert will drive (a policy must fit its spaces)."""
     if policy_dir is None:
-        if env_id not in ROUNDABOUT_IDS:
-            raise ValueError(f"the autopilot drives only {', '.join(ROUNDABOUT_IDS)}; for {env_id} pass "
-                             "--policy runs/<run>/policy (an exported learner policy)")
+        _check_autopilot(env_id)
         from .scenarios.autopilot import Autopilot
 
         autopilot = Autopilot(yield_=yield_)
@@ -70,8 +68,8 @@ def record(env_id: str, episodes: int, out, *, seed: int = 0, keep: Optional[str
         raise ValueError(f"--episodes must be at least 1, got {episodes}")
     if keep not in (None, "success", "all"):
         raise ValueError(f"--keep {keep!r}: choose success or all")
-    if policy_dir is None and env_id not in ROUNDABOUT_IDS:
-        make_expert(env_id, None)  # the clear error, before making the env
+    if policy_dir is None:
+        _check_autopilot(env_id)  # before making (and importing) the env
     env = make_env(env_id)
     try:
         act, source = make_expert(env_id, env, policy_dir, yield_)
@@ -115,6 +113,12 @@ def record(env_id: str, episodes: int, out, *, seed: int = 0, keep: Optional[str
     writer.save(out, env_id=env_id, source=source, episodes=episodes, success_rate=rate, kept=keep)
     return RecordStats(env_id, source, episodes, successes if reports_success else None, keep, writer.episodes,
                        writer.transitions, returns, time.perf_counter() - t0)
+
+
+def _check_autopilot(env_id: str) -> None:
+    if env_id not in ROUNDABOUT_IDS:
+        raise ValueError(f"the autopilot drives only {', '.join(ROUNDABOUT_IDS)}; for {env_id} pass "
+                         "--policy runs/<run>/policy (an exported learner policy)")
 
 
 class _Progress:

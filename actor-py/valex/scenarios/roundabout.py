@@ -30,7 +30,7 @@ Episode (5 Hz policy on a 15 Hz simulation, 25 s = 125 steps, then truncated):
       ego:         x/100, y/100, vx/20, vy/20, cos h, sin h
       each car i:  (x_i−x)/100, (y_i−y)/100, (vx_i−vx)/20, (vy_i−vy)/20, cos(h_i−h), sin(h_i−h)
 
-  positions in metres (ring centre at the origin, ego starts near (2, 50)), velocities in m/s,
+  positions in metres (ring centre at the origin, ego starts near (2, 65)), velocities in m/s,
   cars in spawn order (fixed for the episode). One car: 12 numbers, two cars: 18.
 - reward: +1 success (10 m along the north exit), −1 crash, off-road or wrong-way, else 0.
   Success and the failures terminate; taking another exit terminates with 0 (outcome
@@ -81,13 +81,14 @@ OTHER_EXIT_LANES = tuple((a, b, 0) for a, b in (("ex", "exs"), ("exs", "exr"), (
                                                   ("sx", "sxs"), ("sxs", "sxr")))
 NPC_DESTINATIONS = ("exr", "nxr", "wxr")  # every one of them passes the merge first
 
-# Spawn distributions (metres, m/s, seconds): tuned so that an autopilot without the yield rule
-# crashes in roughly a quarter to a third of the episodes (bench/results/roundabout-env.json).
+# Spawn distributions (metres, m/s, seconds): tuned so that the autopilot without its yield rule
+# crashes in about 27 % (one car) / 39 % (two cars) of the episodes while the autopilot itself never
+# fails (bench/results/roundabout-env.json): the merge needs interaction, and 25 s leave time to wait.
 EGO_START = (100.0, 110.0)  # along the 127.5 m straight entry: 34.5–44.5 m before the merge
 EGO_SPEED = (6.0, 9.0)
 NPC_SPEED = (8.0, 11.0)
 NPC_ARRIVAL_OFFSET = (-0.5, 2.5)  # car 1 reaches the merge this long after the ego would
-NPC_GAP = (20.0, 40.0)  # along the ring, between car 1 and car 2
+NPC_GAP = (20.0, 40.0)  # along the ring, between neighbouring cars (≥ an IDM gap)
 NPC_MAX_UPSTREAM = 75.0  # beyond it a car could leave by the west exit before the merge
 
 
@@ -128,10 +129,8 @@ class LaneTable:
         self.circular = np.array([isinstance(lane, CircularLane) for lane in lanes])
         if not all(isinstance(lane, (CircularLane, StraightLane)) for lane in lanes):
             raise TypeError("LaneTable handles straight, sine and circular lanes only")
-        c, s = self.circular, ~self.circular
-        self._c, self._s = np.flatnonzero(c), np.flatnonzero(s)
-        lc = [lanes[k] for k in self._c]
-        ls_ = [lanes[k] for k in self._s]
+        self._c, self._s = np.flatnonzero(self.circular), np.flatnonzero(~self.circular)
+        lc, ls_ = [lanes[k] for k in self._c], [lanes[k] for k in self._s]
         self.cx = np.array([lane.center[0] for lane in lc])
         self.cy = np.array([lane.center[1] for lane in lc])
         self.radius = np.array([lane.radius for lane in lc])
@@ -145,11 +144,11 @@ class LaneTable:
         self.amp = np.array([lane.amplitude if isinstance(lane, SineLane) else 0.0 for lane in ls_])
         self.puls = np.array([lane.pulsation if isinstance(lane, SineLane) else 0.0 for lane in ls_])
         self.phase = np.array([lane.phase if isinstance(lane, SineLane) else 0.0 for lane in ls_])
-        self._s_long, self._s_lat, self._s_head = (np.empty(n) for _ in range(3))
+        self._long, self._lat, self._head = (np.empty(n) for _ in range(3))  # reused by query
 
     def query(self, x: float, y: float):
         """``(longitudinal, lateral, lane heading)`` arrays over all lanes, in ``self.index`` order."""
-        long, lat, head = self._s_long, self._s_lat, self._s_head
+        long, lat, head = self._long, self._lat, self._head
         dx, dy = x - self.sx, y - self.sy
         s = dx * self.ux + dy * self.uy
         arg = self.puls * s + self.phase
@@ -274,7 +273,6 @@ class RoundaboutEnv(gym.Env):
         self.network = build_network()
         self.lanes = LaneTable(self.network)
         self._goal = [self.lanes.position_of[i] for i in GOAL_LANES]
-        self._goal_exit = self._goal[0]
         self._other_exits = [self.lanes.position_of[i] for i in OTHER_EXIT_LANES]
         self.route_lanes = [self.network.get_lane(i) for i in EGO_ROUTE]
         dim = 6 * (1 + cars)
@@ -297,7 +295,7 @@ class RoundaboutEnv(gym.Env):
         self.ego = EgoCar(road, entry.position(s0, 0.0), heading=entry.heading_at(s0), speed=v0)
         road.vehicles.append(self.ego)
         to_merge = entry.length - s0 + self.route_lanes[1].length
-        arrival = to_merge / 8.5 + rng.uniform(*NPC_ARRIVAL_OFFSET)  # when the ego would reach the merge
+        arrival = to_merge / 8.5 + rng.uniform(*NPC_ARRIVAL_OFFSET)  # the ego would take to_merge / 8.5 s
         self.cars = []
         for upstream, speed in self._spawn_points(arrival):
             car = self._ring_car(upstream, speed, NPC_DESTINATIONS[int(rng.integers(len(NPC_DESTINATIONS)))])
