@@ -233,6 +233,31 @@ mod tests {
         std::fs::remove_dir_all(p.parent().unwrap()).unwrap();
     }
 
+    /// tests/golden/demos/small.npz is written by Python (`valex.demos`, tests/test_demos.py) with
+    /// its numbers beside it in small.json: the reader must see exactly those numbers.
+    #[test]
+    fn reads_the_file_python_wrote_number_for_number() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/golden/demos");
+        let want: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("small.json")).unwrap()).unwrap();
+        let d = Demos::load(&dir.join("small.npz"), Some(want["metadata"]["env_id"].as_str().unwrap())).unwrap();
+        let flat = |key: &str| -> Vec<f32> {
+            let v = &want[key];
+            let rows: Vec<&serde_json::Value> = match v.as_array().unwrap().first() {
+                Some(serde_json::Value::Array(_)) => v.as_array().unwrap().iter().flat_map(|r| r.as_array().unwrap()).collect(),
+                _ => v.as_array().unwrap().iter().collect(),
+            };
+            rows.iter().map(|x| x.as_f64().unwrap() as f32).collect()
+        };
+        assert_eq!(d.obs, flat("obs"));
+        assert_eq!(d.actions, flat("actions"));
+        assert_eq!(d.next_obs, flat("next_obs"));
+        assert_eq!(d.returns, flat("returns"));
+        assert_eq!(d.episode_starts.iter().map(|&x| x as f32).collect::<Vec<_>>(), flat("episode_starts"));
+        assert_eq!((d.len(), d.obs_dim, d.act_dim), (5, 3, 2));
+        assert_eq!(d.meta.episodes, want["metadata"]["episodes"].as_u64());
+        assert_eq!(d.meta.source, want["metadata"]["source"].as_str().unwrap());
+    }
+
     #[test]
     fn bad_files_are_clear_errors() {
         let missing = Demos::load(&tmp("bad", "nope.npz"), None).unwrap_err().to_string();
