@@ -76,10 +76,10 @@ def scenario_facts(scenario: str, a) -> dict:
     env_bench = ROOT / "bench" / "results" / "roundabout-env.json"
     if env_bench.exists():
         figs = json.loads(env_bench.read_text())["figures"]
-        by_env = figs.get(ENV[scenario], figs.get(ENV[scenario].split("/")[-1], {}))
+        key = {"one": "one_car", "two": "two_cars"}[scenario]
         for k in ("expert_success_rate", "random_success_rate", "no_yield_success_rate", "steps_per_s"):
-            if k in by_env:
-                out[k] = by_env[k]
+            if key in figs.get(k, {}):
+                out[k] = figs[k][key]
     demos = a.demos_dir / f"roundabout-{scenario}.npz"
     if demos.exists():
         with np.load(demos) as z:
@@ -87,6 +87,7 @@ def scenario_facts(scenario: str, a) -> dict:
             out["demo_episodes"] = int(len(z["returns"]))
             out["demo_transitions"] = int(len(z["episode_starts"]))
             out["demo_recorded_episodes"] = meta.get("episodes")
+            out["demo_source"] = meta.get("source")
     return out
 
 
