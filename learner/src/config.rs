@@ -258,6 +258,9 @@ impl Config {
         if p.num_minibatches as u64 > self.rollout.batch_steps {
             bail!("ppo.num_minibatches = {} exceeds rollout.batch_steps = {}", p.num_minibatches, self.rollout.batch_steps);
         }
+        if !(p.init_log_std.is_finite() && (-5.0..=2.0).contains(&p.init_log_std)) {
+            bail!("ppo.init_log_std must lie in [-5, 2], not {}", p.init_log_std);
+        }
         if p.hidden.is_empty() || p.hidden.contains(&0) {
             bail!("ppo.hidden must list at least one positive layer width");
         }

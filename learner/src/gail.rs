@@ -8,12 +8,18 @@
 //! D(s,a) = sigmoid(z)                             probability that (s, a) is the expert's
 //! L_D    = mean_agent softplus(z) + mean_expert softplus(−z)
 //!        = −mean_agent log(1 − D) − mean_expert log D      (binary cross-entropy, expert = 1)
-//! r_gail = −log(1 − D(s, a)) = softplus(z)        (the `imitation` library's reward)
+//! r_gail = −log(1 − D(s, a)) = softplus(z)       (`reward = "positive"`, the `imitation`
+//!                                                 library's GAIL reward; the default)
+//! r_gail = log D − log(1 − D) = z                  (`reward = "logit"`, AIRL's form)
 //! ```
 //! Each minibatch pairs m fresh agent pairs (a shuffle of the batch) with m expert pairs drawn
 //! uniformly from the demonstrations, so both classes weigh alike however many demos there are.
-//! −log(1 − D) is positive and unbounded above, so a policy is never pushed to end episodes
-//! early to escape a negative reward (the survival bias of log D).
+//! The two forms bias episode length in opposite directions where episodes can end early.
+//! −log(1 − D) is positive at every step, so more steps always pay: a policy is never pushed to
+//! end episodes early (log D's bias), but where success ends the episode — the roundabouts —
+//! waiting out the time limit earns more than finishing, and with the truncation bootstrap a
+//! car stopped at the entry is worth r/(1 − γ). The logit is negative wherever the agent is
+//! unlike the expert, so standing still costs and only expert-like driving earns.
 
 use std::collections::HashMap;
 
@@ -40,6 +46,17 @@ pub struct GailConfig {
     /// Scale the GAIL stream by the running std of its discounted return (clip ±10) before
     /// it is weighted into πi's reward.
     pub normalize_reward: bool,
+    pub reward: RewardForm,
+}
+
+/// Which function of the discriminator's logit πi is paid (see the module docs).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RewardForm {
+    /// −log(1 − D) = softplus(z) ≥ 0.
+    Positive,
+    /// log D − log(1 − D) = z.
+    Logit,
 }
 
 impl Default for GailConfig {
@@ -52,6 +69,7 @@ impl Default for GailConfig {
             minibatch_size: 256,
             max_grad_norm: 1.0,
             normalize_reward: true,
+            reward: RewardForm::Positive,
         }
     }
 }
@@ -162,9 +180,13 @@ impl Discriminator {
         Ok(self.net.forward(&work.input, n, &mut work.mlp)?)
     }
 
-    /// r_gail = softplus(z) per pair.
-    pub fn rewards(&self, pairs: &Pairs<'_>, work: &mut DiscWork) -> Result<Vec<f32>, GailError> {
-        Ok(self.logits(&[*pairs], work)?.iter().map(|&z| softplus(z)).collect())
+    /// r_gail per pair in the given form.
+    pub fn rewards(&self, pairs: &Pairs<'_>, form: RewardForm, work: &mut DiscWork) -> Result<Vec<f32>, GailError> {
+        let z = self.logits(&[*pairs], work)?;
+        Ok(match form {
+            RewardForm::Positive => z.iter().map(|&z| softplus(z)).collect(),
+            RewardForm::Logit => z.to_vec(),
+        })
     }
 
     /// D(s, a) per pair.
@@ -320,7 +342,7 @@ impl Gail {
     }
 
     pub fn rewards(&mut self, pairs: &Pairs<'_>) -> Result<Vec<f32>, GailError> {
-        self.disc.rewards(pairs, &mut self.work)
+        self.disc.rewards(pairs, self.cfg.reward, &mut self.work)
     }
 
     /// Parameters and Adam state (`adam.m.<name>`, `adam.v.<name>`, metadata `adam_t`).

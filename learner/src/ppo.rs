@@ -58,6 +58,9 @@ pub struct PpoConfig {
     pub adam_eps: f32,
     /// Hidden layer sizes of both the policy and the value MLP (tanh).
     pub hidden: Vec<usize>,
+    /// log σ at initialisation, every action dimension (CleanRL: 0, σ = 1 on actions scaled to
+    /// [−1, 1] — wide for tasks that need fine control, such as steering).
+    pub init_log_std: f32,
 }
 
 impl Default for PpoConfig {
@@ -79,6 +82,7 @@ impl Default for PpoConfig {
             target_kl: None,
             adam_eps: 1e-5,
             hidden: vec![64, 64],
+            init_log_std: 0.0,
         }
     }
 }
@@ -511,7 +515,8 @@ impl PpoLearner {
         cfg: PpoConfig,
         seed: u64,
     ) -> Result<Self, PpoError> {
-        let ac = ActorCritic::new(obs_dim, act_dim, &cfg.hidden, seed)?;
+        let mut ac = ActorCritic::new(obs_dim, act_dim, &cfg.hidden, seed)?;
+        ac.log_std.fill(cfg.init_log_std);
         Ok(Self::from_model(ac, cfg, seed))
     }
 

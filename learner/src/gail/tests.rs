@@ -81,6 +81,14 @@ fn discriminator_tells_expert_from_random_and_rewards_the_expert() {
     assert!(r_expert > 3.0 * r_random, "expert reward {r_expert}, random {r_random}");
     let p = gail.disc.probabilities(&Pairs { obs: &to, actions: &ta }, &mut DiscWork::default()).unwrap();
     assert!(mean(p) > 0.8);
+    // The logit form: positive on the expert's pairs, negative on random ones, and softplus of
+    // it is the positive form.
+    let mut w = DiscWork::default();
+    let z_expert = gail.disc.rewards(&Pairs { obs: &to, actions: &ta }, RewardForm::Logit, &mut w).unwrap();
+    let z_random = gail.disc.rewards(&Pairs { obs: &ro, actions: &ra }, RewardForm::Logit, &mut w).unwrap();
+    assert!(mean(z_expert.clone()) > 0.0 && mean(z_random) < 0.0);
+    let pos = gail.disc.rewards(&Pairs { obs: &to, actions: &ta }, RewardForm::Positive, &mut w).unwrap();
+    assert!(z_expert.iter().zip(&pos).all(|(&z, &p)| (softplus(z) - p).abs() < 1e-6));
 }
 
 #[test]
@@ -115,8 +123,8 @@ fn bad_batches_are_errors_and_softplus_never_overflows() {
     let d = Discriminator::new(OBS, ACT, &[4], 0).unwrap();
     let mut w = DiscWork::default();
     let obs = vec![0.0; 2 * OBS];
-    assert!(matches!(d.rewards(&Pairs { obs: &obs, actions: &[0.0; 3] }, &mut w), Err(GailError::Shape { .. })));
-    assert!(matches!(d.rewards(&Pairs { obs: &obs, actions: &[0.0, f32::NAN, 0.0, 0.0] }, &mut w), Err(GailError::NonFinite("actions"))));
+    assert!(matches!(d.rewards(&Pairs { obs: &obs, actions: &[0.0; 3] }, RewardForm::Positive, &mut w), Err(GailError::Shape { .. })));
+    assert!(matches!(d.rewards(&Pairs { obs: &obs, actions: &[0.0, f32::NAN, 0.0, 0.0] }, RewardForm::Logit, &mut w), Err(GailError::NonFinite("actions"))));
     let mut g = vec![0.0; d.net.num_params()];
     let ok = Pairs { obs: &obs, actions: &[0.0; 4] };
     let none = Pairs { obs: &[], actions: &[] };
