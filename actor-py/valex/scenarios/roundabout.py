@@ -24,14 +24,20 @@ What is highway-env's and what is not, and why:
 Episode (5 Hz policy on a 15 Hz simulation, 25 s = 125 steps, then truncated):
 
 - action ``Box([-1, 1]^2)``: ``[acceleration / 5 m/s², steering / (π/4) rad]``, clipped to the box.
-- observation ``Box(-5, 5, (6 + 6·cars,), float32)``, world frame (x east, y south, as
+- observation ``Box(-5, 5, (6 + 6·cars + 8,), float32)``, world frame (x east, y south, as
   highway-env), clipped to ±5::
 
       ego:         x/100, y/100, vx/20, vy/20, cos h, sin h
       each car i:  (x_i−x)/100, (y_i−y)/100, (vx_i−vx)/20, (vy_i−vy)/20, cos(h_i−h), sin(h_i−h)
+      route:       lateral offset/5, sin(h_r−h), cos(h_r−h), 5 m and 15 m waypoints (forward,
+                   left)/20, share of the route done
 
   positions in metres (ring centre at the origin, ego starts near (2, 65)), velocities in m/s,
-  cars in spawn order (fixed for the episode). One car: 12 numbers, two cars: 18.
+  cars in spawn order (fixed for the episode). The route block is the ego's kinematics against
+  its route (the centre line from the south entry through the outer ring to the north exit:
+  nearest point, h_r its heading there), what a CARLA agent's waypoints give it: with world
+  coordinates alone a policy must learn the road's shape before it can steer along it. One car:
+  20 numbers, two cars: 26.
 - reward: +1 success (10 m along the north exit), −1 crash, off-road or wrong-way, else 0.
   Success and the failures terminate; taking another exit terminates with 0 (outcome
   ``wrong_exit``: success is then out of reach, so waiting for the time limit would only cost time).
@@ -64,6 +70,8 @@ MAX_STEPS = 25 * POLICY_HZ
 ACC_MAX = 5.0  # m/s² at action 1
 STEER_MAX = math.pi / 4  # rad at action 1
 POS_SCALE, VEL_SCALE, OBS_CLIP = 100.0, 20.0, 5.0
+LAT_SCALE, WAYPOINT_SCALE, WAYPOINTS = 5.0, 20.0, (5.0, 15.0)  # metres
+ROUTE_STEP = 0.5  # metres between the route polyline's points
 SUCCESS_DISTANCE = 10.0  # metres along the north exit
 EGO_MAX_SPEED = 20.0
 OUTCOMES = ("success", "crash", "offroad", "wrong_way", "wrong_exit", "timeout")
@@ -275,13 +283,32 @@ class RoundaboutEnv(gym.Env):
         self._goal = [self.lanes.position_of[i] for i in GOAL_LANES]
         self._other_exits = [self.lanes.position_of[i] for i in OTHER_EXIT_LANES]
         self.route_lanes = [self.network.get_lane(i) for i in EGO_ROUTE]
-        dim = 6 * (1 + cars)
+        self._route_polyline()
+        dim = 6 * (1 + cars) + 8
         self.observation_space = gym.spaces.Box(-OBS_CLIP, OBS_CLIP, (dim,), np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.road: Optional[Road] = None
         self.ego: Optional[EgoCar] = None
         self.cars: list[RingCar] = []
         self.steps = 0
+
+    def _route_polyline(self) -> None:
+        """The route's centre line as points ROUTE_STEP apart, with their heading. The entry ends
+        beside the ring and the ring beside the exit (a driver changes lanes there): straight
+        segments bridge those gaps, so the waypoints never jump."""
+        pts, heads = [], []
+        for lane in self.route_lanes:
+            start = lane.position(0.0, 0.0)
+            if pts:
+                gap = start - pts[-1]
+                steps = int(np.hypot(*gap) // ROUTE_STEP)
+                heads += [math.atan2(gap[1], gap[0])] * steps
+                pts += [pts[-1] + gap * (i / (steps + 1)) for i in range(1, steps + 1)]
+            for s in np.arange(0.0, lane.length, ROUTE_STEP):
+                pts.append(lane.position(s, 0.0))
+                heads.append(lane.heading_at(s))
+        self._route_xy = np.array(pts)
+        self._route_heading = np.array(heads)
 
     # -- episode -------------------------------------------------------------------------------
 
@@ -403,9 +430,25 @@ class RoundaboutEnv(gym.Env):
             out += [(float(c.position[0]) - x) / POS_SCALE, (float(c.position[1]) - y) / POS_SCALE,
                     (c.speed * cc - vx) / VEL_SCALE, (c.speed * sc - vy) / VEL_SCALE,
                     cc * ch + sc * sh, sc * ch - cc * sh]
+        out += self._route_features(x, y, ch, sh)
         obs = np.array(out, np.float32)
         np.clip(obs, -OBS_CLIP, OBS_CLIP, out=obs)
         return obs
+
+    def _route_features(self, x: float, y: float, ch: float, sh: float) -> list:
+        pts = self._route_xy
+        k = int(np.argmin((pts[:, 0] - x) ** 2 + (pts[:, 1] - y) ** 2))
+        hr = float(self._route_heading[k])
+        cr, sr = math.cos(hr), math.sin(hr)
+        dx, dy = x - float(pts[k, 0]), y - float(pts[k, 1])
+        out = [(cr * dy - sr * dx) / LAT_SCALE, sr * ch - cr * sh, cr * ch + sr * sh]
+        last = len(pts) - 1
+        for ahead in WAYPOINTS:
+            wx, wy = pts[min(last, k + int(ahead / ROUTE_STEP))]
+            rx, ry = float(wx) - x, float(wy) - y
+            out += [(rx * ch + ry * sh) / WAYPOINT_SCALE, (ry * ch - rx * sh) / WAYPOINT_SCALE]
+        out.append(k / last)
+        return out
 
     def render(self):
         return None
