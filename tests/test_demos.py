@@ -133,7 +133,7 @@ def test_record_expert_with_the_autopilot(tmp_path, capsys):
     d = load_demos(out_file, ROUNDABOUT)
     assert d.metadata == {"format": FORMAT, "env_id": ROUNDABOUT, "source": "autopilot", "episodes": 3,
                           "success_rate": 1.0, "kept": "success"}
-    assert len(d) == s["transitions"] and d.obs.shape[1] == 12 and d.actions.shape[1] == 2
+    assert len(d) == s["transitions"] and d.obs.shape[1] == 20 and d.actions.shape[1] == 2
     assert np.all(np.abs(d.actions) <= 1.0) and d.returns.tolist() == [1.0, 1.0, 1.0]
     starts = np.flatnonzero(d.episode_starts)
     ends = np.append(starts[1:], len(d)) - 1

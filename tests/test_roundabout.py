@@ -46,10 +46,10 @@ def _hold(action):
 @pytest.mark.parametrize("env_id, cars", [(ONE, 1), (TWO, 2)])
 def test_registered_by_import_valex_and_made_by_the_actor_path(env_id, cars):
     env = gym.make(env_id)
-    assert env.observation_space == gym.spaces.Box(-5, 5, (6 + 6 * cars,), np.float32)
+    assert env.observation_space == gym.spaces.Box(-5, 5, (6 + 6 * cars + 8,), np.float32)
     assert env.action_space == gym.spaces.Box(-1, 1, (2,), np.float32)
     spec = env_spec_summary(make_vector_env(env_id, 1, 0)[0])
-    assert (spec.obs_dim, spec.act_dim) == (6 + 6 * cars, 2)
+    assert (spec.obs_dim, spec.act_dim) == (6 + 6 * cars + 8, 2)
     assert make_env(env_id).unwrapped.n_cars == cars
 
 
@@ -87,7 +87,26 @@ def test_observation_layout():
         vc = car.speed * np.array([math.cos(car.heading), math.sin(car.heading)])
         want = [*(car.position - ego.position) / 100, *(vc - v) / 20, math.cos(car.heading - h), math.sin(car.heading - h)]
         np.testing.assert_allclose(obs[6 + 6 * i:12 + 6 * i], want, rtol=1e-5, atol=1e-6)
-    assert obs.dtype == np.float32
+    assert obs.dtype == np.float32 and obs.shape == (26,)
+
+
+def test_route_block_follows_the_autopilot_along_its_route():
+    # The autopilot keeps to the route: small lateral offset and heading error, waypoints ahead
+    # of the car (forward > 0) at about their distance, progress rising to the north exit.
+    env = gym.make(ONE)
+    obs, _ = env.reset(seed=2)
+    assert obs.shape == (20,)
+    pilot, rows, done = _autopilot(), [obs[12:]], False
+    while not done:
+        obs, _, term, trunc, info = env.step(pilot(env.unwrapped))
+        rows.append(obs[12:])
+        done = term or trunc
+    route = np.array(rows)
+    assert info["outcome"] == "success"
+    assert np.abs(route[:, 0]).max() * 5 < 2.5  # metres off the centre line (the merge is a lane change)
+    assert np.abs(route[:, 1]).max() < 0.5 and route[:, 2].min() > 0.85  # sin, cos of the heading error
+    assert (route[:, 3] > 0.1).all() and (route[:, 5] > 0.4).all()  # 5 m and 15 m waypoints ahead
+    assert np.all(np.diff(route[:, 7]) >= 0) and route[-1, 7] > route[0, 7] + 0.3
 
 
 def test_success_ten_metres_along_the_north_exit():
@@ -235,7 +254,7 @@ def test_random_actions_and_no_yield_fail(env_id):
 
 def test_runs_through_the_actor_vector_env():
     envs, obs = make_vector_env(TWO, 2, 7)
-    assert obs.shape == (2, 18)
+    assert obs.shape == (2, 26)
     rng = np.random.default_rng(0)
     ended = 0
     for _ in range(60):
@@ -244,4 +263,4 @@ def test_runs_through_the_actor_vector_env():
             ended += int(infos["_final_obs"].sum())
             assert infos["final_info"]["_is_success"][infos["_final_obs"]].all()
             assert set(rew[term]) <= {-1.0, 0.0, 1.0}
-    assert ended >= 2 and obs.shape == (2, 18)
+    assert ended >= 2 and obs.shape == (2, 26)
