@@ -1,5 +1,10 @@
 """What was tried to make M3 learn valex/RoundaboutOneCar-v0: one seed per variant of
-configs/roundabout-one-m3.toml, the overrides of each written below.
+configs/roundabout-one-m3.toml (or -m1, -m2), the overrides of each written below.
+
+The variants without a `v2-` prefix ran on the first observation (world coordinates of the ego
+and the other cars only, 12 numbers), up to commit 33f35db; at later commits the observation has
+the route block (docs/design.md §6), so they are recorded (`--collect`) but cannot be re-run as
+they were. `v2-` variants run at the current commit.
 
     .venv/bin/python bench/roundabout_probe.py [VARIANT ...] [--demos demos/roundabout-one.npz]
     .venv/bin/python bench/roundabout_probe.py --collect [VARIANT ...]   # record finished runs only
@@ -33,6 +38,7 @@ def variant(steps, reward="positive", data="all", log_std=0.0, *extra):
 
 
 VARIANTS = {
+    # world-coordinate observation (commit 33f35db and before)
     "m3-preset": variant(200_000),  # the preset as first shipped: −log(1 − D), "all", σ = 1
     "m3-logit": variant(200_000, "logit"),
     "m3-logit-own": variant(200_000, "logit", "own"),
@@ -44,7 +50,11 @@ VARIANTS = {
     "D-logit-own-ls1-w5": variant(400_000, "logit", "own", -1.0, "reward.gail_weight=5.0"),
     "E-A-glr1e-4": variant(400_000, "logit", "own", -1.0, "gail.learning_rate=1e-4"),
     "F-A-plr1e-3": variant(400_000, "logit", "own", -1.0, "ppo.learning_rate=1e-3"),
+    # with the route block
+    "v2-m3-positive": variant(400_000, "positive", "all", -1.0),
+    "v2-m3-logit": variant(400_000, "logit", "all", -1.0),
 }
+V1 = [name for name in VARIANTS if not name.startswith("v2-")]
 
 
 def free_port() -> int:
@@ -65,7 +75,8 @@ def command(name: str, demos: Path) -> list:
 
 
 def outcomes(policy_dir: Path, episodes: int = 30) -> dict:
-    """How the deterministic πi's episodes end, on seeds none of the training used."""
+    """How the deterministic πi's episodes end, on seeds none of the training used (only for
+    policies of the current observation)."""
     import gymnasium as gym
 
     import valex  # noqa: F401  (registers the ids)
@@ -99,7 +110,8 @@ def summary(name: str, demos: Path) -> dict:
             "train_success_rate_last10": avg("charts/success_rate"), "episode_length_last10": avg("charts/episodic_length"),
             "gail_expert_accuracy": avg("gail/expert_accuracy"), "gail_agent_accuracy": avg("gail/agent_accuracy"),
             "exploit_share": avg("selector/exploit_share"), "exploit_std": avg("exploit/std"),
-            "deterministic_pi_i": outcomes(run_dir / "policy")}
+            "observation": "world coordinates (12)" if name in V1 else "with the route block (20)",
+            "deterministic_pi_i": None if name in V1 else outcomes(run_dir / "policy")}
 
 
 def main():
@@ -111,6 +123,8 @@ def main():
     path = ROOT / "bench/results/roundabout-m3-probe.json"
     for name in a.variants or list(VARIANTS):
         if not a.collect:
+            if name in V1:
+                sys.exit(f"{name} ran on the world-coordinate observation of commit 33f35db: check that out to re-run it")
             subprocess.run(command(name, a.demos.resolve()), cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
         if not (ROOT / "runs/trials" / name / "eval.json").exists():
             print(f"{name}: no finished run in runs/trials/{name}, skipped", file=sys.stderr)
@@ -121,10 +135,12 @@ def main():
 
 
 NOTES = ("One seed per variant of configs/roundabout-one-m3.toml (M3 on valex/RoundaboutOneCar-v0, 2 local actors x 4 "
-         "envs, batch 2048, demonstrations: 1000 autopilot episodes). gail.reward: positive = -log(1-D) (the preset), "
-         "logit = log D - log(1-D). policy_data own: each policy learns only from the steps it chose. init_log_std: "
-         "log sigma at initialisation (preset 0). Figures over the last 10 iterations; deterministic_pi_i = how 30 "
-         "fresh episodes of the exported pi_i's mean action ended.")
+         "envs, batch 2048, demonstrations: 1000 autopilot episodes). gail.reward: positive = -log(1-D) (the "
+         "default), logit = log D - log(1-D) (the roundabout presets' choice since). policy_data own: each policy learns only from the steps it chose. init_log_std: "
+         "log sigma at initialisation (0 at first, -1 in the presets since). Figures over the last 10 iterations; deterministic_pi_i = how 30 "
+         "fresh episodes of the exported pi_i's mean action ended (v2 variants only). Runs D, E and F were stopped at "
+         "160k-350k steps (no eval.json) and are not recorded; their training success was 0 throughout (D, with w_gail = 5, "
+         "ended every episode within 3-5 steps: the logit reward paid for ending early).")
 
 
 if __name__ == "__main__":
