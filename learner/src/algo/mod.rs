@@ -5,15 +5,15 @@
 //! (`time/update/<stage>`):
 //! 1. `normalise`: s and s' with the observation statistics shipped in v (so the first epoch's
 //!    ratio is exactly 1 for on-policy data);
-//! 2. `icm` (M2): train the ICM on (s, a, s'), then r_i = η/2‖φ̂(s') − φ(s')‖² from the trained
+//! 2. `icm` (M2, M3): train the ICM on (s, a, s'), then r_i = η/2‖φ̂(s') − φ(s')‖² from the trained
 //!    model;
 //! 3. `gail` (M3): train the discriminator on the batch against as many demonstration pairs,
-//!    then r_gail = −log(1 − D(s, a)) from the trained model;
+//!    then r_gail from the trained model (−log(1 − D), or its logit: `gail.reward`);
 //! 4. `rewards`: r_x = w_env · r_env (+ w_gail · r_gail for M3) and r_i, each stream scaled by
 //!    its own per-actor return scaler before the weighted sum;
 //! 5. `selector` (M2, M3): D and the choices the actors recorded, checked against the learner's
 //!    own D on chunks of version v;
-//! 6. `exploit` (M1) or `policies` (M2, M3): Vi, GAE, PPO on πi from r_x, and for M2 beside it on
+//! 6. `exploit` (M1) or `policies` (M2, M3): Vi, GAE, PPO on πi from r_x, and beside it on
 //!    a second thread Ve, GAE, PPO on πe from r_i;
 //! 7. `obs_stats`: fold the batch's raw observations into the statistics shipped with v + 1.
 //!
