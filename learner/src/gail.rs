@@ -17,9 +17,10 @@
 //! The two forms bias episode length in opposite directions where episodes can end early.
 //! −log(1 − D) is positive at every step, so more steps always pay: a policy is never pushed to
 //! end episodes early (log D's bias), but where success ends the episode — the roundabouts —
-//! waiting out the time limit earns more than finishing, and with the truncation bootstrap a
-//! car stopped at the entry is worth r/(1 − γ). The logit is negative wherever the agent is
-//! unlike the expert, so standing still costs and only expert-like driving earns.
+//! waiting out the time limit can earn more than finishing (with the truncation bootstrap a car
+//! stopped at the entry is worth r/(1 − γ)). The logit is negative wherever the agent is unlike
+//! the expert, so standing still costs, but where the discriminator wins everywhere ending the
+//! episode pays (docs/design.md §2 has what each did on the roundabouts).
 
 use std::collections::HashMap;
 
