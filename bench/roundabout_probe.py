@@ -140,7 +140,8 @@ NOTES = ("One seed per variant of configs/roundabout-one-m3.toml (M3 on valex/Ro
          "log sigma at initialisation (0 at first, -1 in the presets since). Figures over the last 10 iterations; deterministic_pi_i = how 30 "
          "fresh episodes of the exported pi_i's mean action ended (v2 variants only). Runs D, E and F were stopped at "
          "160k-350k steps (no eval.json) and are not recorded; their training success was 0 throughout (D, with w_gail = 5, "
-         "ended every episode within 3-5 steps: the logit reward paid for ending early).")
+         "ended every episode within 3-5 steps: the logit reward paid for ending early). v2-m3-logit is the "
+         "roundabout_table1.py sweep's one-car M3 seed-1 run (the same config: the preset), copied here.")
 
 
 if __name__ == "__main__":
