@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import ROOT, write_result  # noqa: E402
+from common import ROOT, dumps, write_result  # noqa: E402
 
 ENV = {"one": "valex/RoundaboutOneCar-v0", "two": "valex/RoundaboutTwoCars-v0"}
 PAPER = {"one": {"m1": 0.0, "m2": 0.62, "m3": 1.0}, "two": {"m1": 0.0, "m2": 0.28, "m3": 0.72}}
@@ -98,9 +98,21 @@ def main():
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     ap.add_argument("--total-steps", type=int, help="override the presets' budget")
     ap.add_argument("--demos-dir", type=Path, default=ROOT / "demos")
+    ap.add_argument("--refresh-facts", action="store_true",
+                    help="only re-read roundabout-env.json and the demonstrations into the results file")
     a = ap.parse_args()
     a.demos_dir = a.demos_dir.resolve()
     path = ROOT / "bench" / "results" / "roundabout-table1.json"
+    if a.refresh_facts:
+        old = json.loads(path.read_text())
+        for scenario in old["figures"]:
+            old["figures"][scenario].update(scenario_facts(scenario, a))
+        runs = old.get("runs_made", f"the runs were made at commit {old['commit']} by `{old['command']}`")
+        out = write_result("roundabout-table1", old["figures"], NOTES + " " + runs + "; scenario facts refreshed since.")
+        result = json.loads(out.read_text())
+        result["runs_made"] = runs
+        out.write_text(dumps(result) + "\n")
+        return
     for seed in a.seeds:
         for scenario in a.scenarios:
             for method in a.methods:
