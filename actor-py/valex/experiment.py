@@ -23,6 +23,7 @@ import os
 import shlex
 import shutil
 import signal
+import threading
 import socket
 import subprocess
 import sys
@@ -293,4 +294,8 @@ def main(args) -> int:
     if missing:
         print(f"error: {missing}", file=sys.stderr)
         return 2
+    # A shell starts background jobs with SIGINT ignored, and Python then never raises
+    # KeyboardInterrupt: `kill -INT` would not stop the suite (nor reach the learner).
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     return execute(plans, suite, learner, root)
