@@ -128,17 +128,12 @@ async fn ingest(session: zenoh::Session, run: String, tx: mpsc::Sender<Event>, c
                     Some(a) => Ok(Event::Alive { actor: a.to_string(), alive: s.kind() == SampleKind::Put }),
                     None => Err(()),
                 } }
-            s = hellos.recv_async() => { let Ok(s) = s else { break }; let b = transport::payload(&s);
-                Counters::bump(&counters.bytes_in, b.len() as u64);
-                decode::<Hello>(&b).and_then(|m| same_actor(s.key_expr().as_str(), &m.actor_id).map(|_| Event::Hello(m)))
-                    .map_err(|e| refusals.note(&counters, s.key_expr().as_str(), &e)) }
-            s = episodes.recv_async() => { let Ok(s) = s else { break }; let b = transport::payload(&s);
-                decode::<EpisodeStats>(&b).and_then(|m| same_actor(s.key_expr().as_str(), &m.actor_id).map(|_| Event::Episode(m)))
-                    .map_err(|e| refusals.note(&counters, s.key_expr().as_str(), &e)) }
-            s = rollouts.recv_async() => { let Ok(s) = s else { break }; let b = transport::payload(&s);
-                Counters::bump(&counters.bytes_in, b.len() as u64);
-                decode::<Rollout>(&b).and_then(|m| same_actor(s.key_expr().as_str(), &m.actor_id).map(|_| Event::Rollout(m)))
-                    .map_err(|e| refusals.note(&counters, s.key_expr().as_str(), &e)) }
+            s = hellos.recv_async() => { let Ok(s) = s else { break };
+                accept(&s, &counters, &mut refusals, |m: &Hello| &m.actor_id, Event::Hello) }
+            s = episodes.recv_async() => { let Ok(s) = s else { break };
+                accept(&s, &counters, &mut refusals, |m: &EpisodeStats| &m.actor_id, Event::Episode) }
+            s = rollouts.recv_async() => { let Ok(s) = s else { break };
+                accept(&s, &counters, &mut refusals, |m: &Rollout| &m.actor_id, Event::Rollout) }
         };
         if let Ok(event) = event {
             if tx.send(event).await.is_err() {
@@ -147,6 +142,24 @@ async fn ingest(session: zenoh::Session, run: String, tx: mpsc::Sender<Event>, c
         }
     }
     Ok(())
+}
+
+/// The one path every actor message takes: its bytes counted (`ingest/mb`), decoded and
+/// validated, and checked to come from the actor whose key it was published on. A refusal is
+/// counted and logged once per sender per minute (docs/design.md §4 "Limits").
+fn accept<M: valex_protocol::Message>(
+    s: &zenoh::sample::Sample,
+    counters: &Counters,
+    refusals: &mut RefusalLog,
+    actor: fn(&M) -> &String,
+    event: fn(M) -> Event,
+) -> std::result::Result<Event, ()> {
+    let bytes = transport::payload(s);
+    Counters::bump(&counters.bytes_in, bytes.len() as u64);
+    let key = s.key_expr().as_str();
+    decode::<M>(&bytes)
+        .and_then(|m| same_actor(key, actor(&m)).map(|_| event(m)))
+        .map_err(|e| refusals.note(counters, key, &e))
 }
 
 /// One registered actor.
