@@ -8,8 +8,10 @@ import os
 import platform
 import re
 import shlex
+import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -65,3 +67,22 @@ _NUMBERS = re.compile(r"\[\s*((?:-?[0-9.eE+]+|null)(?:,\s*(?:-?[0-9.eE+]+|null))
 def dumps(obj) -> str:
     """Indented JSON with every list of plain numbers on one line (curves stay readable and small)."""
     return _NUMBERS.sub(lambda m: "[" + ", ".join(m.group(1).split()).replace(",,", ",") + "]", json.dumps(obj, indent=2))
+
+
+def free_port() -> int:
+    """A free loopback TCP port for one learner's router."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def run_learner(cmd: list, run_dir: Path) -> tuple:
+    """Runs one `valex-learner train` command to its end; returns ``(wall seconds, eval.json,
+    metrics.jsonl rows)`` of its run folder."""
+    print("+", " ".join(cmd), flush=True)
+    t0 = time.time()
+    subprocess.run(cmd, cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
+    wall = time.time() - t0
+    final = json.loads((run_dir / "eval.json").read_text())
+    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    return wall, final, rows

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import socket
 import statistics
 import subprocess
 import sys
@@ -20,7 +19,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import ROOT, write_result  # noqa: E402
+from common import ROOT, free_port, write_result  # noqa: E402
 
 PRESET = {"Hopper-v5": "hopper", "HalfCheetah-v5": "halfcheetah", "Walker2d-v5": "walker2d",
           "MountainCarContinuous-v0": "mountaincar"}
@@ -28,11 +27,6 @@ PRESET = {"Hopper-v5": "hopper", "HalfCheetah-v5": "halfcheetah", "Walker2d-v5":
 CLEANRL = {"Hopper-v5": "2383 ± 272 (Hopper-v4)", "HalfCheetah-v5": "1443 ± 46 (HalfCheetah-v4)",
            "Walker2d-v5": "2288 ± 572 (Walker2d-v4)"}
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def run_seed(env_id: str, seed: int, total_steps: int | None, actors: int) -> dict:

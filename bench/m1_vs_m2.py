@@ -21,25 +21,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import socket
 import statistics
-import subprocess
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import ROOT, write_result  # noqa: E402
+from common import ROOT, free_port, run_learner, write_result  # noqa: E402
 
 PRESET = {"Hopper-v5": "hopper", "HalfCheetah-v5": "halfcheetah", "Walker2d-v5": "walker2d",
           "MountainCarContinuous-v0": "mountaincar"}
 MCC_SETTINGS = {"standard": [], "no_reward_norm": ["--set", "reward.normalize=false"]}
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def run(env_id: str, method: str, seed: int, tag: str, extra: list, a) -> dict:
@@ -52,12 +44,7 @@ def run(env_id: str, method: str, seed: int, tag: str, extra: list, a) -> dict:
            "--set", f"eval.every_iterations={a.eval_every}", "--set", f"eval.episodes={a.eval_episodes}", *extra]
     if a.total_steps:
         cmd += ["--total-steps", str(a.total_steps)]
-    print("+", " ".join(cmd), flush=True)
-    t0 = time.time()
-    subprocess.run(cmd, cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
-    wall = time.time() - t0
-    final = json.loads((run_dir / "eval.json").read_text())
-    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    wall, final, rows = run_learner(cmd, run_dir)
     evals = [(r["eval/global_step"], r["eval/return_mean"], r["eval/return_min"]) for r in rows if "eval/global_step" in r]
     evals.append((final["global_step"], final["mean"], min(final["returns"])))
     train = [(r["global_step"], r["charts/episodic_return"]) for r in rows if "charts/episodic_return" in r]

@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import collections
 import json
-import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -30,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import ROOT, write_result  # noqa: E402
+from common import ROOT, free_port, write_result  # noqa: E402
 
 def variant(steps, reward="positive", data="all", log_std=0.0, *extra):
     """Every knob the probe varies is set explicitly, so a variant does not change with the preset."""
@@ -56,11 +55,6 @@ VARIANTS = {
 }
 V1 = [name for name in VARIANTS if not name.startswith("v2-")]
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def command(name: str, demos: Path) -> list:
