@@ -20,26 +20,18 @@ from __future__ import annotations
 
 import argparse
 import json
-import socket
 import statistics
-import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import ROOT, dumps, write_result  # noqa: E402
+from common import ROOT, dumps, free_port, run_learner, write_result  # noqa: E402
 
 ENV = {"one": "valex/RoundaboutOneCar-v0", "two": "valex/RoundaboutTwoCars-v0"}
 PAPER = {"one": {"m1": 0.0, "m2": 0.62, "m3": 1.0}, "two": {"m1": 0.0, "m2": 0.28, "m3": 0.72}}
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def run(scenario: str, method: str, seed: int, a) -> dict:
@@ -53,19 +45,21 @@ def run(scenario: str, method: str, seed: int, a) -> dict:
         cmd += ["--total-steps", str(a.total_steps)]
     if method == "m3":
         cmd += ["--set", f'gail.demos="{a.demos_dir / f"roundabout-{scenario}.npz"}"']
-    print("+", " ".join(cmd), flush=True)
-    t0 = time.time()
-    subprocess.run(cmd, cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
-    wall = time.time() - t0
-    final = json.loads((run_dir / "eval.json").read_text())
-    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    wall, final, rows = run_learner(cmd, run_dir)
     evals = [(r["eval/global_step"], r["eval/success_rate"]) for r in rows if "eval/success_rate" in r]
     evals.append((final["global_step"], final["success_rate"]))
-    train = [(r["global_step"], r["charts/success_rate"]) for r in rows if "charts/success_rate" in r]
-    share = [(r["global_step"], r["selector/exploit_share"]) for r in rows]
     return {"seed": seed, "success_rate": final["success_rate"], "trials": final["episodes"],
             "final_return": round(final["mean"], 3), "steps": rows[-1]["global_step"], "wall_s": round(wall, 1),
-            "eval_curve": [[s, x] for s, x in evals],
+            "eval_curve": [[s, x] for s, x in evals], **training_figures(rows)}
+
+
+def training_figures(rows: list) -> dict:
+    """What the training episodes and the selector did, from a run's metrics.jsonl rows."""
+    train = [(r["global_step"], r["charts/success_rate"]) for r in rows if "charts/success_rate" in r]
+    share = [(r["global_step"], r["selector/exploit_share"]) for r in rows]
+    return {"max_train_success_rate": max((x for _, x in train), default=None),
+            "steps_to_train_success_0.9": next((s for s, x in train if x >= 0.9), None),
+            "explore_share_mean": round(1 - sum(x for _, x in share) / len(share), 3),
             "train_success_curve": [[s, round(x, 3)] for s, x in train[:: max(1, len(train) // 40)]],
             "exploit_share_curve": [[s, round(x, 3)] for s, x in share[:: max(1, len(share) // 40)]]}
 
@@ -99,14 +93,20 @@ def main():
     ap.add_argument("--total-steps", type=int, help="override the presets' budget")
     ap.add_argument("--demos-dir", type=Path, default=ROOT / "demos")
     ap.add_argument("--refresh-facts", action="store_true",
-                    help="only re-read roundabout-env.json and the demonstrations into the results file")
+                    help="only re-read roundabout-env.json, the demonstrations and the run folders into the results file")
     a = ap.parse_args()
     a.demos_dir = a.demos_dir.resolve()
     path = ROOT / "bench" / "results" / "roundabout-table1.json"
     if a.refresh_facts:
         old = json.loads(path.read_text())
-        for scenario in old["figures"]:
-            old["figures"][scenario].update(scenario_facts(scenario, a))
+        for scenario, cells in old["figures"].items():
+            cells.update(scenario_facts(scenario, a))
+            # Figures added to the script after the runs, recomputed from their run folders.
+            for method in ("m1", "m2", "m3"):
+                for r in cells.get(method, {}).get("runs", []):
+                    metrics = ROOT / "runs" / "bench-table1" / f"roundabout-{scenario}-{method}-s{r['seed']}" / "metrics.jsonl"
+                    if metrics.exists():
+                        r.update(training_figures([json.loads(line) for line in metrics.read_text().splitlines()]))
         runs = old.get("runs_made", f"the runs were made at commit {old['commit']} by `{old['command']}`")
         out = write_result("roundabout-table1", old["figures"], NOTES + " " + runs + "; scenario facts refreshed since.")
         result = json.loads(out.read_text())
@@ -138,7 +138,9 @@ NOTES = ("Table I analog. Per scenario and method: success_rates = final determi
          "trials, eval.json) per seed, mean/std over seeds (population std), steps = training budget, wall_s per "
          "run (2 local actors x 4 envs, batch 2048, sync mode, presets configs/roundabout-<scenario>-<method>.toml). "
          "eval_curve = [step, success rate of 50 trials] every 20 iterations; train_success_curve = share of the "
-         "last 100 training episodes (behaviour policy) that succeeded. expert/random/no_yield success rates and "
+         "last 100 training episodes (behaviour policy) that succeeded; max_train_success_rate its maximum and "
+         "steps_to_train_success_0.9 the first step it reached 0.9; explore_share_mean = share of all steps the "
+         "selector gave to πe. expert/random/no_yield success rates and "
          "steps_per_s come from bench/results/roundabout-env.json; demo_episodes = successful autopilot episodes "
          "kept in the M3 demonstrations. paper_success_rate = the paper's CARLA figure for comparison.")
 
