@@ -4,7 +4,7 @@ use bincode::Options;
 use serde::{Deserialize, Serialize};
 
 use crate::{
-    Control, EpisodeStats, Hello, Message, ProtocolError, Rollout, Weights, DEFAULT_MAX_PAYLOAD,
+    Control, EnvReply, EnvRequest, EpisodeStats, Hello, Message, ProtocolError, Rollout, Weights, DEFAULT_MAX_PAYLOAD,
     HEADER_LEN, MAGIC, PROTOCOL_VERSION,
 };
 
@@ -17,6 +17,8 @@ pub enum Kind {
     Weights = 3,
     EpisodeStats = 4,
     Control = 5,
+    EnvRequest = 6,
+    EnvReply = 7,
 }
 
 impl Kind {
@@ -27,6 +29,8 @@ impl Kind {
             3 => Kind::Weights,
             4 => Kind::EpisodeStats,
             5 => Kind::Control,
+            6 => Kind::EnvRequest,
+            7 => Kind::EnvReply,
             _ => return None,
         })
     }
@@ -38,6 +42,8 @@ impl Kind {
             Kind::Weights => "Weights",
             Kind::EpisodeStats => "EpisodeStats",
             Kind::Control => "Control",
+            Kind::EnvRequest => "EnvRequest",
+            Kind::EnvReply => "EnvReply",
         }
     }
 }
@@ -57,6 +63,8 @@ pub enum AnyMessage {
     Weights(Weights),
     EpisodeStats(EpisodeStats),
     Control(Control),
+    EnvRequest(EnvRequest),
+    EnvReply(EnvReply),
 }
 
 // fixint + explicit limit: `DefaultOptions::new()` alone would be varint and disagree with Python.
@@ -132,6 +140,8 @@ pub fn decode_any(bytes: &[u8]) -> Result<AnyMessage, ProtocolError> {
         Kind::Weights => AnyMessage::Weights(decode(bytes)?),
         Kind::EpisodeStats => AnyMessage::EpisodeStats(decode(bytes)?),
         Kind::Control => AnyMessage::Control(decode(bytes)?),
+        Kind::EnvRequest => AnyMessage::EnvRequest(decode(bytes)?),
+        Kind::EnvReply => AnyMessage::EnvReply(decode(bytes)?),
     })
 }
 
@@ -143,6 +153,8 @@ impl AnyMessage {
             AnyMessage::Weights(m) => encode(m),
             AnyMessage::EpisodeStats(m) => encode(m),
             AnyMessage::Control(m) => encode(m),
+            AnyMessage::EnvRequest(m) => encode(m),
+            AnyMessage::EnvReply(m) => encode(m),
         }
     }
 }

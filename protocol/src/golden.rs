@@ -4,8 +4,8 @@
 //! bytes. Values are dyadic rationals so that JSON round-trips them exactly in both languages.
 
 use crate::{
-    Activation, AnyMessage, Command, Control, Dense, EpisodeStats, Hello, Method, ObsNorm,
-    PolicyParams, Rollout, RolloutPlan, Weights,
+    Activation, AnyMessage, Command, Control, Dense, Dtype, EnvErrorCode, EnvReply, EnvRequest, EnvSpec,
+    EpisodeStats, Hello, Method, ObsNorm, PolicyParams, Rollout, RolloutPlan, Space, Weights,
 };
 
 /// Deterministic dyadic values: `seed`-dependent multiples of 1/64 in [-4, 4).
@@ -132,5 +132,79 @@ pub fn samples() -> Vec<(&'static str, AnyMessage)> {
                 command: Command::Reject { reason: "obs_dim 11 differs from the run's 17".into() },
             }),
         ),
+        ("env_open", AnyMessage::EnvRequest(EnvRequest::Open { client: "eval@host-a".into(), num_envs: 2 })),
+        (
+            "env_reset",
+            AnyMessage::EnvRequest(EnvRequest::Reset {
+                session: 0x0123_4567_89ab_cdef,
+                seed: Some(7),
+                mask: vec![1, 0],
+                options: r#"{"difficulty":2}"#.into(),
+            }),
+        ),
+        (
+            "env_step",
+            AnyMessage::EnvRequest(EnvRequest::Step { session: 0x0123_4567_89ab_cdef, actions: f64s(values(6, 8)) }),
+        ),
+        ("env_close", AnyMessage::EnvRequest(EnvRequest::Close { session: 0x0123_4567_89ab_cdef })),
+        (
+            "env_spec",
+            AnyMessage::EnvReply(EnvReply::Spec(EnvSpec {
+                session: 0x0123_4567_89ab_cdef,
+                env_id: "Hopper-v5".into(),
+                num_envs: 2,
+                observation_space: Space::Box {
+                    shape: vec![2, 2],
+                    dtype: Dtype::Float64,
+                    low: vec![-10.0, -1.5, 0.0, -(2f64.powi(100))],
+                    high: vec![10.0, 1.5, 0.25, 2f64.powi(100)],
+                },
+                action_space: Space::Box { shape: vec![3], dtype: Dtype::Float32, low: vec![-1.0; 3], high: vec![1.0; 3] },
+                max_episode_steps: Some(1000),
+                server: "hopper on host-a (pid 4242)".into(),
+            })),
+        ),
+        (
+            "env_spec_discrete",
+            AnyMessage::EnvReply(EnvReply::Spec(EnvSpec {
+                session: 1,
+                env_id: "CartPole-v1".into(),
+                num_envs: 1,
+                observation_space: Space::Discrete { n: 16, start: -3 },
+                action_space: Space::Discrete { n: 2, start: 0 },
+                max_episode_steps: None,
+                server: "cart on host-b (pid 1)".into(),
+            })),
+        ),
+        (
+            "env_reset_reply",
+            AnyMessage::EnvReply(EnvReply::Reset {
+                num_envs: 2,
+                obs_size: 3,
+                obs: f64s(values(6, 9)),
+                infos: vec![r#"{"is_success":false}"#.into(), "{}".into()],
+            }),
+        ),
+        (
+            "env_step_reply",
+            AnyMessage::EnvReply(EnvReply::Step {
+                num_envs: 2,
+                obs_size: 3,
+                obs: f64s(values(6, 10)),
+                rewards: vec![1.25, -0.5],
+                terminated: vec![0, 1],
+                truncated: vec![0, 0],
+                infos: vec!["{}".into(), r#"{"is_success":true,"outcome":"success"}"#.into()],
+            }),
+        ),
+        ("env_closed", AnyMessage::EnvReply(EnvReply::Closed)),
+        (
+            "env_error",
+            AnyMessage::EnvReply(EnvReply::Error { code: EnvErrorCode::NotReset, message: "env 1 ended: reset it first".into() }),
+        ),
     ]
+}
+
+fn f64s(v: Vec<f32>) -> Vec<f64> {
+    v.into_iter().map(f64::from).collect()
 }

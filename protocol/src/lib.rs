@@ -19,6 +19,7 @@ mod validate;
 pub use codec::{decode, decode_any, decode_with_limit, encode, peek_header, AnyMessage, Header, Kind};
 pub use error::ProtocolError;
 pub use messages::*;
+pub use validate::MAX_SPACE_SIZE;
 
 /// First four bytes of every payload.
 pub const MAGIC: [u8; 4] = *b"VALX";

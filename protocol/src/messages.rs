@@ -172,3 +172,105 @@ pub struct Control {
     pub target: Option<String>,
     pub command: Command,
 }
+
+// ----------------------------------------------------------------------------- environment server
+// Gymnasium semantics over queries on `valex/<run>/env/<name>/{spec,reset,step,close}`: the
+// request goes in the query payload, the reply (or an `EnvReply::Error`) comes back as its answer.
+
+/// Element type of a Box space. Values travel as f64, which holds every f32, u8 and i32 exactly
+/// (and i64 up to 2^53), so a client rebuilds the server's arrays bit for bit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Dtype {
+    Float32,
+    Float64,
+    Uint8,
+    Int32,
+    Int64,
+}
+
+/// A Gymnasium space: the two kinds the server serves.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Space {
+    /// `low` and `high` hold one value per element (row-major over `shape`); ±∞ allowed, NaN not.
+    Box { shape: Vec<u32>, dtype: Dtype, low: Vec<f64>, high: Vec<f64> },
+    /// The integers `start .. start + n`.
+    Discrete { n: u64, start: i64 },
+}
+
+impl Space {
+    /// Values one element of this space takes on the wire (a Discrete value is one number).
+    pub fn flat_size(&self) -> u64 {
+        match self {
+            Space::Box { shape, .. } => shape.iter().fold(1u64, |n, &d| n.saturating_mul(d as u64)),
+            Space::Discrete { .. } => 1,
+        }
+    }
+}
+
+/// What a client opening a session learns: its session id and the spaces of its K envs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EnvSpec {
+    pub session: u64,
+    /// Gymnasium id the server made, e.g. `Hopper-v5`.
+    pub env_id: String,
+    /// K, the envs in this session, stepped together.
+    pub num_envs: u32,
+    pub observation_space: Space,
+    pub action_space: Space,
+    /// The env's time limit, where its registration has one.
+    pub max_episode_steps: Option<u32>,
+    /// Who serves it, for error messages: `<name> on <host> (pid <pid>)`.
+    pub server: String,
+}
+
+/// A client's request; each goes to the key of its kind (`Open` to `spec`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum EnvRequest {
+    /// Open a session of `num_envs` envs (0: the server's default).
+    Open { client: String, num_envs: u32 },
+    /// Reset the envs where `mask` is 1 (every env when `mask` is empty); env i gets `seed + i`.
+    /// `options` is Gymnasium's `options` dict as JSON, or empty for none.
+    Reset { session: u64, seed: Option<u64>, mask: Vec<u8>, options: String },
+    /// `(K, action flat size)` actions, one row per env.
+    Step { session: u64, actions: Vec<f64> },
+    Close { session: u64 },
+}
+
+/// Why the server refused a request.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum EnvErrorCode {
+    /// Undecodable, the wrong request for the key, or a wrong shape, dtype or value.
+    BadRequest,
+    /// Over the server's payload limit.
+    TooLarge,
+    /// No such session: never opened, closed, or timed out.
+    UnknownSession,
+    /// A step on an env whose episode ended (or never started) without a reset.
+    NotReset,
+    /// The server has as many sessions as it allows.
+    SessionLimit,
+    /// The environment itself raised or returned non-finite values.
+    EnvFailure,
+}
+
+/// The server's answer to an [`EnvRequest`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum EnvReply {
+    Spec(EnvSpec),
+    /// `(K, obs flat size)` observations (of every env, reset or not) and each env's info dict
+    /// as JSON (`{}` for envs not reset); only JSON-representable scalar entries are kept.
+    Reset { num_envs: u32, obs_size: u32, obs: Vec<f64>, infos: Vec<String> },
+    /// `(K, obs flat size)` observations after the step, `(K,)` rewards and flags, infos as JSON.
+    /// No autoreset: an env that ended returns its final observation and waits for a reset.
+    Step {
+        num_envs: u32,
+        obs_size: u32,
+        obs: Vec<f64>,
+        rewards: Vec<f64>,
+        terminated: Vec<u8>,
+        truncated: Vec<u8>,
+        infos: Vec<String>,
+    },
+    Closed,
+    Error { code: EnvErrorCode, message: String },
+}

@@ -1,8 +1,8 @@
 //! Post-decode checks: every length against its shape fields, every float finite, every flag 0/1.
 
 use crate::{
-    codec::Kind, Command, Control, Dense, EpisodeStats, Hello, Message, ObsNorm, PolicyParams,
-    ProtocolError, Rollout, Weights,
+    codec::Kind, Command, Control, Dense, EnvReply, EnvRequest, EnvSpec, EpisodeStats, Hello, Message,
+    ObsNorm, PolicyParams, ProtocolError, Rollout, Space, Weights,
 };
 
 /// Multiplies shape fields without overflow; a product that overflows cannot match any length.
@@ -20,6 +20,13 @@ fn len_is<T>(field: &'static str, v: &[T], expected: u64) -> Result<(), Protocol
 }
 
 fn finite(field: &'static str, v: &[f32]) -> Result<(), ProtocolError> {
+    match v.iter().position(|x| !x.is_finite()) {
+        Some(index) => Err(ProtocolError::NonFinite { field, index }),
+        None => Ok(()),
+    }
+}
+
+fn finite64(field: &'static str, v: &[f64]) -> Result<(), ProtocolError> {
     match v.iter().position(|x| !x.is_finite()) {
         Some(index) => Err(ProtocolError::NonFinite { field, index }),
         None => Ok(()),
@@ -190,6 +197,88 @@ impl Message for Control {
         match self.command {
             Command::Stop | Command::Reject { .. } => Ok(()),
             Command::Evaluate { episodes, .. } => positive("episodes", episodes),
+        }
+    }
+}
+
+/// Largest flat size of one space element: far above any env valex serves (an 84×84×4 Atari
+/// stack is 28k), low enough that `K × size` never overflows and a spec never asks for gigabytes.
+pub const MAX_SPACE_SIZE: u64 = 1 << 24;
+
+fn space(field: &'static str, s: &Space) -> Result<(), ProtocolError> {
+    match s {
+        Space::Box { shape, low, high, .. } => {
+            if let Some(i) = shape.iter().position(|&d| d == 0) {
+                return Err(ProtocolError::Invalid { field, reason: format!("Box dimension {i} is 0") });
+            }
+            let size = product(field, shape)?;
+            if size > MAX_SPACE_SIZE {
+                return Err(ProtocolError::Invalid { field, reason: format!("Box of {size} elements exceeds {MAX_SPACE_SIZE}") });
+            }
+            len_is("space.low", low, size)?;
+            len_is("space.high", high, size)?;
+            // ±∞ bounds are ordinary (MuJoCo observations); NaN is not a bound.
+            for (name, v) in [("space.low", low), ("space.high", high)] {
+                if let Some(index) = v.iter().position(|x| x.is_nan()) {
+                    return Err(ProtocolError::NonFinite { field: name, index });
+                }
+            }
+            if let Some(i) = low.iter().zip(high).position(|(l, h)| l > h) {
+                return Err(ProtocolError::Invalid { field, reason: format!("low[{i}] = {} exceeds high[{i}] = {}", low[i], high[i]) });
+            }
+            Ok(())
+        }
+        Space::Discrete { n, .. } => {
+            if *n == 0 {
+                return Err(ProtocolError::Invalid { field, reason: "Discrete space of 0 values".into() });
+            }
+            Ok(())
+        }
+    }
+}
+
+fn env_spec(s: &EnvSpec) -> Result<(), ProtocolError> {
+    positive("num_envs", s.num_envs)?;
+    space("observation_space", &s.observation_space)?;
+    space("action_space", &s.action_space)
+}
+
+impl Message for EnvRequest {
+    const KIND: Kind = Kind::EnvRequest;
+    fn validate(&self) -> Result<(), ProtocolError> {
+        match self {
+            EnvRequest::Open { .. } | EnvRequest::Close { .. } => Ok(()),
+            EnvRequest::Reset { mask, .. } => flags("mask", mask),
+            EnvRequest::Step { actions, .. } => finite64("actions", actions),
+        }
+    }
+}
+
+/// `(num_envs, obs_size)` observations and one info per env, the part both replies share.
+fn observed(num_envs: u32, obs_size: u32, obs: &[f64], infos: &[String]) -> Result<(), ProtocolError> {
+    positive("num_envs", num_envs)?;
+    len_is("obs", obs, num_envs as u64 * obs_size as u64)?;
+    len_is("infos", infos, num_envs as u64)?;
+    finite64("obs", obs)
+}
+
+impl Message for EnvReply {
+    const KIND: Kind = Kind::EnvReply;
+    fn validate(&self) -> Result<(), ProtocolError> {
+        match self {
+            EnvReply::Spec(s) => env_spec(s),
+            EnvReply::Reset { num_envs, obs_size, obs, infos } => observed(*num_envs, *obs_size, obs, infos),
+            EnvReply::Step { num_envs, obs_size, obs, rewards, terminated, truncated, infos } => {
+                observed(*num_envs, *obs_size, obs, infos)?;
+                let k = *num_envs as u64;
+                len_is("rewards", rewards, k)?;
+                len_is("terminated", terminated, k)?;
+                len_is("truncated", truncated, k)?;
+                flags("terminated", terminated)?;
+                flags("truncated", truncated)?;
+                finite64("rewards", rewards)
+            }
+            EnvReply::Closed | EnvReply::Error { .. } => Ok(()),
         }
     }
 }

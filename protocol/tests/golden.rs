@@ -31,7 +31,7 @@ fn python_messages_decode_to_their_json_and_reencode_identically() {
         assert_eq!(decoded.encode(), bin, "{} re-encodes differently", path.display());
         kinds.push(peek_header(&bin).unwrap().kind);
     }
-    for k in [Kind::Hello, Kind::Rollout, Kind::Weights, Kind::EpisodeStats, Kind::Control] {
+    for k in [Kind::Hello, Kind::Rollout, Kind::Weights, Kind::EpisodeStats, Kind::Control, Kind::EnvRequest, Kind::EnvReply] {
         assert!(kinds.contains(&k), "no Python golden message of kind {k:?}");
     }
 }

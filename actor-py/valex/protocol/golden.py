@@ -21,7 +21,14 @@ from . import messages as m
 _ACT = {m.Activation.IDENTITY: "Identity", m.Activation.TANH: "Tanh", m.Activation.RELU: "Relu"}
 _ACT_BACK = {v: k for k, v in _ACT.items()}
 _KIND = {m.Kind.HELLO: "Hello", m.Kind.ROLLOUT: "Rollout", m.Kind.WEIGHTS: "Weights",
-         m.Kind.EPISODE_STATS: "EpisodeStats", m.Kind.CONTROL: "Control"}
+         m.Kind.EPISODE_STATS: "EpisodeStats", m.Kind.CONTROL: "Control", m.Kind.ENV_REQUEST: "EnvRequest",
+         m.Kind.ENV_REPLY: "EnvReply"}
+_DTYPE = {m.Dtype.FLOAT32: "Float32", m.Dtype.FLOAT64: "Float64", m.Dtype.UINT8: "Uint8", m.Dtype.INT32: "Int32",
+          m.Dtype.INT64: "Int64"}
+_CODE = {c: "".join(w.capitalize() for w in c.name.split("_")) for c in m.EnvErrorCode}
+_REQUEST = {m.EnvOpen: "Open", m.EnvReset: "Reset", m.EnvStep: "Step", m.EnvClose: "Close"}
+_REPLY = {m.EnvSpec: "Spec", m.EnvResetReply: "Reset", m.EnvStepReply: "Step", m.EnvClosed: "Closed",
+          m.EnvError: "Error"}
 
 
 def _list(a):
@@ -32,6 +39,50 @@ def _policy_json(p):
     return {"layers": [{"in_dim": d.in_dim, "out_dim": d.out_dim, "activation": _ACT[d.activation],
                         "weight": _list(d.weight), "bias": _list(d.bias)} for d in p.layers],
             "log_std": _list(p.log_std)}
+
+
+def _space_json(sp):
+    if isinstance(sp, m.BoxSpace):
+        return {"Box": {"shape": list(sp.shape), "dtype": _DTYPE[sp.dtype], "low": _list(sp.low), "high": _list(sp.high)}}
+    return {"Discrete": {"n": sp.n, "start": sp.start}}
+
+
+def _space_from(obj):
+    (name, b), = obj.items()
+    if name == "Box":
+        dtype = {v: k for k, v in _DTYPE.items()}[b["dtype"]]
+        return m.BoxSpace(tuple(b["shape"]), dtype, _f64(b["low"]), _f64(b["high"]))
+    return m.DiscreteSpace(b["n"], b["start"])
+
+
+def _env_json(msg):
+    """serde's external tagging: a unit variant is its name, any other is {name: fields}."""
+    if isinstance(msg, m.EnvClosed):
+        return "Closed"
+    if isinstance(msg, m.EnvSpec):
+        fields = {"session": msg.session, "env_id": msg.env_id, "num_envs": msg.num_envs,
+                  "observation_space": _space_json(msg.observation_space),
+                  "action_space": _space_json(msg.action_space), "max_episode_steps": msg.max_episode_steps,
+                  "server": msg.server}
+    elif isinstance(msg, m.EnvError):
+        fields = {"code": _CODE[msg.code], "message": msg.message}
+    else:
+        fields = {f: (_list(v) if isinstance(v, np.ndarray) else v) for f, v in vars(msg).items()}
+    return {(_REQUEST if msg.KIND == m.Kind.ENV_REQUEST else _REPLY)[type(msg)]: fields}
+
+
+def _env_from(kind, obj):
+    if obj == "Closed":
+        return m.EnvClosed()
+    (name, b), = obj.items()
+    cls = {v: k for k, v in (_REQUEST if kind == "EnvRequest" else _REPLY).items()}[name]
+    if cls is m.EnvSpec:
+        return m.EnvSpec(**{**b, "observation_space": _space_from(b["observation_space"]),
+                            "action_space": _space_from(b["action_space"])})
+    if cls is m.EnvError:
+        return m.EnvError({v: k for k, v in _CODE.items()}[b["code"]], b["message"])
+    arrays = {"mask": _u8, "actions": _f64, "obs": _f64, "rewards": _f64, "terminated": _u8, "truncated": _u8}
+    return cls(**{f: arrays[f](v) if f in arrays else v for f, v in b.items()})
 
 
 def to_json(msg) -> dict:
@@ -67,6 +118,8 @@ def to_json(msg) -> dict:
         else:
             cmd = {"Reject": {"reason": c.reason}}
         body = {"target": msg.target, "command": cmd}
+    elif msg.KIND in (m.Kind.ENV_REQUEST, m.Kind.ENV_REPLY):
+        body = _env_json(msg)
     else:
         raise TypeError(f"not a message: {type(msg)}")
     return {_KIND[msg.KIND]: body}
@@ -74,6 +127,7 @@ def to_json(msg) -> dict:
 
 def _f32(x): return np.asarray(x, dtype=np.float32)
 def _u8(x): return np.asarray(x, dtype=np.uint8)
+def _f64(x): return np.asarray(x, dtype=np.float64)
 
 
 def _policy_from(p):
@@ -107,6 +161,8 @@ def from_json(obj: dict):
         c = b["command"]
         cmd = m.Stop() if c == "Stop" else m.Evaluate(**c["Evaluate"]) if "Evaluate" in c else m.Reject(**c["Reject"])
         return m.Control(target=b["target"], command=cmd)
+    if name in ("EnvRequest", "EnvReply"):
+        return _env_from(name, b)
     raise ValueError(f"unknown message {name!r}")
 
 
@@ -153,6 +209,23 @@ def samples() -> list:
         ("control_stop", m.Control("py-actor", m.Stop())),
         ("control_eval", m.Control(None, m.Evaluate(4, 5, 12))),
         ("control_reject", m.Control("py-actor", m.Reject("env Hopper-v5 differs from the run's HalfCheetah-v5 ✗"))),
+        ("env_open", m.EnvOpen("py-client", 0)),
+        ("env_reset", m.EnvReset(2**63 + 5, None, _u8([]), "")),
+        ("env_reset_masked", m.EnvReset(9, 2**40, _u8([0, 1, 1]), '{"mode": "eval"}')),
+        ("env_step", m.EnvStep(9, _values(6, 7).astype(np.float64).reshape(3, 2))),
+        ("env_close", m.EnvClose(9)),
+        ("env_spec", m.EnvSpec(9, "valex/RoundaboutOneCar-v0", 3,
+                               m.BoxSpace((20,), m.Dtype.FLOAT32, np.full(20, -2.0 ** 100),
+                                          _values(20, 8).astype(np.float64) + 8.0),
+                               m.BoxSpace((2,), m.Dtype.FLOAT32, _f64([-1, -1]), _f64([1, 1])), 125,
+                               "round on host-b (pid 31337)")),
+        ("env_spec_int", m.EnvSpec(10, "Custom-v0", 1, m.BoxSpace((2, 3), m.Dtype.UINT8, np.zeros(6), np.full(6, 255.0)),
+                                   m.DiscreteSpace(5, 1), None, "x")),
+        ("env_reset_reply", m.EnvResetReply(3, 2, _values(6, 9).astype(np.float64).reshape(3, 2), ["{}", "{}", '{"a": 1}'])),
+        ("env_step_reply", m.EnvStepReply(1, 3, _values(3, 10).astype(np.float64).reshape(1, 3), _f64([-0.125]),
+                                          _u8([0]), _u8([1]), ['{"is_success": false, "outcome": "timeout"}'])),
+        ("env_closed", m.EnvClosed()),
+        ("env_error", m.EnvError(m.EnvErrorCode.SESSION_LIMIT, "server round has 8 sessions open (limit 8) ✗")),
     ]
 
 

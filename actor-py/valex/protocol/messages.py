@@ -22,6 +22,7 @@ HEADER_LEN = 8
 DEFAULT_MAX_PAYLOAD = 64 << 20
 
 _F32 = np.dtype("<f4")
+_F64 = np.dtype("<f8")
 _U8 = np.dtype("u1")
 
 
@@ -31,10 +32,13 @@ class Kind(enum.IntEnum):
     WEIGHTS = 3
     EPISODE_STATS = 4
     CONTROL = 5
+    ENV_REQUEST = 6
+    ENV_REPLY = 7
 
 
 _KIND_NAME = {Kind.HELLO: "Hello", Kind.ROLLOUT: "Rollout", Kind.WEIGHTS: "Weights",
-              Kind.EPISODE_STATS: "EpisodeStats", Kind.CONTROL: "Control"}
+              Kind.EPISODE_STATS: "EpisodeStats", Kind.CONTROL: "Control", Kind.ENV_REQUEST: "EnvRequest",
+              Kind.ENV_REPLY: "EnvReply"}
 
 
 class Method(enum.IntEnum):
@@ -171,7 +175,137 @@ class Control:
     KIND = Kind.CONTROL
 
 
-Message = Union[Hello, Rollout, Weights, EpisodeStats, Control]
+# ----------------------------------------------------------------------------- environment server
+# Requests go in the query payload on `valex/<run>/env/<name>/{spec,reset,step,close}`; each Rust
+# enum variant is its own class here, with its variant index as VARIANT.
+
+
+class Dtype(enum.IntEnum):
+    """Element type of a Box space; values travel as f64, which holds each of these exactly."""
+    FLOAT32 = 0
+    FLOAT64 = 1
+    UINT8 = 2
+    INT32 = 3
+    INT64 = 4
+
+
+class EnvErrorCode(enum.IntEnum):
+    BAD_REQUEST = 0
+    TOO_LARGE = 1
+    UNKNOWN_SESSION = 2
+    NOT_RESET = 3
+    SESSION_LIMIT = 4
+    ENV_FAILURE = 5
+
+
+@dataclass
+class BoxSpace:
+    shape: tuple
+    dtype: Dtype
+    low: np.ndarray  # flat f64, one per element; ±inf allowed
+    high: np.ndarray
+
+
+@dataclass
+class DiscreteSpace:
+    n: int
+    start: int
+
+
+Space = Union[BoxSpace, DiscreteSpace]
+
+
+def space_flat_size(space: Space) -> int:
+    return int(np.prod(space.shape, dtype=np.int64)) if isinstance(space, BoxSpace) else 1
+
+
+@dataclass
+class EnvOpen:
+    client: str
+    num_envs: int  # 0: the server's default
+    KIND = Kind.ENV_REQUEST
+    VARIANT = 0
+
+
+@dataclass
+class EnvReset:
+    session: int
+    seed: Optional[int]
+    mask: np.ndarray  # (K,) u8, or empty for every env
+    options: str  # Gymnasium's options dict as JSON, "" for none
+    KIND = Kind.ENV_REQUEST
+    VARIANT = 1
+
+
+@dataclass
+class EnvStep:
+    session: int
+    actions: np.ndarray  # (K, action flat size) f64 (flat after decoding)
+    KIND = Kind.ENV_REQUEST
+    VARIANT = 2
+
+
+@dataclass
+class EnvClose:
+    session: int
+    KIND = Kind.ENV_REQUEST
+    VARIANT = 3
+
+
+@dataclass
+class EnvSpec:
+    session: int
+    env_id: str
+    num_envs: int
+    observation_space: Space
+    action_space: Space
+    max_episode_steps: Optional[int]
+    server: str
+    KIND = Kind.ENV_REPLY
+    VARIANT = 0
+
+
+@dataclass
+class EnvResetReply:
+    num_envs: int
+    obs_size: int
+    obs: np.ndarray  # (K, obs_size) f64
+    infos: list  # K JSON objects
+    KIND = Kind.ENV_REPLY
+    VARIANT = 1
+
+
+@dataclass
+class EnvStepReply:
+    num_envs: int
+    obs_size: int
+    obs: np.ndarray  # (K, obs_size) f64
+    rewards: np.ndarray  # (K,) f64
+    terminated: np.ndarray  # (K,) u8
+    truncated: np.ndarray  # (K,) u8
+    infos: list
+    KIND = Kind.ENV_REPLY
+    VARIANT = 2
+
+
+@dataclass
+class EnvClosed:
+    KIND = Kind.ENV_REPLY
+    VARIANT = 3
+
+
+@dataclass
+class EnvError:
+    code: EnvErrorCode
+    message: str
+    KIND = Kind.ENV_REPLY
+    VARIANT = 4
+
+
+EnvRequest = Union[EnvOpen, EnvReset, EnvStep, EnvClose]
+EnvReply = Union[EnvSpec, EnvResetReply, EnvStepReply, EnvClosed, EnvError]
+
+Message = Union[Hello, Rollout, Weights, EpisodeStats, Control, EnvRequest, EnvReply]
 
 # ----------------------------------------------------------------------------- writer
 
@@ -201,6 +335,11 @@ class _Writer:
         a = np.ascontiguousarray(a, dtype=dtype).reshape(-1)  # flat: a (0, D) view cannot be cast
         self.u64(a.size)
         self.parts.append(memoryview(a).cast("B"))
+
+    def strs(self, items):
+        self.u64(len(items))
+        for x in items:
+            self.str(x)
 
     def option(self, v, write):
         if v is None:
@@ -260,6 +399,14 @@ class _Reader:
             raise self._bad(f"array of {n} elements overruns the payload at offset {self.pos}")
         # A view, not a copy: decoded arrays share the received buffer (read-only for bytes).
         return np.frombuffer(self._take(n * dtype.itemsize), dtype=dtype)
+
+    def i64(self): return self.raw("q")
+
+    def strs(self):
+        n = self.u64()
+        if n > (len(self.buf) - self.pos) // 8:  # each string has its 8-byte length
+            raise self._bad(f"{n} strings overrun the payload at offset {self.pos}")
+        return [self.str() for _ in range(n)]
 
     def option(self, read):
         tag = self.u8()
@@ -386,12 +533,87 @@ def _r_control(r: _Reader) -> Control:
     return Control(target=target, command=Reject(reason=r.str()))
 
 
+def _w_space(w: _Writer, sp: Space):
+    if isinstance(sp, BoxSpace):
+        w.u32(0); w.u64(len(sp.shape))
+        for d in sp.shape:
+            w.u32(d)
+        w.u32(int(sp.dtype)); w.array(sp.low, _F64); w.array(sp.high, _F64)
+    else:
+        w.u32(1); w.u64(sp.n); w.raw("q", sp.start)
+
+
+def _r_space(r: _Reader) -> Space:
+    if r.variant(2) == 0:
+        n = r.u64()
+        if n > (len(r.buf) - r.pos) // 4:
+            raise r._bad(f"shape of {n} dimensions overruns the payload at offset {r.pos}")
+        shape = tuple(r.u32() for _ in range(n))
+        return BoxSpace(shape=shape, dtype=Dtype(r.variant(5)), low=r.array(_F64), high=r.array(_F64))
+    return DiscreteSpace(n=r.u64(), start=r.i64())
+
+
+def _w_env_request(w: _Writer, m):
+    w.u32(m.VARIANT)
+    if isinstance(m, EnvOpen):
+        w.str(m.client); w.u32(m.num_envs)
+    elif isinstance(m, EnvReset):
+        w.u64(m.session); w.option(m.seed, w.u64); w.array(m.mask, _U8); w.str(m.options)
+    elif isinstance(m, EnvStep):
+        w.u64(m.session); w.array(m.actions, _F64)
+    else:
+        w.u64(m.session)
+
+
+def _r_env_request(r: _Reader):
+    v = r.variant(4)
+    if v == 0:
+        return EnvOpen(client=r.str(), num_envs=r.u32())
+    if v == 1:
+        return EnvReset(session=r.u64(), seed=r.option(r.u64), mask=r.array(_U8), options=r.str())
+    if v == 2:
+        return EnvStep(session=r.u64(), actions=r.array(_F64))
+    return EnvClose(session=r.u64())
+
+
+def _w_env_reply(w: _Writer, m):
+    w.u32(m.VARIANT)
+    if isinstance(m, EnvSpec):
+        w.u64(m.session); w.str(m.env_id); w.u32(m.num_envs)
+        _w_space(w, m.observation_space); _w_space(w, m.action_space)
+        w.option(m.max_episode_steps, w.u32); w.str(m.server)
+    elif isinstance(m, EnvResetReply):
+        w.u32(m.num_envs); w.u32(m.obs_size); w.array(m.obs, _F64); w.strs(m.infos)
+    elif isinstance(m, EnvStepReply):
+        w.u32(m.num_envs); w.u32(m.obs_size); w.array(m.obs, _F64); w.array(m.rewards, _F64)
+        w.array(m.terminated, _U8); w.array(m.truncated, _U8); w.strs(m.infos)
+    elif isinstance(m, EnvError):
+        w.u32(int(m.code)); w.str(m.message)
+
+
+def _r_env_reply(r: _Reader):
+    v = r.variant(5)
+    if v == 0:
+        return EnvSpec(session=r.u64(), env_id=r.str(), num_envs=r.u32(), observation_space=_r_space(r),
+                       action_space=_r_space(r), max_episode_steps=r.option(r.u32), server=r.str())
+    if v == 1:
+        return EnvResetReply(num_envs=r.u32(), obs_size=r.u32(), obs=r.array(_F64), infos=r.strs())
+    if v == 2:
+        return EnvStepReply(num_envs=r.u32(), obs_size=r.u32(), obs=r.array(_F64), rewards=r.array(_F64),
+                            terminated=r.array(_U8), truncated=r.array(_U8), infos=r.strs())
+    if v == 3:
+        return EnvClosed()
+    return EnvError(code=EnvErrorCode(r.variant(6)), message=r.str())
+
+
 _CODECS = {
     Kind.HELLO: (_w_hello, _r_hello),
     Kind.ROLLOUT: (_w_rollout, _r_rollout),
     Kind.WEIGHTS: (_w_weights, _r_weights),
     Kind.EPISODE_STATS: (_w_episode, _r_episode),
     Kind.CONTROL: (_w_control, _r_control),
+    Kind.ENV_REQUEST: (_w_env_request, _r_env_request),
+    Kind.ENV_REPLY: (_w_env_reply, _r_env_reply),
 }
 
 # ----------------------------------------------------------------------------- validation
@@ -502,8 +724,64 @@ def _v_control(m: Control):
         _positive("episodes", m.command.episodes)
 
 
+MAX_SPACE_SIZE = 1 << 24  # as protocol/src/validate.rs
+
+
+def _v_space(field, sp: Space):
+    if isinstance(sp, BoxSpace):
+        zero = [i for i, d in enumerate(sp.shape) if d == 0]
+        if zero:
+            raise ProtocolError("invalid", f"{field}: Box dimension {zero[0]} is 0")
+        size = 1
+        for d in sp.shape:
+            size *= d
+        if size > MAX_SPACE_SIZE:
+            raise ProtocolError("invalid", f"{field}: Box of {size} elements exceeds {MAX_SPACE_SIZE}")
+        _shape("space.low", sp.low, size); _shape("space.high", sp.high, size)
+        for name, v in (("space.low", sp.low), ("space.high", sp.high)):
+            nan = np.flatnonzero(np.isnan(v))
+            if nan.size:
+                raise ProtocolError("non_finite", f"{name}[{int(nan[0])}] is not finite")
+        bad = np.flatnonzero(np.asarray(sp.low) > np.asarray(sp.high))
+        if bad.size:
+            i = int(bad[0])
+            raise ProtocolError("invalid", f"{field}: low[{i}] = {sp.low[i]} exceeds high[{i}] = {sp.high[i]}")
+    elif sp.n == 0:
+        raise ProtocolError("invalid", f"{field}: Discrete space of 0 values")
+
+
+def _v_env_request(m):
+    if isinstance(m, EnvReset):
+        _flags("mask", m.mask)
+    elif isinstance(m, EnvStep):
+        _finite("actions", m.actions)
+
+
+def _v_observed(m):
+    _positive("num_envs", m.num_envs)
+    _shape("obs", m.obs, m.num_envs * m.obs_size)
+    if len(m.infos) != m.num_envs:
+        raise ProtocolError("shape", f"infos: expected {m.num_envs} elements, got {len(m.infos)}")
+    _finite("obs", m.obs)
+
+
+def _v_env_reply(m):
+    if isinstance(m, EnvSpec):
+        _positive("num_envs", m.num_envs)
+        _v_space("observation_space", m.observation_space); _v_space("action_space", m.action_space)
+    elif isinstance(m, EnvResetReply):
+        _v_observed(m)
+    elif isinstance(m, EnvStepReply):
+        _v_observed(m)
+        for f in ("rewards", "terminated", "truncated"):
+            _shape(f, getattr(m, f), m.num_envs)
+        _flags("terminated", m.terminated); _flags("truncated", m.truncated)
+        _finite("rewards", m.rewards)
+
+
 _VALIDATE = {Kind.HELLO: _v_hello, Kind.ROLLOUT: _v_rollout, Kind.WEIGHTS: _v_weights,
-             Kind.EPISODE_STATS: _v_episode, Kind.CONTROL: _v_control}
+             Kind.EPISODE_STATS: _v_episode, Kind.CONTROL: _v_control, Kind.ENV_REQUEST: _v_env_request,
+             Kind.ENV_REPLY: _v_env_reply}
 
 
 def _reshape(m):
@@ -515,6 +793,8 @@ def _reshape(m):
         for f in ("behavior_logp", "selected", "kl", "rewards", "terminated", "truncated"):
             setattr(m, f, getattr(m, f).reshape(t, k))
         m.final_obs = m.final_obs.reshape(-1, d)
+    elif isinstance(m, (EnvResetReply, EnvStepReply)):
+        m.obs = m.obs.reshape(m.num_envs, m.obs_size)
     elif isinstance(m, Weights):
         for p in filter(None, (m.exploit, m.explore)):
             for layer in p.layers:
