@@ -13,7 +13,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="valex", description="valex actor-side tools")
     sub = ap.add_subparsers(dest="command", required=True)
     from . import experiment, onnx_export, report  # each adds its subcommand and runs it (args.func)
-    for tool in (experiment, report, onnx_export):
+    from .envserver import serve
+    for tool in (experiment, report, onnx_export, serve):
         tool.add_parser(sub)
     pr = sub.add_parser("probe", help="transport self-check against `valex-learner probe`")
     pr.add_argument("--connect", action="append", help=f"learner or router endpoint (default {DEFAULT_CONNECT})")

@@ -12,19 +12,23 @@ DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 
 
 def open_session(connect: Sequence[str] = (DEFAULT_CONNECT,), mode: str = "client",
-                 config_file: Optional[str] = None) -> zenoh.Session:
-    """Opens a client session to the learner (or a zenohd router). Multicast scouting is off:
-    explicit endpoints only, so runs and tests on one host never find each other."""
+                 config_file: Optional[str] = None, listen: Sequence[str] = ()) -> zenoh.Session:
+    """Opens a client session to the learner (or a zenohd router), or with ``mode="router"`` and
+    ``listen`` one that others connect to. Multicast scouting is off: explicit endpoints only, so
+    runs and tests on one host never find each other."""
     zenoh.init_log_from_env_or("error")
     conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if listen:
+        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     try:
         return zenoh.open(conf)
     except zenoh.ZError as e:
-        raise ConnectionError(f"cannot reach a learner or router at {list(connect)}: {e}") from None
+        where = f"listen on {list(listen)}" if listen else f"reach a learner or router at {list(connect)}"
+        raise ConnectionError(f"cannot {where}: {e}") from None
 
 
 def open_session_retry(connect: Sequence[str], timeout_s: float, **kw) -> zenoh.Session:

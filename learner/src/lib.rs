@@ -1,5 +1,5 @@
-//! valex learner library. Numerics (`nn`, `dist`, `gae`, `ppo`, `icm`, `selector`, `normalize`, `algo`) never touch
-//! the network; `transport` never touches numerics; `runner` joins them.
+//! valex learner library. Numerics (`nn`, `dist`, `gae`, `ppo`, `icm`, `selector`, `normalize`, `algo`, `exported`)
+//! never touch the network; `transport` and `remote_env` never touch numerics; `runner` and `evaluate` join them.
 
 pub mod algo;
 pub mod buffer;
@@ -7,6 +7,8 @@ pub mod checkpoint;
 pub mod config;
 pub mod demos;
 pub mod dist;
+pub mod evaluate;
+pub mod exported;
 pub mod gae;
 pub mod gail;
 pub mod icm;
@@ -17,6 +19,7 @@ pub mod nn;
 pub mod normalize;
 pub mod ppo;
 pub mod probe;
+pub mod remote_env;
 pub mod runner;
 pub mod selector;
 pub mod supervisor;

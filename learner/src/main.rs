@@ -8,8 +8,8 @@ use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use valex_learner::{
     config::{Config, Mode},
-    probe, runner,
-    transport::TransportConfig,
+    evaluate, exported, probe, remote_env, runner,
+    transport::{self, TransportConfig},
 };
 use valex_protocol::Method;
 
@@ -116,6 +116,8 @@ struct TrainArgs {
 enum Cmd {
     /// Train: listen for actors (or start local ones), update, publish weights, evaluate, export.
     Train(TrainArgs),
+    /// Evaluate an exported policy's mean action on an env served by `valex serve-env`; prints JSON.
+    Eval(EvalArgs),
     /// Transport self-check: wait for one actor (`valex probe`), exchange Hello/Rollout/Weights.
     Probe {
         #[command(flatten)]
@@ -127,6 +129,57 @@ enum Cmd {
         #[arg(long, default_value_t = 30)]
         timeout: u64,
     },
+}
+
+#[derive(Args)]
+struct EvalArgs {
+    /// Policy folder the learner exported, runs/<name>/policy.
+    #[arg(long)]
+    policy: PathBuf,
+    /// exploit = πi (default) or, for M2/M3 runs, explore = πe.
+    #[arg(long, default_value = "exploit", value_parser = ["exploit", "explore"])]
+    which: String,
+    /// Name of the served env (`valex serve-env --name NAME`).
+    #[arg(long, value_name = "NAME")]
+    remote_env: String,
+    #[arg(long, default_value_t = 10)]
+    episodes: usize,
+    /// Seed of the first reset; later episodes continue the env's random stream (as `valex eval`).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Env server (or router) endpoint (repeatable).
+    #[arg(long, default_value = "tcp/127.0.0.1:7450")]
+    connect: Vec<String>,
+    /// Key namespace of the server (`valex serve-env --run`).
+    #[arg(long, default_value = "envs")]
+    run: String,
+    /// Seconds to wait for each reply.
+    #[arg(long, default_value_t = 10.0)]
+    timeout: f64,
+    /// A zenoh JSON5 config file (TLS, ...).
+    #[arg(long)]
+    zenoh_config: Option<PathBuf>,
+}
+
+async fn eval(a: EvalArgs) -> Result<()> {
+    if !(a.timeout > 0.0 && a.timeout.is_finite()) {
+        anyhow::bail!("--timeout must be a positive number of seconds");
+    }
+    let mut policy = exported::ExportedPolicy::load(&a.policy, &a.which)?;
+    let net = TransportConfig { mode: "client".into(), listen: vec![], connect: a.connect, zenoh_config: a.zenoh_config };
+    let session = transport::open(&net).await?;
+    let mut env = remote_env::RemoteEnv::open(session, &a.run, &a.remote_env, 1, Duration::from_secs_f64(a.timeout)).await?;
+    eprintln!("valex: evaluating {} ({}) on {} served by {}", a.policy.display(), a.which, env.spec.env_id, env.spec.server);
+    let bar = indicatif::ProgressBar::new(a.episodes as u64).with_style(
+        indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} episodes {elapsed}").expect("static template"),
+    );
+    let report = evaluate::run(&mut policy, &mut env, a.episodes, a.seed, |done| bar.set_position(done as u64)).await;
+    bar.finish_and_clear();
+    let close = env.close().await;
+    let report = report?;
+    close?;
+    println!("{}", serde_json::to_string(&report)?);
+    Ok(())
 }
 
 fn resolve(a: TrainArgs) -> Result<(Config, bool, bool)> {
@@ -228,6 +281,7 @@ fn main() -> ExitCode {
     let result = runtime.block_on(async {
         match cli.command {
             Cmd::Train(args) => train(args).await,
+            Cmd::Eval(args) => eval(args).await,
             Cmd::Probe { net, run, timeout } => probe::run(&net.config(), &run, Duration::from_secs(timeout)).await,
         }
     });

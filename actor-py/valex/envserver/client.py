@@ -1,0 +1,179 @@
+"""Clients of ``valex serve-env``: :class:`EnvClient` (one session of K envs, batched numpy
+arrays) and :class:`RemoteEnv`, a ``gymnasium.Env`` on a one-env session, registered as
+``valex/Remote-v0``. The remote spaces are mirrored exactly (bounds and dtype); observations come
+back bit for bit as the server's env produced them."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import threading
+from typing import Any, Optional, Sequence
+
+import gymnasium as gym
+import numpy as np
+import zenoh
+
+from .. import protocol as p
+from ..protocol import keys
+from ..transport import open_session
+from . import spaces
+from .serve import DEFAULT_LISTEN, DEFAULT_RUN
+
+DEFAULT_TIMEOUT_S = 10.0
+
+
+class RemoteEnvError(RuntimeError):
+    """The server refused a request; ``code`` is its :class:`valex.protocol.EnvErrorCode`."""
+
+    def __init__(self, code: p.EnvErrorCode, message: str):
+        super().__init__(f"{code.name.lower()}: {message}")
+        self.code = code
+
+
+class _SharedSessions:
+    """One zenoh session per (endpoints, config) and process, shared by its clients (a vector of
+    16 RemoteEnvs need not open 16 sessions); closed with its last client."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._open: dict = {}
+
+    def acquire(self, connect: tuple, config_file: Optional[str]) -> zenoh.Session:
+        key = (os.getpid(), connect, config_file)  # a forked child must not reuse its parent's
+        with self._lock:
+            session, users = self._open.get(key, (None, 0))
+            if session is None:
+                session = open_session(connect, mode="client", config_file=config_file)
+            self._open[key] = (session, users + 1)
+            return session
+
+    def release(self, connect: tuple, config_file: Optional[str]) -> None:
+        key = (os.getpid(), connect, config_file)
+        with self._lock:
+            session, users = self._open.pop(key, (None, 0))
+            if users > 1:
+                self._open[key] = (session, users - 1)
+            elif session is not None:
+                session.close()
+
+
+_SESSIONS = _SharedSessions()
+
+
+class EnvClient:
+    """One session on a served env: ``reset`` and ``step`` take and return ``(K, …)`` arrays.
+
+    Every call waits at most ``timeout`` seconds for the reply and then raises ``TimeoutError``
+    naming the server; a refused request raises :class:`RemoteEnvError`."""
+
+    def __init__(self, name: str, connect: Sequence[str] = (DEFAULT_LISTEN,), run: str = DEFAULT_RUN,
+                 num_envs: int = 0, timeout: float = DEFAULT_TIMEOUT_S, zenoh_config: Optional[str] = None,
+                 client: Optional[str] = None):
+        keys.check_name("run", run)
+        keys.check_name("name", name)
+        self.name, self.run, self.timeout = name, run, float(timeout)
+        self._connect, self._config = tuple(connect), zenoh_config
+        self._zenoh = _SESSIONS.acquire(self._connect, zenoh_config)
+        self._session_id: Optional[int] = None
+        try:
+            spec = self._call("spec", p.EnvOpen(client or f"{socket.gethostname()}-{os.getpid()}", num_envs), p.EnvSpec)
+        except BaseException:
+            _SESSIONS.release(self._connect, self._config)
+            raise
+        self.spec = spec
+        self._session_id = spec.session
+        self.num_envs = spec.num_envs
+        self.observation_space = spaces.from_wire(spec.observation_space)
+        self.action_space = spaces.from_wire(spec.action_space)
+        self._act_size = p.space_flat_size(spec.action_space)
+
+    def _call(self, op: str, request, expect):
+        key = keys.env(self.run, self.name, op)
+        try:
+            reply = self._zenoh.get(key, payload=p.encode(request), timeout=self.timeout).recv()
+        except zenoh.ZError:  # the reply channel closed empty: no server answered in time
+            raise TimeoutError(f"no reply from env server {self.name!r} on {key} within {self.timeout:g} s "
+                               f"(is `valex serve-env --name {self.name}` running and reachable at "
+                               f"{list(self._connect)}?)") from None
+        ok = reply.ok is not None
+        raw = (reply.ok if ok else reply.err).payload.to_bytes()
+        try:
+            msg = p.decode_any(raw)
+        except p.ProtocolError as e:
+            raise RemoteEnvError(p.EnvErrorCode.BAD_REQUEST, f"undecodable reply from {key}: {e}") from None
+        if isinstance(msg, p.EnvError):
+            raise RemoteEnvError(msg.code, msg.message)
+        if not isinstance(msg, expect):
+            raise RemoteEnvError(p.EnvErrorCode.BAD_REQUEST, f"{key} answered {type(msg).__name__}, not {expect.__name__}")
+        return msg
+
+    def _check(self, msg) -> None:
+        if msg.num_envs != self.num_envs or msg.obs_size != p.space_flat_size(self.spec.observation_space):
+            raise RemoteEnvError(p.EnvErrorCode.BAD_REQUEST,
+                                 f"reply of {msg.num_envs} x {msg.obs_size} observations does not match the session's spec")
+
+    def reset(self, seed: Optional[int] = None, mask=None, options: Optional[dict] = None):
+        """``(obs (K, obs size) f64, infos)``; env i gets ``seed + i``; with ``mask`` only those envs reset."""
+        mask = np.zeros(0, np.uint8) if mask is None else np.asarray(mask, np.uint8)
+        msg = self._call("reset", p.EnvReset(self._sid(), seed, mask, json.dumps(options) if options else ""),
+                         p.EnvResetReply)
+        self._check(msg)
+        return msg.obs, [json.loads(i) for i in msg.infos]
+
+    def step(self, actions):
+        """``(obs, rewards, terminated, truncated, infos)`` for ``(K, action size)`` actions."""
+        a = np.asarray(actions, np.float64).reshape(-1)
+        if a.size != self.num_envs * self._act_size:
+            raise ValueError(f"expected {self.num_envs} x {self._act_size} action values for {self.action_space}, got {a.size}")
+        msg = self._call("step", p.EnvStep(self._sid(), a), p.EnvStepReply)
+        self._check(msg)
+        return (msg.obs, msg.rewards, msg.terminated.astype(bool), msg.truncated.astype(bool),
+                [json.loads(i) for i in msg.infos])
+
+    def _sid(self) -> int:
+        if self._session_id is None:
+            raise RuntimeError(f"the session on env server {self.name!r} is closed")
+        return self._session_id
+
+    def close(self) -> None:
+        """Closes the session (its envs on the server); a server that is already gone is fine."""
+        if self._session_id is None:
+            return
+        try:
+            self._call("close", p.EnvClose(self._session_id), p.EnvClosed)
+        except (TimeoutError, RemoteEnvError):
+            pass
+        finally:
+            self._session_id = None
+            _SESSIONS.release(self._connect, self._config)
+
+
+class RemoteEnv(gym.Env):
+    """A Gymnasium env stepped by ``valex serve-env`` on another process or machine:
+    ``gymnasium.make("valex/Remote-v0", name="hopper", connect="tcp/10.0.0.5:7450")``."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, name: str, connect: Any = DEFAULT_LISTEN, run: str = DEFAULT_RUN,
+                 timeout: float = DEFAULT_TIMEOUT_S, zenoh_config: Optional[str] = None):
+        self._client = EnvClient(name, [connect] if isinstance(connect, str) else list(connect), run, num_envs=1,
+                                 timeout=timeout, zenoh_config=zenoh_config)
+        self.observation_space = self._client.observation_space
+        self.action_space = self._client.action_space
+        self.remote_env_id = self._client.spec.env_id
+
+    def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+        super().reset(seed=seed)
+        obs, infos = self._client.reset(seed, options=options)
+        return spaces.value_of(self.observation_space, obs[0]), infos[0]
+
+    def step(self, action):
+        row = spaces.flat_value(action)
+        obs, r, term, trunc, infos = self._client.step(row[None])
+        return spaces.value_of(self.observation_space, obs[0]), float(r[0]), bool(term[0]), bool(trunc[0]), infos[0]
+
+    def close(self):
+        self._client.close()
+        super().close()

@@ -1,0 +1,103 @@
+"""``valex serve-env``: an :class:`EnvServer` behind zenoh queryables on
+``valex/<run>/env/<name>/{spec,reset,step,close}``. The transport side only: bytes to
+:meth:`EnvServer.handle` and its bytes back, one request at a time."""
+
+from __future__ import annotations
+
+import json
+import logging
+import signal
+import sys
+import threading
+
+import zenoh
+
+from ..protocol import keys
+from ..transport import open_session
+from .server import EnvServer
+
+DEFAULT_LISTEN = "tcp/127.0.0.1:7450"
+DEFAULT_RUN = "envs"
+log = logging.getLogger("valex.serve-env")
+
+
+def add_parser(sub) -> None:
+    sp = sub.add_parser("serve-env", help="serve a Gymnasium environment over zenoh (clients: valex.RemoteEnv, "
+                                          "valex-learner eval --remote-env)",
+                        description="Serves a Gymnasium environment over zenoh queryables on "
+                                    "valex/<run>/env/<name>/{spec,reset,step,close}: each client opens a session "
+                                    "with its own env instances, then resets and steps them.")
+    sp.add_argument("--env", required=True, metavar="ID", help="Gymnasium id, e.g. Hopper-v5 or valex/RoundaboutOneCar-v0")
+    sp.add_argument("--name", required=True, metavar="NAME", help="name clients ask for (key valex/<run>/env/<NAME>/...)")
+    sp.add_argument("--num-envs", type=int, default=1, metavar="K", help="envs per session, stepped as one batch: "
+                                                                         "the default and the most a client may ask for (default 1)")
+    sp.add_argument("--run", default=DEFAULT_RUN, help=f"key namespace valex/<run>/... (default {DEFAULT_RUN!r})")
+    sp.add_argument("--listen", action="append", metavar="ENDPOINT",
+                    help=f"serve directly on this endpoint (router mode; default {DEFAULT_LISTEN} unless --connect)")
+    sp.add_argument("--connect", action="append", metavar="ENDPOINT",
+                    help="join a learner or zenohd router as a client instead, e.g. tcp/10.0.0.5:7447")
+    sp.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 config file (TLS, access control, ...)")
+    sp.add_argument("--max-sessions", type=int, default=8, help="sessions open at once; more are refused (default 8)")
+    sp.add_argument("--session-timeout", type=float, default=300.0, metavar="SECONDS",
+                    help="close a session idle this long: its client is gone (default 300)")
+    sp.add_argument("--max-request-bytes", type=int, default=16 << 20, help="larger requests are refused (default 16 MiB)")
+    sp.add_argument("--env-kwargs", default="{}", metavar="JSON", help="keyword arguments for gymnasium.make, as JSON")
+    sp.set_defaults(func=run)
+
+
+def serve(session: zenoh.Session, server: EnvServer, run: str, stop: threading.Event) -> None:
+    """Answers queries until ``stop`` is set; idle sessions are reaped about 4× per timeout."""
+    lock = threading.Lock()
+    prefix = keys.env(run, server.name, "")
+
+    def on_query(query) -> None:
+        op = str(query.key_expr)[len(prefix):]
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        with lock:
+            ok, reply = server.handle(op, payload)
+        # Errors go back as error replies, so a generic zenoh client also sees them as such.
+        if ok:
+            query.reply(query.key_expr, reply)
+        else:
+            query.reply_err(reply)
+        query.drop()  # sends the final message now, not when the object is collected
+
+    queryable = session.declare_queryable(prefix + "*", on_query)
+    try:
+        while not stop.wait(min(1.0, server.session_timeout / 4)):
+            with lock:
+                server.reap()
+    finally:
+        queryable.undeclare()
+        with lock:
+            server.close()
+
+
+def run(args) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s serve-env: %(message)s", stream=sys.stderr)
+    keys.check_name("run", args.run)
+    keys.check_name("name", args.name)
+    try:
+        env_kwargs = json.loads(args.env_kwargs)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"--env-kwargs is not JSON: {e}") from None
+    server = EnvServer(args.env, args.name, args.num_envs, args.max_sessions, args.session_timeout,
+                       args.max_request_bytes, env_kwargs)
+    if args.connect:
+        session = open_session(args.connect, mode="client", config_file=args.zenoh_config)
+        where = f"connected to {args.connect}"
+    else:
+        listen = args.listen or [DEFAULT_LISTEN]
+        session = open_session((), mode="router", config_file=args.zenoh_config, listen=listen)
+        where = f"listening on {listen}"
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    log.info("serving %s as %r (%d env(s) per session, at most %d sessions) on %s{spec,reset,step,close}, %s",
+             args.env, args.name, args.num_envs, args.max_sessions, keys.env(args.run, args.name, ""), where)
+    try:
+        serve(session, server, args.run, stop)
+    finally:
+        session.close()
+    log.info("stopped")
+    return 0
