@@ -11,13 +11,12 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 
 use crate::checkpoint::{ExportMeta, EXPORT_FORMAT};
-use crate::nn::MlpWork;
-use crate::ppo::ActorCritic;
+use crate::nn::{load_tensors, Activation, Mlp, MlpWork};
 
 pub struct ExportedPolicy {
     pub dir: PathBuf,
     pub meta: ExportMeta,
-    ac: ActorCritic,
+    mlp: Mlp,
     mean: Vec<f32>,
     std: Vec<f32>,
     work: MlpWork,
@@ -34,17 +33,19 @@ impl ExportedPolicy {
         if meta.format != EXPORT_FORMAT {
             bail!("{}: format {:?}, this learner reads {EXPORT_FORMAT:?}", meta_path.display(), meta.format);
         }
-        match which {
-            "exploit" => {}
-            "explore" if meta.explore_activations.is_some() => {}
-            "explore" => bail!("{} holds no exploration policy (method {:?}; πe exists for M2 and M3)", dir.display(), meta.method),
+        let activations = match which {
+            "exploit" => meta.activations.clone(),
+            "explore" => match &meta.explore_activations {
+                Some(a) => a.clone(),
+                None => bail!("{} holds no exploration policy (method {:?}; πe exists for M2 and M3)", dir.display(), meta.method),
+            },
             other => bail!("policy {other:?}: choose exploit or explore"),
-        }
+        };
         let path = dir.join(format!("{which}.safetensors"));
         let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
-        let ac = ActorCritic::from_safetensors(&bytes).with_context(|| format!("loading {}", path.display()))?;
+        let mlp = policy_mlp(&bytes, &activations).with_context(|| format!("loading {}", path.display()))?;
         let (d, a) = (meta.obs_dim, meta.act_dim);
-        if ac.obs_dim() != d || ac.act_dim() != a || meta.obs_mean.len() != d || meta.obs_var.len() != d
+        if mlp.in_dim() != d || mlp.out_dim() != a || meta.obs_mean.len() != d || meta.obs_var.len() != d
             || meta.act_low.len() != a || meta.act_high.len() != a
         {
             bail!("{}: tensors or normaliser do not match obs_dim {d} / act_dim {a} of policy.json", dir.display());
@@ -52,7 +53,7 @@ impl ExportedPolicy {
         let eps = meta.obs_eps as f32;
         let mean = meta.obs_mean.iter().map(|&m| m as f32).collect();
         let std = meta.obs_var.iter().map(|&v| (v as f32 + eps).sqrt()).collect();
-        Ok(ExportedPolicy { dir: dir.to_path_buf(), meta, ac, mean, std, work: MlpWork::default(), x: vec![0.0; d] })
+        Ok(ExportedPolicy { dir: dir.to_path_buf(), meta, mlp, mean, std, work: MlpWork::default(), x: vec![0.0; d] })
     }
 
     /// The deterministic action for one raw observation, clipped to the bounds.
@@ -64,9 +65,43 @@ impl ExportedPolicy {
         for (((x, &o), &m), &s) in self.x.iter_mut().zip(obs).zip(&self.mean).zip(&self.std) {
             *x = ((o - m) / s).clamp(-clip, clip);
         }
-        let mu = self.ac.policy_mean(&self.x, 1, &mut self.work)?;
+        let mu = self.mlp.forward(&self.x, 1, &mut self.work)?;
         Ok(mu.iter().zip(&self.meta.act_low).zip(&self.meta.act_high).map(|((&v, &l), &h)| v.clamp(l, h)).collect())
     }
+}
+
+/// The policy MLP from its tensors `policy.{i}.weight` (out, in) and `policy.{i}.bias`, one
+/// activation per layer as policy.json lists them (the value net and log σ are not needed).
+fn policy_mlp(bytes: &[u8], activations: &[String]) -> Result<Mlp> {
+    let (tensors, _) = load_tensors(bytes)?;
+    let acts = activations
+        .iter()
+        .map(|a| Activation::from_name(a).with_context(|| format!("unknown activation {a:?}")))
+        .collect::<Result<Vec<_>>>()?;
+    let Some((&output, hidden)) = acts.split_last() else { bail!("policy.json lists no layers") };
+    if hidden.windows(2).any(|w| w[0] != w[1]) {
+        bail!("hidden layers with different activations {activations:?}: valex exports one hidden activation");
+    }
+    let layer = |i: usize, part: &str| {
+        let name = format!("policy.{i}.{part}");
+        tensors.get(&name).with_context(|| format!("tensor {name} missing"))
+    };
+    let mut sizes = Vec::with_capacity(acts.len() + 1);
+    for i in 0..acts.len() {
+        let w = layer(i, "weight")?;
+        let [out, inp] = w.shape[..] else { bail!("policy.{i}.weight has shape {:?}, not (out, in)", w.shape) };
+        if i == 0 {
+            sizes.push(inp);
+        } else if sizes[i] != inp {
+            bail!("policy.{i}.weight takes {inp} inputs, layer {} gives {}", i - 1, sizes[i]);
+        }
+        sizes.push(out);
+    }
+    let mut mlp = Mlp::new(&sizes, hidden.first().copied().unwrap_or(output), output)?;
+    for i in 0..acts.len() {
+        mlp.set_layer(i, &layer(i, "weight")?.data, &layer(i, "bias")?.data)?;
+    }
+    Ok(mlp)
 }
 
 #[cfg(test)]

@@ -45,7 +45,7 @@ def add_parser(sub) -> None:
     sp.set_defaults(func=run)
 
 
-def serve(session: zenoh.Session, server: EnvServer, run: str, stop: threading.Event) -> None:
+def serve(session: zenoh.Session, server: EnvServer, run: str, stop: threading.Event, where: str = "") -> None:
     """Answers queries until ``stop`` is set; idle sessions are reaped about 4× per timeout."""
     lock = threading.Lock()
     prefix = keys.env(run, server.name, "")
@@ -63,6 +63,8 @@ def serve(session: zenoh.Session, server: EnvServer, run: str, stop: threading.E
         query.drop()  # sends the final message now, not when the object is collected
 
     queryable = session.declare_queryable(prefix + "*", on_query)
+    log.info("serving %s as %r (%d env(s) per session, at most %d sessions) on %s{spec,reset,step,close}%s",
+             server.env_id, server.name, server.num_envs, server.max_sessions, prefix, where)
     try:
         while not stop.wait(min(1.0, server.session_timeout / 4)):
             with lock:
@@ -93,10 +95,8 @@ def run(args) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    log.info("serving %s as %r (%d env(s) per session, at most %d sessions) on %s{spec,reset,step,close}, %s",
-             args.env, args.name, args.num_envs, args.max_sessions, keys.env(args.run, args.name, ""), where)
     try:
-        serve(session, server, args.run, stop)
+        serve(session, server, args.run, stop, f", {where}")
     finally:
         session.close()
     log.info("stopped")

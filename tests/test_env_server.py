@@ -1,0 +1,320 @@
+"""The environment server (`valex serve-env`) and its clients: request handling without a
+network, then real servers in other processes over loopback zenoh: check_env on RemoteEnv,
+returns equal to local ones under the same seeds (Python and Rust clients), two clients at once,
+vector envs of RemoteEnvs, bad requests, a killed server and a vanished client."""
+
+import functools
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import valex
+from valex import protocol as p
+from valex.envserver import EnvClient, RemoteEnv, RemoteEnvError
+from valex.envserver import spaces
+from valex.envserver.server import EnvServer
+from valex.exported import load_policy
+
+from conftest import free_port
+from exported_policy import write_policy
+
+VALEX = Path(sys.executable).parent / "valex"
+Code = p.EnvErrorCode
+
+
+# ----------------------------------------------------------------------------- no network
+
+
+def call(server, op, msg):
+    ok, raw = server.handle(op, p.encode(msg) if not isinstance(msg, bytes) else msg)
+    reply = p.decode_any(raw)
+    assert ok == (not isinstance(reply, p.EnvError)), reply
+    return reply
+
+
+def open_session(server, k=0):
+    spec = call(server, "spec", p.EnvOpen("test", k))
+    assert isinstance(spec, p.EnvSpec), spec
+    return spec
+
+
+def test_a_session_steps_exactly_like_local_envs():
+    server = EnvServer("MountainCarContinuous-v0", "mcc", num_envs=2)
+    spec = open_session(server)
+    assert spec.num_envs == 2 and spec.max_episode_steps == 999
+    assert spaces.from_wire(spec.observation_space) == gym.make("MountainCarContinuous-v0").observation_space
+    local = [gym.make("MountainCarContinuous-v0") for _ in range(2)]
+    reset = call(server, "reset", p.EnvReset(spec.session, 5, np.zeros(0, np.uint8), ""))
+    assert np.array_equal(reset.obs, np.stack([local[i].reset(seed=5 + i)[0] for i in range(2)]))
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        a = rng.uniform(-1, 1, (2, 1)).astype(np.float32)
+        step = call(server, "step", p.EnvStep(spec.session, a.astype(np.float64)))
+        for i in range(2):
+            obs, r, term, trunc, _ = local[i].step(a[i])
+            assert np.array_equal(step.obs[i], obs) and step.rewards[i] == r
+            assert (step.terminated[i], step.truncated[i]) == (term, trunc)
+    assert isinstance(call(server, "close", p.EnvClose(spec.session)), p.EnvClosed)
+    assert server.sessions == {}
+
+
+def test_bad_requests_get_error_replies_and_the_server_carries_on():
+    server = EnvServer("CartPole-v1", "cart", num_envs=1, max_request_bytes=4096)
+    sid = open_session(server).session
+    good_reset = p.encode(p.EnvReset(sid, 1, np.zeros(0, np.uint8), ""))
+    nan_step = p.encode(p.EnvStep(sid, np.array([np.nan])))
+    bad_version = bytearray(p.encode(p.EnvStep(sid, np.array([1.0]))))
+    bad_version[4] = 9
+    cases = [
+        ("step", p.EnvStep(sid, np.array([1.0])), Code.NOT_RESET, "reset them first"),
+        ("step", b"garbage", Code.BAD_REQUEST, "header"),
+        ("step", good_reset[:-3], Code.BAD_REQUEST, "malformed"),
+        ("step", b"x" * 5000, Code.TOO_LARGE, "limit of 4096"),
+        ("step", bytes(bad_version), Code.BAD_REQUEST, "protocol version 9"),
+        ("step", nan_step, Code.BAD_REQUEST, "actions[0] is not finite"),
+        ("reset", p.EnvStep(sid, np.array([1.0])), Code.BAD_REQUEST, "EnvStep sent to the 'reset' key"),
+        ("play", p.EnvStep(sid, np.array([1.0])), Code.BAD_REQUEST, "unknown operation"),
+        ("step", p.EnvStep(12345, np.array([1.0])), Code.UNKNOWN_SESSION, "not open"),
+        ("reset", p.EnvReset(sid, None, np.ones(3, np.uint8), ""), Code.BAD_REQUEST, "mask has 3 entries"),
+        ("reset", p.EnvReset(sid, None, np.zeros(0, np.uint8), "{nope"), Code.BAD_REQUEST, "options are not JSON"),
+        ("spec", p.EnvOpen("greedy", 4), Code.BAD_REQUEST, "at most 1 per session"),
+    ]
+    for op, msg, code, text in cases:
+        reply = call(server, op, msg)
+        assert isinstance(reply, p.EnvError) and reply.code == code and text in reply.message, (op, reply)
+    call(server, "reset", good_reset)
+    for action, text in ([0.5], "not an integer"), ([2.0], "not an integer in [0, 2)"), ([1.0, 0.0], "expected 1 x 1"):
+        reply = call(server, "step", p.EnvStep(sid, np.array(action)))
+        assert reply.code == Code.BAD_REQUEST and text in reply.message, reply
+    step = call(server, "step", p.EnvStep(sid, np.array([1.0])))
+    assert isinstance(step, p.EnvStepReply) and step.rewards[0] == 1.0
+
+
+def test_the_session_limit_refuses_clearly_and_idle_sessions_time_out():
+    server = EnvServer("MountainCarContinuous-v0", "mcc", max_sessions=2, session_timeout=30.0)
+    first, _ = open_session(server), open_session(server)
+    refused = call(server, "spec", p.EnvOpen("third", 0))
+    assert refused.code == Code.SESSION_LIMIT and "--max-sessions 2" in refused.message
+    assert server.reap(time.monotonic() + 31.0) == 2
+    assert call(server, "step", p.EnvStep(first.session, np.zeros(1))).code == Code.UNKNOWN_SESSION
+    open_session(server)
+
+
+def test_spaces_travel_exactly_and_unsupported_ones_are_named():
+    for space in (gym.spaces.Box(-np.inf, np.inf, (11,), np.float64), gym.spaces.Box(-1, 1, (2,), np.float32),
+                  gym.spaces.Box(0, 255, (4, 4, 3), np.uint8), gym.spaces.Discrete(5, start=-2)):
+        wire = spaces.to_wire(space, "obs")
+        back = p.decode_any(p.encode(p.EnvSpec(1, "x", 1, wire, wire, None, "s"))).observation_space
+        assert spaces.from_wire(back) == space
+    with pytest.raises(ValueError, match="neither a Box nor a Discrete"):
+        spaces.to_wire(gym.spaces.Dict({"a": gym.spaces.Discrete(2)}), "observation space")
+    info = {"is_success": np.bool_(True), "x": np.float32(0.5), "arr": np.zeros(3), "bad": float("nan"), "s": "ok"}
+    assert json.loads(spaces.info_json(info)) == {"is_success": True, "x": 0.5, "s": "ok"}
+
+
+# ----------------------------------------------------------------------------- over zenoh
+
+
+class Server:
+    """`valex serve-env` in its own process on a free loopback port."""
+
+    def __init__(self, env_id, name, *extra):
+        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+        self.name = name
+        self.proc = subprocess.Popen([str(VALEX), "serve-env", "--env", env_id, "--name", name, "--listen", self.endpoint,
+                                      *extra], stderr=subprocess.PIPE, text=True)
+        self.log = []
+        end = time.monotonic() + 60
+        while not any("serving" in line for line in self.log):
+            line = self.proc.stderr.readline()
+            if not line and self.proc.poll() is not None or time.monotonic() > end:
+                self.stop()
+                raise RuntimeError(f"serve-env did not start: {''.join(self.log)}")
+            self.log.append(line)
+
+    def env(self, **kw):
+        return gym.make("valex/Remote-v0", name=self.name, connect=self.endpoint, **kw)
+
+    def stop(self):
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+        self.log.append(self.proc.stderr.read())
+        return "".join(self.log)
+
+
+@pytest.fixture(scope="module")
+def hopper():
+    s = Server("Hopper-v5", "hopper")
+    yield s
+    s.stop()
+
+
+@pytest.fixture(scope="module")
+def mcc():
+    s = Server("MountainCarContinuous-v0", "mcc", "--num-envs", "16")
+    yield s
+    s.stop()
+
+
+def test_check_env_passes_on_remote_hopper_and_roundabout(hopper):
+    env = hopper.env()
+    assert env.unwrapped.remote_env_id == "Hopper-v5"
+    check_env(env.unwrapped, skip_render_check=True)
+    env.close()
+    round_server = Server("valex/RoundaboutOneCar-v0", "round")
+    try:
+        env = round_server.env()
+        assert env.observation_space == gym.make("valex/RoundaboutOneCar-v0").observation_space
+        check_env(env.unwrapped, skip_render_check=True)
+        env.close()
+    finally:
+        round_server.stop()
+
+
+def _episodes(env, policy, seed, n):
+    """`valex eval`'s loop: first reset seeded, then the env's own stream."""
+    returns, obs = [], env.reset(seed=seed)[0]
+    for _ in range(n):
+        ret, done = 0.0, False
+        while not done:
+            obs, r, term, trunc, _ = env.step(policy.act(obs))
+            ret, done = ret + r, term or trunc
+        returns.append(ret)
+        obs = env.reset()[0]
+    return returns
+
+
+def test_a_policy_returns_the_same_through_remote_env_as_locally(hopper, tmp_path, learner_bin):
+    pol_dir = write_policy(tmp_path / "policy", env_id="Hopper-v5", obs_dim=11, act_dim=3, act_low=-1.0, act_high=1.0)
+    policy = load_policy(pol_dir)
+    local = _episodes(gym.make("Hopper-v5"), policy, 11, 3)
+    remote_env = hopper.env()
+    assert _episodes(remote_env, policy, 11, 3) == local  # bit for bit: f64 on the wire
+    remote_env.close()
+    out = subprocess.run([str(learner_bin), "eval", "--policy", str(pol_dir), "--remote-env", "hopper", "--connect",
+                          hopper.endpoint, "--episodes", "3", "--seed", "11"], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    rust = json.loads(out.stdout)
+    assert rust["env_id"] == "Hopper-v5" and rust["episodes"] == 3
+    # Rust and numpy sum the MLP in different orders: equal to float32 rounding, not to the bit.
+    assert rust["returns"] == pytest.approx(local, rel=1e-4)
+
+
+def test_two_clients_at_once_each_get_their_own_envs(mcc):
+    a, b = mcc.env(), mcc.env()
+    twins = [gym.make("MountainCarContinuous-v0"), gym.make("MountainCarContinuous-v0")]
+    for env, twin, seed in ((a, twins[0], 1), (b, twins[1], 2)):
+        assert np.array_equal(env.reset(seed=seed)[0], twin.reset(seed=seed)[0])
+    for t in range(100):
+        for env, twin, sign in ((a, twins[0], 1.0), (b, twins[1], -1.0)):
+            action = np.array([sign * np.sin(t / 7)], np.float32)
+            (obs, *rest), (want_obs, *want_rest) = env.step(action)[:4], twin.step(action)[:4]
+            assert np.array_equal(obs, want_obs) and rest == want_rest
+    a.close(), b.close()
+
+
+def test_a_batched_session_of_16_envs(mcc):
+    client = EnvClient("mcc", [mcc.endpoint], num_envs=16)
+    assert client.num_envs == 16
+    obs, infos = client.reset(seed=0)
+    assert obs.shape == (16, 2) and len(infos) == 16
+    obs, rewards, term, trunc, _ = client.step(np.zeros((16, 1)))
+    assert obs.shape == (16, 2) and rewards.shape == term.shape == trunc.shape == (16,)
+    client.close()
+
+
+def _remote(name, endpoint):
+    return gym.make("valex/Remote-v0", name=name, connect=endpoint)
+
+
+@pytest.mark.parametrize("vector", [gym.vector.SyncVectorEnv, gym.vector.AsyncVectorEnv])
+def test_vector_envs_of_remote_envs(mcc, vector):
+    fns = [functools.partial(_remote, "mcc", mcc.endpoint) for _ in range(2)]
+    # Subprocesses of a process that has used zenoh must be spawned (transport.open_session refuses forks).
+    venv = vector(fns) if vector is gym.vector.SyncVectorEnv else vector(fns, context="spawn")
+    twins = gym.vector.SyncVectorEnv([lambda: gym.make("MountainCarContinuous-v0") for _ in range(2)])
+    assert np.array_equal(venv.reset(seed=3)[0], twins.reset(seed=3)[0])
+    for _ in range(20):
+        action = np.full((2, 1), 0.7, np.float32)
+        got, want = venv.step(action), twins.step(action)
+        assert all(np.array_equal(x, y) for x, y in zip(got[:4], want[:4]))
+    venv.close()
+
+
+def test_a_server_killed_mid_episode_gives_the_client_an_error_not_a_hang():
+    server = Server("MountainCarContinuous-v0", "doomed")
+    env = server.env(timeout=2.0)
+    env.reset(seed=0)
+    env.step(np.zeros(1, np.float32))
+    server.proc.kill()
+    server.proc.wait()
+    start = time.monotonic()
+    with pytest.raises(TimeoutError, match="'doomed'"):
+        env.step(np.zeros(1, np.float32))
+    assert time.monotonic() - start < 5.0
+    env.close()  # the server is gone: closing still returns
+    server.stop()
+
+
+def test_a_vanished_client_is_timed_out_and_its_envs_closed():
+    server = Server("MountainCarContinuous-v0", "lonely", "--max-sessions", "1", "--session-timeout", "1")
+    child = subprocess.Popen([sys.executable, "-c", f"""
+import time, valex, gymnasium as gym
+env = gym.make("valex/Remote-v0", name="lonely", connect="{server.endpoint}")
+env.reset(seed=0)
+print("open", flush=True)
+time.sleep(60)
+"""], stdout=subprocess.PIPE, text=True)
+    assert child.stdout.readline().strip() == "open"
+    with pytest.raises(RemoteEnvError, match="session_limit"):
+        EnvClient("lonely", [server.endpoint])
+    child.kill()
+    child.wait()
+    deadline = time.monotonic() + 10
+    while True:
+        try:
+            client = EnvClient("lonely", [server.endpoint])
+            break
+        except RemoteEnvError:
+            assert time.monotonic() < deadline, "the idle session was never reaped"
+            time.sleep(0.25)
+    client.close()
+    assert "timed out after 1 s idle" in server.stop()
+
+
+def test_a_forked_child_is_refused_instead_of_hanging(mcc):
+    EnvClient("mcc", [mcc.endpoint]).close()  # zenoh runs in this process now
+    pid = os.fork()
+    if pid == 0:
+        try:
+            EnvClient("mcc", [mcc.endpoint])
+            os._exit(1)
+        except RuntimeError as e:
+            os._exit(0 if "spawn" in str(e) else 2)
+    _, status = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0
+
+
+def test_serve_env_refuses_an_unknown_env_and_clients_name_a_missing_server():
+    out = subprocess.run([str(VALEX), "serve-env", "--env", "NoSuchEnv-v0", "--name", "x", "--listen",
+                          f"tcp/127.0.0.1:{free_port()}"], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 1 and "NoSuchEnv-v0" in out.stderr
+    server = Server("MountainCarContinuous-v0", "here")
+    try:
+        with pytest.raises(TimeoutError, match="'elsewhere'.*valex serve-env --name elsewhere"):
+            EnvClient("elsewhere", [server.endpoint], timeout=0.5)
+    finally:
+        server.stop()
