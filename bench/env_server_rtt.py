@@ -1,0 +1,171 @@
+"""Step round trips of `valex serve-env` on loopback, beside the local step time
+(docs/design.md §4 "Environment server").
+
+    PYTHONPATH=actor-py .venv/bin/python bench/env_server_rtt.py [--steps 5000]
+
+Per env (MountainCarContinuous-v0, whose step costs little, so the figures are mostly transport;
+and Hopper-v5): ``local_step_us``, the median time of one ``env.step`` of a ``gymnasium.make``
+env in this process; ``handle_k{1,16}_us``, the server's own cost of one step request of K envs
+(decode, K env steps, encode) called in process; and per client (the Python ``EnvClient`` that
+``RemoteEnv`` uses, and the learner's Rust client, ``learner/examples/env_rtt.rs``) the p50 and
+p99 of ``--steps`` step round trips at K = 1 and K = 16 against a server in another process.
+``zenoh_floor_p50_us`` is a query answered at once by a bare Python queryable: the part of a
+round trip no env server can save. The top-level figures are MountainCarContinuous-v0's with
+the Python client. Writes bench/results/env-server-rtt.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import free_port, write_result  # noqa: E402
+
+from valex import protocol as p  # noqa: E402
+from valex.envserver import EnvClient  # noqa: E402
+from valex.envserver.server import EnvServer  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+VALEX = Path(sys.executable).parent / "valex"
+RUST_CLIENT = ROOT / "target" / "release" / "examples" / "env_rtt"
+ENVS = ["MountainCarContinuous-v0", "Hopper-v5"]
+RUN = "bench"
+
+FLOOR_SERVER = """
+import sys, time, zenoh
+from valex.transport import open_session
+s = open_session((), mode="router", listen=[sys.argv[1]])
+def reply(q):
+    q.reply(q.key_expr, b"x" * 64)
+    q.drop()
+q = s.declare_queryable("bench/floor", reply)
+print("ready", flush=True)
+time.sleep(3600)
+"""
+
+
+def pct(xs, q) -> float:
+    return round(float(np.percentile(xs, q)), 1)
+
+
+def local_step_us(env_id: str, steps: int) -> float:
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    action = np.zeros(env.action_space.shape, env.action_space.dtype)
+    times = []
+    for _ in range(steps):
+        t = time.perf_counter()
+        _, _, term, trunc, _ = env.step(action)
+        times.append(time.perf_counter() - t)
+        if term or trunc:
+            env.reset()
+    return round(float(np.median(times)) * 1e6, 2)
+
+
+def handle_us(env_id: str, k: int, steps: int) -> float:
+    server = EnvServer(env_id, "bench", num_envs=k)
+    ok, raw = server.handle("spec", p.encode(p.EnvOpen("bench", k)))
+    sid = p.decode_any(raw).session
+    reset = p.encode(p.EnvReset(sid, 0, np.zeros(0, np.uint8), ""))
+    server.handle("reset", reset)
+    step = p.encode(p.EnvStep(sid, np.zeros(k * server.act_size)))
+    times = []
+    for _ in range(steps):
+        t = time.perf_counter()
+        ok, raw = server.handle("step", step)
+        times.append(time.perf_counter() - t)
+        reply = p.decode_any(raw)
+        if reply.terminated.any() or reply.truncated.any():
+            server.handle("reset", reset)
+    server.close()
+    return round(float(np.median(times)) * 1e6, 2)
+
+
+def python_rtt(endpoint: str, name: str, k: int, steps: int) -> list:
+    client = EnvClient(name, [endpoint], RUN, num_envs=k)
+    client.reset(seed=0)
+    actions = np.zeros((k, int(np.prod(client.action_space.shape))))
+    times = []
+    for i in range(steps + 200):
+        t = time.perf_counter()
+        _, _, term, trunc, _ = client.step(actions)
+        if i >= 200:
+            times.append((time.perf_counter() - t) * 1e6)
+        done = term | trunc
+        if done.any():
+            client.reset(mask=done)
+    client.close()
+    return times
+
+
+def rust_rtt(endpoint: str, name: str, k: int, steps: int) -> list:
+    out = subprocess.run([str(RUST_CLIENT), endpoint, RUN, name, str(k), str(steps)], capture_output=True, text=True,
+                         check=True, timeout=600)
+    return json.loads(out.stdout)["rtt_us"]
+
+
+def zenoh_floor(steps: int) -> float:
+    from valex.transport import open_session
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    proc = subprocess.Popen([sys.executable, "-c", FLOOR_SERVER, endpoint], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+        s = open_session([endpoint])
+        times = []
+        for i in range(steps + 200):
+            t = time.perf_counter()
+            s.get("bench/floor", payload=b"y" * 64, timeout=5.0).recv()
+            if i >= 200:
+                times.append((time.perf_counter() - t) * 1e6)
+        s.close()
+        return pct(times, 50)
+    finally:
+        proc.kill()
+        proc.wait()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--steps", type=int, default=5000, help="timed step round trips per client and K")
+    args = ap.parse_args()
+    if not RUST_CLIENT.exists():
+        sys.exit(f"{RUST_CLIENT} is missing: cargo build --release --example env_rtt")
+    per_env = {}
+    for env_id in ENVS:
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        server = subprocess.Popen([str(VALEX), "serve-env", "--env", env_id, "--name", "bench", "--run", RUN,
+                                   "--num-envs", "16", "--listen", endpoint], stderr=subprocess.PIPE, text=True)
+        try:
+            while "serving" not in (line := server.stderr.readline()):
+                if not line:
+                    sys.exit(f"serve-env did not start for {env_id}")
+            row = {"local_step_us": local_step_us(env_id, args.steps)}
+            for k in (1, 16):
+                row[f"handle_k{k}_us"] = handle_us(env_id, k, min(args.steps, 2000))
+                for client, measure in (("python", python_rtt), ("rust", rust_rtt)):
+                    rtt = measure(endpoint, "bench", k, args.steps)
+                    row[f"{client}_k{k}_p50_us"], row[f"{client}_k{k}_p99_us"] = pct(rtt, 50), pct(rtt, 99)
+                    print(env_id, client, k, row[f"{client}_k{k}_p50_us"], row[f"{client}_k{k}_p99_us"], flush=True)
+            per_env[env_id] = row
+        finally:
+            server.terminate()
+            server.wait(10)
+    head = per_env[ENVS[0]]
+    figures = {"env": ENVS[0], "client": "python", "local_step_us": head["local_step_us"],
+               **{f"k{k}_{q}_us": head[f"python_k{k}_{q}_us"] for k in (1, 16) for q in ("p50", "p99")},
+               "zenoh_floor_p50_us": zenoh_floor(args.steps), "steps": args.steps, "per_env": per_env}
+    print(json.dumps(figures, indent=2))
+    write_result("env-server-rtt", figures,
+                 notes="Server and client on one host over loopback TCP, neither pinned; target p50 <= 200 us at K = 1.")
+
+
+if __name__ == "__main__":
+    main()

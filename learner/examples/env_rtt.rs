@@ -1,0 +1,37 @@
+//! Step round trips of a served env from the Rust client, for bench/env_server_rtt.py:
+//! `env_rtt ENDPOINT RUN NAME K STEPS` prints one JSON line of per-step round trips in µs
+//! (after a warm-up of 200 steps; envs that end are reset between steps, outside the timing).
+
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use valex_learner::{remote_env::RemoteEnv, transport};
+
+#[tokio::main]
+async fn main() -> Result<()> {
+    let args: Vec<String> = std::env::args().collect();
+    let [_, endpoint, run, name, k, steps] = &args[..] else {
+        anyhow::bail!("usage: env_rtt ENDPOINT RUN NAME K STEPS");
+    };
+    let (k, steps): (u32, usize) = (k.parse().context("K")?, steps.parse().context("STEPS")?);
+    let net = transport::TransportConfig { mode: "client".into(), listen: vec![], connect: vec![endpoint.clone()], zenoh_config: None };
+    let session = transport::open(&net).await?;
+    let mut env = RemoteEnv::open(session, run, name, k, Duration::from_secs(10)).await?;
+    let actions = vec![0.0; env.num_envs() * env.action_size()];
+    env.reset(Some(0), &[]).await?;
+    let mut rtt_us = Vec::with_capacity(steps);
+    for i in 0..steps + 200 {
+        let t = Instant::now();
+        let step = env.step(&actions).await?;
+        if i >= 200 {
+            rtt_us.push(t.elapsed().as_secs_f64() * 1e6);
+        }
+        let done: Vec<bool> = step.terminated.iter().zip(&step.truncated).map(|(a, b)| a | b).collect();
+        if done.iter().any(|&d| d) {
+            env.reset(None, &done).await?;
+        }
+    }
+    env.close().await?;
+    println!("{}", serde_json::json!({ "rtt_us": rtt_us }));
+    Ok(())
+}
