@@ -97,6 +97,7 @@ def test_bad_requests_get_error_replies_and_the_server_carries_on():
         assert reply.code == Code.BAD_REQUEST and text in reply.message, reply
     step = call(server, "step", p.EnvStep(sid, np.array([1.0])))
     assert isinstance(step, p.EnvStepReply) and step.rewards[0] == 1.0
+    assert sum(server.refused.values()) == len(cases) + 3 and server.refused[Code.BAD_REQUEST] == len(cases) + 1
 
 
 def test_the_session_limit_refuses_clearly_and_idle_sessions_time_out():

@@ -26,6 +26,7 @@ from .. import register_envs
 from . import spaces
 
 log = logging.getLogger("valex.serve-env")
+WARN_EVERY_S = 60.0  # a refused request is logged once a minute per error code, then counted
 
 OPS = {"spec": p.EnvOpen, "reset": p.EnvReset, "step": p.EnvStep, "close": p.EnvClose}
 
@@ -61,6 +62,8 @@ class EnvServer:
         self.max_sessions, self.session_timeout, self.max_request_bytes = max_sessions, session_timeout, max_request_bytes
         self.env_kwargs = dict(env_kwargs or {})
         self.sessions: dict[int, Session] = {}
+        self.refused: dict[p.EnvErrorCode, int] = {}  # per code, since the server started
+        self._warned: dict[p.EnvErrorCode, tuple[float, int]] = {}  # code -> (last logged, count then)
         self.server = f"{name} on {socket.gethostname()} (pid {os.getpid()})"
         probe = self._make()  # fail before serving: bad id, kwargs or spaces
         try:
@@ -88,8 +91,17 @@ class EnvServer:
         try:
             return True, p.encode(self._dispatch(op, payload))
         except RequestError as e:
-            log.warning("refused a %s request: %s", op, e)
+            self._refused(op, e)
             return False, p.encode(p.EnvError(e.code, str(e)))
+
+    def _refused(self, op: str, e: RequestError) -> None:
+        n = self.refused[e.code] = self.refused.get(e.code, 0) + 1
+        last, logged = self._warned.get(e.code, (-WARN_EVERY_S, 0))
+        now = time.monotonic()
+        if now - last >= WARN_EVERY_S:
+            more = f" ({n - logged - 1} more {e.code.name} refusals since the last report)" if n - logged > 1 else ""
+            log.warning("refused a %s request: %s%s", op, e, more)
+            self._warned[e.code] = (now, n)
 
     def _dispatch(self, op: str, payload):
         if op not in OPS:
