@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 
 import gymnasium as gym
@@ -97,7 +98,8 @@ def test_bad_requests_get_error_replies_and_the_server_carries_on():
         assert reply.code == Code.BAD_REQUEST and text in reply.message, reply
     step = call(server, "step", p.EnvStep(sid, np.array([1.0])))
     assert isinstance(step, p.EnvStepReply) and step.rewards[0] == 1.0
-    assert sum(server.refused.values()) == len(cases) + 3 and server.refused[Code.BAD_REQUEST] == len(cases) + 1
+    expected = Counter(code for _, _, code, _ in cases) + Counter({Code.BAD_REQUEST: 3})
+    assert server.refused == dict(expected)
 
 
 def test_the_session_limit_refuses_clearly_and_idle_sessions_time_out():
