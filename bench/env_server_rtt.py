@@ -10,8 +10,10 @@ env in this process; ``handle_k{1,16}_us``, the server's own cost of one step re
 ``RemoteEnv`` uses, and the learner's Rust client, ``learner/examples/env_rtt.rs``) the p50 and
 p99 of ``--steps`` step round trips at K = 1 and K = 16 against a server in another process.
 ``zenoh_floor_p50_us`` is a query answered at once by a bare Python queryable: the part of a
-round trip no env server can save. The top-level figures are MountainCarContinuous-v0's with
-the Python client. Writes bench/results/env-server-rtt.json.
+round trip no env server can save. Each figure is measured twice: with zenoh's default unicast
+transport and, prefixed ``lowlatency_``, with its low-latency one on both ends
+(bench/zenoh-lowlatency.json5). The top-level figures are MountainCarContinuous-v0's with the
+Python client and the default transport. Writes bench/results/env-server-rtt.json.
 """
 
 from __future__ import annotations
@@ -38,11 +40,13 @@ VALEX = Path(sys.executable).parent / "valex"
 RUST_CLIENT = ROOT / "target" / "release" / "examples" / "env_rtt"
 ENVS = ["MountainCarContinuous-v0", "Hopper-v5"]
 RUN = "bench"
+LOWLATENCY = str(Path(__file__).resolve().parent / "zenoh-lowlatency.json5")
+TRANSPORTS = {"": None, "lowlatency_": LOWLATENCY}
 
 FLOOR_SERVER = """
 import sys, time, zenoh
 from valex.transport import open_session
-s = open_session((), mode="router", listen=[sys.argv[1]])
+s = open_session((), mode="router", listen=[sys.argv[1]], config_file=sys.argv[2] or None)
 def reply(q):
     q.reply(q.key_expr, b"x" * 64)
     q.drop()
@@ -89,8 +93,8 @@ def handle_us(env_id: str, k: int, steps: int) -> float:
     return round(float(np.median(times)) * 1e6, 2)
 
 
-def python_rtt(endpoint: str, name: str, k: int, steps: int) -> list:
-    client = EnvClient(name, [endpoint], RUN, num_envs=k)
+def python_rtt(endpoint: str, name: str, k: int, steps: int, config) -> list:
+    client = EnvClient(name, [endpoint], RUN, num_envs=k, zenoh_config=config)
     client.reset(seed=0)
     actions = np.zeros((k, int(np.prod(client.action_space.shape))))
     times = []
@@ -106,19 +110,19 @@ def python_rtt(endpoint: str, name: str, k: int, steps: int) -> list:
     return times
 
 
-def rust_rtt(endpoint: str, name: str, k: int, steps: int) -> list:
-    out = subprocess.run([str(RUST_CLIENT), endpoint, RUN, name, str(k), str(steps)], capture_output=True, text=True,
-                         check=True, timeout=600)
+def rust_rtt(endpoint: str, name: str, k: int, steps: int, config) -> list:
+    out = subprocess.run([str(RUST_CLIENT), endpoint, RUN, name, str(k), str(steps), *([config] if config else [])],
+                         capture_output=True, text=True, check=True, timeout=600)
     return json.loads(out.stdout)["rtt_us"]
 
 
-def zenoh_floor(steps: int) -> float:
+def zenoh_floor(steps: int, config) -> float:
     from valex.transport import open_session
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    proc = subprocess.Popen([sys.executable, "-c", FLOOR_SERVER, endpoint], stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen([sys.executable, "-c", FLOOR_SERVER, endpoint, config or ""], stdout=subprocess.PIPE, text=True)
     try:
         assert proc.stdout.readline().strip() == "ready"
-        s = open_session([endpoint])
+        s = open_session([endpoint], config_file=config)
         times = []
         for i in range(steps + 200):
             t = time.perf_counter()
@@ -138,30 +142,35 @@ def main() -> None:
     args = ap.parse_args()
     if not RUST_CLIENT.exists():
         sys.exit(f"{RUST_CLIENT} is missing: cargo build --release --example env_rtt")
-    per_env = {}
-    for env_id in ENVS:
-        endpoint = f"tcp/127.0.0.1:{free_port()}"
-        server = subprocess.Popen([str(VALEX), "serve-env", "--env", env_id, "--name", "bench", "--run", RUN,
-                                   "--num-envs", "16", "--listen", endpoint], stderr=subprocess.PIPE, text=True)
-        try:
-            while "serving" not in (line := server.stderr.readline()):
-                if not line:
-                    sys.exit(f"serve-env did not start for {env_id}")
-            row = {"local_step_us": local_step_us(env_id, args.steps)}
-            for k in (1, 16):
-                row[f"handle_k{k}_us"] = handle_us(env_id, k, min(args.steps, 2000))
-                for client, measure in (("python", python_rtt), ("rust", rust_rtt)):
-                    rtt = measure(endpoint, "bench", k, args.steps)
-                    row[f"{client}_k{k}_p50_us"], row[f"{client}_k{k}_p99_us"] = pct(rtt, 50), pct(rtt, 99)
-                    print(env_id, client, k, row[f"{client}_k{k}_p50_us"], row[f"{client}_k{k}_p99_us"], flush=True)
-            per_env[env_id] = row
-        finally:
-            server.terminate()
-            server.wait(10)
+    per_env = {env_id: {"local_step_us": local_step_us(env_id, args.steps),
+                        **{f"handle_k{k}_us": handle_us(env_id, k, min(args.steps, 2000)) for k in (1, 16)}}
+               for env_id in ENVS}
+    floors = {}
+    for prefix, config in TRANSPORTS.items():
+        floors[f"{prefix}zenoh_floor_p50_us"] = zenoh_floor(args.steps, config)
+        for env_id in ENVS:
+            endpoint = f"tcp/127.0.0.1:{free_port()}"
+            server = subprocess.Popen([str(VALEX), "serve-env", "--env", env_id, "--name", "bench", "--run", RUN,
+                                       "--num-envs", "16", "--listen", endpoint, *(["--zenoh-config", config] if config else [])],
+                                      stderr=subprocess.PIPE, text=True)
+            try:
+                while "serving" not in (line := server.stderr.readline()):
+                    if not line:
+                        sys.exit(f"serve-env did not start for {env_id}")
+                row = per_env[env_id]
+                for k in (1, 16):
+                    for client, measure in (("python", python_rtt), ("rust", rust_rtt)):
+                        rtt = measure(endpoint, "bench", k, args.steps, config)
+                        name = f"{prefix}{client}_k{k}"
+                        row[f"{name}_p50_us"], row[f"{name}_p99_us"] = pct(rtt, 50), pct(rtt, 99)
+                        print(env_id, name, row[f"{name}_p50_us"], row[f"{name}_p99_us"], flush=True)
+            finally:
+                server.terminate()
+                server.wait(10)
     head = per_env[ENVS[0]]
     figures = {"env": ENVS[0], "client": "python", "local_step_us": head["local_step_us"],
                **{f"k{k}_{q}_us": head[f"python_k{k}_{q}_us"] for k in (1, 16) for q in ("p50", "p99")},
-               "zenoh_floor_p50_us": zenoh_floor(args.steps), "steps": args.steps, "per_env": per_env}
+               **floors, "steps": args.steps, "per_env": per_env}
     print(json.dumps(figures, indent=2))
     write_result("env-server-rtt", figures,
                  notes="Server and client on one host over loopback TCP, neither pinned; target p50 <= 200 us at K = 1.")
