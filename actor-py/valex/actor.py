@@ -4,7 +4,10 @@ Start-up: client session (retried), liveliness token, subscriptions to weights a
 then the current Weights from the learner's queryable (Hello is re-sent while waiting, in case the
 learner started after us). Then chunk after chunk: collect T×K steps with the newest Behaviour,
 publish the Rollout, and in sync mode wait for strictly newer weights. Control messages are
-handled between chunks, while waiting, and every few dozen steps inside a chunk.
+handled between chunks, while waiting, and every few dozen steps inside a chunk. When the
+learner's liveliness token comes back after going away (a learner killed and resumed from its
+checkpoint, or a session lost and re-established), the actor starts over from Hello and takes the
+new learner's weights whatever their version.
 
 Exit status: 0 after Stop, SIGTERM/SIGINT or --max-chunks; 1 on a user-facing error (bad env,
 weights that do not fit the env, no learner within --timeout); 3 when the learner rejects us.
@@ -24,6 +27,7 @@ from typing import Optional
 
 import gymnasium as gym
 import numpy as np
+import zenoh
 
 from . import __version__
 from . import protocol as p
@@ -32,7 +36,7 @@ from .envs import EnvSpec, env_spec_summary, make_vector_env
 from .evaluation import Evaluator, eval_seed
 from .policy import Behaviour
 from .protocol import keys
-from .transport import DEFAULT_CONNECT, get_one, open_session_retry, reliable_publisher
+from .transport import DEFAULT_CONNECT, ConfigFileError, get_one, open_session_retry, reliable_publisher
 
 EXIT_OK, EXIT_ERROR, EXIT_REJECTED = 0, 1, 3
 HELLO_EVERY_S = 2.0  # re-send Hello this often while no weights have arrived
@@ -46,6 +50,11 @@ class Shutdown(Exception):
 
 class Rejected(Exception):
     """The learner refused our Hello (Control::Reject)."""
+
+
+class LearnerBack(Exception):
+    """The learner's liveliness token reappeared after going away: a new learner, perhaps resumed
+    from a checkpoint at an older version than ours. Its weights replace ours, whatever their version."""
 
 
 class ActorError(Exception):
@@ -80,6 +89,8 @@ class Actor:
         self.token = session.liveliness().declare_token(keys.alive(self.run_name, self.actor_id))
         self.weights_sub = session.declare_subscriber(keys.weights(self.run_name))
         self.control_sub = session.declare_subscriber(keys.control(self.run_name))
+        self.learner_sub = session.liveliness().declare_subscriber(keys.learner(self.run_name), history=True)
+        self._learner_gone = False
         self.hello_pub = reliable_publisher(session, keys.hello(self.run_name, self.actor_id))
         self.rollout_pub = reliable_publisher(session, keys.rollout(self.run_name, self.actor_id))
         self.episode_pub = reliable_publisher(session, keys.episode(self.run_name, self.actor_id))
@@ -115,6 +126,16 @@ class Actor:
     def poll_weights(self) -> None:
         while (s := self.weights_sub.try_recv()) is not None:
             self._offer_weights(self._decode(s.payload.to_bytes(), p.Weights))
+
+    def poll_learner(self) -> None:
+        """Raises :class:`LearnerBack` when the learner's token returns after a loss: a learner
+        killed and resumed, or our link to it cut long enough for the session to drop."""
+        while (s := self.learner_sub.try_recv()) is not None:
+            if s.kind == zenoh.SampleKind.DELETE:
+                self._learner_gone = True
+            elif self._learner_gone:
+                self._learner_gone = False
+                raise LearnerBack()
 
     def poll_control(self) -> None:
         while (s := self.control_sub.try_recv()) is not None:
@@ -163,6 +184,7 @@ class Actor:
         ``min_version`` are here, or fails after --timeout."""
         deadline = time.monotonic() + self.args.timeout
         while True:
+            self.poll_learner()
             self.poll_control()
             self.poll_weights()
             if self.weights.version >= min_version:
@@ -202,19 +224,26 @@ class Actor:
                  f"T={self.weights.plan.steps_per_chunk})")
         chunks, started = 0, time.monotonic()
         while self.args.max_chunks is None or chunks < self.args.max_chunks:
-            self.run_all_evals()
-            rollout = self.collector.collect(self.behaviour, self.weights.plan.steps_per_chunk, self.poll_control)
-            self.rollout_pub.put(p.encode(rollout))
-            chunks += 1
-            if chunks % self.args.log_every == 0:
-                steps = chunks * rollout.t * rollout.k
-                self.log(f"chunk {rollout.chunk_seq}: {steps} steps, {steps / (time.monotonic() - started):.0f} "
-                         f"steps/s, weights v{rollout.policy_version}")
-            if self.weights.plan.sync:
-                self.wait_for_version(rollout.policy_version + 1, "sync mode: next weights after a chunk")
-            else:
-                self.poll_control()
-                self.poll_weights()
+            try:
+                self.run_all_evals()
+                rollout = self.collector.collect(self.behaviour, self.weights.plan.steps_per_chunk, self.poll_control)
+                self.rollout_pub.put(p.encode(rollout))
+                chunks += 1
+                if chunks % self.args.log_every == 0:
+                    steps = chunks * rollout.t * rollout.k
+                    self.log(f"chunk {rollout.chunk_seq}: {steps} steps, {steps / (time.monotonic() - started):.0f} "
+                             f"steps/s, weights v{rollout.policy_version}")
+                if self.weights.plan.sync:
+                    self.wait_for_version(rollout.policy_version + 1, "sync mode: next weights after a chunk")
+                else:
+                    self.poll_learner()
+                    self.poll_control()
+                    self.poll_weights()
+            except LearnerBack:
+                # The new learner knows nothing of us or of the old learner's requests.
+                self.weights, self.behaviour, self.pending_evals = None, None, []
+                self.fetch_initial_weights()
+                self.log(f"the learner is back: Hello re-sent, weights v{self.weights.version}")
         return EXIT_OK
 
     def close(self) -> None:
@@ -303,7 +332,7 @@ def main(argv=None) -> int:
     except Rejected as e:
         print(f"valex-actor: rejected by the learner: {e}", file=sys.stderr)
         return EXIT_REJECTED
-    except (ActorError, p.ProtocolError, ConnectionError) as e:
+    except (ActorError, p.ProtocolError, ConnectionError, ConfigFileError) as e:
         print(f"valex-actor: error: {e}", file=sys.stderr)
         return EXIT_ERROR
 

@@ -9,6 +9,30 @@ from typing import Optional, Sequence
 import zenoh
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+# The TLS settings that hold a file path, as the learner's tls_files.rs.
+TLS_FILE_KEYS = ("root_ca_certificate", "listen_certificate", "listen_private_key", "connect_certificate",
+                 "connect_private_key")
+
+
+class ConfigFileError(ValueError):
+    """A file the zenoh config names is missing or unreadable: retrying cannot help."""
+
+
+def check_tls_files(conf: zenoh.Config) -> None:
+    """Fails naming the file when a certificate or key the config names cannot be read: zenoh's
+    own error does not say which one."""
+    for key in TLS_FILE_KEYS:
+        setting = f"transport/link/tls/{key}"
+        try:
+            path = json.loads(conf.get_json(setting))
+        except (zenoh.ZError, ValueError):
+            continue
+        if path is None:
+            continue
+        try:
+            open(path, "rb").close()
+        except OSError as e:
+            raise ConfigFileError(f"zenoh config {setting}: cannot read {path}: {e.strerror}") from None
 
 
 def open_session(connect: Sequence[str] = (DEFAULT_CONNECT,), mode: str = "client",
@@ -21,6 +45,7 @@ def open_session(connect: Sequence[str] = (DEFAULT_CONNECT,), mode: str = "clien
     conf.insert_json5("scouting/multicast/enabled", "false")
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    check_tls_files(conf)
     try:
         return zenoh.open(conf)
     except zenoh.ZError as e:

@@ -8,7 +8,7 @@ use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use valex_learner::{
     config::{Config, Mode},
-    probe, runner,
+    probe, router, runner,
     transport::TransportConfig,
 };
 use valex_protocol::Method;
@@ -127,6 +127,19 @@ enum Cmd {
         #[arg(long, default_value_t = 30)]
         timeout: u64,
     },
+    /// A zenoh router and nothing else, e.g. `router --zenoh-config router.json5 --listen
+    /// tls/0.0.0.0:7447` (the config zenohd takes, deploy/zenoh/); stops on SIGINT / SIGTERM.
+    Router {
+        /// Endpoint to listen on (repeatable), e.g. tls/0.0.0.0:7447.
+        #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+        listen: Vec<String>,
+        /// Another router to mesh with (repeatable).
+        #[arg(long)]
+        connect: Vec<String>,
+        /// The zenoh JSON5 config (TLS, access control), the file zenohd takes with -c.
+        #[arg(long)]
+        zenoh_config: Option<PathBuf>,
+    },
 }
 
 fn resolve(a: TrainArgs) -> Result<(Config, bool, bool)> {
@@ -229,6 +242,9 @@ fn main() -> ExitCode {
         match cli.command {
             Cmd::Train(args) => train(args).await,
             Cmd::Probe { net, run, timeout } => probe::run(&net.config(), &run, Duration::from_secs(timeout)).await,
+            Cmd::Router { listen, connect, zenoh_config } => {
+                router::run(&TransportConfig { mode: "router".into(), listen, connect, zenoh_config }).await
+            }
         }
     });
     match result {

@@ -7,14 +7,17 @@ use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use anyhow::{Context, Result};
-use serde_json::{Map, Value};
+use serde_json::{json, Map, Value};
 use tensorboard_rs::summary_writer::SummaryWriter;
+use valex_protocol::{ProtocolError, Rollout};
 
 /// Counters shared between the ingest task and the runner.
 #[derive(Debug, Default)]
 pub struct Counters {
     /// Messages that failed to decode or validate.
     pub invalid: AtomicU64,
+    /// The same, by `ProtocolError::reason` (indexed as `ProtocolError::REASONS`).
+    pub invalid_by: [AtomicU64; ProtocolError::REASONS.len()],
     /// Chunks dropped for policy lag (or a second chunk of one version in sync mode).
     pub stale: AtomicU64,
     /// Chunks claiming a version never published, or with spaces other than the run's.
@@ -23,6 +26,22 @@ pub struct Counters {
 }
 
 impl Counters {
+    /// Counts one refused message under its reason.
+    pub fn refuse(&self, err: &ProtocolError) {
+        Self::bump(&self.invalid, 1);
+        let i = ProtocolError::REASONS.iter().position(|r| *r == err.reason()).expect("reason() is one of REASONS");
+        Self::bump(&self.invalid_by[i], 1);
+    }
+
+    /// `ingest/invalid/<reason>` for every reason seen so far (absent ones stay out of the row).
+    pub fn invalid_by_reason(&self) -> impl Iterator<Item = (String, u64)> + '_ {
+        ProtocolError::REASONS
+            .iter()
+            .zip(&self.invalid_by)
+            .map(|(r, c)| (format!("ingest/invalid/{r}"), Self::get(c)))
+            .filter(|(_, n)| *n > 0)
+    }
+
     pub fn get(c: &AtomicU64) -> u64 {
         c.load(Ordering::Relaxed)
     }
@@ -33,21 +52,31 @@ impl Counters {
 
 pub struct MetricsWriter {
     jsonl: BufWriter<File>,
+    /// `batches.jsonl`: which chunks each iteration trained on, so a run can be audited (every
+    /// step counted once, no chunk trained twice) after faults and resumes.
+    batches: BufWriter<File>,
     tb: SummaryWriter,
 }
 
 impl MetricsWriter {
     /// Appends to an existing `metrics.jsonl` (resume) or starts one.
     pub fn open(run_dir: &Path) -> Result<MetricsWriter> {
-        let path = run_dir.join("metrics.jsonl");
-        let file = OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(&path)
-            .with_context(|| format!("opening {}", path.display()))?;
+        let append = |file: &str| {
+            let path = run_dir.join(file);
+            OpenOptions::new().create(true).append(true).open(&path).with_context(|| format!("opening {}", path.display()))
+        };
+        let (jsonl, batches) = (append("metrics.jsonl")?, append("batches.jsonl")?);
         let tb_dir = run_dir.join("tensorboard");
         std::fs::create_dir_all(&tb_dir).with_context(|| format!("creating {}", tb_dir.display()))?;
-        Ok(MetricsWriter { jsonl: BufWriter::new(file), tb: SummaryWriter::new(&tb_dir) })
+        Ok(MetricsWriter { jsonl: BufWriter::new(jsonl), batches: BufWriter::new(batches), tb: SummaryWriter::new(&tb_dir) })
+    }
+
+    /// Appends one `batches.jsonl` line: the iteration, the version trained, and its chunks
+    /// ([`trained_chunks`]).
+    pub fn record_batch(&mut self, iteration: u64, version: u64, chunks: Vec<Value>) -> Result<()> {
+        serde_json::to_writer(&mut self.batches, &json!({"iteration": iteration, "policy_version": version, "chunks": chunks}))?;
+        self.batches.write_all(b"\n")?;
+        self.batches.flush().context("writing batches.jsonl")
     }
 
     /// Writes one row; every finite number except the step counters also goes to TensorBoard
@@ -70,7 +99,15 @@ impl MetricsWriter {
     }
 }
 
-/// On resume: drops the rows of `file` (`metrics.jsonl`, `snapshots.jsonl`) written after the
+/// Per chunk of a batch, in batch order: its actor, chunk_seq, policy version and steps (T × K).
+pub fn trained_chunks(chunks: &[Rollout]) -> Vec<Value> {
+    chunks
+        .iter()
+        .map(|r| json!({"actor": r.actor_id, "seq": r.chunk_seq, "version": r.policy_version, "steps": r.t as u64 * r.k as u64}))
+        .collect()
+}
+
+/// On resume: drops the rows of `file` (`metrics.jsonl`, `batches.jsonl`, `snapshots.jsonl`) written after the
 /// checkpoint being resumed from, so the file holds each iteration once. Written to a
 /// temporary file and renamed.
 pub fn truncate_after(run_dir: &Path, file: &str, iteration: u64) -> Result<()> {

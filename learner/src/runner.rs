@@ -22,7 +22,7 @@ use crate::algo::{Algo, Spaces};
 use crate::buffer::{admit, Admission, Batch};
 use crate::checkpoint::{self, TrainState};
 use crate::config::{Config, Mode};
-use crate::metrics::{Counters, MetricsWriter};
+use crate::metrics::{trained_chunks, Counters, MetricsWriter};
 use crate::supervisor::{self, LocalActors};
 use crate::transport;
 
@@ -84,7 +84,7 @@ struct RefusalLog {
 
 impl RefusalLog {
     fn note(&mut self, counters: &Counters, key: &str, err: &ProtocolError) {
-        Counters::bump(&counters.invalid, 1);
+        counters.refuse(err);
         let sender = keys::actor_of(key).unwrap_or(key).to_string();
         let now = Instant::now();
         if self.last.get(&sender).is_none_or(|t| now.duration_since(*t) > Duration::from_secs(60)) {
@@ -416,7 +416,7 @@ pub async fn train(cfg: Config, resume: bool, overwrite: bool) -> Result<Summary
                 run_dir.display(), state.global_step, cfg.run.total_steps
             );
         }
-        for file in ["metrics.jsonl", "snapshots.jsonl"] {
+        for file in ["metrics.jsonl", "batches.jsonl", "snapshots.jsonl"] {
             crate::metrics::truncate_after(&run_dir, file, state.iteration)?;
         }
         tracing::info!("resuming from {} (iteration {}, version {}, step {})", dir.display(), state.iteration, state.version, state.global_step);
@@ -428,6 +428,13 @@ pub async fn train(cfg: Config, resume: bool, overwrite: bool) -> Result<Summary
     let interrupt = signal(SignalKind::interrupt()).context("installing the SIGINT handler")?;
     let terminate = signal(SignalKind::terminate()).context("installing the SIGTERM handler")?;
     let session = transport::open(&cfg.transport).await?;
+    // While this token lives, actors know this learner is up; when one reappears after going
+    // away, they fetch its weights anew (a resumed learner restarts at its checkpoint's version).
+    let _learner_token = session
+        .liveliness()
+        .declare_token(keys::learner(&cfg.run.name))
+        .await
+        .map_err(|e| anyhow::anyhow!("declaring the learner's liveliness token: {e}"))?;
     let counters = Arc::new(Counters::default());
     let (tx, rx) = mpsc::channel(64);
     let ingest_task = tokio::spawn(ingest(session.clone(), cfg.run.name.clone(), tx, counters.clone()));
@@ -599,6 +606,7 @@ async fn run_loop(lp: &mut Loop, restored: Option<(Algo, TrainState)>) -> Result
         // Fixed order (actor id, then arrival) makes a sync run reproducible from its seed.
         let ordered: Vec<Rollout> = chunks.into_values().flatten().collect();
         let batch = Batch::assemble(&ordered, v);
+        let trained = trained_chunks(&ordered);
         drop(ordered);
         let progress = state.iteration as f64 / num_iterations as f64;
         let update_start = Instant::now();
@@ -642,6 +650,7 @@ async fn run_loop(lp: &mut Loop, restored: Option<(Algo, TrainState)>) -> Result
             row.insert(k, if x.is_finite() { json!(x) } else { Value::Null });
         }
         row.insert("ingest/invalid".into(), json!(Counters::get(&lp.counters.invalid)));
+        row.extend(lp.counters.invalid_by_reason().map(|(k, n)| (k, json!(n))));
         row.insert("ingest/stale".into(), json!(Counters::get(&lp.counters.stale)));
         row.insert("ingest/refused".into(), json!(Counters::get(&lp.counters.refused)));
         row.insert("ingest/mb".into(), json!(Counters::get(&lp.counters.bytes_in) as f64 / 1e6));
@@ -656,6 +665,7 @@ async fn run_loop(lp: &mut Loop, restored: Option<(Algo, TrainState)>) -> Result
             }
         }
         metrics.record(&row)?;
+        metrics.record_batch(state.iteration, v, trained)?;
         if let Some(states) = &snapshot_states {
             if state.iteration % cfg.snapshots.every_iterations == 0 || state.iteration == 1 {
                 write_snapshot(&lp.run_dir, &algo, states, &state)?;

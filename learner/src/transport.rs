@@ -71,6 +71,7 @@ pub async fn open(cfg: &TransportConfig) -> Result<Session> {
     if !cfg.connect.is_empty() {
         set(&mut config, "connect/endpoints", serde_json::to_string(&cfg.connect)?)?;
     }
+    crate::tls_files::check(&config)?;
     zenoh::open(config)
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))

@@ -25,3 +25,28 @@ pub enum ProtocolError {
     #[error("{field}: {reason}")]
     Invalid { field: &'static str, reason: String },
 }
+
+impl ProtocolError {
+    /// Every [`ProtocolError::reason`], in declaration order.
+    pub const REASONS: [&'static str; 10] = [
+        "too_large", "short_header", "bad_magic", "unsupported_version", "unknown_kind",
+        "wrong_kind", "malformed", "shape", "non_finite", "invalid",
+    ];
+
+    /// The variant's name in snake case, as the Python mirror's `ProtocolError.reason`: the
+    /// label refusals are counted under (`ingest/invalid/<reason>`).
+    pub fn reason(&self) -> &'static str {
+        Self::REASONS[match self {
+            ProtocolError::TooLarge { .. } => 0,
+            ProtocolError::ShortHeader { .. } => 1,
+            ProtocolError::BadMagic { .. } => 2,
+            ProtocolError::UnsupportedVersion { .. } => 3,
+            ProtocolError::UnknownKind(_) => 4,
+            ProtocolError::WrongKind { .. } => 5,
+            ProtocolError::Malformed { .. } => 6,
+            ProtocolError::Shape { .. } => 7,
+            ProtocolError::NonFinite { .. } => 8,
+            ProtocolError::Invalid { .. } => 9,
+        }]
+    }
+}

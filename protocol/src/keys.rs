@@ -22,6 +22,8 @@ pub fn hello(run: &str, actor: &str) -> String { format!("valex/{run}/hello/{act
 pub fn rollout(run: &str, actor: &str) -> String { format!("valex/{run}/rollout/{actor}") }
 pub fn episode(run: &str, actor: &str) -> String { format!("valex/{run}/episode/{actor}") }
 pub fn alive(run: &str, actor: &str) -> String { format!("valex/{run}/alive/{actor}") }
+/// The learner's liveliness token: actors refetch weights when it comes back after going away.
+pub fn learner(run: &str) -> String { format!("valex/{run}/learner") }
 pub fn weights(run: &str) -> String { format!("valex/{run}/weights") }
 pub fn control(run: &str) -> String { format!("valex/{run}/control") }
 /// Every actor's key under one stream, for the learner's subscribers: `valex/<run>/<stream>/*`.
@@ -49,6 +51,7 @@ mod tests {
     fn keys_have_the_documented_shape() {
         assert_eq!(rollout("r", "a0"), "valex/r/rollout/a0");
         assert_eq!(weights("r"), "valex/r/weights");
+        assert_eq!(learner("r"), "valex/r/learner");
         assert_eq!(all("r", "hello"), "valex/r/hello/*");
         assert_eq!(actor_of("valex/r/rollout/a0"), Some("a0"));
         assert_eq!(env("r", "hopper", "step"), "valex/r/env/hopper/step");
