@@ -90,15 +90,20 @@ def acl(run: str, actors: list, learner: str | None, routers: list) -> dict:
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
 
+def transport(a, listens: bool) -> dict:
+    section = tls(a.certs, a.name, listens)
+    if a.lease_ms:
+        section["link"]["tx"] = {"lease": a.lease_ms}
+    return section
+
+
 def router_config(a) -> dict:
-    return {"mode": "router", "scouting": {"multicast": {"enabled": False}},
-            "transport": tls(a.certs, a.name, listens=True),
+    return {"mode": "router", "scouting": {"multicast": {"enabled": False}}, "transport": transport(a, listens=True),
             "access_control": acl(a.run, a.actors, a.learner, a.router)}
 
 
 def client_config(a) -> dict:
-    return {"mode": "client", "scouting": {"multicast": {"enabled": False}},
-            "transport": tls(a.certs, a.name, listens=False)}
+    return {"mode": "client", "scouting": {"multicast": {"enabled": False}}, "transport": transport(a, listens=False)}
 
 
 def render(a, argv: list) -> str:
@@ -116,6 +121,8 @@ def parse(argv):
         p = sub.add_parser(role, help=text)
         p.add_argument("--certs", type=Path, required=True, help="folder of ca.pem and NAME.pem / NAME.key (deploy/certs/make-certs.sh)")
         p.add_argument("--name", required=True, help="this participant's certificate name (its CN)")
+        p.add_argument("--lease-ms", type=int, help="zenoh lease (default 10000): a silent peer is dropped after it, "
+                                                    "and a client starts reconnecting")
         p.add_argument("-o", "--out", type=Path, help="file to write (default: stdout)")
         if role == "router":
             p.add_argument("--run", required=True, help="run name: the ACL covers valex/<run>/...")

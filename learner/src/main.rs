@@ -205,9 +205,14 @@ fn resolve(a: TrainArgs) -> Result<(Config, bool, bool)> {
 async fn train(args: TrainArgs) -> Result<()> {
     let (cfg, resume, overwrite) = resolve(args)?;
     eprintln!(
-        "valex: training {:?} on {} for {} steps (run {}, seed {}, {} actors x {} envs, {:?} mode), listening on {:?}",
+        "valex: training {:?} on {} for {} steps (run {}, seed {}, {} actors x {} envs, {:?} mode), {}",
         cfg.run.method, cfg.env.id, cfg.run.total_steps, cfg.run.name, cfg.run.seed, cfg.rollout.actors,
-        cfg.rollout.envs_per_actor, cfg.rollout.mode, cfg.transport.listen
+        cfg.rollout.envs_per_actor, cfg.rollout.mode,
+        if cfg.transport.mode == "client" {
+            format!("zenoh client of {:?}", cfg.transport.connect)
+        } else {
+            format!("listening on {:?}", cfg.transport.listen)
+        }
     );
     let summary = runner::train(cfg, resume, overwrite).await?;
     println!(

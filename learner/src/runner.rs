@@ -301,6 +301,8 @@ impl Loop {
                 if let Some(a) = self.actors.get_mut(&actor) {
                     if a.alive && !alive {
                         self.progress.suspend(|| tracing::warn!("actor {actor} left"));
+                    } else if !a.alive && alive {
+                        self.progress.suspend(|| tracing::info!("actor {actor} is back"));
                     }
                     a.alive = alive;
                 }

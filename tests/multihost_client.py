@@ -1,0 +1,126 @@
+"""Zenoh clients that tests/test_multihost.py runs inside a lab host (the router is reachable only
+from there). Each prints one JSON object on stdout.
+
+  connect   CONFIG ENDPOINT                 try to open a session: {"connected": bool, "error": str}
+  inject    CONFIG ENDPOINT RUN ID          bad messages on ID's own rollout / episode keys
+  intrude   CONFIG ENDPOINT RUN ID WATCHER  as ID, well-formed messages on actor-0's keys and on the
+                                            weights and control keys; WATCHER's session (another
+                                            certificate) reports what reached it, and whether
+                                            the learner's weights queryable answers it
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+import sys
+import time
+
+import numpy as np
+import zenoh
+
+from valex import protocol as p
+from valex.protocol import keys
+from valex.transport import get_one, open_session
+
+MARKER_SEQ = 10**9  # chunk_seq of every chunk an intruder forges: never a real one
+MARKER = b"VALX-INTRUDER"
+
+
+def rollout(actor: str, version: int = 0, seq: int = MARKER_SEQ, obs_dim: int = 2, act_dim: int = 1, t: int = 4,
+            k: int = 2) -> p.Rollout:
+    """A well-formed chunk of MountainCarContinuous's shape (obs 2, act 1)."""
+    f = np.float32
+    return p.Rollout(actor, version, seq, t, k, obs_dim, act_dim, np.zeros((t + 1) * k * obs_dim, f),
+                     np.zeros(t * k * act_dim, f), np.zeros(t * k, f), np.zeros(t * k, np.uint8), np.zeros(t * k, f),
+                     np.zeros(t * k, f), np.zeros(t * k, np.uint8), np.zeros(t * k, np.uint8), np.zeros((0,), f))
+
+
+def bad_messages(actor: str) -> dict:
+    """One payload per refusal reason (the learner's `ingest/invalid/<reason>`), plus a chunk of
+    the wrong spaces, which decodes and is refused by the run (`ingest/refused`)."""
+    good = p.encode(rollout(actor))
+    nan = rollout(actor)
+    nan.rewards[3] = np.nan
+    shape = rollout(actor)
+    shape.obs = shape.obs[:-1]
+    return {
+        "bad_magic": b"garbage that is not a valex message",
+        "short_header": good[:5],
+        "malformed": good[: len(good) // 2],
+        "too_large": good + bytes(p.DEFAULT_MAX_PAYLOAD),
+        "unsupported_version": good[:4] + struct.pack("<H", p.PROTOCOL_VERSION + 1) + good[6:],
+        "non_finite": p.encode(nan),
+        "shape": p.encode(shape),
+        "invalid": p.encode(rollout("actor-0")),  # names another actor than the key's
+        "refused": p.encode(rollout(actor, obs_dim=3)),
+    }
+
+
+def session(config: str, endpoint: str) -> zenoh.Session:
+    return open_session([endpoint], config_file=config)
+
+
+def put_all(s: zenoh.Session, items) -> None:
+    for key, payload in items:
+        pub = s.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+        pub.put(payload)
+        pub.undeclare()
+    time.sleep(1.0)  # let the last (largest) payloads leave before the session closes
+
+
+def main(argv) -> dict:
+    cmd, config, endpoint, *rest = argv
+    if cmd == "connect":
+        try:
+            session(config or None, endpoint).close()
+            return {"connected": True, "error": ""}
+        except ConnectionError as e:
+            return {"connected": False, "error": str(e)}
+    run, me = rest[0], rest[1]
+    if cmd == "inject":
+        s = session(config, endpoint)
+        msgs = bad_messages(me)
+        ep = p.EpisodeStats(me, 0, 0, float("nan"), 10, None, 1.0, None)
+        put_all(s, [(keys.rollout(run, me), b) for b in msgs.values()] + [(keys.episode(run, me), p.encode(ep))])
+        s.close()
+        return {"sent": list(msgs) + ["episode non_finite"]}
+    if cmd == "intrude":
+        watcher = session(rest[2], endpoint)
+        victim = "actor-0"
+        forged_stop = p.encode(p.Control(victim, p.Stop()))  # the learner's own Stop targets everyone
+        seen = {"marker": 0, "forged_stop": 0}
+
+        def on_weights(sample):
+            seen["marker"] += sample.payload.to_bytes() == MARKER
+
+        def on_control(sample):
+            seen["forged_stop"] += sample.payload.to_bytes() == forged_stop
+
+        subs = [watcher.declare_subscriber(keys.weights(run), on_weights),
+                watcher.declare_subscriber(keys.control(run), on_control)]
+        s = session(config, endpoint)
+        time.sleep(0.5)
+        hello = p.Hello(victim, "Evil-v0", 1, 2, 1, np.array([-1], np.float32), np.array([1], np.float32), 0, "x", 1, "x")
+        forged = [(keys.rollout(run, victim), p.encode(rollout(victim, version=v))) for v in range(64)]
+        put_all(s, forged + [
+            (keys.rollout(run, victim), b"garbage on another actor's key"),
+            (keys.hello(run, victim), p.encode(hello)),
+            (keys.episode(run, victim), p.encode(p.EpisodeStats(victim, 0, 0, 1e9, 1, None, 1.0, None))),
+            (keys.weights(run), MARKER),
+            (keys.control(run), forged_stop),
+            (keys.rollout(run, me), b"garbage on its own key: the path works"),
+        ])
+        time.sleep(1.0)
+        # The watcher is connected and hears the learner (its queryable), so silence means refusal.
+        seen["weights_reply"] = get_one(watcher, keys.weights(run), 5.0) is not None
+        s.close()
+        for sub in subs:
+            sub.undeclare()
+        watcher.close()
+        return seen
+    raise SystemExit(f"unknown command {cmd}")
+
+
+if __name__ == "__main__":
+    print(json.dumps(main(sys.argv[1:])))

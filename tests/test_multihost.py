@@ -1,0 +1,228 @@
+"""Faults on the multi-host harness (deploy/multihost/): a router, a learner and two actors, each
+in its own network namespace, over TLS with mutual authentication and the router's access
+control. After every fault the run's books must balance (`assert_books_balance`)."""
+
+import contextlib
+import json
+import re
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from conftest import ROOT, run_name
+
+sys.path.insert(0, str(ROOT / "deploy" / "multihost"))
+import netns  # noqa: E402
+from cluster import Cluster, wait_for  # noqa: E402
+
+WHY_NOT = netns.available()
+pytestmark = pytest.mark.skipif(WHY_NOT is not None, reason=f"multi-host harness unavailable: {WHY_NOT}")
+
+CONFIG = ROOT / "tests" / "configs" / "mountaincar-multihost.toml"
+ENV_ID = "MountainCarContinuous-v0"
+BATCH = 512
+PYTHON = ROOT / ".venv" / "bin" / "python"
+CLIENT = ROOT / "tests" / "multihost_client.py"
+
+
+@pytest.fixture
+def lab():
+    with netns.Lab(["router", "learner", "actor0", "actor1", "actor2"]) as lab:
+        yield lab
+
+
+def make_cluster(lab, tmp_path, learner_bin, **kw):
+    c = Cluster(lab, tmp_path, run_name("mh"), 2, learner_bin, PYTHON, **kw)
+    c.start_router()
+    return c
+
+
+def train(c, run_dir, iterations, *extra):
+    return c.start_learner(run_dir, "--config", str(CONFIG), "--name", c.run, "--total-steps", str(BATCH * iterations), *extra)
+
+
+def jsonl(path):
+    return [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
+
+
+def client(c, host, *args, timeout=120):
+    r = c.lab.run(host, [PYTHON, CLIENT, *map(str, args)], timeout=timeout, env=c.env)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return json.loads(r.stdout.splitlines()[-1])
+
+
+def finish(c, learner, timeout=180):
+    try:
+        code = learner.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        raise AssertionError(f"learner still running after {timeout} s:\n{c.log('learner').read_text()[-3000:]}")
+    assert code == 0, c.log("learner").read_text()[-3000:]
+
+
+def assert_books_balance(run_dir, actors=("actor-0", "actor-1")):
+    """global_step is the sum of the steps of the chunks trained on; each version is trained once,
+    in order, on chunks made under it, at most one per actor; checkpoints move forward and agree
+    with the metrics."""
+    rows, batches = jsonl(run_dir / "metrics.jsonl"), jsonl(run_dir / "batches.jsonl")
+    assert rows and [r["iteration"] for r in rows] == list(range(1, len(rows) + 1))
+    assert [b["iteration"] for b in batches] == [r["iteration"] for r in rows]
+    assert [b["policy_version"] for b in batches] == list(range(len(batches)))
+    step, trained = 0, set()
+    for r, b in zip(rows, batches):
+        step += sum(ch["steps"] for ch in b["chunks"])
+        assert r["global_step"] == step, (r["iteration"], r["global_step"], step)
+        for ch in b["chunks"]:
+            assert ch["version"] == b["policy_version"] and ch["actor"] in actors, ch
+            assert (ch["actor"], ch["version"]) not in trained, f"{ch} trained twice"
+            trained.add((ch["actor"], ch["version"]))
+    states = [json.loads((d / "state.json").read_text()) for d in sorted((run_dir / "checkpoints").iterdir())]
+    assert states and [s["iteration"] for s in states] == sorted({s["iteration"] for s in states})
+    for s in states:
+        assert s["global_step"] == rows[s["iteration"] - 1]["global_step"] and s["version"] == s["iteration"]
+    return rows, batches
+
+
+@contextlib.contextmanager
+def paused(procs):
+    """SIGSTOPs the actors, so the sync learner waits for their chunks while a test's client talks
+    to it, whatever the machine's speed; shorter than the 10 s lease, so nobody is dropped."""
+    for p in procs:
+        p.send_signal(signal.SIGSTOP)
+    try:
+        yield
+    finally:
+        for p in procs:
+            p.send_signal(signal.SIGCONT)
+
+
+def versions_of(batches, actor):
+    return [ch["version"] for b in batches for ch in b["chunks"] if ch["actor"] == actor]
+
+
+def test_a_killed_actor_is_logged_and_a_restarted_one_rejoins_with_current_weights(lab, tmp_path, learner_bin):
+    c = make_cluster(lab, tmp_path, learner_bin)
+    run_dir = tmp_path / "run"
+    learner = train(c, run_dir, 40)
+    actors = [c.start_actor(i, ENV_ID) for i in range(2)]
+    wait_for("4 iterations", lambda: len(jsonl(run_dir / "metrics.jsonl")) >= 4, 60, [learner])
+    actors[1].send_signal(signal.SIGKILL)
+    wait_for("the learner logs the loss", lambda: "actor actor-1 left" in c.log("learner").read_text(), 30, [learner])
+    killed_at = len(jsonl(run_dir / "metrics.jsonl"))
+    wait_for("2 iterations without actor-1", lambda: len(jsonl(run_dir / "metrics.jsonl")) >= killed_at + 2, 60, [learner])
+    current = jsonl(run_dir / "metrics.jsonl")[-1]["policy_version"]
+    c.start_actor(1, ENV_ID, seed=5000)
+    finish(c, learner)
+    log = c.log("learner").read_text()
+    assert "actor actor-1 is back" in log, log[-3000:]
+    first = re.findall(r"actor-1: \S+ x2, weights v(\d+)", c.log("actor-1").read_text())
+    assert len(first) == 2 and int(first[1]) >= current, first  # the restart started from current weights
+    _, batches = assert_books_balance(run_dir)
+    ones = versions_of(batches, "actor-1")
+    assert any(v >= current for v in ones), ones
+    assert len(ones) < len(batches), "actor-1 was in every batch: it was never missing"
+    assert len(versions_of(batches, "actor-0")) == len(batches)
+
+
+def test_actors_reconnect_after_their_links_are_down_for_5_s(lab, tmp_path, learner_bin):
+    # A 2 s lease: the outage drops the sessions, so this is a reconnection, not TCP retransmission.
+    c = make_cluster(lab, tmp_path, learner_bin, lease_ms=2000)
+    run_dir = tmp_path / "run"
+    learner = train(c, run_dir, 30)
+    for i in range(2):
+        c.start_actor(i, ENV_ID)
+    wait_for("4 iterations", lambda: len(jsonl(run_dir / "metrics.jsonl")) >= 4, 60, [learner])
+    lab.link("actor0", False)
+    lab.link("actor1", False)
+    before = jsonl(run_dir / "metrics.jsonl")[-1]["policy_version"]
+    time.sleep(5)
+    lab.link("actor0", True)
+    lab.link("actor1", True)
+    finish(c, learner)
+    log = c.log("learner").read_text()
+    assert "actor actor-0 left" in log and "actor actor-0 is back" in log, log[-3000:]
+    _, batches = assert_books_balance(run_dir)
+    for a in ("actor-0", "actor-1"):
+        assert any(v > before + 1 for v in versions_of(batches, a)), (a, before, versions_of(batches, a))
+
+
+def test_a_killed_learner_resumes_from_its_checkpoint_and_the_same_actors_stream_again(lab, tmp_path, learner_bin):
+    c = make_cluster(lab, tmp_path, learner_bin)
+    run_dir = tmp_path / "run"
+    learner = train(c, run_dir, 400)
+    actors = [c.start_actor(i, ENV_ID) for i in range(2)]
+    wait_for("checkpoint 6", lambda: (run_dir / "checkpoints" / "00000006").exists(), 60, [learner])
+    learner.send_signal(signal.SIGKILL)
+    learner.wait()
+    checkpoint = max(int(d.name) for d in (run_dir / "checkpoints").iterdir())
+    total = checkpoint + 8
+    resumed = c.start_learner(run_dir, "--resume", str(run_dir), "--total-steps", str(BATCH * total))
+    finish(c, resumed)
+    for a in actors:  # never restarted: they stop when the resumed learner says so
+        assert a.wait(timeout=30) == 0
+    rows, batches = assert_books_balance(run_dir)
+    assert len(rows) == total and rows[-1]["global_step"] == BATCH * total
+    for a in ("actor-0", "actor-1"):
+        assert versions_of(batches, a) == list(range(total)), a
+        assert "the learner is back" in c.log(a).read_text()
+
+
+def test_a_client_without_a_valid_certificate_is_refused(lab, tmp_path, learner_bin):
+    c = make_cluster(lab, tmp_path, learner_bin)
+    other_ca = tmp_path / "other-ca"
+    subprocess.run(["bash", ROOT / "deploy/certs/make-certs.sh", other_ca, "actor=actor-0"], check=True, capture_output=True)
+    subprocess.run([sys.executable, ROOT / "deploy/zenoh/make-config.py", "client", "--certs", other_ca, "--name", "actor-0",
+                    "-o", tmp_path / "forged.json5"], check=True)
+    no_cert = tmp_path / "no-cert.json5"
+    no_cert.write_text(json.dumps({"transport": {"link": {"tls": {"root_ca_certificate": str(c.certs / "ca.pem")}}}}))
+    time.sleep(0.5)
+    assert client(c, "actor0", "connect", c.config("actor-0"), c.endpoint)["connected"], "the control case fails"
+    for config in (no_cert, tmp_path / "forged.json5", ""):
+        r = client(c, "actor0", "connect", config, c.endpoint if config else c.endpoint.replace("tls/", "tcp/"))
+        assert not r["connected"], config
+    # The actor program says so and gives up after its --timeout.
+    r = lab.run("actor0", [PYTHON, "-m", "valex.actor", "--env", ENV_ID, "--connect", c.endpoint, "--zenoh-config", no_cert,
+                           "--run", c.run, "--actor-id", "actor-0", "--timeout", "2"], env=c.env)
+    assert r.returncode == 1 and "cannot reach a learner or router" in r.stderr, r.stderr[-2000:]
+
+
+def test_the_router_refuses_an_actor_on_another_actors_key_or_the_weights_key(lab, tmp_path, learner_bin):
+    c = make_cluster(lab, tmp_path, learner_bin, extra=("actor-2", "actor-3"))
+    run_dir = tmp_path / "run"
+    learner = train(c, run_dir, 20)
+    actors = [c.start_actor(i, ENV_ID) for i in range(2)]
+    wait_for("2 iterations", lambda: len(jsonl(run_dir / "metrics.jsonl")) >= 2, 60, [learner])
+    with paused(actors):
+        seen = client(c, "actor2", "intrude", c.config("actor-2"), c.endpoint, c.run, "actor-2", c.config("actor-3"))
+    assert seen == {"weights_reply": True, "marker": 0, "forged_stop": 0}, seen
+    finish(c, learner)
+    rows, batches = assert_books_balance(run_dir)
+    last = rows[-1]
+    # Only the garbage on the intruder's own key got through: the path was open, the ACL closed the rest.
+    assert last["ingest/invalid"] == 1 and last.get("ingest/invalid/bad_magic") == 1, last
+    assert last["ingest/stale"] == 0 and last["ingest/refused"] == 0, last
+    assert all(ch["seq"] < 10**9 for b in batches for ch in b["chunks"])
+    assert rows[-1]["global_step"] == BATCH * 20
+
+
+def test_bad_messages_are_dropped_and_counted_by_reason(lab, tmp_path, learner_bin):
+    c = make_cluster(lab, tmp_path, learner_bin, extra=("actor-2",))
+    run_dir = tmp_path / "run"
+    learner = train(c, run_dir, 20)
+    actors = [c.start_actor(i, ENV_ID) for i in range(2)]
+    wait_for("2 iterations", lambda: len(jsonl(run_dir / "metrics.jsonl")) >= 2, 60, [learner])
+    with paused(actors):
+        sent = client(c, "actor2", "inject", c.config("actor-2"), c.endpoint, c.run, "actor-2")["sent"]
+    finish(c, learner)
+    rows, _ = assert_books_balance(run_dir)
+    last = rows[-1]
+    reasons = ["bad_magic", "short_header", "malformed", "too_large", "unsupported_version", "shape", "invalid"]
+    for reason in reasons:
+        assert last.get(f"ingest/invalid/{reason}") == 1, (reason, sent, last)
+    assert last.get("ingest/invalid/non_finite") == 2  # the chunk and the episode
+    assert last["ingest/invalid"] == len(reasons) + 2
+    assert last["ingest/refused"] == 1  # the chunk of another env's spaces
+    assert last["global_step"] == BATCH * 20
+
