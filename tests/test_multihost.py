@@ -36,7 +36,8 @@ def lab():
 
 def make_cluster(lab, tmp_path, learner_bin, **kw):
     c = Cluster(lab, tmp_path, run_name("mh"), 2, learner_bin, PYTHON, **kw)
-    c.start_router()
+    if not c.learner_routes:
+        c.start_router()
     return c
 
 
@@ -188,8 +189,9 @@ def test_a_client_without_a_valid_certificate_is_refused(lab, tmp_path, learner_
     assert r.returncode == 1 and "cannot reach a learner or router" in r.stderr, r.stderr[-2000:]
 
 
-def test_the_router_refuses_an_actor_on_another_actors_key_or_the_weights_key(lab, tmp_path, learner_bin):
-    c = make_cluster(lab, tmp_path, learner_bin, extra=("actor-2", "actor-3"))
+@pytest.mark.parametrize("learner_routes", [False, True], ids=["zenohd-role", "learner-as-router"])
+def test_the_router_refuses_an_actor_on_another_actors_key_or_the_weights_key(lab, tmp_path, learner_bin, learner_routes):
+    c = make_cluster(lab, tmp_path, learner_bin, extra=("actor-2", "actor-3"), learner_routes=learner_routes)
     run_dir = tmp_path / "run"
     learner = train(c, run_dir, 20)
     actors = [c.start_actor(i, ENV_ID) for i in range(2)]

@@ -28,27 +28,32 @@ PORT = 7447
 
 class Cluster:
     """Hosts `router`, `learner`, `actor0` … on ``lab``; actor i is `actor-<i>` (its certificate's CN).
-    ``extra`` names more actor certificates (and ACL entries) that no actor host uses, for
-    clients a test plays itself. ``lease_ms`` shortens zenoh's lease (default 10 s) so that a
-    short outage drops sessions and exercises reconnection."""
+    With ``learner_routes`` the learner is the router (the default topology: its session enforces
+    TLS and the ACL, and the router host stays idle); otherwise `valex-learner router` on the
+    router host plays zenohd and the learner is its client. ``extra`` names more actor
+    certificates (and ACL entries) that no actor host uses, for clients a test plays itself.
+    ``lease_ms`` shortens zenoh's lease (default 10 s) so that a short outage drops sessions and
+    exercises reconnection."""
 
     def __init__(self, lab: netns.Lab, workdir: Path, run: str, actors: int, learner_bin: Path, python: Path,
-                 extra: tuple = (), lease_ms: int | None = None):
+                 extra: tuple = (), lease_ms: int | None = None, learner_routes: bool = False):
         self.lab, self.dir, self.run = lab, Path(workdir), run
         self.learner_bin, self.python = Path(learner_bin), Path(python)
         self.actor_ids = [f"actor-{i}" for i in range(actors)]
         self.certs = self.dir / "certs"
         self.env = {**os.environ, "PYTHONPATH": str(ROOT / "actor-py"), "RUST_LOG": "info,zenoh=warn"}
-        router_ip = lab.ip("router")
-        self.endpoint = f"tls/{router_ip}:{PORT}"
-        subprocess.run(["bash", str(ROOT / "deploy/certs/make-certs.sh"), str(self.certs), f"router=router,IP:{router_ip}",
-                        "learner=learner", *[f"actor={a}" for a in self.actor_ids + list(extra)]],
+        self.learner_routes = learner_routes
+        router = "learner" if learner_routes else "router"
+        self.endpoint = f"tls/{lab.ip(router)}:{PORT}"
+        subprocess.run(["bash", str(ROOT / "deploy/certs/make-certs.sh"), str(self.certs), f"router=router,IP:{lab.ip('router')}",
+                        f"learner=learner,IP:{lab.ip('learner')}", *[f"actor={a}" for a in self.actor_ids + list(extra)]],
                        check=True, capture_output=True)
         make = [sys.executable, str(ROOT / "deploy/zenoh/make-config.py")]
         lease = ["--lease-ms", str(lease_ms)] if lease_ms else []
-        subprocess.run([*make, "router", "--certs", str(self.certs), "--name", "router", "--run", run, "--actors",
-                        *self.actor_ids, *extra, "--learner", "learner", *lease, "-o", str(self.config("router"))], check=True)
-        for name in ["learner", *self.actor_ids, *extra]:
+        subprocess.run([*make, "router", "--certs", str(self.certs), "--name", router, "--run", run, "--actors",
+                        *self.actor_ids, *extra, *([] if learner_routes else ["--learner", "learner"]), *lease,
+                        "-o", str(self.config(router))], check=True)
+        for name in [*([] if learner_routes else ["learner"]), *self.actor_ids, *extra]:
             subprocess.run([*make, "client", "--certs", str(self.certs), "--name", name, *lease,
                             "-o", str(self.config(name))], check=True)
 
@@ -67,9 +72,10 @@ class Cluster:
         return p
 
     def start_learner(self, run_dir: Path, *args: str) -> subprocess.Popen:
-        """`valex-learner train` as a client of the router; ``args`` choose config or --resume."""
-        return self.lab.start("learner", [self.learner_bin, "train", *args, "--run-dir", run_dir, "--zenoh-mode", "client",
-                                          "--connect", self.endpoint, "--zenoh-config", self.config("learner")],
+        """`valex-learner train`, as the router or as its client; ``args`` choose config or --resume."""
+        net = ["--listen", f"tls/0.0.0.0:{PORT}"] if self.learner_routes else ["--zenoh-mode", "client", "--connect", self.endpoint]
+        return self.lab.start("learner", [self.learner_bin, "train", *args, "--run-dir", run_dir, *net,
+                                          "--zenoh-config", self.config("learner")],
                               self.log("learner"), env=self.env, cwd=ROOT)
 
     def start_actor(self, i: int, env_id: str, seed: int | None = None) -> subprocess.Popen:
