@@ -91,7 +91,7 @@ def acl(run: str, actors: list, learner: str | None, routers: list) -> dict:
 
 
 def transport(a, listens: bool) -> dict:
-    section = tls(a.certs, a.name, listens)
+    section = tls(a.mount or a.certs, a.name, listens)
     if a.lease_ms:
         section["link"]["tx"] = {"lease": a.lease_ms}
     return section
@@ -121,6 +121,8 @@ def parse(argv):
         p = sub.add_parser(role, help=text)
         p.add_argument("--certs", type=Path, required=True, help="folder of ca.pem and NAME.pem / NAME.key (deploy/certs/make-certs.sh)")
         p.add_argument("--name", required=True, help="this participant's certificate name (its CN)")
+        p.add_argument("--mount", type=Path, help="where the certificates will be on the host running the config "
+                                                  "(e.g. a Kubernetes Secret's mount path; default: --certs)")
         p.add_argument("--lease-ms", type=int, help="zenoh lease (default 10000): a silent peer is dropped after it, "
                                                     "and a client starts reconnecting")
         p.add_argument("-o", "--out", type=Path, help="file to write (default: stdout)")

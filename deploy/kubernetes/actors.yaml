@@ -1,0 +1,37 @@
+# Actors, scaled with `kubectl scale statefulset valex-actor --replicas N` (N ≤ the certificates
+# made, and rollout.actors = N). A StatefulSet rather than a Deployment: the router's ACL binds
+# an actor id to its certificate's CN, so every replica needs a stable id, its pod name
+# (valex-actor-0, valex-actor-1, ...), and picks its own certificate and config by it.
+apiVersion: apps/v1
+kind: StatefulSet
+metadata:
+  name: valex-actor
+spec:
+  replicas: 2
+  podManagementPolicy: Parallel
+  serviceName: valex-actor
+  selector: { matchLabels: { app: valex-actor } }
+  template:
+    metadata: { labels: { app: valex-actor } }
+    spec:
+      containers:
+        - name: actor
+          image: valex:latest
+          env:
+            - { name: RUN, value: hopper-m1 }
+            - { name: ENV, value: Hopper-v5 }
+            - name: ID
+              valueFrom: { fieldRef: { fieldPath: metadata.name } }
+          command: ["sh", "-c"]
+          args:
+            - >-
+              exec valex-actor --env $ENV --run $RUN --actor-id $ID --seed $((10000 * (${ID##*-} + 1)))
+              --connect tls/valex-router:7447 --zenoh-config /etc/valex/zenoh/$ID.json5
+          volumeMounts:
+            - { name: certs, mountPath: /etc/valex/certs, readOnly: true }
+            - { name: zenoh, mountPath: /etc/valex/zenoh, readOnly: true }
+      volumes:
+        - name: certs
+          secret: { secretName: valex-certs }
+        - name: zenoh
+          configMap: { name: valex-zenoh }

@@ -1,0 +1,44 @@
+# The learner, a client of valex-router. Its run folder is on a volume, so a restarted pod
+# continues the run: the command resumes when a checkpoint exists. RUN and CONFIG are set here.
+apiVersion: v1
+kind: PersistentVolumeClaim
+metadata:
+  name: valex-runs
+spec:
+  accessModes: [ReadWriteOnce]
+  resources: { requests: { storage: 10Gi } }
+---
+apiVersion: apps/v1
+kind: Deployment
+metadata:
+  name: valex-learner
+spec:
+  replicas: 1
+  strategy: { type: Recreate }  # one learner per run folder, never two
+  selector: { matchLabels: { app: valex-learner } }
+  template:
+    metadata: { labels: { app: valex-learner } }
+    spec:
+      containers:
+        - name: learner
+          image: valex:latest
+          env:
+            - { name: RUN, value: hopper-m1 }
+            - { name: CONFIG, value: /opt/valex/configs/hopper-m1.toml }
+          command: ["sh", "-c"]
+          args:
+            - >-
+              net="--zenoh-mode client --connect tls/valex-router:7447 --zenoh-config /etc/valex/zenoh/learner.json5";
+              if [ -d /runs/$RUN/checkpoints ]; then exec valex-learner train --resume /runs/$RUN $net;
+              else exec valex-learner train --config $CONFIG --name $RUN --run-dir /runs/$RUN $net; fi
+          volumeMounts:
+            - { name: runs, mountPath: /runs }
+            - { name: certs, mountPath: /etc/valex/certs, readOnly: true }
+            - { name: zenoh, mountPath: /etc/valex/zenoh, readOnly: true }
+      volumes:
+        - name: runs
+          persistentVolumeClaim: { claimName: valex-runs }
+        - name: certs
+          secret: { secretName: valex-certs, items: [{ key: ca.pem, path: ca.pem }, { key: learner.pem, path: learner.pem }, { key: learner.key, path: learner.key }] }
+        - name: zenoh
+          configMap: { name: valex-zenoh }
