@@ -2,6 +2,14 @@
 # made, and rollout.actors = N). A StatefulSet rather than a Deployment: the router's ACL binds
 # an actor id to its certificate's CN, so every replica needs a stable id, its pod name
 # (valex-actor-0, valex-actor-1, ...), and picks its own certificate and config by it.
+apiVersion: v1
+kind: Service
+metadata:
+  name: valex-actor
+spec:
+  clusterIP: None  # headless: the StatefulSet's pod identities; actors listen on nothing
+  selector: { app: valex-actor }
+---
 apiVersion: apps/v1
 kind: StatefulSet
 metadata:
