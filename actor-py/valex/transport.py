@@ -10,6 +10,30 @@ from typing import Optional, Sequence
 import zenoh
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+# The TLS settings that hold a file path, as the learner's tls_files.rs.
+TLS_FILE_KEYS = ("root_ca_certificate", "listen_certificate", "listen_private_key", "connect_certificate",
+                 "connect_private_key")
+
+
+class ConfigFileError(ValueError):
+    """A file the zenoh config names is missing or unreadable: retrying cannot help."""
+
+
+def check_tls_files(conf: zenoh.Config) -> None:
+    """Fails naming the file when a certificate or key the config names cannot be read: zenoh's
+    own error does not say which one."""
+    for key in TLS_FILE_KEYS:
+        setting = f"transport/link/tls/{key}"
+        try:
+            path = json.loads(conf.get_json(setting))
+        except (zenoh.ZError, ValueError):
+            continue
+        if path is None:
+            continue
+        try:
+            open(path, "rb").close()
+        except OSError as e:
+            raise ConfigFileError(f"zenoh config {setting}: cannot read {path}: {e.strerror}") from None
 
 # The process that started zenoh's runtime here. A child forked after that inherits the runtime
 # without its threads, and a session opened there hangs: refuse with an error instead.
@@ -35,6 +59,7 @@ def open_session(connect: Sequence[str] = (DEFAULT_CONNECT,), mode: str = "clien
         conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    check_tls_files(conf)
     try:
         return zenoh.open(conf)
     except zenoh.ZError as e:

@@ -1,5 +1,5 @@
 //! Step round trips of a served env from the Rust client, for bench/env_server_rtt.py:
-//! `env_rtt ENDPOINT RUN NAME K STEPS` prints one JSON line of per-step round trips in µs
+//! `env_rtt ENDPOINT RUN NAME K STEPS [ZENOH_CONFIG]` prints one JSON line of per-step round trips in µs
 //! (after a warm-up of 200 steps; envs that end are reset between steps, outside the timing).
 
 use std::time::{Duration, Instant};
@@ -10,11 +10,13 @@ use valex_learner::{remote_env::RemoteEnv, transport};
 #[tokio::main]
 async fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().collect();
-    let [_, endpoint, run, name, k, steps] = &args[..] else {
-        anyhow::bail!("usage: env_rtt ENDPOINT RUN NAME K STEPS");
+    let (endpoint, run, name, k, steps, config) = match &args[..] {
+        [_, e, r, n, k, s] => (e, r, n, k, s, None),
+        [_, e, r, n, k, s, c] => (e, r, n, k, s, Some(c.into())),
+        _ => anyhow::bail!("usage: env_rtt ENDPOINT RUN NAME K STEPS [ZENOH_CONFIG]"),
     };
     let (k, steps): (u32, usize) = (k.parse().context("K")?, steps.parse().context("STEPS")?);
-    let net = transport::TransportConfig { mode: "client".into(), listen: vec![], connect: vec![endpoint.clone()], zenoh_config: None };
+    let net = transport::TransportConfig { mode: "client".into(), listen: vec![], connect: vec![endpoint.clone()], zenoh_config: config };
     let session = transport::open(&net).await?;
     let mut env = RemoteEnv::open(session, run, name, k, Duration::from_secs(10)).await?;
     let actions = vec![0.0; env.num_envs() * env.action_size()];

@@ -8,7 +8,7 @@ use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use valex_learner::{
     config::{Config, Mode},
-    evaluate, exported, probe, remote_env, runner,
+    evaluate, exported, probe, remote_env, router, runner,
     transport::{self, TransportConfig},
 };
 use valex_protocol::Method;
@@ -129,6 +129,19 @@ enum Cmd {
         #[arg(long, default_value_t = 30)]
         timeout: u64,
     },
+    /// A zenoh router and nothing else, e.g. `router --zenoh-config router.json5 --listen
+    /// tls/0.0.0.0:7447` (the config zenohd takes, deploy/zenoh/); stops on SIGINT / SIGTERM.
+    Router {
+        /// Endpoint to listen on (repeatable), e.g. tls/0.0.0.0:7447.
+        #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+        listen: Vec<String>,
+        /// Another router to mesh with (repeatable).
+        #[arg(long)]
+        connect: Vec<String>,
+        /// The zenoh JSON5 config (TLS, access control), the file zenohd takes with -c.
+        #[arg(long)]
+        zenoh_config: Option<PathBuf>,
+    },
 }
 
 #[derive(Args)]
@@ -245,9 +258,14 @@ fn resolve(a: TrainArgs) -> Result<(Config, bool, bool)> {
 async fn train(args: TrainArgs) -> Result<()> {
     let (cfg, resume, overwrite) = resolve(args)?;
     eprintln!(
-        "valex: training {:?} on {} for {} steps (run {}, seed {}, {} actors x {} envs, {:?} mode), listening on {:?}",
+        "valex: training {:?} on {} for {} steps (run {}, seed {}, {} actors x {} envs, {:?} mode), {}",
         cfg.run.method, cfg.env.id, cfg.run.total_steps, cfg.run.name, cfg.run.seed, cfg.rollout.actors,
-        cfg.rollout.envs_per_actor, cfg.rollout.mode, cfg.transport.listen
+        cfg.rollout.envs_per_actor, cfg.rollout.mode,
+        if cfg.transport.mode == "client" {
+            format!("zenoh client of {:?}", cfg.transport.connect)
+        } else {
+            format!("listening on {:?}", cfg.transport.listen)
+        }
     );
     let summary = runner::train(cfg, resume, overwrite).await?;
     println!(
@@ -283,6 +301,9 @@ fn main() -> ExitCode {
             Cmd::Train(args) => train(args).await,
             Cmd::Eval(args) => eval(args).await,
             Cmd::Probe { net, run, timeout } => probe::run(&net.config(), &run, Duration::from_secs(timeout)).await,
+            Cmd::Router { listen, connect, zenoh_config } => {
+                router::run(&TransportConfig { mode: "router".into(), listen, connect, zenoh_config }).await
+            }
         }
     });
     match result {
