@@ -25,7 +25,7 @@ from valex.envserver import spaces
 from valex.envserver.server import EnvServer
 from valex.exported import load_policy
 
-from conftest import free_port
+from conftest import ROOT, free_port
 from exported_policy import write_policy
 
 VALEX = Path(sys.executable).parent / "valex"
@@ -321,3 +321,46 @@ def test_serve_env_refuses_an_unknown_env_and_clients_name_a_missing_server():
             EnvClient("elsewhere", [server.endpoint], timeout=0.5)
     finally:
         server.stop()
+
+
+# ----------------------------------------------------------------------------- TLS and access control
+
+MAKE_CERTS = ROOT / "deploy" / "certs" / "make-certs.sh"
+MAKE_CONFIG = ROOT / "deploy" / "zenoh" / "make-config.py"
+
+
+def test_behind_a_secured_router_a_client_reaches_only_the_envs_it_is_allowed(tmp_path, learner_bin):
+    certs = tmp_path / "certs"
+    subprocess.run(["bash", MAKE_CERTS, certs, "router=router,IP:127.0.0.1", "env-server=mcc-server",
+                    "env-client=allowed", "env-client=stranger"], check=True, capture_output=True)
+
+    def config(role, name, *extra):
+        out = tmp_path / f"{name}.json5"
+        subprocess.run([sys.executable, MAKE_CONFIG, role, "--certs", certs, "--name", name, "-o", out, *extra], check=True)
+        return str(out)
+
+    router_cfg = config("router", "router", "--run", "envs", "--env-server", "mcc-server=mcc",
+                        "--env-client", "allowed=mcc")
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    router = subprocess.Popen([str(learner_bin), "router", "--zenoh-config", router_cfg, "--listen", endpoint],
+                              stderr=subprocess.DEVNULL)
+    server = None
+    try:
+        time.sleep(1.0)
+        server = subprocess.Popen([str(VALEX), "serve-env", "--env", "MountainCarContinuous-v0", "--name", "mcc",
+                                   "--connect", endpoint, "--zenoh-config", config("client", "mcc-server")],
+                                  stderr=subprocess.PIPE, text=True)
+        assert "serving" in server.stderr.readline()
+        time.sleep(0.5)  # the queryable's declaration reaches the router
+        allowed = EnvClient("mcc", [endpoint], zenoh_config=config("client", "allowed"))
+        assert allowed.reset(seed=0)[0].shape == (1, 2)
+        allowed.step(np.zeros((1, 1)))
+        allowed.close()
+        with pytest.raises(TimeoutError, match="'mcc'"):  # a valid certificate the ACL does not list
+            EnvClient("mcc", [endpoint], timeout=1.0, zenoh_config=config("client", "stranger"))
+        with pytest.raises(ConnectionError):  # no certificate at all
+            EnvClient("mcc", [endpoint.replace("tls/", "tcp/")], timeout=1.0)
+    finally:
+        for proc in filter(None, (server, router)):
+            proc.terminate()
+            proc.wait(10)

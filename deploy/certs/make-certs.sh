@@ -5,7 +5,7 @@
 #
 #   deploy/certs/make-certs.sh [--days N] OUT_DIR ROLE=NAME[,SAN...] ...
 #
-# ROLE is actor, learner or router; NAME becomes the CN (actors: the actor id). SANs name where a
+# ROLE is actor, learner, router, env-server or env-client; NAME becomes the CN (actors: the actor id). SANs name where a
 # listener is reached (checked by clients: verify_name_on_connect), e.g. IP:10.0.0.5 or
 # DNS:learner.example; DNS:NAME is always added. Writes OUT_DIR/ca.pem (trust anchor, give it to
 # everyone), OUT_DIR/ca.key (keep it off the hosts), and OUT_DIR/NAME.pem + NAME.key per name.
@@ -38,7 +38,8 @@ for spec in "$@"; do
   role=${spec%%=*}
   rest=${spec#*=}
   name=${rest%%,*}
-  case "$role" in actor|learner|router) ;; *) echo "error: $spec: ROLE must be actor, learner or router" >&2; exit 2 ;; esac
+  case "$role" in actor|learner|router|env-server|env-client) ;;
+    *) echo "error: $spec: ROLE must be actor, learner, router, env-server or env-client" >&2; exit 2 ;; esac
   # The same rule as protocol/src/keys.rs: an actor id is one key-expression chunk.
   [[ "$name" =~ ^[A-Za-z0-9_.-]{1,128}$ ]] || { echo "error: $spec: NAME must be 1-128 characters of A-Z a-z 0-9 _ - ." >&2; exit 2; }
   san="DNS:$name"
