@@ -216,6 +216,17 @@ def test_a_policy_returns_the_same_through_remote_env_as_locally(hopper, tmp_pat
     assert rust["returns"] == pytest.approx(local, rel=1e-4)
 
 
+def test_the_rust_client_names_a_missing_server_and_a_mismatched_policy(hopper, tmp_path, learner_bin):
+    pol = write_policy(tmp_path / "policy", env_id="Hopper-v5", obs_dim=11, act_dim=3)
+    base = [str(learner_bin), "eval", "--policy", str(pol), "--connect", hopper.endpoint, "--timeout", "1"]
+    out = subprocess.run(base + ["--remote-env", "nobody"], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 1 and 'no reply from env server "nobody"' in out.stderr
+    small = write_policy(tmp_path / "small", env_id="Hopper-v5", obs_dim=4, act_dim=3)
+    out = subprocess.run(base[:3] + [str(small)] + base[4:] + ["--remote-env", "hopper"], capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 1 and "takes 4 and gives 3" in out.stderr, out.stderr
+
+
 def test_two_clients_at_once_each_get_their_own_envs(mcc):
     a, b = mcc.env(), mcc.env()
     twins = [gym.make("MountainCarContinuous-v0"), gym.make("MountainCarContinuous-v0")]
