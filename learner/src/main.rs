@@ -275,8 +275,8 @@ async fn train(args: TrainArgs) -> Result<()> {
     if let Some(ev) = summary.eval {
         println!(
             "final evaluation (πi v{}, {} episodes, deterministic): return {:.1} ± {:.1}{}",
-            ev.policy_version, ev.episodes, ev.mean, ev.std,
-            ev.success_rate.map(|s| format!(", success {:.0}%", 100.0 * s)).unwrap_or_default()
+            ev.policy_version, ev.summary.episodes, ev.summary.mean, ev.summary.std,
+            ev.summary.success_rate.map(|s| format!(", success {:.0}%", 100.0 * s)).unwrap_or_default()
         );
     }
     Ok(())

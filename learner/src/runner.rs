@@ -22,6 +22,7 @@ use crate::algo::{Algo, Spaces};
 use crate::buffer::{admit, Admission, Batch};
 use crate::checkpoint::{self, TrainState};
 use crate::config::{Config, Mode};
+use crate::evaluate::EpisodeSummary;
 use crate::metrics::{trained_chunks, Counters, MetricsWriter};
 use crate::supervisor::{self, LocalActors};
 use crate::transport;
@@ -48,32 +49,16 @@ pub struct Summary {
 pub struct EvalResult {
     pub policy_version: u64,
     pub global_step: u64,
-    pub episodes: usize,
-    pub returns: Vec<f64>,
-    pub lengths: Vec<u32>,
-    pub mean: f64,
-    pub std: f64,
-    pub success_rate: Option<f64>,
+    #[serde(flatten)]
+    pub summary: EpisodeSummary,
 }
 
 impl EvalResult {
     fn from_episodes(version: u64, global_step: u64, eps: &[EpisodeStats]) -> EvalResult {
-        let returns: Vec<f64> = eps.iter().map(|e| e.episode_return).collect();
-        let n = returns.len().max(1) as f64;
-        let mean = returns.iter().sum::<f64>() / n;
-        let std = (returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n).sqrt();
-        let successes: Vec<bool> = eps.iter().filter_map(|e| e.success).collect();
-        EvalResult {
-            policy_version: version,
-            global_step,
-            episodes: eps.len(),
-            lengths: eps.iter().map(|e| e.length).collect(),
-            returns,
-            mean,
-            std,
-            success_rate: (!successes.is_empty())
-                .then(|| successes.iter().filter(|&&s| s).count() as f64 / successes.len() as f64),
-        }
+        let returns = eps.iter().map(|e| e.episode_return).collect();
+        let lengths = eps.iter().map(|e| e.length).collect();
+        let summary = EpisodeSummary::new(returns, lengths, eps.iter().map(|e| e.success));
+        EvalResult { policy_version: version, global_step, summary }
     }
 }
 
@@ -657,12 +642,12 @@ async fn run_loop(lp: &mut Loop, restored: Option<(Algo, TrainState)>) -> Result
         row.insert("ingest/refused".into(), json!(Counters::get(&lp.counters.refused)));
         row.insert("ingest/mb".into(), json!(Counters::get(&lp.counters.bytes_in) as f64 / 1e6));
         for ev in lp.finished_evals() {
-            row.insert("eval/return_mean".into(), json!(ev.mean));
-            row.insert("eval/return_min".into(), json!(ev.returns.iter().copied().fold(f64::INFINITY, f64::min)));
+            row.insert("eval/return_mean".into(), json!(ev.summary.mean));
+            row.insert("eval/return_min".into(), json!(ev.summary.returns.iter().copied().fold(f64::INFINITY, f64::min)));
             row.insert("eval/global_step".into(), json!(ev.global_step));
-            row.insert("eval/return_std".into(), json!(ev.std));
+            row.insert("eval/return_std".into(), json!(ev.summary.std));
             row.insert("eval/policy_version".into(), json!(ev.policy_version));
-            if let Some(s) = ev.success_rate {
+            if let Some(s) = ev.summary.success_rate {
                 row.insert("eval/success_rate".into(), json!(s));
             }
         }
