@@ -1,6 +1,6 @@
 """Faults on the multi-host harness (deploy/multihost/): a router, a learner and two actors, each
 in its own network namespace, over TLS with mutual authentication and the router's access
-control. After every fault the run's books must balance (`assert_books_balance`)."""
+control. After every fault the run's books must balance (`books.audit`)."""
 
 import contextlib
 import json
@@ -15,7 +15,9 @@ import pytest
 from conftest import ROOT, run_name
 
 sys.path.insert(0, str(ROOT / "deploy" / "multihost"))
+import books  # noqa: E402
 import netns  # noqa: E402
+from books import jsonl  # noqa: E402
 from cluster import Cluster, wait_for  # noqa: E402
 
 WHY_NOT = netns.available()
@@ -45,10 +47,6 @@ def train(c, run_dir, iterations, *extra):
     return c.start_learner(run_dir, "--config", str(CONFIG), "--name", c.run, "--total-steps", str(BATCH * iterations), *extra)
 
 
-def jsonl(path):
-    return [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
-
-
 def client(c, host, *args, timeout=120):
     r = c.lab.run(host, [PYTHON, CLIENT, *map(str, args)], timeout=timeout, env=c.env)
     assert r.returncode == 0, r.stderr[-3000:]
@@ -64,25 +62,8 @@ def finish(c, learner, timeout=180):
 
 
 def assert_books_balance(run_dir, actors=("actor-0", "actor-1")):
-    """global_step is the sum of the steps of the chunks trained on; each version is trained once,
-    in order, on chunks made under it, at most one per actor; checkpoints move forward and agree
-    with the metrics."""
-    rows, batches = jsonl(run_dir / "metrics.jsonl"), jsonl(run_dir / "batches.jsonl")
-    assert rows and [r["iteration"] for r in rows] == list(range(1, len(rows) + 1))
-    assert [b["iteration"] for b in batches] == [r["iteration"] for r in rows]
-    assert [b["policy_version"] for b in batches] == list(range(len(batches)))
-    step, trained = 0, set()
-    for r, b in zip(rows, batches):
-        step += sum(ch["steps"] for ch in b["chunks"])
-        assert r["global_step"] == step, (r["iteration"], r["global_step"], step)
-        for ch in b["chunks"]:
-            assert ch["version"] == b["policy_version"] and ch["actor"] in actors, ch
-            assert (ch["actor"], ch["version"]) not in trained, f"{ch} trained twice"
-            trained.add((ch["actor"], ch["version"]))
-    states = [json.loads((d / "state.json").read_text()) for d in sorted((run_dir / "checkpoints").iterdir())]
-    assert states and [s["iteration"] for s in states] == sorted({s["iteration"] for s in states})
-    for s in states:
-        assert s["global_step"] == rows[s["iteration"] - 1]["global_step"] and s["version"] == s["iteration"]
+    rows, batches, problems = books.audit(run_dir, actors)
+    assert not problems, problems
     return rows, batches
 
 

@@ -8,11 +8,13 @@ highway-env is imported only when a scenario is actually made.
 __version__ = "0.1.0"
 
 REMOTE_ID = "valex/Remote-v0"
+SLEEP_ID = "valex/Sleep-v0"
 ROUNDABOUT_IDS = {"valex/RoundaboutOneCar-v0": 1, "valex/RoundaboutTwoCars-v0": 2}
 
 
 def register_envs() -> None:
-    """Register the roundabout scenarios and ``valex/Remote-v0`` (idempotent; a no-op without gymnasium)."""
+    """Register the roundabout scenarios, ``valex/Remote-v0`` and ``valex/Sleep-v0`` (idempotent; a
+    no-op without gymnasium)."""
     try:
         from gymnasium.envs.registration import register, registry
     except ImportError:
@@ -22,6 +24,8 @@ def register_envs() -> None:
             register(id=env_id, entry_point="valex.scenarios.roundabout:RoundaboutEnv", kwargs={"cars": cars})
     if REMOTE_ID not in registry:  # an env served by `valex serve-env`; the server applies any time limit
         register(id=REMOTE_ID, entry_point="valex.envserver.client:RemoteEnv")
+    if SLEEP_ID not in registry:  # a step costing wall time, not CPU: simulated actor hosts (bench/scaling.py)
+        register(id=SLEEP_ID, entry_point="valex.sleep_env:SleepEnv")
 
 
 register_envs()

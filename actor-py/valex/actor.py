@@ -37,6 +37,7 @@ from .evaluation import Evaluator, eval_seed
 from .policy import Behaviour
 from .protocol import keys
 from .transport import DEFAULT_CONNECT, ConfigFileError, get_one, open_session_retry, reliable_publisher
+from .weights_log import WeightsLog
 
 EXIT_OK, EXIT_ERROR, EXIT_REJECTED = 0, 1, 3
 HELLO_EVERY_S = 2.0  # re-send Hello this often while no weights have arrived
@@ -100,6 +101,7 @@ class Actor:
         self.behaviour: Optional[Behaviour] = None
         self.pending_evals: list = []
         self._bad_logged: set = set()
+        self.weights_log = WeightsLog(session, self.run_name, args.weights_log) if args.weights_log else None
 
     # ------------------------------------------------------------------ messages in
 
@@ -248,6 +250,8 @@ class Actor:
 
     def close(self) -> None:
         self.evaluator.close()
+        if self.weights_log is not None:
+            self.weights_log.close()
         self.token.undeclare()
 
     def log(self, msg: str) -> None:
@@ -280,6 +284,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--max-chunks", type=int, metavar="N", help="stop after N chunks (tests)")
     ap.add_argument("--log-every", type=int, default=50, metavar="N", help="progress line every N chunks (default 50)")
     ap.add_argument("--quiet", action="store_true", help="no progress lines (errors are still printed)")
+    ap.add_argument("--weights-log", metavar="FILE", help="append '<version> <unix time>' per Weights arrival "
+                    "(broadcast latency, bench/scaling.py)")
     args = ap.parse_args(argv)
     args.connect = args.connect or [DEFAULT_CONNECT]
     for name, value, low in (("--num-envs", args.num_envs, 1), ("--seed", args.seed, 0),

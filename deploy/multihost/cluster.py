@@ -78,12 +78,13 @@ class Cluster:
                                           "--zenoh-config", self.config("learner")],
                               self.log("learner"), env=self.env, cwd=ROOT)
 
-    def start_actor(self, i: int, env_id: str, seed: int | None = None) -> subprocess.Popen:
+    def start_actor(self, i: int, env_id: str, seed: int | None = None, num_envs: int = 2, extra=()) -> subprocess.Popen:
+        """Actor i on its host; ``extra`` appends valex-actor flags (e.g. ``--weights-log``)."""
         a = self.actor_ids[i]
-        return self.lab.start(f"actor{i}", [self.python, "-m", "valex.actor", "--env", env_id, "--num-envs", "2",
+        return self.lab.start(f"actor{i}", [self.python, "-m", "valex.actor", "--env", env_id, "--num-envs", num_envs,
                                             "--connect", self.endpoint, "--zenoh-config", self.config(a), "--run", self.run,
                                             "--actor-id", a, "--seed", 1000 * (i + 1) if seed is None else seed,
-                                            "--timeout", "120", "--log-every", "1"],
+                                            "--timeout", "120", "--log-every", "1", *extra],
                               self.log(a), env=self.env)
 
 
@@ -99,20 +100,33 @@ def wait_for(what: str, cond, timeout: float, procs=()) -> None:
         time.sleep(0.1)
 
 
+def add_program_args(ap: argparse.ArgumentParser) -> None:
+    """--learner-bin and --python, for every program that drives a lab (this one, bench/chaos.py,
+    bench/scaling.py)."""
+    ap.add_argument("--learner-bin", type=Path, default=Path(os.environ.get("VALEX_LEARNER_BIN", ROOT / "target/release/valex-learner")))
+    ap.add_argument("--python", type=Path, default=ROOT / ".venv/bin/python")
+
+
+def lab_ready() -> bool:
+    """Says on stderr why no lab can be built here, or makes SIGTERM/SIGHUP tear the lab down."""
+    why = netns.available()
+    if why:
+        print(f"error: {why}", file=sys.stderr)
+        return False
+    netns.teardown_on_signals()
+    return True
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="cluster.py", description=__doc__.split("\n\n")[0])
     ap.add_argument("--actors", type=int, default=2, help="actor hosts (default 2)")
     ap.add_argument("--config", type=Path, default=ROOT / "tests/configs/mountaincar-multihost.toml", help="learner preset")
     ap.add_argument("--total-steps", type=int, default=8192)
-    ap.add_argument("--learner-bin", type=Path, default=Path(os.environ.get("VALEX_LEARNER_BIN", ROOT / "target/release/valex-learner")))
-    ap.add_argument("--python", type=Path, default=ROOT / ".venv/bin/python")
+    add_program_args(ap)
     ap.add_argument("--keep", type=Path, help="folder for certificates, configs, logs and the run (default: a temporary one, deleted)")
     a = ap.parse_args(argv)
-    why = netns.available()
-    if why:
-        print(f"error: {why}", file=sys.stderr)
+    if not lab_ready():
         return 1
-    netns.teardown_on_signals()
     with tempfile.TemporaryDirectory() as tmp:
         work = a.keep or Path(tmp)
         work.mkdir(parents=True, exist_ok=True)

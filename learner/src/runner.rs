@@ -176,9 +176,13 @@ struct Outbox {
 }
 
 impl Outbox {
-    async fn publish_weights(&self, bytes: Vec<u8>) -> Result<()> {
+    async fn publish_weights(&self, version: u64, bytes: Vec<u8>) -> Result<()> {
         let bytes = Arc::new(bytes);
         *self.current.write().expect("weights lock") = bytes.clone();
+        // Off unless RUST_LOG enables this target: the wall-clock stamp bench/scaling.py pairs with
+        // each actor's receipt time (`--weights-log`) to measure broadcast latency.
+        tracing::debug!(target: "valex_learner::broadcast", "weights v{version} published at unix {:.6}",
+                        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default().as_secs_f64());
         self.weights.put(bytes.as_ref().clone()).await.map_err(|e| anyhow::anyhow!("publishing weights: {e}"))
     }
 
@@ -557,7 +561,7 @@ async fn run_loop(lp: &mut Loop, restored: Option<(Algo, TrainState)>) -> Result
 
     while state.global_step < cfg.run.total_steps {
         let v = state.version;
-        lp.out.publish_weights(encode(&algo.weights(v, plan.clone()))).await?;
+        lp.out.publish_weights(v, encode(&algo.weights(v, plan.clone()))).await?;
         let collect_start = Instant::now();
 
         // Collect the batch for version v.
@@ -700,7 +704,7 @@ async fn run_loop(lp: &mut Loop, restored: Option<(Algo, TrainState)>) -> Result
 
     // Final weights, checkpoint, export, evaluation.
     let final_weights = encode(&algo.weights(state.version, plan.clone()));
-    lp.out.publish_weights(final_weights).await?;
+    lp.out.publish_weights(state.version, final_weights).await?;
     checkpoint::save(&lp.run_dir, &algo, &state, cfg.checkpoint.keep)?;
     checkpoint::export_policy(&lp.run_dir, &algo, state.version, state.global_step)?;
     let eval = final_eval(lp, &state).await?;
