@@ -1,0 +1,239 @@
+"""The chaos run (issue 9, item 4): M1 on MountainCarContinuous-v0 across the multi-host harness
+(deploy/multihost/: a router, a learner and --actors actor hosts in network namespaces, TLS and
+the ACL, a 3 s zenoh lease so that cut links drop sessions), trained to a fixed step budget while
+a seeded random schedule injects faults one after another, every --min-gap..--max-gap seconds:
+
+- actor_kill: SIGKILL one actor, restart it with its id (and a fresh seed) 1-6 s later;
+- learner_kill: SIGKILL the learner, restart it with `--resume` 1-5 s later (only once a
+  checkpoint exists);
+- link_down: take one host's link (an actor's, or the learner's) down for 2-8 s.
+
+No fault is started once the run is past --quiet-after of its budget: a learner killed during
+the final export and evaluation cannot be resumed (the run is complete) and would leave no
+eval.json. Then the books are audited (deploy/multihost/books.py plus the checks below) and the
+final deterministic evaluation is compared with undisturbed runs of the same config, seeds
+--undisturbed-seeds (the chaos run's own seed among them).
+
+"Within seed noise" is decided by one rule, fixed before the run: the chaos run's final return
+lies within mean ± 3 sample standard deviations of the undisturbed runs' final returns.
+
+Writes bench/results/chaos.json after the chaos run and again after each undisturbed run. Root.
+
+  python3 bench/chaos.py [--fault-seed 7] [--seed 1] [--undisturbed-seeds 1 2 3 4] [--total-steps 204800]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections import Counter
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "deploy" / "multihost"))
+import books  # noqa: E402
+import netns  # noqa: E402
+from cluster import Cluster, add_program_args, lab_ready  # noqa: E402
+from common import ROOT, write_result  # noqa: E402
+
+CONFIG = ROOT / "configs" / "mountaincar-m1.toml"
+ENV_ID = "MountainCarContinuous-v0"
+ENVS_PER_ACTOR = 2
+LEASE_MS = 3000
+
+
+class Run:
+    """One training on a fresh lab: learner, actors, and the restarts a fault schedule asks for."""
+
+    def __init__(self, lab: netns.Lab, work: Path, a, seed: int):
+        self.a, self.seed, self.lab = a, seed, lab
+        self.c = Cluster(lab, work, f"chaos-{seed}-{os.getpid()}", a.actors, a.learner_bin, a.python, lease_ms=LEASE_MS)
+        self.run_dir = work / "run"
+        self.restarts = Counter()
+        self.c.start_router()
+        self.learner = self.c.start_learner(
+            self.run_dir, "--config", str(CONFIG), "--name", self.c.run, "--seed", str(seed),
+            "--total-steps", str(a.total_steps), "--set", f"rollout.actors={a.actors}",
+            "--set", f"rollout.envs_per_actor={ENVS_PER_ACTOR}", "--set", "checkpoint.every_iterations=2",
+            "--set", "actors.stall_timeout_s=120")
+        self.actors = [self.start_actor(i) for i in range(a.actors)]
+
+    def start_actor(self, i: int) -> subprocess.Popen:
+        seed = self.seed * 1000003 + 10000 * (i + 1) + 100 * self.restarts[i]
+        return self.c.start_actor(i, ENV_ID, seed=seed, num_envs=ENVS_PER_ACTOR, extra=["--log-every", "20"])
+
+    def step(self) -> int:
+        rows = books.jsonl(self.run_dir / "metrics.jsonl")
+        return rows[-1]["global_step"] if rows else 0
+
+    def wait(self, seconds: float) -> bool:
+        """Sleeps up to ``seconds``; False as soon as the learner has exited (finished or failed)."""
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            if self.learner.poll() is not None:
+                return False
+            time.sleep(0.2)
+        return True
+
+    def finish(self) -> None:
+        code = self.learner.wait(timeout=self.a.timeout)
+        if code != 0:
+            raise RuntimeError(f"learner exited {code}:\n{self.c.log('learner').read_text()[-3000:]}")
+        for p in self.actors:
+            p.wait(timeout=60)
+
+    # ------------------------------------------------------------------ faults
+
+    def actor_kill(self, rng: random.Random) -> dict:
+        i = rng.randrange(len(self.actors))
+        self.actors[i].send_signal(signal.SIGKILL)
+        self.actors[i].wait()
+        down = rng.uniform(1, 6)
+        time.sleep(down)
+        self.restarts[i] += 1
+        self.actors[i] = self.start_actor(i)
+        return {"actor": self.c.actor_ids[i], "down_s": round(down, 2)}
+
+    def learner_kill(self, rng: random.Random) -> dict:
+        self.learner.send_signal(signal.SIGKILL)
+        self.learner.wait()
+        folder = self.run_dir / "checkpoints"
+        checkpoint = max(int(d.name) for d in folder.iterdir() if d.name.isdigit())
+        down = rng.uniform(1, 5)
+        time.sleep(down)
+        self.learner = self.c.start_learner(self.run_dir, "--resume", str(self.run_dir),
+                                            "--total-steps", str(self.a.total_steps))
+        return {"resumed_from_iteration": checkpoint, "down_s": round(down, 2)}
+
+    def link_down(self, rng: random.Random) -> dict:
+        host = rng.choice([f"actor{i}" for i in range(len(self.actors))] + ["learner"])
+        down = rng.uniform(2, 8)
+        self.lab.outage(host, down)
+        return {"host": host, "down_s": round(down, 2)}
+
+    def has_checkpoint(self) -> bool:
+        folder = self.run_dir / "checkpoints"
+        return folder.exists() and any(d.name.isdigit() for d in folder.iterdir())
+
+
+def inject(run: Run, a) -> list:
+    rng = random.Random(a.fault_seed)
+    faults, start = [], time.monotonic()
+    while run.wait(rng.uniform(a.min_gap, a.max_gap)):
+        at = run.step()
+        if at >= a.quiet_after * a.total_steps:
+            break
+        kind = rng.choice(["actor_kill", "learner_kill", "link_down"])
+        if kind == "learner_kill" and not run.has_checkpoint():
+            kind = "actor_kill"
+        t = round(time.monotonic() - start, 1)
+        detail = getattr(run, kind)(rng)
+        faults.append({"kind": kind, "t_s": t, "global_step": at, **detail})
+        print(f"fault {len(faults)}: {faults[-1]}", flush=True)
+    return faults
+
+
+def consistency(run: Run, faults: list) -> dict:
+    """The checks, each with its outcome: the books audit, the budget reached and evaluated, one
+    resume per learner kill, no malformed message, every actor present after its last restart."""
+    rows, batches, problems = books.audit(run.run_dir, run.c.actor_ids)
+    final = books.jsonl(run.run_dir / "metrics.jsonl")[-1]
+    evaluation = json.loads((run.run_dir / "eval.json").read_text())
+    resumes = run.c.log("learner").read_text().count("resuming from")
+    kills = sum(f["kind"] == "learner_kill" for f in faults)
+    last_version = batches[-1]["policy_version"]
+    late = {a: max((ch["version"] for b in batches for ch in b["chunks"] if ch["actor"] == a), default=-1)
+            for a in run.c.actor_ids}
+    checks = {
+        "books_audit": {"ok": not problems, "problems": problems[:20],
+                        "what": "global_step = sum of the accepted chunks' steps (batches.jsonl) at every iteration; "
+                                "versions 0..n-1 each trained once on chunks of that version, at most one per actor; "
+                                "checkpoints strictly increasing and equal to the metrics at their iteration"},
+        "budget_reached": {"ok": final["global_step"] >= run.a.total_steps and evaluation["global_step"] == final["global_step"],
+                           "global_step": final["global_step"], "eval_global_step": evaluation["global_step"]},
+        "one_resume_per_learner_kill": {"ok": resumes == kills, "resumes": resumes, "learner_kills": kills},
+        "no_invalid_messages": {"ok": final.get("ingest/invalid", 0) == 0, "ingest/invalid": final.get("ingest/invalid"),
+                                "ingest/refused": final.get("ingest/refused"), "ingest/stale": final.get("ingest/stale")},
+        "every_actor_back_by_the_end": {"ok": all(v >= last_version - 3 for v in late.values()),
+                                        "last_version_per_actor": late, "last_version": last_version},
+    }
+    return {"ok": all(c["ok"] for c in checks.values()), "checks": checks, "iterations": len(rows)}
+
+
+def train(a, seed: int, chaos: bool) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        hosts = ["router", "learner"] + [f"actor{i}" for i in range(a.actors)]
+        with netns.Lab(hosts) as lab:
+            t0 = time.monotonic()
+            run = Run(lab, work, a, seed)
+            faults = inject(run, a) if chaos else []
+            run.finish()
+            wall = time.monotonic() - t0
+            evaluation = json.loads((run.run_dir / "eval.json").read_text())
+            return {"seed": seed, "wall_s": round(wall, 1), "final_return": round(evaluation["mean"], 3),
+                    "eval_returns": [round(r, 2) for r in evaluation["returns"]], "faults": faults,
+                    "consistency": consistency(run, faults)}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="chaos.py", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--actors", type=int, default=4)
+    ap.add_argument("--seed", type=int, default=1, help="training seed of the chaos run")
+    ap.add_argument("--fault-seed", type=int, default=7)
+    ap.add_argument("--undisturbed-seeds", type=int, nargs="*", default=[1, 2, 3, 4])
+    ap.add_argument("--total-steps", type=int, default=204800)
+    ap.add_argument("--min-gap", type=float, default=5.0)
+    ap.add_argument("--max-gap", type=float, default=12.0)
+    ap.add_argument("--quiet-after", type=float, default=0.85, help="share of the budget after which no fault starts")
+    ap.add_argument("--timeout", type=float, default=900)
+    add_program_args(ap)
+    a = ap.parse_args(argv)
+    if not lab_ready():
+        return 1
+    chaos = train(a, a.seed, chaos=True)
+    undisturbed = []
+    for seed in [None] + a.undisturbed_seeds:
+        if seed is not None:
+            undisturbed.append(train(a, seed, chaos=False))
+        write(a, chaos, undisturbed)
+    return 0 if chaos["consistency"]["ok"] else 1
+
+
+def write(a, chaos: dict, undisturbed: list) -> None:
+    returns = [u["final_return"] for u in undisturbed]
+    same_seed = next((u["final_return"] for u in undisturbed if u["seed"] == a.seed), None)
+    within = None
+    if len(returns) >= 2:
+        mean, std = statistics.mean(returns), statistics.stdev(returns)
+        within = {"rule": "|chaos - mean| <= 3 * sample std of the undisturbed final returns",
+                  "mean": round(mean, 3), "std": round(std, 3), "ok": abs(chaos["final_return"] - mean) <= 3 * std}
+    write_result("chaos", {
+        "faults": dict(Counter(f["kind"] for f in chaos["faults"])), "fault_list": chaos["faults"],
+        "final_return": chaos["final_return"], "undisturbed_return": same_seed,
+        "undisturbed_returns": {str(u["seed"]): u["final_return"] for u in undisturbed},
+        "within_seed_noise": within,
+        "counters_consistent": chaos["consistency"]["ok"], "consistency": chaos["consistency"],
+        "chaos_wall_s": chaos["wall_s"], "undisturbed_wall_s": {str(u["seed"]): u["wall_s"] for u in undisturbed},
+        "undisturbed_consistent": {str(u["seed"]): u["consistency"]["ok"] for u in undisturbed},
+        "total_steps": a.total_steps, "actors": a.actors, "envs_per_actor": ENVS_PER_ACTOR, "seed": a.seed,
+        "fault_seed": a.fault_seed,
+    }, notes=(
+        "configs/mountaincar-m1.toml (CleanRL PPO, batch 2048) with 4 actor hosts x 2 envs, checkpoint every 2 "
+        "iterations, on deploy/multihost (router, learner and actors in their own network namespaces, TLS + ACL, "
+        f"zenoh lease {LEASE_MS} ms). final_return = mean of the final deterministic evaluation (eval.json, 10 "
+        "episodes). undisturbed_return = the same config and seed without faults; undisturbed_returns over seeds "
+        "give the seed noise. A sync run with faults is not the same computation as without (partial batches "
+        "while an actor is missing, chunks refused after a resume), so the comparison is statistical."))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
