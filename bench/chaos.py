@@ -19,7 +19,7 @@ lies within mean ± 3 sample standard deviations of the undisturbed runs' final 
 
 Writes bench/results/chaos.json after the chaos run and again after each undisturbed run. Root.
 
-  python3 bench/chaos.py [--fault-seed 7] [--seed 1] [--undisturbed-seeds 1 2 3 4] [--total-steps 204800]
+  python3 bench/chaos.py [--fault-seed 7] [--seed 1] [--undisturbed-seeds 1 2 3 4] [--total-steps 1228800]
 """
 
 from __future__ import annotations
@@ -190,9 +190,9 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=1, help="training seed of the chaos run")
     ap.add_argument("--fault-seed", type=int, default=7)
     ap.add_argument("--undisturbed-seeds", type=int, nargs="*", default=[1, 2, 3, 4])
-    ap.add_argument("--total-steps", type=int, default=204800)
-    ap.add_argument("--min-gap", type=float, default=5.0)
-    ap.add_argument("--max-gap", type=float, default=12.0)
+    ap.add_argument("--total-steps", type=int, default=1228800)
+    ap.add_argument("--min-gap", type=float, default=2.0)
+    ap.add_argument("--max-gap", type=float, default=6.0)
     ap.add_argument("--quiet-after", type=float, default=0.85, help="share of the budget after which no fault starts")
     ap.add_argument("--timeout", type=float, default=900)
     add_program_args(ap)
