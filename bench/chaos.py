@@ -1,7 +1,8 @@
 """The chaos run (issue 9, item 4): M1 on MountainCarContinuous-v0 across the multi-host harness
 (deploy/multihost/: a router, a learner and --actors actor hosts in network namespaces, TLS and
 the ACL, a 3 s zenoh lease so that cut links drop sessions), trained to a fixed step budget while
-a seeded random schedule injects faults one after another, every --min-gap..--max-gap seconds:
+a seeded random schedule injects faults one after another, every --min-gap..--max-gap seconds,
+in rounds that hold each kind once in a random order:
 
 - actor_kill: SIGKILL one actor, restart it with its id (and a fresh seed) 1-6 s later;
 - learner_kill: SIGKILL the learner, restart it with `--resume` 1-5 s later (only once a
@@ -48,6 +49,7 @@ CONFIG = ROOT / "configs" / "mountaincar-m1.toml"
 ENV_ID = "MountainCarContinuous-v0"
 ENVS_PER_ACTOR = 2
 LEASE_MS = 3000
+KINDS = ["actor_kill", "learner_kill", "link_down"]
 
 
 class Run:
@@ -126,12 +128,14 @@ class Run:
 
 def inject(run: Run, a) -> list:
     rng = random.Random(a.fault_seed)
-    faults, start = [], time.monotonic()
+    faults, start, kinds = [], time.monotonic(), []
     while run.wait(rng.uniform(a.min_gap, a.max_gap)):
         at = run.step()
         if at >= a.quiet_after * a.total_steps:
             break
-        kind = rng.choice(["actor_kill", "learner_kill", "link_down"])
+        if not kinds:  # rounds of the three kinds in a shuffled order: none left out by chance
+            kinds = rng.sample(KINDS, len(KINDS))
+        kind = kinds.pop()
         if kind == "learner_kill" and not run.has_checkpoint():
             kind = "actor_kill"
         t = round(time.monotonic() - start, 1)
@@ -192,7 +196,7 @@ def main(argv=None) -> int:
     ap.add_argument("--undisturbed-seeds", type=int, nargs="*", default=[1, 2, 3, 4])
     ap.add_argument("--total-steps", type=int, default=1228800)
     ap.add_argument("--min-gap", type=float, default=2.0)
-    ap.add_argument("--max-gap", type=float, default=6.0)
+    ap.add_argument("--max-gap", type=float, default=5.0)
     ap.add_argument("--quiet-after", type=float, default=0.85, help="share of the budget after which no fault starts")
     ap.add_argument("--timeout", type=float, default=900)
     add_program_args(ap)
