@@ -4,6 +4,7 @@
 use valex_protocol::Rollout;
 
 use crate::config::Mode;
+use crate::metrics::Counters;
 
 /// What to do with an arriving chunk, given the learner's current policy version.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -28,6 +29,26 @@ pub fn admit(current: u64, chunk_version: u64, mode: Mode, max_policy_lag: u64) 
         Admission::Stale { lag }
     } else {
         Admission::Accept
+    }
+}
+
+/// The checks a decoded chunk passes before it may join version `current`'s batch: the run's
+/// spaces `(obs_dim, act_dim)`, then [`admit`]. A refusal is counted (`refused`, `stale`).
+pub fn admit_chunk(counters: &Counters, spaces: (usize, usize), current: u64, r: &Rollout, mode: Mode, max_policy_lag: u64) -> bool {
+    if (r.obs_dim as usize, r.act_dim as usize) != spaces {
+        Counters::bump(&counters.refused, 1);
+        return false;
+    }
+    match admit(current, r.policy_version, mode, max_policy_lag) {
+        Admission::Accept => true,
+        Admission::Stale { .. } => {
+            Counters::bump(&counters.stale, 1);
+            false
+        }
+        Admission::Future => {
+            Counters::bump(&counters.refused, 1);
+            false
+        }
     }
 }
 

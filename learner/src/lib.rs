@@ -10,6 +10,7 @@ pub mod dist;
 pub mod gae;
 pub mod gail;
 pub mod icm;
+pub mod ingest;
 #[cfg(test)]
 mod golden;
 pub mod metrics;
@@ -17,7 +18,9 @@ pub mod nn;
 pub mod normalize;
 pub mod ppo;
 pub mod probe;
+pub mod queue;
 pub mod runner;
 pub mod selector;
+pub mod sink;
 pub mod supervisor;
 pub mod transport;

@@ -8,7 +8,7 @@ use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use valex_learner::{
     config::{Config, Mode},
-    probe, runner,
+    probe, runner, sink,
     transport::TransportConfig,
 };
 use valex_protocol::Method;
@@ -127,6 +127,21 @@ enum Cmd {
         #[arg(long, default_value_t = 30)]
         timeout: u64,
     },
+    /// Ingest only, to measure a host: the run's receive path (decode, validate, bounded queue,
+    /// chunk checks) without training; one JSON line of counters per second (bench/ingest.py).
+    Ingest {
+        #[command(flatten)]
+        net: Net,
+        /// Run name: the key-expression namespace (valex/<run>/...).
+        #[arg(long, default_value = "ingest")]
+        run: String,
+        /// Seconds to run.
+        #[arg(long, default_value_t = 30.0)]
+        duration: f64,
+        /// Seconds at the start during which the queue is not drained, as during a long update.
+        #[arg(long, default_value_t = 0.0)]
+        stall: f64,
+    },
 }
 
 fn resolve(a: TrainArgs) -> Result<(Config, bool, bool)> {
@@ -211,6 +226,10 @@ async fn train(args: TrainArgs) -> Result<()> {
     Ok(())
 }
 
+fn secs(s: f64) -> Result<Duration> {
+    Duration::try_from_secs_f64(s).with_context(|| format!("{s} is not a number of seconds"))
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     tracing_subscriber::fmt()
@@ -229,6 +248,10 @@ fn main() -> ExitCode {
         match cli.command {
             Cmd::Train(args) => train(args).await,
             Cmd::Probe { net, run, timeout } => probe::run(&net.config(), &run, Duration::from_secs(timeout)).await,
+            Cmd::Ingest { net, run, duration, stall } => {
+                let args = sink::SinkArgs { duration: secs(duration)?, stall: secs(stall)? };
+                sink::run(&net.config(), &run, args).await
+            }
         }
     });
     match result {

@@ -1,6 +1,6 @@
 //! The training loop: joins the transport (events in, weights and control out) with the
-//! numerics (`Algo`). Ingest runs as its own task on the async runtime and hands decoded,
-//! validated messages over a bounded channel; the update runs on a blocking thread, so serving
+//! numerics (`Algo`). Ingest (`ingest.rs`) decodes and validates on zenoh's receive path into a
+//! bounded per-actor queue that this loop drains; the update runs on a blocking thread, so serving
 //! weights and receiving never stall behind it and a flood cannot grow memory without bound.
 
 use std::collections::{BTreeMap, VecDeque};
@@ -12,27 +12,16 @@ use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::{json, Map, Value};
 use tokio::signal::unix::{signal, Signal, SignalKind};
-use tokio::sync::mpsc;
-use valex_protocol::{
-    decode, encode, keys, Command, Control, EpisodeStats, Hello, Method, ProtocolError, Rollout, RolloutPlan,
-};
-use zenoh::sample::SampleKind;
+use valex_protocol::{encode, keys, Command, Control, EpisodeStats, Hello, Method, Rollout, RolloutPlan};
 
 use crate::algo::{Algo, Spaces};
-use crate::buffer::{admit, Admission, Batch};
+use crate::buffer::{admit_chunk, Batch};
 use crate::checkpoint::{self, TrainState};
 use crate::config::{Config, Mode};
+use crate::ingest::{self, Event, Ingest};
 use crate::metrics::{Counters, MetricsWriter};
 use crate::supervisor::{self, LocalActors};
 use crate::transport;
-
-/// Decoded, validated input, in arrival order.
-enum Event {
-    Hello(Hello),
-    Rollout(Rollout),
-    Episode(EpisodeStats),
-    Alive { actor: String, alive: bool },
-}
 
 /// Result of a finished run, printed by the CLI.
 #[derive(Debug)]
@@ -75,91 +64,6 @@ impl EvalResult {
                 .then(|| successes.iter().filter(|&&s| s).count() as f64 / successes.len() as f64),
         }
     }
-}
-
-/// Logs a refused message at most once per sender per minute; counts all of them.
-struct RefusalLog {
-    last: BTreeMap<String, Instant>,
-}
-
-impl RefusalLog {
-    fn note(&mut self, counters: &Counters, key: &str, err: &ProtocolError) {
-        Counters::bump(&counters.invalid, 1);
-        let sender = keys::actor_of(key).unwrap_or(key).to_string();
-        let now = Instant::now();
-        if self.last.get(&sender).is_none_or(|t| now.duration_since(*t) > Duration::from_secs(60)) {
-            tracing::warn!("dropped a message on {key}: {err} (further ones from {sender} are counted, logged once a minute)");
-            self.last.insert(sender, now);
-        }
-    }
-}
-
-/// A message must name the actor whose key it was published on: one actor cannot fill
-/// another's share of a sync batch.
-fn same_actor(key: &str, actor_id: &str) -> std::result::Result<(), ProtocolError> {
-    match keys::actor_of(key) {
-        Some(k) if k == actor_id => Ok(()),
-        k => Err(ProtocolError::Invalid {
-            field: "actor_id",
-            reason: format!("{actor_id:?} published on the key of {:?}", k.unwrap_or("")),
-        }),
-    }
-}
-
-/// Subscribes to every actor stream and forwards decoded messages. Runs until the session closes.
-async fn ingest(session: zenoh::Session, run: String, tx: mpsc::Sender<Event>, counters: Arc<Counters>) -> Result<()> {
-    let hellos = transport::subscribe(&session, keys::all(&run, "hello")).await?;
-    let rollouts = transport::subscribe(&session, keys::all(&run, "rollout")).await?;
-    let episodes = transport::subscribe(&session, keys::all(&run, "episode")).await?;
-    let alive = session
-        .liveliness()
-        .declare_subscriber(keys::all(&run, "alive"))
-        .history(true)
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let mut refusals = RefusalLog { last: BTreeMap::new() };
-    loop {
-        // Biased, in this order: an actor publishes a chunk's episodes before the chunk, and the
-        // runner attributes episodes to the version that played them when the chunk arrives.
-        let event = tokio::select! {
-            biased;
-            s = alive.recv_async() => { let Ok(s) = s else { break };
-                match keys::actor_of(s.key_expr().as_str()) {
-                    Some(a) => Ok(Event::Alive { actor: a.to_string(), alive: s.kind() == SampleKind::Put }),
-                    None => Err(()),
-                } }
-            s = hellos.recv_async() => { let Ok(s) = s else { break };
-                accept(&s, &counters, &mut refusals, |m: &Hello| &m.actor_id, Event::Hello) }
-            s = episodes.recv_async() => { let Ok(s) = s else { break };
-                accept(&s, &counters, &mut refusals, |m: &EpisodeStats| &m.actor_id, Event::Episode) }
-            s = rollouts.recv_async() => { let Ok(s) = s else { break };
-                accept(&s, &counters, &mut refusals, |m: &Rollout| &m.actor_id, Event::Rollout) }
-        };
-        if let Ok(event) = event {
-            if tx.send(event).await.is_err() {
-                break;
-            }
-        }
-    }
-    Ok(())
-}
-
-/// The one path every actor message takes: its bytes counted (`ingest/mb`), decoded and
-/// validated, and checked to come from the actor whose key it was published on. A refusal is
-/// counted and logged once per sender per minute (docs/design.md §4 "Limits").
-fn accept<M: valex_protocol::Message>(
-    s: &zenoh::sample::Sample,
-    counters: &Counters,
-    refusals: &mut RefusalLog,
-    actor: fn(&M) -> &String,
-    event: fn(M) -> Event,
-) -> std::result::Result<Event, ()> {
-    let bytes = transport::payload(s);
-    Counters::bump(&counters.bytes_in, bytes.len() as u64);
-    let key = s.key_expr().as_str();
-    decode::<M>(&bytes)
-        .and_then(|m| same_actor(key, actor(&m)).map(|_| event(m)))
-        .map_err(|e| refusals.note(counters, key, &e))
 }
 
 /// One registered actor.
@@ -227,7 +131,7 @@ fn check_hello(cfg: &Config, spaces: Option<&Spaces>, h: &Hello) -> std::result:
 struct Loop {
     cfg: Config,
     run_dir: PathBuf,
-    rx: mpsc::Receiver<Event>,
+    ingest: Ingest,
     out: Outbox,
     counters: Arc<Counters>,
     actors: BTreeMap<String, ActorInfo>,
@@ -258,8 +162,7 @@ impl Loop {
     /// Waits for the next event, failing after the stall timeout (actors gone or never came).
     async fn next_event(&mut self, tick: Duration) -> Result<Option<Event>> {
         tokio::select! {
-            e = self.rx.recv() => {
-                let e = e.context("ingest stopped")?;
+            e = self.ingest.queue.pop() => {
                 self.last_event = Instant::now();
                 Ok(Some(e))
             }
@@ -429,8 +332,7 @@ pub async fn train(cfg: Config, resume: bool, overwrite: bool) -> Result<Summary
     let terminate = signal(SignalKind::terminate()).context("installing the SIGTERM handler")?;
     let session = transport::open(&cfg.transport).await?;
     let counters = Arc::new(Counters::default());
-    let (tx, rx) = mpsc::channel(64);
-    let ingest_task = tokio::spawn(ingest(session.clone(), cfg.run.name.clone(), tx, counters.clone()));
+    let ingest = ingest::start(&session, &cfg.run.name, counters.clone(), ingest::QUEUE_BUDGET).await?;
     let current = Arc::new(RwLock::new(Arc::new(Vec::new())));
     let serve_task = tokio::spawn(serve_weights(session.clone(), keys::weights(&cfg.run.name), current.clone()));
     let out = Outbox {
@@ -462,7 +364,7 @@ pub async fn train(cfg: Config, resume: bool, overwrite: bool) -> Result<Summary
     let mut lp = Loop {
         cfg: cfg.clone(),
         run_dir: run_dir.clone(),
-        rx,
+        ingest,
         out,
         counters,
         actors: BTreeMap::new(),
@@ -486,7 +388,6 @@ pub async fn train(cfg: Config, resume: bool, overwrite: bool) -> Result<Summary
     if let Some(local) = local {
         local.shutdown().await;
     }
-    ingest_task.abort();
     serve_task.abort();
     let _ = session.close().await;
     result
@@ -569,20 +470,9 @@ async fn run_loop(lp: &mut Loop, restored: Option<(Algo, TrainState)>) -> Result
                 continue;
             };
             let Some(r) = lp.handle(event, Some(&algo.spaces)).await? else { continue };
-            if r.obs_dim as usize != algo.spaces.obs_dim || r.act_dim as usize != algo.spaces.act_dim {
-                Counters::bump(&lp.counters.refused, 1);
+            let spaces = (algo.spaces.obs_dim, algo.spaces.act_dim);
+            if !admit_chunk(&lp.counters, spaces, v, &r, cfg.rollout.mode, cfg.rollout.max_policy_lag) {
                 continue;
-            }
-            match admit(v, r.policy_version, cfg.rollout.mode, cfg.rollout.max_policy_lag) {
-                Admission::Accept => {}
-                Admission::Stale { .. } => {
-                    Counters::bump(&lp.counters.stale, 1);
-                    continue;
-                }
-                Admission::Future => {
-                    Counters::bump(&lp.counters.refused, 1);
-                    continue;
-                }
             }
             let entry = chunks.entry(r.actor_id.clone()).or_default();
             if plan.sync && !entry.is_empty() {
@@ -641,10 +531,7 @@ async fn run_loop(lp: &mut Loop, restored: Option<(Algo, TrainState)>) -> Result
         for (k, x) in stats.scalars() {
             row.insert(k, if x.is_finite() { json!(x) } else { Value::Null });
         }
-        row.insert("ingest/invalid".into(), json!(Counters::get(&lp.counters.invalid)));
-        row.insert("ingest/stale".into(), json!(Counters::get(&lp.counters.stale)));
-        row.insert("ingest/refused".into(), json!(Counters::get(&lp.counters.refused)));
-        row.insert("ingest/mb".into(), json!(Counters::get(&lp.counters.bytes_in) as f64 / 1e6));
+        ingest::metrics(&lp.counters, &lp.ingest.queue, &mut row);
         for ev in lp.finished_evals() {
             row.insert("eval/return_mean".into(), json!(ev.mean));
             row.insert("eval/return_min".into(), json!(ev.returns.iter().copied().fold(f64::INFINITY, f64::min)));

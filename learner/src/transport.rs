@@ -44,9 +44,15 @@ impl Default for TransportConfig {
     }
 }
 
-/// Bounded depth of every subscriber's queue: when the learner falls behind, zenoh's receive path
-/// waits (and actors' blocking puts with it) instead of memory growing without bound.
+/// Bounded depth of a [`subscribe`] queue (the probe's): when the reader falls behind, zenoh's
+/// receive path waits instead of memory growing. The learner's ingest uses [`subscribe_with`]
+/// and its own bounded queue, which never waits (`ingest.rs`).
 pub const QUEUE_DEPTH: usize = 256;
+
+/// Largest zenoh message the session reassembles: the decoder's limit plus room for the key and
+/// zenoh's own headers. zenoh's default (1 GiB) would let one bad sender make the learner
+/// buffer a gigabyte per link before the decoder could refuse it.
+pub const MAX_MESSAGE_SIZE: usize = valex_protocol::DEFAULT_MAX_PAYLOAD + (64 << 10);
 
 /// Opens the session. Multicast scouting is off: explicit endpoints only, so concurrent runs and
 /// tests on one host never find each other.
@@ -65,6 +71,7 @@ pub async fn open(cfg: &TransportConfig) -> Result<Session> {
     }
     set(&mut config, "mode", format!("{:?}", cfg.mode))?;
     set(&mut config, "scouting/multicast/enabled", "false".into())?;
+    set(&mut config, "transport/link/rx/max_message_size", MAX_MESSAGE_SIZE.to_string())?;
     if !cfg.listen.is_empty() && cfg.mode != "client" {
         set(&mut config, "listen/endpoints", serde_json::to_string(&cfg.listen)?)?;
     }
@@ -84,6 +91,19 @@ pub async fn subscribe(session: &Session, key: String) -> Result<Inbox> {
     session
         .declare_subscriber(key.clone())
         .with(zenoh::handlers::FifoChannel::new(QUEUE_DEPTH))
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))
+        .with_context(|| format!("subscribing to {key}"))
+}
+
+/// Subscribes with a callback, run on zenoh's receive path for every sample: it must not wait.
+pub async fn subscribe_with<F>(session: &Session, key: String, callback: F) -> Result<Subscriber<()>>
+where
+    F: Fn(Sample) + Send + Sync + 'static,
+{
+    session
+        .declare_subscriber(key.clone())
+        .callback(callback)
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))
         .with_context(|| format!("subscribing to {key}"))

@@ -25,3 +25,22 @@ pub enum ProtocolError {
     #[error("{field}: {reason}")]
     Invalid { field: &'static str, reason: String },
 }
+
+impl ProtocolError {
+    /// The variant's name in snake case: the Python decoder's `ProtocolError.reason`, so both
+    /// sides (and the learner's `ingest/invalid_<reason>` counters) name a refusal alike.
+    pub fn reason(&self) -> &'static str {
+        match self {
+            ProtocolError::TooLarge { .. } => "too_large",
+            ProtocolError::ShortHeader { .. } => "short_header",
+            ProtocolError::BadMagic { .. } => "bad_magic",
+            ProtocolError::UnsupportedVersion { .. } => "unsupported_version",
+            ProtocolError::UnknownKind(_) => "unknown_kind",
+            ProtocolError::WrongKind { .. } => "wrong_kind",
+            ProtocolError::Malformed { .. } => "malformed",
+            ProtocolError::Shape { .. } => "shape",
+            ProtocolError::NonFinite { .. } => "non_finite",
+            ProtocolError::Invalid { .. } => "invalid",
+        }
+    }
+}
