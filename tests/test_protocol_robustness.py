@@ -1,7 +1,4 @@
-"""Hostile bytes into the Python decoder: only ProtocolError, never another exception."""
-
-import collections
-import random
+"""Refusals of the Python decoder name what is wrong (the fuzzer is test_protocol_fuzz.py)."""
 
 import numpy as np
 import pytest
@@ -9,41 +6,6 @@ import pytest
 from valex import protocol as p
 from valex.protocol import golden
 from valex.protocol.messages import validate
-
-
-def _mutations(seed_msgs, n, rng):
-    for case in range(n):
-        b = bytearray(rng.choice(seed_msgs))
-        kind = case % 5
-        if kind == 0:
-            b = bytearray(rng.randbytes(rng.randrange(256)))
-        elif kind == 1:
-            for _ in range(1 + rng.randrange(4)):
-                b[rng.randrange(len(b))] = rng.randrange(256)
-        elif kind == 2:
-            del b[rng.randrange(len(b)):]
-        elif kind == 3:
-            b += rng.randbytes(1 + rng.randrange(16))
-        else:
-            i = p.HEADER_LEN + rng.randrange(max(1, len(b) - p.HEADER_LEN - 8))
-            if i + 8 <= len(b):
-                b[i:i + 8] = (rng.getrandbits(64) >> rng.randrange(64)).to_bytes(8, "little")
-        yield bytes(b)
-
-
-def test_100k_hostile_inputs_raise_only_protocol_error():
-    seeds = [p.encode(m) for _, m in golden.samples()]
-    rng = random.Random(1234)
-    reasons = collections.Counter()
-    for raw in _mutations(seeds, 100_000, rng):
-        try:
-            msg = p.decode_any(raw)
-        except p.ProtocolError as e:
-            reasons[e.reason] += 1
-        else:
-            assert p.encode(msg) == raw  # accepted bytes are canonical
-    for r in ("short_header", "bad_magic", "malformed", "shape", "invalid"):
-        assert reasons[r] > 0, reasons
 
 
 def _rollout():

@@ -11,6 +11,7 @@
 
 mod codec;
 mod error;
+pub mod fuzz;
 pub mod golden;
 pub mod keys;
 mod messages;

@@ -123,57 +123,35 @@ proptest! {
     }
 }
 
-/// SplitMix64: a tiny deterministic generator so the 100k cases are the same on every run.
-struct Rng(u64);
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+/// A short run of the campaign fuzzer (`valex_protocol::fuzz`; the recorded 10M-input run is
+/// bench/results/fuzz.json): 1M mutated golden messages, each Ok and canonical or a
+/// ProtocolError, never a panic, and every class of refusal reached, so the cases get past the
+/// header. The digest is the Python suite's to compare (tests/test_protocol_fuzz.py).
+#[test]
+fn a_million_mutated_messages_give_no_finding() {
+    let golden = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/golden");
+    let corpus = fuzz::load_corpus(&[&golden.join("rust"), &golden.join("py")]).unwrap();
+    assert!(corpus.len() >= 10, "golden corpus missing: {} files", corpus.len());
+    let report = fuzz::run(&corpus, 0x5eed, 0..1_000_000, |_, _| {});
+    assert!(report.findings.is_empty(), "findings (rebuild with `--example fuzz -- --seed 24301 --show CASE`): {:?}", report.findings);
+    for class in ["ok", "short_header", "bad_magic", "unsupported_version", "unknown_kind", "malformed", "shape", "non_finite", "invalid"] {
+        assert!(report.by_outcome.contains_key(class), "no {class} among {:?}", report.by_outcome);
     }
-    fn below(&mut self, n: usize) -> usize {
-        (self.next() % n as u64) as usize
-    }
+    assert!(report.by_mutator.len() == fuzz::MUTATORS.len(), "{:?}", report.by_mutator);
 }
 
-/// Random bytes, golden messages with bytes flipped, truncated, extended, and length fields
-/// overwritten with huge counts: 100k inputs, each must give Ok or a ProtocolError, no panic.
+/// The fuzzer's harness itself finds what it must: a decoder that panics is reported, not
+/// swallowed, and a mutated case is rebuilt identically from its number.
 #[test]
-fn hostile_bytes_never_panic() {
-    let seeds: Vec<Vec<u8>> = golden::samples().iter().map(|(_, m)| m.encode()).collect();
-    let mut rng = Rng(0x5eed);
-    let mut errors = std::collections::BTreeMap::<String, usize>::new();
-    for case in 0..100_000 {
-        let mut bytes = seeds[rng.below(seeds.len())].clone();
-        match case % 5 {
-            0 => bytes = (0..rng.below(256)).map(|_| rng.next() as u8).collect(),
-            1 => {
-                for _ in 0..1 + rng.below(4) {
-                    let i = rng.below(bytes.len());
-                    bytes[i] = rng.next() as u8;
-                }
-            }
-            2 => bytes.truncate(rng.below(bytes.len())),
-            3 => bytes.extend((0..1 + rng.below(16)).map(|_| rng.next() as u8)),
-            _ => {
-                // A u64 length-like field claiming a huge count at a random 8-byte-aligned offset.
-                let i = HEADER_LEN + rng.below(bytes.len().saturating_sub(HEADER_LEN + 8).max(1));
-                if i + 8 <= bytes.len() {
-                    bytes[i..i + 8].copy_from_slice(&(rng.next() >> rng.below(64)).to_le_bytes());
-                }
-            }
-        }
-        if let Err(e) = decode_any(&bytes) {
-            let name = format!("{e:?}");
-            *errors.entry(name.split([' ', '(', '{']).next().unwrap().to_string()).or_default() += 1;
-        }
-    }
-    // Every class of refusal was exercised, so the cases reach past the header.
-    for class in ["ShortHeader", "BadMagic", "Malformed", "Shape", "Invalid"] {
-        assert!(errors.contains_key(class), "no {class} among {errors:?}");
-    }
+fn the_fuzzer_reports_panics_and_rebuilds_cases() {
+    let hook = std::panic::take_hook();
+    std::panic::set_hook(Box::new(|_| {}));
+    let caught = std::panic::catch_unwind(|| fuzz::outcome_of(|_: &[u8]| -> Result<bool, ProtocolError> { panic!("boom") }, b"x"));
+    std::panic::set_hook(hook);
+    assert_eq!(caught.unwrap(), "panic");
+    let corpus = vec![b"VALX\x01\x00\x01\x00abc".to_vec()];
+    assert_eq!(fuzz::case(&corpus, 7, 42), fuzz::case(&corpus, 7, 42));
+    assert_ne!(fuzz::case(&corpus, 7, 42).0, fuzz::case(&corpus, 7, 43).0);
 }
 
 #[test]
