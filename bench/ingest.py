@@ -12,6 +12,7 @@ Peak RSS is VmHWM of /proc/<learner pid>/status. Writes bench/results/ingest.jso
 from __future__ import annotations
 
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -35,13 +36,13 @@ def proc(pid: int) -> dict:
             "cpu_s": (int(stat[11]) + int(stat[12])) * TICK}
 
 
-def phase(name: str, seconds: float, stall: float = 0.0, **load) -> dict:
+def phase(name: str, seconds: float, stall: float = 0.0, env: dict | None = None, **load) -> dict:
     """One learner (`ingest`) and one load generator; the learner's per-second lines, its last
     /proc sample, and what the generator sent."""
     port, run = free_port(), f"bench-{name}"
     sink = subprocess.Popen([str(LEARNER), "ingest", "--listen", f"tcp/127.0.0.1:{port}", "--run", run,
                              "--duration", str(seconds + stall + 4), "--stall", str(stall)],
-                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env={**os.environ, **(env or {})})
     samples, lines = [], []
     reader = threading.Thread(target=lambda: lines.extend(json.loads(l) for l in sink.stdout), daemon=True)
     reader.start()
@@ -95,13 +96,18 @@ def main():
         "valid_small_chunks": phase("small", 10, **small),
         "half_invalid": phase("mixed", 10, invalid_share=0.5, **hopper),
         "flood": phase("flood", 15, stall=15, invalid_share=0.2, actors=4, **hopper),
+        "flood_twice_as_long": phase("flood2", 30, stall=30, invalid_share=0.2, actors=4, **hopper),
+        # glibc's default (8 arenas per core), which the learner replaces with one (main.rs)
+        "flood_glibc_default_arenas": phase("flood3", 15, stall=15, invalid_share=0.2, actors=4,
+                                            env={"MALLOC_ARENA_MAX": "16"}, **hopper),
     }
     figs = {name: summary(p) for name, p in runs.items()}
     for name, p in runs.items():
         figs[name]["transitions_per_s"] = round(steady_rate(p["lines"], "transitions"))
         figs[name]["chunk_bytes"] = p["sent"]["chunk_bytes"]
         s = figs[name]
-        s["learner_cpu_us_per_transition"] = round(1e6 * s["learner_cpu_s"] / max(s["received_transitions"], 1), 4)
+        if name in ("valid", "valid_small_chunks", "half_invalid"):  # the floods mostly evict
+            s["learner_cpu_us_per_transition"] = round(1e6 * s["learner_cpu_s"] / s["received_transitions"], 4)
     mixed = runs["half_invalid"]
     invalid_msgs = [a["ingest/invalid"] + a["ingest/refused"] for a in mixed["lines"]]
     per_s = [b - a for a, b in zip(invalid_msgs, invalid_msgs[1:]) if b > a]
@@ -112,7 +118,8 @@ def main():
     flood = figs["flood"]
     figures = {
         "valid_transitions_per_s": figs["valid"]["transitions_per_s"],
-        "flood_peak_rss_mb": flood["peak_rss_mb"],
+        "flood_peak_rss_mb": max(flood["peak_rss_mb"], figs["flood_twice_as_long"]["peak_rss_mb"]),
+        "flood_peak_rss_mb_glibc_default_arenas": figs["flood_glibc_default_arenas"]["peak_rss_mb"],
         "chunk": {**hopper, "bytes": figs["valid"]["chunk_bytes"]},
         "phases": figs,
     }
@@ -123,7 +130,9 @@ def main():
              "learner's user+system CPU over the phase per received transition. Flood: 4 actors and a bad sender "
              "at full speed while the learner does not drain for 15 s (as in a long update): the queue holds at "
              "most its budget (ingest::QUEUE_BUDGET, 256 MiB = 268 MB), evicting the heaviest sender's oldest messages (dropped_overflow); peak RSS is "
-             "VmHWM. Invalid kinds (loadgen.rs): garbage, truncated, short header, wrong protocol version, NaN, "
+             "VmHWM; flood_twice_as_long sends twice the data and must not need more memory; "
+             "flood_glibc_default_arenas is the first flood with glibc's per-thread malloc arenas, which the "
+             "learner replaces with one (main.rs) because each arena grows to hold the budget. Invalid kinds (loadgen.rs): garbage, truncated, short header, wrong protocol version, NaN, "
              "wrong shape, bad flag, impersonation, wrong spaces, future policy version, and every 1000th an "
              "oversized (64 MiB + 1) payload.")
     write_result("ingest", figures, notes)

@@ -1,5 +1,5 @@
 //! Load generator for `valex-learner ingest` (bench/ingest.py): `--actors` actors each send a
-//! Hello, then valid Rollout chunks of T × K steps as fast as zenoh takes them; with
+//! Hello (again every second), and valid Rollout chunks of T × K steps as fast as zenoh takes them; with
 //! `--invalid-share`, that share of the messages are invalid ones from a separate sender
 //! `bad-0`, cycling through every kind of fault. Messages are encoded once and re-sent (the
 //! learner decodes every copy). Prints one JSON object: what was sent, by kind.
@@ -130,15 +130,15 @@ async fn main() -> Result<()> {
     let session = transport::open(&cfg).await?;
     let rollout_key = |actor: &str| keys::rollout(&a.run, actor);
     let mut valid = Vec::new();
-    for i in 0..a.actors {
-        let actor = format!("load-{i}");
+    let mut hellos = Vec::new();
+    for actor in (0..a.actors).map(|i| format!("load-{i}")).chain(["bad-0".to_string()]) {
         let hello_pub = transport::reliable_publisher(&session, keys::hello(&a.run, &actor)).await?;
-        hello_pub.put(encode(&hello(&actor, &a))).await.map_err(|e| anyhow!("{e}"))?;
-        let publisher = transport::reliable_publisher(&session, rollout_key(&actor)).await?;
-        valid.push((publisher, ZBytes::from(encode(&chunk(&actor, &a)))));
+        hellos.push((hello_pub, ZBytes::from(encode(&hello(&actor, &a)))));
+        if actor != "bad-0" {
+            let publisher = transport::reliable_publisher(&session, rollout_key(&actor)).await?;
+            valid.push((publisher, ZBytes::from(encode(&chunk(&actor, &a)))));
+        }
     }
-    let hello_bad = transport::reliable_publisher(&session, keys::hello(&a.run, "bad-0")).await?;
-    hello_bad.put(encode(&hello("bad-0", &a))).await.map_err(|e| anyhow!("{e}"))?;
     let mut bad = Vec::new();
     for (name, actor, bytes) in invalid(&a) {
         bad.push((name, transport::reliable_publisher(&session, rollout_key(&actor)).await?, ZBytes::from(bytes)));
@@ -150,7 +150,15 @@ async fn main() -> Result<()> {
     let (mut bytes, mut n, mut n_invalid) = (0u64, 0u64, 0u64);
     let started = Instant::now();
     let deadline = Duration::from_secs_f64(a.seconds);
+    let mut next_hello = Duration::ZERO;
     while started.elapsed() < deadline {
+        // Hello again every second, as an actor does until weights arrive.
+        if started.elapsed() >= next_hello {
+            for (p, b) in &hellos {
+                p.put(b.clone()).await.map_err(|e| anyhow!("{e}"))?;
+            }
+            next_hello += Duration::from_secs(1);
+        }
         n += 1;
         // Message n is invalid when the running share of invalid ones falls behind the target.
         let (name, publisher, payload) = if (n_invalid as f64) < a.invalid_share * n as f64 {

@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Result;
 use serde_json::{json, Map, Value};
-use valex_protocol::{decode, keys, EpisodeStats, Hello, ProtocolError, Rollout};
+use valex_protocol::{decode, keys, EpisodeStats, Hello, ProtocolError, Rollout, DEFAULT_MAX_PAYLOAD};
 use zenoh::{pubsub::Subscriber, sample::Sample, sample::SampleKind, Session};
 
 use crate::metrics::Counters;
@@ -110,9 +110,15 @@ pub fn accept<M: valex_protocol::Message>(
     actor: fn(&M) -> &String,
     event: fn(M) -> Event,
 ) -> std::result::Result<Event, ()> {
-    let bytes = transport::payload(s);
-    Counters::bump(&counters.bytes_in, bytes.len() as u64);
     let key = s.key_expr().as_str();
+    let size = s.payload().len();
+    Counters::bump(&counters.bytes_in, size as u64);
+    if size > DEFAULT_MAX_PAYLOAD {
+        // Refused before `payload` would copy a fragmented oversized sample into one buffer.
+        let e = ProtocolError::TooLarge { size, limit: DEFAULT_MAX_PAYLOAD };
+        return Err(refusals.lock().expect("refusal log lock").note(counters, key, &e));
+    }
+    let bytes = transport::payload(s);
     decode::<M>(&bytes)
         .and_then(|m| same_actor(key, actor(&m)).map(|_| event(m)))
         .map_err(|e| refusals.lock().expect("refusal log lock").note(counters, key, &e))

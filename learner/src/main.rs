@@ -230,7 +230,23 @@ fn secs(s: f64) -> Result<Duration> {
     Duration::try_from_secs_f64(s).with_context(|| format!("{s} is not a number of seconds"))
 }
 
+/// One malloc arena for the whole process, unless `MALLOC_ARENA_MAX` says otherwise. Ingest
+/// decodes on zenoh's threads and frees on others; with glibc's per-thread arenas each arena
+/// grows to hold the ingest queue's budget, so a flood's RSS scales with the thread count
+/// (bench/results/ingest.json, `flood_glibc_default_arenas`). With one, it stays near the
+/// budget, at no cost to the ingest rate; the numerics' hot paths do not allocate.
+fn one_malloc_arena() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    if std::env::var_os("MALLOC_ARENA_MAX").is_none() {
+        // SAFETY: mallopt only sets an allocator parameter; called before any other thread exists.
+        unsafe {
+            libc::mallopt(libc::M_ARENA_MAX, 1);
+        }
+    }
+}
+
 fn main() -> ExitCode {
+    one_malloc_arena();
     let cli = Cli::parse();
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,zenoh=warn".into()))
