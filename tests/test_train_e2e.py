@@ -14,7 +14,7 @@ from valex.exported import load_policy
 from conftest import ROOT, free_port, run_name
 
 CONFIGS = ROOT / "tests" / "configs"
-TIMING = ("wall_s", "time/", "ingest/mb")
+TIMING = ("wall_s", "time/", "ingest/mb", "ingest/queue_peak_mb")  # timing-dependent
 
 
 def train(learner_bin, config, run_dir: Path, *extra, timeout=600, check=True):
