@@ -82,6 +82,8 @@ pub async fn start(session: &Session, run: &str, counters: Arc<Counters>, budget
     Ok(Ingest { queue, _subscribers: subscribers })
 }
 
+/// One actor stream: every sample through [`accept`]; what passes goes into its actor's lane,
+/// costing its payload bytes.
 async fn stream<M: valex_protocol::Message + 'static>(
     session: &Session,
     key: String,
@@ -103,7 +105,7 @@ async fn stream<M: valex_protocol::Message + 'static>(
 /// The one path every actor message takes: its bytes counted (`ingest/mb`), decoded and
 /// validated, and checked to come from the actor whose key it was published on. A refusal is
 /// counted by reason and logged once per sender per minute (docs/design.md §4 "Limits").
-pub fn accept<M: valex_protocol::Message>(
+fn accept<M: valex_protocol::Message>(
     s: &Sample,
     counters: &Counters,
     refusals: &Mutex<RefusalLog>,
@@ -126,7 +128,7 @@ pub fn accept<M: valex_protocol::Message>(
 
 /// Logs a refused message at most once per sender per minute; counts all of them.
 #[derive(Default)]
-pub struct RefusalLog {
+struct RefusalLog {
     last: BTreeMap<String, Instant>,
 }
 
