@@ -37,7 +37,7 @@ def rollout(actor: str, version: int = 0, seq: int = MARKER_SEQ, obs_dim: int = 
 
 
 def bad_messages(actor: str) -> dict:
-    """One payload per refusal reason (the learner's `ingest/invalid/<reason>`), plus a chunk of
+    """One payload per refusal reason (the learner's `ingest/invalid_<reason>`), plus a chunk of
     the wrong spaces, which decodes and is refused by the run (`ingest/refused`)."""
     good = p.encode(rollout(actor))
     nan = rollout(actor)

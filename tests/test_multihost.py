@@ -184,7 +184,7 @@ def test_the_router_refuses_an_actor_on_another_actors_key_or_the_weights_key(la
     rows, batches = assert_books_balance(run_dir)
     last = rows[-1]
     # Only the garbage on the intruder's own key got through: the path was open, the ACL closed the rest.
-    assert last["ingest/invalid"] == 1 and last.get("ingest/invalid/bad_magic") == 1, last
+    assert last["ingest/invalid"] == 1 and last.get("ingest/invalid_bad_magic") == 1, last
     assert last["ingest/stale"] == 0 and last["ingest/refused"] == 0, last
     assert all(ch["seq"] < 10**9 for b in batches for ch in b["chunks"])
     assert rows[-1]["global_step"] == BATCH * 20
@@ -203,8 +203,8 @@ def test_bad_messages_are_dropped_and_counted_by_reason(lab, tmp_path, learner_b
     last = rows[-1]
     reasons = ["bad_magic", "short_header", "malformed", "too_large", "unsupported_version", "shape", "invalid"]
     for reason in reasons:
-        assert last.get(f"ingest/invalid/{reason}") == 1, (reason, sent, last)
-    assert last.get("ingest/invalid/non_finite") == 2  # the chunk and the episode
+        assert last.get(f"ingest/invalid_{reason}") == 1, (reason, sent, last)
+    assert last.get("ingest/invalid_non_finite") == 2  # the chunk and the episode
     assert last["ingest/invalid"] == len(reasons) + 2
     assert last["ingest/refused"] == 1  # the chunk of another env's spaces
     assert last["global_step"] == BATCH * 20

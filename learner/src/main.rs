@@ -8,7 +8,7 @@ use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use valex_learner::{
     config::{Config, Mode},
-    evaluate, exported, probe, remote_env, router, runner,
+    evaluate, exported, probe, remote_env, router, runner, sink,
     transport::{self, TransportConfig},
 };
 use valex_protocol::Method;
@@ -128,6 +128,21 @@ enum Cmd {
         /// Seconds to wait for each message.
         #[arg(long, default_value_t = 30)]
         timeout: u64,
+    },
+    /// Ingest only, to measure a host: the run's receive path (decode, validate, bounded queue,
+    /// chunk checks) without training; one JSON line of counters per second (bench/ingest.py).
+    Ingest {
+        #[command(flatten)]
+        net: Net,
+        /// Run name: the key-expression namespace (valex/<run>/...).
+        #[arg(long, default_value = "ingest")]
+        run: String,
+        /// Seconds to run.
+        #[arg(long, default_value_t = 30.0)]
+        duration: f64,
+        /// Seconds at the start during which the queue is not drained, as during a long update.
+        #[arg(long, default_value_t = 0.0)]
+        stall: f64,
     },
     /// A zenoh router and nothing else, e.g. `router --zenoh-config router.json5 --listen
     /// tls/0.0.0.0:7447` (the config zenohd takes, deploy/zenoh/); stops on SIGINT / SIGTERM.
@@ -282,7 +297,27 @@ async fn train(args: TrainArgs) -> Result<()> {
     Ok(())
 }
 
+fn secs(s: f64) -> Result<Duration> {
+    Duration::try_from_secs_f64(s).with_context(|| format!("{s} is not a number of seconds"))
+}
+
+/// One malloc arena for the whole process, unless `MALLOC_ARENA_MAX` says otherwise. Ingest
+/// decodes on zenoh's threads and frees on others; with glibc's per-thread arenas each arena
+/// grows to hold the ingest queue's budget, so a flood's RSS scales with the thread count
+/// (bench/results/ingest.json, `flood_glibc_default_arenas`). With one, it stays near the
+/// budget, at no cost to the ingest rate; the numerics' hot paths do not allocate.
+fn one_malloc_arena() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    if std::env::var_os("MALLOC_ARENA_MAX").is_none() {
+        // SAFETY: mallopt only sets an allocator parameter; called before any other thread exists.
+        unsafe {
+            libc::mallopt(libc::M_ARENA_MAX, 1);
+        }
+    }
+}
+
 fn main() -> ExitCode {
+    one_malloc_arena();
     let cli = Cli::parse();
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,zenoh=warn".into()))
@@ -303,6 +338,10 @@ fn main() -> ExitCode {
             Cmd::Probe { net, run, timeout } => probe::run(&net.config(), &run, Duration::from_secs(timeout)).await,
             Cmd::Router { listen, connect, zenoh_config } => {
                 router::run(&TransportConfig { mode: "router".into(), listen, connect, zenoh_config }).await
+            }
+            Cmd::Ingest { net, run, duration, stall } => {
+                let args = sink::SinkArgs { duration: secs(duration)?, stall: secs(stall)? };
+                sink::run(&net.config(), &run, args).await
             }
         }
     });

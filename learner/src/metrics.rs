@@ -3,21 +3,23 @@
 
 use std::fs::{File, OpenOptions};
 use std::io::{BufWriter, Write};
+use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Mutex;
 
 use anyhow::{Context, Result};
 use serde_json::{json, Map, Value};
 use tensorboard_rs::summary_writer::SummaryWriter;
-use valex_protocol::{ProtocolError, Rollout};
+use valex_protocol::Rollout;
 
 /// Counters shared between the ingest task and the runner.
 #[derive(Debug, Default)]
 pub struct Counters {
     /// Messages that failed to decode or validate.
     pub invalid: AtomicU64,
-    /// The same, by `ProtocolError::reason` (indexed as `ProtocolError::REASONS`).
-    pub invalid_by: [AtomicU64; ProtocolError::REASONS.len()],
+    /// The same, by `ProtocolError::reason` (`ingest/invalid_<reason>`).
+    pub invalid_by_reason: Mutex<BTreeMap<&'static str, u64>>,
     /// Chunks dropped for policy lag (or a second chunk of one version in sync mode).
     pub stale: AtomicU64,
     /// Chunks claiming a version never published, or with spaces other than the run's.
@@ -26,27 +28,16 @@ pub struct Counters {
 }
 
 impl Counters {
-    /// Counts one refused message under its reason.
-    pub fn refuse(&self, err: &ProtocolError) {
-        Self::bump(&self.invalid, 1);
-        let i = ProtocolError::REASONS.iter().position(|r| *r == err.reason()).expect("reason() is one of REASONS");
-        Self::bump(&self.invalid_by[i], 1);
-    }
-
-    /// `ingest/invalid/<reason>` for every reason seen so far (absent ones stay out of the row).
-    pub fn invalid_by_reason(&self) -> impl Iterator<Item = (String, u64)> + '_ {
-        ProtocolError::REASONS
-            .iter()
-            .zip(&self.invalid_by)
-            .map(|(r, c)| (format!("ingest/invalid/{r}"), Self::get(c)))
-            .filter(|(_, n)| *n > 0)
-    }
-
     pub fn get(c: &AtomicU64) -> u64 {
         c.load(Ordering::Relaxed)
     }
     pub fn bump(c: &AtomicU64, by: u64) {
         c.fetch_add(by, Ordering::Relaxed);
+    }
+    /// Counts one refused message under its reason.
+    pub fn bump_invalid(&self, reason: &'static str) {
+        Counters::bump(&self.invalid, 1);
+        *self.invalid_by_reason.lock().expect("counters lock").entry(reason).or_default() += 1;
     }
 }
 

@@ -27,26 +27,20 @@ pub enum ProtocolError {
 }
 
 impl ProtocolError {
-    /// Every [`ProtocolError::reason`], in declaration order.
-    pub const REASONS: [&'static str; 10] = [
-        "too_large", "short_header", "bad_magic", "unsupported_version", "unknown_kind",
-        "wrong_kind", "malformed", "shape", "non_finite", "invalid",
-    ];
-
-    /// The variant's name in snake case, as the Python mirror's `ProtocolError.reason`: the
-    /// label refusals are counted under (`ingest/invalid/<reason>`).
+    /// The variant's name in snake case: the Python decoder's `ProtocolError.reason`, so both
+    /// sides (and the learner's `ingest/invalid_<reason>` counters) name a refusal alike.
     pub fn reason(&self) -> &'static str {
-        Self::REASONS[match self {
-            ProtocolError::TooLarge { .. } => 0,
-            ProtocolError::ShortHeader { .. } => 1,
-            ProtocolError::BadMagic { .. } => 2,
-            ProtocolError::UnsupportedVersion { .. } => 3,
-            ProtocolError::UnknownKind(_) => 4,
-            ProtocolError::WrongKind { .. } => 5,
-            ProtocolError::Malformed { .. } => 6,
-            ProtocolError::Shape { .. } => 7,
-            ProtocolError::NonFinite { .. } => 8,
-            ProtocolError::Invalid { .. } => 9,
-        }]
+        match self {
+            ProtocolError::TooLarge { .. } => "too_large",
+            ProtocolError::ShortHeader { .. } => "short_header",
+            ProtocolError::BadMagic { .. } => "bad_magic",
+            ProtocolError::UnsupportedVersion { .. } => "unsupported_version",
+            ProtocolError::UnknownKind(_) => "unknown_kind",
+            ProtocolError::WrongKind { .. } => "wrong_kind",
+            ProtocolError::Malformed { .. } => "malformed",
+            ProtocolError::Shape { .. } => "shape",
+            ProtocolError::NonFinite { .. } => "non_finite",
+            ProtocolError::Invalid { .. } => "invalid",
+        }
     }
 }
