@@ -8,6 +8,7 @@ flat, C order, f32 (u8 for flags).
 from __future__ import annotations
 
 import enum
+import functools
 import struct
 from dataclasses import dataclass
 from typing import Optional, Union
@@ -310,6 +311,12 @@ Message = Union[Hello, Rollout, Weights, EpisodeStats, Control, EnvRequest, EnvR
 # ----------------------------------------------------------------------------- writer
 
 
+@functools.lru_cache(maxsize=None)
+def _struct(fmt: str) -> struct.Struct:
+    """Compiled little-endian layouts, made once: a small request decodes in a few dozen reads."""
+    return struct.Struct("<" + fmt)
+
+
 class _Writer:
     """Collects parts and joins them once: one bytes object for ``zenoh.put`` (which copies)."""
 
@@ -317,7 +324,7 @@ class _Writer:
         self.parts: list = []
 
     def raw(self, fmt: str, *v):
-        self.parts.append(struct.pack("<" + fmt, *v))
+        self.parts.append(_struct(fmt).pack(*v))
 
     def u8(self, v): self.raw("B", v)
     def u32(self, v): self.raw("I", v)
@@ -372,7 +379,8 @@ class _Reader:
         return v
 
     def raw(self, fmt: str):
-        return struct.unpack_from("<" + fmt, self._take(struct.calcsize("<" + fmt)))[0]
+        st = _struct(fmt)
+        return st.unpack_from(self._take(st.size))[0]
 
     def u8(self): return self.raw("B")
     def u32(self): return self.raw("I")
