@@ -170,6 +170,7 @@ struct EvalArgs {
     /// Name of the served env (`valex serve-env --name NAME`).
     #[arg(long, value_name = "NAME")]
     remote_env: String,
+    /// Episodes to run, one after another.
     #[arg(long, default_value_t = 10)]
     episodes: usize,
     /// Seed of the first reset; later episodes continue the env's random stream (as `valex eval`).
@@ -192,6 +193,9 @@ struct EvalArgs {
 async fn eval(a: EvalArgs) -> Result<()> {
     if !(a.timeout > 0.0 && a.timeout.is_finite()) {
         anyhow::bail!("--timeout must be a positive number of seconds");
+    }
+    if a.episodes == 0 {
+        anyhow::bail!("--episodes must be at least 1");
     }
     let mut policy = exported::ExportedPolicy::load(&a.policy, &a.which)?;
     let net = TransportConfig { mode: "client".into(), listen: vec![], connect: a.connect, zenoh_config: a.zenoh_config };

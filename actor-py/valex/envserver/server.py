@@ -57,7 +57,9 @@ class EnvServer:
     def __init__(self, env_id: str, name: str, num_envs: int = 1, max_sessions: int = 8,
                  session_timeout: float = 300.0, max_request_bytes: int = 16 << 20, env_kwargs: Optional[dict] = None):
         if num_envs < 1 or max_sessions < 1 or session_timeout <= 0 or max_request_bytes < p.HEADER_LEN:
-            raise ValueError("num_envs and max_sessions must be at least 1, session_timeout and max_request_bytes positive")
+            raise ValueError(f"--num-envs {num_envs} / --max-sessions {max_sessions}: both must be at least 1; "
+                             f"--session-timeout {session_timeout} / --max-request-bytes {max_request_bytes}: "
+                             f"positive, the latter at least {p.HEADER_LEN}")
         self.env_id, self.name, self.num_envs = env_id, name, num_envs
         self.max_sessions, self.session_timeout, self.max_request_bytes = max_sessions, session_timeout, max_request_bytes
         self.env_kwargs = dict(env_kwargs or {})
