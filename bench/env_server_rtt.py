@@ -10,7 +10,9 @@ env in this process; ``handle_k{1,16}_us``, the server's own cost of one step re
 ``RemoteEnv`` uses, and the learner's Rust client, ``learner/examples/env_rtt.rs``) the p50 and
 p99 of ``--steps`` step round trips at K = 1 and K = 16 against a server in another process.
 ``zenoh_floor_p50_us`` is a query answered at once by a bare Python queryable: the part of a
-round trip no env server can save. Each figure is measured twice: with zenoh's default unicast
+round trip no env server can save. ``server_k{1,16}_handling_{p50,p99}_us`` is the same
+work as ``handle_k*_us`` timed by the server itself inside its query callback, between requests
+that arrive one round trip apart (its caches and the core have gone cold by then). Each figure is measured twice: with zenoh's default unicast
 transport and, prefixed ``lowlatency_``, with its low-latency one on both ends
 (bench/zenoh-lowlatency.json5). The top-level figures are MountainCarContinuous-v0's with the
 Python client and the default transport. Writes bench/results/env-server-rtt.json.
@@ -20,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import subprocess
 import sys
 import time
@@ -136,6 +139,36 @@ def zenoh_floor(steps: int, config) -> float:
         proc.wait()
 
 
+HANDLING = re.compile(r"handling time p50 ([0-9.]+) us, p99 ([0-9.]+) us")
+
+
+def serve(env_id: str, k: int, config, work) -> tuple:
+    """Runs ``work(endpoint)`` against `valex serve-env --num-envs K`; returns the server's own
+    p50 / p99 handling time per request (in its query callback), which it logs when stopped."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    server = subprocess.Popen([str(VALEX), "serve-env", "--env", env_id, "--name", "bench", "--run", RUN,
+                               "--num-envs", str(k), "--listen", endpoint, *(["--zenoh-config", config] if config else [])],
+                              stderr=subprocess.PIPE, text=True)
+    try:
+        while "serving" not in (line := server.stderr.readline()):
+            if not line:
+                sys.exit(f"serve-env did not start for {env_id}")
+        work(endpoint)
+    finally:
+        server.terminate()
+        log = server.communicate(timeout=30)[1]
+    found = HANDLING.search(log)
+    return (float(found[1]), float(found[2])) if found else (None, None)
+
+
+def measure_clients(row: dict, prefix: str, endpoint: str, env_id: str, k: int, steps: int, config) -> None:
+    for client, measure in (("python", python_rtt), ("rust", rust_rtt)):
+        rtt = measure(endpoint, "bench", k, steps, config)
+        name = f"{prefix}{client}_k{k}"
+        row[f"{name}_p50_us"], row[f"{name}_p99_us"] = pct(rtt, 50), pct(rtt, 99)
+        print(env_id, name, row[f"{name}_p50_us"], row[f"{name}_p99_us"], flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--steps", type=int, default=5000, help="timed step round trips per client and K")
@@ -149,24 +182,11 @@ def main() -> None:
     for prefix, config in TRANSPORTS.items():
         floors[f"{prefix}zenoh_floor_p50_us"] = zenoh_floor(args.steps, config)
         for env_id in ENVS:
-            endpoint = f"tcp/127.0.0.1:{free_port()}"
-            server = subprocess.Popen([str(VALEX), "serve-env", "--env", env_id, "--name", "bench", "--run", RUN,
-                                       "--num-envs", "16", "--listen", endpoint, *(["--zenoh-config", config] if config else [])],
-                                      stderr=subprocess.PIPE, text=True)
-            try:
-                while "serving" not in (line := server.stderr.readline()):
-                    if not line:
-                        sys.exit(f"serve-env did not start for {env_id}")
-                row = per_env[env_id]
-                for k in (1, 16):
-                    for client, measure in (("python", python_rtt), ("rust", rust_rtt)):
-                        rtt = measure(endpoint, "bench", k, args.steps, config)
-                        name = f"{prefix}{client}_k{k}"
-                        row[f"{name}_p50_us"], row[f"{name}_p99_us"] = pct(rtt, 50), pct(rtt, 99)
-                        print(env_id, name, row[f"{name}_p50_us"], row[f"{name}_p99_us"], flush=True)
-            finally:
-                server.terminate()
-                server.wait(10)
+            row = per_env[env_id]
+            for k in (1, 16):
+                handling = serve(env_id, k, config,
+                                 lambda endpoint: measure_clients(row, prefix, endpoint, env_id, k, args.steps, config))
+                row[f"{prefix}server_k{k}_handling_p50_us"], row[f"{prefix}server_k{k}_handling_p99_us"] = handling
     head = per_env[ENVS[0]]
     figures = {"env": ENVS[0], "client": "python", "local_step_us": head["local_step_us"],
                **{f"k{k}_{q}_us": head[f"python_k{k}_{q}_us"] for k in (1, 16) for q in ("p50", "p99")},

@@ -73,6 +73,9 @@ def serve(session: zenoh.Session, server: EnvServer, run: str, stop: threading.E
         queryable.undeclare()
         with lock:
             server.close()
+            handling = server.handling_us()
+        if handling:
+            log.info("served %d requests; handling time p50 %.1f us, p99 %.1f us", server.requests, *handling)
 
 
 def run(args) -> int:

@@ -15,6 +15,7 @@ import os
 import secrets
 import socket
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Optional
 
@@ -65,6 +66,8 @@ class EnvServer:
         self.env_kwargs = dict(env_kwargs or {})
         self.sessions: dict[int, Session] = {}
         self.refused: dict[p.EnvErrorCode, int] = {}  # per code, since the server started
+        self.requests = 0
+        self._handle_s: deque = deque(maxlen=100_000)  # the latest requests' handling times
         self._warned: dict[p.EnvErrorCode, tuple[float, int]] = {}  # code -> (last logged, count then)
         self.server = f"{name} on {socket.gethostname()} (pid {os.getpid()})"
         probe = self._make()  # fail before serving: bad id, kwargs or spaces
@@ -90,11 +93,22 @@ class EnvServer:
     def handle(self, op: str, payload) -> tuple[bool, bytes]:
         """``(ok, reply bytes)`` for one request sent to ``…/env/<name>/<op>``; never raises for
         anything a client sends."""
+        start = time.perf_counter()
+        self.requests += 1
         try:
             return True, p.encode(self._dispatch(op, payload))
         except RequestError as e:
             self._refused(op, e)
             return False, p.encode(p.EnvError(e.code, str(e)))
+        finally:
+            self._handle_s.append(time.perf_counter() - start)
+
+    def handling_us(self) -> Optional[tuple[float, float]]:
+        """p50 and p99 of the latest requests' handling time (decode, envs, encode) in µs."""
+        if not self._handle_s:
+            return None
+        q = np.percentile(np.asarray(self._handle_s) * 1e6, [50, 99])
+        return float(q[0]), float(q[1])
 
     def _refused(self, op: str, e: RequestError) -> None:
         n = self.refused[e.code] = self.refused.get(e.code, 0) + 1
