@@ -118,6 +118,11 @@ def test_spaces_travel_exactly_and_unsupported_ones_are_named():
         wire = spaces.to_wire(space, "obs")
         back = p.decode_any(p.encode(p.EnvSpec(1, "x", 1, wire, wire, None, "s"))).observation_space
         assert spaces.from_wire(back) == space
+    byte_actions = gym.spaces.Box(0, 255, (2,), np.uint8)
+    spaces.check_action(byte_actions, np.array([0.0, 255.0]), 0)
+    for row in ([256.0, 0.0], [-1.0, 0.0], [0.5, 0.0]):
+        with pytest.raises(ValueError, match=r"uint8 actions must be integers in \[0, 255\]"):
+            spaces.check_action(byte_actions, np.array(row), 0)
     with pytest.raises(ValueError, match="neither a Box nor a Discrete"):
         spaces.to_wire(gym.spaces.Dict({"a": gym.spaces.Discrete(2)}), "observation space")
     info = {"is_success": np.bool_(True), "x": np.float32(0.5), "arr": np.zeros(3), "bad": float("nan"), "s": "ok"}
@@ -238,6 +243,15 @@ def test_two_clients_at_once_each_get_their_own_envs(mcc):
             (obs, *rest), (want_obs, *want_rest) = env.step(action)[:4], twin.step(action)[:4]
             assert np.array_equal(obs, want_obs) and rest == want_rest
     a.close(), b.close()
+
+
+def test_a_client_names_a_server_that_sends_bad_infos():
+    client = EnvClient.__new__(EnvClient)  # only its reply checks, no session
+    client.name = "odd"
+    for infos, text in ((["{nope"], "not JSON"), (["[1]"], "not a JSON object")):
+        with pytest.raises(RemoteEnvError, match=f"'odd' sent an info that is {text}"):
+            client._infos(p.EnvResetReply(1, 1, np.zeros((1, 1)), infos))
+    assert client._infos(p.EnvResetReply(1, 1, np.zeros((1, 1)), ['{"a": 1}'])) == [{"a": 1}]
 
 
 def test_a_batched_session_of_16_envs(mcc):

@@ -114,13 +114,23 @@ class EnvClient:
             raise RemoteEnvError(p.EnvErrorCode.BAD_REQUEST,
                                  f"reply of {msg.num_envs} x {msg.obs_size} observations does not match the session's spec")
 
+    def _infos(self, msg) -> list:
+        """The replies' info dicts; anything else from a server is its fault, named."""
+        try:
+            infos = [json.loads(i) for i in msg.infos]
+        except json.JSONDecodeError as e:
+            raise RemoteEnvError(p.EnvErrorCode.BAD_REQUEST, f"env server {self.name!r} sent an info that is not JSON: {e}") from None
+        if not all(isinstance(i, dict) for i in infos):
+            raise RemoteEnvError(p.EnvErrorCode.BAD_REQUEST, f"env server {self.name!r} sent an info that is not a JSON object")
+        return infos
+
     def reset(self, seed: Optional[int] = None, mask=None, options: Optional[dict] = None):
         """``(obs (K, obs size) f64, infos)``; env i gets ``seed + i``; with ``mask`` only those envs reset."""
         mask = np.zeros(0, np.uint8) if mask is None else np.asarray(mask, np.uint8)
         msg = self._call("reset", p.EnvReset(self._sid(), seed, mask, json.dumps(options) if options else ""),
                          p.EnvResetReply)
         self._check(msg)
-        return msg.obs, [json.loads(i) for i in msg.infos]
+        return msg.obs, self._infos(msg)
 
     def step(self, actions):
         """``(obs, rewards, terminated, truncated, infos)`` for ``(K, action size)`` actions."""
@@ -130,7 +140,7 @@ class EnvClient:
         msg = self._call("step", p.EnvStep(self._sid(), a), p.EnvStepReply)
         self._check(msg)
         return (msg.obs, msg.rewards, msg.terminated.astype(bool), msg.truncated.astype(bool),
-                [json.loads(i) for i in msg.infos])
+                self._infos(msg))
 
     def _sid(self) -> int:
         if self._session_id is None:

@@ -59,8 +59,10 @@ def check_action(space: gym.Space, row: np.ndarray, env_index: int) -> None:
         a = row[0]
         if a != math.floor(a) or not space.start <= a < space.start + space.n:
             raise ValueError(f"env {env_index}: action {a} is not an integer in [{space.start}, {space.start + space.n})")
-    elif np.issubdtype(space.dtype, np.integer) and np.any(row != np.floor(row)):
-        raise ValueError(f"env {env_index}: {space.dtype} actions must be integers")
+    elif np.issubdtype(space.dtype, np.integer):
+        info = np.iinfo(space.dtype)  # outside it, the cast to the space's dtype would wrap around
+        if np.any(row != np.floor(row)) or np.any(row < info.min) or np.any(row > info.max):
+            raise ValueError(f"env {env_index}: {space.dtype} actions must be integers in [{info.min}, {info.max}]")
 
 
 def info_json(info: dict) -> str:
