@@ -1,6 +1,6 @@
 """Behaviour parity across a refactor: the same short sync runs, the same metrics.
 
-`record OUT` runs four short trainings with the current learner binary and keeps what they wrote
+`record OUT` runs four short trainings (4 to 10 iterations each, seconds on 2 cores) with the current learner binary and keeps what they wrote
 in OUT (outside the repo): M1 on Hopper-v5, M2 on MountainCarContinuous-v0, M3 on the one-car
 roundabout (on demonstrations it records first), and an M1 run that checkpoints, whose first
 half is kept so that a later binary can resume the very same checkpoint. `check OUT` re-runs
@@ -39,18 +39,18 @@ def runs(demos: Path) -> dict:
     """Each run's `train` arguments (run folder and port are added per call)."""
     short_eval = ["--set", "eval.episodes=3", "--set", "eval.every_iterations=0"]
     return {
-        "m1-hopper": ["--config", "configs/hopper-m1.toml", "--total-steps", "6144", "--local-actors", "1", *short_eval],
+        "m1-hopper": ["--config", "configs/hopper-m1.toml", "--total-steps", "20480", "--local-actors", "1", *short_eval],
         "m2-mountaincar": [
-            "--config", "configs/mountaincar-m2.toml", "--total-steps", "6144", "--local-actors", "1",
+            "--config", "configs/mountaincar-m2.toml", "--total-steps", "20480", "--local-actors", "1",
             "--set", "snapshots.every_iterations=1", *short_eval,
         ],
         "m3-roundabout": [
-            "--config", "configs/roundabout-one-m3.toml", "--total-steps", "4096", "--local-actors", "2",
+            "--config", "configs/roundabout-one-m3.toml", "--total-steps", "8192", "--local-actors", "2",
             "--set", f'gail.demos="{demos}"', *short_eval,
         ],
         "resume-first": [
-            "--config", "configs/hopper-m1.toml", "--total-steps", "4096", "--local-actors", "1",
-            "--set", "checkpoint.every_iterations=1", *short_eval,
+            "--config", "configs/hopper-m1.toml", "--total-steps", "8192", "--local-actors", "1",
+            "--set", "checkpoint.every_iterations=2", *short_eval,
         ],
     }  # fmt: skip
 
@@ -67,7 +67,7 @@ def train(learner: Path, args: list, run_dir: Path, log: Path) -> None:
 
 
 def resume(learner: Path, run_dir: Path, log: Path) -> None:
-    train(learner, ["--resume", str(run_dir), "--total-steps", "8192"], run_dir, log)
+    train(learner, ["--resume", str(run_dir), "--total-steps", "16384"], run_dir, log)
 
 
 def all_runs(learner: Path, out: Path, demos: Path, first_half: Path | None) -> None:

@@ -9,7 +9,8 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use std::time::Instant;
 use valex_learner::nn::set_zeroupper;
-use valex_learner::ppo::{PpoBatch, PpoConfig, PpoLearner};
+use valex_learner::config::PpoConfig;
+use valex_learner::method::ppo::{PpoBatch, PpoLearner};
 
 const OBS: usize = 17;
 const ACT: usize = 6;

@@ -5,7 +5,7 @@
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use valex_learner::{remote_env::RemoteEnv, transport};
+use valex_learner::net::{remote_env::RemoteEnv, transport};
 
 #[tokio::main]
 async fn main() -> Result<()> {

@@ -12,7 +12,8 @@ use std::time::{Duration, Instant};
 use anyhow::{anyhow, Result};
 use clap::Parser;
 use serde_json::json;
-use valex_learner::transport::{self, TransportConfig};
+use valex_learner::config::TransportConfig;
+use valex_learner::net::transport;
 use valex_protocol::{encode, keys, Hello, Rollout, DEFAULT_MAX_PAYLOAD, HEADER_LEN};
 use zenoh::bytes::ZBytes;
 

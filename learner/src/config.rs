@@ -8,11 +8,6 @@ use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use valex_protocol::Method;
 
-use crate::algo::snapshot::SnapshotConfig;
-use crate::gail::GailConfig;
-use crate::icm::IcmConfig;
-use crate::ppo::PpoConfig;
-use crate::transport::TransportConfig;
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -72,7 +67,7 @@ pub struct EnvConfig {
     pub id: String,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Mode {
     /// Each actor sends one chunk per policy version and waits: exact on-policy, reproducible.
@@ -229,11 +224,16 @@ impl Config {
 
     /// [`Config::load`] with `key.path=value` overrides (values in TOML syntax) applied first, so
     /// they pass the same checks as the file's own keys.
-    pub fn load_with(path: &Path, sets: &[String]) -> Result<Config> {
+    /// The file with `--set KEY=VALUE` overrides, then typed ones (`(key, value)`: the
+    /// command line's flags), each replacing one key before the schema is checked.
+    pub fn load_with(path: &Path, sets: &[String], typed: &[(&str, toml::Value)]) -> Result<Config> {
         let text = std::fs::read_to_string(path).with_context(|| format!("reading config {}", path.display()))?;
         let mut doc: toml::Table = toml::from_str(&text).with_context(|| format!("in config {}", path.display()))?;
         for set in sets {
             apply_set(&mut doc, set).with_context(|| format!("--set {set}"))?;
+        }
+        for (key, value) in typed {
+            set_key(&mut doc, key, value.clone()).with_context(|| format!("setting {key}"))?;
         }
         toml::Value::Table(doc).try_into().with_context(|| format!("in config {} with --set overrides", path.display()))
     }
@@ -325,6 +325,12 @@ fn apply_set(doc: &mut toml::Table, set: &str) -> Result<()> {
         Ok(mut t) => t.remove("v").context("no value")?,
         Err(_) => toml::Value::String(raw.trim().to_string()),
     };
+    set_key(doc, key.trim(), value)
+}
+
+/// Sets `key` (dotted: `table.field`) in `doc`, making the tables on the way.
+fn set_key(doc: &mut toml::Table, key: &str, value: toml::Value) -> Result<()> {
+    let parts: Vec<&str> = key.split('.').collect();
     let mut table = doc;
     for p in &parts[..parts.len() - 1] {
         table = table
@@ -335,6 +341,219 @@ fn apply_set(doc: &mut toml::Table, set: &str) -> Result<()> {
     }
     table.insert(parts[parts.len() - 1].to_string(), value);
     Ok(())
+}
+
+/// PPO hyperparameters; defaults are CleanRL `ppo_continuous_action.py`.
+///
+/// Minibatching follows CleanRL: `num_minibatches` (32) fixes how many minibatches an epoch
+/// has, and the minibatch size is `batch / num_minibatches` (64 for CleanRL's 1 env × 2048
+/// steps). The runner owns the rollout size and the LR schedule
+/// (`lr = (1 − (iteration − 1)/num_iterations) · learning_rate` when `anneal_lr`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PpoConfig {
+    pub learning_rate: f32,
+    pub anneal_lr: bool,
+    pub gamma: f32,
+    pub gae_lambda: f32,
+    pub update_epochs: usize,
+    pub num_minibatches: usize,
+    pub norm_adv: bool,
+    /// ε of the surrogate and of value clipping.
+    pub clip_coef: f32,
+    /// c of dual-clip (docs/design.md §2); `None` disables it.
+    pub dual_clip: Option<f32>,
+    pub clip_vloss: bool,
+    pub ent_coef: f32,
+    pub vf_coef: f32,
+    pub max_grad_norm: f32,
+    /// Stop the epochs early once the last minibatch's approx KL exceeds this.
+    pub target_kl: Option<f32>,
+    pub adam_eps: f32,
+    /// Hidden layer sizes of both the policy and the value MLP (tanh).
+    pub hidden: Vec<usize>,
+    /// log σ at initialisation, every action dimension (CleanRL: 0, σ = 1 on actions scaled to
+    /// [−1, 1] — wide for tasks that need fine control, such as steering).
+    pub init_log_std: f32,
+}
+
+impl Default for PpoConfig {
+    fn default() -> Self {
+        PpoConfig {
+            learning_rate: 3e-4,
+            anneal_lr: true,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            update_epochs: 10,
+            num_minibatches: 32,
+            norm_adv: true,
+            clip_coef: 0.2,
+            dual_clip: Some(3.0),
+            clip_vloss: true,
+            ent_coef: 0.0,
+            vf_coef: 0.5,
+            max_grad_norm: 0.5,
+            target_kl: None,
+            adam_eps: 1e-5,
+            hidden: vec![64, 64],
+            init_log_std: 0.0,
+        }
+    }
+}
+
+/// ICM hyperparameters (`[icm]` in the config).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct IcmConfig {
+    /// F, the size of the feature vector φ(s).
+    pub feature_dim: usize,
+    /// Hidden layers of the encoder.
+    pub encoder_hidden: Vec<usize>,
+    /// Hidden layers of the forward and inverse models.
+    pub model_hidden: Vec<usize>,
+    /// β: weight of the forward loss against the inverse loss (Pathak et al.: 0.2).
+    pub beta: f32,
+    /// η: scale of the intrinsic reward.
+    pub eta: f32,
+    pub learning_rate: f32,
+    /// Passes over each fresh batch.
+    pub epochs: usize,
+    pub minibatch_size: usize,
+    pub max_grad_norm: f32,
+    /// Let the forward loss train the encoder through its target φ(s') too.
+    pub forward_target_grad: bool,
+    /// Scale the intrinsic stream by the running std of its discounted return (clip ±10).
+    pub normalize_reward: bool,
+}
+
+impl Default for IcmConfig {
+    fn default() -> Self {
+        IcmConfig {
+            feature_dim: 32,
+            encoder_hidden: vec![64],
+            model_hidden: vec![64],
+            beta: 0.2,
+            eta: 1.0,
+            learning_rate: 1e-3,
+            epochs: 3,
+            minibatch_size: 256,
+            max_grad_norm: 1.0,
+            forward_target_grad: false,
+            normalize_reward: true,
+        }
+    }
+}
+
+/// GAIL hyperparameters (`[gail]` in the config); the reward weight is `reward.gail_weight`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GailConfig {
+    /// The demonstrations (`.npz` from `valex record-expert`); required for M3.
+    pub demos: Option<std::path::PathBuf>,
+    pub hidden: Vec<usize>,
+    pub learning_rate: f32,
+    /// Passes over each fresh batch.
+    pub epochs: usize,
+    /// Agent pairs per minibatch; as many expert pairs join them.
+    pub minibatch_size: usize,
+    pub max_grad_norm: f32,
+    /// Scale the GAIL stream by the running std of its discounted return (clip ±10) before
+    /// it is weighted into πi's reward.
+    pub normalize_reward: bool,
+    pub reward: RewardForm,
+}
+
+/// Which function of the discriminator's logit πi is paid (see the module docs).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RewardForm {
+    /// −log(1 − D) = softplus(z) ≥ 0.
+    Positive,
+    /// log D − log(1 − D) = z.
+    Logit,
+}
+
+impl Default for GailConfig {
+    fn default() -> Self {
+        GailConfig {
+            demos: None,
+            hidden: vec![64, 64],
+            learning_rate: 3e-4,
+            epochs: 1,
+            minibatch_size: 256,
+            max_grad_norm: 1.0,
+            normalize_reward: true,
+            reward: RewardForm::Positive,
+        }
+    }
+}
+
+/// `[snapshots]`: a grid of `points[j]` values from `low[j]` to `high[j]` per observation
+/// dimension (raw units, as the env reports them).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SnapshotConfig {
+    /// 0: no snapshots.
+    pub every_iterations: u64,
+    pub low: Vec<f32>,
+    pub high: Vec<f32>,
+    pub points: Vec<usize>,
+}
+
+/// Most grid states a snapshot may hold (each line of snapshots.jsonl carries all of them).
+pub const MAX_STATES: usize = 20_000;
+
+impl SnapshotConfig {
+    /// Checks what does not need the env's spaces.
+    pub fn validate(&self) -> Result<()> {
+        if self.every_iterations == 0 {
+            return Ok(());
+        }
+        let d = self.points.len();
+        if d == 0 || self.low.len() != d || self.high.len() != d {
+            bail!("snapshots.low, .high and .points must list one value per observation dimension (got {}, {}, {})", self.low.len(), self.high.len(), d);
+        }
+        if self.points.contains(&0) || self.low.iter().chain(&self.high).any(|x| !x.is_finite()) {
+            bail!("snapshots.points must be at least 1 and snapshots.low/high finite");
+        }
+        let total = self.points.iter().try_fold(1usize, |p, &x| p.checked_mul(x)).unwrap_or(usize::MAX);
+        if total > MAX_STATES {
+            bail!("snapshots grid has {total} states, more than {MAX_STATES}");
+        }
+        Ok(())
+    }
+}
+
+/// How the learner's session joins the network.
+#[derive(Debug, Clone, serde::Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct TransportConfig {
+    /// `router` (default: one machine needs no other service), `peer`, or `client` (connect to a
+    /// zenohd router or mesh, see deploy/).
+    #[serde(default = "default_mode")]
+    pub mode: String,
+    /// Endpoints to listen on, e.g. `tcp/0.0.0.0:7447`.
+    #[serde(default = "default_listen")]
+    pub listen: Vec<String>,
+    /// Endpoints to connect to (routers), e.g. `tcp/10.0.0.5:7447`.
+    #[serde(default)]
+    pub connect: Vec<String>,
+    /// A zenoh JSON5 config file (TLS, ACL, ...), applied first; the fields above override it.
+    #[serde(default)]
+    pub zenoh_config: Option<PathBuf>,
+}
+
+fn default_mode() -> String {
+    "router".into()
+}
+fn default_listen() -> Vec<String> {
+    vec!["tcp/127.0.0.1:7447".into()]
+}
+
+impl Default for TransportConfig {
+    fn default() -> Self {
+        TransportConfig { mode: default_mode(), listen: default_listen(), connect: vec![], zenoh_config: None }
+    }
 }
 
 #[cfg(test)]
@@ -348,15 +567,15 @@ mod tests {
         let path = dir.join("c.toml");
         std::fs::write(&path, MINIMAL).unwrap();
         let sets = ["reward.normalize=false", "icm.eta = 0.25", "selector.policy_data=own", "run.method=m2"].map(String::from);
-        let c = Config::load_with(&path, &sets).unwrap();
+        let c = Config::load_with(&path, &sets, &[]).unwrap();
         assert!(!c.reward.normalize);
         assert_eq!(c.icm.eta, 0.25);
         assert_eq!(c.selector.policy_data, PolicyData::Own);
         assert_eq!(c.run.method, Method::M2);
-        let e = Config::load_with(&path, &["ppo.learning_rat=1".into()]).unwrap_err();
+        let e = Config::load_with(&path, &["ppo.learning_rat=1".into()], &[]).unwrap_err();
         assert!(format!("{e:#}").contains("learning_rat"), "{e:#}");
-        assert!(Config::load_with(&path, &["novalue".into()]).is_err());
-        assert!(Config::load_with(&path, &["run.name.x=1".into()]).is_err());
+        assert!(Config::load_with(&path, &["novalue".into()], &[]).is_err());
+        assert!(Config::load_with(&path, &["run.name.x=1".into()], &[]).is_err());
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

@@ -1,31 +1,20 @@
-//! valex learner library. Numerics (`nn`, `dist`, `gae`, `ppo`, `icm`, `selector`, `normalize`, `algo`, `exported`)
-//! never touch the network; `transport` and `remote_env` never touch numerics; `runner` and `evaluate` join them.
+//! valex learner library, in layers: each module uses only those listed before it
+//! (docs/design.md §1 "Layers"; `tests/layers.rs` checks it).
+//!
+//! - [`config`]: the whole experiment schema;
+//! - [`nn`]: MLPs, activations, init, Adam, clipping, the shared trainer loop, tensor I/O;
+//! - [`rl`]: distributions, GAE, normalisers, return scaling, batches;
+//! - [`method`]: PPO, ICM, GAIL, the selector, and `Algo`, one iteration of M1/M2/M3;
+//! - [`wire`]: learner types ↔ protocol messages;
+//! - [`net`]: transport, ingest, queue, remote env;
+//! - [`run`]: a training run (Algorithm 1), checkpoints, metrics, local actors;
+//! - [`tools`]: evaluate, probe, router, ingest sink.
 
-pub mod algo;
-pub mod buffer;
-pub mod checkpoint;
 pub mod config;
-pub mod demos;
-pub mod dist;
-pub mod evaluate;
-pub mod exported;
-pub mod gae;
-pub mod gail;
-pub mod icm;
-pub mod ingest;
-#[cfg(test)]
-mod golden;
-pub mod metrics;
 pub mod nn;
-pub mod normalize;
-pub mod ppo;
-pub mod probe;
-pub mod queue;
-pub mod remote_env;
-pub mod router;
-pub mod runner;
-pub mod selector;
-pub mod sink;
-pub mod supervisor;
-mod tls_files;
-pub mod transport;
+pub mod rl;
+pub mod method;
+pub mod wire;
+pub mod net;
+pub mod run;
+pub mod tools;

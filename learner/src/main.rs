@@ -5,12 +5,12 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use anyhow::{Context, Result};
-use clap::{Args, Parser, Subcommand, ValueEnum};
-use valex_learner::{
-    config::{Config, Mode},
-    evaluate, exported, probe, remote_env, router, runner, sink,
-    transport::{self, TransportConfig},
-};
+use clap::{Args, Parser, Subcommand};
+use valex_learner::config::{Config, Mode, TransportConfig};
+use valex_learner::method::exported;
+use valex_learner::net::{remote_env, transport};
+use valex_learner::run;
+use valex_learner::tools::{evaluate, probe, router, sink};
 use valex_protocol::Method;
 
 #[derive(Parser)]
@@ -42,22 +42,6 @@ impl Net {
     }
 }
 
-#[derive(Clone, Copy, ValueEnum)]
-enum MethodArg {
-    #[value(alias = "M1")]
-    M1,
-    #[value(alias = "M2")]
-    M2,
-    #[value(alias = "M3")]
-    M3,
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-enum ModeArg {
-    Sync,
-    Async,
-}
-
 #[derive(Args)]
 struct TrainArgs {
     /// Experiment preset (TOML), e.g. configs/hopper-m1.toml.
@@ -68,7 +52,7 @@ struct TrainArgs {
     resume: Option<PathBuf>,
     /// m1 = PPO on πi; m2 = + πe on the ICM reward and the Policy Selector; m3 = + GAIL (needs gail.demos).
     #[arg(long, value_enum)]
-    method: Option<MethodArg>,
+    method: Option<Method>,
     /// Run seed: network init, minibatch shuffles, and (with --local-actors) the actors' seeds.
     #[arg(long)]
     seed: Option<u64>,
@@ -102,7 +86,7 @@ struct TrainArgs {
     /// sync: one chunk per actor per policy version, exact on-policy and reproducible;
     /// async: actors never wait, chunks up to rollout.max_policy_lag versions old are used.
     #[arg(long, value_enum)]
-    rollout_mode: Option<ModeArg>,
+    rollout_mode: Option<Mode>,
     /// Set any config key (repeatable), e.g. --set reward.normalize=false --set icm.eta=0.5;
     /// the value is TOML (quote strings: --set 'selector.policy_data="own"').
     #[arg(long = "set", value_name = "KEY=VALUE")]
@@ -214,61 +198,41 @@ async fn eval(a: EvalArgs) -> Result<()> {
     Ok(())
 }
 
+impl TrainArgs {
+    /// The typed flags as config keys, one row each: a flag given replaces its key after the
+    /// `--set` overrides, so `--seed 2` and `--set run.seed=2` are one thing.
+    fn overrides(&self) -> Result<Vec<(&'static str, toml::Value)>> {
+        fn value<T: serde::Serialize + ?Sized>(key: &'static str, x: Option<&T>) -> Result<Option<(&'static str, toml::Value)>> {
+            x.map(|x| Ok((key, toml::Value::try_from(x).with_context(|| format!("the value for {key}"))?))).transpose()
+        }
+        let list = |v: &Vec<String>| (!v.is_empty()).then_some(v.clone());
+        let rows = [
+            value("run.method", self.method.as_ref())?,
+            value("run.seed", self.seed.as_ref())?,
+            value("run.total_steps", self.total_steps.as_ref())?,
+            value("run.name", self.name.as_ref())?,
+            value("run.dir", self.run_dir.as_ref().or(self.resume.as_ref()))?,
+            value("transport.listen", list(&self.listen).as_ref())?,
+            value("transport.connect", list(&self.connect).as_ref())?,
+            value("transport.mode", self.zenoh_mode.as_ref())?,
+            value("transport.zenoh_config", self.zenoh_config.as_ref())?,
+            value("actors.local", self.local_actors.as_ref())?,
+            value("rollout.envs_per_actor", self.envs_per_actor.as_ref())?,
+            value("rollout.mode", self.rollout_mode.as_ref())?,
+        ];
+        Ok(rows.into_iter().flatten().collect())
+    }
+}
+
 fn resolve(a: TrainArgs) -> Result<(Config, bool, bool)> {
     let path = match (&a.config, &a.resume) {
         (Some(c), _) => c.clone(),
         (None, Some(dir)) => dir.join("config.toml"),
         (None, None) => unreachable!("clap requires one"),
     };
-    let mut cfg = Config::load_with(&path, &a.set)?;
-    if let Some(dir) = &a.resume {
-        cfg.run.dir = Some(dir.clone());
-    }
-    if let Some(m) = a.method {
-        cfg.run.method = match m {
-            MethodArg::M1 => Method::M1,
-            MethodArg::M2 => Method::M2,
-            MethodArg::M3 => Method::M3,
-        };
-    }
-    if let Some(s) = a.seed {
-        cfg.run.seed = s;
-    }
-    if let Some(t) = a.total_steps {
-        cfg.run.total_steps = t;
-    }
-    if let Some(n) = a.name {
-        cfg.run.name = n;
-    }
-    if let Some(d) = a.run_dir {
-        cfg.run.dir = Some(d);
-    }
-    if !a.listen.is_empty() {
-        cfg.transport.listen = a.listen;
-    }
-    if !a.connect.is_empty() {
-        cfg.transport.connect = a.connect;
-    }
-    if let Some(m) = a.zenoh_mode {
-        cfg.transport.mode = m;
-    }
-    if let Some(z) = a.zenoh_config {
-        cfg.transport.zenoh_config = Some(z);
-    }
-    if let Some(n) = a.local_actors {
-        cfg.actors.local = n;
-    }
+    let mut cfg = Config::load_with(&path, &a.set, &a.overrides()?)?;
     if cfg.actors.local > 0 {
         cfg.rollout.actors = cfg.actors.local;
-    }
-    if let Some(k) = a.envs_per_actor {
-        cfg.rollout.envs_per_actor = k;
-    }
-    if let Some(m) = a.rollout_mode {
-        cfg.rollout.mode = match m {
-            ModeArg::Sync => Mode::Sync,
-            ModeArg::Async => Mode::Async,
-        };
     }
     cfg.validate().with_context(|| format!("in config {}", path.display()))?;
     Ok((cfg, a.resume.is_some(), a.overwrite))
@@ -286,7 +250,7 @@ async fn train(args: TrainArgs) -> Result<()> {
             format!("listening on {:?}", cfg.transport.listen)
         }
     );
-    let summary = runner::train(cfg, resume, overwrite).await?;
+    let summary = run::train(cfg, resume, overwrite).await?;
     println!(
         "trained {} steps in {} iterations, {:.0} s; run folder {}",
         summary.global_step, summary.iterations, summary.wall_s, summary.run_dir.display()
@@ -351,7 +315,7 @@ fn main() -> ExitCode {
     });
     match result {
         Ok(()) => ExitCode::SUCCESS,
-        Err(e) if e.is::<runner::Interrupted>() => {
+        Err(e) if e.is::<run::Interrupted>() => {
             eprintln!("interrupted: actors stopped, last checkpoint kept");
             ExitCode::from(130)
         }

@@ -5,9 +5,10 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use valex_learner::ingest::{self, Event};
-use valex_learner::metrics::Counters;
-use valex_learner::transport::{self, TransportConfig};
+use valex_learner::net::ingest::{self, Event};
+use valex_learner::net::counters::Counters;
+use valex_learner::config::TransportConfig;
+use valex_learner::net::transport;
 use valex_protocol::{encode, golden, keys, AnyMessage, Hello, Rollout};
 
 fn sample<T>(pick: fn(&AnyMessage) -> Option<&T>) -> T

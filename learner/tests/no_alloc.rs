@@ -3,7 +3,8 @@
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
-use valex_learner::ppo::{PpoBatch, PpoConfig, PpoLearner};
+use valex_learner::config::PpoConfig;
+use valex_learner::method::ppo::{PpoBatch, PpoLearner};
 
 struct Counting;
 static ALLOCS: AtomicUsize = AtomicUsize::new(0);

@@ -65,15 +65,19 @@ pub struct Rollout {
 /// Which of the paper's methods a run trains. Text formats (TOML, JSON) accept `m2` as well as
 /// `M2`, the spelling of the learner's `--method`; the wire carries the variant index.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum Method {
     /// PPO on πi alone.
     #[serde(alias = "m1")]
+    #[cfg_attr(feature = "clap", value(alias = "M1"))]
     M1,
     /// M1 + Policy Selector + πe on the ICM reward.
     #[serde(alias = "m2")]
+    #[cfg_attr(feature = "clap", value(alias = "M2"))]
     M2,
     /// M2 + GAIL reward for πi.
     #[serde(alias = "m3")]
+    #[cfg_attr(feature = "clap", value(alias = "M3"))]
     M3,
 }
 

@@ -1,5 +1,6 @@
 //! Dense neural-network numerics on faer: layers, MLPs, activations, orthogonal init, Adam,
-//! gradient clipping and safetensors I/O. faer is used only inside this module.
+//! gradient clipping, the shared training loop and safetensors I/O. faer is used only inside
+//! this module.
 //!
 //! Storage conventions (shared with the wire format, docs/design.md §4):
 //! - activations are f32, batch-major, row-major `(batch, features)`;
@@ -13,6 +14,7 @@ mod gemm;
 pub mod init;
 pub mod io;
 pub mod mlp;
+pub mod trainer;
 
 pub use activation::{tanh_fast, Activation};
 pub use adam::{Adam, AdamConfig, AdamMoments};
@@ -21,3 +23,4 @@ pub use gemm::{set_zeroupper, zeroupper_enabled};
 pub use init::orthogonal;
 pub use io::{load_tensors, save_tensors, NamedTensor, TensorIoError};
 pub use mlp::{LayerView, Mlp, MlpError, MlpWork};
+pub use trainer::{gather, Flow, Minibatches, Optimizer, Tensor};

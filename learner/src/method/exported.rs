@@ -1,17 +1,83 @@
-//! A policy the learner exported (`runs/<name>/policy/`, written by
-//! [`crate::checkpoint::export_policy`]) read back for deterministic evaluation: πi's (or πe's)
-//! mean action of the normalised observation, clipped to the action bounds.
+//! The exported policy (`runs/<name>/policy/`): what [`Algo::export`] writes, and
+//! [`ExportedPolicy`], the same read back for deterministic evaluation: πi's (or πe's) mean
+//! action of the normalised observation, clipped to the action bounds.
 //!
 //! The normalisation is computed as the actors compute it (f32 `(x − μ) / sqrt(var + eps)`), not
-//! as the learner's [`crate::normalize::ObsNormalizer`] does, so that an evaluation here takes
+//! as the learner's [`crate::rl::normalize::ObsNormalizer`] does, so that an evaluation here takes
 //! the same actions as `valex eval` in Python up to the MLP's summation order.
 
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 
-use crate::checkpoint::{ExportMeta, EXPORT_FORMAT};
+use serde::{Deserialize, Serialize};
+
+use super::ppo::ActorCritic;
+use super::Algo;
 use crate::nn::{load_tensors, Activation, Mlp, MlpWork};
+
+/// Description of an exported policy, read by `valex.exported.load_policy` in Python.
+#[derive(Debug, Serialize, Deserialize)]
+pub struct ExportMeta {
+    pub format: String,
+    pub env_id: String,
+    pub method: valex_protocol::Method,
+    pub lambda: f32,
+    pub version: u64,
+    pub global_step: u64,
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    pub act_low: Vec<f32>,
+    pub act_high: Vec<f32>,
+    pub obs_mean: Vec<f64>,
+    pub obs_var: Vec<f64>,
+    pub obs_eps: f64,
+    pub obs_clip: f32,
+    /// Activation of each policy layer, first to last (the tensors are `policy.{i}.weight|bias`,
+    /// weight shape (out, in), and `policy.log_std`).
+    pub activations: Vec<String>,
+    /// M2/M3: πe's layer activations; its tensors are in `explore.safetensors`, same names.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub explore_activations: Option<Vec<String>>,
+}
+
+fn activation_names(ac: &ActorCritic) -> Vec<String> {
+    ac.policy_layers().iter().map(|l| l.activation.name().to_string()).collect()
+}
+
+pub const EXPORT_FORMAT: &str = "valex-policy-v1";
+
+impl Algo {
+    /// The exported policy's files: `exploit.safetensors` (πi and its value net), for M2/M3
+    /// also `explore.safetensors` (πe and its value net), and `policy.json` ([`ExportMeta`]).
+    pub fn export(&self, version: u64, global_step: u64) -> Result<Vec<(&'static str, Vec<u8>)>> {
+        let rms = &self.obs_norm.rms;
+        let meta = ExportMeta {
+            format: EXPORT_FORMAT.into(),
+            env_id: self.spaces.env_id.clone(),
+            method: self.method,
+            lambda: self.lambda,
+            version,
+            global_step,
+            obs_dim: self.spaces.obs_dim,
+            act_dim: self.spaces.act_dim,
+            act_low: self.spaces.act_low.clone(),
+            act_high: self.spaces.act_high.clone(),
+            obs_mean: rms.mean.clone(),
+            obs_var: rms.var.clone(),
+            obs_eps: self.obs_norm.eps,
+            obs_clip: self.obs_norm.clip,
+            activations: activation_names(&self.exploit.ac),
+            explore_activations: self.explore.as_ref().map(|pe| activation_names(&pe.ac)),
+        };
+        let mut files = vec![("exploit.safetensors", self.exploit.ac.to_safetensors().context("serialising πi")?)];
+        if let Some(pe) = &self.explore {
+            files.push(("explore.safetensors", pe.ac.to_safetensors().context("serialising πe")?));
+        }
+        files.push(("policy.json", serde_json::to_vec_pretty(&meta)?));
+        Ok(files)
+    }
+}
 
 pub struct ExportedPolicy {
     pub dir: PathBuf,

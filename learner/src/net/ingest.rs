@@ -14,9 +14,9 @@ use serde_json::{json, Map, Value};
 use valex_protocol::{decode, keys, EpisodeStats, Hello, ProtocolError, Rollout, DEFAULT_MAX_PAYLOAD};
 use zenoh::{pubsub::Subscriber, sample::Sample, sample::SampleKind, Session};
 
-use crate::metrics::Counters;
-use crate::queue::FairQueue;
-use crate::transport;
+use crate::net::counters::Counters;
+use crate::net::queue::FairQueue;
+use crate::net::transport;
 
 /// Decoded, validated input, in arrival order per actor.
 pub enum Event {

@@ -9,9 +9,9 @@
 
 use serde::Serialize;
 
-use crate::dist;
+use crate::rl::dist;
 use crate::nn::{MlpError, MlpWork};
-use crate::ppo::ActorCritic;
+use crate::method::ppo::ActorCritic;
 
 /// Selector codes as the wire carries them (`Rollout.selected`).
 pub const EXPLOIT: u8 = 0;

@@ -3,7 +3,7 @@
 //! (`tests/test_ppo_reference.py`), save/load, and a learning test.
 
 use super::*;
-use crate::gae::gae;
+use crate::rl::gae::gae;
 use rand_distr::{Distribution, StandardNormal, Uniform};
 
 struct Case {
@@ -279,7 +279,7 @@ fn golden_json() -> serde_json::Value {
 
 #[test]
 fn golden_case_is_current() {
-    crate::golden::check_or_regenerate("ppo_case.json", &golden_json());
+    crate::method::golden::check_or_regenerate("ppo_case.json", &golden_json());
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -301,8 +301,8 @@ fn safetensors_round_trip_with_optimizer_state() {
     let mut fresh = PpoLearner::from_model(c.ac.clone(), l.cfg.clone(), 1);
     fresh.load_safetensors(&bytes).unwrap();
     assert_eq!(fresh.ac, l.ac);
-    assert_eq!(fresh.moments, l.moments);
-    assert_eq!(fresh.adam.t, 4);
+    assert_eq!(fresh.opt.moments, l.opt.moments);
+    assert_eq!(fresh.opt.adam.t, 4);
     // With the shuffle RNG carried separately (it belongs to the checkpoint's JSON state),
     // continuing from the restored state is bit-identical to continuing from the original.
     let saved = l.shuffle_rng();
@@ -313,7 +313,7 @@ fn safetensors_round_trip_with_optimizer_state() {
     l.update(&c.batch()).unwrap();
     fresh.update(&c.batch()).unwrap();
     assert_eq!(fresh.ac, l.ac);
-    assert_eq!(fresh.moments, l.moments);
+    assert_eq!(fresh.opt.moments, l.opt.moments);
 
     let policy_only = c.ac.to_safetensors().unwrap();
     assert_eq!(ActorCritic::from_safetensors(&policy_only).unwrap(), c.ac);

@@ -10,7 +10,8 @@ use valex_protocol::{
     decode, encode, keys, Activation, Dense, Hello, Method, ObsNorm, PolicyParams, Rollout, RolloutPlan, Weights,
 };
 
-use crate::transport::{self, TransportConfig};
+use crate::config::TransportConfig;
+use crate::net::transport;
 
 /// The echo key: only the probe uses it.
 pub fn echo_key(run: &str) -> String {

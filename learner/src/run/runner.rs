@@ -14,15 +14,18 @@ use serde_json::{json, Map, Value};
 use tokio::signal::unix::{signal, Signal, SignalKind};
 use valex_protocol::{encode, keys, Command, Control, EpisodeStats, Hello, Method, Rollout, RolloutPlan};
 
-use crate::algo::{Algo, Spaces};
-use crate::buffer::{admit_chunk, Batch};
-use crate::checkpoint::{self, TrainState};
 use crate::config::{Config, Mode};
-use crate::evaluate::EpisodeSummary;
-use crate::ingest::{self, Event, Ingest};
-use crate::metrics::{trained_chunks, Counters, MetricsWriter};
-use crate::supervisor::{self, LocalActors};
-use crate::transport;
+use crate::method::{Algo, Spaces};
+use crate::net::admission::admit_chunk;
+use crate::net::counters::Counters;
+use crate::net::ingest::{self, Event, Ingest};
+use crate::net::transport;
+use crate::rl::batch::Batch;
+use crate::rl::episodes::EpisodeSummary;
+use crate::run::checkpoint::{self, TrainState};
+use crate::run::metrics::{trained_chunks, MetricsWriter};
+use crate::run::supervisor::{self, LocalActors};
+use crate::wire;
 
 /// Result of a finished run, printed by the CLI.
 #[derive(Debug)]
@@ -285,7 +288,7 @@ pub async fn train(cfg: Config, resume: bool, overwrite: bool) -> Result<Summary
     cfg.validate()?;
     if let (Method::M3, Some(path)) = (cfg.run.method, cfg.gail.demos.as_deref()) {
         // Fail before any actor starts; the dimensions are checked once the spaces are known.
-        crate::demos::Demos::load(path, Some(&cfg.env.id))?;
+        crate::method::demos::Demos::load(path, Some(&cfg.env.id))?;
     }
     let run_dir = cfg.run_dir();
     if !resume && (run_dir.join("metrics.jsonl").exists() || run_dir.join("checkpoints").exists()) {
@@ -311,7 +314,7 @@ pub async fn train(cfg: Config, resume: bool, overwrite: bool) -> Result<Summary
             );
         }
         for file in ["metrics.jsonl", "batches.jsonl", "snapshots.jsonl"] {
-            crate::metrics::truncate_after(&run_dir, file, state.iteration)?;
+            crate::run::metrics::truncate_after(&run_dir, file, state.iteration)?;
         }
         tracing::info!("resuming from {} (iteration {}, version {}, step {})", dir.display(), state.iteration, state.version, state.global_step);
         Some((algo, state))
@@ -422,15 +425,9 @@ async fn run_loop(lp: &mut Loop, restored: Option<(Algo, TrainState)>) -> Result
                     }
                 }
             };
-            let spaces = Spaces {
-                env_id: hello.env_id.clone(),
-                obs_dim: hello.obs_dim as usize,
-                act_dim: hello.act_dim as usize,
-                act_low: hello.act_low.clone(),
-                act_high: hello.act_high.clone(),
-            };
+            let spaces = wire::spaces(&hello);
             let algo = Algo::new(&cfg, spaces.clone())?;
-            let state = TrainState::new(spaces, algo.obs_norm.clone());
+            let state = TrainState::new(spaces);
             (algo, state)
         }
     };
@@ -440,14 +437,14 @@ async fn run_loop(lp: &mut Loop, restored: Option<(Algo, TrainState)>) -> Result
     let wall_before = state.wall_s;
     let start_step = state.global_step;
     let snapshot_states = if cfg.snapshots.every_iterations > 0 {
-        Some(cfg.snapshots.grid(algo.spaces.obs_dim).context("snapshots")?)
+        Some(cfg.snapshots.grid(algo.spaces().obs_dim).context("snapshots")?)
     } else {
         None
     };
 
     while state.global_step < cfg.run.total_steps {
         let v = state.version;
-        lp.out.publish_weights(v, encode(&algo.weights(v, plan.clone()))).await?;
+        lp.out.publish_weights(v, encode(&wire::weights(&algo, v, plan.clone()))).await?;
         let collect_start = Instant::now();
 
         // Collect the batch for version v.
@@ -467,8 +464,8 @@ async fn run_loop(lp: &mut Loop, restored: Option<(Algo, TrainState)>) -> Result
                 update_progress(lp, &state, started, start_step);
                 continue;
             };
-            let Some(r) = lp.handle(event, Some(&algo.spaces)).await? else { continue };
-            let spaces = (algo.spaces.obs_dim, algo.spaces.act_dim);
+            let Some(r) = lp.handle(event, Some(algo.spaces())).await? else { continue };
+            let spaces = (algo.spaces().obs_dim, algo.spaces().act_dim);
             if !admit_chunk(&lp.counters, spaces, v, &r, cfg.rollout.mode, cfg.rollout.max_policy_lag) {
                 continue;
             }
@@ -506,7 +503,7 @@ async fn run_loop(lp: &mut Loop, restored: Option<(Algo, TrainState)>) -> Result
         state.global_step += stats.batch_steps as u64;
         state.wall_s = wall_before + started.elapsed().as_secs_f64();
         let share = stats.selector.exploit_share;
-        let stop_share = cfg.selector.stop_exploit_share.filter(|_| algo.explore.is_some());
+        let stop_share = cfg.selector.stop_exploit_share.filter(|_| algo.explore_policy().is_some());
         state.exploit_streak = if stop_share.is_some_and(|t| share >= t) { state.exploit_streak + 1 } else { 0 };
 
         let mut row = Map::new();
@@ -548,7 +545,7 @@ async fn run_loop(lp: &mut Loop, restored: Option<(Algo, TrainState)>) -> Result
                 write_snapshot(&lp.run_dir, &algo, states, &state)?;
             }
         }
-        lp.selector = algo.explore.is_some().then_some((share, stats.selector.kl_mean));
+        lp.selector = algo.explore_policy().is_some().then_some((share, stats.selector.kl_mean));
         update_progress(lp, &state, started, start_step);
 
         let stop_early = state.exploit_streak >= cfg.selector.stop_iterations && stop_share.is_some();
@@ -574,7 +571,7 @@ async fn run_loop(lp: &mut Loop, restored: Option<(Algo, TrainState)>) -> Result
     }
 
     // Final weights, checkpoint, export, evaluation.
-    let final_weights = encode(&algo.weights(state.version, plan.clone()));
+    let final_weights = encode(&wire::weights(&algo, state.version, plan.clone()));
     lp.out.publish_weights(state.version, final_weights).await?;
     checkpoint::save(&lp.run_dir, &algo, &state, cfg.checkpoint.keep)?;
     checkpoint::export_policy(&lp.run_dir, &algo, state.version, state.global_step)?;

@@ -3,48 +3,14 @@
 //! to `runs/<name>/snapshots.jsonl` for a later report.
 
 use anyhow::{bail, Result};
-use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 
 use super::Algo;
+use crate::config::SnapshotConfig;
 use crate::nn::MlpWork;
-use crate::selector;
-
-/// `[snapshots]`: a grid of `points[j]` values from `low[j]` to `high[j]` per observation
-/// dimension (raw units, as the env reports them).
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct SnapshotConfig {
-    /// 0: no snapshots.
-    pub every_iterations: u64,
-    pub low: Vec<f32>,
-    pub high: Vec<f32>,
-    pub points: Vec<usize>,
-}
-
-/// Most grid states a snapshot may hold (each line of snapshots.jsonl carries all of them).
-pub const MAX_STATES: usize = 20_000;
+use crate::method::selector;
 
 impl SnapshotConfig {
-    /// Checks what does not need the env's spaces.
-    pub fn validate(&self) -> Result<()> {
-        if self.every_iterations == 0 {
-            return Ok(());
-        }
-        let d = self.points.len();
-        if d == 0 || self.low.len() != d || self.high.len() != d {
-            bail!("snapshots.low, .high and .points must list one value per observation dimension (got {}, {}, {})", self.low.len(), self.high.len(), d);
-        }
-        if self.points.contains(&0) || self.low.iter().chain(&self.high).any(|x| !x.is_finite()) {
-            bail!("snapshots.points must be at least 1 and snapshots.low/high finite");
-        }
-        let total = self.points.iter().try_fold(1usize, |p, &x| p.checked_mul(x)).unwrap_or(usize::MAX);
-        if total > MAX_STATES {
-            bail!("snapshots grid has {total} states, more than {MAX_STATES}");
-        }
-        Ok(())
-    }
-
     /// The grid's raw states, row-major `(N, D)`, the last dimension varying fastest.
     pub fn grid(&self, obs_dim: usize) -> Result<Vec<f32>> {
         if self.points.len() != obs_dim {

@@ -17,59 +17,15 @@
 //! and the curiosity signal collapses (bench/results/icm-stopgrad.json measures both settings).
 //! All three networks are tanh MLPs trained together by one Adam with global-norm clipping.
 
-use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use serde::{Deserialize, Serialize};
-use std::collections::HashMap;
+use serde::Serialize;
 
+use crate::config::IcmConfig;
 use crate::nn::{
-    clip_grad_norm, io, load_tensors, save_tensors, Activation, Adam, AdamConfig, AdamMoments, Mlp,
-    MlpError, MlpWork, TensorIoError,
+    self, io, load_tensors, save_tensors, Activation, AdamConfig, Flow, Minibatches, Mlp, MlpError, MlpWork, Optimizer,
+    TensorIoError,
 };
-
-/// ICM hyperparameters (`[icm]` in the config).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct IcmConfig {
-    /// F, the size of the feature vector φ(s).
-    pub feature_dim: usize,
-    /// Hidden layers of the encoder.
-    pub encoder_hidden: Vec<usize>,
-    /// Hidden layers of the forward and inverse models.
-    pub model_hidden: Vec<usize>,
-    /// β: weight of the forward loss against the inverse loss (Pathak et al.: 0.2).
-    pub beta: f32,
-    /// η: scale of the intrinsic reward.
-    pub eta: f32,
-    pub learning_rate: f32,
-    /// Passes over each fresh batch.
-    pub epochs: usize,
-    pub minibatch_size: usize,
-    pub max_grad_norm: f32,
-    /// Let the forward loss train the encoder through its target φ(s') too.
-    pub forward_target_grad: bool,
-    /// Scale the intrinsic stream by the running std of its discounted return (clip ±10).
-    pub normalize_reward: bool,
-}
-
-impl Default for IcmConfig {
-    fn default() -> Self {
-        IcmConfig {
-            feature_dim: 32,
-            encoder_hidden: vec![64],
-            model_hidden: vec![64],
-            beta: 0.2,
-            eta: 1.0,
-            learning_rate: 1e-3,
-            epochs: 3,
-            minibatch_size: 256,
-            max_grad_norm: 1.0,
-            forward_target_grad: false,
-            normalize_reward: true,
-        }
-    }
-}
 
 #[derive(Debug, thiserror::Error)]
 pub enum IcmError {
@@ -148,7 +104,6 @@ pub struct IcmWork {
     d_inv_in: Vec<f32>,
     d_phi: Vec<f32>,
     gather: [Vec<f32>; 3],
-    idx: Vec<usize>,
 }
 
 impl IcmModel {
@@ -297,26 +252,21 @@ pub struct IcmStats {
 pub struct Icm {
     pub model: IcmModel,
     pub cfg: IcmConfig,
-    adam: Adam,
-    moments: [AdamMoments; 3],
+    /// Adam over three groups: encoder, forward model, inverse model.
+    opt: Optimizer,
+    minibatches: Minibatches,
     grads: IcmGrads,
-    rng: ChaCha8Rng,
     work: IcmWork,
 }
 
 impl Icm {
     pub fn new(obs_dim: usize, act_dim: usize, cfg: IcmConfig, seed: u64) -> Result<Icm, IcmError> {
         let model = IcmModel::new(obs_dim, act_dim, &cfg, seed)?;
-        let moments = [
-            AdamMoments::zeros(model.encoder.num_params()),
-            AdamMoments::zeros(model.forward.num_params()),
-            AdamMoments::zeros(model.inverse.num_params()),
-        ];
+        let sizes = [model.encoder.num_params(), model.forward.num_params(), model.inverse.num_params()];
         Ok(Icm {
             grads: model.zero_grads(),
-            adam: Adam::new(AdamConfig { lr: cfg.learning_rate, ..AdamConfig::default() }),
-            moments,
-            rng: ChaCha8Rng::seed_from_u64(seed ^ 0x4943_4d5f_5348_5546),
+            opt: Optimizer::new(AdamConfig { lr: cfg.learning_rate, ..AdamConfig::default() }, &sizes),
+            minibatches: Minibatches::new(ChaCha8Rng::seed_from_u64(seed ^ 0x4943_4d5f_5348_5546)),
             work: IcmWork::default(),
             model,
             cfg,
@@ -324,48 +274,35 @@ impl Icm {
     }
 
     pub fn shuffle_rng(&self) -> &ChaCha8Rng {
-        &self.rng
+        self.minibatches.rng()
     }
 
     pub fn set_shuffle_rng(&mut self, rng: ChaCha8Rng) {
-        self.rng = rng;
+        self.minibatches.set_rng(rng);
     }
 
     /// `epochs` passes over a shuffle of the batch in minibatches of `minibatch_size`.
     pub fn train(&mut self, b: &IcmBatch<'_>) -> Result<IcmStats, IcmError> {
         let (d, a) = (self.model.obs_dim(), self.model.act_dim());
         let n = b.validate(d, a)?;
-        let mut idx = std::mem::take(&mut self.work.idx);
         let mut gather = std::mem::take(&mut self.work.gather);
-        idx.clear();
-        idx.extend(0..n);
         let mut stats = IcmStats::default();
-        let mut result = Ok(());
-        'epochs: for _ in 0..self.cfg.epochs {
-            idx.shuffle(&mut self.rng);
-            for chunk in idx.chunks(self.cfg.minibatch_size.max(1)) {
-                for (buf, (src, w)) in gather.iter_mut().zip([(b.obs, d), (b.next_obs, d), (b.actions, a)]) {
-                    buf.clear();
-                    for &i in chunk {
-                        buf.extend_from_slice(&src[i * w..(i + 1) * w]);
-                    }
-                }
-                let mb = IcmBatch { obs: &gather[0], next_obs: &gather[1], actions: &gather[2] };
-                match self.step(&mb) {
-                    Ok((l, norm)) => {
-                        stats.forward_loss += l.forward_loss;
-                        stats.inverse_loss += l.inverse_loss;
-                        stats.grad_norm += norm as f64;
-                        stats.minibatches += 1;
-                    }
-                    Err(e) => {
-                        result = Err(e);
-                        break 'epochs;
-                    }
-                }
-            }
-        }
-        self.work.idx = idx;
+        let (model, cfg, opt, work, grads) = (&mut self.model, &self.cfg, &mut self.opt, &mut self.work, &mut self.grads);
+        let result = self.minibatches.run(n, cfg.epochs, cfg.minibatch_size, |rows, _| {
+            nn::gather(&mut gather, [(b.obs, d), (b.next_obs, d), (b.actions, a)], rows);
+            let [obs, next_obs, actions] = &gather;
+            let l = loss_and_grad(model, &IcmBatch { obs, next_obs, actions }, cfg, work, grads)?;
+            let norm = opt.step(
+                &mut [model.encoder.params_mut(), model.forward.params_mut(), model.inverse.params_mut()],
+                &mut [&mut grads.encoder, &mut grads.forward, &mut grads.inverse],
+                cfg.max_grad_norm,
+            );
+            stats.forward_loss += l.forward_loss;
+            stats.inverse_loss += l.inverse_loss;
+            stats.grad_norm += norm as f64;
+            stats.minibatches += 1;
+            Ok::<_, IcmError>(Flow::Continue)
+        });
         self.work.gather = gather;
         result?;
         let m = stats.minibatches.max(1) as f64;
@@ -373,18 +310,6 @@ impl Icm {
         stats.inverse_loss /= m;
         stats.grad_norm /= m;
         Ok(stats)
-    }
-
-    fn step(&mut self, mb: &IcmBatch<'_>) -> Result<(IcmLoss, f32), IcmError> {
-        let l = loss_and_grad(&self.model, mb, &self.cfg, &mut self.work, &mut self.grads)?;
-        let g = &mut self.grads;
-        let norm = clip_grad_norm(&mut [&mut g.encoder, &mut g.forward, &mut g.inverse], self.cfg.max_grad_norm);
-        self.adam.begin_step();
-        let [me, mf, mi] = &mut self.moments;
-        self.adam.update(self.model.encoder.params_mut(), &g.encoder, me);
-        self.adam.update(self.model.forward.params_mut(), &g.forward, mf);
-        self.adam.update(self.model.inverse.params_mut(), &g.inverse, mi);
-        Ok((l, norm))
     }
 
     /// Intrinsic rewards of a batch (η from the config).
@@ -411,13 +336,9 @@ impl Icm {
     pub fn to_safetensors(&self) -> Result<Vec<u8>, TensorIoError> {
         let m = &self.model;
         let mut t = self.named(m.encoder.params(), m.forward.params(), m.inverse.params());
-        let [me, mf, mi] = &self.moments;
-        t.extend(self.named(&me.m, &mf.m, &mi.m).into_iter().map(|(n, s, d)| (format!("adam.m.{n}"), s, d)));
-        t.extend(self.named(&me.v, &mf.v, &mi.v).into_iter().map(|(n, s, d)| (format!("adam.v.{n}"), s, d)));
-        let meta = HashMap::from([
-            ("adam_t".to_string(), self.adam.t.to_string()),
-            ("feature_dim".to_string(), m.feature_dim().to_string()),
-        ]);
+        t.extend(self.opt.moment_tensors(|g| self.named(g[0], g[1], g[2])));
+        let mut meta = self.opt.metadata();
+        meta.insert("feature_dim".to_string(), m.feature_dim().to_string());
         save_tensors(&t, meta)
     }
 
@@ -426,32 +347,22 @@ impl Icm {
     pub fn load_safetensors(&mut self, bytes: &[u8]) -> Result<(), IcmError> {
         let (mut map, meta) = load_tensors(bytes)?;
         let mut model = self.model.clone();
-        let mut moments = self.moments.clone();
-        let load = |m: &mut IcmModel, map: &mut io::TensorMap, pre: &str| -> Result<(), TensorIoError> {
-            for (name, net) in [("encoder", &mut m.encoder), ("forward", &mut m.forward), ("inverse", &mut m.inverse)] {
+        let read = |m: &IcmModel, map: &mut io::TensorMap, pre: &str| -> Result<Vec<Vec<f32>>, TensorIoError> {
+            let mut groups = Vec::with_capacity(3);
+            for (name, net) in [("encoder", &m.encoder), ("forward", &m.forward), ("inverse", &m.inverse)] {
                 let mut flat = vec![0.0; net.num_params()];
                 net.load_named(&format!("{pre}{name}"), map, &mut flat)?;
-                net.params_mut().copy_from_slice(&flat);
+                groups.push(flat);
             }
-            Ok(())
+            Ok(groups)
         };
-        load(&mut model, &mut map, "")?;
-        for (pre, first) in [("adam.m.", true), ("adam.v.", false)] {
-            let mut tmp = model.clone();
-            load(&mut tmp, &mut map, pre)?;
-            for (mom, net) in moments.iter_mut().zip([&tmp.encoder, &tmp.forward, &tmp.inverse]) {
-                let dst = if first { &mut mom.m } else { &mut mom.v };
-                dst.copy_from_slice(net.params());
-            }
+        let params = read(&model, &mut map, "")?;
+        for (net, p) in [&mut model.encoder, &mut model.forward, &mut model.inverse].into_iter().zip(params) {
+            net.params_mut().copy_from_slice(&p);
         }
-        let t = meta
-            .get("adam_t")
-            .ok_or_else(|| TensorIoError::Metadata("adam_t".into(), "missing".into()))?
-            .parse()
-            .map_err(|e: std::num::ParseIntError| TensorIoError::Metadata("adam_t".into(), e.to_string()))?;
+        let opt = self.opt.read(&meta, |pre| read(&model, &mut map, pre))?;
         self.model = model;
-        self.moments = moments;
-        self.adam.t = t;
+        self.opt = opt;
         Ok(())
     }
 }

@@ -1,8 +1,6 @@
 //! The zenoh session and the keys valex uses on it. Bytes in, bytes out: this module never looks
 //! inside a message (the protocol crate decodes) and never touches numerics.
 
-use std::path::PathBuf;
-
 use anyhow::{Context, Result};
 use zenoh::{
     handlers::FifoChannelHandler,
@@ -12,37 +10,7 @@ use zenoh::{
     Session,
 };
 
-/// How the learner's session joins the network.
-#[derive(Debug, Clone, serde::Deserialize, serde::Serialize)]
-#[serde(deny_unknown_fields)]
-pub struct TransportConfig {
-    /// `router` (default: one machine needs no other service), `peer`, or `client` (connect to a
-    /// zenohd router or mesh, see deploy/).
-    #[serde(default = "default_mode")]
-    pub mode: String,
-    /// Endpoints to listen on, e.g. `tcp/0.0.0.0:7447`.
-    #[serde(default = "default_listen")]
-    pub listen: Vec<String>,
-    /// Endpoints to connect to (routers), e.g. `tcp/10.0.0.5:7447`.
-    #[serde(default)]
-    pub connect: Vec<String>,
-    /// A zenoh JSON5 config file (TLS, ACL, ...), applied first; the fields above override it.
-    #[serde(default)]
-    pub zenoh_config: Option<PathBuf>,
-}
-
-fn default_mode() -> String {
-    "router".into()
-}
-fn default_listen() -> Vec<String> {
-    vec!["tcp/127.0.0.1:7447".into()]
-}
-
-impl Default for TransportConfig {
-    fn default() -> Self {
-        TransportConfig { mode: default_mode(), listen: default_listen(), connect: vec![], zenoh_config: None }
-    }
-}
+pub use crate::config::TransportConfig;
 
 /// Bounded depth of a [`subscribe`] queue (the probe's): when the reader falls behind, zenoh's
 /// receive path waits instead of memory growing. The learner's ingest uses [`subscribe_with`]
@@ -78,7 +46,7 @@ pub async fn open(cfg: &TransportConfig) -> Result<Session> {
     if !cfg.connect.is_empty() {
         set(&mut config, "connect/endpoints", serde_json::to_string(&cfg.connect)?)?;
     }
-    crate::tls_files::check(&config)?;
+    crate::net::tls_files::check(&config)?;
     zenoh::open(config)
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))

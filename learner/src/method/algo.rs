@@ -21,27 +21,25 @@
 //! (`policy_data = "all"`), or each from the steps it chose (`"own"`, an ablation); GAE always
 //! runs over the whole trajectory, whoever acted.
 
-pub mod reward;
-pub mod snapshot;
-
 use std::time::Instant;
 
 use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
-use valex_protocol::{Activation as WireActivation, Dense, Method, ObsNorm, PolicyParams, RolloutPlan, Weights};
+use valex_protocol::Method;
 
-use crate::buffer::Batch;
+use crate::rl::batch::Batch;
 use crate::config::{Config, PolicyData};
-use crate::demos::Demos;
-use crate::dist;
-use crate::gae::gae;
-use crate::gail::{Gail, GailStats, Pairs};
-use crate::icm::{Icm, IcmBatch, IcmStats};
-use crate::nn::{Activation, MlpWork};
-use crate::normalize::ObsNormalizer;
-use crate::ppo::{ActorCritic, PpoBatch, PpoLearner, PpoStats};
-use crate::selector::{self, SelectorStats, EXPLOIT, EXPLORE};
-use reward::{mean, Scalers};
+use crate::method::demos::Demos;
+use crate::rl::dist;
+use crate::rl::gae::gae;
+use crate::method::gail::{Gail, Pairs};
+use crate::method::icm::{Icm, IcmBatch};
+use crate::nn::MlpWork;
+use crate::rl::normalize::ObsNormalizer;
+use crate::method::ppo::{ActorCritic, PpoBatch, PpoLearner};
+use crate::method::{PolicyStats, UpdateStats};
+use crate::method::selector::{self, SelectorStats, EXPLOIT, EXPLORE};
+use crate::rl::returns::{self, mean, Scalers};
 
 /// The run's spaces, fixed by the first accepted Hello (or a checkpoint).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -63,130 +61,30 @@ pub fn component_seed(run_seed: u64, tag: &str) -> u64 {
     z ^ (z >> 31)
 }
 
-/// Figures of one policy's update.
-#[derive(Debug, Clone, Copy, Default, Serialize)]
-pub struct PolicyStats {
-    /// `None` when the policy had no samples to learn from (`policy_data = "own"`).
-    pub ppo: Option<PpoStats>,
-    /// Mean closed-form KL(π_old ‖ π_new) over the states it trained on: how far the update
-    /// moved the policy (the PPO ratio's approx KL is against the behaviour policy instead,
-    /// which for steps the other policy chose measures the selection, not the update).
-    pub kl_to_old: f64,
-    pub std_mean: f64,
-    pub samples: usize,
-}
-
-/// Figures of one update, for metrics.
-#[derive(Debug, Clone, Default, Serialize)]
-pub struct UpdateStats {
-    pub batch_steps: usize,
-    pub policy_lag_mean: f64,
-    pub learning_rate: f32,
-    pub reward_raw_mean: f64,
-    pub reward_scaled_mean: f64,
-    pub exploit: PolicyStats,
-    pub explore: Option<PolicyStats>,
-    pub icm: Option<IcmStats>,
-    pub intrinsic_raw_mean: f64,
-    pub intrinsic_scaled_mean: f64,
-    pub icm_feature_rms: f64,
-    pub gail: Option<GailStats>,
-    pub gail_raw_mean: f64,
-    pub gail_scaled_mean: f64,
-    pub selector: SelectorStats,
-    /// Share of version-v steps whose recorded choice differs from the learner's own.
-    pub selector_mismatch: Option<f64>,
-    /// Seconds per stage, in order.
-    pub timings: Vec<(&'static str, f64)>,
-}
-
-impl UpdateStats {
-    /// Named scalars for metrics.jsonl and TensorBoard (component prefixes as CleanRL's).
-    pub fn scalars(&self) -> Vec<(String, f64)> {
-        let mut out: Vec<(String, f64)> = vec![
-            ("charts/learning_rate".into(), self.learning_rate as f64),
-            ("charts/policy_lag".into(), self.policy_lag_mean),
-            ("charts/reward_raw_mean".into(), self.reward_raw_mean),
-            ("charts/reward_scaled_mean".into(), self.reward_scaled_mean),
-            ("selector/exploit_share".into(), self.selector.exploit_share),
-        ];
-        for (name, p) in [("exploit", Some(&self.exploit)), ("explore", self.explore.as_ref())] {
-            let Some(p) = p else { continue };
-            out.push((format!("{name}/kl_to_old"), p.kl_to_old));
-            out.push((format!("{name}/std"), p.std_mean));
-            out.push((format!("{name}/samples"), p.samples as f64));
-            if let Some(s) = &p.ppo {
-                for (k, x) in [
-                    ("policy_loss", s.policy_loss),
-                    ("value_loss", s.value_loss),
-                    ("entropy", s.entropy),
-                    ("approx_kl", s.approx_kl),
-                    ("clipfrac", s.clip_frac),
-                    ("explained_variance", s.explained_variance),
-                    ("grad_norm", s.grad_norm),
-                ] {
-                    out.push((format!("{name}/{k}"), x));
-                }
-            }
-        }
-        if let Some(i) = &self.icm {
-            out.push(("icm/forward_loss".into(), i.forward_loss));
-            out.push(("icm/inverse_loss".into(), i.inverse_loss));
-            out.push(("icm/grad_norm".into(), i.grad_norm));
-            out.push(("icm/feature_rms".into(), self.icm_feature_rms));
-            out.push(("icm/reward_raw_mean".into(), self.intrinsic_raw_mean));
-            out.push(("icm/reward_scaled_mean".into(), self.intrinsic_scaled_mean));
-            let s = &self.selector;
-            for (k, x) in [("kl_mean", s.kl_mean), ("kl_p10", s.kl_p10), ("kl_p50", s.kl_p50), ("kl_p90", s.kl_p90)] {
-                out.push((format!("selector/{k}"), x));
-            }
-        }
-        if let Some(g) = &self.gail {
-            for (k, x) in [
-                ("loss", g.loss),
-                ("expert_accuracy", g.expert_accuracy),
-                ("agent_accuracy", g.agent_accuracy),
-                ("expert_d", g.expert_d),
-                ("agent_d", g.agent_d),
-                ("grad_norm", g.grad_norm),
-                ("reward_raw_mean", self.gail_raw_mean),
-                ("reward_scaled_mean", self.gail_scaled_mean),
-            ] {
-                out.push((format!("gail/{k}"), x));
-            }
-        }
-        if let Some(m) = self.selector_mismatch {
-            out.push(("selector/mismatch".into(), m));
-        }
-        out.extend(self.timings.iter().map(|(k, t)| (format!("time/update/{k}"), *t)));
-        out
-    }
-}
-
 pub struct Algo {
-    pub method: Method,
-    pub spaces: Spaces,
-    pub exploit: PpoLearner,
+    pub(super) method: Method,
+    pub(super) spaces: Spaces,
+    pub(super) exploit: PpoLearner,
     /// πe and the ICM: present for M2 and M3.
-    pub explore: Option<PpoLearner>,
-    pub icm: Option<Icm>,
+    pub(super) explore: Option<PpoLearner>,
+    pub(super) icm: Option<Icm>,
     /// The discriminator and its demonstrations: present for M3.
-    pub gail: Option<Imitation>,
-    pub obs_norm: ObsNormalizer,
-    pub extrinsic_scalers: Scalers,
-    pub intrinsic_scalers: Scalers,
-    pub gail_scalers: Scalers,
-    pub lambda: f32,
-    pub policy_data: PolicyData,
-    env_weight: f32,
-    gail_weight: f32,
-    normalize_reward: bool,
+    pub(super) gail: Option<Imitation>,
+    pub(super) obs_norm: ObsNormalizer,
+    pub(super) extrinsic_scalers: Scalers,
+    pub(super) intrinsic_scalers: Scalers,
+    pub(super) gail_scalers: Scalers,
+    pub(super) lambda: f32,
+    pub(super) policy_data: PolicyData,
+    pub(super) env_weight: f32,
+    pub(super) gail_weight: f32,
+    pub(super) normalize_reward: bool,
 }
 
 /// M3's discriminator with the demonstrations it learns from.
 pub struct Imitation {
-    pub gail: Gail,
-    pub demos: Demos,
+    pub(super) gail: Gail,
+    pub(super) demos: Demos,
     /// The demonstrations' actions as the discriminator sees every action: clipped, in [−1, 1].
     expert_actions: Vec<f32>,
 }
@@ -242,6 +140,33 @@ impl Algo {
         })
     }
 
+    pub fn method(&self) -> Method {
+        self.method
+    }
+
+    pub fn spaces(&self) -> &Spaces {
+        &self.spaces
+    }
+
+    /// λ of the Policy Selector.
+    pub fn lambda(&self) -> f32 {
+        self.lambda
+    }
+
+    /// The observation statistics the actors normalise with.
+    pub fn obs_norm(&self) -> &ObsNormalizer {
+        &self.obs_norm
+    }
+
+    pub fn exploit_policy(&self) -> &ActorCritic {
+        &self.exploit.ac
+    }
+
+    /// πe: present for M2 and M3.
+    pub fn explore_policy(&self) -> Option<&ActorCritic> {
+        self.explore.as_ref().map(|pe| &pe.ac)
+    }
+
     /// One iteration on `batch` (collected under version `version`). `progress` ∈ [0, 1) is the
     /// share of iterations already done, for linear LR annealing.
     pub fn update(&mut self, batch: &Batch, version: u64, progress: f64) -> Result<UpdateStats> {
@@ -287,11 +212,11 @@ impl Algo {
         let gamma = self.exploit.cfg.gamma as f64;
         let mut extrinsic: Vec<f32> = batch.rewards.iter().map(|r| r * self.env_weight).collect();
         if self.normalize_reward {
-            reward::scale(&mut self.extrinsic_scalers, &mut extrinsic, batch, gamma)?;
+            returns::scale(&mut self.extrinsic_scalers, &mut extrinsic, batch, gamma)?;
         }
         if let (Some(mut g), Some(im)) = (imitation, self.gail.as_ref()) {
             if im.gail.cfg.normalize_reward {
-                reward::scale(&mut self.gail_scalers, &mut g, batch, gamma)?;
+                returns::scale(&mut self.gail_scalers, &mut g, batch, gamma)?;
             }
             stats.gail_scaled_mean = mean(&g);
             extrinsic.iter_mut().zip(&g).for_each(|(x, g)| *x += self.gail_weight * g);
@@ -299,7 +224,7 @@ impl Algo {
         stats.reward_scaled_mean = mean(&extrinsic);
         if let (Some(r), Some(icm)) = (intrinsic.as_mut(), self.icm.as_ref()) {
             if icm.cfg.normalize_reward {
-                reward::scale(&mut self.intrinsic_scalers, r, batch, gamma)?;
+                returns::scale(&mut self.intrinsic_scalers, r, batch, gamma)?;
             }
             stats.intrinsic_scaled_mean = mean(r);
         }
@@ -359,28 +284,6 @@ impl Algo {
         Ok((checked > 0).then(|| differ as f64 / checked as f64))
     }
 
-    /// What actors need to act with the current policies.
-    pub fn weights(&self, version: u64, plan: RolloutPlan) -> Weights {
-        let rms = &self.obs_norm.rms;
-        Weights {
-            version,
-            method: self.method,
-            lambda: self.lambda,
-            obs_dim: self.spaces.obs_dim as u32,
-            act_dim: self.spaces.act_dim as u32,
-            act_low: self.spaces.act_low.clone(),
-            act_high: self.spaces.act_high.clone(),
-            obs_norm: ObsNorm {
-                mean: rms.mean.iter().map(|&m| m as f32).collect(),
-                var: rms.var.iter().map(|&v| v as f32).collect(),
-                eps: self.obs_norm.eps as f32,
-                clip: self.obs_norm.clip,
-            },
-            plan,
-            exploit: policy_params(&self.exploit.ac),
-            explore: self.explore.as_ref().map(|pe| policy_params(&pe.ac)),
-        }
-    }
 }
 
 /// Actions as the env executed them (clipped to its bounds; the wire carries them as sampled),
@@ -468,107 +371,5 @@ fn train_policy(
     Ok(PolicyStats { ppo: Some(ppo), kl_to_old, std_mean, samples: m })
 }
 
-fn wire_activation(a: Activation) -> WireActivation {
-    match a {
-        Activation::Identity => WireActivation::Identity,
-        Activation::Tanh => WireActivation::Tanh,
-        Activation::Relu => WireActivation::Relu,
-    }
-}
-
-/// The policy half of an actor-critic, as the wire carries it.
-pub fn policy_params(ac: &ActorCritic) -> PolicyParams {
-    PolicyParams {
-        layers: ac
-            .policy_layers()
-            .into_iter()
-            .map(|l| Dense {
-                in_dim: l.in_dim as u32,
-                out_dim: l.out_dim as u32,
-                activation: wire_activation(l.activation),
-                weight: l.weight.to_vec(),
-                bias: l.bias.to_vec(),
-            })
-            .collect(),
-        log_std: ac.log_std.clone(),
-    }
-}
-
 #[cfg(test)]
-mod tests {
-    //! Golden inference case for the Python actor: πi and πe as the wire ships them
-    //! ([`policy_params`]), an observation normaliser, raw observations and actions, and what the
-    //! learner computes from them — normalised observations, both means, both log-probs, the
-    //! selector's KL and its choices at a λ inside the case's range of D. `tests/test_policy_golden.py` recomputes it with the actor's numpy code.
-    use super::policy_params;
-    use crate::{dist, nn::MlpWork, normalize::ObsNormalizer, ppo::ActorCritic};
-    use rand::{Rng, SeedableRng};
-    use rand_chacha::ChaCha8Rng;
-    use serde_json::{json, Value};
-
-    const N: usize = 16;
-    const OBS: usize = 11;
-    const ACT: usize = 3;
-
-    fn case() -> Value {
-        let mut rng = ChaCha8Rng::seed_from_u64(20261214);
-        let mut pi_i = ActorCritic::new(OBS, ACT, &[64, 64], 1).unwrap();
-        let mut pi_e = ActorCritic::new(OBS, ACT, &[64, 64], 2).unwrap();
-        // Trained policies are not at their initialisation: perturb so outputs are far from 0 and
-        // tanh works in its non-linear range.
-        for ac in [&mut pi_i, &mut pi_e] {
-            for p in ac.policy.params_mut() {
-                *p += rng.random_range(-0.3f32..0.3);
-            }
-            for l in ac.log_std.iter_mut() {
-                *l = rng.random_range(-1.0f32..0.5);
-            }
-        }
-        let mut norm = ObsNormalizer::new(OBS);
-        let stats: Vec<f32> = (0..200 * OBS).map(|_| rng.random_range(-3.0f32..5.0)).collect();
-        norm.update(&stats).unwrap();
-        // Some observations far outside the statistics, so the ±clip is exercised.
-        let obs_raw: Vec<f32> = (0..N * OBS).map(|i| if i % 17 == 0 { 80.0 } else { rng.random_range(-4.0f32..6.0) }).collect();
-        let actions: Vec<f32> = (0..N * ACT).map(|_| rng.random_range(-1.5f32..1.5)).collect();
-
-        let mut obs = vec![0f32; N * OBS];
-        norm.normalize(&obs_raw, &mut obs).unwrap();
-        let mut work = MlpWork::default();
-        let mean_i = pi_i.policy_mean(&obs, N, &mut work).unwrap().to_vec();
-        let mean_e = pi_e.policy_mean(&obs, N, &mut work).unwrap().to_vec();
-        let rows = |m: &[f32], ls: &[f32]| -> Vec<f32> {
-            (0..N).map(|n| dist::log_prob(&actions[n * ACT..(n + 1) * ACT], &m[n * ACT..(n + 1) * ACT], ls)).collect()
-        };
-        let logp_i = rows(&mean_i, &pi_i.log_std);
-        let logp_e = rows(&mean_e, &pi_e.log_std);
-        let kl: Vec<f64> = (0..N)
-            .map(|n| dist::kl(&mean_i[n * ACT..(n + 1) * ACT], &pi_i.log_std, &mean_e[n * ACT..(n + 1) * ACT], &pi_e.log_std))
-            .collect();
-        // λ between two of the case's D values, far from both (no float rounding can flip a
-        // choice), so the selector's choices are part of the case.
-        let mut sorted = kl.clone();
-        sorted.sort_by(f64::total_cmp);
-        let lambda = (0.5 * (sorted[N / 2 - 1] + sorted[N / 2])) as f32;
-        let selected: Vec<u8> = kl.iter().map(|&d| crate::selector::choose(d, lambda)).collect();
-        json!({
-            "about": "Policy inference case written by learner/src/algo/mod.rs (tests), checked by tests/test_policy_golden.py",
-            "n": N, "obs_dim": OBS, "act_dim": ACT,
-            "exploit": policy_params(&pi_i),
-            "explore": policy_params(&pi_e),
-            "obs_norm": {
-                "mean": norm.rms.mean.iter().map(|&m| m as f32).collect::<Vec<_>>(),
-                "var": norm.rms.var.iter().map(|&v| v as f32).collect::<Vec<_>>(),
-                "eps": norm.eps as f32, "clip": norm.clip
-            },
-            "obs_raw": obs_raw, "actions": actions, "lambda": lambda,
-            "expected": { "obs": obs, "mean_i": mean_i, "mean_e": mean_e, "logp_i": logp_i, "logp_e": logp_e, "kl": kl, "selected": selected }
-        })
-    }
-
-    #[test]
-    fn golden_actor_policy_case() {
-        // Through text once, so both sides hold what a JSON reader sees.
-        let fresh: Value = serde_json::from_str(&case().to_string()).unwrap();
-        crate::golden::check_or_regenerate("actor_policy_case.json", &fresh);
-    }
-}
+mod tests;

@@ -76,9 +76,9 @@ pub(crate) fn check_or_regenerate(name: &str, fresh: &Value) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dist;
+    use crate::rl::dist;
     use crate::nn::MlpWork;
-    use crate::ppo::ActorCritic;
+    use crate::method::ppo::ActorCritic;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
     use rand_distr::StandardNormal;

@@ -18,74 +18,16 @@
 //! then global gradient-norm clipping to `max_grad_norm` and one Adam step over all parameters
 //! (policy MLP, log σ, value MLP) together, as CleanRL's single optimiser does.
 
-use crate::dist;
+use crate::config::PpoConfig;
+use crate::rl::dist;
 use crate::nn::{
-    clip_grad_norm, io, load_tensors, save_tensors, Activation, Adam, AdamConfig, AdamMoments,
-    LayerView, Mlp, MlpError, MlpWork, TensorIoError,
+    self, io, load_tensors, save_tensors, Activation, AdamConfig, Flow, LayerView, Minibatches, Mlp, MlpError, MlpWork,
+    Optimizer, TensorIoError,
 };
-use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use std::collections::HashMap;
-
-/// PPO hyperparameters; defaults are CleanRL `ppo_continuous_action.py`.
-///
-/// Minibatching follows CleanRL: `num_minibatches` (32) fixes how many minibatches an epoch
-/// has, and the minibatch size is `batch / num_minibatches` (64 for CleanRL's 1 env × 2048
-/// steps). The runner owns the rollout size and the LR schedule
-/// (`lr = (1 − (iteration − 1)/num_iterations) · learning_rate` when `anneal_lr`).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct PpoConfig {
-    pub learning_rate: f32,
-    pub anneal_lr: bool,
-    pub gamma: f32,
-    pub gae_lambda: f32,
-    pub update_epochs: usize,
-    pub num_minibatches: usize,
-    pub norm_adv: bool,
-    /// ε of the surrogate and of value clipping.
-    pub clip_coef: f32,
-    /// c of dual-clip (docs/design.md §2); `None` disables it.
-    pub dual_clip: Option<f32>,
-    pub clip_vloss: bool,
-    pub ent_coef: f32,
-    pub vf_coef: f32,
-    pub max_grad_norm: f32,
-    /// Stop the epochs early once the last minibatch's approx KL exceeds this.
-    pub target_kl: Option<f32>,
-    pub adam_eps: f32,
-    /// Hidden layer sizes of both the policy and the value MLP (tanh).
-    pub hidden: Vec<usize>,
-    /// log σ at initialisation, every action dimension (CleanRL: 0, σ = 1 on actions scaled to
-    /// [−1, 1] — wide for tasks that need fine control, such as steering).
-    pub init_log_std: f32,
-}
-
-impl Default for PpoConfig {
-    fn default() -> Self {
-        PpoConfig {
-            learning_rate: 3e-4,
-            anneal_lr: true,
-            gamma: 0.99,
-            gae_lambda: 0.95,
-            update_epochs: 10,
-            num_minibatches: 32,
-            norm_adv: true,
-            clip_coef: 0.2,
-            dual_clip: Some(3.0),
-            clip_vloss: true,
-            ent_coef: 0.0,
-            vf_coef: 0.5,
-            max_grad_norm: 0.5,
-            target_kl: None,
-            adam_eps: 1e-5,
-            hidden: vec![64, 64],
-            init_log_std: 0.0,
-        }
-    }
-}
 
 #[derive(Debug, thiserror::Error)]
 pub enum PpoError {
@@ -380,7 +322,6 @@ pub struct PpoWork {
     dmu: Vec<f32>,
     dv: Vec<f32>,
     gather: [Vec<f32>; 6],
-    idx: Vec<usize>,
 }
 
 /// L and ∂L/∂θ for one minibatch; OVERWRITES `grads`. Public so tests and benchmarks can check
@@ -393,26 +334,50 @@ pub fn loss_and_grad(
     grads: &mut AcGrads,
 ) -> Result<LossTerms, PpoError> {
     let n = mb.validate(ac.obs_dim(), ac.act_dim())?;
-    let a = ac.act_dim();
-    let eps = cfg.clip_coef;
+    normalized_advantages(mb.advantages, cfg.norm_adv, &mut work.adv);
+    let (pg, kl, clipped) = policy_loss_and_grad(ac, mb, cfg, work, grads, n)?;
+    let entropy = dist::entropy(&ac.log_std) as f64;
+    grads.log_std.iter_mut().for_each(|g| *g -= cfg.ent_coef);
+    ac.policy.backward(mb.obs, &work.dmu, &mut work.pw, &mut grads.policy, None)?;
+    let vl = value_loss_and_grad(ac, mb, cfg, work, n)?;
+    ac.value.backward(mb.obs, &work.dv, &mut work.vw, &mut grads.value, None)?;
 
-    // Â: per-minibatch normalisation (torch's unbiased std; a single sample is left as is).
-    work.adv.clear();
-    work.adv.extend_from_slice(mb.advantages);
-    if cfg.norm_adv && n >= 2 {
-        let mean = mb.advantages.iter().map(|&x| x as f64).sum::<f64>() / n as f64;
-        let var = mb
-            .advantages
-            .iter()
-            .map(|&x| (x as f64 - mean).powi(2))
-            .sum::<f64>()
-            / (n - 1) as f64;
+    let policy_loss = pg / n as f64;
+    let value_loss = 0.5 * vl / n as f64;
+    Ok(LossTerms {
+        policy_loss,
+        value_loss,
+        entropy,
+        loss: policy_loss - cfg.ent_coef as f64 * entropy + cfg.vf_coef as f64 * value_loss,
+        approx_kl: kl / n as f64,
+        clip_frac: clipped as f64 / n as f64,
+    })
+}
+
+/// Â: per-minibatch normalisation (torch's unbiased std; a single sample is left as is).
+fn normalized_advantages(advantages: &[f32], norm_adv: bool, out: &mut Vec<f32>) {
+    let n = advantages.len();
+    out.clear();
+    out.extend_from_slice(advantages);
+    if norm_adv && n >= 2 {
+        let mean = advantages.iter().map(|&x| x as f64).sum::<f64>() / n as f64;
+        let var = advantages.iter().map(|&x| (x as f64 - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
         let inv = 1.0 / (var.sqrt() + 1e-8);
-        work.adv
-            .iter_mut()
-            .for_each(|x| *x = ((*x as f64 - mean) * inv) as f32);
+        out.iter_mut().for_each(|x| *x = ((*x as f64 - mean) * inv) as f32);
     }
+}
 
+/// The clipped (and dual-clipped) surrogate: Σℓ_i, Σ approx-KL terms and the clipped count;
+/// ∂L_pg/∂μ into `work.dmu`, ∂L_pg/∂log σ into `grads.log_std` (overwritten).
+fn policy_loss_and_grad(
+    ac: &ActorCritic,
+    mb: &PpoBatch<'_>,
+    cfg: &PpoConfig,
+    work: &mut PpoWork,
+    grads: &mut AcGrads,
+    n: usize,
+) -> Result<(f64, f64, usize), PpoError> {
+    let (a, eps) = (ac.act_dim(), cfg.clip_coef);
     let mu = ac.policy.forward(mb.obs, n, &mut work.pw)?;
     work.dmu.resize(n * a, 0.0);
     grads.log_std.fill(0.0);
@@ -439,30 +404,19 @@ pub fn loss_and_grad(
         pg += li as f64;
         // d r / d logπ = r.
         let g = dl_dr * ratio * inv_n;
-        dist::log_prob_backward(
-            act,
-            m,
-            &ac.log_std,
-            g,
-            &mut work.dmu[i * a..(i + 1) * a],
-            &mut grads.log_std,
-        );
+        dist::log_prob_backward(act, m, &ac.log_std, g, &mut work.dmu[i * a..(i + 1) * a], &mut grads.log_std);
     }
-    let entropy = dist::entropy(&ac.log_std) as f64;
-    grads.log_std.iter_mut().for_each(|g| *g -= cfg.ent_coef);
-    ac.policy
-        .backward(mb.obs, &work.dmu, &mut work.pw, &mut grads.policy, None)?;
+    Ok((pg, kl, clipped))
+}
 
+/// Σ of the (clipped) squared value errors; vf_coef · ½ · ∂/∂V / n into `work.dv`.
+fn value_loss_and_grad(ac: &ActorCritic, mb: &PpoBatch<'_>, cfg: &PpoConfig, work: &mut PpoWork, n: usize) -> Result<f64, PpoError> {
+    let eps = cfg.clip_coef;
     let v = ac.value.forward(mb.obs, n, &mut work.vw)?;
     work.dv.resize(n, 0.0);
     let mut vl = 0.0f64;
-    let scale = cfg.vf_coef * 0.5 * inv_n;
-    for (((&vi, &ret), &old), dv) in v
-        .iter()
-        .zip(mb.returns)
-        .zip(mb.old_values)
-        .zip(work.dv.iter_mut())
-    {
+    let scale = cfg.vf_coef * 0.5 * (1.0 / n as f32);
+    for (((&vi, &ret), &old), dv) in v.iter().zip(mb.returns).zip(mb.old_values).zip(work.dv.iter_mut()) {
         let unclipped = (vi - ret) * (vi - ret);
         let (li, dli) = if cfg.clip_vloss {
             let dvo = vi - old;
@@ -480,41 +434,24 @@ pub fn loss_and_grad(
         vl += li as f64;
         *dv = scale * dli;
     }
-    ac.value
-        .backward(mb.obs, &work.dv, &mut work.vw, &mut grads.value, None)?;
-
-    let policy_loss = pg / n as f64;
-    let value_loss = 0.5 * vl / n as f64;
-    Ok(LossTerms {
-        policy_loss,
-        value_loss,
-        entropy,
-        loss: policy_loss - cfg.ent_coef as f64 * entropy + cfg.vf_coef as f64 * value_loss,
-        approx_kl: kl / n as f64,
-        clip_frac: clipped as f64 / n as f64,
-    })
+    Ok(vl)
 }
 
-/// The PPO learner for one policy: model, optimiser, shuffle RNG and reusable buffers.
+/// The PPO learner for one policy: model, optimiser, minibatch order and reusable buffers.
 #[derive(Clone, Debug)]
 pub struct PpoLearner {
     pub ac: ActorCritic,
     pub cfg: PpoConfig,
-    pub adam: Adam,
-    moments: [AdamMoments; 3],
+    /// Adam over three groups: policy MLP, log σ, value MLP.
+    opt: Optimizer,
+    minibatches: Minibatches,
     grads: AcGrads,
-    rng: ChaCha8Rng,
     work: PpoWork,
 }
 
 impl PpoLearner {
     /// A fresh model (CleanRL init, seeded) and optimiser.
-    pub fn new(
-        obs_dim: usize,
-        act_dim: usize,
-        cfg: PpoConfig,
-        seed: u64,
-    ) -> Result<Self, PpoError> {
+    pub fn new(obs_dim: usize, act_dim: usize, cfg: PpoConfig, seed: u64) -> Result<Self, PpoError> {
         let mut ac = ActorCritic::new(obs_dim, act_dim, &cfg.hidden, seed)?;
         ac.log_std.fill(cfg.init_log_std);
         Ok(Self::from_model(ac, cfg, seed))
@@ -522,43 +459,26 @@ impl PpoLearner {
 
     /// Wrap an existing model; `seed` drives the minibatch shuffle.
     pub fn from_model(ac: ActorCritic, cfg: PpoConfig, seed: u64) -> Self {
-        let adam = Adam::new(AdamConfig {
-            lr: cfg.learning_rate,
-            eps: cfg.adam_eps,
-            ..AdamConfig::default()
-        });
-        let moments = [
-            AdamMoments::zeros(ac.policy.num_params()),
-            AdamMoments::zeros(ac.log_std.len()),
-            AdamMoments::zeros(ac.value.num_params()),
-        ];
-        let grads = ac.zero_grads();
-        let rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5050_4f5f_5348_5546);
-        PpoLearner {
-            ac,
-            cfg,
-            adam,
-            moments,
-            grads,
-            rng,
-            work: PpoWork::default(),
-        }
+        let adam = AdamConfig { lr: cfg.learning_rate, eps: cfg.adam_eps, ..AdamConfig::default() };
+        let opt = Optimizer::new(adam, &[ac.policy.num_params(), ac.log_std.len(), ac.value.num_params()]);
+        let minibatches = Minibatches::new(ChaCha8Rng::seed_from_u64(seed ^ 0x5050_4f5f_5348_5546));
+        PpoLearner { grads: ac.zero_grads(), ac, cfg, opt, minibatches, work: PpoWork::default() }
     }
 
     /// The minibatch-shuffle RNG. It is not part of the safetensors bytes: a checkpoint keeps
     /// it in its JSON state (`get_seed`, `get_stream`, `get_word_pos` restore it exactly).
     pub fn shuffle_rng(&self) -> &ChaCha8Rng {
-        &self.rng
+        self.minibatches.rng()
     }
 
     /// Restore the minibatch-shuffle RNG (checkpoint resume).
     pub fn set_shuffle_rng(&mut self, rng: ChaCha8Rng) {
-        self.rng = rng;
+        self.minibatches.set_rng(rng);
     }
 
     /// Learning rate for the next steps (the runner computes the annealing fraction).
     pub fn set_lr(&mut self, lr: f32) {
-        self.adam.set_lr(lr);
+        self.opt.adam.set_lr(lr);
     }
 
     /// V(s) for a batch of normalised observations, using the learner's own buffers.
@@ -569,18 +489,7 @@ impl PpoLearner {
     /// One optimiser step on one minibatch: loss and gradients, global-norm clip, Adam.
     /// Returns the loss terms and the pre-clip gradient norm.
     pub fn minibatch_step(&mut self, mb: &PpoBatch<'_>) -> Result<(LossTerms, f32), PpoError> {
-        let terms = loss_and_grad(&self.ac, mb, &self.cfg, &mut self.work, &mut self.grads)?;
-        let g = &mut self.grads;
-        let norm = clip_grad_norm(
-            &mut [&mut g.policy, &mut g.log_std, &mut g.value],
-            self.cfg.max_grad_norm,
-        );
-        self.adam.begin_step();
-        let [mp, ml, mv] = &mut self.moments;
-        self.adam.update(self.ac.policy.params_mut(), &g.policy, mp);
-        self.adam.update(&mut self.ac.log_std, &g.log_std, ml);
-        self.adam.update(self.ac.value.params_mut(), &g.value, mv);
-        Ok((terms, norm))
+        step(&mut self.ac, &self.cfg, &mut self.opt, &mut self.work, &mut self.grads, mb)
     }
 
     /// A full PPO update: `update_epochs` passes over a seeded shuffle of the batch in
@@ -589,75 +498,28 @@ impl PpoLearner {
         let (od, ad) = (self.ac.obs_dim(), self.ac.act_dim());
         let n = batch.validate(od, ad)?;
         let mb_size = (n / self.cfg.num_minibatches.max(1)).max(1);
-        let mut idx = std::mem::take(&mut self.work.idx);
         let mut gather = std::mem::take(&mut self.work.gather);
-        idx.clear();
-        idx.extend(0..n);
         let mut stats = PpoStats::default();
-        let mut result = Ok(());
-        'epochs: for _ in 0..self.cfg.update_epochs {
-            idx.shuffle(&mut self.rng);
-            let mut last_kl = 0.0;
-            for chunk in idx.chunks(mb_size) {
-                let sources: [(&[f32], usize); 6] = [
-                    (batch.obs, od),
-                    (batch.actions, ad),
-                    (batch.behavior_logp, 1),
-                    (batch.advantages, 1),
-                    (batch.returns, 1),
-                    (batch.old_values, 1),
-                ];
-                for (buf, (src, w)) in gather.iter_mut().zip(sources) {
-                    buf.clear();
-                    for &i in chunk {
-                        buf.extend_from_slice(&src[i * w..(i + 1) * w]);
-                    }
-                }
-                let mb = PpoBatch {
-                    obs: &gather[0],
-                    actions: &gather[1],
-                    behavior_logp: &gather[2],
-                    advantages: &gather[3],
-                    returns: &gather[4],
-                    old_values: &gather[5],
-                };
-                match self.minibatch_step(&mb) {
-                    Ok((t, norm)) => {
-                        stats.policy_loss += t.policy_loss;
-                        stats.value_loss += t.value_loss;
-                        stats.entropy += t.entropy;
-                        stats.approx_kl += t.approx_kl;
-                        stats.clip_frac += t.clip_frac;
-                        stats.grad_norm += norm as f64;
-                        stats.minibatches += 1;
-                        last_kl = t.approx_kl;
-                    }
-                    Err(e) => {
-                        result = Err(e);
-                        break 'epochs;
-                    }
-                }
-            }
-            stats.epochs += 1;
-            if matches!(self.cfg.target_kl, Some(t) if last_kl > t as f64) {
-                break;
-            }
-        }
-        self.work.idx = idx;
+        let (ac, cfg, opt, work, grads) = (&mut self.ac, &self.cfg, &mut self.opt, &mut self.work, &mut self.grads);
+        let result = self.minibatches.run(n, cfg.update_epochs, mb_size, |rows, _| -> Result<Flow, PpoError> {
+            let sources: [(&[f32], usize); 6] = [
+                (batch.obs, od),
+                (batch.actions, ad),
+                (batch.behavior_logp, 1),
+                (batch.advantages, 1),
+                (batch.returns, 1),
+                (batch.old_values, 1),
+            ];
+            nn::gather(&mut gather, sources, rows);
+            let [obs, actions, behavior_logp, advantages, returns, old_values] = &gather;
+            let mb = PpoBatch { obs, actions, behavior_logp, advantages, returns, old_values };
+            let (t, norm) = step(ac, cfg, opt, work, grads, &mb)?;
+            stats.add(&t, norm);
+            Ok(if matches!(cfg.target_kl, Some(k) if t.approx_kl > k as f64) { Flow::StopAfterEpoch } else { Flow::Continue })
+        });
         self.work.gather = gather;
-        result?;
-        let m = stats.minibatches.max(1) as f64;
-        for s in [
-            &mut stats.policy_loss,
-            &mut stats.value_loss,
-            &mut stats.entropy,
-            &mut stats.approx_kl,
-            &mut stats.clip_frac,
-            &mut stats.grad_norm,
-        ] {
-            *s /= m;
-        }
-        stats.explained_variance = explained_variance(batch.old_values, batch.returns);
+        stats.epochs = result?;
+        stats.finish(batch);
         Ok(stats)
     }
 
@@ -665,20 +527,10 @@ impl PpoLearner {
     pub fn to_safetensors(&self) -> Result<Vec<u8>, TensorIoError> {
         let ac = &self.ac;
         let mut t = ac.named(ac.policy.params(), &ac.log_std, ac.value.params());
-        let [mp, ml, mv] = &self.moments;
-        t.extend(
-            ac.named(&mp.m, &ml.m, &mv.m)
-                .into_iter()
-                .map(|(n, s, d)| (format!("adam.m.{n}"), s, d)),
-        );
-        t.extend(
-            ac.named(&mp.v, &ml.v, &mv.v)
-                .into_iter()
-                .map(|(n, s, d)| (format!("adam.v.{n}"), s, d)),
-        );
+        t.extend(self.opt.moment_tensors(|g| ac.named(g[0], g[1], g[2])));
         let mut meta = ac.arch_metadata();
-        meta.insert("adam_t".into(), self.adam.t.to_string());
-        meta.insert("lr".into(), self.adam.cfg.lr.to_string());
+        meta.extend(self.opt.metadata());
+        meta.insert("lr".into(), self.opt.adam.cfg.lr.to_string());
         save_tensors(&t, meta)
     }
 
@@ -688,39 +540,61 @@ impl PpoLearner {
         let (mut map, meta) = load_tensors(bytes)?;
         let mut ac = self.ac.clone();
         ac.load_tensor_map(&mut map)?;
-        let mut moments = self.moments.clone();
-        for first in [true, false] {
-            let pre = if first { "adam.m." } else { "adam.v." };
-            let mut sub: io::TensorMap = map
-                .iter()
-                .filter_map(|(k, v)| Some((k.strip_prefix(pre)?.to_string(), v.clone())))
-                .collect();
+        let opt = self.opt.read(&meta, |pre| {
+            let mut sub: io::TensorMap = map.iter().filter_map(|(k, v)| Some((k.strip_prefix(pre)?.to_string(), v.clone()))).collect();
             let mut tmp = ac.clone();
             tmp.load_tensor_map(&mut sub)?;
-            let [mp, ml, mv] = &mut moments;
-            moment(mp, first).copy_from_slice(tmp.policy.params());
-            moment(ml, first).copy_from_slice(&tmp.log_std);
-            moment(mv, first).copy_from_slice(tmp.value.params());
-        }
-        let t: u64 = meta
-            .get("adam_t")
-            .ok_or_else(|| TensorIoError::Metadata("adam_t".into(), "missing".into()))?
-            .parse()
-            .map_err(|e: std::num::ParseIntError| {
-                TensorIoError::Metadata("adam_t".into(), e.to_string())
-            })?;
+            Ok(vec![tmp.policy.params().to_vec(), tmp.log_std.clone(), tmp.value.params().to_vec()])
+        })?;
         self.ac = ac;
-        self.moments = moments;
-        self.adam.t = t;
+        self.opt = opt;
         Ok(())
     }
 }
 
-fn moment(m: &mut AdamMoments, first: bool) -> &mut Vec<f32> {
-    if first {
-        &mut m.m
-    } else {
-        &mut m.v
+/// Loss and gradients of one minibatch, then the clipped Adam step on the actor-critic's three groups.
+fn step(
+    ac: &mut ActorCritic,
+    cfg: &PpoConfig,
+    opt: &mut Optimizer,
+    work: &mut PpoWork,
+    grads: &mut AcGrads,
+    mb: &PpoBatch<'_>,
+) -> Result<(LossTerms, f32), PpoError> {
+    let terms = loss_and_grad(ac, mb, cfg, work, grads)?;
+    let norm = opt.step(
+        &mut [ac.policy.params_mut(), &mut ac.log_std, ac.value.params_mut()],
+        &mut [&mut grads.policy, &mut grads.log_std, &mut grads.value],
+        cfg.max_grad_norm,
+    );
+    Ok((terms, norm))
+}
+
+impl PpoStats {
+    fn add(&mut self, t: &LossTerms, grad_norm: f32) {
+        self.policy_loss += t.policy_loss;
+        self.value_loss += t.value_loss;
+        self.entropy += t.entropy;
+        self.approx_kl += t.approx_kl;
+        self.clip_frac += t.clip_frac;
+        self.grad_norm += grad_norm as f64;
+        self.minibatches += 1;
+    }
+
+    /// Means over the minibatches, and the batch's explained variance.
+    fn finish(&mut self, batch: &PpoBatch<'_>) {
+        let m = self.minibatches.max(1) as f64;
+        for s in [
+            &mut self.policy_loss,
+            &mut self.value_loss,
+            &mut self.entropy,
+            &mut self.approx_kl,
+            &mut self.clip_frac,
+            &mut self.grad_norm,
+        ] {
+            *s /= m;
+        }
+        self.explained_variance = explained_variance(batch.old_values, batch.returns);
     }
 }
 

@@ -8,8 +8,8 @@ use std::collections::BTreeMap;
 
 use anyhow::Result;
 
-use crate::buffer::Batch;
-use crate::normalize::RewardScaler;
+use crate::rl::batch::Batch;
+use crate::rl::normalize::RewardScaler;
 
 /// The return scalers of one stream, by actor id.
 pub type Scalers = BTreeMap<String, RewardScaler>;

@@ -22,58 +22,13 @@
 //! the expert, so standing still costs, but where the discriminator wins everywhere ending the
 //! episode pays (docs/design.md §2 has what each did on the roundabouts).
 
-use std::collections::HashMap;
 
-use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 
-use crate::nn::{clip_grad_norm, load_tensors, save_tensors, Activation, Adam, AdamConfig, AdamMoments, Mlp, MlpError, MlpWork, TensorIoError};
-
-/// GAIL hyperparameters (`[gail]` in the config); the reward weight is `reward.gail_weight`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct GailConfig {
-    /// The demonstrations (`.npz` from `valex record-expert`); required for M3.
-    pub demos: Option<std::path::PathBuf>,
-    pub hidden: Vec<usize>,
-    pub learning_rate: f32,
-    /// Passes over each fresh batch.
-    pub epochs: usize,
-    /// Agent pairs per minibatch; as many expert pairs join them.
-    pub minibatch_size: usize,
-    pub max_grad_norm: f32,
-    /// Scale the GAIL stream by the running std of its discounted return (clip ±10) before
-    /// it is weighted into πi's reward.
-    pub normalize_reward: bool,
-    pub reward: RewardForm,
-}
-
-/// Which function of the discriminator's logit πi is paid (see the module docs).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum RewardForm {
-    /// −log(1 − D) = softplus(z) ≥ 0.
-    Positive,
-    /// log D − log(1 − D) = z.
-    Logit,
-}
-
-impl Default for GailConfig {
-    fn default() -> Self {
-        GailConfig {
-            demos: None,
-            hidden: vec![64, 64],
-            learning_rate: 3e-4,
-            epochs: 1,
-            minibatch_size: 256,
-            max_grad_norm: 1.0,
-            normalize_reward: true,
-            reward: RewardForm::Positive,
-        }
-    }
-}
+use crate::config::{GailConfig, RewardForm};
+use crate::nn::{load_tensors, save_tensors, Activation, AdamConfig, Flow, Minibatches, Mlp, MlpError, MlpWork, Optimizer, TensorIoError};
 
 #[derive(Debug, thiserror::Error)]
 pub enum GailError {
@@ -243,13 +198,13 @@ pub fn loss_and_grad(
 pub struct Gail {
     pub disc: Discriminator,
     pub cfg: GailConfig,
-    adam: Adam,
-    moments: AdamMoments,
+    /// Adam over the discriminator's one group.
+    opt: Optimizer,
+    /// Shuffles the agent pairs and draws the expert pairs.
+    minibatches: Minibatches,
     grads: Vec<f32>,
-    rng: ChaCha8Rng,
     work: DiscWork,
     gather: [Vec<f32>; 4],
-    idx: Vec<usize>,
 }
 
 impl Gail {
@@ -257,24 +212,22 @@ impl Gail {
         let disc = Discriminator::new(obs_dim, act_dim, &cfg.hidden, seed)?;
         let p = disc.net.num_params();
         Ok(Gail {
-            adam: Adam::new(AdamConfig { lr: cfg.learning_rate, ..AdamConfig::default() }),
-            moments: AdamMoments::zeros(p),
+            opt: Optimizer::new(AdamConfig { lr: cfg.learning_rate, ..AdamConfig::default() }, &[p]),
             grads: vec![0.0; p],
-            rng: ChaCha8Rng::seed_from_u64(seed ^ 0x4741_494c_5f53_4d50),
+            minibatches: Minibatches::new(ChaCha8Rng::seed_from_u64(seed ^ 0x4741_494c_5f53_4d50)),
             work: DiscWork::default(),
             gather: Default::default(),
-            idx: Vec::new(),
             disc,
             cfg,
         })
     }
 
     pub fn rng(&self) -> &ChaCha8Rng {
-        &self.rng
+        self.minibatches.rng()
     }
 
     pub fn set_rng(&mut self, rng: ChaCha8Rng) {
-        self.rng = rng;
+        self.minibatches.set_rng(rng);
     }
 
     /// `epochs` passes over a shuffle of `agent`, each minibatch beside as many pairs drawn
@@ -293,52 +246,30 @@ impl Gail {
         if ne == 0 {
             return Err(GailError::NoExpert.into());
         }
-        let mut idx = std::mem::take(&mut self.idx);
         let [ga_obs, ga_act, ge_raw, ge_act] = &mut self.gather;
         let mut ge_obs = Vec::new();
-        idx.clear();
-        idx.extend(0..n);
         let mut total = GailStats::default();
-        for _ in 0..self.cfg.epochs {
-            idx.shuffle(&mut self.rng);
-            for chunk in idx.chunks(self.cfg.minibatch_size.max(1)) {
-                ga_obs.clear();
-                ga_act.clear();
-                ge_raw.clear();
-                ge_act.clear();
-                for &i in chunk {
-                    ga_obs.extend_from_slice(&agent.obs[i * d..(i + 1) * d]);
-                    ga_act.extend_from_slice(&agent.actions[i * a..(i + 1) * a]);
-                    let j = self.rng.random_range(0..ne);
-                    ge_raw.extend_from_slice(&expert_obs_raw[j * d..(j + 1) * d]);
-                    ge_act.extend_from_slice(&expert_actions[j * a..(j + 1) * a]);
-                }
-                ge_obs.resize(ge_raw.len(), 0.0);
-                normalize(ge_raw, &mut ge_obs)?;
-                let s = loss_and_grad(
-                    &self.disc,
-                    &Pairs { obs: ga_obs, actions: ga_act },
-                    &Pairs { obs: &ge_obs, actions: ge_act },
-                    &mut self.work,
-                    &mut self.grads,
-                )?;
-                let norm = clip_grad_norm(&mut [&mut self.grads], self.cfg.max_grad_norm);
-                self.adam.begin_step();
-                self.adam.update(self.disc.net.params_mut(), &self.grads, &mut self.moments);
-                total.loss += s.loss;
-                total.expert_accuracy += s.expert_accuracy;
-                total.agent_accuracy += s.agent_accuracy;
-                total.expert_d += s.expert_d;
-                total.agent_d += s.agent_d;
-                total.grad_norm += norm as f64;
-                total.minibatches += 1;
+        let (disc, opt, grads, work, max_norm) = (&mut self.disc, &mut self.opt, &mut self.grads, &mut self.work, self.cfg.max_grad_norm);
+        self.minibatches.run(n, self.cfg.epochs, self.cfg.minibatch_size, |rows, rng| -> anyhow::Result<Flow> {
+            for buf in [&mut *ga_obs, &mut *ga_act, &mut *ge_raw, &mut *ge_act] {
+                buf.clear();
             }
-        }
-        self.idx = idx;
-        let m = total.minibatches.max(1) as f64;
-        for x in [&mut total.loss, &mut total.expert_accuracy, &mut total.agent_accuracy, &mut total.expert_d, &mut total.agent_d, &mut total.grad_norm] {
-            *x /= m;
-        }
+            for &i in rows {
+                ga_obs.extend_from_slice(&agent.obs[i * d..(i + 1) * d]);
+                ga_act.extend_from_slice(&agent.actions[i * a..(i + 1) * a]);
+                let j = rng.random_range(0..ne);
+                ge_raw.extend_from_slice(&expert_obs_raw[j * d..(j + 1) * d]);
+                ge_act.extend_from_slice(&expert_actions[j * a..(j + 1) * a]);
+            }
+            ge_obs.resize(ge_raw.len(), 0.0);
+            normalize(ge_raw, &mut ge_obs)?;
+            let agent = Pairs { obs: ga_obs, actions: ga_act };
+            let s = loss_and_grad(disc, &agent, &Pairs { obs: &ge_obs, actions: ge_act }, work, grads)?;
+            let norm = opt.step(&mut [disc.net.params_mut()], &mut [&mut grads[..]], max_norm);
+            total.add(&s, norm);
+            Ok(Flow::Continue)
+        })?;
+        total.finish();
         Ok(total)
     }
 
@@ -350,12 +281,9 @@ impl Gail {
     pub fn to_safetensors(&self) -> Result<Vec<u8>, TensorIoError> {
         let net = &self.disc.net;
         let mut t = net.named("disc", net.params());
-        t.extend(net.named("adam.m.disc", &self.moments.m));
-        t.extend(net.named("adam.v.disc", &self.moments.v));
-        let meta = HashMap::from([
-            ("adam_t".to_string(), self.adam.t.to_string()),
-            ("obs_dim".to_string(), self.disc.obs_dim.to_string()),
-        ]);
+        t.extend(self.opt.moment_tensors(|g| net.named("disc", g[0])));
+        let mut meta = self.opt.metadata();
+        meta.insert("obs_dim".to_string(), self.disc.obs_dim.to_string());
         save_tensors(&t, meta)
     }
 
@@ -364,21 +292,36 @@ impl Gail {
     pub fn load_safetensors(&mut self, bytes: &[u8]) -> Result<(), GailError> {
         let (mut map, meta) = load_tensors(bytes)?;
         let net = &self.disc.net;
-        let mut flat = [vec![0.0; net.num_params()], vec![0.0; net.num_params()], vec![0.0; net.num_params()]];
-        for (name, dst) in ["disc", "adam.m.disc", "adam.v.disc"].iter().zip(flat.iter_mut()) {
-            net.load_named(name, &mut map, dst)?;
-        }
-        let t = meta
-            .get("adam_t")
-            .ok_or_else(|| TensorIoError::Metadata("adam_t".into(), "missing".into()))?
-            .parse()
-            .map_err(|e: std::num::ParseIntError| TensorIoError::Metadata("adam_t".into(), e.to_string()))?;
-        let [p, m, v] = flat;
-        self.disc.net.params_mut().copy_from_slice(&p);
-        self.moments.m = m;
-        self.moments.v = v;
-        self.adam.t = t;
+        let mut read = |pre: &str| -> Result<Vec<Vec<f32>>, TensorIoError> {
+            let mut flat = vec![0.0; net.num_params()];
+            net.load_named(&format!("{pre}disc"), &mut map, &mut flat)?;
+            Ok(vec![flat])
+        };
+        let params = read("")?;
+        let opt = self.opt.read(&meta, read)?;
+        self.disc.net.params_mut().copy_from_slice(&params[0]);
+        self.opt = opt;
         Ok(())
+    }
+}
+
+impl GailStats {
+    fn add(&mut self, s: &GailStats, grad_norm: f32) {
+        self.loss += s.loss;
+        self.expert_accuracy += s.expert_accuracy;
+        self.agent_accuracy += s.agent_accuracy;
+        self.expert_d += s.expert_d;
+        self.agent_d += s.agent_d;
+        self.grad_norm += grad_norm as f64;
+        self.minibatches += 1;
+    }
+
+    /// Means over the minibatches.
+    fn finish(&mut self) {
+        let m = self.minibatches.max(1) as f64;
+        for x in [&mut self.loss, &mut self.expert_accuracy, &mut self.agent_accuracy, &mut self.expert_d, &mut self.agent_d, &mut self.grad_norm] {
+            *x /= m;
+        }
     }
 }
 

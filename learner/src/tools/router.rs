@@ -5,7 +5,8 @@
 use anyhow::{Context, Result};
 use tokio::signal::unix::{signal, SignalKind};
 
-use crate::transport::{self, TransportConfig};
+use crate::config::TransportConfig;
+use crate::net::transport;
 
 /// Routes until SIGINT or SIGTERM, then closes the session.
 pub async fn run(cfg: &TransportConfig) -> Result<()> {

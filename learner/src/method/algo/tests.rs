@@ -1,0 +1,189 @@
+//! Every M2 and M3 component survives [`Algo::state`] and [`Algo::restore`]: an update on one
+//! fixed batch after the round trip equals the same update without it, to the bit. Also the
+//! components' seeds and `policy_data`.
+use super::*;
+use crate::method::AlgoState;
+use anyhow::Context;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::path::Path;
+use valex_protocol::Rollout;
+
+/// Through `state()` and `restore()`, the state through JSON as a checkpoint keeps it.
+fn round_trip(a: &Algo, cfg: &Config) -> Result<Algo> {
+    let saved = a.state()?;
+    let state: AlgoState = serde_json::from_str(&serde_json::to_string(&saved.state)?)?;
+    let mut b = Algo::new(cfg, a.spaces.clone())?;
+    let read = |name: &str| saved.files.iter().find(|(n, _)| *n == name).map(|(_, b)| b.clone()).with_context(|| format!("no {name}"));
+    b.restore(&state, read)?;
+    Ok(b)
+}
+
+const D: usize = 3;
+const A: usize = 2;
+
+fn config() -> Config {
+    let c = Config::parse(
+        "[run]\nname = \"ck\"\nmethod = \"m2\"\nseed = 5\ntotal_steps = 4096\n[env]\nid = \"Test-v0\"\n\
+         [ppo]\nnum_minibatches = 4\nupdate_epochs = 2\nhidden = [8]\n[icm]\nminibatch_size = 16\nepochs = 2\n",
+    )
+    .unwrap();
+    c.validate().unwrap();
+    c
+}
+
+fn spaces() -> Spaces {
+    Spaces { env_id: "Test-v0".into(), obs_dim: D, act_dim: A, act_low: vec![-1.0; A], act_high: vec![1.0; A] }
+}
+
+/// A chunk of version `v` with random content, a termination and a truncation in it.
+fn batch(v: u64, seed: u64) -> Batch {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let (t, k) = (16usize, 2usize);
+    let mut f = |n: usize, s: f32| -> Vec<f32> { (0..n).map(|_| rng.random_range(-s..s)).collect() };
+    let mut terminated = vec![0u8; t * k];
+    let mut truncated = vec![0u8; t * k];
+    terminated[5] = 1;
+    truncated[20] = 1;
+    let r = Rollout {
+        actor_id: "a0".into(),
+        policy_version: v,
+        chunk_seq: v,
+        t: t as u32,
+        k: k as u32,
+        obs_dim: D as u32,
+        act_dim: A as u32,
+        obs: f((t + 1) * k * D, 2.0),
+        actions: f(t * k * A, 1.5),
+        behavior_logp: f(t * k, 1.0).iter().map(|x| x - 2.0).collect(),
+        selected: (0..t * k).map(|i| (i % 3 == 0) as u8).collect(),
+        kl: f(t * k, 0.5).iter().map(|x| x.abs()).collect(),
+        rewards: f(t * k, 1.0),
+        terminated,
+        truncated,
+        final_obs: f(2 * D, 2.0),
+    };
+    Batch::assemble(std::slice::from_ref(&r), v)
+}
+
+fn untimed(mut s: UpdateStats) -> String {
+    s.timings.clear();
+    serde_json::to_string(&s).unwrap()
+}
+
+/// M3 on demonstrations written into `dir`.
+fn m3_config(dir: &Path) -> Config {
+    std::fs::create_dir_all(dir).unwrap();
+    let demos = dir.join("demos.npz");
+    crate::method::demos::testing::simple(&demos, "Test-v0", 40, D, A, &|i| ((i * 7919) % 13) as f32 * 0.2 - 1.0);
+    let mut c = config();
+    c.run.method = valex_protocol::Method::M3;
+    c.gail.demos = Some(demos);
+    c.gail.minibatch_size = 8;
+    c.validate().unwrap();
+    c
+}
+
+#[test]
+fn checkpoint_round_trip_restores_every_m3_component() {
+    let dir = std::env::temp_dir().join(format!("valex-ck3-{}", std::process::id()));
+    let cfg = m3_config(&dir);
+    let mut a = Algo::new(&cfg, spaces()).unwrap();
+    assert!(a.gail.is_some());
+    let s0 = a.update(&batch(0, 1), 0, 0.0).unwrap();
+    let g = s0.gail.expect("M3 trains the discriminator");
+    assert!(g.minibatches == 4 && g.loss.is_finite(), "{g:?}");
+    let names: Vec<String> = s0.scalars().into_iter().map(|(k, _)| k).collect();
+    for k in ["gail/loss", "gail/expert_accuracy", "gail/reward_scaled_mean", "time/update/gail", "icm/forward_loss"] {
+        assert!(names.iter().any(|n| n == k), "{k} missing from {names:?}");
+    }
+    assert!(a.state().unwrap().files.iter().any(|(n, _)| *n == "gail.safetensors"));
+    let mut b = round_trip(&a, &cfg).unwrap();
+    let next = batch(1, 2);
+    assert_eq!(untimed(a.update(&next, 1, 0.5).unwrap()), untimed(b.update(&next, 1, 0.5).unwrap()));
+    assert_eq!(a.gail.as_ref().unwrap().gail.disc, b.gail.as_ref().unwrap().gail.disc);
+    assert_eq!(a.gail_scalers, b.gail_scalers);
+    assert_eq!(a.exploit.ac, b.exploit.ac);
+    // An M2 state cannot be restored as M3: the error names the missing file.
+    let e = round_trip(&Algo::new(&config(), spaces()).unwrap(), &cfg).err().expect("M2 state restored as M3");
+    assert!(format!("{e:#}").contains("gail.safetensors"), "{e:#}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn m3_refuses_demonstrations_of_another_env_or_shape() {
+    let dir = std::env::temp_dir().join(format!("valex-ck3d-{}", std::process::id()));
+    let cfg = m3_config(&dir);
+    let other = Spaces { env_id: "Other-v0".into(), ..spaces() };
+    let e = Algo::new(&cfg, other).err().unwrap();
+    assert!(format!("{e:#}").contains("recorded on Test-v0"), "{e:#}");
+    let wide = Spaces { obs_dim: D + 1, ..spaces() };
+    let e = Algo::new(&cfg, wide).err().unwrap();
+    assert!(format!("{e:#}").contains("environment's are 4 and 2"), "{e:#}");
+    let mut none = cfg.clone();
+    none.gail.demos = None;
+    assert!(format!("{:#}", none.validate().unwrap_err()).contains("gail.demos"));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn checkpoint_round_trip_restores_every_m2_component() {
+    let cfg = config();
+    let mut a = Algo::new(&cfg, spaces()).unwrap();
+    assert!(a.explore.is_some() && a.icm.is_some());
+    a.update(&batch(0, 1), 0, 0.0).unwrap();
+    let files: Vec<&str> = a.state().unwrap().files.iter().map(|(n, _)| *n).collect();
+    assert_eq!(files, ["exploit.safetensors", "explore.safetensors", "icm.safetensors"]);
+    let mut b = round_trip(&a, &cfg).unwrap();
+    let next = batch(1, 2);
+    let sa = a.update(&next, 1, 0.5).unwrap();
+    let sb = b.update(&next, 1, 0.5).unwrap();
+    assert_eq!(untimed(sa), untimed(sb));
+    assert_eq!(a.exploit.ac, b.exploit.ac);
+    assert_eq!(a.explore.as_ref().unwrap().ac, b.explore.as_ref().unwrap().ac);
+    assert_eq!(a.icm.as_ref().unwrap().model, b.icm.as_ref().unwrap().model);
+    assert_eq!(a.obs_norm, b.obs_norm);
+    assert_eq!(a.extrinsic_scalers, b.extrinsic_scalers);
+    assert_eq!(a.intrinsic_scalers, b.intrinsic_scalers);
+    // Parameters alone (fresh optimisers and shuffles) give another update: the check has teeth.
+    let mut c = round_trip(&a, &cfg).unwrap();
+    let fresh = Algo::new(&cfg, spaces()).unwrap();
+    c.exploit = crate::method::ppo::PpoLearner::from_model(c.exploit.ac.clone(), cfg.ppo.clone(), 77);
+    c.icm = fresh.icm.map(|mut i| {
+        i.model = c.icm.as_ref().unwrap().model.clone();
+        i
+    });
+    c.update(&next, 1, 0.5).unwrap();
+    assert_ne!(c.exploit.ac, a.exploit.ac);
+    assert_ne!(c.icm.as_ref().unwrap().model, a.icm.as_ref().unwrap().model);
+    // An M1 state cannot be restored as M2: the error names the missing file.
+    let m1 = Config { run: crate::config::RunConfig { method: valex_protocol::Method::M1, ..cfg.run.clone() }, ..cfg.clone() };
+    let e = round_trip(&Algo::new(&m1, spaces()).unwrap(), &cfg).err().expect("M1 state restored as M2");
+    assert!(format!("{e:#}").contains("explore.safetensors"), "{e:#}");
+}
+
+#[test]
+fn identical_seeds_would_never_exploit_so_components_draw_their_own() {
+    let cfg = config();
+    let a = Algo::new(&cfg, spaces()).unwrap();
+    let pe = &a.explore.as_ref().unwrap().ac;
+    assert_ne!(a.exploit.ac.policy, pe.policy, "πe draws its own seed");
+    let same = crate::method::ppo::ActorCritic::new(D, A, &cfg.ppo.hidden, cfg.run.seed).unwrap();
+    assert_eq!(same, a.exploit.ac, "πi keeps the run seed");
+    let obs = vec![0.3f32; 4 * D];
+    let kl = crate::method::selector::divergences(&a.exploit.ac, &same, &obs, 4, &mut crate::nn::MlpWork::default()).unwrap();
+    assert!(kl.iter().all(|&d| crate::method::selector::choose(d, cfg.selector.lambda) == crate::method::selector::EXPLORE));
+}
+
+#[test]
+fn own_policy_data_trains_each_policy_on_its_own_steps() {
+    let cfg = Config { selector: crate::config::SelectorConfig { policy_data: crate::config::PolicyData::Own, ..Default::default() }, ..config() };
+    let mut a = Algo::new(&cfg, spaces()).unwrap();
+    let b = batch(0, 3);
+    let s = a.update(&b, 0, 0.0).unwrap();
+    let explore = b.selected.iter().filter(|&&x| x == 1).count();
+    assert_eq!(s.exploit.samples, b.len() - explore);
+    assert_eq!(s.explore.unwrap().samples, explore);
+    let all = Algo::new(&config(), spaces()).unwrap().update(&b, 0, 0.0).unwrap();
+    assert_eq!((all.exploit.samples, all.explore.unwrap().samples), (b.len(), b.len()));
+}

@@ -1,0 +1,20 @@
+//! The paper's methods M1, M2, M3: PPO for πi and πe, the ICM, GAIL and its demonstrations, the
+//! Policy Selector, and [`Algo`], which runs one iteration of them on an assembled batch. Pure
+//! numerics on learner types: no network, no files but the ones it is handed.
+
+mod algo;
+pub mod demos;
+pub mod exported;
+pub mod gail;
+#[cfg(test)]
+pub(crate) mod golden;
+pub mod icm;
+pub mod ppo;
+pub mod selector;
+pub mod snapshot;
+mod state;
+mod stats;
+
+pub use algo::{component_seed, Algo, Spaces};
+pub use state::{AlgoState, RngState, Saved};
+pub use stats::{PolicyStats, UpdateStats};

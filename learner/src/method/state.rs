@@ -1,0 +1,152 @@
+//! What of an [`Algo`] a resumed run needs, and nothing else: tensor files (models with their
+//! Adam state) and [`AlgoState`] (normalisers, return scalers, shuffle generators). The checkpoint
+//! writes them; `Algo` alone knows its components, so adding one changes this file, not the
+//! checkpoint's.
+
+use std::collections::BTreeMap;
+
+use anyhow::{Context, Result};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use super::Algo;
+use crate::rl::normalize::{ObsNormalizer, RewardScaler};
+
+/// A ChaCha8 generator's exact position.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RngState {
+    pub seed: [u8; 32],
+    pub stream: u64,
+    /// u128 as decimal text (JSON numbers stop at 2^53 in most readers).
+    pub word_pos: String,
+}
+
+impl RngState {
+    pub fn of(rng: &ChaCha8Rng) -> RngState {
+        RngState { seed: rng.get_seed(), stream: rng.get_stream(), word_pos: rng.get_word_pos().to_string() }
+    }
+
+    pub fn restore(&self) -> Result<ChaCha8Rng> {
+        let mut rng = ChaCha8Rng::from_seed(self.seed);
+        rng.set_stream(self.stream);
+        rng.set_word_pos(self.word_pos.parse::<u128>().context("checkpoint RNG word_pos")?);
+        Ok(rng)
+    }
+}
+
+/// The non-tensor state of an [`Algo`]. Its field names are those of a checkpoint's
+/// `state.json` since the first checkpoint format, so old checkpoints keep loading.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AlgoState {
+    pub obs_norm: ObsNormalizer,
+    /// Return scalers of the extrinsic stream (πi), by actor.
+    pub reward_scalers: BTreeMap<String, RewardScaler>,
+    /// Return scalers of the intrinsic stream (πe, M2/M3), by actor.
+    #[serde(default)]
+    pub intrinsic_scalers: BTreeMap<String, RewardScaler>,
+    /// Return scalers of the GAIL stream (M3), by actor.
+    #[serde(default)]
+    pub gail_scalers: BTreeMap<String, RewardScaler>,
+    /// Minibatch-shuffle generators of πi, πe, the ICM and the discriminator (which also draws
+    /// the demonstration pairs), so a resumed run shuffles as an uninterrupted one.
+    #[serde(default)]
+    pub exploit_shuffle: Option<RngState>,
+    #[serde(default)]
+    pub explore_shuffle: Option<RngState>,
+    #[serde(default)]
+    pub icm_shuffle: Option<RngState>,
+    #[serde(default)]
+    pub gail_shuffle: Option<RngState>,
+}
+
+/// An [`Algo`] as files: `(file name, bytes)` per component, and its non-tensor state.
+pub struct Saved {
+    pub files: Vec<(&'static str, Vec<u8>)>,
+    pub state: AlgoState,
+}
+
+const EXPLOIT: &str = "exploit.safetensors";
+const EXPLORE: &str = "explore.safetensors";
+const ICM: &str = "icm.safetensors";
+const GAIL: &str = "gail.safetensors";
+
+impl Algo {
+    /// Everything a resumed run needs: `exploit.safetensors` (πi, Vi and their Adam state), for
+    /// M2/M3 also `explore.safetensors` (πe, Ve) and `icm.safetensors`, for M3
+    /// `gail.safetensors` (the discriminator), and the [`AlgoState`].
+    pub fn state(&self) -> Result<Saved> {
+        let mut files = vec![(EXPLOIT, self.exploit.to_safetensors().context("serialising πi")?)];
+        if let Some(pe) = &self.explore {
+            files.push((EXPLORE, pe.to_safetensors().context("serialising πe")?));
+        }
+        if let Some(icm) = &self.icm {
+            files.push((ICM, icm.to_safetensors().context("serialising the ICM")?));
+        }
+        if let Some(im) = &self.gail {
+            files.push((GAIL, im.gail.to_safetensors().context("serialising the discriminator")?));
+        }
+        let state = AlgoState {
+            obs_norm: self.obs_norm.clone(),
+            reward_scalers: self.extrinsic_scalers.clone(),
+            intrinsic_scalers: self.intrinsic_scalers.clone(),
+            gail_scalers: self.gail_scalers.clone(),
+            exploit_shuffle: Some(RngState::of(self.exploit.shuffle_rng())),
+            explore_shuffle: self.explore.as_ref().map(|pe| RngState::of(pe.shuffle_rng())),
+            icm_shuffle: self.icm.as_ref().map(|icm| RngState::of(icm.shuffle_rng())),
+            gail_shuffle: self.gail.as_ref().map(|im| RngState::of(im.gail.rng())),
+        };
+        Ok(Saved { files, state })
+    }
+
+    /// Restores what [`Algo::state`] saved into an `Algo` built for the same config and spaces;
+    /// `read(file)` returns a file's bytes (its error names the file). A generator the state
+    /// lacks (a checkpoint older than it) keeps its fresh seed.
+    pub fn restore(&mut self, state: &AlgoState, read: impl Fn(&str) -> Result<Vec<u8>>) -> Result<()> {
+        self.exploit.load_safetensors(&read(EXPLOIT)?).with_context(|| format!("loading {EXPLOIT}"))?;
+        if let Some(rng) = &state.exploit_shuffle {
+            self.exploit.set_shuffle_rng(rng.restore()?);
+        }
+        if let Some(pe) = self.explore.as_mut() {
+            pe.load_safetensors(&read(EXPLORE)?).with_context(|| format!("loading {EXPLORE}"))?;
+            if let Some(rng) = &state.explore_shuffle {
+                pe.set_shuffle_rng(rng.restore()?);
+            }
+        }
+        if let Some(icm) = self.icm.as_mut() {
+            icm.load_safetensors(&read(ICM)?).with_context(|| format!("loading {ICM}"))?;
+            if let Some(rng) = &state.icm_shuffle {
+                icm.set_shuffle_rng(rng.restore()?);
+            }
+        }
+        if let Some(im) = self.gail.as_mut() {
+            im.gail.load_safetensors(&read(GAIL)?).with_context(|| format!("loading {GAIL}"))?;
+            if let Some(rng) = &state.gail_shuffle {
+                im.gail.set_rng(rng.restore()?);
+            }
+        }
+        self.obs_norm = state.obs_norm.clone();
+        self.extrinsic_scalers = state.reward_scalers.clone();
+        self.intrinsic_scalers = state.intrinsic_scalers.clone();
+        self.gail_scalers = state.gail_scalers.clone();
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::Rng;
+
+    #[test]
+    fn rng_state_restores_the_exact_stream_position() {
+        let mut a = ChaCha8Rng::seed_from_u64(9);
+        for _ in 0..1001 {
+            a.random::<u32>();
+        }
+        let mut b = RngState::of(&a).restore().unwrap();
+        let xs: Vec<u64> = (0..8).map(|_| a.random()).collect();
+        let ys: Vec<u64> = (0..8).map(|_| b.random()).collect();
+        assert_eq!(xs, ys);
+    }
+}

@@ -1,0 +1,108 @@
+//! What one update reports, and the names its figures carry in metrics.jsonl and TensorBoard.
+
+use serde::Serialize;
+
+use crate::method::gail::GailStats;
+use crate::method::icm::IcmStats;
+use crate::method::ppo::PpoStats;
+use crate::method::selector::SelectorStats;
+
+/// Figures of one policy's update.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct PolicyStats {
+    /// `None` when the policy had no samples to learn from (`policy_data = "own"`).
+    pub ppo: Option<PpoStats>,
+    /// Mean closed-form KL(π_old ‖ π_new) over the states it trained on: how far the update
+    /// moved the policy (the PPO ratio's approx KL is against the behaviour policy instead,
+    /// which for steps the other policy chose measures the selection, not the update).
+    pub kl_to_old: f64,
+    pub std_mean: f64,
+    pub samples: usize,
+}
+
+/// Figures of one update, for metrics.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct UpdateStats {
+    pub batch_steps: usize,
+    pub policy_lag_mean: f64,
+    pub learning_rate: f32,
+    pub reward_raw_mean: f64,
+    pub reward_scaled_mean: f64,
+    pub exploit: PolicyStats,
+    pub explore: Option<PolicyStats>,
+    pub icm: Option<IcmStats>,
+    pub intrinsic_raw_mean: f64,
+    pub intrinsic_scaled_mean: f64,
+    pub icm_feature_rms: f64,
+    pub gail: Option<GailStats>,
+    pub gail_raw_mean: f64,
+    pub gail_scaled_mean: f64,
+    pub selector: SelectorStats,
+    /// Share of version-v steps whose recorded choice differs from the learner's own.
+    pub selector_mismatch: Option<f64>,
+    /// Seconds per stage, in order.
+    pub timings: Vec<(&'static str, f64)>,
+}
+
+impl UpdateStats {
+    /// Named scalars for metrics.jsonl and TensorBoard (component prefixes as CleanRL's).
+    pub fn scalars(&self) -> Vec<(String, f64)> {
+        let mut out: Vec<(String, f64)> = vec![
+            ("charts/learning_rate".into(), self.learning_rate as f64),
+            ("charts/policy_lag".into(), self.policy_lag_mean),
+            ("charts/reward_raw_mean".into(), self.reward_raw_mean),
+            ("charts/reward_scaled_mean".into(), self.reward_scaled_mean),
+            ("selector/exploit_share".into(), self.selector.exploit_share),
+        ];
+        for (name, p) in [("exploit", Some(&self.exploit)), ("explore", self.explore.as_ref())] {
+            let Some(p) = p else { continue };
+            out.push((format!("{name}/kl_to_old"), p.kl_to_old));
+            out.push((format!("{name}/std"), p.std_mean));
+            out.push((format!("{name}/samples"), p.samples as f64));
+            if let Some(s) = &p.ppo {
+                for (k, x) in [
+                    ("policy_loss", s.policy_loss),
+                    ("value_loss", s.value_loss),
+                    ("entropy", s.entropy),
+                    ("approx_kl", s.approx_kl),
+                    ("clipfrac", s.clip_frac),
+                    ("explained_variance", s.explained_variance),
+                    ("grad_norm", s.grad_norm),
+                ] {
+                    out.push((format!("{name}/{k}"), x));
+                }
+            }
+        }
+        if let Some(i) = &self.icm {
+            out.push(("icm/forward_loss".into(), i.forward_loss));
+            out.push(("icm/inverse_loss".into(), i.inverse_loss));
+            out.push(("icm/grad_norm".into(), i.grad_norm));
+            out.push(("icm/feature_rms".into(), self.icm_feature_rms));
+            out.push(("icm/reward_raw_mean".into(), self.intrinsic_raw_mean));
+            out.push(("icm/reward_scaled_mean".into(), self.intrinsic_scaled_mean));
+            let s = &self.selector;
+            for (k, x) in [("kl_mean", s.kl_mean), ("kl_p10", s.kl_p10), ("kl_p50", s.kl_p50), ("kl_p90", s.kl_p90)] {
+                out.push((format!("selector/{k}"), x));
+            }
+        }
+        if let Some(g) = &self.gail {
+            for (k, x) in [
+                ("loss", g.loss),
+                ("expert_accuracy", g.expert_accuracy),
+                ("agent_accuracy", g.agent_accuracy),
+                ("expert_d", g.expert_d),
+                ("agent_d", g.agent_d),
+                ("grad_norm", g.grad_norm),
+                ("reward_raw_mean", self.gail_raw_mean),
+                ("reward_scaled_mean", self.gail_scaled_mean),
+            ] {
+                out.push((format!("gail/{k}"), x));
+            }
+        }
+        if let Some(m) = self.selector_mismatch {
+            out.push(("selector/mismatch".into(), m));
+        }
+        out.extend(self.timings.iter().map(|(k, t)| (format!("time/update/{k}"), *t)));
+        out
+    }
+}

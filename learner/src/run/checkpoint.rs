@@ -1,0 +1,212 @@
+//! Checkpoints (`runs/<name>/checkpoints/<iteration>/`) and the exported policy
+//! (`runs/<name>/policy/`). Both are written into a temporary folder and renamed into place, so
+//! a crash never leaves half of one.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+
+use crate::config::Config;
+use crate::method::{Algo, AlgoState, Spaces};
+
+/// The run's counters a resumed run continues from (the algorithm's own state is
+/// [`AlgoState`]; `state.json` holds both, side by side).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct TrainState {
+    pub iteration: u64,
+    /// Version of the weights the next batch is collected under.
+    pub version: u64,
+    pub global_step: u64,
+    pub wall_s: f64,
+    pub spaces: Spaces,
+    /// Iterations in a row whose exploit share reached `selector.stop_exploit_share`.
+    #[serde(default)]
+    pub exploit_streak: u64,
+}
+
+impl TrainState {
+    /// A fresh run's state.
+    pub fn new(spaces: Spaces) -> TrainState {
+        TrainState { iteration: 0, version: 0, global_step: 0, wall_s: 0.0, spaces, exploit_streak: 0 }
+    }
+}
+
+/// `state.json`: the run's counters and the algorithm's state in one flat object.
+#[derive(Serialize, Deserialize)]
+struct StateFile {
+    #[serde(flatten)]
+    run: TrainState,
+    #[serde(flatten)]
+    algo: AlgoState,
+}
+
+fn write_atomically(final_dir: &Path, files: &[(&str, &[u8])]) -> Result<()> {
+    let parent = final_dir.parent().context("checkpoint path has no parent")?;
+    std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
+    let name = final_dir.file_name().context("no folder name")?.to_string_lossy();
+    let tmp = parent.join(format!(".tmp-{name}-{}", std::process::id()));
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp)?;
+    }
+    std::fs::create_dir_all(&tmp)?;
+    for (file, bytes) in files {
+        let path = tmp.join(file);
+        std::fs::write(&path, bytes).with_context(|| format!("writing {}", path.display()))?;
+        std::fs::File::open(&path)?.sync_all()?;
+    }
+    if final_dir.exists() {
+        std::fs::remove_dir_all(final_dir).with_context(|| format!("replacing {}", final_dir.display()))?;
+    }
+    std::fs::rename(&tmp, final_dir).with_context(|| format!("renaming into {}", final_dir.display()))?;
+    Ok(())
+}
+
+/// Writes `checkpoints/<iteration>/`: the algorithm's files ([`Algo::state`]) and
+/// `state.json`, then keeps the newest `keep`.
+pub fn save(run_dir: &Path, algo: &Algo, state: &TrainState, keep: usize) -> Result<PathBuf> {
+    let dir = run_dir.join("checkpoints").join(format!("{:08}", state.iteration));
+    let saved = algo.state()?;
+    let json = serde_json::to_vec_pretty(&StateFile { run: state.clone(), algo: saved.state })?;
+    let mut files: Vec<(&str, &[u8])> = saved.files.iter().map(|(n, b)| (*n, b.as_slice())).collect();
+    files.push(("state.json", &json));
+    write_atomically(&dir, &files)?;
+    prune(run_dir, keep)?;
+    Ok(dir)
+}
+
+fn list(run_dir: &Path) -> Result<Vec<(u64, PathBuf)>> {
+    let root = run_dir.join("checkpoints");
+    let mut out = Vec::new();
+    if !root.exists() {
+        return Ok(out);
+    }
+    for entry in std::fs::read_dir(&root).with_context(|| format!("listing {}", root.display()))? {
+        let path = entry?.path();
+        let it = path.file_name().and_then(|n| n.to_str()).and_then(|n| n.parse::<u64>().ok());
+        if let Some(it) = it.filter(|_| path.join("state.json").exists()) {
+            out.push((it, path));
+        }
+    }
+    out.sort();
+    Ok(out)
+}
+
+fn prune(run_dir: &Path, keep: usize) -> Result<()> {
+    let all = list(run_dir)?;
+    for (_, path) in all.iter().take(all.len().saturating_sub(keep.max(1))) {
+        std::fs::remove_dir_all(path).with_context(|| format!("pruning {}", path.display()))?;
+    }
+    Ok(())
+}
+
+/// The newest complete checkpoint of a run, if any.
+pub fn latest(run_dir: &Path) -> Result<Option<PathBuf>> {
+    Ok(list(run_dir)?.pop().map(|(_, p)| p))
+}
+
+/// Restores the algorithm and counters from a checkpoint folder.
+pub fn load(dir: &Path, cfg: &Config) -> Result<(Algo, TrainState)> {
+    let state_path = dir.join("state.json");
+    let file: StateFile = serde_json::from_slice(
+        &std::fs::read(&state_path).with_context(|| format!("reading {}", state_path.display()))?,
+    )
+    .with_context(|| format!("parsing {}", state_path.display()))?;
+    let state = file.run;
+    if state.spaces.env_id != cfg.env.id {
+        bail!("checkpoint {} is for {}, the config trains {}", dir.display(), state.spaces.env_id, cfg.env.id);
+    }
+    let mut algo = Algo::new(cfg, state.spaces.clone())?;
+    let read = |name: &str| -> Result<Vec<u8>> {
+        let path = dir.join(name);
+        std::fs::read(&path).with_context(|| {
+            format!("reading {} (a checkpoint of method {:?} needs it)", path.display(), cfg.run.method)
+        })
+    };
+    algo.restore(&file.algo, read).with_context(|| format!("restoring from {}", dir.display()))?;
+    Ok((algo, state))
+}
+
+/// Writes `runs/<name>/policy/`: what [`Algo::export`] gives, renamed into place.
+pub fn export_policy(run_dir: &Path, algo: &Algo, version: u64, global_step: u64) -> Result<PathBuf> {
+    let dir = run_dir.join("policy");
+    let files = algo.export(version, global_step)?;
+    let refs: Vec<(&str, &[u8])> = files.iter().map(|(n, b)| (*n, b.as_slice())).collect();
+    write_atomically(&dir, &refs)?;
+    Ok(dir)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rl::batch::Batch;
+    use valex_protocol::Rollout;
+
+    fn config() -> Config {
+        let c = Config::parse(
+            "[run]\nname = \"ck\"\nmethod = \"m2\"\nseed = 5\ntotal_steps = 4096\n[env]\nid = \"Test-v0\"\n\
+             [ppo]\nnum_minibatches = 4\nupdate_epochs = 2\nhidden = [8]\n[icm]\nminibatch_size = 16\nepochs = 2\n",
+        )
+        .unwrap();
+        c.validate().unwrap();
+        c
+    }
+
+    fn spaces() -> Spaces {
+        Spaces { env_id: "Test-v0".into(), obs_dim: 3, act_dim: 2, act_low: vec![-1.0; 2], act_high: vec![1.0; 2] }
+    }
+
+    fn batch(v: u64) -> Batch {
+        let (t, k, d, a) = (16usize, 2usize, 3usize, 2usize);
+        let f = |n: usize, s: f32| -> Vec<f32> { (0..n).map(|i| s * (((i * 7919 + v as usize) % 13) as f32 / 6.5 - 1.0)).collect() };
+        let r = Rollout {
+            actor_id: "a0".into(),
+            policy_version: v,
+            chunk_seq: v,
+            t: t as u32,
+            k: k as u32,
+            obs_dim: d as u32,
+            act_dim: a as u32,
+            obs: f((t + 1) * k * d, 2.0),
+            actions: f(t * k * a, 1.5),
+            behavior_logp: f(t * k, 1.0).iter().map(|x| x - 2.0).collect(),
+            selected: (0..t * k).map(|i| (i % 3 == 0) as u8).collect(),
+            kl: f(t * k, 0.5).iter().map(|x| x.abs()).collect(),
+            rewards: f(t * k, 1.0),
+            terminated: vec![0; t * k],
+            truncated: (0..t * k).map(|i| (i == 20) as u8).collect(),
+            final_obs: f(d, 2.0),
+        };
+        Batch::assemble(std::slice::from_ref(&r), v)
+    }
+
+    #[test]
+    fn a_saved_run_loads_its_counters_and_algorithm_and_its_state_json_stays_flat() {
+        let cfg = config();
+        let mut a = Algo::new(&cfg, spaces()).unwrap();
+        a.update(&batch(0), 0, 0.0).unwrap();
+        let state = TrainState { iteration: 1, version: 1, global_step: 32, ..TrainState::new(spaces()) };
+        let dir = std::env::temp_dir().join(format!("valex-ck-{}", std::process::id()));
+        let saved = save(&dir, &a, &state, 3).unwrap();
+        for f in ["exploit.safetensors", "explore.safetensors", "icm.safetensors", "state.json"] {
+            assert!(saved.join(f).exists(), "{f}");
+        }
+        // One flat object, as written before AlgoState existed: older checkpoints keep loading.
+        let json: serde_json::Value = serde_json::from_slice(&std::fs::read(saved.join("state.json")).unwrap()).unwrap();
+        for key in ["iteration", "spaces", "obs_norm", "reward_scalers", "exploit_shuffle", "icm_shuffle", "exploit_streak"] {
+            assert!(json.get(key).is_some(), "state.json lacks {key}: {json}");
+        }
+        let (mut b, st) = load(&saved, &cfg).unwrap();
+        assert_eq!((st.iteration, st.version, st.global_step), (1, 1, 32));
+        let untimed = |mut s: crate::method::UpdateStats| {
+            s.timings.clear();
+            serde_json::to_string(&s).unwrap()
+        };
+        assert_eq!(untimed(a.update(&batch(1), 1, 0.5).unwrap()), untimed(b.update(&batch(1), 1, 0.5).unwrap()));
+        // A missing component file is named with the folder it was looked for in.
+        std::fs::remove_file(saved.join("icm.safetensors")).unwrap();
+        let e = load(&saved, &cfg).err().expect("a checkpoint without its ICM loaded");
+        assert!(format!("{e:#}").contains("icm.safetensors") && format!("{e:#}").contains("method M2"), "{e:#}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
