@@ -89,6 +89,14 @@ pub struct Imitation {
     expert_actions: Vec<f32>,
 }
 
+/// The normalised observations and the scaled reward streams the policies learn from.
+struct Streams<'a> {
+    obs: &'a [f32],
+    next_obs: &'a [f32],
+    extrinsic: &'a [f32],
+    intrinsic: Option<&'a [f32]>,
+}
+
 /// Times the stages of one update.
 struct Stages(Vec<(&'static str, f64)>, Instant);
 
@@ -187,28 +195,65 @@ impl Algo {
             ..UpdateStats::default()
         };
         let actions = unit_actions(&batch.actions, &self.spaces);
-        let mut intrinsic = None;
-        if let Some(icm) = self.icm.as_mut() {
-            let b = IcmBatch { obs: &obs, next_obs: &next_obs, actions: &actions };
-            stats.icm = Some(icm.train(&b).context("ICM update")?);
-            let r = icm.rewards(&b).context("ICM rewards")?;
-            stats.intrinsic_raw_mean = mean(&r);
-            stats.icm_feature_rms = icm.feature_rms();
-            intrinsic = Some(r);
-            stages.done("icm");
-        }
-        let mut imitation = None;
-        if let Some(Imitation { gail, demos, expert_actions }) = self.gail.as_mut() {
-            let pairs = Pairs { obs: &obs, actions: &actions };
-            let norm = &self.obs_norm;
-            let normalize = |raw: &[f32], out: &mut [f32]| -> Result<()> { Ok(norm.normalize(raw, out)?) };
-            stats.gail = Some(gail.train(&pairs, &demos.obs, expert_actions, &normalize).context("GAIL update")?);
-            let r = gail.rewards(&pairs).context("GAIL rewards")?;
-            stats.gail_raw_mean = mean(&r);
-            imitation = Some(r);
-            stages.done("gail");
-        }
+        let intrinsic = self.train_icm(&obs, &next_obs, &actions, &mut stats, &mut stages)?;
+        let imitation = self.train_gail(&obs, &actions, &mut stats, &mut stages)?;
+        let (extrinsic, intrinsic) = self.reward_streams(batch, imitation, intrinsic, &mut stats)?;
+        stages.done("rewards");
 
+        if let Some(pe) = &self.explore {
+            stats.selector_mismatch = self.selector_mismatch(&pe.ac, batch, &obs, version)?;
+            stages.done("selector");
+        }
+        let streams = Streams { obs: &obs, next_obs: &next_obs, extrinsic: &extrinsic, intrinsic: intrinsic.as_deref() };
+        self.train_policies(batch, &streams, progress, &mut stats, &mut stages)?;
+        self.obs_norm.update(&batch.obs)?;
+        stages.done("obs_stats");
+        stats.timings = stages.0;
+        Ok(stats)
+    }
+
+    /// M2, M3: trains the ICM on (s, a, s'), then r_i from the trained model.
+    fn train_icm(
+        &mut self,
+        obs: &[f32],
+        next_obs: &[f32],
+        actions: &[f32],
+        stats: &mut UpdateStats,
+        stages: &mut Stages,
+    ) -> Result<Option<Vec<f32>>> {
+        let Some(icm) = self.icm.as_mut() else { return Ok(None) };
+        let b = IcmBatch { obs, next_obs, actions };
+        stats.icm = Some(icm.train(&b).context("ICM update")?);
+        let r = icm.rewards(&b).context("ICM rewards")?;
+        stats.intrinsic_raw_mean = mean(&r);
+        stats.icm_feature_rms = icm.feature_rms();
+        stages.done("icm");
+        Ok(Some(r))
+    }
+
+    /// M3: trains the discriminator on the batch against as many demonstration pairs, then
+    /// r_gail from the trained model.
+    fn train_gail(&mut self, obs: &[f32], actions: &[f32], stats: &mut UpdateStats, stages: &mut Stages) -> Result<Option<Vec<f32>>> {
+        let Some(Imitation { gail, demos, expert_actions }) = self.gail.as_mut() else { return Ok(None) };
+        let pairs = Pairs { obs, actions };
+        let norm = &self.obs_norm;
+        let normalize = |raw: &[f32], out: &mut [f32]| -> Result<()> { Ok(norm.normalize(raw, out)?) };
+        stats.gail = Some(gail.train(&pairs, &demos.obs, expert_actions, &normalize).context("GAIL update")?);
+        let r = gail.rewards(&pairs).context("GAIL rewards")?;
+        stats.gail_raw_mean = mean(&r);
+        stages.done("gail");
+        Ok(Some(r))
+    }
+
+    /// r_x = w_env · r̃_env (+ w_gail · r̃_gail) for πi and r̃_i for πe, each stream scaled by its
+    /// own per-actor return scaler before the weighted sum.
+    fn reward_streams(
+        &mut self,
+        batch: &Batch,
+        imitation: Option<Vec<f32>>,
+        mut intrinsic: Option<Vec<f32>>,
+        stats: &mut UpdateStats,
+    ) -> Result<(Vec<f32>, Option<Vec<f32>>)> {
         let gamma = self.exploit.cfg.gamma as f64;
         let mut extrinsic: Vec<f32> = batch.rewards.iter().map(|r| r * self.env_weight).collect();
         if self.normalize_reward {
@@ -228,28 +273,33 @@ impl Algo {
             }
             stats.intrinsic_scaled_mean = mean(r);
         }
-        stages.done("rewards");
+        Ok((extrinsic, intrinsic))
+    }
 
-        if let Some(pe) = &self.explore {
-            stats.selector_mismatch = self.selector_mismatch(&pe.ac, batch, &obs, version)?;
-            stages.done("selector");
-        }
-
+    /// PPO on πi from r_x and, for M2/M3, beside it on a second thread PPO on πe from r_i.
+    fn train_policies(
+        &mut self,
+        batch: &Batch,
+        s: &Streams<'_>,
+        progress: f64,
+        stats: &mut UpdateStats,
+        stages: &mut Stages,
+    ) -> Result<()> {
         let cfg = &self.exploit.cfg;
         let lr = if cfg.anneal_lr { ((1.0 - progress) * cfg.learning_rate as f64) as f32 } else { cfg.learning_rate };
         stats.learning_rate = lr;
         let own = self.policy_data == PolicyData::Own;
         let exploit = &mut self.exploit;
         let mut train_exploit = || {
-            train_policy(exploit, &obs, &next_obs, &extrinsic, batch, own.then_some(EXPLOIT), lr).context("PPO update of πi")
+            train_policy(exploit, s.obs, s.next_obs, s.extrinsic, batch, own.then_some(EXPLOIT), lr).context("PPO update of πi")
         };
-        match (self.explore.as_mut(), intrinsic.as_ref()) {
+        match (self.explore.as_mut(), s.intrinsic) {
             (Some(pe), Some(r)) => {
                 // πi and πe learn from the same read-only batch into disjoint models: one thread
                 // each. In sync mode the actors wait for the weights, so both cores are free.
                 let (pi, pe) = std::thread::scope(|scope| {
                     let other = scope.spawn(|| {
-                        train_policy(pe, &obs, &next_obs, r, batch, own.then_some(EXPLORE), lr).context("PPO update of πe")
+                        train_policy(pe, s.obs, s.next_obs, r, batch, own.then_some(EXPLORE), lr).context("PPO update of πe")
                     });
                     (train_exploit(), other.join())
                 });
@@ -262,10 +312,7 @@ impl Algo {
                 stages.done("exploit");
             }
         }
-        self.obs_norm.update(&batch.obs)?;
-        stages.done("obs_stats");
-        stats.timings = stages.0;
-        Ok(stats)
+        Ok(())
     }
 
     /// Share of the steps made by version `version` (whose policies the learner still holds)

@@ -2,6 +2,7 @@
 //! Policy Selector, and [`Algo`], which runs one iteration of them on an assembled batch. Pure
 //! numerics on learner types: no network, no files but the ones it is handed.
 
+mod actor_critic;
 mod algo;
 pub mod demos;
 pub mod exported;
