@@ -1,26 +1,27 @@
-"""The chaos run (issue 9, item 4): M1 on MountainCarContinuous-v0 across the multi-host harness
+"""The chaos run (issue 18, item 5): M1 on Hopper-v5 across the multi-host harness
 (deploy/multihost/: a router, a learner and --actors actor hosts in network namespaces, TLS and
-the ACL, a 3 s zenoh lease so that cut links drop sessions), trained to a fixed step budget while
-a seeded random schedule injects faults one after another, every --min-gap..--max-gap seconds,
-in rounds that hold each kind once in a random order:
+the ACL, a 3 s zenoh lease so that cut links drop sessions), trained to a fixed step budget, once
+undisturbed and once while a seeded random schedule injects faults one after another, every
+--min-gap..--max-gap seconds, in rounds that hold each kind once in a random order:
 
 - actor_kill: SIGKILL one actor, restart it with its id (and a fresh seed) 1-6 s later;
 - learner_kill: SIGKILL the learner, restart it with `--resume` 1-5 s later (only once a
   checkpoint exists);
-- link_down: take one host's link (an actor's, or the learner's) down for 2-8 s.
+- link_down: take one host's link (an actor's, or the learner's) down for 2-8 s, past the lease.
 
 No fault is started once the run is past --quiet-after of its budget: a learner killed during
 the final export and evaluation cannot be resumed (the run is complete) and would leave no
-eval.json. Then the books are audited (deploy/multihost/books.py plus the checks below) and the
-final deterministic evaluation is compared with undisturbed runs of the same config, seeds
---undisturbed-seeds (the chaos run's own seed among them).
+eval.json. Then the books are audited (deploy/multihost/books.py plus the checks below).
 
-"Within seed noise" is decided by one rule, fixed before the run: the chaos run's final return
-lies within mean ± 3 sample standard deviations of the undisturbed runs' final returns.
+The rule, fixed before the runs (seeds --seeds, each trained undisturbed and disturbed):
+each seed's disturbed final return lies within 2 x (the sample std of the undisturbed final
+returns over the seeds) of that seed's undisturbed return, and the mean disturbed return is at
+least 0.9 x the mean undisturbed return; and every run's counters are consistent.
 
-Writes bench/results/chaos.json after the chaos run and again after each undisturbed run. Root.
+Resumable: bench/results/chaos.json is rewritten after every run, and a run already recorded
+there for the same env, budget, actors and fault seed is not trained again. Root.
 
-  python3 bench/chaos.py [--fault-seed 7] [--seed 1] [--undisturbed-seeds 1 2 3 4] [--total-steps 1228800]
+  python3 bench/chaos.py [--seeds 1 2 3] [--fault-seed 7] [--total-steps 1000000] [--fresh]
 """
 
 from __future__ import annotations
@@ -45,9 +46,11 @@ import netns  # noqa: E402
 from cluster import Cluster, add_program_args, lab_ready  # noqa: E402
 from common import ROOT, write_result  # noqa: E402
 
-CONFIG = ROOT / "configs" / "mountaincar-m1.toml"
-ENV_ID = "MountainCarContinuous-v0"
+CONFIG = ROOT / "configs" / "hopper-m1.toml"
+ENV_ID = "Hopper-v5"
 ENVS_PER_ACTOR = 2
+RULE = ("for each seed, |disturbed - undisturbed| <= 2 * sample std of the undisturbed final returns over the "
+        "seeds, and mean(disturbed) >= 0.9 * mean(undisturbed); counters consistent in every run")
 LEASE_MS = 3000
 KINDS = ["actor_kill", "learner_kill", "link_down"]
 
@@ -64,7 +67,7 @@ class Run:
         self.learner = self.c.start_learner(
             self.run_dir, "--config", str(CONFIG), "--name", self.c.run, "--seed", str(seed),
             "--total-steps", str(a.total_steps), "--set", f"rollout.actors={a.actors}",
-            "--set", f"rollout.envs_per_actor={ENVS_PER_ACTOR}", "--set", "checkpoint.every_iterations=2",
+            "--set", f"rollout.envs_per_actor={ENVS_PER_ACTOR}", "--set", "checkpoint.every_iterations=10",
             "--set", "actors.stall_timeout_s=120")
         self.actors = [self.start_actor(i) for i in range(a.actors)]
 
@@ -190,53 +193,84 @@ def train(a, seed: int, chaos: bool) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="chaos.py", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--actors", type=int, default=4)
-    ap.add_argument("--seed", type=int, default=1, help="training seed of the chaos run")
+    ap.add_argument("--actors", type=int, default=2)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3], help="training seeds, each run both ways")
     ap.add_argument("--fault-seed", type=int, default=7)
-    ap.add_argument("--undisturbed-seeds", type=int, nargs="*", default=[1, 2, 3, 4])
-    ap.add_argument("--total-steps", type=int, default=1228800)
-    ap.add_argument("--min-gap", type=float, default=2.0)
-    ap.add_argument("--max-gap", type=float, default=5.0)
+    ap.add_argument("--total-steps", type=int, default=1_000_000)
+    ap.add_argument("--min-gap", type=float, default=15.0)
+    ap.add_argument("--max-gap", type=float, default=35.0)
+    ap.add_argument("--min-faults", type=int, default=6, help="a disturbed run with fewer faults fails the rule")
     ap.add_argument("--quiet-after", type=float, default=0.85, help="share of the budget after which no fault starts")
-    ap.add_argument("--timeout", type=float, default=900)
+    ap.add_argument("--timeout", type=float, default=3600)
+    ap.add_argument("--fresh", action="store_true", help="ignore the runs already in bench/results/chaos.json")
     add_program_args(ap)
     a = ap.parse_args(argv)
     if not lab_ready():
         return 1
-    chaos = train(a, a.seed, chaos=True)
-    undisturbed = []
-    for seed in [None] + a.undisturbed_seeds:
-        if seed is not None:
-            undisturbed.append(train(a, seed, chaos=False))
-        write(a, chaos, undisturbed)
-    return 0 if chaos["consistency"]["ok"] else 1
+    done = {} if a.fresh else recorded(a)
+    for seed in a.seeds:
+        for chaos in (False, True):
+            key = f"{seed}/{'disturbed' if chaos else 'undisturbed'}"
+            if key not in done:
+                print(f"==> {key}", flush=True)
+                done[key] = train(a, seed, chaos=chaos)
+                write(a, done)
+    figures = write(a, done)
+    return 0 if figures["rule_ok"] else 1
 
 
-def write(a, chaos: dict, undisturbed: list) -> None:
-    returns = [u["final_return"] for u in undisturbed]
-    same_seed = next((u["final_return"] for u in undisturbed if u["seed"] == a.seed), None)
-    within = None
-    if len(returns) >= 2:
-        mean, std = statistics.mean(returns), statistics.stdev(returns)
-        within = {"rule": "|chaos - mean| <= 3 * sample std of the undisturbed final returns",
-                  "mean": round(mean, 3), "std": round(std, 3), "ok": abs(chaos["final_return"] - mean) <= 3 * std}
-    write_result("chaos", {
-        "faults": dict(Counter(f["kind"] for f in chaos["faults"])), "fault_list": chaos["faults"],
-        "final_return": chaos["final_return"], "undisturbed_return": same_seed,
-        "undisturbed_returns": {str(u["seed"]): u["final_return"] for u in undisturbed},
-        "within_seed_noise": within,
-        "counters_consistent": chaos["consistency"]["ok"], "consistency": chaos["consistency"],
-        "chaos_wall_s": chaos["wall_s"], "undisturbed_wall_s": {str(u["seed"]): u["wall_s"] for u in undisturbed},
-        "undisturbed_consistent": {str(u["seed"]): u["consistency"]["ok"] for u in undisturbed},
-        "total_steps": a.total_steps, "actors": a.actors, "envs_per_actor": ENVS_PER_ACTOR, "seed": a.seed,
-        "fault_seed": a.fault_seed,
-    }, notes=(
-        "configs/mountaincar-m1.toml (CleanRL PPO, batch 2048) with 4 actor hosts x 2 envs, checkpoint every 2 "
-        "iterations, on deploy/multihost (router, learner and actors in their own network namespaces, TLS + ACL, "
-        f"zenoh lease {LEASE_MS} ms). final_return = mean of the final deterministic evaluation (eval.json, 10 "
-        "episodes). undisturbed_return = the same config and seed without faults; undisturbed_returns over seeds "
-        "give the seed noise. A sync run with faults is not the same computation as without (partial batches "
-        "while an actor is missing, chunks refused after a resume), so the comparison is statistical."))
+def setup(a) -> dict:
+    return {"env": ENV_ID, "total_steps": a.total_steps, "actors": a.actors, "envs_per_actor": ENVS_PER_ACTOR,
+            "fault_seed": a.fault_seed}
+
+
+def recorded(a) -> dict:
+    """The runs of an earlier (interrupted) invocation with the same setup."""
+    path = ROOT / "bench" / "results" / "chaos.json"
+    try:
+        figures = json.loads(path.read_text())["figures"]
+    except (OSError, ValueError, KeyError):
+        return {}
+    if figures.get("setup") != setup(a):
+        return {}
+    return dict(figures.get("runs", {}))
+
+
+def write(a, done: dict) -> dict:
+    per_seed, rule_ok = {}, None
+    for seed in a.seeds:
+        u, d = done.get(f"{seed}/undisturbed"), done.get(f"{seed}/disturbed")
+        per_seed[str(seed)] = {"undisturbed": u and u["final_return"], "disturbed": d and d["final_return"],
+                               "faults": d and dict(Counter(f["kind"] for f in d["faults"])),
+                               "n_faults": d and len(d["faults"])}
+    complete = all(v["undisturbed"] is not None and v["disturbed"] is not None for v in per_seed.values())
+    check = None
+    if complete and len(a.seeds) >= 2:
+        und = [v["undisturbed"] for v in per_seed.values()]
+        dis = [v["disturbed"] for v in per_seed.values()]
+        std = statistics.stdev(und)
+        each = {s: abs(v["disturbed"] - v["undisturbed"]) <= 2 * std for s, v in per_seed.items()}
+        enough = {s: v["n_faults"] >= a.min_faults for s, v in per_seed.items()}
+        mean_ok = statistics.mean(dis) >= 0.9 * statistics.mean(und)
+        check = {"undisturbed_std": round(std, 3), "within_2_std": each, "mean_undisturbed": round(statistics.mean(und), 3),
+                 "mean_disturbed": round(statistics.mean(dis), 3), "mean_ratio_ok": mean_ok, "enough_faults": enough}
+        rule_ok = all(each.values()) and mean_ok and all(enough.values())
+    consistent = all(r["consistency"]["ok"] for r in done.values())
+    rule_ok = None if rule_ok is None else bool(rule_ok and consistent)
+    figures = {
+        "env": ENV_ID, "setup": setup(a), "per_seed": per_seed, "rule": RULE, "rule_check": check, "rule_ok": rule_ok,
+        "counters_consistent": consistent if done else None,
+        "consistency": {k: r["consistency"] for k, r in done.items()},
+        "runs": done,
+    }
+    write_result("chaos", figures, notes=(
+        f"configs/hopper-m1.toml (CleanRL PPO, batch 2048) with {a.actors} actor hosts x {ENVS_PER_ACTOR} envs, "
+        "checkpoint every 10 iterations, on deploy/multihost (router, learner and actors in their own network "
+        f"namespaces, TLS + ACL, zenoh lease {LEASE_MS} ms). final_return = mean of the final deterministic "
+        "evaluation (eval.json, 10 episodes). A sync run with faults is not the same computation as without "
+        "(partial batches while an actor is missing, chunks refused after a resume), so the comparison is "
+        "statistical, against the spread of the undisturbed seeds. rule_ok is null until every run is in."))
+    return figures
 
 
 if __name__ == "__main__":

@@ -61,12 +61,35 @@ def session(config: str, endpoint: str) -> zenoh.Session:
     return open_session([endpoint], config_file=config)
 
 
-def put_all(s: zenoh.Session, items) -> None:
+ROUTE_TIMEOUT_S = 60.0  # generous ceilings: these wait for events, a slow machine only waits longer
+
+
+def wait_for_route(s: zenoh.Session, key: str) -> None:
+    """Waits until a publisher on ``key`` has a matching subscriber (the learner's), so what is
+    published next is routed instead of dropped for want of a route."""
+    pub = s.declare_publisher(key)
+    end = time.monotonic() + ROUTE_TIMEOUT_S
+    while not pub.matching_status.matching:
+        if time.monotonic() > end:
+            raise SystemExit(f"no subscriber matched {key} within {ROUTE_TIMEOUT_S:g} s")
+        time.sleep(0.01)
+    pub.undeclare()
+
+
+def barrier(s: zenoh.Session, run: str) -> None:
+    """A round trip to the learner's weights queryable: on each link the reply travels behind what
+    this session sent before it (one priority, one FIFO), so on its return the learner has
+    received every earlier message of this session."""
+    if get_one(s, keys.weights(run), ROUTE_TIMEOUT_S) is None:
+        raise SystemExit(f"the learner's weights queryable did not answer within {ROUTE_TIMEOUT_S:g} s")
+
+
+def put_all(s: zenoh.Session, run: str, items) -> None:
     for key, payload in items:
         pub = s.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
         pub.put(payload)
         pub.undeclare()
-    time.sleep(1.0)  # let the last (largest) payloads leave before the session closes
+    barrier(s, run)
 
 
 def main(argv) -> dict:
@@ -80,9 +103,11 @@ def main(argv) -> dict:
     run, me = rest[0], rest[1]
     if cmd == "inject":
         s = session(config, endpoint)
+        wait_for_route(s, keys.rollout(run, me))
+        wait_for_route(s, keys.episode(run, me))
         msgs = bad_messages(me)
         ep = p.EpisodeStats(me, 0, 0, float("nan"), 10, None, 1.0, None)
-        put_all(s, [(keys.rollout(run, me), b) for b in msgs.values()] + [(keys.episode(run, me), p.encode(ep))])
+        put_all(s, run, [(keys.rollout(run, me), b) for b in msgs.values()] + [(keys.episode(run, me), p.encode(ep))])
         s.close()
         return {"sent": list(msgs) + ["episode non_finite"]}
     if cmd == "intrude":
@@ -99,11 +124,12 @@ def main(argv) -> dict:
 
         subs = [watcher.declare_subscriber(keys.weights(run), on_weights),
                 watcher.declare_subscriber(keys.control(run), on_control)]
+        barrier(watcher, run)  # its subscriptions reached the router before this reply left it
         s = session(config, endpoint)
-        time.sleep(0.5)
+        wait_for_route(s, keys.rollout(run, me))
         hello = p.Hello(victim, "Evil-v0", 1, 2, 1, np.array([-1], np.float32), np.array([1], np.float32), 0, "x", 1, "x")
         forged = [(keys.rollout(run, victim), p.encode(rollout(victim, version=v))) for v in range(64)]
-        put_all(s, forged + [
+        put_all(s, run, forged + [
             (keys.rollout(run, victim), b"garbage on another actor's key"),
             (keys.hello(run, victim), p.encode(hello)),
             (keys.episode(run, victim), p.encode(p.EpisodeStats(victim, 0, 0, 1e9, 1, None, 1.0, None))),
@@ -111,9 +137,9 @@ def main(argv) -> dict:
             (keys.control(run), forged_stop),
             (keys.rollout(run, me), b"garbage on its own key: the path works"),
         ])
-        time.sleep(1.0)
-        # The watcher is connected and hears the learner (its queryable), so silence means refusal.
-        seen["weights_reply"] = get_one(watcher, keys.weights(run), 5.0) is not None
+        # The watcher is connected and hears the learner (its queryable), so silence means refusal;
+        # its reply crosses the router's link to it behind anything the router let through.
+        seen["weights_reply"] = get_one(watcher, keys.weights(run), ROUTE_TIMEOUT_S) is not None
         s.close()
         for sub in subs:
             sub.undeclare()

@@ -149,6 +149,39 @@ def test_sync_actor_streams_exact_chunks_evaluates_and_stops(learner):
         actor.kill()
 
 
+def test_sync_actor_answers_resync_with_a_new_chunk_or_the_weights_it_missed(learner):
+    """The two losses a dropped session can cause (docs/design.md §3): the actor's chunk of v
+    never reached the learner, or the learner's v + 1 never reached the actor."""
+    port, fake = learner
+    rng = np.random.default_rng(5)
+    fake.serve(weights(rng, 1))
+    actor = start_actor(port, fake.run, "--env", ENV, "--num-envs", str(K), "--seed", str(SEED), "--actor-id", "rs")
+    try:
+        first = fake.next(fake.rollout, p.Rollout, 20)
+        assert first is not None and (first.policy_version, first.chunk_seq) == (1, 0)
+        assert fake.next(fake.rollout, p.Rollout, 0.5) is None, "waits for v2 after its chunk of v1"
+        # "Lost" chunk: the learner still collects v1 and asks again; a Resync for another actor
+        # is not ours.
+        fake.control(p.Resync(1), target="someone-else")
+        assert fake.next(fake.rollout, p.Rollout, 0.5) is None
+        fake.control(p.Resync(1), target="rs")
+        again = fake.next(fake.rollout, p.Rollout, 20)
+        assert again is not None and (again.policy_version, again.chunk_seq) == (1, 1)
+        np.testing.assert_array_equal(again.obs[0], first.obs[T])  # the envs went on: a new chunk
+        assert fake.next(fake.rollout, p.Rollout, 0.5) is None, "one Resync, one chunk"
+        # "Lost" weights: v2 exists (the queryable serves it) but its publication never came.
+        fake.serve(weights(rng, 2), publish=False)
+        fake.control(p.Resync(2), target="rs")
+        third = fake.next(fake.rollout, p.Rollout, 20)
+        assert third is not None and (third.policy_version, third.chunk_seq) == (2, 2)
+        check_decisions(third, fake.sent[2])
+        fake.control(p.Stop())
+        code, err = wait_exit(actor)
+        assert code == 0, err
+    finally:
+        actor.kill()
+
+
 def test_async_actor_does_not_wait_and_picks_up_newer_weights(learner):
     port, fake = learner
     rng = np.random.default_rng(3)
@@ -166,6 +199,24 @@ def test_async_actor_does_not_wait_and_picks_up_newer_weights(learner):
             check_decisions(r, fake.sent[r.policy_version])
         code, err = wait_exit(actor)
         assert code == 0, err
+    finally:
+        actor.kill()
+
+
+def test_async_actor_fetches_the_weights_a_resync_names(learner):
+    port, fake = learner
+    rng = np.random.default_rng(4)
+    fake.serve(weights(rng, 1, sync=False))
+    actor = start_actor(port, fake.run, "--env", ENV, "--num-envs", str(K), "--max-chunks", "400")
+    try:
+        assert fake.next(fake.rollout, p.Rollout, 20).policy_version == 1
+        fake.serve(weights(rng, 3, sync=False), publish=False)  # a publication it never got
+        fake.control(p.Resync(3))
+        deadline = time.monotonic() + 30
+        while (r := fake.next(fake.rollout, p.Rollout, 20)) is not None and r.policy_version == 1:
+            assert time.monotonic() < deadline, "still on v1"
+        assert r is not None and r.policy_version == 3
+        check_decisions(r, fake.sent[3])
     finally:
         actor.kill()
 

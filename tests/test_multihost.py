@@ -67,10 +67,17 @@ def assert_books_balance(run_dir, actors=("actor-0", "actor-1")):
     return rows, batches
 
 
+# The lease of the clusters whose actors a test pauses while its client talks to the learner: far
+# longer than any client takes, so nobody is dropped there (the flap tests below drop them).
+LONG_LEASE_MS = 600_000
+# A short lease for the flap tests: a pause or an outage of 2 × LEASE_S drops the sessions.
+LEASE_S = 2.0
+
+
 @contextlib.contextmanager
 def paused(procs):
     """SIGSTOPs the actors, so the sync learner waits for their chunks while a test's client talks
-    to it, whatever the machine's speed; shorter than the 10 s lease, so nobody is dropped."""
+    to it, whatever the machine's speed (their cluster has LONG_LEASE_MS, so nobody is dropped)."""
     for p in procs:
         p.send_signal(signal.SIGSTOP)
     try:
@@ -82,6 +89,19 @@ def paused(procs):
 
 def versions_of(batches, actor):
     return [ch["version"] for b in batches for ch in b["chunks"] if ch["actor"] == actor]
+
+
+def checkpoints(run_dir):
+    """The iterations of the complete checkpoints (an interrupted write leaves `.tmp-*`)."""
+    return sorted(int(d.name) for d in (run_dir / "checkpoints").iterdir() if d.name.isdigit())
+
+
+def iterations(run_dir):
+    return len(jsonl(run_dir / "metrics.jsonl"))
+
+
+def left(c, actor, times=1):
+    return lambda: c.log("learner").read_text().count(f"actor {actor} left") >= times
 
 
 def test_a_killed_actor_is_logged_and_a_restarted_one_rejoins_with_current_weights(lab, tmp_path, learner_bin):
@@ -138,10 +158,17 @@ def test_a_killed_learner_resumes_from_its_checkpoint_and_the_same_actors_stream
     wait_for("checkpoint 6", lambda: (run_dir / "checkpoints" / "00000006").exists(), 60, [learner])
     learner.send_signal(signal.SIGKILL)
     learner.wait()
-    checkpoint = max(int(d.name) for d in (run_dir / "checkpoints").iterdir())
+    checkpoint = checkpoints(run_dir)[-1]
+    # What a kill during a checkpoint write leaves (its own pid's temporary folder, complete or
+    # not): --resume must neither use nor keep it.
+    leftover = run_dir / "checkpoints" / f".tmp-{checkpoint + 2:08}-999999"
+    leftover.mkdir()
+    (leftover / "state.json").write_text("{}")
     total = checkpoint + 8
     resumed = c.start_learner(run_dir, "--resume", str(run_dir), "--total-steps", str(BATCH * total))
     finish(c, resumed)
+    assert not leftover.exists(), "--resume kept the unfinished checkpoint write"
+    assert "removed 1 unfinished checkpoint write" in c.log("learner").read_text()
     for a in actors:  # never restarted: they stop when the resumed learner says so
         assert a.wait(timeout=30) == 0
     rows, batches = assert_books_balance(run_dir)
@@ -172,7 +199,8 @@ def test_a_client_without_a_valid_certificate_is_refused(lab, tmp_path, learner_
 
 @pytest.mark.parametrize("learner_routes", [False, True], ids=["zenohd-role", "learner-as-router"])
 def test_the_router_refuses_an_actor_on_another_actors_key_or_the_weights_key(lab, tmp_path, learner_bin, learner_routes):
-    c = make_cluster(lab, tmp_path, learner_bin, extra=("actor-2", "actor-3"), learner_routes=learner_routes)
+    c = make_cluster(lab, tmp_path, learner_bin, extra=("actor-2", "actor-3"), learner_routes=learner_routes,
+                     lease_ms=LONG_LEASE_MS)
     run_dir = tmp_path / "run"
     learner = train(c, run_dir, 20)
     actors = [c.start_actor(i, ENV_ID) for i in range(2)]
@@ -191,7 +219,7 @@ def test_the_router_refuses_an_actor_on_another_actors_key_or_the_weights_key(la
 
 
 def test_bad_messages_are_dropped_and_counted_by_reason(lab, tmp_path, learner_bin):
-    c = make_cluster(lab, tmp_path, learner_bin, extra=("actor-2",))
+    c = make_cluster(lab, tmp_path, learner_bin, extra=("actor-2",), lease_ms=LONG_LEASE_MS)
     run_dir = tmp_path / "run"
     learner = train(c, run_dir, 20)
     actors = [c.start_actor(i, ENV_ID) for i in range(2)]
@@ -209,3 +237,79 @@ def test_bad_messages_are_dropped_and_counted_by_reason(lab, tmp_path, learner_b
     assert last["ingest/refused"] == 1  # the chunk of another env's spaces
     assert last["global_step"] == BATCH * 20
 
+
+
+# Flaps: a session dropped for longer than the lease, then back. Whatever crossed the link
+# meanwhile may be lost (a chunk, a weights publication); the learner sends Resync to each actor
+# whose token flapped until it delivers, so every run completes with its books balanced.
+ROLES = pytest.mark.parametrize("learner_routes", [False, True], ids=["zenohd-role", "learner-as-router"])
+
+
+FLAP_ITERATIONS = 16
+
+
+def flap_cluster(lab, tmp_path, learner_bin, learner_routes):
+    c = make_cluster(lab, tmp_path, learner_bin, lease_ms=int(LEASE_S * 1000), learner_routes=learner_routes)
+    run_dir = tmp_path / "run"
+    learner = train(c, run_dir, FLAP_ITERATIONS)
+    actors = [c.start_actor(i, ENV_ID) for i in range(2)]
+    wait_for("3 iterations", lambda: iterations(run_dir) >= 3, 120, [learner])
+    return c, run_dir, learner, actors
+
+
+def assert_completed(c, run_dir, learner):
+    finish(c, learner)
+    rows, _ = assert_books_balance(run_dir)
+    assert len(rows) == FLAP_ITERATIONS and rows[-1]["global_step"] == BATCH * FLAP_ITERATIONS, rows[-1]
+
+
+@ROLES
+def test_actors_paused_past_the_lease_are_resynced_and_the_run_completes(lab, tmp_path, learner_bin, learner_routes):
+    c, run_dir, learner, actors = flap_cluster(lab, tmp_path, learner_bin, learner_routes)
+    for a in actors:
+        a.send_signal(signal.SIGSTOP)
+    try:
+        for a in c.actor_ids:  # dropped: the learner saw their tokens go
+            wait_for(f"{a} dropped", left(c, a), 120, [learner])
+        time.sleep(LEASE_S)  # paused for at least 2 × the lease in all
+    finally:
+        for a in actors:
+            a.send_signal(signal.SIGCONT)
+    assert_completed(c, run_dir, learner)
+    log = c.log("learner").read_text()
+    assert all(f"actor {a} is back" in log for a in c.actor_ids), log[-3000:]
+
+
+@ROLES
+def test_one_actors_link_cut_past_the_lease_is_resynced_and_the_run_completes(lab, tmp_path, learner_bin, learner_routes):
+    c, run_dir, learner, actors = flap_cluster(lab, tmp_path, learner_bin, learner_routes)
+    lab.link("actor0", False)
+    try:
+        wait_for("actor-0 dropped", left(c, "actor-0"), 120, [learner])
+        time.sleep(LEASE_S)
+    finally:
+        lab.link("actor0", True)
+    cut_at = iterations(run_dir)
+    assert_completed(c, run_dir, learner)
+    assert "actor actor-0 is back" in c.log("learner").read_text()
+    _, batches = assert_books_balance(run_dir)
+    assert any(v >= cut_at for v in versions_of(batches, "actor-0")), (cut_at, versions_of(batches, "actor-0"))
+
+
+@ROLES
+def test_a_learner_paused_past_the_lease_resumes_with_the_same_actors(lab, tmp_path, learner_bin, learner_routes):
+    c, run_dir, learner, actors = flap_cluster(lab, tmp_path, learner_bin, learner_routes)
+    paused_at = iterations(run_dir)
+    learner.send_signal(signal.SIGSTOP)
+    try:
+        # The actors' side: with the learner silent, each one's session (or the router's copy of
+        # the learner's) lapses after the lease; nothing here to wait on but the clock.
+        time.sleep(2.5 * LEASE_S)
+    finally:
+        learner.send_signal(signal.SIGCONT)
+    assert_completed(c, run_dir, learner)
+    _, batches = assert_books_balance(run_dir)
+    for a in c.actor_ids:
+        assert any(v > paused_at for v in versions_of(batches, a)), (a, paused_at, versions_of(batches, a))
+    for a in actors:  # never restarted: they stop when the learner says so
+        assert a.wait(timeout=60) == 0

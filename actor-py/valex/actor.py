@@ -9,6 +9,10 @@ learner's liveliness token comes back after going away (a learner killed and res
 checkpoint, or a session lost and re-established), the actor starts over from Hello and takes the
 new learner's weights whatever their version.
 
+When our link drops for longer than the lease, whatever crossed it meanwhile (our chunk, the
+learner's next weights) may be lost; the learner sees our token flap and sends Resync naming the
+version it collects, and we fetch those weights or collect that chunk again (docs/design.md §4).
+
 Exit status: 0 after Stop, SIGTERM/SIGINT or --max-chunks; 1 on a user-facing error (bad env,
 weights that do not fit the env, no learner within --timeout); 3 when the learner rejects us.
 Run it as its own program: a zenoh session must never be inherited through fork (docs/design.md §7).
@@ -100,6 +104,8 @@ class Actor:
         self.weights: Optional[p.Weights] = None
         self.behaviour: Optional[Behaviour] = None
         self.pending_evals: list = []
+        # The newest version a Resync named, until a chunk or fetched weights answer it.
+        self.resync: Optional[int] = None
         self._bad_logged: set = set()
         self.weights_log = WeightsLog(session, self.run_name, args.weights_log) if args.weights_log else None
 
@@ -148,6 +154,9 @@ class Actor:
                 raise Shutdown("stop requested by the learner")
             if isinstance(c.command, p.Reject):
                 raise Rejected(c.command.reason)
+            if isinstance(c.command, p.Resync):
+                self.resync = max(self.resync or 0, c.command.policy_version)
+                continue
             self.pending_evals.append(c.command)
 
     # ------------------------------------------------------------------ messages out
@@ -181,14 +190,31 @@ class Actor:
                 if self.weights is None:
                     time.sleep(0.1)
 
-    def wait_for_version(self, min_version: int, why: str) -> None:
+    def fetch_resync_weights(self) -> None:
+        """A Resync named a version newer than ours: a publication was lost while our link was
+        down, so ask the learner's queryable for its current weights (kept pending if it fails)."""
+        if self.resync is not None and self.resync > self.weights.version:
+            reply = get_one(self.session, keys.weights(self.run_name), QUERY_TIMEOUT_S)
+            self._offer_weights(None if reply is None else self._decode(reply, p.Weights))
+        if self.resync is not None and self.resync <= self.weights.version:
+            self.resync = None
+
+    def wait_for_version(self, min_version: int, why: str, resync: bool = False) -> None:
         """Blocks (handling control, running evaluations that are ready) until weights of at least
-        ``min_version`` are here, or fails after --timeout."""
+        ``min_version`` are here, or fails after --timeout. With ``resync`` (the sync wait after a
+        chunk of ``min_version - 1``), a Resync for that version returns early: the learner has no
+        chunk of ours for it, so the caller collects one again rather than wait for ever."""
         deadline = time.monotonic() + self.args.timeout
         while True:
             self.poll_learner()
             self.poll_control()
             self.poll_weights()
+            if resync and self.resync is not None:
+                if self.resync == min_version - 1 == self.weights.version:
+                    self.resync = None
+                    self.log(f"resync: the learner has no chunk of ours for v{min_version - 1}; collecting it again")
+                    return
+                self.fetch_resync_weights()
             if self.weights.version >= min_version:
                 return
             self.run_ready_evals()
@@ -230,20 +256,23 @@ class Actor:
                 self.run_all_evals()
                 rollout = self.collector.collect(self.behaviour, self.weights.plan.steps_per_chunk, self.poll_control)
                 self.rollout_pub.put(p.encode(rollout))
+                if self.resync is not None and self.resync <= rollout.policy_version:
+                    self.resync = None  # this chunk answers it
                 chunks += 1
                 if chunks % self.args.log_every == 0:
                     steps = chunks * rollout.t * rollout.k
                     self.log(f"chunk {rollout.chunk_seq}: {steps} steps, {steps / (time.monotonic() - started):.0f} "
                              f"steps/s, weights v{rollout.policy_version}")
                 if self.weights.plan.sync:
-                    self.wait_for_version(rollout.policy_version + 1, "sync mode: next weights after a chunk")
+                    self.wait_for_version(rollout.policy_version + 1, "sync mode: next weights after a chunk", resync=True)
                 else:
                     self.poll_learner()
                     self.poll_control()
                     self.poll_weights()
+                    self.fetch_resync_weights()
             except LearnerBack:
                 # The new learner knows nothing of us or of the old learner's requests.
-                self.weights, self.behaviour, self.pending_evals = None, None, []
+                self.weights, self.behaviour, self.pending_evals, self.resync = None, None, [], None
                 self.fetch_initial_weights()
                 self.log(f"the learner is back: Hello re-sent, weights v{self.weights.version}")
         return EXIT_OK

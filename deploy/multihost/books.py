@@ -37,7 +37,9 @@ def audit(run_dir: Path, actors) -> tuple:
                 problems.append(f"trained twice: {ch}")
             trained.add((ch["actor"], ch["version"]))
     folder = run_dir / "checkpoints"
-    states = [json.loads((d / "state.json").read_text()) for d in sorted(folder.iterdir())] if folder.exists() else []
+    # Only complete checkpoints: a write interrupted by a kill leaves a `.tmp-*` folder.
+    done = sorted(d for d in folder.iterdir() if d.name.isdigit()) if folder.exists() else []
+    states = [json.loads((d / "state.json").read_text()) for d in done]
     if not states or [s["iteration"] for s in states] != sorted({s["iteration"] for s in states}):
         problems.append(f"checkpoints: not strictly increasing: {[s['iteration'] for s in states]}")
     for s in states:

@@ -170,6 +170,25 @@ fn prune(run_dir: &Path, keep: usize) -> Result<()> {
     Ok(())
 }
 
+/// Removes the temporary folders (`checkpoints/.tmp-*`) of checkpoint writes that never
+/// finished: a learner killed mid-write leaves one, and only complete folders may be resumed from.
+/// Returns how many it removed.
+pub fn remove_leftovers(run_dir: &Path) -> Result<usize> {
+    let root = run_dir.join("checkpoints");
+    if !root.exists() {
+        return Ok(0);
+    }
+    let mut removed = 0;
+    for entry in std::fs::read_dir(&root).with_context(|| format!("listing {}", root.display()))? {
+        let path = entry?.path();
+        if path.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with(".tmp-")) {
+            std::fs::remove_dir_all(&path).with_context(|| format!("removing the unfinished checkpoint {}", path.display()))?;
+            removed += 1;
+        }
+    }
+    Ok(removed)
+}
+
 /// The newest complete checkpoint of a run, if any.
 pub fn latest(run_dir: &Path) -> Result<Option<PathBuf>> {
     Ok(list(run_dir)?.pop().map(|(_, p)| p))
@@ -301,6 +320,25 @@ mod tests {
         let xs: Vec<u64> = (0..8).map(|_| a.random()).collect();
         let ys: Vec<u64> = (0..8).map(|_| b.random()).collect();
         assert_eq!(xs, ys);
+    }
+
+    #[test]
+    fn an_unfinished_write_is_never_resumed_from_and_is_removed() {
+        let run = std::env::temp_dir().join(format!("valex-leftover-{}", std::process::id()));
+        let root = run.join("checkpoints");
+        for (name, complete) in [("00000004", true), (".tmp-00000006-4242", true), ("00000008", false)] {
+            std::fs::create_dir_all(root.join(name)).unwrap();
+            if complete {
+                std::fs::write(root.join(name).join("state.json"), b"{}").unwrap();
+            }
+        }
+        // A killed write leaves the temporary folder (even with its state.json) and maybe a
+        // numbered folder without state.json: neither counts.
+        assert_eq!(latest(&run).unwrap(), Some(root.join("00000004")));
+        assert_eq!(remove_leftovers(&run).unwrap(), 1);
+        assert!(!root.join(".tmp-00000006-4242").exists() && root.join("00000004").exists());
+        assert_eq!(remove_leftovers(&run).unwrap(), 0);
+        std::fs::remove_dir_all(&run).unwrap();
     }
 }
 

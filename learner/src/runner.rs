@@ -55,7 +55,24 @@ impl EvalResult {
 #[derive(Debug, Clone)]
 struct ActorInfo {
     alive: bool,
+    /// When the learner last had a message or liveliness change from it.
+    last_seen: Instant,
+    /// Its token flapped or it sent a stale chunk, so a chunk or a weights publication may have
+    /// been lost on the way: it is sent [`Command::Resync`] until it delivers a chunk.
+    needs_resync: bool,
+    last_resync: Option<Instant>,
 }
+
+impl ActorInfo {
+    fn new() -> ActorInfo {
+        ActorInfo { alive: true, last_seen: Instant::now(), needs_resync: false, last_resync: None }
+    }
+}
+
+/// Pause between two Resyncs to one actor: long enough for its chunk to arrive, so a repeat
+/// rarely makes a duplicate (counted `ingest/stale` if it does); a repeat covers a Resync that
+/// reached the router before the returning actor's control subscription did.
+const RESYNC_EVERY: Duration = Duration::from_secs(2);
 
 struct Outbox {
     weights: zenoh::pubsub::Publisher<'static>,
@@ -119,6 +136,7 @@ fn check_hello(cfg: &Config, spaces: Option<&Spaces>, h: &Hello) -> std::result:
 
 struct Loop {
     cfg: Config,
+    session: zenoh::Session,
     run_dir: PathBuf,
     ingest: Ingest,
     out: Outbox,
@@ -158,8 +176,10 @@ impl Loop {
             _ = tokio::time::sleep(tick) => {
                 let stall = Duration::from_secs(self.cfg.actors.stall_timeout_s);
                 if self.last_event.elapsed() > stall {
-                    bail!("no message from any actor for {} s (actors.stall_timeout_s): are actors running with --run {} and connected to {:?}?",
-                        stall.as_secs(), self.cfg.run.name, self.cfg.transport.listen);
+                    let links = self.links().await;
+                    bail!("no message from any actor for {} s (actors.stall_timeout_s): are actors running with --run {}? \
+                           The learner's zenoh links: {links}. Actors last seen: {}",
+                        stall.as_secs(), self.cfg.run.name, self.last_seen());
                 }
                 Ok(None)
             }
@@ -168,8 +188,73 @@ impl Loop {
         }
     }
 
+    /// The links the zenoh session has open right now (to the router, or from each client when
+    /// the learner routes): what it is actually connected to, whatever the config asked for.
+    async fn links(&self) -> String {
+        let links: Vec<String> = self.session.info().links().await.map(|l| format!("{} → {} ({})", l.src(), l.dst(), l.zid())).collect();
+        if links.is_empty() {
+            let t = &self.cfg.transport;
+            format!("none open (mode {}, listen {:?}, connect {:?})", t.mode, t.listen, t.connect)
+        } else {
+            links.join(", ")
+        }
+    }
+
+    fn last_seen(&self) -> String {
+        if self.actors.is_empty() {
+            return "none ever joined".into();
+        }
+        let seen: Vec<String> = self
+            .actors
+            .iter()
+            .map(|(id, a)| format!("{id} {:.0} s ago ({})", a.last_seen.elapsed().as_secs_f64(), if a.alive { "live" } else { "left" }))
+            .collect();
+        seen.join(", ")
+    }
+
+    /// Sends [`Command::Resync`] for `version` to each live actor that needs one and has not
+    /// delivered a chunk of this collection, at most once per [`RESYNC_EVERY`].
+    async fn send_resyncs(&mut self, version: u64, delivered: &BTreeMap<String, Vec<Rollout>>) -> Result<()> {
+        let due: Vec<String> = self
+            .actors
+            .iter()
+            .filter(|(id, a)| a.alive && a.needs_resync && !delivered.contains_key(*id))
+            .filter(|(_, a)| a.last_resync.is_none_or(|t| t.elapsed() >= RESYNC_EVERY))
+            .map(|(id, _)| id.clone())
+            .collect();
+        for id in due {
+            self.progress.suspend(|| tracing::info!("actor {id}: resync to v{version} (its chunk or our weights may have been lost)"));
+            self.out.control(Some(id.clone()), Command::Resync { policy_version: version }).await?;
+            if let Some(a) = self.actors.get_mut(&id) {
+                a.last_resync = Some(Instant::now());
+            }
+        }
+        Ok(())
+    }
+
+    /// An actor's chunk joined the batch, or was refused: what that says about its sync state.
+    fn chunk_outcome(&mut self, actor: &str, admitted: bool, stale: bool) {
+        if let Some(a) = self.actors.get_mut(actor) {
+            if admitted {
+                a.needs_resync = false;
+                a.last_resync = None;
+            } else if stale && !a.needs_resync {
+                a.needs_resync = true; // it is behind: it may have missed a publication
+            }
+        }
+    }
+
     /// Handles what is not a rollout; returns the rollout, if it was one.
     async fn handle(&mut self, e: Event, spaces: Option<&Spaces>) -> Result<Option<Rollout>> {
+        let sender = match &e {
+            Event::Hello(h) => &h.actor_id,
+            Event::Rollout(r) => &r.actor_id,
+            Event::Episode(ep) => &ep.actor_id,
+            Event::Alive { actor, .. } => actor,
+        };
+        if let Some(a) = self.actors.get_mut(sender) {
+            a.last_seen = Instant::now();
+        }
         match e {
             Event::Hello(h) => {
                 match check_hello(&self.cfg, spaces, &h) {
@@ -179,7 +264,7 @@ impl Loop {
                                 tracing::info!("actor {} joined from {} ({} × {})", h.actor_id, h.host, h.num_envs, h.env_id)
                             });
                         }
-                        self.actors.insert(h.actor_id.clone(), ActorInfo { alive: true });
+                        self.actors.entry(h.actor_id.clone()).or_insert_with(ActorInfo::new).alive = true;
                     }
                     Err(reason) => {
                         Counters::bump(&self.counters.refused, 1);
@@ -195,6 +280,9 @@ impl Loop {
                         self.progress.suspend(|| tracing::warn!("actor {actor} left"));
                     } else if !a.alive && alive {
                         self.progress.suspend(|| tracing::info!("actor {actor} is back"));
+                        // Its session was dropped: what it sent or was sent meanwhile may be lost.
+                        a.needs_resync = true;
+                        a.last_resync = None;
                     }
                     a.alive = alive;
                 }
@@ -301,6 +389,10 @@ pub async fn train(cfg: Config, resume: bool, overwrite: bool) -> Result<Summary
     std::fs::write(run_dir.join("config.toml"), toml::to_string_pretty(&cfg)?)?;
 
     let restored = if resume {
+        let leftovers = checkpoint::remove_leftovers(&run_dir)?;
+        if leftovers > 0 {
+            tracing::warn!("removed {leftovers} unfinished checkpoint write(s) from {} (a learner killed while saving)", run_dir.join("checkpoints").display());
+        }
         let dir = checkpoint::latest(&run_dir)?
             .with_context(|| format!("--resume: no checkpoint in {}", run_dir.join("checkpoints").display()))?;
         let (algo, state) = checkpoint::load(&dir, &cfg)?;
@@ -361,6 +453,7 @@ pub async fn train(cfg: Config, resume: bool, overwrite: bool) -> Result<Summary
     );
     let mut lp = Loop {
         cfg: cfg.clone(),
+        session: session.clone(),
         run_dir: run_dir.clone(),
         ingest,
         out,
@@ -463,13 +556,16 @@ async fn run_loop(lp: &mut Loop, restored: Option<(Algo, TrainState)>) -> Result
             if ready {
                 break;
             }
+            lp.send_resyncs(v, &chunks).await?;
             let Some(event) = lp.next_event(tick).await? else {
                 update_progress(lp, &state, started, start_step);
                 continue;
             };
             let Some(r) = lp.handle(event, Some(&algo.spaces)).await? else { continue };
             let spaces = (algo.spaces.obs_dim, algo.spaces.act_dim);
-            if !admit_chunk(&lp.counters, spaces, v, &r, cfg.rollout.mode, cfg.rollout.max_policy_lag) {
+            let admitted = admit_chunk(&lp.counters, spaces, v, &r, cfg.rollout.mode, cfg.rollout.max_policy_lag);
+            lp.chunk_outcome(&r.actor_id, admitted, r.policy_version < v);
+            if !admitted {
                 continue;
             }
             let entry = chunks.entry(r.actor_id.clone()).or_default();

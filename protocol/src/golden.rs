@@ -132,6 +132,10 @@ pub fn samples() -> Vec<(&'static str, AnyMessage)> {
                 command: Command::Reject { reason: "obs_dim 11 differs from the run's 17".into() },
             }),
         ),
+        (
+            "control_resync",
+            AnyMessage::Control(Control { target: Some("actor-0".into()), command: Command::Resync { policy_version: 12 } }),
+        ),
         ("env_open", AnyMessage::EnvRequest(EnvRequest::Open { client: "eval@host-a".into(), num_envs: 2 })),
         (
             "env_reset",

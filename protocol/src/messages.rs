@@ -164,6 +164,12 @@ pub enum Command {
     /// The learner refused this actor's Hello (spaces or environment do not match the run); the
     /// actor prints the reason and exits.
     Reject { reason: String },
+    /// The learner is collecting `policy_version` and holds no chunk of this actor's for it,
+    /// though the actor is live: its link dropped (a liveliness flap) or its last chunk was stale,
+    /// so a chunk or a weights publication may have been lost on the way. The actor fetches
+    /// weights of at least that version if it has older ones and, in sync mode, collects a chunk
+    /// for it again instead of waiting for newer weights that will never come.
+    Resync { policy_version: u64 },
 }
 
 /// An order from the learner to one actor (`target = Some(id)`) or to all.

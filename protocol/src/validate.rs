@@ -195,7 +195,7 @@ impl Message for Control {
     const KIND: Kind = Kind::Control;
     fn validate(&self) -> Result<(), ProtocolError> {
         match self.command {
-            Command::Stop | Command::Reject { .. } => Ok(()),
+            Command::Stop | Command::Reject { .. } | Command::Resync { .. } => Ok(()),
             Command::Evaluate { episodes, .. } => positive("episodes", episodes),
         }
     }

@@ -35,6 +35,7 @@ from .messages import (
     ObsNorm,
     PolicyParams,
     Reject,
+    Resync,
     Rollout,
     RolloutPlan,
     Stop,
@@ -49,7 +50,7 @@ from .messages import (
 __all__ = [
     "DEFAULT_MAX_PAYLOAD", "HEADER_LEN", "MAGIC", "PROTOCOL_VERSION", "Activation", "Control",
     "Dense", "EpisodeStats", "Evaluate", "Hello", "Kind", "Method", "ObsNorm", "PolicyParams", "Reject",
-    "ProtocolError", "Rollout", "RolloutPlan", "Stop", "Weights", "decode", "decode_any", "encode",
+    "Resync", "ProtocolError", "Rollout", "RolloutPlan", "Stop", "Weights", "decode", "decode_any", "encode",
     "peek_header", "BoxSpace", "DiscreteSpace", "Dtype", "EnvClose", "EnvClosed", "EnvError", "EnvErrorCode",
     "EnvOpen", "EnvReset", "EnvResetReply", "EnvSpec", "EnvStep", "EnvStepReply", "space_flat_size",
 ]

@@ -115,8 +115,10 @@ def to_json(msg) -> dict:
             cmd = "Stop"
         elif isinstance(c, m.Evaluate):
             cmd = {"Evaluate": {"request_id": c.request_id, "episodes": c.episodes, "policy_version": c.policy_version}}
-        else:
+        elif isinstance(c, m.Reject):
             cmd = {"Reject": {"reason": c.reason}}
+        else:
+            cmd = {"Resync": {"policy_version": c.policy_version}}
         body = {"target": msg.target, "command": cmd}
     elif msg.KIND in (m.Kind.ENV_REQUEST, m.Kind.ENV_REPLY):
         body = _env_json(msg)
@@ -159,7 +161,11 @@ def from_json(obj: dict):
         return m.EpisodeStats(**b)
     if name == "Control":
         c = b["command"]
-        cmd = m.Stop() if c == "Stop" else m.Evaluate(**c["Evaluate"]) if "Evaluate" in c else m.Reject(**c["Reject"])
+        if c == "Stop":
+            cmd = m.Stop()
+        else:
+            (variant, fields), = c.items()
+            cmd = {"Evaluate": m.Evaluate, "Reject": m.Reject, "Resync": m.Resync}[variant](**fields)
         return m.Control(target=b["target"], command=cmd)
     if name in ("EnvRequest", "EnvReply"):
         return _env_from(name, b)
@@ -209,6 +215,7 @@ def samples() -> list:
         ("control_stop", m.Control("py-actor", m.Stop())),
         ("control_eval", m.Control(None, m.Evaluate(4, 5, 12))),
         ("control_reject", m.Control("py-actor", m.Reject("env Hopper-v5 differs from the run's HalfCheetah-v5 ✗"))),
+        ("control_resync", m.Control(None, m.Resync(2**40 + 3))),
         ("env_open", m.EnvOpen("py-client", 0)),
         ("env_reset", m.EnvReset(2**63 + 5, None, _u8([]), "")),
         ("env_reset_masked", m.EnvReset(9, 2**40, _u8([0, 1, 1]), '{"mode": "eval"}')),

@@ -170,9 +170,15 @@ class Reject:
 
 
 @dataclass
+class Resync:
+    """The learner collects ``policy_version`` and has no chunk of ours for it (see the Rust doc)."""
+    policy_version: int
+
+
+@dataclass
 class Control:
     target: Optional[str]
-    command: Union[Stop, Evaluate, Reject]
+    command: Union[Stop, Evaluate, Reject, Resync]
     KIND = Kind.CONTROL
 
 
@@ -527,18 +533,22 @@ def _w_control(w: _Writer, m: Control):
         w.u32(0)
     elif isinstance(c, Evaluate):
         w.u32(1); w.u64(c.request_id); w.u32(c.episodes); w.u64(c.policy_version)
-    else:
+    elif isinstance(c, Reject):
         w.u32(2); w.str(c.reason)
+    else:
+        w.u32(3); w.u64(c.policy_version)
 
 
 def _r_control(r: _Reader) -> Control:
     target = r.option(r.str)
-    v = r.variant(3)
+    v = r.variant(4)
     if v == 0:
         return Control(target=target, command=Stop())
     if v == 1:
         return Control(target=target, command=Evaluate(request_id=r.u64(), episodes=r.u32(), policy_version=r.u64()))
-    return Control(target=target, command=Reject(reason=r.str()))
+    if v == 2:
+        return Control(target=target, command=Reject(reason=r.str()))
+    return Control(target=target, command=Resync(policy_version=r.u64()))
 
 
 def _w_space(w: _Writer, sp: Space):
