@@ -29,12 +29,14 @@ CLEANRL = {"Hopper-v5": "2383 ± 272 (Hopper-v4)", "HalfCheetah-v5": "1443 ± 46
 
 
 
-def run_seed(env_id: str, seed: int, total_steps: int | None, actors: int) -> dict:
+def run_seed(env_id: str, seed: int, total_steps: int | None, actors: int, backend: str = "gymnasium") -> dict:
+    """One training run of the preset; ``backend`` is its env.backend (gymnasium or envpool)."""
     preset = ROOT / "configs" / f"{PRESET[env_id]}-m1.toml"
-    run_dir = ROOT / "runs" / "bench-m1" / f"{PRESET[env_id]}-s{seed}"
+    tag = f"{PRESET[env_id]}-s{seed}" + ("" if backend == "gymnasium" else f"-{backend}")
+    run_dir = ROOT / "runs" / "bench-m1" / tag
     cmd = [str(ROOT / "target/release/valex-learner"), "train", "--config", str(preset), "--seed", str(seed),
-           "--local-actors", str(actors), "--run-dir", str(run_dir), "--name", f"bench-{PRESET[env_id]}-s{seed}",
-           "--listen", f"tcp/127.0.0.1:{free_port()}", "--overwrite"]
+           "--local-actors", str(actors), "--run-dir", str(run_dir), "--name", f"bench-{tag}",
+           "--env-backend", backend, "--listen", f"tcp/127.0.0.1:{free_port()}", "--overwrite"]
     if total_steps:
         cmd += ["--total-steps", str(total_steps)]
     print("+", " ".join(cmd), flush=True)
@@ -44,7 +46,7 @@ def run_seed(env_id: str, seed: int, total_steps: int | None, actors: int) -> di
     ev = json.loads((run_dir / "eval.json").read_text())
     rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
     train_ret = next((r["charts/episodic_return"] for r in reversed(rows) if "charts/episodic_return" in r), None)
-    return {"seed": seed, "eval_return": ev["mean"], "eval_std": ev["std"], "train_return": train_ret,
+    return {"seed": seed, "backend": backend, "eval_return": ev["mean"], "eval_std": ev["std"], "train_return": train_ret,
             "steps": rows[-1]["global_step"], "wall_s": round(wall, 1), "sps": round(rows[-1]["global_step"] / wall, 1)}
 
 

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Idempotent set-up for a fresh machine (Rust toolchain, Python 3.11 + pip, gcc): release build
-# of the learner, the project's .venv with the valex package (editable) and its test extras.
+# of the learner, the project's .venv with the valex package (editable), its test extras and the
+# envpool extra (the envpool backend's tests need it).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -12,9 +13,9 @@ fi
 # Reinstall only when the package's requirements changed.
 stamp=.venv/.valex-installed
 if [ ! -f "$stamp" ] || [ actor-py/pyproject.toml -nt "$stamp" ]; then
-  echo "==> installing actor-py into .venv (gymnasium, mujoco, highway-env, eclipse-zenoh, numpy)"
+  echo "==> installing actor-py into .venv (gymnasium, mujoco, highway-env, eclipse-zenoh, numpy, envpool)"
   .venv/bin/pip install -q --upgrade pip
-  .venv/bin/pip install -q -e "actor-py[test]"
+  .venv/bin/pip install -q -e "actor-py[test,envpool]"
   touch "$stamp"
 fi
 echo "==> cargo build --release (first build of zenoh takes several minutes)"

@@ -36,7 +36,7 @@ import zenoh
 from . import __version__
 from . import protocol as p
 from .collector import Collector
-from .envs import EnvSpec, env_spec_summary, make_vector_env
+from .envs import BACKENDS, EnvSpec, env_spec_summary, make_vector_env
 from .evaluation import Evaluator, eval_seed
 from .policy import Behaviour
 from .protocol import keys
@@ -164,7 +164,7 @@ class Actor:
     def hello(self) -> p.Hello:
         return p.Hello(self.actor_id, self.args.env, self.args.num_envs, self.spec.obs_dim, self.spec.act_dim,
                        self.spec.act_low, self.spec.act_high, self.args.seed, socket.gethostname(), os.getpid(),
-                       f"valex {__version__} actor (gymnasium {gym.__version__})")
+                       f"valex {__version__} actor ({engine(self.args.backend)})")
 
     def _publish_episode(self, stats: p.EpisodeStats) -> None:
         self.episode_pub.put(p.encode(stats))
@@ -302,6 +302,10 @@ def parse_args(argv=None) -> argparse.Namespace:
                                  "or --max-chunks; 1 on an error; 3 when the learner rejects this actor.")
     ap.add_argument("--env", required=True, metavar="ID", help="Gymnasium environment id (Box obs, bounded Box actions)")
     ap.add_argument("--num-envs", type=int, default=1, metavar="K", help="environments stepped together (default 1)")
+    ap.add_argument("--backend", choices=BACKENDS, default="gymnasium",
+                    help="what steps the K envs: gymnasium (default, any id, one env at a time in Python) or "
+                    "envpool (one C++ batch; Hopper-v5, HalfCheetah-v5, Walker2d-v5; pip install 'valex[envpool]'); "
+                    "evaluation episodes always step Gymnasium's env")
     ap.add_argument("--connect", action="append", metavar="ENDPOINT",
                     help=f"learner or router endpoint, repeatable (default {DEFAULT_CONNECT})")
     ap.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 config file (mode and endpoints are set on top)")
@@ -326,6 +330,14 @@ def parse_args(argv=None) -> argparse.Namespace:
     return args
 
 
+def engine(backend: str) -> str:
+    """The env engine and its version, for Hello's software string."""
+    if backend == "envpool":
+        import envpool
+        return f"envpool {envpool.__version__}, gymnasium {gym.__version__}"
+    return f"gymnasium {gym.__version__}"
+
+
 def _on_signal(signum, frame):
     # Once is enough: a second signal during the clean-up must not interrupt it.
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
@@ -339,7 +351,7 @@ def run(args) -> int:
     if args.zenoh_config and not os.path.isfile(args.zenoh_config):
         raise ActorError(f"--zenoh-config {args.zenoh_config}: no such file")
     try:
-        envs, first_obs = make_vector_env(args.env, args.num_envs, args.seed)
+        envs, first_obs = make_vector_env(args.env, args.num_envs, args.seed, args.backend)
     except ValueError as e:
         raise ActorError(str(e)) from None
     try:

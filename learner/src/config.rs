@@ -65,7 +65,36 @@ fn default_method() -> Method {
 pub struct EnvConfig {
     /// Gymnasium id (any Box-observation, Box-action env), e.g. `Hopper-v5`.
     pub id: String,
+    /// What steps the actors' envs: gymnasium (default, any id) or envpool (one C++ batch of
+    /// the K envs per actor, for the ids in [`ENVPOOL_IDS`]).
+    #[serde(default)]
+    pub backend: EnvBackend,
 }
+
+/// The environment engine of the actors (`valex-actor --backend`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum EnvBackend {
+    /// Gymnasium envs, stepped one by one in Python (`SameStepVectorEnv`).
+    #[default]
+    Gymnasium,
+    /// EnvPool: the actor's K envs as one batch stepped in C++ (`pip install valex[envpool]`).
+    Envpool,
+}
+
+impl EnvBackend {
+    /// The value of the actor's `--backend`.
+    pub fn name(self) -> &'static str {
+        match self {
+            EnvBackend::Gymnasium => "gymnasium",
+            EnvBackend::Envpool => "envpool",
+        }
+    }
+}
+
+/// The ids the envpool backend accepts: EnvPool's MuJoCo tasks under their Gymnasium v5 names.
+/// Must equal `ENVPOOL_IDS` in actor-py/valex/envs.py (tests/test_envpool.py checks it).
+pub const ENVPOOL_IDS: &[&str] = &["Hopper-v5", "HalfCheetah-v5", "Walker2d-v5"];
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
@@ -243,6 +272,12 @@ impl Config {
         valex_protocol::keys::check_name("run.name", &self.run.name)?;
         if self.run.total_steps == 0 {
             bail!("run.total_steps must be at least 1");
+        }
+        if self.env.backend == EnvBackend::Envpool && !ENVPOOL_IDS.contains(&self.env.id.as_str()) {
+            bail!(
+                "env.backend = \"envpool\" has no {:?}: it steps {} only (use env.backend = \"gymnasium\" for other ids)",
+                self.env.id, ENVPOOL_IDS.join(", ")
+            );
         }
         self.rollout.steps_per_chunk()?;
         let p = &self.ppo;
@@ -590,6 +625,24 @@ mod tests {
         assert_eq!(c.rollout.steps_per_chunk().unwrap(), 2048);
         assert_eq!(c.num_iterations(), 2);
         assert_eq!(c.run_dir(), PathBuf::from("runs/t"));
+        assert_eq!(c.env.backend, EnvBackend::Gymnasium);
+    }
+
+    #[test]
+    fn env_backend_is_checked_by_name_and_by_id() {
+        let c = Config::parse(&MINIMAL.replace("[env]\n", "[env]\nbackend = \"envpool\"\n")).unwrap();
+        c.validate().unwrap();
+        assert_eq!((c.env.backend, c.env.backend.name()), (EnvBackend::Envpool, "envpool"));
+        let e = Config::parse(&MINIMAL.replace("[env]\n", "[env]\nbackend = \"brax\"\n")).unwrap_err();
+        let e = format!("{e:#}");
+        assert!(e.contains("brax") && e.contains("gymnasium") && e.contains("envpool"), "{e}");
+        let c = Config::parse(&MINIMAL.replace("Hopper-v5", "Pendulum-v1").replace("[env]\n", "[env]\nbackend = \"envpool\"\n")).unwrap();
+        let e = format!("{:#}", c.validate().unwrap_err());
+        assert!(e.contains("Pendulum-v1") && e.contains("Hopper-v5, HalfCheetah-v5, Walker2d-v5"), "{e}");
+        let mut c = Config::parse(&MINIMAL.replace("Hopper-v5", "Pendulum-v1")).unwrap();
+        c.validate().unwrap();
+        c.env.backend = EnvBackend::Envpool;
+        assert!(c.validate().is_err());
     }
 
     #[test]

@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
-use valex_learner::config::{Config, Mode, TransportConfig};
+use valex_learner::config::{Config, EnvBackend, Mode, TransportConfig};
 use valex_learner::method::exported;
 use valex_learner::net::{remote_env, transport};
 use valex_learner::run;
@@ -83,6 +83,9 @@ struct TrainArgs {
     /// Environments per actor (K).
     #[arg(long)]
     envs_per_actor: Option<u32>,
+    /// What steps the actors' envs: gymnasium, or envpool (Hopper-v5, HalfCheetah-v5, Walker2d-v5).
+    #[arg(long, value_enum)]
+    env_backend: Option<EnvBackend>,
     /// sync: one chunk per actor per policy version, exact on-policy and reproducible;
     /// async: actors never wait, chunks up to rollout.max_policy_lag versions old are used.
     #[arg(long, value_enum)]
@@ -218,6 +221,7 @@ impl TrainArgs {
             value("transport.zenoh_config", self.zenoh_config.as_ref())?,
             value("actors.local", self.local_actors.as_ref())?,
             value("rollout.envs_per_actor", self.envs_per_actor.as_ref())?,
+            value("env.backend", self.env_backend.as_ref())?,
             value("rollout.mode", self.rollout_mode.as_ref())?,
         ];
         Ok(rows.into_iter().flatten().collect())
@@ -241,8 +245,8 @@ fn resolve(a: TrainArgs) -> Result<(Config, bool, bool)> {
 async fn train(args: TrainArgs) -> Result<()> {
     let (cfg, resume, overwrite) = resolve(args)?;
     eprintln!(
-        "valex: training {:?} on {} for {} steps (run {}, seed {}, {} actors x {} envs, {:?} mode), {}",
-        cfg.run.method, cfg.env.id, cfg.run.total_steps, cfg.run.name, cfg.run.seed, cfg.rollout.actors,
+        "valex: training {:?} on {} ({}) for {} steps (run {}, seed {}, {} actors x {} envs, {:?} mode), {}",
+        cfg.run.method, cfg.env.id, cfg.env.backend.name(), cfg.run.total_steps, cfg.run.name, cfg.run.seed, cfg.rollout.actors,
         cfg.rollout.envs_per_actor, cfg.rollout.mode,
         if cfg.transport.mode == "client" {
             format!("zenoh client of {:?}", cfg.transport.connect)

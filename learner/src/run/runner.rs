@@ -438,6 +438,7 @@ pub async fn train(cfg: Config, resume: bool, overwrite: bool) -> Result<Summary
         let launch = supervisor::Launch {
             python: supervisor::find_python(cfg.actors.python.as_deref()),
             env_id: cfg.env.id.clone(),
+            backend: cfg.env.backend.name(),
             num_envs: cfg.rollout.envs_per_actor,
             connect: loopback_endpoint(&cfg.transport.listen)?,
             run: cfg.run.name.clone(),

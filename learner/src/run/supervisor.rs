@@ -16,6 +16,8 @@ use tokio::task::JoinHandle;
 pub struct Launch {
     pub python: PathBuf,
     pub env_id: String,
+    /// `--backend` of the actor: gymnasium or envpool.
+    pub backend: &'static str,
     pub num_envs: u32,
     pub connect: String,
     pub run: String,
@@ -84,6 +86,7 @@ async fn supervise(i: u32, l: Launch, mut stop: watch::Receiver<bool>) {
         let err = log.try_clone().ok();
         let mut cmd = Command::new(&l.python);
         cmd.args(["-m", "valex.actor", "--env", &l.env_id, "--num-envs", &l.num_envs.to_string()])
+            .args(["--backend", l.backend])
             .args(["--connect", &l.connect, "--run", &l.run, "--actor-id", &id])
             .args(["--seed", &actor_seed(l.seed, i).to_string()])
             .stdin(Stdio::null())
