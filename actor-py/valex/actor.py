@@ -247,7 +247,7 @@ class Actor:
 
     def run(self) -> int:
         self.fetch_initial_weights()
-        self.log(f"{self.actor_id}: {self.args.env} x{self.args.num_envs}, weights v{self.weights.version} "
+        self.log(f"{self.actor_id}: {self.args.env} x{self.args.num_envs} ({self.args.backend}), weights v{self.weights.version} "
                  f"({self.weights.method.name}, {'sync' if self.weights.plan.sync else 'async'}, "
                  f"T={self.weights.plan.steps_per_chunk})")
         chunks, started = 0, time.monotonic()
