@@ -1,15 +1,19 @@
-"""End-to-end training SPS on Hopper-v5: valex M1 and M2 (learner + local actors over zenoh) beside
-Stable-Baselines3 PPO, optionally CleanRL's ppo_continuous_action, and the raw single-process
-gymnasium loop with random actions — one script, one run, same machine.
+"""End-to-end training SPS on Hopper-v5: valex M1 and M2 (learner + local actors over zenoh) on the
+gymnasium and the envpool env backends, beside Stable-Baselines3 PPO, optionally CleanRL's
+ppo_continuous_action, and the raw loops: one gymnasium env in one process, and one EnvPool of K
+envs on 2 threads — one script, one run, same machine.
 
     .venv/bin/python bench/e2e_sps.py --bench-python /work/bench-venv/bin/python [--cleanrl PATH]
+        [--envpool-layout 2x8]
 
 SB3 (and torch) are not project dependencies: install them into a separate venv,
 `python3 -m venv /work/bench-venv && /work/bench-venv/bin/pip install stable-baselines3 "gymnasium[mujoco]"`,
-and pass its interpreter. Every contender does PPO with batch 2048, 10 epochs, minibatch 64.
-valex's SPS is measured between the end of its first iteration and the end of its last
-(start-up and the first weights excluded); SB3's and CleanRL's over their whole `learn`.
-Writes bench/results/e2e-sps.json."""
+and pass its interpreter (without --bench-python the sb3 figures are null). Every contender does
+the same PPO work: batch 2048, 10 epochs x 32 minibatches (64), sync mode; the layouts (actors x
+K) are stated in the figures. valex's SPS is measured between the end of its first iteration and
+the end of its last (start-up and the first weights excluded); SB3's and CleanRL's over their
+whole `learn`. The raw loops draw all their actions before the timed loop, so neither limit is
+understated by `action_space.sample()`. Writes bench/results/e2e-sps.json."""
 
 from __future__ import annotations
 
@@ -30,11 +34,13 @@ ENV = "Hopper-v5"
 
 
 
-def valex_sps(steps: int, actors: int, envs: int, method: str = "m1") -> float:
+def valex_sps(steps: int, actors: int, envs: int, method: str = "m1", backend: str = "gymnasium") -> float:
     run_dir = Path(tempfile.mkdtemp(prefix="valex-sps-"))
     cmd = [str(ROOT / "target/release/valex-learner"), "train", "--config", str(ROOT / f"configs/hopper-{method}.toml"),
            "--local-actors", str(actors), "--envs-per-actor", str(envs), "--total-steps", str(steps),
-           "--run-dir", str(run_dir), "--name", f"sps-{actors}x{envs}", "--listen", f"tcp/127.0.0.1:{free_port()}"]
+           "--env-backend", backend, "--rollout-mode", "sync",
+           "--run-dir", str(run_dir), "--name", f"sps-{method}-{backend}-{actors}x{envs}",
+           "--listen", f"tcp/127.0.0.1:{free_port()}"]
     subprocess.run(cmd, cwd=ROOT, check=True, capture_output=True)
     rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
     first, last = rows[0], rows[-1]
@@ -51,13 +57,27 @@ print({steps} / dt)
 """
 
 RAW = """
-import time, gymnasium as gym
-env = gym.make("{env}"); env.reset(seed=0); a = env.action_space; a.seed(0)
+import time, gymnasium as gym, numpy as np
+env = gym.make("{env}"); env.reset(seed=0); s = env.action_space
+acts = np.random.default_rng(0).uniform(s.low, s.high, ({steps}, *s.shape)).astype(s.dtype)
 n, t = 0, time.perf_counter()
-while n < {steps}:
-    _, _, term, trunc, _ = env.step(a.sample()); n += 1
+for a in acts:
+    _, _, term, trunc, _ = env.step(a); n += 1
     if term or trunc: env.reset()
 print(n / (time.perf_counter() - t))
+"""
+
+# EnvPool's own loop: K envs, synchronous batches on `threads` threads, its NEXT_STEP autoreset
+# (a done env's next step is its reset), every step of every env counted.
+RAW_ENVPOOL = """
+import time, envpool, numpy as np
+env = envpool.make_gymnasium("{env}", num_envs={k}, seed=list(range({k})), num_threads={threads}); env.reset()
+s = env.action_space
+acts = np.random.default_rng(0).uniform(s.low, s.high, ({steps} // {k}, {k}, *s.shape)).astype(np.float32)
+t = time.perf_counter()
+for a in acts:
+    env.step(a)
+print(len(acts) * {k} / (time.perf_counter() - t))
 """
 
 
@@ -74,22 +94,46 @@ def cleanrl_sps(python: str, path: str, steps: int) -> float:
     return sps[-1] if sps else steps / (time.perf_counter() - t)
 
 
+def layout(text: str) -> tuple:
+    actors, _, k = text.partition("x")
+    if not (actors.isdigit() and k.isdigit() and int(actors) >= 1 and int(k) >= 1 and 2048 % (int(actors) * int(k)) == 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected ACTORSxK with ACTORS x K dividing the batch of 2048")
+    return int(actors), int(k)
+
+
+def ratio(a, b, digits=2):
+    return None if a is None or not b else round(a / b, digits)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--bench-python", required=True, help="interpreter with stable-baselines3 and torch")
+    ap.add_argument("--bench-python", help="interpreter with stable-baselines3 and torch (without it: no sb3 figures)")
     ap.add_argument("--cleanrl", help="path to CleanRL's ppo_continuous_action.py (optional)")
-    ap.add_argument("--steps", type=int, default=40960)
+    ap.add_argument("--steps", type=int, default=40960, help="valex, SB3 and CleanRL steps (at least 2 batches)")
+    ap.add_argument("--raw-steps", type=int, default=30000, help="steps of each raw loop")
+    ap.add_argument("--envpool-layout", type=layout, default=(2, 8), metavar="ACTORSxK",
+                    help="local actors x envs per actor of the envpool contenders (default 2x8); the raw "
+                    "EnvPool loop steps K envs on 2 threads")
     a = ap.parse_args()
-    raw = run_py(sys.executable, RAW.format(env=ENV, steps=30000))
+    if a.steps < 2 * 2048:
+        ap.error("--steps must cover at least 2 batches of 2048 (valex's SPS is timed from the first iteration's end)")
+    if a.cleanrl and not a.bench_python:
+        ap.error("--cleanrl needs --bench-python")
+    pa, pk = a.envpool_layout
+    raw = run_py(sys.executable, RAW.format(env=ENV, steps=a.raw_steps))
+    raw_pool = run_py(sys.executable, RAW_ENVPOOL.format(env=ENV, steps=a.raw_steps, k=pk, threads=2))
     v21 = valex_sps(a.steps, 2, 1)
     v28 = valex_sps(a.steps, 2, 8)
     v11 = valex_sps(a.steps, 1, 1)
     m21 = valex_sps(a.steps, 2, 1, "m2")
     m28 = valex_sps(a.steps, 2, 8, "m2")
-    sb3 = run_py(a.bench_python, SB3.format(env=ENV, steps=a.steps, threads=1))
-    sb3_2 = run_py(a.bench_python, SB3.format(env=ENV, steps=a.steps, threads=2))
+    vpool = valex_sps(a.steps, pa, pk, "m1", "envpool")
+    mpool = valex_sps(a.steps, pa, pk, "m2", "envpool")
+    sb3 = run_py(a.bench_python, SB3.format(env=ENV, steps=a.steps, threads=1)) if a.bench_python else None
+    sb3_2 = run_py(a.bench_python, SB3.format(env=ENV, steps=a.steps, threads=2)) if a.bench_python else None
     clean = cleanrl_sps(a.bench_python, a.cleanrl, a.steps) if a.cleanrl else None
-    best_sb3 = max(sb3, sb3_2)
+    best_sb3 = max(sb3, sb3_2) if a.bench_python else None
+    r1 = lambda x: None if x is None else round(x, 1)  # noqa: E731
     figures = {
         "valex_sps": round(v21, 1),
         "valex_sps_2x8": round(v28, 1),
@@ -98,23 +142,38 @@ def main():
         "m2_sps_2x8": round(m28, 1),
         "m2_over_m1": round(m21 / v21, 3),
         "m2_over_m1_2x8": round(m28 / v28, 3),
-        "sb3_sps": round(best_sb3, 1),
-        "sb3_sps_1thread": round(sb3, 1),
-        "sb3_sps_2threads": round(sb3_2, 1),
-        "cleanrl_sps": None if clean is None else round(clean, 1),
+        "valex_sps_envpool": round(vpool, 1),
+        "m2_sps_envpool": round(mpool, 1),
+        "m2_over_m1_envpool": round(mpool / vpool, 3),
+        "envpool_layout": f"{pa}x{pk}",
+        "sb3_sps": r1(best_sb3),
+        "sb3_sps_1thread": r1(sb3),
+        "sb3_sps_2threads": r1(sb3_2),
+        "cleanrl_sps": r1(clean),
         "raw_env_sps": round(raw, 1),
-        "speedup_vs_sb3": round(v21 / best_sb3, 2),
-        "speedup_vs_sb3_2x8": round(v28 / best_sb3, 2),
+        "raw_envpool_sps": round(raw_pool, 1),
+        "raw_envpool_layout": f"1 pool x {pk} envs, 2 threads",
+        "speedup_vs_sb3": ratio(v21, best_sb3),
+        "speedup_vs_sb3_2x8": ratio(v28, best_sb3),
+        "speedup_vs_sb3_envpool": ratio(vpool, best_sb3),
         "fraction_of_raw": round(v21 / raw, 2),
         "fraction_of_raw_2x8": round(v28 / raw, 2),
+        "fraction_of_2x_raw": round(v21 / (2 * raw), 2),
+        "envpool_fraction_of_raw_envpool": round(vpool / raw_pool, 2),
+        "envpool_over_2x_raw_env": round(vpool / (2 * raw), 2),
         "steps": a.steps,
+        "raw_steps": a.raw_steps,
     }
     write_result("e2e-sps", figures,
                  "valex_sps: the presets' layout, 2 local actors x 1 env (batch 2048 = 2 x 1024 steps); _2x8: 2 actors "
                  "x 8 envs x 128 steps; _1x1: one actor, one env, as CleanRL/SB3. m2_*: the same layouts with "
                  "configs/hopper-m2.toml (πi and πe, ICM, selector), m2_over_m1 their ratio to M1's. sb3_sps is the faster of 1 and 2 "
-                 "torch threads. raw_env_sps: one process, random actions, env.step + reset only. cleanrl_sps null "
-                 "unless --cleanrl is given.")
+                 "torch threads (null without --bench-python). raw_env_sps: one process, one gymnasium env, actions "
+                 "drawn before the timed loop, env.step + reset only; fraction_of_2x_raw = valex_sps / (2 x raw_env_sps), "
+                 "the gymnasium limit on 2 cores. *_envpool: env.backend = envpool, envpool_layout actors x K, one "
+                 "EnvPool thread per actor. raw_envpool_sps: one EnvPool of K envs on 2 threads, actions drawn "
+                 "before the timed loop, EnvPool's own autoreset (its reset steps counted). cleanrl_sps null "
+                 "unless --cleanrl is given. All contenders: PPO batch 2048, 10 epochs x 32 minibatches, sync.")
 
 
 if __name__ == "__main__":
