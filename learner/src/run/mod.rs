@@ -1,9 +1,16 @@
-//! A training run: start-up, the loop of Algorithm 1 over collected batches, local actors,
-//! metrics, checkpoints and the exported policy.
+//! A training run: start-up and stop (`setup`), the loop of Algorithm 1 (`train`), the actors
+//! as the learner sees them (`events`), collection of a batch (`collect`), what each iteration
+//! reports (`report`, `metrics`), checkpoints and the exported policy, local actor processes
+//! (`supervisor`).
 
 pub mod checkpoint;
+mod collect;
+mod events;
 pub mod metrics;
-pub mod runner;
+mod report;
+mod setup;
 pub mod supervisor;
+mod train;
 
-pub use runner::{train, Interrupted, Summary};
+pub use events::{EvalResult, Interrupted};
+pub use train::{train, Summary};

@@ -1,0 +1,146 @@
+//! What each iteration reports: a row of `metrics.jsonl` (and TensorBoard), the chunks it
+//! trained on (`batches.jsonl`), a policy snapshot every `snapshots.every_iterations`, and the
+//! progress line.
+
+use std::io::Write;
+use std::path::Path;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use serde_json::{json, Map, Value};
+
+use super::checkpoint::TrainState;
+use super::events::Loop;
+use super::metrics::MetricsWriter;
+use crate::method::{Algo, UpdateStats};
+use crate::net::ingest;
+
+/// The run's clocks: wall time before this process (a resumed run's) and since it started.
+pub(super) struct Clock {
+    started: Instant,
+    wall_before: f64,
+    start_step: u64,
+}
+
+impl Clock {
+    pub(super) fn new(state: &TrainState) -> Clock {
+        Clock { started: Instant::now(), wall_before: state.wall_s, start_step: state.global_step }
+    }
+
+    /// Seconds the run has trained, across resumes.
+    pub(super) fn wall_s(&self) -> f64 {
+        self.wall_before + self.started.elapsed().as_secs_f64()
+    }
+
+    /// The progress bar: steps, this process's SPS, recent return, the selector, live actors.
+    pub(super) fn show_progress(&self, lp: &Loop, state: &TrainState) {
+        lp.progress.set_position(state.global_step.min(lp.cfg.run.total_steps));
+        let elapsed = self.started.elapsed().as_secs_f64().max(1e-9);
+        let sps = (state.global_step - self.start_step) as f64 / elapsed;
+        let live = lp.actors.values().filter(|a| a.alive).count();
+        let ret = lp.recent_return().map(|r| format!("{r:.1}")).unwrap_or_else(|| "-".into());
+        let selector = lp.selector.map(|(s, d)| format!("  exploit {:.0}%  D {d:.3}", 100.0 * s)).unwrap_or_default();
+        lp.progress.set_message(format!("it {}  SPS {sps:.0}  return {ret}{selector}  actors {live}", state.iteration));
+    }
+}
+
+/// Seconds an iteration spent collecting and updating.
+pub(super) struct Timing {
+    pub(super) collect_s: f64,
+    pub(super) update_s: f64,
+}
+
+/// The run's report files, open for appending.
+pub(super) struct Report {
+    metrics: MetricsWriter,
+    /// The grid of raw states snapshots are taken on, when `[snapshots]` is on.
+    snapshot_states: Option<Vec<f32>>,
+}
+
+impl Report {
+    pub(super) fn open(lp: &Loop, algo: &Algo) -> Result<Report> {
+        let cfg = &lp.cfg;
+        let snapshot_states = if cfg.snapshots.every_iterations > 0 {
+            Some(cfg.snapshots.grid(algo.spaces().obs_dim).context("snapshots")?)
+        } else {
+            None
+        };
+        Ok(Report { metrics: MetricsWriter::open(&lp.run_dir)?, snapshot_states })
+    }
+
+    /// Writes what iteration `state.iteration` (trained on `trained`, chunks of version `v`)
+    /// reports, and the evaluations that finished meanwhile.
+    pub(super) fn iteration(
+        &mut self,
+        lp: &mut Loop,
+        algo: &Algo,
+        state: &TrainState,
+        stats: &UpdateStats,
+        (v, trained): (u64, Vec<Value>),
+        t: Timing,
+    ) -> Result<()> {
+        let mut row = Map::new();
+        row.insert("iteration".into(), json!(state.iteration));
+        row.insert("global_step".into(), json!(state.global_step));
+        row.insert("policy_version".into(), json!(state.version));
+        row.insert("wall_s".into(), json!(state.wall_s));
+        row.insert("time/collect_s".into(), json!(t.collect_s));
+        row.insert("time/update_s".into(), json!(t.update_s));
+        row.insert("time/sps".into(), json!(stats.batch_steps as f64 / (t.collect_s + t.update_s)));
+        episode_figures(lp, &mut row);
+        for (k, x) in stats.scalars() {
+            row.insert(k, if x.is_finite() { json!(x) } else { Value::Null });
+        }
+        ingest::metrics(&lp.counters, &lp.ingest.queue, &mut row);
+        eval_figures(lp, &mut row);
+        self.metrics.record(&row)?;
+        self.metrics.record_batch(state.iteration, v, trained)?;
+        if let Some(states) = &self.snapshot_states {
+            let every = lp.cfg.snapshots.every_iterations;
+            if state.iteration % every == 0 || state.iteration == 1 {
+                write_snapshot(&lp.run_dir, algo, states, state)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Training episodes: how many, and the recent ones' mean return, length and success rate.
+fn episode_figures(lp: &Loop, row: &mut Map<String, Value>) {
+    row.insert("charts/episodes".into(), json!(lp.episodes_total));
+    if let Some(r) = lp.recent_return() {
+        row.insert("charts/episodic_return".into(), json!(r));
+        let l = lp.recent_lengths.iter().map(|&l| l as f64).sum::<f64>() / lp.recent_lengths.len() as f64;
+        row.insert("charts/episodic_length".into(), json!(l));
+    }
+    if !lp.recent_successes.is_empty() {
+        let n = lp.recent_successes.len() as f64;
+        row.insert("charts/success_rate".into(), json!(lp.recent_successes.iter().filter(|&&s| s).count() as f64 / n));
+    }
+}
+
+/// The evaluations (of πi, deterministic) whose episodes are all in.
+fn eval_figures(lp: &mut Loop, row: &mut Map<String, Value>) {
+    for ev in lp.finished_evals() {
+        row.insert("eval/return_mean".into(), json!(ev.summary.mean));
+        row.insert("eval/return_min".into(), json!(ev.summary.returns.iter().copied().fold(f64::INFINITY, f64::min)));
+        row.insert("eval/global_step".into(), json!(ev.global_step));
+        row.insert("eval/return_std".into(), json!(ev.summary.std));
+        row.insert("eval/policy_version".into(), json!(ev.policy_version));
+        if let Some(s) = ev.summary.success_rate {
+            row.insert("eval/success_rate".into(), json!(s));
+        }
+    }
+}
+
+/// Appends one line to `snapshots.jsonl`: the policies over the configured grid after this
+/// iteration's update.
+fn write_snapshot(run_dir: &Path, algo: &Algo, states: &[f32], state: &TrainState) -> Result<()> {
+    let mut v = algo.snapshot(states).context("policy snapshot")?;
+    v["iteration"] = json!(state.iteration);
+    v["global_step"] = json!(state.global_step);
+    v["policy_version"] = json!(state.version);
+    let path = run_dir.join("snapshots.jsonl");
+    let mut f = std::fs::OpenOptions::new().create(true).append(true).open(&path).with_context(|| format!("opening {}", path.display()))?;
+    writeln!(f, "{v}").with_context(|| format!("writing {}", path.display()))
+}
