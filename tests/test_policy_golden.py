@@ -1,7 +1,7 @@
 """The actor's numpy inference (valex.policy) against the learner's own numbers: the same wire
 weights, normaliser, observations and actions give the same normalised observations, means,
 log-probs and selector KL (1e-5), and the Policy Selector makes the same choices. Case written by
-learner/src/algo/mod.rs's tests."""
+learner/src/wire.rs's tests."""
 
 import json
 

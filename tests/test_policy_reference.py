@@ -1,7 +1,7 @@
 """Independent numpy (float64, exact tanh) reference for the policy numbers an actor needs:
 MLP forward y = act(x Wᵀ + b), diagonal-Gaussian log-prob and entropy, and the Policy Selector's
 closed-form KL(πi‖πe) (docs/design.md §2, paper Eq. 2). The case file is written by the Rust test
-`golden::tests::golden_policy_case_is_current` (learner/src/golden.rs). Tolerance 1e-5
+`golden::tests::golden_policy_case_is_current` (learner/src/method/golden.rs). Tolerance 1e-5
 (|got − want| ≤ 1e-5·(1 + |want|)): the Rust side is float32 with a rational tanh (error < 1e-6).
 """
 

@@ -1,6 +1,6 @@
 """Independent numpy (float64) reference for valex's PPO loss and gradients.
 
-Written from the equations (docs/design.md §2 and the doc comment of learner/src/ppo.rs), not from the
+Written from the equations (docs/design.md §2 and the doc comment of learner/src/method/ppo.rs), not from the
 Rust code: MLP y = act(x Wᵀ + b) with exact tanh, diagonal Gaussian log-prob, clipped surrogate
 with dual-clip, clipped value loss, entropy bonus; gradients by hand-written backpropagation,
 which is itself cross-checked here against float64 central differences.

@@ -10,7 +10,7 @@ from typing import Optional, Sequence
 import zenoh
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
-# The TLS settings that hold a file path, as the learner's tls_files.rs.
+# The TLS settings that hold a file path, as the learner's net/tls_files.rs.
 TLS_FILE_KEYS = ("root_ca_certificate", "listen_certificate", "listen_private_key", "connect_certificate",
                  "connect_private_key")
 

@@ -126,7 +126,7 @@ mod tests {
         let lambda = (0.5 * (sorted[N / 2 - 1] + sorted[N / 2])) as f32;
         let selected: Vec<u8> = kl.iter().map(|&d| crate::method::selector::choose(d, lambda)).collect();
         json!({
-            "about": "Policy inference case written by learner/src/algo/mod.rs (tests), checked by tests/test_policy_golden.py",
+            "about": "Policy inference case written by learner/src/wire.rs (tests), checked by tests/test_policy_golden.py",
             "n": N, "obs_dim": OBS, "act_dim": ACT,
             "exploit": policy_params(&pi_i),
             "explore": policy_params(&pi_e),

@@ -130,7 +130,7 @@ mod tests {
                 .collect()
         };
         serde_json::json!({
-            "about": "Policy forward / Gaussian / KL case written by valex-learner (learner/src/golden.rs); checked by tests/test_policy_reference.py. Regenerate: VALEX_REGEN_GOLDEN=1 cargo test --release -p valex-learner --lib golden",
+            "about": "Policy forward / Gaussian / KL case written by valex-learner (learner/src/method/golden.rs); checked by tests/test_policy_reference.py. Regenerate: VALEX_REGEN_GOLDEN=1 cargo test --release -p valex-learner --lib golden",
             "n": n, "obs_dim": obs_dim, "act_dim": act_dim,
             "pi": {"policy": layers(&pi.policy), "log_std": pi.log_std, "value": layers(&pi.value)},
             "pe": {"policy": layers(&pe.policy), "log_std": pe.log_std},

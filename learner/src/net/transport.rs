@@ -14,7 +14,7 @@ pub use crate::config::TransportConfig;
 
 /// Bounded depth of a [`subscribe`] queue (the probe's): when the reader falls behind, zenoh's
 /// receive path waits instead of memory growing. The learner's ingest uses [`subscribe_with`]
-/// and its own bounded queue, which never waits (`ingest.rs`).
+/// and its own bounded queue, which never waits (`net::ingest`).
 pub const QUEUE_DEPTH: usize = 256;
 
 /// Largest zenoh message the session reassembles: the decoder's limit plus room for the key and

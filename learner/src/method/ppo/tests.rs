@@ -249,7 +249,7 @@ fn golden_json() -> serde_json::Value {
     let t = loss_and_grad(&c.ac, &c.batch(), &c.cfg, &mut PpoWork::default(), &mut g).unwrap();
     let [unclipped, clipped, dual, vclip] = regions(&c);
     serde_json::json!({
-        "about": "PPO loss case written by valex-learner (learner/src/ppo/tests.rs); checked by tests/test_ppo_reference.py. Regenerate: VALEX_REGEN_GOLDEN=1 cargo test --release -p valex-learner --lib ppo::tests::golden",
+        "about": "PPO loss case written by valex-learner (learner/src/method/ppo/tests.rs); checked by tests/test_ppo_reference.py. Regenerate: VALEX_REGEN_GOLDEN=1 cargo test --release -p valex-learner --lib method::ppo::tests::golden",
         "config": {
             "clip_coef": c.cfg.clip_coef, "dual_clip": c.cfg.dual_clip, "clip_vloss": c.cfg.clip_vloss,
             "norm_adv": c.cfg.norm_adv, "ent_coef": c.cfg.ent_coef, "vf_coef": c.cfg.vf_coef,
