@@ -5,7 +5,7 @@ import pytest
 
 from valex import protocol as p
 from valex.protocol import golden
-from valex.protocol.messages import validate
+from valex.protocol.validation import validate
 
 
 def _rollout():
@@ -35,6 +35,29 @@ def test_refusals_name_what_is_wrong():
     r = _rollout(); r.terminated = r.terminated.copy(); r.terminated[0, 0] = 2
     with pytest.raises(p.ProtocolError, match="terminated: element 0 is 2"):
         p.decode_any(p.encode(r))
+
+
+def test_each_refusal_is_its_named_error_with_the_rust_reason():
+    good = p.encode(golden.samples()[0][1])
+    r = _rollout()
+    r.terminated = r.terminated.copy()
+    r.terminated[0, 0] = 2
+    v2 = bytearray(good)
+    v2[4] = 2
+    cases = [
+        (lambda: p.decode_any(good, limit=16), p.TooLarge, "too_large"),
+        (lambda: p.decode_any(good[:5]), p.ShortHeader, "short_header"),
+        (lambda: p.decode_any(b"XXXX" + good[4:]), p.BadMagic, "bad_magic"),
+        (lambda: p.decode_any(bytes(v2)), p.UnsupportedVersion, "unsupported_version"),
+        (lambda: p.decode_any(good[:6] + b"\xff\x00" + good[8:]), p.UnknownKind, "unknown_kind"),
+        (lambda: p.decode(good, p.Rollout), p.WrongKind, "wrong_kind"),
+        (lambda: p.decode_any(good + b"\0"), p.Malformed, "malformed"),
+        (lambda: p.decode_any(p.encode(r)), p.Invalid, "invalid"),
+    ]
+    for call, cls, reason in cases:
+        with pytest.raises(cls) as e:
+            call()
+        assert isinstance(e.value, p.ProtocolError) and e.value.reason == reason, (cls, e.value.reason)
 
 
 def test_a_chunk_without_episode_ends_encodes_its_empty_final_obs():

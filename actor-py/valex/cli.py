@@ -50,7 +50,7 @@ def main(argv=None) -> int:
             _eval(args)
         elif args.command == "record-expert":
             _record_expert(args)
-    except (TimeoutError, ConnectionError, AssertionError, ValueError, FileNotFoundError) as e:
+    except (TimeoutError, ConnectionError, ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
     return 0

@@ -36,15 +36,29 @@ def expected_weights(hello: p.Hello, rollout: p.Rollout) -> dict:
             "mean": obs.mean(0), "var": obs.var(0), "steps": rollout.t}
 
 
+class ProbeMismatch(ValueError):
+    """The learner answered, but not with what the protocol makes of the probe's messages."""
+
+
+def _expect(ok: bool, what: str) -> None:
+    if not ok:
+        raise ProbeMismatch(what)
+
+
 def check_weights(w: p.Weights, exp: dict) -> None:
-    assert w.version == exp["version"], (w.version, exp["version"])
-    assert (w.obs_dim, w.act_dim) == (exp["obs_dim"], exp["act_dim"])
-    np.testing.assert_allclose(w.obs_norm.mean, exp["mean"], rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(w.obs_norm.var, exp["var"], rtol=1e-5, atol=1e-6)
-    assert w.plan.steps_per_chunk == exp["steps"] and w.plan.sync
-    layer, = w.exploit.layers
-    assert layer.weight.shape == (exp["act_dim"], exp["obs_dim"]) and not layer.weight.any()
-    assert w.method == p.Method.M1 and w.explore is None
+    _expect(w.version == exp["version"], f"Weights version {w.version}, expected {exp['version']}")
+    dims = (w.obs_dim, w.act_dim)
+    _expect(dims == (exp["obs_dim"], exp["act_dim"]), f"Weights dims {dims}, expected {(exp['obs_dim'], exp['act_dim'])}")
+    for name, got in (("mean", w.obs_norm.mean), ("var", w.obs_norm.var)):
+        close = np.allclose(got, exp[name], rtol=1e-5, atol=1e-6)
+        _expect(close, f"obs_norm.{name} {np.asarray(got)} differs from the Rollout's {exp[name]}")
+    plan = w.plan
+    _expect(plan.steps_per_chunk == exp["steps"] and plan.sync, f"rollout plan {plan}, expected {exp['steps']} steps, sync")
+    _expect(len(w.exploit.layers) == 1, f"πi has {len(w.exploit.layers)} layers, the probe's has 1")
+    layer = w.exploit.layers[0]
+    shape = (exp["act_dim"], exp["obs_dim"])
+    _expect(layer.weight.shape == shape and not layer.weight.any(), f"πi's layer is not zeros of shape {shape}")
+    _expect(w.method == p.Method.M1 and w.explore is None, f"method {w.method!r} with πe: the probe's is M1 without")
 
 
 def run(connect, run_name: str = "probe", actor: str = "probe-actor", timeout_s: float = 30.0) -> None:
@@ -67,7 +81,7 @@ def run(connect, run_name: str = "probe", actor: str = "probe-actor", timeout_s:
             raise TimeoutError(f"no answer from a learner at {list(connect)} within {timeout_s} s")
         rtt = time.perf_counter() - t0
         got = echo.payload.to_bytes()
-        assert got == sent, "the learner's re-encoding of the Rollout differs from the bytes sent"
+        _expect(got == sent, "the learner's re-encoding of the Rollout differs from the bytes sent")
         exp = expected_weights(hello, rollout)
         sample = recv_timeout(weights_sub, timeout_s)
         if sample is None:

@@ -23,7 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ProtocolError
-from .messages import HEADER_LEN, decode_any, encode
+from .codec import decode_any, encode
+from .types import HEADER_LEN
 
 MUTATORS = ("bit_flip", "byte_set", "truncate", "extend", "length_field", "u32_field", "float_poison",
             "splice", "delete_range", "duplicate_range", "header", "random")

@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import messages as m
+from . import types as m
+from .codec import encode
 
 # ----------------------------------------------------------------------------- serde JSON view
 
@@ -94,7 +95,7 @@ def to_json(msg) -> dict:
                 "software": msg.software}
     elif isinstance(msg, m.Rollout):
         body = {f: getattr(msg, f) for f in ("actor_id", "policy_version", "chunk_seq", "t", "k", "obs_dim", "act_dim")}
-        body.update({f: _list(getattr(msg, f)) for f, _ in m._ROLLOUT_ARRAYS})
+        body.update({f: _list(getattr(msg, f)) for f, _ in m.ROLLOUT_ARRAYS})
     elif isinstance(msg, m.Weights):
         n = msg.obs_norm
         body = {"version": msg.version, "method": msg.method.name, "lambda": float(np.float32(msg.lambda_)),
@@ -147,7 +148,7 @@ def from_json(obj: dict):
     if name == "Rollout":
         t, k, d, a = b["t"], b["k"], b["obs_dim"], b["act_dim"]
         shapes = {"obs": (t + 1, k, d), "actions": (t, k, a), "final_obs": (-1, d)}
-        arrays = {f: (_u8 if dt == m._U8 else _f32)(b[f]).reshape(shapes.get(f, (t, k))) for f, dt in m._ROLLOUT_ARRAYS}
+        arrays = {f: (_u8 if dt == m.U8 else _f32)(b[f]).reshape(shapes.get(f, (t, k))) for f, dt in m.ROLLOUT_ARRAYS}
         return m.Rollout(**{**b, **arrays})
     if name == "Weights":
         n = b["obs_norm"]
@@ -239,7 +240,7 @@ def samples() -> list:
 def write(directory: Path) -> None:
     directory.mkdir(parents=True, exist_ok=True)
     for name, msg in samples():
-        (directory / f"{name}.bin").write_bytes(m.encode(msg))
+        (directory / f"{name}.bin").write_bytes(encode(msg))
         (directory / f"{name}.json").write_text(json.dumps(to_json(msg), indent=2) + "\n")
         print(f"wrote {directory / name}")
 

@@ -185,8 +185,7 @@ mod tests {
         let (mut g0, mut g1) = (vec![0.5f32, -1.0, 2.0], vec![3.0f32, 0.1]);
         let norm = opt.step(&mut [&mut p0, &mut p1], &mut [&mut g0, &mut g1], 1.0);
         assert!((norm - (0.25f32 + 1.0 + 4.0 + 9.0 + 0.01).sqrt()).abs() < 1e-5);
-        let named = |g: &[&'_ [f32]]| vec![("a".to_string(), vec![3], g[0]), ("b".to_string(), vec![2], g[1])];
-        let tensors = opt.moment_tensors(|g| named(g));
+        let tensors = opt.moment_tensors(|g| vec![("a".to_string(), vec![3], g[0]), ("b".to_string(), vec![2], g[1])]);
         let names: Vec<&str> = tensors.iter().map(|(n, _, _)| n.as_str()).collect();
         assert_eq!(names, ["adam.m.a", "adam.m.b", "adam.v.a", "adam.v.b"]);
         let by_name = |pre: &str| -> Result<Vec<Vec<f32>>, TensorIoError> {

@@ -3,7 +3,9 @@
 //! (`tests/test_ppo_reference.py`), save/load, and a learning test.
 
 use super::*;
+use crate::nn::Mlp;
 use crate::rl::gae::gae;
+use rand::Rng;
 use rand_distr::{Distribution, StandardNormal, Uniform};
 
 struct Case {
