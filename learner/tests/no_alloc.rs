@@ -1,24 +1,35 @@
 //! The PPO hot path allocates nothing per minibatch once its buffers are sized: a counting
-//! global allocator (this test binary only) watches `PpoLearner::minibatch_step`.
+//! global allocator (this test binary only) watches `PpoLearner::minibatch_step`, counting the
+//! test thread's allocations only: the test harness's own threads allocate when they please.
 
 use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use valex_learner::config::PpoConfig;
 use valex_learner::method::ppo::{PpoBatch, PpoLearner};
 
 struct Counting;
 static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+thread_local! {
+    static WATCHED: Cell<bool> = const { Cell::new(false) };
+}
+
+fn count() {
+    if WATCHED.with(Cell::get) {
+        ALLOCS.fetch_add(1, Ordering::Relaxed);
+    }
+}
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        count();
         unsafe { System.alloc(l) }
     }
     unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
         unsafe { System.dealloc(p, l) }
     }
     unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        count();
         unsafe { System.realloc(p, l, n) }
     }
 }
@@ -48,10 +59,12 @@ fn minibatch_step_does_not_allocate_after_warm_up() {
         old_values: &oldv,
     };
     l.minibatch_step(&b).unwrap();
+    WATCHED.with(|w| w.set(true));
     let before = ALLOCS.load(Ordering::Relaxed);
     for _ in 0..20 {
         l.minibatch_step(&b).unwrap();
     }
     let after = ALLOCS.load(Ordering::Relaxed);
+    WATCHED.with(|w| w.set(false));
     assert_eq!(after - before, 0, "allocations in 20 minibatch steps");
 }
