@@ -1,9 +1,21 @@
 #!/usr/bin/env bash
-# Every test: Rust (unit, property, golden, integration) and Python (golden, robustness,
-# loopback transport, numerics references). Builds and installs what it needs first.
+# Every check: formatting and lints (rustfmt, clippy -D warnings, ruff), the docs build, then
+# every test — Rust (unit, property, golden, layers, integration) and Python (golden,
+# robustness, loopback transport, numerics references, documented commands). Builds and
+# installs what it needs first.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
+py_dirs=(actor-py bench deploy tests)
+echo "==> cargo fmt --all --check"
+cargo fmt --all --check
+echo "==> ruff check, ruff format --check (${py_dirs[*]})"
+.venv/bin/ruff check "${py_dirs[@]}"
+.venv/bin/ruff format --check "${py_dirs[@]}"
+echo "==> cargo clippy --workspace --all-targets -- -D warnings"
+cargo clippy --release --workspace --all-targets -- -D warnings
+echo "==> cargo doc --no-deps (warnings are errors)"
+RUSTDOCFLAGS="-D warnings" cargo doc --release --no-deps --workspace
 echo "==> cargo test --release"
 cargo test --release --workspace
 echo "==> pytest"
