@@ -13,9 +13,9 @@ echo "==> ruff check, ruff format --check (${py_dirs[*]})"
 .venv/bin/ruff check "${py_dirs[@]}"
 .venv/bin/ruff format --check "${py_dirs[@]}"
 echo "==> cargo clippy --workspace --all-targets -- -D warnings"
-cargo clippy --release --workspace --all-targets -- -D warnings
+cargo clippy --workspace --all-targets -- -D warnings
 echo "==> cargo doc --no-deps (warnings are errors)"
-RUSTDOCFLAGS="-D warnings" cargo doc --release --no-deps --workspace
+RUSTDOCFLAGS="-D warnings" cargo doc --no-deps --workspace
 echo "==> cargo test --release"
 cargo test --release --workspace
 echo "==> pytest"
