@@ -30,7 +30,7 @@ TICK = 1.0 / 100  # /proc/<pid>/stat counts CPU time in clock ticks (USER_HZ)
 
 def proc(pid: int) -> dict:
     status = Path(f"/proc/{pid}/status").read_text()
-    kb = {l.split(":")[0]: int(l.split()[1]) for l in status.splitlines() if l.startswith(("VmRSS", "VmHWM"))}
+    kb = {ln.split(":")[0]: int(ln.split()[1]) for ln in status.splitlines() if ln.startswith(("VmRSS", "VmHWM"))}
     stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     return {"rss_mb": kb["VmRSS"] / 1024, "hwm_mb": kb["VmHWM"] / 1024,
             "cpu_s": (int(stat[11]) + int(stat[12])) * TICK}
@@ -44,7 +44,7 @@ def phase(name: str, seconds: float, stall: float = 0.0, env: dict | None = None
                              "--duration", str(seconds + stall + 4), "--stall", str(stall)],
                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env={**os.environ, **(env or {})})
     samples, lines = [], []
-    reader = threading.Thread(target=lambda: lines.extend(json.loads(l) for l in sink.stdout), daemon=True)
+    reader = threading.Thread(target=lambda: lines.extend(json.loads(ln) for ln in sink.stdout), daemon=True)
     reader.start()
     time.sleep(1.0)
     idle = proc(sink.pid)

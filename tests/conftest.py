@@ -1,3 +1,6 @@
+import os
+import socket
+import uuid
 from pathlib import Path
 
 import pytest
@@ -9,10 +12,6 @@ GOLDEN = ROOT / "tests" / "golden"
 @pytest.fixture
 def golden_dir() -> Path:
     return GOLDEN
-
-import os
-import socket
-import uuid
 
 LEARNER = Path(os.environ.get("VALEX_LEARNER_BIN", ROOT / "target" / "release" / "valex-learner"))
 

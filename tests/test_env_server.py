@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import valex
+import valex  # noqa: F401 (registers valex/Remote-v0 with gymnasium)
 from valex import protocol as p
 from valex.envserver import EnvClient, RemoteEnv, RemoteEnvError
 from valex.envserver import spaces

@@ -16,9 +16,9 @@ ACT = {"tanh": np.tanh, "relu": lambda z: np.maximum(z, 0.0), "identity": lambda
 
 
 def forward(layers, x):
-    for l in layers:
-        w = np.asarray(l["weight"], np.float64).reshape(l["out_dim"], l["in_dim"])
-        x = ACT[l["activation"]](x @ w.T + np.asarray(l["bias"], np.float64))
+    for layer in layers:
+        w = np.asarray(layer["weight"], np.float64).reshape(layer["out_dim"], layer["in_dim"])
+        x = ACT[layer["activation"]](x @ w.T + np.asarray(layer["bias"], np.float64))
     return x
 
 

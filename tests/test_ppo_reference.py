@@ -30,8 +30,8 @@ def load():
 
     def layers(ls):
         return [
-            (np.asarray(l["weight"], np.float64).reshape(l["out_dim"], l["in_dim"]), np.asarray(l["bias"], np.float64), l["activation"])
-            for l in ls
+            (np.asarray(layer["weight"], np.float64).reshape(layer["out_dim"], layer["in_dim"]), np.asarray(layer["bias"], np.float64), layer["activation"])
+            for layer in ls
         ]
 
     p = c["params"]
