@@ -173,7 +173,7 @@ def test_hostile_messages_during_training_are_dropped_and_counted(learner_bin, t
 
     from valex import protocol as p
     from valex.protocol import keys
-    from valex.transport import open_session_retry
+    from valex.transport import get_one, open_session_retry
 
     port, name, run_dir = free_port(), run_name("hostile"), tmp_path / "run"
     env = {**os.environ, "VALEX_PYTHON": str(ROOT / ".venv" / "bin" / "python")}
@@ -196,11 +196,19 @@ def test_hostile_messages_during_training_are_dropped_and_counted(learner_bin, t
         spoof = p.Rollout("actor-0", 0, 0, t, k, d, a, z(t + 1, k, d), z(t, k, a), z(t, k), u(t, k), z(t, k),
                           z(t, k), u(t, k), u(t, k), z(0, d))
         pub = lambda key, b: session.put(key, b)  # noqa: E731
+        route = session.declare_publisher(keys.rollout(name, "mallory"))
+        deadline = time.time() + 60
+        while not route.matching_status.matching:  # the learner's subscription has reached us
+            assert time.time() < deadline, "no route to the learner's rollout subscriber"
+            time.sleep(0.01)
+        route.undeclare()
         pub(keys.rollout(name, "mallory"), b"\x00garbage")
         pub(keys.rollout(name, "mallory"), p.encode(bad))
         pub(keys.rollout(name, "mallory"), p.encode(spoof))   # actor-0's id on mallory's key
         v2 = bytearray(p.encode(spoof)); v2[4] = 2
         pub(keys.hello(name, "mallory"), bytes(v2))
+        # A round trip to the learner's queryable travels behind the puts: they have all arrived.
+        assert get_one(session, keys.weights(name), 60) is not None
         session.close()
         out, err = proc.communicate(timeout=300)
     finally:

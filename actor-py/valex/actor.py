@@ -223,6 +223,21 @@ class Actor:
                                  f"newest seen is v{self.weights.version}")
             time.sleep(WAIT_POLL_S)
 
+    def wait_for_route(self) -> None:
+        """Blocks until the learner's rollout subscription has reached this session. Right after
+        a reconnect, zenoh drops a publication for which it knows no subscriber yet, silently;
+        waiting here keeps a chunk from being lost that way (Resync covers the rest)."""
+        if self.rollout_pub.matching_status.matching:
+            return
+        deadline = time.monotonic() + self.args.timeout
+        while not self.rollout_pub.matching_status.matching:
+            self.poll_learner()
+            self.poll_control()
+            if time.monotonic() >= deadline:
+                raise ActorError(f"no route to the learner's rollout subscriber on run {self.run_name!r} within "
+                                 f"{self.args.timeout:g} s (connected to {self.args.connect})")
+            time.sleep(0.01)
+
     # ------------------------------------------------------------------ evaluation
 
     def run_ready_evals(self) -> None:
@@ -255,6 +270,7 @@ class Actor:
             try:
                 self.run_all_evals()
                 rollout = self.collector.collect(self.behaviour, self.weights.plan.steps_per_chunk, self.poll_control)
+                self.wait_for_route()
                 self.rollout_pub.put(p.encode(rollout))
                 if self.resync is not None and self.resync <= rollout.policy_version:
                     self.resync = None  # this chunk answers it
