@@ -258,9 +258,13 @@ def flap_cluster(lab, tmp_path, learner_bin, learner_routes):
 
 
 def assert_completed(c, run_dir, learner):
+    """Every step of the budget trained, the books balanced. An actor still reconnecting when the
+    others have delivered is left out of that batch (partial after 5 s), so the budget may take
+    an iteration or two more than FLAP_ITERATIONS, never a step less."""
     finish(c, learner)
-    rows, _ = assert_books_balance(run_dir)
-    assert len(rows) == FLAP_ITERATIONS and rows[-1]["global_step"] == BATCH * FLAP_ITERATIONS, rows[-1]
+    rows, batches = assert_books_balance(run_dir)
+    assert rows[-1]["global_step"] >= BATCH * FLAP_ITERATIONS, rows[-1]
+    assert rows[-2]["global_step"] < BATCH * FLAP_ITERATIONS, [r["global_step"] for r in rows]
 
 
 @ROLES
