@@ -317,3 +317,18 @@ def test_a_learner_paused_past_the_lease_resumes_with_the_same_actors(lab, tmp_p
         assert any(v > paused_at for v in versions_of(batches, a)), (a, paused_at, versions_of(batches, a))
     for a in actors:  # never restarted: they stop when the learner says so
         assert a.wait(timeout=60) == 0
+
+
+def test_a_stalled_run_names_the_links_it_has_and_when_each_actor_was_last_seen(lab, tmp_path, learner_bin):
+    c = make_cluster(lab, tmp_path, learner_bin, lease_ms=LONG_LEASE_MS)
+    run_dir = tmp_path / "run"
+    learner = train(c, run_dir, 40, "--set", "actors.stall_timeout_s=3")
+    actors = [c.start_actor(i, ENV_ID) for i in range(2)]
+    wait_for("2 iterations", lambda: iterations(run_dir) >= 2, 120, [learner])
+    with paused(actors):  # connected but silent: the learner gives up after 3 s
+        code = learner.wait(timeout=120)
+    log = c.log("learner").read_text()
+    assert code == 1 and "no message from any actor for 3 s" in log, log[-3000:]
+    # The link it actually has (to the router on its TLS endpoint), not the config's default.
+    assert f"→ {c.endpoint}" in log, log[-3000:]
+    assert re.search(r"actor-0 \d+ s ago \(live\), actor-1 \d+ s ago \(live\)", log), log[-3000:]
