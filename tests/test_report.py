@@ -84,7 +84,7 @@ def test_report_writes_every_figure_and_the_tables(tree, tmp_path):
             assert p.read_bytes()[:8] == PNG and 5_000 < p.stat().st_size < 400_000, p
     md = (out / "results.md").read_text()
     # Final returns, mean ± population std over seeds; the λ = 0.06 run is its own variant.
-    assert "| Hopper-v5 | M1 | 2 | 20k | 5 | 1100.0 ± 100.0 | s1: 1000.0, s2: 1200.0 |" in md
+    assert "| Hopper-v5 | M1 | 2 | 20k | 5 | 1100.0 ± 100.0 | 1100.0 | s1: 1000.0, s2: 1200.0 |" in md
     assert "| Hopper-v5 | M2 (λ=0.03) | 2 |" in md and "1600.0 ± 100.0" in md
     assert "| Hopper-v5 | M2 (λ=0.06) | 1 |" in md and "| 300.0 |" in md
     # The unfinished MountainCar M1 run (no eval.json, torn last line) is counted as such.

@@ -61,3 +61,33 @@ def median_with_never(firsts: list) -> Optional[float]:
         return None
     med = float(np.median([f if f is not None else math.inf for f in firsts]))
     return None if math.isinf(med) or math.isnan(med) else med
+
+
+def iqm(values) -> float:
+    """Interquartile mean: the mean of the middle half of the values, after dropping
+    ``floor(n / 4)`` from each end (scipy's ``trim_mean(x, 0.25)``, rliable's IQM). Robust to one
+    failed or lucky seed where the mean is not, and less coarse than the median."""
+    v = np.sort(np.asarray(values, float).ravel())
+    if v.size == 0:
+        return math.nan
+    cut = int(0.25 * v.size)
+    return float(v[cut:v.size - cut].mean())
+
+
+def stratified_bootstrap_ci(scores: dict, statistic=iqm, reps: int = 2000, confidence: float = 0.95,
+                            seed: int = 0) -> tuple:
+    """Percentile bootstrap CI of ``statistic`` over the runs of several tasks (``{task: per-seed
+    values}``), resampling seeds with replacement within each task so every replicate keeps each
+    task's share of runs (rliable's stratified bootstrap, Agarwal et al. 2021). One task: a plain
+    bootstrap over its seeds. Returns ``(low, high)``; NaN with no runs. Seeded: a report built
+    twice quotes the same interval."""
+    tasks = [np.asarray(v, float).ravel() for v in scores.values() if len(v)]
+    if not tasks:
+        return math.nan, math.nan
+    rng = np.random.default_rng(seed)
+    stats = np.empty(reps)
+    for r in range(reps):
+        stats[r] = statistic(np.concatenate([t[rng.integers(0, t.size, t.size)] for t in tasks]))
+    tail = 100 * (1 - confidence) / 2
+    low, high = np.percentile(stats, [tail, 100 - tail])
+    return float(low), float(high)

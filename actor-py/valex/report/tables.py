@@ -2,7 +2,8 @@
 threshold), the paper's Table I (success rates), and which run folders each row stands for.
 
 Every figure is a final or periodic deterministic evaluation of πi (eval.json and ``eval/*`` in
-metrics.jsonl, docs/design.md §5); mean ± std are over seeds, std the population one (stats.py).
+metrics.jsonl, docs/design.md §5); mean ± std are over seeds, std the population one, and the IQM
+comes with a 95 % stratified bootstrap CI over seeds (stats.py).
 """
 
 from __future__ import annotations
@@ -66,8 +67,20 @@ def final_returns(groups: list) -> str:
         unfinished = len(g.runs) - len(done)
         rows.append([g.env_id, g.label, f"{n}" + (f" (+{unfinished} unfinished)" if unfinished else ""),
                      "/".join(_steps(s) for s in steps) or "–", "/".join(map(str, episodes)) or "–",
-                     _pm(m, sd, n), per_seed or "–"])
-    return _table(["env", "method", "seeds", "steps", "episodes", "final return (mean ± std)", "per seed"], rows)
+                     _pm(m, sd, n), _iqm_ci([r.final_return for r in done]), per_seed or "–"])
+    return _table(["env", "method", "seeds", "steps", "episodes", "final return (mean ± std)",
+                   "IQM [95 % CI]", "per seed"], rows)
+
+
+def _iqm_ci(values: list, digits: int = 1) -> str:
+    """IQM over seeds with its 95 % bootstrap CI (stats.py); the CI needs 3 seeds at least."""
+    v = [x for x in values if x is not None and math.isfinite(x)]
+    if not v:
+        return "–"
+    if len(v) < 3:
+        return f"{stats.iqm(v):.{digits}f}"
+    lo, hi = stats.stratified_bootstrap_ci({"task": v})
+    return f"{stats.iqm(v):.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
 
 
 def sample_efficiency(groups: list, thresholds: dict) -> tuple:
