@@ -37,8 +37,12 @@ VEL_CLIP = 10.0  # Hopper-v5 / Walker2d-v5 clip qvel in the observation; HalfChe
 
 
 def box(space) -> dict:
-    return {"shape": list(space.shape), "dtype": str(space.dtype), "low": np.asarray(space.low).tolist(),
-            "high": np.asarray(space.high).tolist()}
+    return {
+        "shape": list(space.shape),
+        "dtype": str(space.dtype),
+        "low": np.asarray(space.low).tolist(),
+        "high": np.asarray(space.high).tolist(),
+    }
 
 
 def spaces(env_id: str) -> dict:
@@ -46,15 +50,22 @@ def spaces(env_id: str) -> dict:
     g = gym.make(env_id)
     e = import_envpool().make_gymnasium(env_id, num_envs=1, seed=0, num_threads=1)
     try:
-        out = {"gymnasium": {"obs": box(g.observation_space), "act": box(g.action_space)},
-               "envpool": {"obs": box(e.observation_space), "act": box(e.action_space)},
-               "max_episode_steps": {"gymnasium": g.spec.max_episode_steps,
-                                     "envpool": int(e.spec.config.max_episode_steps)}}
+        out = {
+            "gymnasium": {"obs": box(g.observation_space), "act": box(g.action_space)},
+            "envpool": {"obs": box(e.observation_space), "act": box(e.action_space)},
+            "max_episode_steps": {
+                "gymnasium": g.spec.max_episode_steps,
+                "envpool": int(e.spec.config.max_episode_steps),
+            },
+        }
     finally:
         g.close(), e.close()
     out["shapes_and_bounds_agree"] = all(
-        out["gymnasium"][s][f] == out["envpool"][s][f] for s in ("obs", "act") for f in ("shape", "low", "high"))
-    out["dtypes_differ"] = sorted(s for s in ("obs", "act") if out["gymnasium"][s]["dtype"] != out["envpool"][s]["dtype"])
+        out["gymnasium"][s][f] == out["envpool"][s][f] for s in ("obs", "act") for f in ("shape", "low", "high")
+    )
+    out["dtypes_differ"] = sorted(
+        s for s in ("obs", "act") if out["gymnasium"][s]["dtype"] != out["envpool"][s]["dtype"]
+    )
     return out
 
 
@@ -71,10 +82,10 @@ def step_agreement(env_id: str, steps: int, seed: int = 0) -> dict:
     dr = dobs = 0.0
     max_reward = 0.0
     for _ in range(steps):
-        qvel = obs[0][nq - 1:]
+        qvel = obs[0][nq - 1 :]
         recoverable = not (clips and np.abs(qvel).max() >= VEL_CLIP)
         if recoverable:
-            ref.set_state(np.r_[info["x_position"][0], obs[0][:nq - 1]], qvel)
+            ref.set_state(np.r_[info["x_position"][0], obs[0][: nq - 1]], qvel)
         a = rng.uniform(-1, 1, (1, *pool.action_space.shape)).astype(np.float32)
         nxt, r, term, trunc, info = pool.step(a)
         if recoverable:
@@ -91,10 +102,17 @@ def step_agreement(env_id: str, steps: int, seed: int = 0) -> dict:
             nxt, info = pool.reset(env_id=np.array([0], np.int32))
         obs = nxt
     pool.close(), ref.close()
-    return {"steps": steps, "compared": compared, "skipped_clipped_velocity": skipped, "episodes": episodes,
-            "termination_agreement": term_agree / max(compared, 1), "max_abs_reward_diff": dr,
-            "max_abs_gymnasium_reward": max_reward, "max_abs_obs_diff": dobs,
-            "note": "EnvPool's reward is float32, Gymnasium's float64: differences near 1e-7 are that rounding"}
+    return {
+        "steps": steps,
+        "compared": compared,
+        "skipped_clipped_velocity": skipped,
+        "episodes": episodes,
+        "termination_agreement": term_agree / max(compared, 1),
+        "max_abs_reward_diff": dr,
+        "max_abs_gymnasium_reward": max_reward,
+        "max_abs_obs_diff": dobs,
+        "note": "EnvPool's reward is float32, Gymnasium's float64: differences near 1e-7 are that rounding",
+    }
 
 
 def returns_under_random_actions(env_id: str, backend: str, episodes: int, seed: int) -> list:
@@ -128,8 +146,12 @@ def return_distributions(env_id: str, episodes: int, seed: int) -> dict:
     out = {}
     for b, eps in by.items():
         rets, lens = [r for r, _ in eps], [n for _, n in eps]
-        out[b] = {"episodes": len(eps), "return_mean": statistics.mean(rets), "return_std": statistics.pstdev(rets),
-                  "length_mean": statistics.mean(lens)}
+        out[b] = {
+            "episodes": len(eps),
+            "return_mean": statistics.mean(rets),
+            "return_std": statistics.pstdev(rets),
+            "length_mean": statistics.mean(lens),
+        }
     g, e = ([r for r, _ in by[b]] for b in ("gymnasium", "envpool"))
     se = (statistics.pvariance(g) / len(g) + statistics.pvariance(e) / len(e)) ** 0.5
     out["mean_diff_in_se"] = (statistics.mean(e) - statistics.mean(g)) / se if se > 0 else 0.0
@@ -160,20 +182,25 @@ def main():
     figures = {"envs": {}, "total_steps": a.total_steps, "seeds": a.seeds, "local_actors": a.local_actors}
 
     def save():
-        write_result("envpool-equivalence", figures,
-                     "step_agreement: Gymnasium's env set to EnvPool's state (qpos from x_position and the "
-                     "observation, qvel from the observation) before each EnvPool step, same action; steps from a "
-                     "velocity at the observation's ±10 clip are not compared. return_distributions: uniform random "
-                     "actions, K = 1, valex's vector env per backend. m1: configs/<env>-m1.toml with --env-backend, "
-                     "eval = 10 deterministic episodes of πi on Gymnasium's env after training, train = last 100 "
-                     "training episodes; m1_envpool_within_gymnasium_spread: the envpool mean within the gymnasium "
-                     "seeds' min..max widened by their std.")
+        write_result(
+            "envpool-equivalence",
+            figures,
+            "step_agreement: Gymnasium's env set to EnvPool's state (qpos from x_position and the "
+            "observation, qvel from the observation) before each EnvPool step, same action; steps from a "
+            "velocity at the observation's ±10 clip are not compared. return_distributions: uniform random "
+            "actions, K = 1, valex's vector env per backend. m1: configs/<env>-m1.toml with --env-backend, "
+            "eval = 10 deterministic episodes of πi on Gymnasium's env after training, train = last 100 "
+            "training episodes; m1_envpool_within_gymnasium_spread: the envpool mean within the gymnasium "
+            "seeds' min..max widened by their std.",
+        )
 
     for env_id in a.envs:
-        fig = figures["envs"][env_id] = {"spaces": spaces(env_id),
-                                         "step_agreement": step_agreement(env_id, a.agreement_steps),
-                                         "return_distributions": return_distributions(env_id, a.episodes, 0),
-                                         "m1": {}}
+        fig = figures["envs"][env_id] = {
+            "spaces": spaces(env_id),
+            "step_agreement": step_agreement(env_id, a.agreement_steps),
+            "return_distributions": return_distributions(env_id, a.episodes, 0),
+            "m1": {},
+        }
         save()
         if a.total_steps <= 0:
             continue

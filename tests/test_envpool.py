@@ -31,8 +31,10 @@ envpool = import_envpool()  # a missing extra fails the module, never skips it
 def test_spaces_agree_with_gymnasium(env_id):
     pool, _ = make_vector_env(env_id, 2, 0, "envpool")
     ref = gym.make(env_id)
-    for ours, theirs in ((pool.single_observation_space, ref.observation_space),
-                         (pool.single_action_space, ref.action_space)):
+    for ours, theirs in (
+        (pool.single_observation_space, ref.observation_space),
+        (pool.single_action_space, ref.action_space),
+    ):
         assert isinstance(ours, gym.spaces.Box) and ours.shape == theirs.shape
         np.testing.assert_array_equal(ours.low, theirs.low)
         np.testing.assert_array_equal(ours.high, theirs.high)
@@ -62,8 +64,9 @@ def raw_pool(env_id, seed):
     return envpool.make_gymnasium(env_id, num_envs=1, seed=[seed], num_threads=1)
 
 
-@pytest.mark.parametrize("env_id, k, method", [("Hopper-v5", 1, p.Method.M1), ("Hopper-v5", 3, p.Method.M2),
-                                               ("Walker2d-v5", 2, p.Method.M1)])
+@pytest.mark.parametrize(
+    "env_id, k, method", [("Hopper-v5", 1, p.Method.M1), ("Hopper-v5", 3, p.Method.M2), ("Walker2d-v5", 2, p.Method.M1)]
+)
 def test_collected_chunks_replay_on_envpools_next_step_autoreset(env_id, k, method):
     """Every transition of the collector on the envpool backend, replayed env by env on a fresh
     one-env EnvPool seeded alike: EnvPool's step after a done is its reset step (action ignored,
@@ -73,8 +76,9 @@ def test_collected_chunks_replay_on_envpools_next_step_autoreset(env_id, k, meth
     envs, obs0 = make_vector_env(env_id, k, seed, "envpool")
     assert isinstance(envs, EnvPoolVectorEnv)
     spec = env_spec_summary(envs)
-    w = make_weights(np.random.default_rng(1), 1, spec.obs_dim, spec.act_dim, spec.act_low, spec.act_high,
-                     method=method)
+    w = make_weights(
+        np.random.default_rng(1), 1, spec.obs_dim, spec.act_dim, spec.act_low, spec.act_high, method=method
+    )
     episodes = []
     collector = Collector(envs, obs0, spec, "a", seed, episodes.append)
     rollouts = []
@@ -124,7 +128,7 @@ def test_collected_chunks_replay_on_envpools_next_step_autoreset(env_id, k, meth
     for j in range(k):
         starts = np.r_[0, np.flatnonzero(ends[:, j])[:-1] + 1]
         for s, e in zip(starts, np.flatnonzero(ends[:, j])):
-            expected.append((e, j, rewards[s:e + 1, j].sum(), e + 1 - s))
+            expected.append((e, j, rewards[s : e + 1, j].sum(), e + 1 - s))
     expected.sort()
     assert len(episodes) == len(expected) == reset_steps
     for got_ep, (_, j, ret, length) in zip(episodes, expected):
@@ -164,26 +168,59 @@ def test_same_seed_gives_the_same_trajectory_and_another_seed_another():
 
 
 def test_an_id_envpool_lacks_is_a_clear_error():
-    with pytest.raises(ValueError, match=r"envpool backend has no 'Pendulum-v1': it steps Hopper-v5, "
-                                         r"HalfCheetah-v5, Walker2d-v5 only"):
+    with pytest.raises(
+        ValueError,
+        match=r"envpool backend has no 'Pendulum-v1': it steps Hopper-v5, "
+        r"HalfCheetah-v5, Walker2d-v5 only",
+    ):
         make_vector_env("Pendulum-v1", 1, 0, "envpool")
     with pytest.raises(ValueError, match="unknown env backend 'brax'"):
         make_vector_env("Hopper-v5", 1, 0, "brax")
-    r = subprocess.run([sys.executable, "-m", "valex.actor", "--env", "Ant-v5", "--backend", "envpool",
-                        "--timeout", "5"], capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        [sys.executable, "-m", "valex.actor", "--env", "Ant-v5", "--backend", "envpool", "--timeout", "5"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 1 and "envpool backend has no 'Ant-v5'" in r.stderr, r.stderr
 
 
 def test_the_learner_refuses_an_id_envpool_lacks_before_starting_actors(learner_bin, tmp_path):
-    r = subprocess.run([str(learner_bin), "train", "--config", str(ROOT / "tests/configs/pendulum-short.toml"),
-                        "--env-backend", "envpool", "--run-dir", str(tmp_path / "run")],
-                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    r = subprocess.run(
+        [
+            str(learner_bin),
+            "train",
+            "--config",
+            str(ROOT / "tests/configs/pendulum-short.toml"),
+            "--env-backend",
+            "envpool",
+            "--run-dir",
+            str(tmp_path / "run"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=ROOT,
+    )
     assert r.returncode == 1, r.stderr
     assert 'env.backend = "envpool" has no "Pendulum-v1": it steps Hopper-v5, HalfCheetah-v5, Walker2d-v5' in r.stderr
     assert not (tmp_path / "run").exists()
-    r = subprocess.run([str(learner_bin), "train", "--config", str(ROOT / "tests/configs/pendulum-short.toml"),
-                        "--set", "env.backend=brax", "--run-dir", str(tmp_path / "run")],
-                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    r = subprocess.run(
+        [
+            str(learner_bin),
+            "train",
+            "--config",
+            str(ROOT / "tests/configs/pendulum-short.toml"),
+            "--set",
+            "env.backend=brax",
+            "--run-dir",
+            str(tmp_path / "run"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=ROOT,
+    )
     assert r.returncode == 1 and "unknown variant `brax`" in r.stderr and "envpool" in r.stderr, r.stderr
 
 
