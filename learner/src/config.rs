@@ -290,7 +290,7 @@ impl Config {
         if i.feature_dim == 0 || i.encoder_hidden.contains(&0) || i.model_hidden.contains(&0) {
             bail!("icm.feature_dim and the icm hidden layer widths must be positive");
         }
-        if !(0.0..=1.0).contains(&i.beta) || !(i.eta.is_finite() && i.eta > 0.0) {
+        if !((0.0..=1.0).contains(&i.beta) && i.eta.is_finite() && i.eta > 0.0) {
             bail!("icm.beta must lie in [0, 1] and icm.eta be a positive number");
         }
         if !(i.learning_rate.is_finite() && i.learning_rate > 0.0) || i.epochs == 0 || i.minibatch_size == 0 {

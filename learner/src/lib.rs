@@ -10,6 +10,9 @@
 //! - [`run`]: a training run (Algorithm 1), checkpoints, metrics, local actors;
 //! - [`tools`]: evaluate, probe, router, ingest sink.
 
+// `x % n == 0` stays: `is_multiple_of` needs Rust 1.87 and the workspace's rust-version is 1.85.
+#![allow(clippy::manual_is_multiple_of)]
+
 pub mod config;
 pub mod nn;
 pub mod rl;

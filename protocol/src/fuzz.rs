@@ -39,7 +39,7 @@ impl Rng {
     pub fn for_case(seed: u64, case: u64) -> Rng {
         Rng(seed ^ case.wrapping_mul(0xD1B5_4A32_D192_ED03))
     }
-    pub fn next(&mut self) -> u64 {
+    pub fn next_u64(&mut self) -> u64 {
         self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
         let mut z = self.0;
         z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
@@ -48,10 +48,10 @@ impl Rng {
     }
     /// Uniform-enough in `0..n`; `n` ≥ 1.
     pub fn below(&mut self, n: usize) -> usize {
-        (self.next() % n as u64) as usize
+        (self.next_u64() % n as u64) as usize
     }
     fn byte(&mut self) -> u8 {
-        self.next() as u8
+        self.next_u64() as u8
     }
 }
 
@@ -131,7 +131,7 @@ fn mutate(m: usize, b: &mut Vec<u8>, corpus: &[Vec<u8>], rng: &mut Rng) {
                     3 => v.wrapping_mul(2),
                     4 => u64::MAX,
                     5 => 1 << 32,
-                    6 => (1 << 62) | (rng.next() >> 2),
+                    6 => (1 << 62) | (rng.next_u64() >> 2),
                     _ => (len - i) as u64,
                 };
                 b[i..i + 8].copy_from_slice(&new.to_le_bytes());
@@ -140,7 +140,7 @@ fn mutate(m: usize, b: &mut Vec<u8>, corpus: &[Vec<u8>], rng: &mut Rng) {
         5 if len >= 4 => {
             let i = rng.below(len - 3);
             let v: u32 = match rng.below(7) {
-                6 => rng.next() as u32,
+                6 => rng.next_u64() as u32,
                 c => [0, 1, 2, 0xFFFF_FFFF, 0x8000_0000, 0x0001_0000][c],
             };
             b[i..i + 4].copy_from_slice(&v.to_le_bytes());

@@ -84,7 +84,7 @@ impl Message for Rollout {
         positive("act_dim", self.act_dim)?;
         let steps = product("t", &[self.t, self.k])?;
         let rows = (self.t as u64 + 1) * self.k as u64;
-        len_is("obs", &self.obs, rows.checked_mul(self.obs_dim as u64).unwrap_or(u64::MAX))?;
+        len_is("obs", &self.obs, rows.saturating_mul(self.obs_dim as u64))?;
         len_is("actions", &self.actions, product("actions", &[self.t, self.k, self.act_dim])?)?;
         len_is("behavior_logp", &self.behavior_logp, steps)?;
         len_is("selected", &self.selected, steps)?;

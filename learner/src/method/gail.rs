@@ -193,6 +193,9 @@ pub fn loss_and_grad(
     Ok(s)
 }
 
+/// Normalises raw expert observations `(rows, D)` into `out` as the policies' inputs.
+pub type Normalize<'a> = dyn Fn(&[f32], &mut [f32]) -> anyhow::Result<()> + 'a;
+
 /// The discriminator with its optimiser, sampling RNG and buffers.
 #[derive(Clone, Debug)]
 pub struct Gail {
@@ -238,7 +241,7 @@ impl Gail {
         agent: &Pairs<'_>,
         expert_obs_raw: &[f32],
         expert_actions: &[f32],
-        normalize: &dyn Fn(&[f32], &mut [f32]) -> anyhow::Result<()>,
+        normalize: &Normalize<'_>,
     ) -> anyhow::Result<GailStats> {
         let (d, a) = (self.disc.obs_dim, self.disc.act_dim());
         let n = agent.validate(d, a)?;

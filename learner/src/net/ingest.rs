@@ -118,7 +118,8 @@ fn accept<M: valex_protocol::Message>(
     if size > DEFAULT_MAX_PAYLOAD {
         // Refused before `payload` would copy a fragmented oversized sample into one buffer.
         let e = ProtocolError::TooLarge { size, limit: DEFAULT_MAX_PAYLOAD };
-        return Err(refusals.lock().expect("refusal log lock").note(counters, key, &e));
+        refusals.lock().expect("refusal log lock").note(counters, key, &e);
+        return Err(());
     }
     let bytes = transport::payload(s);
     decode::<M>(&bytes)

@@ -311,6 +311,7 @@ impl Mlp {
 }
 
 #[cfg(test)]
+#[allow(clippy::needless_range_loop)] // finite differences index several arrays by one parameter
 mod tests {
     use super::*;
     use rand::SeedableRng;

@@ -120,6 +120,9 @@ pub(super) fn check_hello(cfg: &Config, spaces: Option<&Spaces>, h: &Hello) -> s
     Ok(())
 }
 
+/// Training episodes by the version that played them, then actor: (return, length, success).
+pub(super) type PendingEpisodes = BTreeMap<u64, BTreeMap<String, Vec<(f64, u32, Option<bool>)>>>;
+
 pub(super) struct Loop {
     pub(super) cfg: Config,
     pub(super) session: zenoh::Session,
@@ -131,7 +134,7 @@ pub(super) struct Loop {
     /// Training episodes not yet counted, by the version that played them, then actor, in
     /// arrival order: counted in that order once the version's batch is in, so a sync run's
     /// metrics do not depend on message timing.
-    pub(super) pending_episodes: BTreeMap<u64, BTreeMap<String, Vec<(f64, u32, Option<bool>)>>>,
+    pub(super) pending_episodes: PendingEpisodes,
     pub(super) recent_returns: VecDeque<f64>,
     /// `is_success` of the recent episodes whose env reports it.
     pub(super) recent_successes: VecDeque<bool>,

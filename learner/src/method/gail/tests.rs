@@ -1,6 +1,7 @@
 //! Discriminator tests: finite-difference check of L_D, the classifier separating expert from
 //! random pairs on a small set (and its reward following), the safetensors round trip with the
 //! optimiser state, and bad batches.
+#![allow(clippy::needless_range_loop)] // finite differences index several arrays by one parameter
 
 use super::*;
 use rand_distr::StandardNormal;

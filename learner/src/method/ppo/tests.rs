@@ -1,6 +1,7 @@
 //! PPO tests: finite-difference gradient check of the full loss (covering the clipped,
 //! dual-clipped and value-clipped regions), the golden case shared with the numpy reference
 //! (`tests/test_ppo_reference.py`), save/load, and a learning test.
+#![allow(clippy::needless_range_loop)] // finite differences index several arrays by one parameter
 
 use super::*;
 use crate::nn::Mlp;
