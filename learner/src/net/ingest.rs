@@ -1,6 +1,6 @@
-//! Ingest: every actor message takes one path. A zenoh callback hands the sample to [`accept`]
+//! Ingest: every actor message takes one path. A zenoh callback hands the sample to `accept`
 //! (count the bytes, decode, validate, check the sender's key), and what passes goes into one
-//! bounded [`FairQueue`] lane per actor, which the runner drains. Refused input never takes queue
+//! bounded [`FairQueue`] lane per actor, which the run loop drains. Refused input never takes queue
 //! space; accepted input beyond the budget evicts the heaviest sender's oldest message, counted.
 //! The callback never waits, so a flood neither blocks zenoh's receive path (weights queries,
 //! other actors) nor grows memory.

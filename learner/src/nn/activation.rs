@@ -1,5 +1,5 @@
 //! Activations and their derivatives, expressed through the layer OUTPUT y so backward needs
-//! no pre-activation buffer: tanh' = 1 − y², relu' = [y > 0], identity' = 1.
+//! no pre-activation buffer: tanh' = 1 − y², relu' = 𝟙(y > 0), identity' = 1.
 //!
 //! tanh uses a rational approximation instead of libm `tanhf` (docs/design.md §7 Trap 2: libm tanhf is
 //! a scalar call that dominated the step). The approximation (Eigen's `ptanh_float` minimax
