@@ -172,23 +172,29 @@ class Actor:
     # ------------------------------------------------------------------ waiting
 
     def fetch_initial_weights(self) -> None:
+        """Sends Hello and takes the queryable's weights. It returns only once a Hello has gone
+        out while the learner's Hello subscription was known to this session: one published
+        before is dropped, and weights can arrive before the next one (re-sent every 2 s), which
+        would leave us unregistered, our chunks refused."""
         deadline = time.monotonic() + self.args.timeout
-        hello, last_hello = p.encode(self.hello()), -HELLO_EVERY_S
-        while self.weights is None:
+        hello, last_hello, delivered = p.encode(self.hello()), -HELLO_EVERY_S, False
+        while self.weights is None or not delivered:
             now = time.monotonic()
             if now >= deadline:
-                raise ActorError(f"no weights from a learner on run {self.run_name!r} within {self.args.timeout:g} s "
+                what = "no weights from a learner" if self.weights is None else "no route for Hello to the learner"
+                raise ActorError(f"{what} on run {self.run_name!r} within {self.args.timeout:g} s "
                                  f"(connected to {self.args.connect}; is valex-learner running with this --run?)")
-            if now - last_hello >= HELLO_EVERY_S:
+            routed = self.hello_pub.matching_status.matching
+            if (routed and not delivered) or (self.weights is None and now - last_hello >= HELLO_EVERY_S):
                 self.hello_pub.put(hello)
-                last_hello = now
+                last_hello, delivered = now, delivered or routed
             self.poll_control()
             self.poll_weights()
             if self.weights is None:
                 reply = get_one(self.session, keys.weights(self.run_name), QUERY_TIMEOUT_S)
                 self._offer_weights(None if reply is None else self._decode(reply, p.Weights))
-                if self.weights is None:
-                    time.sleep(0.1)
+            if self.weights is None or not delivered:
+                time.sleep(0.05)
 
     def fetch_resync_weights(self) -> None:
         """A Resync named a version newer than ours: a publication was lost while our link was

@@ -69,6 +69,14 @@ impl ActorInfo {
     }
 }
 
+/// An evaluation asked of one actor, and its episodes as they arrive.
+struct PendingEval {
+    version: u64,
+    global_step: u64,
+    target: String,
+    episodes: Vec<EpisodeStats>,
+}
+
 /// Pause between two Resyncs to one actor: long enough for its chunk to arrive, so a repeat
 /// rarely makes a duplicate (counted `ingest/stale` if it does); a repeat covers a Resync that
 /// reached the router before the returning actor's control subscription did.
@@ -151,7 +159,7 @@ struct Loop {
     recent_successes: VecDeque<bool>,
     recent_lengths: VecDeque<u32>,
     episodes_total: u64,
-    evals: BTreeMap<u64, (u64, u64, Vec<EpisodeStats>)>,
+    evals: BTreeMap<u64, PendingEval>,
     next_eval_id: u64,
     last_event: Instant,
     progress: ProgressBar,
@@ -276,6 +284,7 @@ impl Loop {
             }
             Event::Alive { actor, alive } => {
                 if let Some(a) = self.actors.get_mut(&actor) {
+                    let flapped = a.alive != alive;
                     if a.alive && !alive {
                         self.progress.suspend(|| tracing::warn!("actor {actor} left"));
                     } else if !a.alive && alive {
@@ -285,14 +294,17 @@ impl Loop {
                         a.last_resync = None;
                     }
                     a.alive = alive;
+                    if flapped {
+                        self.reassign_evals(&actor).await?;
+                    }
                 }
                 Ok(None)
             }
             Event::Episode(ep) => {
                 match ep.eval_request {
                     Some(id) => {
-                        if let Some((_, _, eps)) = self.evals.get_mut(&id) {
-                            eps.push(ep);
+                        if let Some(e) = self.evals.get_mut(&id) {
+                            e.episodes.push(ep);
                         }
                     }
                     None => self
@@ -343,21 +355,37 @@ impl Loop {
         };
         let id = self.next_eval_id;
         self.next_eval_id += 1;
-        self.evals.insert(id, (version, global_step, Vec::new()));
+        self.evals.insert(id, PendingEval { version, global_step, target: target.clone(), episodes: Vec::new() });
         let episodes = self.cfg.eval.episodes;
         self.out.control(Some(target), Command::Evaluate { request_id: id, episodes, policy_version: version }).await?;
         Ok(Some(id))
     }
 
+    /// The evaluations asked of `actor`, asked again under new ids of a live actor (itself if it
+    /// is back): an actor whose session dropped cannot tell that from a new learner, and drops the
+    /// requests it held, and some of its episodes may have been lost. Late episodes of the old
+    /// ids are ignored, so no evaluation mixes two attempts.
+    async fn reassign_evals(&mut self, actor: &str) -> Result<()> {
+        let ids: Vec<u64> = self.evals.iter().filter(|(_, e)| e.target == actor).map(|(id, _)| *id).collect();
+        for id in ids {
+            if let Some(e) = self.evals.remove(&id) {
+                if let Some(new) = self.request_eval(e.version, e.global_step).await? {
+                    self.progress.suspend(|| tracing::info!("evaluation {id} of v{} asked again as {new} (actor {actor} flapped)", e.version));
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// Evaluations whose episodes are all in.
     fn finished_evals(&mut self) -> Vec<EvalResult> {
         let need = self.cfg.eval.episodes as usize;
-        let done: Vec<u64> = self.evals.iter().filter(|(_, (_, _, e))| e.len() >= need).map(|(id, _)| *id).collect();
+        let done: Vec<u64> = self.evals.iter().filter(|(_, e)| e.episodes.len() >= need).map(|(id, _)| *id).collect();
         done.into_iter()
             .filter_map(|id| self.evals.remove(&id))
-            .map(|(v, step, mut eps)| {
-                eps.truncate(need);
-                EvalResult::from_episodes(v, step, &eps)
+            .map(|mut e| {
+                e.episodes.truncate(need);
+                EvalResult::from_episodes(e.version, e.global_step, &e.episodes)
             })
             .collect()
     }
@@ -563,6 +591,12 @@ async fn run_loop(lp: &mut Loop, restored: Option<(Algo, TrainState)>) -> Result
             };
             let Some(r) = lp.handle(event, Some(&algo.spaces)).await? else { continue };
             let spaces = (algo.spaces.obs_dim, algo.spaces.act_dim);
+            if !lp.actors.contains_key(&r.actor_id) {
+                // Only an actor whose Hello was accepted may fill a share of the batch: a valid
+                // certificate alone must not let a client train the policy on its data.
+                Counters::bump(&lp.counters.refused, 1);
+                continue;
+            }
             let admitted = admit_chunk(&lp.counters, spaces, v, &r, cfg.rollout.mode, cfg.rollout.max_policy_lag);
             lp.chunk_outcome(&r.actor_id, admitted, r.policy_version < v);
             if !admitted {
@@ -698,10 +732,10 @@ fn write_snapshot(run_dir: &std::path::Path, algo: &Algo, states: &[f32], state:
 }
 
 async fn final_eval(lp: &mut Loop, state: &TrainState) -> Result<Option<EvalResult>> {
-    let Some(id) = lp.request_eval(state.version, state.global_step).await? else {
+    if lp.request_eval(state.version, state.global_step).await?.is_none() {
         tracing::warn!("no live actor for the final evaluation");
         return Ok(None);
-    };
+    }
     lp.progress.set_message(format!("evaluating πi v{} ({} episodes)", state.version, lp.cfg.eval.episodes));
     let deadline = Instant::now() + Duration::from_secs(lp.cfg.eval.timeout_s);
     loop {
@@ -710,8 +744,12 @@ async fn final_eval(lp: &mut Loop, state: &TrainState) -> Result<Option<EvalResu
             std::fs::write(lp.run_dir.join("eval.json"), serde_json::to_vec_pretty(&ev)?)?;
             return Ok(Some(ev));
         }
-        if Instant::now() > deadline || !lp.evals.contains_key(&id) {
+        if Instant::now() > deadline {
             bail!("the final evaluation did not finish within {} s (eval.timeout_s)", lp.cfg.eval.timeout_s);
+        }
+        if !lp.evals.values().any(|e| e.version == state.version) {
+            // Its actor left with no other live one to take it over: ask whoever comes back.
+            lp.request_eval(state.version, state.global_step).await?;
         }
         if let Some(e) = lp.next_event(Duration::from_millis(200)).await? {
             lp.handle(e, None).await?;
