@@ -39,7 +39,8 @@ def machine() -> dict:
             "avx512": "avx512f" in flags, "loadavg_1m": os.getloadavg()[0]}
 
 
-def write_result(name: str, figures: dict, notes: str = "") -> Path:
+def write_result(name: str, figures: dict, notes: str = "", path: Path | None = None) -> Path:
+    """Writes bench/results/<name>.json (or ``path``: a scratch file for a trial run) and prints it."""
     commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
     # Results files themselves do not make the code dirty.
     dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".", ":!bench/results"],
@@ -53,7 +54,7 @@ def write_result(name: str, figures: dict, notes: str = "") -> Path:
         "figures": figures,
         "notes": notes,
     }
-    path = ROOT / "bench" / "results" / f"{name}.json"
+    path = Path(path) if path else ROOT / "bench" / "results" / f"{name}.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     text = dumps(out)
     path.write_text(text + "\n")

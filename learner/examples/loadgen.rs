@@ -9,6 +9,9 @@
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
+#[path = "support/chunks.rs"]
+mod chunks;
+
 use anyhow::{anyhow, Result};
 use clap::Parser;
 use serde_json::json;
@@ -46,47 +49,12 @@ struct Args {
 }
 
 fn hello(actor: &str, a: &Args) -> Hello {
-    Hello {
-        actor_id: actor.into(),
-        env_id: "Loadgen-v0".into(),
-        num_envs: a.k,
-        obs_dim: a.obs_dim,
-        act_dim: a.act_dim,
-        act_low: vec![-1.0; a.act_dim as usize],
-        act_high: vec![1.0; a.act_dim as usize],
-        seed: 0,
-        host: "loadgen".into(),
-        pid: std::process::id(),
-        software: "loadgen".into(),
-    }
+    chunks::hello(actor, "Loadgen-v0", "loadgen", a.k, a.obs_dim, a.act_dim)
 }
 
-/// A valid chunk of policy version 0 with two episode ends, values varying so nothing is constant.
+/// A valid chunk of `actor` (support/chunks.rs) in this run's shape.
 fn chunk(actor: &str, a: &Args) -> Rollout {
-    let (t, k, d, n) = (a.t as usize, a.k as usize, a.obs_dim as usize, (a.t * a.k) as usize);
-    let f = |len: usize, s: f32| -> Vec<f32> { (0..len).map(|i| (i as f32 * 0.37 + s).sin()).collect() };
-    let mut terminated = vec![0u8; n];
-    let mut truncated = vec![0u8; n];
-    terminated[n / 3] = 1;
-    truncated[n - 1] = 1;
-    Rollout {
-        actor_id: actor.into(),
-        policy_version: 0,
-        chunk_seq: 0,
-        t: a.t,
-        k: a.k,
-        obs_dim: a.obs_dim,
-        act_dim: a.act_dim,
-        obs: f((t + 1) * k * d, 0.1),
-        actions: f(n * a.act_dim as usize, 0.2),
-        behavior_logp: f(n, 0.3),
-        selected: vec![0; n],
-        kl: f(n, 0.4).iter().map(|x| x.abs()).collect(),
-        rewards: f(n, 0.5),
-        terminated,
-        truncated,
-        final_obs: f(2 * d, 0.6),
-    }
+    chunks::chunk(actor, a.t, a.k, a.obs_dim, a.act_dim)
 }
 
 /// Every kind of bad input the learner must count and drop, each as (name, key actor, bytes).
