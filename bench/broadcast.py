@@ -79,7 +79,10 @@ class Load:
 
     def sample(self) -> None:
         self.loadavg.append(os.getloadavg()[0])
-        self.t1, self.c1, self.h1 = time.monotonic(), {k: cpu_s(p) for k, p in self.pids.items()}, self._host()
+        # A process that has exited reads 0: keep its last reading.
+        prev = getattr(self, "c1", self.c0)
+        self.t1, self.h1 = time.monotonic(), self._host()
+        self.c1 = {k: max(cpu_s(p), prev[k]) for k, p in self.pids.items()}
 
     def report(self) -> dict:
         dt = max(self.t1 - self.t0, 1e-9)
@@ -212,8 +215,8 @@ def full_one(n: int, a, work: Path) -> dict:
         steady = jsonl(run_dir / "metrics.jsonl")[a.full_warmup - 1:]
         rep = load.report()
         actor_pct = [v for k, v in rep["cpu_pct"].items() if k.startswith("actor")]
-        return {"actors": n, "iterations": len(steady) + a.full_warmup - 1, "versions_measured": a.full_iterations,
-                **stats(lat), "expected_samples": n * a.full_iterations,
+        return {"actors": n, "iterations": len(steady) + a.full_warmup - 1, "versions_measured": a.full_iterations + 1,
+                **stats(lat), "expected_samples": n * (a.full_iterations + 1),  # versions warmup..last, the last one after the final update
                 "sps": round((steady[-1]["global_step"] - steady[0]["global_step"]) / (steady[-1]["wall_s"] - steady[0]["wall_s"]), 1),
                 "update_s_mean": round(float(np.mean([r["time/update_s"] for r in steady[1:]])), 3),
                 "learner_cpu_pct": rep["cpu_pct"]["learner"], "router_cpu_pct": rep["cpu_pct"]["router"],

@@ -92,15 +92,16 @@ def one_run(name: str, flood: bool, a, work: Path) -> dict:
                                             "--oversized-every", a.oversized_every], flood_log)
             log(f"{name}: flooder started on {lab.ip('flooder')} as {FLOODER}")
         stop_at = a.iterations - a.stop_before
-        peak, rows, last_print = 0.0, 0, 0
+        peak, rows, last_print, stopping = 0.0, 0, 0, False
         deadline = time.monotonic() + a.timeout
         while learner.poll() is None:
             if time.monotonic() > deadline:
                 raise RuntimeError(f"{name}: learner still running after {a.timeout:.0f} s; logs in {work}")
             peak = max(peak, hwm_mb(learner.pid) or 0.0)
             rows = len(jsonl(run_dir / "metrics.jsonl"))
-            if flooder is not None and flooder.poll() is None and rows >= stop_at:
-                os.kill(flooder.pid, signal.SIGINT)
+            if flooder is not None and not stopping and rows >= stop_at:
+                os.kill(flooder.pid, signal.SIGINT)  # it stops between two puts and prints what it sent
+                stopping = True
                 log(f"{name}: iteration {rows} of {a.iterations}: flooder stopped")
             if flooder is not None and flooder.poll() is not None and flooder.returncode != 0:
                 raise RuntimeError(f"{name}: the flooder exited {flooder.returncode}:\n{flood_log.read_text()[-2000:]}")
