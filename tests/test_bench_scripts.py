@@ -1,0 +1,59 @@
+"""bench/broadcast.py and bench/flood.py (issue 18, items 6 and 7): their options, flood.py's
+bookkeeping, and broadcast.py end to end at a tiny size on the multi-host harness (root and
+network namespaces, else skipped). The full-size runs are the lead's, on a quiet machine."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "bench"))
+sys.path.insert(0, str(ROOT / "deploy" / "multihost"))
+import netns  # noqa: E402
+
+BROADCAST_BIN = ROOT / "target" / "release" / "examples" / "broadcast"
+RESULT = ROOT / "bench" / "results" / "broadcast-latency.json"
+
+
+@pytest.mark.parametrize("script", ["broadcast.py", "flood.py"])
+def test_help(script):
+    r = subprocess.run([sys.executable, str(ROOT / "bench" / script), "--help"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert "--out" in r.stdout
+
+
+def test_flood_counts_sent_against_counted():
+    import flood
+    base = {"last_row_ingest": {"ingest/invalid": 0, "ingest/refused": 0, "ingest/dropped_overflow": 0}}
+    run = {"last_row_ingest": {"ingest/invalid": 7, "ingest/invalid_bad_magic": 4, "ingest/invalid_shape": 3,
+                               "ingest/invalid_malformed": 1, "ingest/refused": 5, "ingest/dropped_overflow": 2},
+           "flooder": {"expected_counters": {"invalid_bad_magic": 4, "invalid_shape": 4, "refused": 7}}}
+    c = flood.counters(base, run)
+    assert c["by_counter"]["invalid_bad_magic"] == {"sent": 4, "counted": 4, "missing": 0}
+    assert c["by_counter"]["invalid_shape"]["missing"] == 1
+    assert c["by_counter"]["refused"]["counted"] == 7  # refused + evicted from the flooder's lane
+    assert c["unexpected"] == {"invalid_malformed": 1}
+    row = {"iteration": 3, "wall_s": 1.0, "time/sps": 5.0, "ingest/mb": 2.0, "losses/policy": 0.1}
+    assert flood.comparable(row) == {"iteration": 3, "losses/policy": 0.1}
+
+
+@pytest.mark.skipif(netns.available() is not None, reason=f"multi-host harness unavailable: {netns.available()}")
+@pytest.mark.skipif(not BROADCAST_BIN.exists(), reason=f"{BROADCAST_BIN} not built (cargo test --release builds it)")
+def test_broadcast_receivers_only_tiny(tmp_path):
+    out = tmp_path / "broadcast.json"
+    r = subprocess.run([sys.executable, str(ROOT / "bench" / "broadcast.py"), "--parts", "receivers", "--receivers", "1", "2",
+                        "--versions", "5", "--interval-ms", "20", "--out", str(out), "--carry-from", str(RESULT)],
+                       capture_output=True, text=True, timeout=180)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    fig = json.loads(out.read_text())["figures"]
+    assert fig["payload_bytes"] > 40_000  # two 11-64-64-3 policies
+    assert set(fig["receivers_only"]["p99_ms"]) == {"1", "2"}
+    for n, row in fig["receivers_only"]["by_n"].items():
+        assert row["lost"] == 0 and row["undecodable"] == 0 and row["samples"] == int(n) * 5
+    old = json.loads(RESULT.read_text())["figures"]
+    assert fig["p99_ms"] == old["p99_ms"] and fig["by_actors"] == old["by_actors"]  # carried over unchanged
