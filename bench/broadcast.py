@@ -184,16 +184,17 @@ def full_one(n: int, a, work: Path) -> dict:
     run = f"bcast-full-{n}-{os.getpid()}"
     hosts = ["router", "learner"] + [f"actor{i}" for i in range(n)]
     with netns.Lab(hosts) as lab:
-        c = Cluster(lab, work, run, n, a.learner_bin, a.python)
+        c = Cluster(lab, work, run, n, a.learner_bin, a.python, learner_routes=a.full_learner_routes)
         c.env.update(RUST_LOG="info,zenoh=warn,valex_learner::broadcast=debug")
-        router = c.start_router()
+        router = None if a.full_learner_routes else c.start_router()
         run_dir = work / "run"
         learner = c.start_learner(run_dir, "--config", str(FULL_CONFIG), "--name", run, "--set", f"rollout.actors={n}",
                                   "--set", f"run.seed={a.seed}", "--total-steps", str(2048 * iterations))
         wlogs = [work / f"weights-{i}.log" for i in range(n)]
         actors = [c.start_actor(i, "Hopper-v5", num_envs=1, extra=["--weights-log", wlogs[i], "--log-every", "50"])
                   for i in range(n)]
-        load = Load({"learner": learner.pid, "router": router.pid, **{f"actor{i}": p.pid for i, p in enumerate(actors)}})
+        load = Load({"learner": learner.pid, **({"router": router.pid} if router else {}),
+                     **{f"actor{i}": p.pid for i, p in enumerate(actors)}})
         started, deadline = False, time.monotonic() + a.timeout
         rows = 0
         while learner.poll() is None:
@@ -219,7 +220,7 @@ def full_one(n: int, a, work: Path) -> dict:
                 **stats(lat), "expected_samples": n * (a.full_iterations + 1),  # versions warmup..last, the last one after the final update
                 "sps": round((steady[-1]["global_step"] - steady[0]["global_step"]) / (steady[-1]["wall_s"] - steady[0]["wall_s"]), 1),
                 "update_s_mean": round(float(np.mean([r["time/update_s"] for r in steady[1:]])), 3),
-                "learner_cpu_pct": rep["cpu_pct"]["learner"], "router_cpu_pct": rep["cpu_pct"]["router"],
+                "learner_cpu_pct": rep["cpu_pct"]["learner"], "router_cpu_pct": rep["cpu_pct"].get("router"),
                 "actor_cpu_pct_mean": round(float(np.mean(actor_pct)), 1), "host_busy_pct": rep["host_busy_pct"],
                 "loadavg_1m_mean": rep["loadavg_1m_mean"], "loadavg_1m_max": rep["loadavg_1m_max"], "window_s": rep["window_s"]}
 
@@ -262,6 +263,8 @@ def main(argv=None) -> int:
     ap.add_argument("--full-actors", type=int, nargs="+", default=[1, 2, 4, 8])
     ap.add_argument("--full-iterations", type=int, default=60, help="measured iterations (versions) per N")
     ap.add_argument("--full-warmup", type=int, default=3, help="iterations left out (actors joining)")
+    ap.add_argument("--full-learner-routes", action="store_true",
+                    help="full_actors with the learner as the router (bench/scaling.py's topology) instead of the router host")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--timeout", type=float, default=3600, help="seconds per full-actors run")
     add_program_args(ap)
@@ -306,7 +309,8 @@ def main(argv=None) -> int:
                        "max_ms": {k: v["max_ms"] for k, v in f.items()},
                        "loadavg_1m_mean": {k: v["loadavg_1m_mean"] for k, v in f.items()},
                        "host_busy_pct": {k: v["host_busy_pct"] for k, v in f.items()},
-                       "config": "configs/hopper-m2.toml", "seed": a.seed, "by_actors": f}}
+                       "config": "configs/hopper-m2.toml", "seed": a.seed,
+                       "topology": "learner routes" if a.full_learner_routes else "router host", "by_actors": f}}
         write_result("broadcast-latency", figures, path=a.out, notes=(
             "Top-level actors, by_actors, p50_ms, p99_ms and target_p99_ms are carried over unchanged from "
             "bench/scaling.py's valex/Sleep-v0 run (sleep_v0_source): 1-16 Python actor processes on 2 cores, learner "

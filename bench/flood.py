@@ -38,6 +38,7 @@ import netns  # noqa: E402
 from books import audit, jsonl  # noqa: E402
 from cluster import Cluster, add_program_args, lab_ready, wait_for  # noqa: E402
 from common import ROOT, write_result  # noqa: E402
+from scaling import cpu_s  # noqa: E402
 
 CONFIG = ROOT / "configs" / "hopper-m1.toml"
 FLOODER = "actor-9"
@@ -92,6 +93,10 @@ def one_run(name: str, flood: bool, a, work: Path) -> dict:
                                             "--oversized-every", a.oversized_every], flood_log)
             log(f"{name}: flooder started on {lab.ip('flooder')} as {FLOODER}")
         stop_at = a.iterations - a.stop_before
+        # CPU shares from the join to the flood's end (the same span in the baseline), 100 = one core.
+        pids = {"learner": learner.pid, "actor-0": actors[0].pid, "actor-1": actors[1].pid,
+                **({"flooder": flooder.pid} if flooder else {})}
+        t0, c0, cpu = time.monotonic(), {k: cpu_s(p) for k, p in pids.items()}, None
         peak, rows, last_print, stopping = 0.0, 0, 0, False
         deadline = time.monotonic() + a.timeout
         while learner.poll() is None:
@@ -99,6 +104,9 @@ def one_run(name: str, flood: bool, a, work: Path) -> dict:
                 raise RuntimeError(f"{name}: learner still running after {a.timeout:.0f} s; logs in {work}")
             peak = max(peak, hwm_mb(learner.pid) or 0.0)
             rows = len(jsonl(run_dir / "metrics.jsonl"))
+            if cpu is None and rows >= stop_at:
+                dt = time.monotonic() - t0
+                cpu = {k: round(100.0 * (cpu_s(p) - c0[k]) / dt, 1) for k, p in pids.items()}
             if flooder is not None and not stopping and rows >= stop_at:
                 os.kill(flooder.pid, signal.SIGINT)  # it stops between two puts and prints what it sent
                 stopping = True
@@ -130,7 +138,7 @@ def one_run(name: str, flood: bool, a, work: Path) -> dict:
         "collect_s_mean": round(sum(r["time/collect_s"] for r in rows[a.warmup:stop_at]) / (stop_at - a.warmup), 3),
         "update_s_mean": round(sum(r["time/update_s"] for r in rows[a.warmup:stop_at]) / (stop_at - a.warmup), 3),
         "last_row_ingest": {k: v for k, v in rows[-1].items() if k.startswith("ingest/")},
-        "books_problems": problems, "flooder": sent,
+        "books_problems": problems, "flooder": sent, "cpu_pct": cpu,
         "comparable_rows": [comparable(r) for r in rows],
     }
     summary_file.write_text(json.dumps(summary))
@@ -206,26 +214,31 @@ def main(argv=None) -> int:
         "books_problems": (base["books_problems"] + flood["books_problems"])[:10],
         "all_counted": all(v["missing"] == 0 for v in ctr["by_counter"].values()) and not ctr["unexpected"],
         "counters": ctr,
-        "flooder": {k: f[k] for k in ("seconds", "messages", "bytes", "msgs_per_s", "mb_per_s", "sent")},
+        "flooder": {k: f.get(k) for k in ("seconds", "messages", "bytes", "msgs_per_s", "mb_per_s", "link_losses",
+                                          "unrouted_s", "put_errors", "sent")},
         "sps": {"baseline": base["sps"], "flooded": flood["sps"], "window_iterations": flood["sps_window"]},
         "collect_s_mean": {"baseline": base["collect_s_mean"], "flooded": flood["collect_s_mean"]},
         "update_s_mean": {"baseline": base["update_s_mean"], "flooded": flood["update_s_mean"]},
+        "cpu_pct": {"baseline": base["cpu_pct"], "flooded": flood["cpu_pct"]},
         "iterations": a.iterations, "seed": a.seed, "topology": "router host" if a.router_host else "learner routes",
     }, path=a.out, notes=(
         "configs/hopper-m1.toml, rollout.actors = 2 (one Hopper-v5 env each, T = 1024), sync, run.seed = seed, run "
         "twice on the multi-host harness (TLS, mutual authentication, default-deny ACL; learner as the router unless "
         "topology says otherwise). The flooder (learner/examples/flooder.rs) holds a valid certificate of its own "
         "(actor-9, in the ACL), never sends a Hello, and puts as fast as one client can (blocking congestion "
-        "control, none dropped at its side) on its own rollout key: garbage, truncated, short header, wrong protocol "
+        "control) on its own rollout key, only while zenoh has a route to the learner's subscriber: garbage, truncated, short header, wrong protocol "
         "version, unknown kind, a Hello, NaN, wrong shape, bad flag, impersonation of actor-0, wrong spaces, a "
         "future policy version, and every oversized_every-th an oversized (64 MiB + 1) payload; from both honest "
-        "actors' join until iteration iterations - 2, so everything it sent is drained before the last row. "
+        "actors' join until iteration iterations - 2, so everything it sent is drained before the last row. zenoh closes a link on which a blocking put waited "
+        "5 s (wait_before_close) and the client reconnects: flooder.link_losses counts those, and what was in the "
+        "link's queue then is lost (sent but never counted: counters.*.missing). "
         "counters: per learner counter, what the flooder expected (worked out with the protocol crate) against the "
         "flood run's last row (ingest/invalid_<reason>; decodable chunks end in ingest/refused or, evicted from the "
         "flooder's queue lane, ingest/dropped_overflow). others_throughput_ratio = run SPS (global steps / wall s "
         "over sps.window_iterations) flooded / baseline. peak_rss_mb = VmHWM of the learner. metrics_unchanged: "
         "every metrics.jsonl row equal once time/*, wall_s and ingest/* are dropped. books_ok: books.audit, every "
-        "trained chunk an honest actor's."))
+        "trained chunk an honest actor's. cpu_pct: CPU seconds per wall second (100 = one core) of each process "
+        "from the honest actors' join to the flood's end, and over the same span of the baseline."))
     return 0
 
 

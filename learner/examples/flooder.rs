@@ -18,6 +18,7 @@
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -139,6 +140,8 @@ async fn main() -> Result<()> {
     ] {
         config.insert_json5(k, &v).map_err(|e| anyhow!("zenoh config {k} = {v}: {e}"))?;
     }
+    // zenoh's own warnings and errors (a link closed after a put blocked too long) go to the log.
+    zenoh::init_log_from_env_or("error");
     let session = zenoh::open(config).await.map_err(|e| anyhow!("{e}")).with_context(|| format!("connecting to {}", a.connect))?;
     let key = keys::rollout(&a.run, &a.actor);
     // Block, as an actor's rollout publisher does: as fast as the link takes them, none dropped here.
@@ -165,6 +168,16 @@ async fn main() -> Result<()> {
     let mut sent: BTreeMap<&str, u64> = BTreeMap::new();
     let mut by_counter: BTreeMap<String, u64> = BTreeMap::new();
     let (mut n, mut bytes) = (0u64, 0u64);
+    let routed = Arc::new(AtomicBool::new(false));
+    let listener = {
+        let routed = routed.clone();
+        publisher
+            .matching_listener()
+            .callback(move |m: zenoh::matching::MatchingStatus| routed.store(m.matching(), Ordering::Relaxed))
+            .await
+            .map_err(|e| anyhow!("matching listener on {key}: {e}"))?
+    };
+    let (mut was_routed, mut link_losses, mut put_errors, mut unrouted) = (false, 0u64, 0u64, Duration::ZERO);
     let started = Instant::now();
     let mut next_progress = Duration::from_secs_f64(a.progress_every);
     eprintln!("flooder: {} kinds on {key} via {}", payloads.len() + 1, a.connect);
@@ -177,7 +190,29 @@ async fn main() -> Result<()> {
         if let Some(why) = *stop.lock().expect("stop lock") {
             break why;
         }
-        publisher.put(payload.clone()).await.map_err(|e| anyhow!("put: {e}"))?;
+        // Without a route to the learner's subscriber (the link is down: zenoh closes a link on
+        // which a blocking put waited `wait_before_close`, 5 s, and the client reconnects), a
+        // put goes nowhere at no cost: wait for the route instead of counting it as sent.
+        if !routed.load(Ordering::Relaxed) {
+            if was_routed {
+                link_losses += 1;
+                eprintln!("flooder: no route to a subscriber after {n} messages (link lost); waiting");
+            }
+            was_routed = false;
+            let t = Instant::now();
+            tokio::time::sleep(Duration::from_millis(5)).await;
+            unrouted += t.elapsed();
+            continue;
+        }
+        if !was_routed {
+            eprintln!("flooder: routed to a subscriber ({:.1} s without one so far)", unrouted.as_secs_f64());
+        }
+        was_routed = true;
+        if let Err(e) = publisher.put(payload.clone()).await {
+            put_errors += 1;
+            eprintln!("flooder: put failed: {e}");
+            continue;
+        }
         n += 1;
         bytes += payload.len() as u64;
         *sent.entry(kind).or_default() += 1;
@@ -192,11 +227,13 @@ async fn main() -> Result<()> {
         }
     };
     let seconds = started.elapsed().as_secs_f64();
+    drop(listener);
     tokio::time::sleep(Duration::from_secs(1)).await; // let the last puts leave before closing
     let _ = session.close().await;
     println!(
         "{}",
         json!({ "stopped_by": stopped_by, "seconds": seconds, "messages": n, "bytes": bytes,
+                "link_losses": link_losses, "unrouted_s": unrouted.as_secs_f64(), "put_errors": put_errors,
                 "msgs_per_s": n as f64 / seconds, "mb_per_s": bytes as f64 / seconds / 1e6,
                 "sent": sent, "expected_counters": by_counter, "key": key })
     );
