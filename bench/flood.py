@@ -77,6 +77,8 @@ def one_run(name: str, flood: bool, a, work: Path) -> dict:
     hosts = ["router", "learner", "actor0", "actor1", "flooder"]
     with netns.Lab(hosts) as lab:
         c = Cluster(lab, work, run, 2, a.learner_bin, a.python, extra=(FLOODER,), learner_routes=not a.router_host)
+        if a.zenoh_log:
+            c.env["RUST_LOG"] = f"info,zenoh={a.zenoh_log}"
         if a.router_host:
             c.start_router()
         run_dir = work / "run"
@@ -90,7 +92,7 @@ def one_run(name: str, flood: bool, a, work: Path) -> dict:
         if flood:
             flooder = lab.start("flooder", [a.flooder_bin, "--connect", c.endpoint, "--zenoh-config", c.config(FLOODER),
                                             "--run", run, "--actor", FLOODER, "--victim", HONEST[0],
-                                            "--oversized-every", a.oversized_every], flood_log)
+                                            "--oversized-every", a.oversized_every], flood_log, env=c.env)
             log(f"{name}: flooder started on {lab.ip('flooder')} as {FLOODER}")
         stop_at = a.iterations - a.stop_before
         # CPU shares from the join to the flood's end (the same span in the baseline), 100 = one core.
@@ -139,6 +141,9 @@ def one_run(name: str, flood: bool, a, work: Path) -> dict:
         "update_s_mean": round(sum(r["time/update_s"] for r in rows[a.warmup:stop_at]) / (stop_at - a.warmup), 3),
         "last_row_ingest": {k: v for k, v in rows[-1].items() if k.startswith("ingest/")},
         "books_problems": problems, "flooder": sent, "cpu_pct": cpu,
+        # Honest actors whose liveliness token dropped (the learner logs "actor X left").
+        "honest_flaps": sum(c.log("learner").read_text().count(f"actor {h} left") for h in HONEST),
+        "flooder_link_closures_seen_by_learner": c.log("learner").read_text().count("TX task failed"),
         "comparable_rows": [comparable(r) for r in rows],
     }
     summary_file.write_text(json.dumps(summary))
@@ -161,6 +166,8 @@ def counters(base: dict, flood: dict) -> dict:
         out[counter] = {"sent": n, "counted": counted, "missing": n - counted}
     unexpected = {k[len("ingest/"):]: delta(k[len("ingest/"):]) for k in got
                   if k.startswith("ingest/invalid_") and k[len("ingest/"):] not in expected and delta(k[len("ingest/"):])}
+    for v in out.values():
+        v["counted_share"] = round(v["counted"] / v["sent"], 4) if v["sent"] else None
     return {"by_counter": out, "unexpected": unexpected,
             "sent_total": sum(expected.values()), "counted_total": sum(v["counted"] for v in out.values()),
             "dropped_overflow": delta("dropped_overflow"), "stale": delta("stale"), "invalid": delta("invalid")}
@@ -176,6 +183,7 @@ def main(argv=None) -> int:
     ap.add_argument("--oversized-every", type=int, default=100, help="one oversized payload per this many messages")
     ap.add_argument("--router-host", action="store_true",
                     help="route through `valex-learner router` on its own host (default: the learner is the router)")
+    ap.add_argument("--zenoh-log", metavar="LEVEL", help="zenoh's log level in the learner's and flooder's logs (default warn)")
     ap.add_argument("--timeout", type=float, default=3600, help="seconds per run")
     add_program_args(ap)
     ap.add_argument("--flooder-bin", type=Path, default=ROOT / "target/release/examples/flooder",
@@ -213,6 +221,10 @@ def main(argv=None) -> int:
         "books_ok": not base["books_problems"] and not flood["books_problems"],
         "books_problems": (base["books_problems"] + flood["books_problems"])[:10],
         "all_counted": all(v["missing"] == 0 for v in ctr["by_counter"].values()) and not ctr["unexpected"],
+        # Every count in its right counter and none over what was sent; a lost link loses what it held.
+        "counters_consistent": not ctr["unexpected"] and all(0 <= v["missing"] for v in ctr["by_counter"].values())
+                               and (f.get("link_losses") or all(v["missing"] == 0 for v in ctr["by_counter"].values())),
+        "honest_flaps": {"baseline": base.get("honest_flaps"), "flooded": flood.get("honest_flaps")},
         "counters": ctr,
         "flooder": {k: f.get(k) for k in ("seconds", "messages", "bytes", "msgs_per_s", "mb_per_s", "link_losses",
                                           "unrouted_s", "put_errors", "sent")},
@@ -231,7 +243,9 @@ def main(argv=None) -> int:
         "future policy version, and every oversized_every-th an oversized (64 MiB + 1) payload; from both honest "
         "actors' join until iteration iterations - 2, so everything it sent is drained before the last row. zenoh closes a link on which a blocking put waited "
         "5 s (wait_before_close) and the client reconnects: flooder.link_losses counts those, and what was in the "
-        "link's queue then is lost (sent but never counted: counters.*.missing). "
+        "link's queue then is lost (sent but never counted: counters.*.missing); counters_consistent = every "
+        "message in the counter its kind belongs to, none counted twice, none missing unless a link was lost. "
+        "honest_flaps: 'actor X left' lines of the honest actors in the learner's log. "
         "counters: per learner counter, what the flooder expected (worked out with the protocol crate) against the "
         "flood run's last row (ingest/invalid_<reason>; decodable chunks end in ingest/refused or, evicted from the "
         "flooder's queue lane, ingest/dropped_overflow). others_throughput_ratio = run SPS (global steps / wall s "

@@ -34,7 +34,7 @@ def test_flood_counts_sent_against_counted():
                                "ingest/invalid_malformed": 1, "ingest/refused": 5, "ingest/dropped_overflow": 2},
            "flooder": {"expected_counters": {"invalid_bad_magic": 4, "invalid_shape": 4, "refused": 7}}}
     c = flood.counters(base, run)
-    assert c["by_counter"]["invalid_bad_magic"] == {"sent": 4, "counted": 4, "missing": 0}
+    assert c["by_counter"]["invalid_bad_magic"] == {"sent": 4, "counted": 4, "missing": 0, "counted_share": 1.0}
     assert c["by_counter"]["invalid_shape"]["missing"] == 1
     assert c["by_counter"]["refused"]["counted"] == 7  # refused + evicted from the flooder's lane
     assert c["unexpected"] == {"invalid_malformed": 1}
