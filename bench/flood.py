@@ -64,6 +64,29 @@ def comparable(row: dict) -> dict:
     return {k: v for k, v in row.items() if not (k.startswith(("time/", "ingest/")) or k == "wall_s")}
 
 
+def merge_flooders(logs: list, crashes: list) -> dict:
+    """The totals of every flooder process: each one's last JSON line (its final totals, or for
+    one that died, those of its last progress line: what it sent after that is not known)."""
+    total = {"messages": 0, "bytes": 0, "link_losses": 0, "unrouted_s": 0.0, "put_errors": 0, "seconds": 0.0,
+             "sent": {}, "expected_counters": {}}
+    for f_log in logs:
+        lines = [l for l in f_log.read_text(errors="replace").splitlines() if l.startswith("{")]
+        if not lines:
+            continue  # died before its first progress line
+        last = json.loads(lines[-1])
+        for k in ("messages", "bytes", "link_losses", "unrouted_s", "put_errors", "seconds"):
+            total[k] += last.get(k) or 0
+        for k in ("sent", "expected_counters"):
+            for kind, n in last[k].items():
+                total[k][kind] = total[k].get(kind, 0) + n
+    if not total["messages"]:
+        raise RuntimeError(f"the flooder printed no totals:\n{logs[-1].read_text(errors='replace')[-2000:]}")
+    total["msgs_per_s"] = total["messages"] / total["seconds"]
+    total["mb_per_s"] = total["bytes"] / total["seconds"] / 1e6
+    total.update(processes=len(logs), crashes=crashes, counts_exact=not crashes)
+    return total
+
+
 def one_run(name: str, flood: bool, a, work: Path) -> dict:
     """One training run in a fresh lab; returns its summary (also written to work/summary.json)."""
     summary_file = work / "summary.json"
@@ -88,33 +111,52 @@ def one_run(name: str, flood: bool, a, work: Path) -> dict:
         procs = [learner, *actors]
         wait_for(f"{name}: both honest actors joined",
                  lambda: all(f"actor {h} joined" in c.log("learner").read_text() for h in HONEST), 180, procs)
-        flooder, flood_log = None, work / "flooder.log"
+        # A flooder that dies (zenoh-link-tls corrupts its TLS state under load, eclipse-zenoh/zenoh#2557)
+        # is started again, as an attacker would; its last totals line counts (see merge_flooders).
+        floods: list = []  # [process, log, last CPU seconds read, handled]
+
+        def start_flooder() -> None:
+            f_log = work / f"flooder-{len(floods)}.log"
+            p = lab.start("flooder", [a.flooder_bin, "--connect", c.endpoint, "--zenoh-config", c.config(FLOODER),
+                                      "--run", run, "--actor", FLOODER, "--victim", HONEST[0],
+                                      "--oversized-every", a.oversized_every, "--progress-every", 0.5], f_log, env=c.env)
+            floods.append([p, f_log, 0.0, False])
         if flood:
-            flooder = lab.start("flooder", [a.flooder_bin, "--connect", c.endpoint, "--zenoh-config", c.config(FLOODER),
-                                            "--run", run, "--actor", FLOODER, "--victim", HONEST[0],
-                                            "--oversized-every", a.oversized_every], flood_log, env=c.env)
+            start_flooder()
             log(f"{name}: flooder started on {lab.ip('flooder')} as {FLOODER}")
         stop_at = a.iterations - a.stop_before
         # CPU shares from the join to the flood's end (the same span in the baseline), 100 = one core.
-        pids = {"learner": learner.pid, "actor-0": actors[0].pid, "actor-1": actors[1].pid,
-                **({"flooder": flooder.pid} if flooder else {})}
+        pids = {"learner": learner.pid, "actor-0": actors[0].pid, "actor-1": actors[1].pid}
         t0, c0, cpu = time.monotonic(), {k: cpu_s(p) for k, p in pids.items()}, None
-        peak, rows, last_print, stopping = 0.0, 0, 0, False
+        peak, rows, last_print, stopping, crashes = 0.0, 0, 0, False, []
         deadline = time.monotonic() + a.timeout
         while learner.poll() is None:
             if time.monotonic() > deadline:
                 raise RuntimeError(f"{name}: learner still running after {a.timeout:.0f} s; logs in {work}")
             peak = max(peak, hwm_mb(learner.pid) or 0.0)
             rows = len(jsonl(run_dir / "metrics.jsonl"))
+            for f in floods:
+                f[2] = max(f[2], cpu_s(f[0].pid)) if f[0].poll() is None else f[2]
             if cpu is None and rows >= stop_at:
                 dt = time.monotonic() - t0
                 cpu = {k: round(100.0 * (cpu_s(p) - c0[k]) / dt, 1) for k, p in pids.items()}
-            if flooder is not None and not stopping and rows >= stop_at:
-                os.kill(flooder.pid, signal.SIGINT)  # it stops between two puts and prints what it sent
+                if floods:
+                    cpu["flooder"] = round(100.0 * sum(f[2] for f in floods) / dt, 1)
+            if floods and not stopping and rows >= stop_at:
+                if floods[-1][0].poll() is None:
+                    os.kill(floods[-1][0].pid, signal.SIGINT)  # it stops between two puts and prints what it sent
                 stopping = True
                 log(f"{name}: iteration {rows} of {a.iterations}: flooder stopped")
-            if flooder is not None and flooder.poll() is not None and flooder.returncode != 0:
-                raise RuntimeError(f"{name}: the flooder exited {flooder.returncode}:\n{flood_log.read_text()[-2000:]}")
+            for f in floods:
+                if not f[3] and f[0].poll() is not None and f[0].returncode != 0:
+                    f[3] = True
+                    text = f[1].read_text(errors="replace")
+                    why = next((l.strip() for l in text.splitlines() if "memory allocation" in l or "panicked" in l),
+                               f"exit {f[0].returncode}")
+                    crashes.append({"exit": f[0].returncode, "why": why[:200], "iteration": rows})
+                    log(f"{name}: the flooder died ({why[:120]}) at iteration {rows}" + ("" if stopping else "; starting it again"))
+                    if not stopping:
+                        start_flooder()
             if rows >= last_print + 10:
                 last_print = rows
                 log(f"{name}: iteration {rows} of {a.iterations}, learner VmHWM {peak:.0f} MB")
@@ -122,14 +164,11 @@ def one_run(name: str, flood: bool, a, work: Path) -> dict:
         if learner.returncode != 0:
             raise RuntimeError(f"{name}: learner exited {learner.returncode}:\n{c.log('learner').read_text()[-3000:]}")
         sent = None
-        if flooder is not None:
-            if flooder.poll() is None:
+        if floods:
+            if floods[-1][0].poll() is None:
                 raise RuntimeError(f"{name}: the flooder was still running when the learner finished "
                                    f"(--stop-before {a.stop_before} of {a.iterations} iterations?)")
-            lines = [l for l in flood_log.read_text().splitlines() if l.startswith("{")]
-            if not lines:
-                raise RuntimeError(f"{name}: the flooder printed no summary:\n{flood_log.read_text()[-2000:]}")
-            sent = json.loads(lines[-1])
+            sent = merge_flooders([f[1] for f in floods], crashes)
     rows = jsonl(run_dir / "metrics.jsonl")
     _, _, problems = audit(run_dir, HONEST)
     lo, hi = rows[a.warmup - 1], rows[stop_at - 1]
@@ -222,12 +261,14 @@ def main(argv=None) -> int:
         "books_problems": (base["books_problems"] + flood["books_problems"])[:10],
         "all_counted": all(v["missing"] == 0 for v in ctr["by_counter"].values()) and not ctr["unexpected"],
         # Every count in its right counter and none over what was sent; a lost link loses what it held.
-        "counters_consistent": not ctr["unexpected"] and all(0 <= v["missing"] for v in ctr["by_counter"].values())
-                               and (f.get("link_losses") or all(v["missing"] == 0 for v in ctr["by_counter"].values())),
+        # (a dead flooder's last interval is not in `sent`, so its missing may go below 0)
+        "counters_consistent": not ctr["unexpected"] and (bool(f["crashes"]) or (
+            all(0 <= v["missing"] for v in ctr["by_counter"].values())
+            and (bool(f.get("link_losses")) or all(v["missing"] == 0 for v in ctr["by_counter"].values())))),
         "honest_flaps": {"baseline": base.get("honest_flaps"), "flooded": flood.get("honest_flaps")},
         "counters": ctr,
         "flooder": {k: f.get(k) for k in ("seconds", "messages", "bytes", "msgs_per_s", "mb_per_s", "link_losses",
-                                          "unrouted_s", "put_errors", "sent")},
+                                          "unrouted_s", "put_errors", "processes", "crashes", "counts_exact", "sent")},
         "sps": {"baseline": base["sps"], "flooded": flood["sps"], "window_iterations": flood["sps_window"]},
         "collect_s_mean": {"baseline": base["collect_s_mean"], "flooded": flood["collect_s_mean"]},
         "update_s_mean": {"baseline": base["update_s_mean"], "flooded": flood["update_s_mean"]},
@@ -245,7 +286,10 @@ def main(argv=None) -> int:
         "5 s (wait_before_close) and the client reconnects: flooder.link_losses counts those, and what was in the "
         "link's queue then is lost (sent but never counted: counters.*.missing); counters_consistent = every "
         "message in the counter its kind belongs to, none counted twice, none missing unless a link was lost. "
-        "honest_flaps: 'actor X left' lines of the honest actors in the learner's log. "
+        "honest_flaps: 'actor X left' lines of the honest actors in the learner's log. A flooder process that "
+        "dies (flooder.crashes: zenoh-link-tls 1.10.2 reads and writes one rustls stream concurrently through an "
+        "UnsafeCell, eclipse-zenoh/zenoh#2557, which corrupts TLS state under this load) is started again; its "
+        "totals are those of its last progress line (every 0.5 s), so counts_exact is false then. "
         "counters: per learner counter, what the flooder expected (worked out with the protocol crate) against the "
         "flood run's last row (ingest/invalid_<reason>; decodable chunks end in ingest/refused or, evicted from the "
         "flooder's queue lane, ingest/dropped_overflow). others_throughput_ratio = run SPS (global steps / wall s "

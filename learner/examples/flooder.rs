@@ -8,8 +8,8 @@
 //! learner's ingest does (size limit, decode + validate, the key's actor): `ingest/invalid_<reason>`
 //! for what ingest refuses, `ingest/refused` for decodable chunks the runner refuses (wrong
 //! spaces, a version never published). Runs until `--seconds` pass or SIGINT/SIGTERM, printing a
-//! progress line on stderr every `--progress-every` s and, at the end, one JSON object on stdout:
-//! what was sent, by kind and by expected counter.
+//! progress line on stderr and the totals so far as JSON on stdout every `--progress-every` s, and
+//! the final totals (with `stopped_by`) on stdout: what was sent, by kind and by expected counter.
 //!
 //!     cargo run --release -p valex-learner --example flooder -- --connect tls/10.77.0.2:7447 \
 //!         --zenoh-config actor-9.json5 --run RUN --actor actor-9
@@ -179,6 +179,16 @@ async fn main() -> Result<()> {
     };
     let (mut was_routed, mut link_losses, mut put_errors, mut unrouted) = (false, 0u64, 0u64, Duration::ZERO);
     let started = Instant::now();
+    // What was sent so far: `stopped_by` is None on the progress lines, set on the last one.
+    macro_rules! totals {
+        ($stopped_by:expr) => {{
+            let seconds = started.elapsed().as_secs_f64();
+            json!({ "stopped_by": $stopped_by, "seconds": seconds, "messages": n, "bytes": bytes,
+                    "link_losses": link_losses, "unrouted_s": unrouted.as_secs_f64(), "put_errors": put_errors,
+                    "msgs_per_s": n as f64 / seconds, "mb_per_s": bytes as f64 / seconds / 1e6,
+                    "sent": &sent, "expected_counters": &by_counter, "key": &key })
+        }};
+    }
     let mut next_progress = Duration::from_secs_f64(a.progress_every);
     eprintln!("flooder: {} kinds on {key} via {}", payloads.len() + 1, a.connect);
     let stopped_by = loop {
@@ -222,20 +232,16 @@ async fn main() -> Result<()> {
             break "seconds";
         }
         if elapsed >= next_progress {
+            // The totals so far on stdout too: if the process dies (zenoh-link-tls corrupting its
+            // TLS state under load, eclipse-zenoh/zenoh#2557), bench/flood.py keeps the last ones.
             eprintln!("flooder: {n} messages, {:.1} MB in {:.1} s", bytes as f64 / 1e6, elapsed.as_secs_f64());
+            println!("{}", totals!(None::<&str>));
             next_progress += Duration::from_secs_f64(a.progress_every);
         }
     };
-    let seconds = started.elapsed().as_secs_f64();
+    println!("{}", totals!(Some(stopped_by)));
     drop(listener);
     tokio::time::sleep(Duration::from_secs(1)).await; // let the last puts leave before closing
     let _ = session.close().await;
-    println!(
-        "{}",
-        json!({ "stopped_by": stopped_by, "seconds": seconds, "messages": n, "bytes": bytes,
-                "link_losses": link_losses, "unrouted_s": unrouted.as_secs_f64(), "put_errors": put_errors,
-                "msgs_per_s": n as f64 / seconds, "mb_per_s": bytes as f64 / seconds / 1e6,
-                "sent": sent, "expected_counters": by_counter, "key": key })
-    );
     Ok(())
 }
