@@ -182,7 +182,6 @@ def one_run(name: str, flood: bool, a, work: Path) -> dict:
         "books_problems": problems, "flooder": sent, "cpu_pct": cpu,
         # Honest actors whose liveliness token dropped (the learner logs "actor X left").
         "honest_flaps": sum(c.log("learner").read_text().count(f"actor {h} left") for h in HONEST),
-        "flooder_link_closures_seen_by_learner": c.log("learner").read_text().count("TX task failed"),
         "comparable_rows": [comparable(r) for r in rows],
     }
     summary_file.write_text(json.dumps(summary))
