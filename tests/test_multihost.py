@@ -168,7 +168,8 @@ def test_a_killed_learner_resumes_from_its_checkpoint_and_the_same_actors_stream
     resumed = c.start_learner(run_dir, "--resume", str(run_dir), "--total-steps", str(BATCH * total))
     finish(c, resumed)
     assert not leftover.exists(), "--resume kept the unfinished checkpoint write"
-    assert "removed 1 unfinished checkpoint write" in c.log("learner").read_text()
+    # Ours, and the learner's own if the kill landed in a write (it does, now and then).
+    assert re.search(r"removed [12] unfinished checkpoint write", c.log("learner").read_text())
     for a in actors:  # never restarted: they stop when the resumed learner says so
         assert a.wait(timeout=30) == 0
     rows, batches = assert_books_balance(run_dir)
