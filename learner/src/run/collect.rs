@@ -58,6 +58,12 @@ pub(super) async fn batch(lp: &mut Loop, spaces: &Spaces, v: u64, plan: &Rollout
             continue;
         };
         let Some(r) = lp.handle(event, Some(spaces)).await? else { continue };
+        if !lp.actors.contains_key(&r.actor_id) {
+            // Only an actor whose Hello was accepted may fill a share of the batch: a valid
+            // certificate alone must not let a client train the policy on its data.
+            Counters::bump(&lp.counters.refused, 1);
+            continue;
+        }
         let dims = (spaces.obs_dim, spaces.act_dim);
         let admitted = admit_chunk(&lp.counters, dims, v, &r, cfg.rollout.mode, cfg.rollout.max_policy_lag);
         lp.chunk_outcome(&r.actor_id, admitted, r.policy_version < v);
