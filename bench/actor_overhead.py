@@ -40,17 +40,29 @@ ENV, T, RUN = "Hopper-v5", 256, "bench"
 def policy(rng: np.random.Generator, d: int, a: int) -> p.PolicyParams:
     def dense(i, o, act):
         return p.Dense(i, o, act, rng.normal(0, 1 / np.sqrt(i), (o, i)).astype(np.float32), np.zeros(o, np.float32))
-    return p.PolicyParams([dense(d, 64, p.Activation.TANH), dense(64, 64, p.Activation.TANH),
-                           dense(64, a, p.Activation.IDENTITY)],
-                          # σ = 1/√3, the std of the raw loop's uniform [-1, 1] actions: similar falls, so
-                          # both loops pay for about as many resets.
-                          np.full(a, -0.5 * np.log(3.0), np.float32))
+
+    return p.PolicyParams(
+        [dense(d, 64, p.Activation.TANH), dense(64, 64, p.Activation.TANH), dense(64, a, p.Activation.IDENTITY)],
+        # σ = 1/√3, the std of the raw loop's uniform [-1, 1] actions: similar falls, so
+        # both loops pay for about as many resets.
+        np.full(a, -0.5 * np.log(3.0), np.float32),
+    )
 
 
 def m1_weights(d: int, a: int, low, high) -> p.Weights:
-    return p.Weights(1, p.Method.M1, 0.0, d, a, low, high,
-                     p.ObsNorm(np.zeros(d, np.float32), np.ones(d, np.float32), 1e-8, 10.0),
-                     p.RolloutPlan(T, True), policy(np.random.default_rng(0), d, a), None)
+    return p.Weights(
+        1,
+        p.Method.M1,
+        0.0,
+        d,
+        a,
+        low,
+        high,
+        p.ObsNorm(np.zeros(d, np.float32), np.ones(d, np.float32), 1e-8, 10.0),
+        p.RolloutPlan(T, True),
+        policy(np.random.default_rng(0), d, a),
+        None,
+    )
 
 
 def m2_weights(d: int, a: int, low, high) -> p.Weights:
@@ -62,8 +74,9 @@ def m2_weights(d: int, a: int, low, high) -> p.Weights:
     rollout = Collector(envs, obs, env_spec_summary(envs), "lambda", 1, lambda e: None).collect(Behaviour(w), 2048)
     envs.close()
     x = Normalizer(w.obs_norm)(rollout.obs.reshape(-1, d))
-    w.lambda_ = float(np.median(kl_divergence(Mlp(w.exploit)(x), w.exploit.log_std, Mlp(w.explore)(x),
-                                              w.explore.log_std)))
+    w.lambda_ = float(
+        np.median(kl_divergence(Mlp(w.exploit)(x), w.exploit.log_std, Mlp(w.explore)(x), w.explore.log_std))
+    )
     return w
 
 
@@ -104,6 +117,7 @@ class ActorLoop:
         def on_episode(e: p.EpisodeStats):
             self.episode_lengths.append(e.length)
             episode_pub.put(p.encode(e))
+
         self.collector = Collector(self.envs, obs, spec, name, 0, on_episode)
         self.publish = rollout_pub.put
         self.k = k
@@ -128,8 +142,12 @@ def profile(loops: dict, raw_env_sps: float) -> dict:
     d, a = loops["m1", 1].collector.spec.obs_dim, loops["m1", 1].collector.spec.act_dim
     obs, z = rng.normal(0, 1, (1, d)).astype(f32), rng.standard_normal((1, a), dtype=f32)
     row = (np.zeros((1, a), f32), np.zeros(1, np.uint8), np.zeros(1, f32))
-    chunk = (rng.standard_normal((T, 1, a), dtype=f32), np.zeros((T, 1), np.uint8), np.zeros((T, 1), f32),
-             np.zeros((T, 1), f32))
+    chunk = (
+        rng.standard_normal((T, 1, a), dtype=f32),
+        np.zeros((T, 1), np.uint8),
+        np.zeros((T, 1), f32),
+        np.zeros((T, 1), f32),
+    )
     for key, loop in (("inference_us", loops["m1", 1]), ("inference_m2_us", loops["m2", 1])):
         beh = loop.behaviour
         start = time.perf_counter()
@@ -175,14 +193,17 @@ def main():
     def count(sample):
         received["bytes"] += len(sample.payload)
         received["chunks"] += 1
+
     sub = router.declare_subscriber(f"valex/{RUN}/rollout/*", count)
     client = open_session([endpoint])
     try:  # an open zenoh session keeps the process alive: close both whatever happens
         envs, _ = make_vector_env(ENV, 1, 0)
         spec = env_spec_summary(envs)
         envs.close()
-        weights = {"m1": m1_weights(spec.obs_dim, spec.act_dim, spec.act_low, spec.act_high),
-                   "m2": m2_weights(spec.obs_dim, spec.act_dim, spec.act_low, spec.act_high)}
+        weights = {
+            "m1": m1_weights(spec.obs_dim, spec.act_dim, spec.act_low, spec.act_high),
+            "m2": m2_weights(spec.obs_dim, spec.act_dim, spec.act_low, spec.act_high),
+        }
         loops = {(m, k): ActorLoop(k, weights[m], client) for m in ("m1", "m2") for k in (1, 8)}
         for loop in loops.values():
             loop.sps(0.5)  # warm-up: first chunk, zenoh routes
@@ -200,8 +221,13 @@ def main():
         sps = {key: statistics.median(x) for key, x in actor.items()}
         prof = profile(loops, raw_env_sps)
         for key, m in (("collector_us", "m1"), ("collector_m2_us", "m2")):
-            prof[key] = round(1e6 / sps[m, 1] - prof["vector_env_step_us"] - prof[key.replace("collector", "inference")]
-                              - prof["encode_publish_us_per_step"], 1)
+            prof[key] = round(
+                1e6 / sps[m, 1]
+                - prof["vector_env_step_us"]
+                - prof[key.replace("collector", "inference")]
+                - prof["encode_publish_us_per_step"],
+                1,
+            )
         time.sleep(0.5)
         sub.undeclare()
     finally:
@@ -231,27 +257,29 @@ def main():
         "chunks_received": received["chunks"],
         **prof,
     }
-    notes = (f"ratio = M1 actor K=1 / raw, K=1 being valex-actor's default --num-envs; ratio_k8 = per-env-step "
-             "rate of K=8 / raw; ratio_m2 and ratio_m2_k8 the same with M2 weights. raw_env_sps: Hopper-v5 env.step "
-             "+ reset with uniform random actions drawn in advance (only the env timed); "
-             "raw_env_sps_action_space_sample: the same with action_space.sample() per step. "
-             f"Actor: 64-64 tanh policies, T={T} steps per chunk, rollouts published through a client session over "
-             "loopback TCP to a router session in this process, which counted every chunk. M2: πe drawn independently "
-             "of πi (same shapes, so both run as one stacked forward), λ = m2_lambda, the median of KL(πi ‖ πe) "
-             "over states πi visits; m2_exploit_share is the share of M2 steps that acted with πi. "
-             f"Profile at K=1, µs per env-step: raw Hopper {prof['raw_step_us']}; valex's SameStepVectorEnv step "
-             f"incl. Hopper {prof['vector_env_step_us']}; inference (normalise, MLP, selector, log-prob) M1 "
-             f"{prof['inference_us']}, M2 {prof['inference_m2_us']}; collector bookkeeping (buffer writes, clipping, "
-             f"episode ends) M1 {prof['collector_us']}, M2 {prof['collector_m2_us']}; encode+publish "
-             f"{prof['encode_publish_us_per_step']} (collector = actor time per step minus the other three, so it "
-             "also holds the extra resets of the actor's shorter episodes, and the cache misses the env's step and "
-             "the policy inflict on each other: inference is timed hot here and costs more inside the loop). "
-             "A numpy call costs ≈0.3 µs hot when its operands have one shape and are contiguous, "
-             "≈0.8 µs when it broadcasts, so at K=1 the overhead is the number of calls per step (9 in M1 "
-             "inference, 12 in M2, 2 plus the row writes in the collector), shared by the K envs at K=8. Against the "
-             "action_space.sample() loop the M1 K=1 ratio is "
-             f"{sps['m1', 1] / statistics.median(raw_sample):.2f}. Shared 2-core machine (other engineers building "
-             "and testing): rounds listed to show the spread.")
+    notes = (
+        f"ratio = M1 actor K=1 / raw, K=1 being valex-actor's default --num-envs; ratio_k8 = per-env-step "
+        "rate of K=8 / raw; ratio_m2 and ratio_m2_k8 the same with M2 weights. raw_env_sps: Hopper-v5 env.step "
+        "+ reset with uniform random actions drawn in advance (only the env timed); "
+        "raw_env_sps_action_space_sample: the same with action_space.sample() per step. "
+        f"Actor: 64-64 tanh policies, T={T} steps per chunk, rollouts published through a client session over "
+        "loopback TCP to a router session in this process, which counted every chunk. M2: πe drawn independently "
+        "of πi (same shapes, so both run as one stacked forward), λ = m2_lambda, the median of KL(πi ‖ πe) "
+        "over states πi visits; m2_exploit_share is the share of M2 steps that acted with πi. "
+        f"Profile at K=1, µs per env-step: raw Hopper {prof['raw_step_us']}; valex's SameStepVectorEnv step "
+        f"incl. Hopper {prof['vector_env_step_us']}; inference (normalise, MLP, selector, log-prob) M1 "
+        f"{prof['inference_us']}, M2 {prof['inference_m2_us']}; collector bookkeeping (buffer writes, clipping, "
+        f"episode ends) M1 {prof['collector_us']}, M2 {prof['collector_m2_us']}; encode+publish "
+        f"{prof['encode_publish_us_per_step']} (collector = actor time per step minus the other three, so it "
+        "also holds the extra resets of the actor's shorter episodes, and the cache misses the env's step and "
+        "the policy inflict on each other: inference is timed hot here and costs more inside the loop). "
+        "A numpy call costs ≈0.3 µs hot when its operands have one shape and are contiguous, "
+        "≈0.8 µs when it broadcasts, so at K=1 the overhead is the number of calls per step (9 in M1 "
+        "inference, 12 in M2, 2 plus the row writes in the collector), shared by the K envs at K=8. Against the "
+        "action_space.sample() loop the M1 K=1 ratio is "
+        f"{sps['m1', 1] / statistics.median(raw_sample):.2f}. Shared 2-core machine (other engineers building "
+        "and testing): rounds listed to show the spread."
+    )
     write_result("actor-overhead", figures, notes)
 
 

@@ -49,8 +49,10 @@ from common import ROOT, write_result  # noqa: E402
 CONFIG = ROOT / "configs" / "hopper-m1.toml"
 ENV_ID = "Hopper-v5"
 ENVS_PER_ACTOR = 2
-RULE = ("for each seed, |disturbed - undisturbed| <= 2 * sample std of the undisturbed final returns over the "
-        "seeds, and mean(disturbed) >= 0.9 * mean(undisturbed); counters consistent in every run")
+RULE = (
+    "for each seed, |disturbed - undisturbed| <= 2 * sample std of the undisturbed final returns over the "
+    "seeds, and mean(disturbed) >= 0.9 * mean(undisturbed); counters consistent in every run"
+)
 LEASE_MS = 3000
 KINDS = ["actor_kill", "learner_kill", "link_down"]
 
@@ -65,10 +67,24 @@ class Run:
         self.restarts = Counter()
         self.c.start_router()
         self.learner = self.c.start_learner(
-            self.run_dir, "--config", str(CONFIG), "--name", self.c.run, "--seed", str(seed),
-            "--total-steps", str(a.total_steps), "--set", f"rollout.actors={a.actors}",
-            "--set", f"rollout.envs_per_actor={ENVS_PER_ACTOR}", "--set", "checkpoint.every_iterations=10",
-            "--set", "actors.stall_timeout_s=120")
+            self.run_dir,
+            "--config",
+            str(CONFIG),
+            "--name",
+            self.c.run,
+            "--seed",
+            str(seed),
+            "--total-steps",
+            str(a.total_steps),
+            "--set",
+            f"rollout.actors={a.actors}",
+            "--set",
+            f"rollout.envs_per_actor={ENVS_PER_ACTOR}",
+            "--set",
+            "checkpoint.every_iterations=10",
+            "--set",
+            "actors.stall_timeout_s=120",
+        )
         self.actors = [self.start_actor(i) for i in range(a.actors)]
 
     def start_actor(self, i: int) -> subprocess.Popen:
@@ -114,8 +130,9 @@ class Run:
         checkpoint = max(int(d.name) for d in folder.iterdir() if d.name.isdigit())
         down = rng.uniform(1, 5)
         time.sleep(down)
-        self.learner = self.c.start_learner(self.run_dir, "--resume", str(self.run_dir),
-                                            "--total-steps", str(self.a.total_steps))
+        self.learner = self.c.start_learner(
+            self.run_dir, "--resume", str(self.run_dir), "--total-steps", str(self.a.total_steps)
+        )
         return {"resumed_from_iteration": checkpoint, "down_s": round(down, 2)}
 
     def link_down(self, rng: random.Random) -> dict:
@@ -157,20 +174,35 @@ def consistency(run: Run, faults: list) -> dict:
     resumes = run.c.log("learner").read_text().count("resuming from")
     kills = sum(f["kind"] == "learner_kill" for f in faults)
     last_version = batches[-1]["policy_version"]
-    late = {a: max((ch["version"] for b in batches for ch in b["chunks"] if ch["actor"] == a), default=-1)
-            for a in run.c.actor_ids}
+    late = {
+        a: max((ch["version"] for b in batches for ch in b["chunks"] if ch["actor"] == a), default=-1)
+        for a in run.c.actor_ids
+    }
     checks = {
-        "books_audit": {"ok": not problems, "problems": problems[:20],
-                        "what": "global_step = sum of the accepted chunks' steps (batches.jsonl) at every iteration; "
-                                "versions 0..n-1 each trained once on chunks of that version, at most one per actor; "
-                                "checkpoints strictly increasing and equal to the metrics at their iteration"},
-        "budget_reached": {"ok": final["global_step"] >= run.a.total_steps and evaluation["global_step"] == final["global_step"],
-                           "global_step": final["global_step"], "eval_global_step": evaluation["global_step"]},
+        "books_audit": {
+            "ok": not problems,
+            "problems": problems[:20],
+            "what": "global_step = sum of the accepted chunks' steps (batches.jsonl) at every iteration; "
+            "versions 0..n-1 each trained once on chunks of that version, at most one per actor; "
+            "checkpoints strictly increasing and equal to the metrics at their iteration",
+        },
+        "budget_reached": {
+            "ok": final["global_step"] >= run.a.total_steps and evaluation["global_step"] == final["global_step"],
+            "global_step": final["global_step"],
+            "eval_global_step": evaluation["global_step"],
+        },
         "one_resume_per_learner_kill": {"ok": resumes == kills, "resumes": resumes, "learner_kills": kills},
-        "no_invalid_messages": {"ok": final.get("ingest/invalid", 0) == 0, "ingest/invalid": final.get("ingest/invalid"),
-                                "ingest/refused": final.get("ingest/refused"), "ingest/stale": final.get("ingest/stale")},
-        "every_actor_back_by_the_end": {"ok": all(v >= last_version - 3 for v in late.values()),
-                                        "last_version_per_actor": late, "last_version": last_version},
+        "no_invalid_messages": {
+            "ok": final.get("ingest/invalid", 0) == 0,
+            "ingest/invalid": final.get("ingest/invalid"),
+            "ingest/refused": final.get("ingest/refused"),
+            "ingest/stale": final.get("ingest/stale"),
+        },
+        "every_actor_back_by_the_end": {
+            "ok": all(v >= last_version - 3 for v in late.values()),
+            "last_version_per_actor": late,
+            "last_version": last_version,
+        },
     }
     return {"ok": all(c["ok"] for c in checks.values()), "checks": checks, "iterations": len(rows)}
 
@@ -186,9 +218,14 @@ def train(a, seed: int, chaos: bool) -> dict:
             run.finish()
             wall = time.monotonic() - t0
             evaluation = json.loads((run.run_dir / "eval.json").read_text())
-            return {"seed": seed, "wall_s": round(wall, 1), "final_return": round(evaluation["mean"], 3),
-                    "eval_returns": [round(r, 2) for r in evaluation["returns"]], "faults": faults,
-                    "consistency": consistency(run, faults)}
+            return {
+                "seed": seed,
+                "wall_s": round(wall, 1),
+                "final_return": round(evaluation["mean"], 3),
+                "eval_returns": [round(r, 2) for r in evaluation["returns"]],
+                "faults": faults,
+                "consistency": consistency(run, faults),
+            }
 
 
 def main(argv=None) -> int:
@@ -220,8 +257,13 @@ def main(argv=None) -> int:
 
 
 def setup(a) -> dict:
-    return {"env": ENV_ID, "total_steps": a.total_steps, "actors": a.actors, "envs_per_actor": ENVS_PER_ACTOR,
-            "fault_seed": a.fault_seed}
+    return {
+        "env": ENV_ID,
+        "total_steps": a.total_steps,
+        "actors": a.actors,
+        "envs_per_actor": ENVS_PER_ACTOR,
+        "fault_seed": a.fault_seed,
+    }
 
 
 def recorded(a) -> dict:
@@ -240,9 +282,12 @@ def write(a, done: dict) -> dict:
     per_seed, rule_ok = {}, None
     for seed in a.seeds:
         u, d = done.get(f"{seed}/undisturbed"), done.get(f"{seed}/disturbed")
-        per_seed[str(seed)] = {"undisturbed": u and u["final_return"], "disturbed": d and d["final_return"],
-                               "faults": d and dict(Counter(f["kind"] for f in d["faults"])),
-                               "n_faults": d and len(d["faults"])}
+        per_seed[str(seed)] = {
+            "undisturbed": u and u["final_return"],
+            "disturbed": d and d["final_return"],
+            "faults": d and dict(Counter(f["kind"] for f in d["faults"])),
+            "n_faults": d and len(d["faults"]),
+        }
     complete = all(v["undisturbed"] is not None and v["disturbed"] is not None for v in per_seed.values())
     check = None
     if complete and len(a.seeds) >= 2:
@@ -252,24 +297,40 @@ def write(a, done: dict) -> dict:
         each = {s: abs(v["disturbed"] - v["undisturbed"]) <= 2 * std for s, v in per_seed.items()}
         enough = {s: v["n_faults"] >= a.min_faults for s, v in per_seed.items()}
         mean_ok = statistics.mean(dis) >= 0.9 * statistics.mean(und)
-        check = {"undisturbed_std": round(std, 3), "within_2_std": each, "mean_undisturbed": round(statistics.mean(und), 3),
-                 "mean_disturbed": round(statistics.mean(dis), 3), "mean_ratio_ok": mean_ok, "enough_faults": enough}
+        check = {
+            "undisturbed_std": round(std, 3),
+            "within_2_std": each,
+            "mean_undisturbed": round(statistics.mean(und), 3),
+            "mean_disturbed": round(statistics.mean(dis), 3),
+            "mean_ratio_ok": mean_ok,
+            "enough_faults": enough,
+        }
         rule_ok = all(each.values()) and mean_ok and all(enough.values())
     consistent = all(r["consistency"]["ok"] for r in done.values())
     rule_ok = None if rule_ok is None else bool(rule_ok and consistent)
     figures = {
-        "env": ENV_ID, "setup": setup(a), "per_seed": per_seed, "rule": RULE, "rule_check": check, "rule_ok": rule_ok,
+        "env": ENV_ID,
+        "setup": setup(a),
+        "per_seed": per_seed,
+        "rule": RULE,
+        "rule_check": check,
+        "rule_ok": rule_ok,
         "counters_consistent": consistent if done else None,
         "consistency": {k: r["consistency"] for k, r in done.items()},
         "runs": done,
     }
-    write_result("chaos", figures, notes=(
-        f"configs/hopper-m1.toml (CleanRL PPO, batch 2048) with {a.actors} actor hosts x {ENVS_PER_ACTOR} envs, "
-        "checkpoint every 10 iterations, on deploy/multihost (router, learner and actors in their own network "
-        f"namespaces, TLS + ACL, zenoh lease {LEASE_MS} ms). final_return = mean of the final deterministic "
-        "evaluation (eval.json, 10 episodes). A sync run with faults is not the same computation as without "
-        "(partial batches while an actor is missing, chunks refused after a resume), so the comparison is "
-        "statistical, against the spread of the undisturbed seeds. rule_ok is null until every run is in."))
+    write_result(
+        "chaos",
+        figures,
+        notes=(
+            f"configs/hopper-m1.toml (CleanRL PPO, batch 2048) with {a.actors} actor hosts x {ENVS_PER_ACTOR} envs, "
+            "checkpoint every 10 iterations, on deploy/multihost (router, learner and actors in their own network "
+            f"namespaces, TLS + ACL, zenoh lease {LEASE_MS} ms). final_return = mean of the final deterministic "
+            "evaluation (eval.json, 10 episodes). A sync run with faults is not the same computation as without "
+            "(partial batches while an actor is missing, chunks refused after a resume), so the comparison is "
+            "statistical, against the spread of the undisturbed seeds. rule_ok is null until every run is in."
+        ),
+    )
     return figures
 
 

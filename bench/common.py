@@ -35,16 +35,26 @@ def machine() -> dict:
                 break
     except (OSError, ValueError):
         pass
-    return {"nproc": os.cpu_count(), "cpu": cpu, "cpu_family": family, "cpu_model": model,
-            "avx512": "avx512f" in flags, "loadavg_1m": os.getloadavg()[0]}
+    return {
+        "nproc": os.cpu_count(),
+        "cpu": cpu,
+        "cpu_family": family,
+        "cpu_model": model,
+        "avx512": "avx512f" in flags,
+        "loadavg_1m": os.getloadavg()[0],
+    }
 
 
 def write_result(name: str, figures: dict, notes: str = "", path: Path | None = None) -> Path:
     """Writes bench/results/<name>.json (or ``path``: a scratch file for a trial run) and prints it."""
     commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
     # Results files themselves do not make the code dirty.
-    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".", ":!bench/results"],
-                           cwd=ROOT, capture_output=True, text=True).stdout.strip()
+    dirty = subprocess.run(
+        ["git", "status", "--porcelain", "--untracked-files=no", "--", ".", ":!bench/results"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    ).stdout.strip()
     out = {
         "name": name,
         "command": " ".join(shlex.quote(a) for a in [Path(sys.executable).name, *sys.argv]),
@@ -67,7 +77,9 @@ _NUMBERS = re.compile(r"\[\s*((?:-?[0-9.eE+]+|null)(?:,\s*(?:-?[0-9.eE+]+|null))
 
 def dumps(obj) -> str:
     """Indented JSON with every list of plain numbers on one line (curves stay readable and small)."""
-    return _NUMBERS.sub(lambda m: "[" + ", ".join(m.group(1).split()).replace(",,", ",") + "]", json.dumps(obj, indent=2))
+    return _NUMBERS.sub(
+        lambda m: "[" + ", ".join(m.group(1).split()).replace(",,", ",") + "]", json.dumps(obj, indent=2)
+    )
 
 
 def free_port() -> int:

@@ -29,12 +29,26 @@ from common import ROOT, free_port, write_result  # noqa: E402
 ENV = "Hopper-v5"
 
 
-
 def valex_sps(steps: int, actors: int, envs: int, method: str = "m1") -> float:
     run_dir = Path(tempfile.mkdtemp(prefix="valex-sps-"))
-    cmd = [str(ROOT / "target/release/valex-learner"), "train", "--config", str(ROOT / f"configs/hopper-{method}.toml"),
-           "--local-actors", str(actors), "--envs-per-actor", str(envs), "--total-steps", str(steps),
-           "--run-dir", str(run_dir), "--name", f"sps-{actors}x{envs}", "--listen", f"tcp/127.0.0.1:{free_port()}"]
+    cmd = [
+        str(ROOT / "target/release/valex-learner"),
+        "train",
+        "--config",
+        str(ROOT / f"configs/hopper-{method}.toml"),
+        "--local-actors",
+        str(actors),
+        "--envs-per-actor",
+        str(envs),
+        "--total-steps",
+        str(steps),
+        "--run-dir",
+        str(run_dir),
+        "--name",
+        f"sps-{actors}x{envs}",
+        "--listen",
+        f"tcp/127.0.0.1:{free_port()}",
+    ]
     subprocess.run(cmd, cwd=ROOT, check=True, capture_output=True)
     rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
     first, last = rows[0], rows[-1]
@@ -68,8 +82,13 @@ def run_py(python: str, code: str) -> float:
 
 def cleanrl_sps(python: str, path: str, steps: int) -> float:
     t = time.perf_counter()
-    out = subprocess.run([python, path, "--env-id", ENV, "--total-timesteps", str(steps), "--no-cuda"],
-                         capture_output=True, text=True, check=True, cwd=tempfile.mkdtemp()).stdout
+    out = subprocess.run(
+        [python, path, "--env-id", ENV, "--total-timesteps", str(steps), "--no-cuda"],
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=tempfile.mkdtemp(),
+    ).stdout
     sps = [float(m) for m in re.findall(r"SPS:\s*([0-9.]+)", out)]
     return sps[-1] if sps else steps / (time.perf_counter() - t)
 
@@ -109,12 +128,15 @@ def main():
         "fraction_of_raw_2x8": round(v28 / raw, 2),
         "steps": a.steps,
     }
-    write_result("e2e-sps", figures,
-                 "valex_sps: the presets' layout, 2 local actors x 1 env (batch 2048 = 2 x 1024 steps); _2x8: 2 actors "
-                 "x 8 envs x 128 steps; _1x1: one actor, one env, as CleanRL/SB3. m2_*: the same layouts with "
-                 "configs/hopper-m2.toml (πi and πe, ICM, selector), m2_over_m1 their ratio to M1's. sb3_sps is the faster of 1 and 2 "
-                 "torch threads. raw_env_sps: one process, random actions, env.step + reset only. cleanrl_sps null "
-                 "unless --cleanrl is given.")
+    write_result(
+        "e2e-sps",
+        figures,
+        "valex_sps: the presets' layout, 2 local actors x 1 env (batch 2048 = 2 x 1024 steps); _2x8: 2 actors "
+        "x 8 envs x 128 steps; _1x1: one actor, one env, as CleanRL/SB3. m2_*: the same layouts with "
+        "configs/hopper-m2.toml (πi and πe, ICM, selector), m2_over_m1 their ratio to M1's. sb3_sps is the faster of 1 and 2 "
+        "torch threads. raw_env_sps: one process, random actions, env.step + reset only. cleanrl_sps null "
+        "unless --cleanrl is given.",
+    )
 
 
 if __name__ == "__main__":

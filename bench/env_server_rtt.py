@@ -114,15 +114,23 @@ def python_rtt(endpoint: str, name: str, k: int, steps: int, config) -> list:
 
 
 def rust_rtt(endpoint: str, name: str, k: int, steps: int, config) -> list:
-    out = subprocess.run([str(RUST_CLIENT), endpoint, RUN, name, str(k), str(steps), *([config] if config else [])],
-                         capture_output=True, text=True, check=True, timeout=600)
+    out = subprocess.run(
+        [str(RUST_CLIENT), endpoint, RUN, name, str(k), str(steps), *([config] if config else [])],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=600,
+    )
     return json.loads(out.stdout)["rtt_us"]
 
 
 def zenoh_floor(steps: int, config) -> float:
     from valex.transport import open_session
+
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    proc = subprocess.Popen([sys.executable, "-c", FLOOR_SERVER, endpoint, config or ""], stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", FLOOR_SERVER, endpoint, config or ""], stdout=subprocess.PIPE, text=True
+    )
     try:
         assert proc.stdout.readline().strip() == "ready"
         s = open_session([endpoint], config_file=config)
@@ -146,9 +154,25 @@ def serve(env_id: str, k: int, config, work) -> tuple:
     """Runs ``work(endpoint)`` against `valex serve-env --num-envs K`; returns the server's own
     p50 / p99 handling time per request (in its query callback), which it logs when stopped."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    server = subprocess.Popen([str(VALEX), "serve-env", "--env", env_id, "--name", "bench", "--run", RUN,
-                               "--num-envs", str(k), "--listen", endpoint, *(["--zenoh-config", config] if config else [])],
-                              stderr=subprocess.PIPE, text=True)
+    server = subprocess.Popen(
+        [
+            str(VALEX),
+            "serve-env",
+            "--env",
+            env_id,
+            "--name",
+            "bench",
+            "--run",
+            RUN,
+            "--num-envs",
+            str(k),
+            "--listen",
+            endpoint,
+            *(["--zenoh-config", config] if config else []),
+        ],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         while "serving" not in (line := server.stderr.readline()):
             if not line:
@@ -175,25 +199,42 @@ def main() -> None:
     args = ap.parse_args()
     if not RUST_CLIENT.exists():
         sys.exit(f"{RUST_CLIENT} is missing: cargo build --release --example env_rtt")
-    per_env = {env_id: {"local_step_us": local_step_us(env_id, args.steps),
-                        **{f"handle_k{k}_us": handle_us(env_id, k, min(args.steps, 2000)) for k in (1, 16)}}
-               for env_id in ENVS}
+    per_env = {
+        env_id: {
+            "local_step_us": local_step_us(env_id, args.steps),
+            **{f"handle_k{k}_us": handle_us(env_id, k, min(args.steps, 2000)) for k in (1, 16)},
+        }
+        for env_id in ENVS
+    }
     floors = {}
     for prefix, config in TRANSPORTS.items():
         floors[f"{prefix}zenoh_floor_p50_us"] = zenoh_floor(args.steps, config)
         for env_id in ENVS:
             row = per_env[env_id]
             for k in (1, 16):
-                handling = serve(env_id, k, config,
-                                 lambda endpoint: measure_clients(row, prefix, endpoint, env_id, k, args.steps, config))
+                handling = serve(
+                    env_id,
+                    k,
+                    config,
+                    lambda endpoint: measure_clients(row, prefix, endpoint, env_id, k, args.steps, config),
+                )
                 row[f"{prefix}server_k{k}_handling_p50_us"], row[f"{prefix}server_k{k}_handling_p99_us"] = handling
     head = per_env[ENVS[0]]
-    figures = {"env": ENVS[0], "client": "python", "local_step_us": head["local_step_us"],
-               **{f"k{k}_{q}_us": head[f"python_k{k}_{q}_us"] for k in (1, 16) for q in ("p50", "p99")},
-               **floors, "steps": args.steps, "per_env": per_env}
+    figures = {
+        "env": ENVS[0],
+        "client": "python",
+        "local_step_us": head["local_step_us"],
+        **{f"k{k}_{q}_us": head[f"python_k{k}_{q}_us"] for k in (1, 16) for q in ("p50", "p99")},
+        **floors,
+        "steps": args.steps,
+        "per_env": per_env,
+    }
     print(json.dumps(figures, indent=2))
-    write_result("env-server-rtt", figures,
-                 notes="Server and client on one host over loopback TCP, neither pinned; target p50 <= 200 us at K = 1.")
+    write_result(
+        "env-server-rtt",
+        figures,
+        notes="Server and client on one host over loopback TCP, neither pinned; target p50 <= 200 us at K = 1.",
+    )
 
 
 if __name__ == "__main__":

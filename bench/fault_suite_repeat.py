@@ -55,12 +55,23 @@ def main(argv=None) -> int:
         for i in range(a.runs):
             t0 = time.monotonic()
             load0 = os.getloadavg()[0]
-            r = subprocess.run([str(a.python), "-m", "pytest", "-q", "-p", "no:cacheprovider", *SUITES],
-                               cwd=ROOT, capture_output=True, text=True)
+            r = subprocess.run(
+                [str(a.python), "-m", "pytest", "-q", "-p", "no:cacheprovider", *SUITES],
+                cwd=ROOT,
+                capture_output=True,
+                text=True,
+            )
             wall = time.monotonic() - t0
             tail = [line for line in r.stdout.splitlines() if line.strip()][-1:] or ["(no output)"]
-            runs.append({"run": i + 1, "passed": r.returncode == 0, "wall_s": round(wall, 1),
-                         "loadavg_1m_at_start": round(load0, 2), "pytest": tail[0]})
+            runs.append(
+                {
+                    "run": i + 1,
+                    "passed": r.returncode == 0,
+                    "wall_s": round(wall, 1),
+                    "loadavg_1m_at_start": round(load0, 2),
+                    "pytest": tail[0],
+                }
+            )
             if r.returncode != 0:
                 runs[-1]["failures"] = [line for line in r.stdout.splitlines() if line.startswith("FAILED")][:10]
                 (ROOT / "bench" / "results" / f"fault-suite-repeat-run{i + 1}.log").write_text(r.stdout[-20000:])
@@ -78,12 +89,22 @@ def record(a, runs: list) -> None:
     in_a_row = 0
     for r in runs:
         in_a_row = in_a_row + 1 if r["passed"] else 0
-    write_result("fault-suite-repeat", {
-        "suites": SUITES, "runs_asked": a.runs, "runs_done": len(runs), "passed": sum(r["passed"] for r in runs),
-        "passed_in_a_row_at_end": in_a_row, "slowest_run_s": max(r["wall_s"] for r in runs),
-        "busy_processes": a.busy, "load_note": a.load_note, "runs": runs,
-    }, notes="Each run is one pytest invocation over the suites listed; busy_processes CPU spinners ran beside it "
-             "the whole time. A failing run's pytest output is kept beside this file as fault-suite-repeat-run<N>.log.")
+    write_result(
+        "fault-suite-repeat",
+        {
+            "suites": SUITES,
+            "runs_asked": a.runs,
+            "runs_done": len(runs),
+            "passed": sum(r["passed"] for r in runs),
+            "passed_in_a_row_at_end": in_a_row,
+            "slowest_run_s": max(r["wall_s"] for r in runs),
+            "busy_processes": a.busy,
+            "load_note": a.load_note,
+            "runs": runs,
+        },
+        notes="Each run is one pytest invocation over the suites listed; busy_processes CPU spinners ran beside it "
+        "the whole time. A failing run's pytest output is kept beside this file as fault-suite-repeat-run<N>.log.",
+    )
 
 
 if __name__ == "__main__":

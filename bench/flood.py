@@ -67,10 +67,18 @@ def comparable(row: dict) -> dict:
 def merge_flooders(logs: list, crashes: list) -> dict:
     """The totals of every flooder process: each one's last JSON line (its final totals, or for
     one that died, those of its last progress line: what it sent after that is not known)."""
-    total = {"messages": 0, "bytes": 0, "link_losses": 0, "unrouted_s": 0.0, "put_errors": 0, "seconds": 0.0,
-             "sent": {}, "expected_counters": {}}
+    total = {
+        "messages": 0,
+        "bytes": 0,
+        "link_losses": 0,
+        "unrouted_s": 0.0,
+        "put_errors": 0,
+        "seconds": 0.0,
+        "sent": {},
+        "expected_counters": {},
+    }
     for f_log in logs:
-        lines = [l for l in f_log.read_text(errors="replace").splitlines() if l.startswith("{")]
+        lines = [ln for ln in f_log.read_text(errors="replace").splitlines() if ln.startswith("{")]
         if not lines:
             continue  # died before its first progress line
         last = json.loads(lines[-1])
@@ -105,22 +113,57 @@ def one_run(name: str, flood: bool, a, work: Path) -> dict:
         if a.router_host:
             c.start_router()
         run_dir = work / "run"
-        learner = c.start_learner(run_dir, "--config", str(CONFIG), "--name", run, "--set", "rollout.actors=2",
-                                  "--set", f"run.seed={a.seed}", "--total-steps", str(2048 * a.iterations))
+        learner = c.start_learner(
+            run_dir,
+            "--config",
+            str(CONFIG),
+            "--name",
+            run,
+            "--set",
+            "rollout.actors=2",
+            "--set",
+            f"run.seed={a.seed}",
+            "--total-steps",
+            str(2048 * a.iterations),
+        )
         actors = [c.start_actor(i, "Hopper-v5", num_envs=1) for i in range(2)]
         procs = [learner, *actors]
-        wait_for(f"{name}: both honest actors joined",
-                 lambda: all(f"actor {h} joined" in c.log("learner").read_text() for h in HONEST), 180, procs)
+        wait_for(
+            f"{name}: both honest actors joined",
+            lambda: all(f"actor {h} joined" in c.log("learner").read_text() for h in HONEST),
+            180,
+            procs,
+        )
         # A flooder that dies (zenoh-link-tls corrupts its TLS state under load, eclipse-zenoh/zenoh#2557)
         # is started again, as an attacker would; its last totals line counts (see merge_flooders).
         floods: list = []  # [process, log, last CPU seconds read, handled]
 
         def start_flooder() -> None:
             f_log = work / f"flooder-{len(floods)}.log"
-            p = lab.start("flooder", [a.flooder_bin, "--connect", c.endpoint, "--zenoh-config", c.config(FLOODER),
-                                      "--run", run, "--actor", FLOODER, "--victim", HONEST[0],
-                                      "--oversized-every", a.oversized_every, "--progress-every", 0.5], f_log, env=c.env)
+            p = lab.start(
+                "flooder",
+                [
+                    a.flooder_bin,
+                    "--connect",
+                    c.endpoint,
+                    "--zenoh-config",
+                    c.config(FLOODER),
+                    "--run",
+                    run,
+                    "--actor",
+                    FLOODER,
+                    "--victim",
+                    HONEST[0],
+                    "--oversized-every",
+                    a.oversized_every,
+                    "--progress-every",
+                    0.5,
+                ],
+                f_log,
+                env=c.env,
+            )
             floods.append([p, f_log, 0.0, False])
+
         if flood:
             start_flooder()
             log(f"{name}: flooder started on {lab.ip('flooder')} as {FLOODER}")
@@ -151,10 +194,15 @@ def one_run(name: str, flood: bool, a, work: Path) -> dict:
                 if not f[3] and f[0].poll() is not None and f[0].returncode != 0:
                     f[3] = True
                     text = f[1].read_text(errors="replace")
-                    why = next((l.strip() for l in text.splitlines() if "memory allocation" in l or "panicked" in l),
-                               f"exit {f[0].returncode}")
+                    why = next(
+                        (ln.strip() for ln in text.splitlines() if "memory allocation" in ln or "panicked" in ln),
+                        f"exit {f[0].returncode}",
+                    )
                     crashes.append({"exit": f[0].returncode, "why": why[:200], "iteration": rows})
-                    log(f"{name}: the flooder died ({why[:120]}) at iteration {rows}" + ("" if stopping else "; starting it again"))
+                    log(
+                        f"{name}: the flooder died ({why[:120]}) at iteration {rows}"
+                        + ("" if stopping else "; starting it again")
+                    )
                     if not stopping:
                         start_flooder()
             if rows >= last_print + 10:
@@ -166,27 +214,34 @@ def one_run(name: str, flood: bool, a, work: Path) -> dict:
         sent = None
         if floods:
             if floods[-1][0].poll() is None:
-                raise RuntimeError(f"{name}: the flooder was still running when the learner finished "
-                                   f"(--stop-before {a.stop_before} of {a.iterations} iterations?)")
+                raise RuntimeError(
+                    f"{name}: the flooder was still running when the learner finished "
+                    f"(--stop-before {a.stop_before} of {a.iterations} iterations?)"
+                )
             sent = merge_flooders([f[1] for f in floods], crashes)
     rows = jsonl(run_dir / "metrics.jsonl")
     _, _, problems = audit(run_dir, HONEST)
     lo, hi = rows[a.warmup - 1], rows[stop_at - 1]
     summary = {
-        "iterations": len(rows), "peak_rss_mb": round(peak, 1),
+        "iterations": len(rows),
+        "peak_rss_mb": round(peak, 1),
         "sps_window": [lo["iteration"], hi["iteration"]],
         "sps": round((hi["global_step"] - lo["global_step"]) / (hi["wall_s"] - lo["wall_s"]), 1),
-        "collect_s_mean": round(sum(r["time/collect_s"] for r in rows[a.warmup:stop_at]) / (stop_at - a.warmup), 3),
-        "update_s_mean": round(sum(r["time/update_s"] for r in rows[a.warmup:stop_at]) / (stop_at - a.warmup), 3),
+        "collect_s_mean": round(sum(r["time/collect_s"] for r in rows[a.warmup : stop_at]) / (stop_at - a.warmup), 3),
+        "update_s_mean": round(sum(r["time/update_s"] for r in rows[a.warmup : stop_at]) / (stop_at - a.warmup), 3),
         "last_row_ingest": {k: v for k, v in rows[-1].items() if k.startswith("ingest/")},
-        "books_problems": problems, "flooder": sent, "cpu_pct": cpu,
+        "books_problems": problems,
+        "flooder": sent,
+        "cpu_pct": cpu,
         # Honest actors whose liveliness token dropped (the learner logs "actor X left").
         "honest_flaps": sum(c.log("learner").read_text().count(f"actor {h} left") for h in HONEST),
         "comparable_rows": [comparable(r) for r in rows],
     }
     summary_file.write_text(json.dumps(summary))
-    log(f"{name}: {len(rows)} iterations, SPS {summary['sps']} over iterations {summary['sps_window']}, "
-        f"peak RSS {summary['peak_rss_mb']} MB")
+    log(
+        f"{name}: {len(rows)} iterations, SPS {summary['sps']} over iterations {summary['sps_window']}, "
+        f"peak RSS {summary['peak_rss_mb']} MB"
+    )
     return summary
 
 
@@ -202,40 +257,68 @@ def counters(base: dict, flood: dict) -> dict:
         if counter == "refused":  # decodable chunks wait in the flooder's queue lane: refused, or evicted from it
             counted += delta("dropped_overflow")
         out[counter] = {"sent": n, "counted": counted, "missing": n - counted}
-    unexpected = {k[len("ingest/"):]: delta(k[len("ingest/"):]) for k in got
-                  if k.startswith("ingest/invalid_") and k[len("ingest/"):] not in expected and delta(k[len("ingest/"):])}
+    unexpected = {
+        k[len("ingest/") :]: delta(k[len("ingest/") :])
+        for k in got
+        if k.startswith("ingest/invalid_") and k[len("ingest/") :] not in expected and delta(k[len("ingest/") :])
+    }
     for v in out.values():
         v["counted_share"] = round(v["counted"] / v["sent"], 4) if v["sent"] else None
-    return {"by_counter": out, "unexpected": unexpected,
-            "sent_total": sum(expected.values()), "counted_total": sum(v["counted"] for v in out.values()),
-            "dropped_overflow": delta("dropped_overflow"), "stale": delta("stale"), "invalid": delta("invalid")}
+    return {
+        "by_counter": out,
+        "unexpected": unexpected,
+        "sent_total": sum(expected.values()),
+        "counted_total": sum(v["counted"] for v in out.values()),
+        "dropped_overflow": delta("dropped_overflow"),
+        "stale": delta("stale"),
+        "invalid": delta("invalid"),
+    }
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="flood.py", description=__doc__.split("\n\n")[0],
-                                 epilog="Full size, on a quiet machine: python3 bench/flood.py (defaults)")
+    ap = argparse.ArgumentParser(
+        prog="flood.py",
+        description=__doc__.split("\n\n")[0],
+        epilog="Full size, on a quiet machine: python3 bench/flood.py (defaults)",
+    )
     ap.add_argument("--iterations", type=int, default=50, help="iterations of 2048 steps per run")
     ap.add_argument("--seed", type=int, default=1, help="run.seed (actor seeds are fixed by the harness)")
     ap.add_argument("--warmup", type=int, default=2, help="iterations left out of the SPS window")
     ap.add_argument("--stop-before", type=int, default=2, help="the flood stops when this many iterations remain")
     ap.add_argument("--oversized-every", type=int, default=100, help="one oversized payload per this many messages")
-    ap.add_argument("--router-host", action="store_true",
-                    help="route through `valex-learner router` on its own host (default: the learner is the router)")
-    ap.add_argument("--zenoh-log", metavar="LEVEL", help="zenoh's log level in the learner's and flooder's logs (default warn)")
+    ap.add_argument(
+        "--router-host",
+        action="store_true",
+        help="route through `valex-learner router` on its own host (default: the learner is the router)",
+    )
+    ap.add_argument(
+        "--zenoh-log", metavar="LEVEL", help="zenoh's log level in the learner's and flooder's logs (default warn)"
+    )
     ap.add_argument("--timeout", type=float, default=3600, help="seconds per run")
     add_program_args(ap)
-    ap.add_argument("--flooder-bin", type=Path, default=ROOT / "target/release/examples/flooder",
-                    help="cargo build --release -p valex-learner --example flooder")
-    ap.add_argument("--work", type=Path, default=Path("/tmp/valex-flood"),
-                    help="both runs' folders; a run with a summary.json there is not repeated (delete it to redo)")
+    ap.add_argument(
+        "--flooder-bin",
+        type=Path,
+        default=ROOT / "target/release/examples/flooder",
+        help="cargo build --release -p valex-learner --example flooder",
+    )
+    ap.add_argument(
+        "--work",
+        type=Path,
+        default=Path("/tmp/valex-flood"),
+        help="both runs' folders; a run with a summary.json there is not repeated (delete it to redo)",
+    )
     ap.add_argument("--out", type=Path, default=ROOT / "bench/results/flood-authenticated.json")
     a = ap.parse_args(argv)
     if a.warmup < 1 or a.iterations - a.stop_before <= a.warmup:
         ap.error("need 1 <= --warmup < --iterations - --stop-before")
     for b in (a.flooder_bin, a.learner_bin, a.python):
         if not b.is_file():
-            print(f"error: {b} is missing (cargo build --release -p valex-learner --example flooder; "
-                  f"python3 -m venv .venv && .venv/bin/pip install -e 'actor-py[test]')", file=sys.stderr)
+            print(
+                f"error: {b} is missing (cargo build --release -p valex-learner --example flooder; "
+                f"python3 -m venv .venv && .venv/bin/pip install -e 'actor-py[test]')",
+                file=sys.stderr,
+            )
             return 1
     if not lab_ready():
         return 1
@@ -252,50 +335,82 @@ def main(argv=None) -> int:
     ctr = counters(base, flood)
     ratio = round(flood["sps"] / base["sps"], 3)
     f = flood["flooder"]
-    write_result("flood-authenticated", {
-        "others_throughput_ratio": ratio, "target_throughput_ratio": 0.8,
-        "peak_rss_mb": flood["peak_rss_mb"], "baseline_peak_rss_mb": base["peak_rss_mb"], "target_peak_rss_mb": 512,
-        "metrics_unchanged": same, "rows_differing": differ[:20],
-        "books_ok": not base["books_problems"] and not flood["books_problems"],
-        "books_problems": (base["books_problems"] + flood["books_problems"])[:10],
-        "all_counted": all(v["missing"] == 0 for v in ctr["by_counter"].values()) and not ctr["unexpected"],
-        # Every count in its right counter and none over what was sent; a lost link loses what it held.
-        # (a dead flooder's last interval is not in `sent`, so its missing may go below 0)
-        "counters_consistent": not ctr["unexpected"] and (bool(f["crashes"]) or (
-            all(0 <= v["missing"] for v in ctr["by_counter"].values())
-            and (bool(f.get("link_losses")) or all(v["missing"] == 0 for v in ctr["by_counter"].values())))),
-        "honest_flaps": {"baseline": base.get("honest_flaps"), "flooded": flood.get("honest_flaps")},
-        "counters": ctr,
-        "flooder": {k: f.get(k) for k in ("seconds", "messages", "bytes", "msgs_per_s", "mb_per_s", "link_losses",
-                                          "unrouted_s", "put_errors", "processes", "crashes", "counts_exact", "sent")},
-        "sps": {"baseline": base["sps"], "flooded": flood["sps"], "window_iterations": flood["sps_window"]},
-        "collect_s_mean": {"baseline": base["collect_s_mean"], "flooded": flood["collect_s_mean"]},
-        "update_s_mean": {"baseline": base["update_s_mean"], "flooded": flood["update_s_mean"]},
-        "cpu_pct": {"baseline": base["cpu_pct"], "flooded": flood["cpu_pct"]},
-        "iterations": a.iterations, "seed": a.seed, "topology": "router host" if a.router_host else "learner routes",
-    }, path=a.out, notes=(
-        "configs/hopper-m1.toml, rollout.actors = 2 (one Hopper-v5 env each, T = 1024), sync, run.seed = seed, run "
-        "twice on the multi-host harness (TLS, mutual authentication, default-deny ACL; learner as the router unless "
-        "topology says otherwise). The flooder (learner/examples/flooder.rs) holds a valid certificate of its own "
-        "(actor-9, in the ACL), never sends a Hello, and puts as fast as one client can (blocking congestion "
-        "control) on its own rollout key, only while zenoh has a route to the learner's subscriber: garbage, truncated, short header, wrong protocol "
-        "version, unknown kind, a Hello, NaN, wrong shape, bad flag, impersonation of actor-0, wrong spaces, a "
-        "future policy version, and every oversized_every-th an oversized (64 MiB + 1) payload; from both honest "
-        "actors' join until iteration iterations - 2, so everything it sent is drained before the last row. zenoh closes a link on which a blocking put waited "
-        "5 s (wait_before_close) and the client reconnects: flooder.link_losses counts those, and what was in the "
-        "link's queue then is lost (sent but never counted: counters.*.missing); counters_consistent = every "
-        "message in the counter its kind belongs to, none counted twice, none missing unless a link was lost. "
-        "honest_flaps: 'actor X left' lines of the honest actors in the learner's log. A flooder process that "
-        "dies (flooder.crashes: zenoh-link-tls 1.10.2 reads and writes one rustls stream concurrently through an "
-        "UnsafeCell, eclipse-zenoh/zenoh#2557, which corrupts TLS state under this load) is started again; its "
-        "totals are those of its last progress line (every 0.5 s), so counts_exact is false then. "
-        "counters: per learner counter, what the flooder expected (worked out with the protocol crate) against the "
-        "flood run's last row (ingest/invalid_<reason>; decodable chunks end in ingest/refused or, evicted from the "
-        "flooder's queue lane, ingest/dropped_overflow). others_throughput_ratio = run SPS (global steps / wall s "
-        "over sps.window_iterations) flooded / baseline. peak_rss_mb = VmHWM of the learner. metrics_unchanged: "
-        "every metrics.jsonl row equal once time/*, wall_s and ingest/* are dropped. books_ok: books.audit, every "
-        "trained chunk an honest actor's. cpu_pct: CPU seconds per wall second (100 = one core) of each process "
-        "from the honest actors' join to the flood's end, and over the same span of the baseline."))
+    write_result(
+        "flood-authenticated",
+        {
+            "others_throughput_ratio": ratio,
+            "target_throughput_ratio": 0.8,
+            "peak_rss_mb": flood["peak_rss_mb"],
+            "baseline_peak_rss_mb": base["peak_rss_mb"],
+            "target_peak_rss_mb": 512,
+            "metrics_unchanged": same,
+            "rows_differing": differ[:20],
+            "books_ok": not base["books_problems"] and not flood["books_problems"],
+            "books_problems": (base["books_problems"] + flood["books_problems"])[:10],
+            "all_counted": all(v["missing"] == 0 for v in ctr["by_counter"].values()) and not ctr["unexpected"],
+            # Every count in its right counter and none over what was sent; a lost link loses what it held.
+            # (a dead flooder's last interval is not in `sent`, so its missing may go below 0)
+            "counters_consistent": not ctr["unexpected"]
+            and (
+                bool(f["crashes"])
+                or (
+                    all(0 <= v["missing"] for v in ctr["by_counter"].values())
+                    and (bool(f.get("link_losses")) or all(v["missing"] == 0 for v in ctr["by_counter"].values()))
+                )
+            ),
+            "honest_flaps": {"baseline": base.get("honest_flaps"), "flooded": flood.get("honest_flaps")},
+            "counters": ctr,
+            "flooder": {
+                k: f.get(k)
+                for k in (
+                    "seconds",
+                    "messages",
+                    "bytes",
+                    "msgs_per_s",
+                    "mb_per_s",
+                    "link_losses",
+                    "unrouted_s",
+                    "put_errors",
+                    "processes",
+                    "crashes",
+                    "counts_exact",
+                    "sent",
+                )
+            },
+            "sps": {"baseline": base["sps"], "flooded": flood["sps"], "window_iterations": flood["sps_window"]},
+            "collect_s_mean": {"baseline": base["collect_s_mean"], "flooded": flood["collect_s_mean"]},
+            "update_s_mean": {"baseline": base["update_s_mean"], "flooded": flood["update_s_mean"]},
+            "cpu_pct": {"baseline": base["cpu_pct"], "flooded": flood["cpu_pct"]},
+            "iterations": a.iterations,
+            "seed": a.seed,
+            "topology": "router host" if a.router_host else "learner routes",
+        },
+        path=a.out,
+        notes=(
+            "configs/hopper-m1.toml, rollout.actors = 2 (one Hopper-v5 env each, T = 1024), sync, run.seed = seed, run "
+            "twice on the multi-host harness (TLS, mutual authentication, default-deny ACL; learner as the router unless "
+            "topology says otherwise). The flooder (learner/examples/flooder.rs) holds a valid certificate of its own "
+            "(actor-9, in the ACL), never sends a Hello, and puts as fast as one client can (blocking congestion "
+            "control) on its own rollout key, only while zenoh has a route to the learner's subscriber: garbage, truncated, short header, wrong protocol "
+            "version, unknown kind, a Hello, NaN, wrong shape, bad flag, impersonation of actor-0, wrong spaces, a "
+            "future policy version, and every oversized_every-th an oversized (64 MiB + 1) payload; from both honest "
+            "actors' join until iteration iterations - 2, so everything it sent is drained before the last row. zenoh closes a link on which a blocking put waited "
+            "5 s (wait_before_close) and the client reconnects: flooder.link_losses counts those, and what was in the "
+            "link's queue then is lost (sent but never counted: counters.*.missing); counters_consistent = every "
+            "message in the counter its kind belongs to, none counted twice, none missing unless a link was lost. "
+            "honest_flaps: 'actor X left' lines of the honest actors in the learner's log. A flooder process that "
+            "dies (flooder.crashes: zenoh-link-tls 1.10.2 reads and writes one rustls stream concurrently through an "
+            "UnsafeCell, eclipse-zenoh/zenoh#2557, which corrupts TLS state under this load) is started again; its "
+            "totals are those of its last progress line (every 0.5 s), so counts_exact is false then. "
+            "counters: per learner counter, what the flooder expected (worked out with the protocol crate) against the "
+            "flood run's last row (ingest/invalid_<reason>; decodable chunks end in ingest/refused or, evicted from the "
+            "flooder's queue lane, ingest/dropped_overflow). others_throughput_ratio = run SPS (global steps / wall s "
+            "over sps.window_iterations) flooded / baseline. peak_rss_mb = VmHWM of the learner. metrics_unchanged: "
+            "every metrics.jsonl row equal once time/*, wall_s and ingest/* are dropped. books_ok: books.audit, every "
+            "trained chunk an honest actor's. cpu_pct: CPU seconds per wall second (100 = one core) of each process "
+            "from the honest actors' join to the flood's end, and over the same span of the baseline."
+        ),
+    )
     return 0
 
 

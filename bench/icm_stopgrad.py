@@ -29,18 +29,38 @@ KEYS = ("icm/feature_rms", "icm/forward_loss", "icm/reward_raw_mean", "selector/
 def run(seed: int, target_grad: bool, total_steps: int) -> dict:
     tag = "through" if target_grad else "stopped"
     run_dir = ROOT / "runs" / "bench-icm-stopgrad" / f"{tag}-s{seed}"
-    cmd = [str(ROOT / "target/release/valex-learner"), "train", "--config", str(ROOT / "configs/mountaincar-m2.toml"),
-           "--seed", str(seed), "--local-actors", "1", "--run-dir", str(run_dir), "--name", f"sg-{tag}-{seed}",
-           "--listen", f"tcp/127.0.0.1:{free_port()}", "--overwrite", "--total-steps", str(total_steps),
-           "--set", f"icm.forward_target_grad={str(target_grad).lower()}"]
+    cmd = [
+        str(ROOT / "target/release/valex-learner"),
+        "train",
+        "--config",
+        str(ROOT / "configs/mountaincar-m2.toml"),
+        "--seed",
+        str(seed),
+        "--local-actors",
+        "1",
+        "--run-dir",
+        str(run_dir),
+        "--name",
+        f"sg-{tag}-{seed}",
+        "--listen",
+        f"tcp/127.0.0.1:{free_port()}",
+        "--overwrite",
+        "--total-steps",
+        str(total_steps),
+        "--set",
+        f"icm.forward_target_grad={str(target_grad).lower()}",
+    ]
     print("+", " ".join(cmd), flush=True)
     subprocess.run(cmd, cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
     rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
     final = json.loads((run_dir / "eval.json").read_text())
     n = len(rows)
     at = {"first": rows[0], "quarter": rows[n // 4], "half": rows[n // 2], "last": rows[-1]}
-    return {"seed": seed, "final_return": round(final["mean"], 2),
-            **{k.split("/")[1]: {w: round(r[k], 4) for w, r in at.items()} for k in KEYS}}
+    return {
+        "seed": seed,
+        "final_return": round(final["mean"], 2),
+        **{k.split("/")[1]: {w: round(r[k], 4) for w, r in at.items()} for k in KEYS},
+    }
 
 
 def main():
@@ -57,16 +77,21 @@ def main():
             figures[key] = {
                 "final_returns": [r["final_return"] for r in runs],
                 "mean_final_return": round(statistics.mean(r["final_return"] for r in runs), 2),
-                "feature_rms_last_over_first": [round(r["feature_rms"]["last"] / r["feature_rms"]["first"], 3) for r in runs],
+                "feature_rms_last_over_first": [
+                    round(r["feature_rms"]["last"] / r["feature_rms"]["first"], 3) for r in runs
+                ],
                 "reward_raw_last": [r["reward_raw_mean"]["last"] for r in runs],
                 "runs": runs,
             }
-            write_result("icm-stopgrad", figures,
-                         "M2 on MountainCarContinuous-v0 (configs/mountaincar-m2.toml) with icm.forward_target_grad false "
-                         "(stop_gradient, the default) and true (target_grad), same seeds and budget. Per run, at the "
-                         "first, quarter, half and last iteration: feature_rms = RMS of φ(s) over the batch, forward_loss, "
-                         "reward_raw_mean (η/2‖φ̂' − φ'‖² before scaling), exploit_share; final_return = deterministic "
-                         "evaluation of πi (10 episodes).")
+            write_result(
+                "icm-stopgrad",
+                figures,
+                "M2 on MountainCarContinuous-v0 (configs/mountaincar-m2.toml) with icm.forward_target_grad false "
+                "(stop_gradient, the default) and true (target_grad), same seeds and budget. Per run, at the "
+                "first, quarter, half and last iteration: feature_rms = RMS of φ(s) over the batch, forward_loss, "
+                "reward_raw_mean (η/2‖φ̂' − φ'‖² before scaling), exploit_share; final_return = deterministic "
+                "evaluation of πi (10 episodes).",
+            )
 
 
 if __name__ == "__main__":

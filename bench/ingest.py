@@ -32,17 +32,31 @@ def proc(pid: int) -> dict:
     status = Path(f"/proc/{pid}/status").read_text()
     kb = {ln.split(":")[0]: int(ln.split()[1]) for ln in status.splitlines() if ln.startswith(("VmRSS", "VmHWM"))}
     stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return {"rss_mb": kb["VmRSS"] / 1024, "hwm_mb": kb["VmHWM"] / 1024,
-            "cpu_s": (int(stat[11]) + int(stat[12])) * TICK}
+    return {"rss_mb": kb["VmRSS"] / 1024, "hwm_mb": kb["VmHWM"] / 1024, "cpu_s": (int(stat[11]) + int(stat[12])) * TICK}
 
 
 def phase(name: str, seconds: float, stall: float = 0.0, env: dict | None = None, **load) -> dict:
     """One learner (`ingest`) and one load generator; the learner's per-second lines, its last
     /proc sample, and what the generator sent."""
     port, run = free_port(), f"bench-{name}"
-    sink = subprocess.Popen([str(LEARNER), "ingest", "--listen", f"tcp/127.0.0.1:{port}", "--run", run,
-                             "--duration", str(seconds + stall + 4), "--stall", str(stall)],
-                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env={**os.environ, **(env or {})})
+    sink = subprocess.Popen(
+        [
+            str(LEARNER),
+            "ingest",
+            "--listen",
+            f"tcp/127.0.0.1:{port}",
+            "--run",
+            run,
+            "--duration",
+            str(seconds + stall + 4),
+            "--stall",
+            str(stall),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+        env={**os.environ, **(env or {})},
+    )
     samples, lines = [], []
     reader = threading.Thread(target=lambda: lines.extend(json.loads(ln) for ln in sink.stdout), daemon=True)
     reader.start()
@@ -77,18 +91,28 @@ def summary(p: dict) -> dict:
     end, sent = p["lines"][-1], p["sent"]
     invalid = {k.removeprefix("ingest/invalid_"): v for k, v in end.items() if k.startswith("ingest/invalid_")}
     return {
-        "sent_transitions": sent["valid_transitions"], "received_transitions": end["transitions"],
-        "sent_messages": sent["sent"], "sent_mb_per_s": round(sent["sent_mb_per_s"], 1),
-        "invalid_by_reason": invalid, "invalid": end["ingest/invalid"], "refused": end["ingest/refused"],
-        "dropped_overflow": end["ingest/dropped_overflow"], "queue_peak_mb": end["ingest/queue_peak_mb"],
-        "learner_cpu_s": round(p["last"]["cpu_s"] - p["idle"]["cpu_s"], 2), "load_s": round(sent["seconds"], 2),
-        "idle_rss_mb": round(p["idle"]["rss_mb"], 1), "peak_rss_mb": round(p["last"]["hwm_mb"], 1),
+        "sent_transitions": sent["valid_transitions"],
+        "received_transitions": end["transitions"],
+        "sent_messages": sent["sent"],
+        "sent_mb_per_s": round(sent["sent_mb_per_s"], 1),
+        "invalid_by_reason": invalid,
+        "invalid": end["ingest/invalid"],
+        "refused": end["ingest/refused"],
+        "dropped_overflow": end["ingest/dropped_overflow"],
+        "queue_peak_mb": end["ingest/queue_peak_mb"],
+        "learner_cpu_s": round(p["last"]["cpu_s"] - p["idle"]["cpu_s"], 2),
+        "load_s": round(sent["seconds"], 2),
+        "idle_rss_mb": round(p["idle"]["rss_mb"], 1),
+        "peak_rss_mb": round(p["last"]["hwm_mb"], 1),
     }
 
 
 def main():
-    subprocess.run(["cargo", "build", "--release", "-q", "-p", "valex-learner", "--bin", "valex-learner",
-                    "--example", "loadgen"], cwd=ROOT, check=True)
+    subprocess.run(
+        ["cargo", "build", "--release", "-q", "-p", "valex-learner", "--bin", "valex-learner", "--example", "loadgen"],
+        cwd=ROOT,
+        check=True,
+    )
     hopper = {"t": 256, "k": 8, "obs_dim": 11, "act_dim": 3}  # 2048 Hopper-v5 steps per chunk
     small = {"t": 32, "k": 1, "obs_dim": 11, "act_dim": 3}
     runs = {
@@ -98,8 +122,9 @@ def main():
         "flood": phase("flood", 15, stall=15, invalid_share=0.2, actors=4, **hopper),
         "flood_twice_as_long": phase("flood2", 30, stall=30, invalid_share=0.2, actors=4, **hopper),
         # glibc's default (8 arenas per core), which the learner replaces with one (main.rs)
-        "flood_glibc_default_arenas": phase("flood3", 15, stall=15, invalid_share=0.2, actors=4,
-                                            env={"MALLOC_ARENA_MAX": "16"}, **hopper),
+        "flood_glibc_default_arenas": phase(
+            "flood3", 15, stall=15, invalid_share=0.2, actors=4, env={"MALLOC_ARENA_MAX": "16"}, **hopper
+        ),
     }
     figs = {name: summary(p) for name, p in runs.items()}
     for name, p in runs.items():
@@ -123,18 +148,20 @@ def main():
         "chunk": {**hopper, "bytes": figs["valid"]["chunk_bytes"]},
         "phases": figs,
     }
-    notes = ("One machine, 2 cores shared by the learner and the load generator (loopback TCP, zenoh client -> "
-             "learner's router). transitions_per_s: median per-second count of transitions the learner decoded, "
-             "validated, queued and admitted (version 0, the Hello's spaces); each phase but the flood checks that "
-             "every sent valid transition was counted and none dropped. learner_cpu_us_per_transition: the "
-             "learner's user+system CPU over the phase per received transition. Flood: 4 actors and a bad sender "
-             "at full speed while the learner does not drain for 15 s (as in a long update): the queue holds at "
-             "most its budget (ingest::QUEUE_BUDGET, 256 MiB = 268 MB), evicting the heaviest sender's oldest messages (dropped_overflow); peak RSS is "
-             "VmHWM; flood_twice_as_long sends twice the data and must not need more memory; "
-             "flood_glibc_default_arenas is the first flood with glibc's per-thread malloc arenas, which the "
-             "learner replaces with one (main.rs) because each arena grows to hold the budget. Invalid kinds (loadgen.rs): garbage, truncated, short header, wrong protocol version, NaN, "
-             "wrong shape, bad flag, impersonation, wrong spaces, future policy version, and every 1000th an "
-             "oversized (64 MiB + 1) payload.")
+    notes = (
+        "One machine, 2 cores shared by the learner and the load generator (loopback TCP, zenoh client -> "
+        "learner's router). transitions_per_s: median per-second count of transitions the learner decoded, "
+        "validated, queued and admitted (version 0, the Hello's spaces); each phase but the flood checks that "
+        "every sent valid transition was counted and none dropped. learner_cpu_us_per_transition: the "
+        "learner's user+system CPU over the phase per received transition. Flood: 4 actors and a bad sender "
+        "at full speed while the learner does not drain for 15 s (as in a long update): the queue holds at "
+        "most its budget (ingest::QUEUE_BUDGET, 256 MiB = 268 MB), evicting the heaviest sender's oldest messages (dropped_overflow); peak RSS is "
+        "VmHWM; flood_twice_as_long sends twice the data and must not need more memory; "
+        "flood_glibc_default_arenas is the first flood with glibc's per-thread malloc arenas, which the "
+        "learner replaces with one (main.rs) because each arena grows to hold the budget. Invalid kinds (loadgen.rs): garbage, truncated, short header, wrong protocol version, NaN, "
+        "wrong shape, bad flag, impersonation, wrong spaces, future policy version, and every 1000th an "
+        "oversized (64 MiB + 1) payload."
+    )
     write_result("ingest", figures, notes)
 
 

@@ -31,19 +31,33 @@ def main():
         for seed in a.seeds:
             tag = f"lambda{lam:g}"
             r = run("MountainCarContinuous-v0", "m2", seed, tag, ["--set", f"selector.lambda={lam}"], opts)
-            rows = [json.loads(line) for line in
-                    (ROOT / "runs/bench-m1-vs-m2" / f"mountaincar-{tag}-m2-s{seed}" / "metrics.jsonl").read_text().splitlines()]
+            rows = [
+                json.loads(line)
+                for line in (ROOT / "runs/bench-m1-vs-m2" / f"mountaincar-{tag}-m2-s{seed}" / "metrics.jsonl")
+                .read_text()
+                .splitlines()
+            ]
             shares = [x["selector/exploit_share"] for x in rows]
-            runs.append({"seed": seed, "final_return": round(r["final_return"], 2), "steps_to_goal": r["first_all_reached"],
-                         "exploit_share_mean": round(sum(shares) / len(shares), 3), "exploit_share_max": round(max(shares), 3),
-                         "kl_mean_max": round(max(x["selector/kl_mean"] for x in rows), 4),
-                         "eval_curve": r["eval_curve"]})
+            runs.append(
+                {
+                    "seed": seed,
+                    "final_return": round(r["final_return"], 2),
+                    "steps_to_goal": r["first_all_reached"],
+                    "exploit_share_mean": round(sum(shares) / len(shares), 3),
+                    "exploit_share_max": round(max(shares), 3),
+                    "kl_mean_max": round(max(x["selector/kl_mean"] for x in rows), 4),
+                    "eval_curve": r["eval_curve"],
+                }
+            )
             figures[f"{lam:g}"] = {"final_returns": [x["final_return"] for x in runs], "runs": runs}
-            write_result("mcc-lambda-probe", figures,
-                         "M2 on MountainCarContinuous-v0, configs/mountaincar-m2.toml with --set selector.lambda=λ, "
-                         "300k steps, 1 local actor. final_returns = deterministic evaluation of πi (10 episodes); "
-                         "steps_to_goal = first periodic evaluation (5 episodes every 5 iterations) reaching the flag in "
-                         "every episode; exploit_share_* over the iterations; kl_mean_max = largest batch mean of D.")
+            write_result(
+                "mcc-lambda-probe",
+                figures,
+                "M2 on MountainCarContinuous-v0, configs/mountaincar-m2.toml with --set selector.lambda=λ, "
+                "300k steps, 1 local actor. final_returns = deterministic evaluation of πi (10 episodes); "
+                "steps_to_goal = first periodic evaluation (5 episodes every 5 iterations) reaching the flag in "
+                "every episode; exploit_share_* over the iterations; kl_mean_max = largest batch mean of D.",
+            )
 
 
 if __name__ == "__main__":

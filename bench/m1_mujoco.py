@@ -21,20 +21,40 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import ROOT, free_port, write_result  # noqa: E402
 
-PRESET = {"Hopper-v5": "hopper", "HalfCheetah-v5": "halfcheetah", "Walker2d-v5": "walker2d",
-          "MountainCarContinuous-v0": "mountaincar"}
+PRESET = {
+    "Hopper-v5": "hopper",
+    "HalfCheetah-v5": "halfcheetah",
+    "Walker2d-v5": "walker2d",
+    "MountainCarContinuous-v0": "mountaincar",
+}
 # CleanRL ppo_continuous_action, 1M steps, *-v4 (its published benchmark table).
-CLEANRL = {"Hopper-v5": "2383 ± 272 (Hopper-v4)", "HalfCheetah-v5": "1443 ± 46 (HalfCheetah-v4)",
-           "Walker2d-v5": "2288 ± 572 (Walker2d-v4)"}
-
+CLEANRL = {
+    "Hopper-v5": "2383 ± 272 (Hopper-v4)",
+    "HalfCheetah-v5": "1443 ± 46 (HalfCheetah-v4)",
+    "Walker2d-v5": "2288 ± 572 (Walker2d-v4)",
+}
 
 
 def run_seed(env_id: str, seed: int, total_steps: int | None, actors: int) -> dict:
     preset = ROOT / "configs" / f"{PRESET[env_id]}-m1.toml"
     run_dir = ROOT / "runs" / "bench-m1" / f"{PRESET[env_id]}-s{seed}"
-    cmd = [str(ROOT / "target/release/valex-learner"), "train", "--config", str(preset), "--seed", str(seed),
-           "--local-actors", str(actors), "--run-dir", str(run_dir), "--name", f"bench-{PRESET[env_id]}-s{seed}",
-           "--listen", f"tcp/127.0.0.1:{free_port()}", "--overwrite"]
+    cmd = [
+        str(ROOT / "target/release/valex-learner"),
+        "train",
+        "--config",
+        str(preset),
+        "--seed",
+        str(seed),
+        "--local-actors",
+        str(actors),
+        "--run-dir",
+        str(run_dir),
+        "--name",
+        f"bench-{PRESET[env_id]}-s{seed}",
+        "--listen",
+        f"tcp/127.0.0.1:{free_port()}",
+        "--overwrite",
+    ]
     if total_steps:
         cmd += ["--total-steps", str(total_steps)]
     print("+", " ".join(cmd), flush=True)
@@ -44,19 +64,33 @@ def run_seed(env_id: str, seed: int, total_steps: int | None, actors: int) -> di
     ev = json.loads((run_dir / "eval.json").read_text())
     rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
     train_ret = next((r["charts/episodic_return"] for r in reversed(rows) if "charts/episodic_return" in r), None)
-    return {"seed": seed, "eval_return": ev["mean"], "eval_std": ev["std"], "train_return": train_ret,
-            "steps": rows[-1]["global_step"], "wall_s": round(wall, 1), "sps": round(rows[-1]["global_step"] / wall, 1)}
+    return {
+        "seed": seed,
+        "eval_return": ev["mean"],
+        "eval_std": ev["std"],
+        "train_return": train_ret,
+        "steps": rows[-1]["global_step"],
+        "wall_s": round(wall, 1),
+        "sps": round(rows[-1]["global_step"] / wall, 1),
+    }
 
 
 def summarise(runs: list) -> dict:
     ev = [r["eval_return"] for r in runs]
     tr = [r["train_return"] for r in runs if r["train_return"] is not None]
     sd = lambda xs: statistics.pstdev(xs) if len(xs) > 1 else 0.0  # noqa: E731
-    return {"returns": ev, "mean": round(statistics.mean(ev), 1), "std": round(sd(ev), 1),
-            "train_returns": tr, "train_mean": round(statistics.mean(tr), 1) if tr else None,
-            "train_std": round(sd(tr), 1) if tr else None,
-            "steps": runs[0]["steps"], "wall_s": [r["wall_s"] for r in runs], "sps": [r["sps"] for r in runs],
-            "seeds": [r["seed"] for r in runs]}
+    return {
+        "returns": ev,
+        "mean": round(statistics.mean(ev), 1),
+        "std": round(sd(ev), 1),
+        "train_returns": tr,
+        "train_mean": round(statistics.mean(tr), 1) if tr else None,
+        "train_std": round(sd(tr), 1) if tr else None,
+        "steps": runs[0]["steps"],
+        "wall_s": [r["wall_s"] for r in runs],
+        "sps": [r["sps"] for r in runs],
+        "seeds": [r["seed"] for r in runs],
+    }
 
 
 def main():
@@ -72,12 +106,18 @@ def main():
     runs = []
     for seed in a.seeds:
         runs.append(run_seed(a.env, seed, a.total_steps, a.local_actors))
-        figures[a.env] = {**summarise(runs), "cleanrl_1m": CLEANRL.get(a.env),
-                          "command": " ".join(["python", *sys.argv])}
-        write_result("m1-mujoco", figures,
-                     "eval = mean of 10 deterministic episodes of πi after training (eval.json); "
-                     "train = mean return of the last 100 training episodes (stochastic policy, CleanRL's figure). "
-                     "mean/std over seeds (population std). Preset configs/<env>-m1.toml (batch 2048 = 2 local actors x 1 env x 1024 steps, sync mode), on loopback.")
+        figures[a.env] = {
+            **summarise(runs),
+            "cleanrl_1m": CLEANRL.get(a.env),
+            "command": " ".join(["python", *sys.argv]),
+        }
+        write_result(
+            "m1-mujoco",
+            figures,
+            "eval = mean of 10 deterministic episodes of πi after training (eval.json); "
+            "train = mean return of the last 100 training episodes (stochastic policy, CleanRL's figure). "
+            "mean/std over seeds (population std). Preset configs/<env>-m1.toml (batch 2048 = 2 local actors x 1 env x 1024 steps, sync mode), on loopback.",
+        )
 
 
 if __name__ == "__main__":

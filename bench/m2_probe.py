@@ -29,7 +29,9 @@ def main():
     ap.add_argument("--total-steps", type=int, default=300_000)
     ap.add_argument("--local-actors", type=int, default=2)
     a = ap.parse_args()
-    opts = argparse.Namespace(local_actors=a.local_actors, eval_every=1_000_000, eval_episodes=10, total_steps=a.total_steps)
+    opts = argparse.Namespace(
+        local_actors=a.local_actors, eval_every=1_000_000, eval_episodes=10, total_steps=a.total_steps
+    )
     path = ROOT / "bench" / "results" / "m2-probe.json"
     figures = json.loads(path.read_text()).get("figures", {}) if path.exists() else {}
     for spec in a.variant:
@@ -40,17 +42,31 @@ def main():
             r = run(a.env, "m2", seed, f"probe-{name}", extra, opts)
             d = ROOT / "runs/bench-m1-vs-m2" / f"{PRESET[a.env]}-probe-{name}-m2-s{seed}"
             rows = [json.loads(line) for line in (d / "metrics.jsonl").read_text().splitlines()]
-            runs.append({"seed": seed, "final_return": round(r["final_return"], 1),
-                         "train_return_last": round(next((x["charts/episodic_return"] for x in reversed(rows)
-                                                          if "charts/episodic_return" in x), float("nan")), 1),
-                         "exploit_share_mean": round(sum(x["selector/exploit_share"] for x in rows) / len(rows), 3),
-                         "exploit_std_last": round(rows[-1]["exploit/std"], 3), "steps": r["steps"]})
+            runs.append(
+                {
+                    "seed": seed,
+                    "final_return": round(r["final_return"], 1),
+                    "train_return_last": round(
+                        next(
+                            (x["charts/episodic_return"] for x in reversed(rows) if "charts/episodic_return" in x),
+                            float("nan"),
+                        ),
+                        1,
+                    ),
+                    "exploit_share_mean": round(sum(x["selector/exploit_share"] for x in rows) / len(rows), 3),
+                    "exploit_std_last": round(rows[-1]["exploit/std"], 3),
+                    "steps": r["steps"],
+                }
+            )
             figures.setdefault(a.env, {})[name] = {"sets": sets, "runs": runs}
-            write_result("m2-probe", figures,
-                         "Short M2 runs on configs/<env>-m2.toml with --set overrides (a variant's sets), 2 local actors. "
-                         "final_return = deterministic evaluation of πi (10 episodes) at the end; train_return_last = mean of "
-                         "the last 100 training episodes (behaviour policy); exploit_share_mean over iterations; "
-                         "exploit_std_last = πi's mean σ at the end.")
+            write_result(
+                "m2-probe",
+                figures,
+                "Short M2 runs on configs/<env>-m2.toml with --set overrides (a variant's sets), 2 local actors. "
+                "final_return = deterministic evaluation of πi (10 episodes) at the end; train_return_last = mean of "
+                "the last 100 training episodes (behaviour policy); exploit_share_mean over iterations; "
+                "exploit_std_last = πi's mean σ at the end.",
+            )
 
 
 if __name__ == "__main__":

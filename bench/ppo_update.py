@@ -22,13 +22,31 @@ import time
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "bench"))
 from common import machine  # noqa: E402
+
 OBS, ACT, HIDDEN = 17, 6, 64
 MBS = (64, 2048)
 
 
 def run_valex(seconds, repeats):
-    cmd = ["cargo", "run", "--quiet", "--release", "-p", "valex-learner", "--example", "bench_ppo_update", "--",
-           "--mb", ",".join(map(str, MBS)), "--seconds", str(seconds), "--repeats", str(repeats), "--zeroupper", "both"]
+    cmd = [
+        "cargo",
+        "run",
+        "--quiet",
+        "--release",
+        "-p",
+        "valex-learner",
+        "--example",
+        "bench_ppo_update",
+        "--",
+        "--mb",
+        ",".join(map(str, MBS)),
+        "--seconds",
+        str(seconds),
+        "--repeats",
+        str(repeats),
+        "--zeroupper",
+        "both",
+    ]
     out = subprocess.run(cmd, cwd=ROOT, check=True, capture_output=True, text=True).stdout
     return json.loads(out.strip().splitlines()[-1])
 
@@ -44,7 +62,9 @@ def torch_rates(threads, seconds, repeats):
     torch.distributions.Distribution.set_default_validate_args(False)
 
     def mlp(out):
-        return nn.Sequential(nn.Linear(OBS, HIDDEN), nn.Tanh(), nn.Linear(HIDDEN, HIDDEN), nn.Tanh(), nn.Linear(HIDDEN, out))
+        return nn.Sequential(
+            nn.Linear(OBS, HIDDEN), nn.Tanh(), nn.Linear(HIDDEN, HIDDEN), nn.Tanh(), nn.Linear(HIDDEN, out)
+        )
 
     actor, critic = mlp(ACT), mlp(1)
     logstd = nn.Parameter(torch.zeros(1, ACT))

@@ -36,8 +36,11 @@ SCENARIOS = {"one_car": "valex/RoundaboutOneCar-v0", "two_cars": "valex/Roundabo
 
 def _policies():
     rng = np.random.default_rng(0)
-    return {"autopilot": Autopilot(), "no_yield": Autopilot(yield_=False),
-            "random": lambda e: rng.uniform(-1, 1, 2).astype(np.float32)}
+    return {
+        "autopilot": Autopilot(),
+        "no_yield": Autopilot(yield_=False),
+        "random": lambda e: rng.uniform(-1, 1, 2).astype(np.float32),
+    }
 
 
 def steps_per_s(env_id: str, act, seconds: float) -> float:
@@ -67,8 +70,12 @@ def outcomes(env_id: str, act, episodes: int) -> dict:
                 break
         count[info["outcome"]] += 1
         lengths.append(n)
-    return {"episodes": episodes, "success_rate": count["success"] / episodes,
-            "outcomes": dict(sorted(count.items())), "mean_length": float(np.mean(lengths))}
+    return {
+        "episodes": episodes,
+        "success_rate": count["success"] / episodes,
+        "outcomes": dict(sorted(count.items())),
+        "mean_length": float(np.mean(lengths)),
+    }
 
 
 def main() -> None:
@@ -81,8 +88,13 @@ def main() -> None:
     args = ap.parse_args()
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
-    figures = {"steps_per_s": {}, "expert_success_rate": {}, "no_yield_success_rate": {}, "random_success_rate": {},
-               "detail": {}}
+    figures = {
+        "steps_per_s": {},
+        "expert_success_rate": {},
+        "no_yield_success_rate": {},
+        "random_success_rate": {},
+        "detail": {},
+    }
     for name, env_id in SCENARIOS.items():
         pols = _policies()
         rates = {k: [] for k in ("autopilot", "random")}
@@ -91,19 +103,27 @@ def main() -> None:
                 rates[k].append(steps_per_s(env_id, pols[k], args.seconds))
         figures["steps_per_s"][name] = {k: round(statistics.median(v)) for k, v in rates.items()}
         detail = {"steps_per_s_rounds": {k: [round(x) for x in v] for k, v in rates.items()}}
-        for key, pol, n in (("expert", "autopilot", args.expert_episodes), ("no_yield", "no_yield", args.no_yield_episodes),
-                            ("random", "random", args.random_episodes)):
+        for key, pol, n in (
+            ("expert", "autopilot", args.expert_episodes),
+            ("no_yield", "no_yield", args.no_yield_episodes),
+            ("random", "random", args.random_episodes),
+        ):
             r = outcomes(env_id, _policies()[pol], n)
             figures[f"{key}_success_rate"][name] = r["success_rate"]
             detail[key] = r
             print(name, key, r, file=sys.stderr, flush=True)
         figures["detail"][name] = detail
-    write_result("roundabout-env", figures, notes=(
-        "5 Hz policy on a 15 Hz simulation, 25 s limit; episode i reset with seed i. steps_per_s: env.step + reset "
-        "+ the action's own cost, one process pinned to one core, median of rounds. expert = valex.scenarios.autopilot "
-        "(route steering, IDM at 9 m/s, yield at the merge); no_yield = the same without the yield rule, which shows "
-        "that the scenarios need interaction; random = uniform actions in [-1, 1]^2. highway-env's own roundabout-v0 "
-        "ran ~35 steps/s here (docs/design.md §7)."))
+    write_result(
+        "roundabout-env",
+        figures,
+        notes=(
+            "5 Hz policy on a 15 Hz simulation, 25 s limit; episode i reset with seed i. steps_per_s: env.step + reset "
+            "+ the action's own cost, one process pinned to one core, median of rounds. expert = valex.scenarios.autopilot "
+            "(route steering, IDM at 9 m/s, yield at the merge); no_yield = the same without the yield rule, which shows "
+            "that the scenarios need interaction; random = uniform actions in [-1, 1]^2. highway-env's own roundabout-v0 "
+            "ran ~35 steps/s here (docs/design.md §7)."
+        ),
+    )
 
 
 if __name__ == "__main__":

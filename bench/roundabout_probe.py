@@ -31,6 +31,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import ROOT, free_port, write_result  # noqa: E402
 
+
 def variant(steps, reward="positive", data="all", log_std=0.0, *extra):
     """Every knob the probe varies is set explicitly, so a variant does not change with the preset."""
     return steps, [f'gail.reward="{reward}"', f'selector.policy_data="{data}"', f"ppo.init_log_std={log_std}", *extra]
@@ -56,13 +57,29 @@ VARIANTS = {
 V1 = [name for name in VARIANTS if not name.startswith("v2-")]
 
 
-
 def command(name: str, demos: Path) -> list:
     steps, sets = VARIANTS[name]
-    cmd = [str(ROOT / "target/release/valex-learner"), "train", "--config", str(ROOT / "configs/roundabout-one-m3.toml"),
-           "--seed", "1", "--local-actors", "2", "--run-dir", str(ROOT / "runs/trials" / name), "--name", f"tr-{name}",
-           "--listen", f"tcp/127.0.0.1:{free_port()}", "--overwrite", "--total-steps", str(steps),
-           "--set", f'gail.demos="{demos}"']
+    cmd = [
+        str(ROOT / "target/release/valex-learner"),
+        "train",
+        "--config",
+        str(ROOT / "configs/roundabout-one-m3.toml"),
+        "--seed",
+        "1",
+        "--local-actors",
+        "2",
+        "--run-dir",
+        str(ROOT / "runs/trials" / name),
+        "--name",
+        f"tr-{name}",
+        "--listen",
+        f"tcp/127.0.0.1:{free_port()}",
+        "--overwrite",
+        "--total-steps",
+        str(steps),
+        "--set",
+        f'gail.demos="{demos}"',
+    ]
     for s in sets:
         cmd += ["--set", s]
     return cmd
@@ -98,14 +115,20 @@ def summary(name: str, demos: Path) -> dict:
     last = rows[-10:]
     avg = lambda k: round(float(np.mean([r[k] for r in last if k in r])), 3)  # noqa: E731
     final = json.loads((run_dir / "eval.json").read_text())
-    return {"overrides": VARIANTS[name][1], "steps": rows[-1]["global_step"],
-            "command": " ".join(command(name, demos)),
-            "eval_success_rate": final["success_rate"],
-            "train_success_rate_last10": avg("charts/success_rate"), "episode_length_last10": avg("charts/episodic_length"),
-            "gail_expert_accuracy": avg("gail/expert_accuracy"), "gail_agent_accuracy": avg("gail/agent_accuracy"),
-            "exploit_share": avg("selector/exploit_share"), "exploit_std": avg("exploit/std"),
-            "observation": "world coordinates (12)" if name in V1 else "with the route block (20)",
-            "deterministic_pi_i": None if name in V1 else outcomes(run_dir / "policy")}
+    return {
+        "overrides": VARIANTS[name][1],
+        "steps": rows[-1]["global_step"],
+        "command": " ".join(command(name, demos)),
+        "eval_success_rate": final["success_rate"],
+        "train_success_rate_last10": avg("charts/success_rate"),
+        "episode_length_last10": avg("charts/episodic_length"),
+        "gail_expert_accuracy": avg("gail/expert_accuracy"),
+        "gail_agent_accuracy": avg("gail/agent_accuracy"),
+        "exploit_share": avg("selector/exploit_share"),
+        "exploit_std": avg("exploit/std"),
+        "observation": "world coordinates (12)" if name in V1 else "with the route block (20)",
+        "deterministic_pi_i": None if name in V1 else outcomes(run_dir / "policy"),
+    }
 
 
 def main():
@@ -118,7 +141,9 @@ def main():
     for name in a.variants or list(VARIANTS):
         if not a.collect:
             if name in V1:
-                sys.exit(f"{name} ran on the world-coordinate observation of commit 33f35db: check that out to re-run it")
+                sys.exit(
+                    f"{name} ran on the world-coordinate observation of commit 33f35db: check that out to re-run it"
+                )
             subprocess.run(command(name, a.demos.resolve()), cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
         if not (ROOT / "runs/trials" / name / "eval.json").exists():
             print(f"{name}: no finished run in runs/trials/{name}, skipped", file=sys.stderr)
@@ -128,14 +153,16 @@ def main():
         write_result("roundabout-m3-probe", figures, NOTES)
 
 
-NOTES = ("One seed per variant of configs/roundabout-one-m3.toml (M3 on valex/RoundaboutOneCar-v0, 2 local actors x 4 "
-         "envs, batch 2048, demonstrations: 1000 autopilot episodes). gail.reward: positive = -log(1-D) (the "
-         "default), logit = log D - log(1-D) (the roundabout presets' choice since). policy_data own: each policy learns only from the steps it chose. init_log_std: "
-         "log sigma at initialisation (0 at first, -1 in the presets since). Figures over the last 10 iterations; deterministic_pi_i = how 30 "
-         "fresh episodes of the exported pi_i's mean action ended (v2 variants only). Runs D, E and F were stopped at "
-         "160k-350k steps (no eval.json) and are not recorded; their training success was 0 throughout (D, with w_gail = 5, "
-         "ended every episode within 3-5 steps: the logit reward paid for ending early). v2-m3-logit is the "
-         "roundabout_table1.py sweep's one-car M3 seed-1 run (the same config: the preset), copied here.")
+NOTES = (
+    "One seed per variant of configs/roundabout-one-m3.toml (M3 on valex/RoundaboutOneCar-v0, 2 local actors x 4 "
+    "envs, batch 2048, demonstrations: 1000 autopilot episodes). gail.reward: positive = -log(1-D) (the "
+    "default), logit = log D - log(1-D) (the roundabout presets' choice since). policy_data own: each policy learns only from the steps it chose. init_log_std: "
+    "log sigma at initialisation (0 at first, -1 in the presets since). Figures over the last 10 iterations; deterministic_pi_i = how 30 "
+    "fresh episodes of the exported pi_i's mean action ended (v2 variants only). Runs D, E and F were stopped at "
+    "160k-350k steps (no eval.json) and are not recorded; their training success was 0 throughout (D, with w_gail = 5, "
+    "ended every episode within 3-5 steps: the logit reward paid for ending early). v2-m3-logit is the "
+    "roundabout_table1.py sweep's one-car M3 seed-1 run (the same config: the preset), copied here."
+)
 
 
 if __name__ == "__main__":

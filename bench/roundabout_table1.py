@@ -33,14 +33,26 @@ ENV = {"one": "valex/RoundaboutOneCar-v0", "two": "valex/RoundaboutTwoCars-v0"}
 PAPER = {"one": {"m1": 0.0, "m2": 0.62, "m3": 1.0}, "two": {"m1": 0.0, "m2": 0.28, "m3": 0.72}}
 
 
-
 def run(scenario: str, method: str, seed: int, a) -> dict:
     name = f"roundabout-{scenario}-{method}-s{seed}"
     run_dir = ROOT / "runs" / "bench-table1" / name
-    cmd = [str(ROOT / "target/release/valex-learner"), "train", "--config",
-           str(ROOT / "configs" / f"roundabout-{scenario}-{method}.toml"), "--seed", str(seed),
-           "--local-actors", "2", "--run-dir", str(run_dir), "--name", f"t1-{name}",
-           "--listen", f"tcp/127.0.0.1:{free_port()}", "--overwrite"]
+    cmd = [
+        str(ROOT / "target/release/valex-learner"),
+        "train",
+        "--config",
+        str(ROOT / "configs" / f"roundabout-{scenario}-{method}.toml"),
+        "--seed",
+        str(seed),
+        "--local-actors",
+        "2",
+        "--run-dir",
+        str(run_dir),
+        "--name",
+        f"t1-{name}",
+        "--listen",
+        f"tcp/127.0.0.1:{free_port()}",
+        "--overwrite",
+    ]
     if a.total_steps:
         cmd += ["--total-steps", str(a.total_steps)]
     if method == "m3":
@@ -48,20 +60,29 @@ def run(scenario: str, method: str, seed: int, a) -> dict:
     wall, final, rows = run_learner(cmd, run_dir)
     evals = [(r["eval/global_step"], r["eval/success_rate"]) for r in rows if "eval/success_rate" in r]
     evals.append((final["global_step"], final["success_rate"]))
-    return {"seed": seed, "success_rate": final["success_rate"], "trials": final["episodes"],
-            "final_return": round(final["mean"], 3), "steps": rows[-1]["global_step"], "wall_s": round(wall, 1),
-            "eval_curve": [[s, x] for s, x in evals], **training_figures(rows)}
+    return {
+        "seed": seed,
+        "success_rate": final["success_rate"],
+        "trials": final["episodes"],
+        "final_return": round(final["mean"], 3),
+        "steps": rows[-1]["global_step"],
+        "wall_s": round(wall, 1),
+        "eval_curve": [[s, x] for s, x in evals],
+        **training_figures(rows),
+    }
 
 
 def training_figures(rows: list) -> dict:
     """What the training episodes and the selector did, from a run's metrics.jsonl rows."""
     train = [(r["global_step"], r["charts/success_rate"]) for r in rows if "charts/success_rate" in r]
     share = [(r["global_step"], r["selector/exploit_share"]) for r in rows]
-    return {"max_train_success_rate": max((x for _, x in train), default=None),
-            "steps_to_train_success_0.9": next((s for s, x in train if x >= 0.9), None),
-            "explore_share_mean": round(1 - sum(x for _, x in share) / len(share), 3),
-            "train_success_curve": [[s, round(x, 3)] for s, x in train[:: max(1, len(train) // 40)]],
-            "exploit_share_curve": [[s, round(x, 3)] for s, x in share[:: max(1, len(share) // 40)]]}
+    return {
+        "max_train_success_rate": max((x for _, x in train), default=None),
+        "steps_to_train_success_0.9": next((s for s, x in train if x >= 0.9), None),
+        "explore_share_mean": round(1 - sum(x for _, x in share) / len(share), 3),
+        "train_success_curve": [[s, round(x, 3)] for s, x in train[:: max(1, len(train) // 40)]],
+        "exploit_share_curve": [[s, round(x, 3)] for s, x in share[:: max(1, len(share) // 40)]],
+    }
 
 
 def scenario_facts(scenario: str, a) -> dict:
@@ -92,8 +113,11 @@ def main():
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     ap.add_argument("--total-steps", type=int, help="override the presets' budget")
     ap.add_argument("--demos-dir", type=Path, default=ROOT / "demos")
-    ap.add_argument("--refresh-facts", action="store_true",
-                    help="only re-read roundabout-env.json, the demonstrations and the run folders into the results file")
+    ap.add_argument(
+        "--refresh-facts",
+        action="store_true",
+        help="only re-read roundabout-env.json, the demonstrations and the run folders into the results file",
+    )
     a = ap.parse_args()
     a.demos_dir = a.demos_dir.resolve()
     path = ROOT / "bench" / "results" / "roundabout-table1.json"
@@ -104,11 +128,19 @@ def main():
             # Figures added to the script after the runs, recomputed from their run folders.
             for method in ("m1", "m2", "m3"):
                 for r in cells.get(method, {}).get("runs", []):
-                    metrics = ROOT / "runs" / "bench-table1" / f"roundabout-{scenario}-{method}-s{r['seed']}" / "metrics.jsonl"
+                    metrics = (
+                        ROOT
+                        / "runs"
+                        / "bench-table1"
+                        / f"roundabout-{scenario}-{method}-s{r['seed']}"
+                        / "metrics.jsonl"
+                    )
                     if metrics.exists():
                         r.update(training_figures([json.loads(line) for line in metrics.read_text().splitlines()]))
         runs = old.get("runs_made", f"the runs were made at commit {old['commit']} by `{old['command']}`")
-        out = write_result("roundabout-table1", old["figures"], NOTES + " " + runs + "; scenario facts refreshed since.")
+        out = write_result(
+            "roundabout-table1", old["figures"], NOTES + " " + runs + "; scenario facts refreshed since."
+        )
         result = json.loads(out.read_text())
         result["runs_made"] = runs
         out.write_text(dumps(result) + "\n")
@@ -123,26 +155,34 @@ def main():
                 cell["runs"] = [x for x in cell["runs"] if x["seed"] != seed] + [r]
                 cell["runs"].sort(key=lambda x: x["seed"])
                 rates = [x["success_rate"] for x in cell["runs"]]
-                cell.update({"success_rates": rates, "seeds": [x["seed"] for x in cell["runs"]],
-                             "mean": round(statistics.mean(rates), 4),
-                             "std": round(statistics.pstdev(rates), 4) if len(rates) > 1 else 0.0,
-                             "steps": r["steps"], "wall_s": [x["wall_s"] for x in cell["runs"]],
-                             "paper_success_rate": PAPER[scenario][method],
-                             "command": " ".join(["python", *sys.argv])})
+                cell.update(
+                    {
+                        "success_rates": rates,
+                        "seeds": [x["seed"] for x in cell["runs"]],
+                        "mean": round(statistics.mean(rates), 4),
+                        "std": round(statistics.pstdev(rates), 4) if len(rates) > 1 else 0.0,
+                        "steps": r["steps"],
+                        "wall_s": [x["wall_s"] for x in cell["runs"]],
+                        "paper_success_rate": PAPER[scenario][method],
+                        "command": " ".join(["python", *sys.argv]),
+                    }
+                )
                 figures[scenario].update(scenario_facts(scenario, a))
                 figures[scenario]["env_id"] = ENV[scenario]
                 write_result("roundabout-table1", figures, NOTES)
 
 
-NOTES = ("Table I analog. Per scenario and method: success_rates = final deterministic evaluation of πi (50 "
-         "trials, eval.json) per seed, mean/std over seeds (population std), steps = training budget, wall_s per "
-         "run (2 local actors x 4 envs, batch 2048, sync mode, presets configs/roundabout-<scenario>-<method>.toml). "
-         "eval_curve = [step, success rate of 50 trials] every 20 iterations; train_success_curve = share of the "
-         "last 100 training episodes (behaviour policy) that succeeded; max_train_success_rate its maximum and "
-         "steps_to_train_success_0.9 the first step it reached 0.9; explore_share_mean = share of all steps the "
-         "selector gave to πe. expert/random/no_yield success rates and "
-         "steps_per_s come from bench/results/roundabout-env.json; demo_episodes = successful autopilot episodes "
-         "kept in the M3 demonstrations. paper_success_rate = the paper's CARLA figure for comparison.")
+NOTES = (
+    "Table I analog. Per scenario and method: success_rates = final deterministic evaluation of πi (50 "
+    "trials, eval.json) per seed, mean/std over seeds (population std), steps = training budget, wall_s per "
+    "run (2 local actors x 4 envs, batch 2048, sync mode, presets configs/roundabout-<scenario>-<method>.toml). "
+    "eval_curve = [step, success rate of 50 trials] every 20 iterations; train_success_curve = share of the "
+    "last 100 training episodes (behaviour policy) that succeeded; max_train_success_rate its maximum and "
+    "steps_to_train_success_0.9 the first step it reached 0.9; explore_share_mean = share of all steps the "
+    "selector gave to πe. expert/random/no_yield success rates and "
+    "steps_per_s come from bench/results/roundabout-env.json; demo_episodes = successful autopilot episodes "
+    "kept in the M3 demonstrations. paper_success_rate = the paper's CARLA figure for comparison."
+)
 
 
 if __name__ == "__main__":

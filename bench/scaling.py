@@ -68,12 +68,32 @@ def run_one(n: int, a, work: Path) -> dict:
         c = Cluster(lab, work, run, n, a.learner_bin, a.python, learner_routes=True)
         c.env.update(RUST_LOG="info,zenoh=warn,valex_learner::broadcast=debug", VALEX_SLEEP_STEP_MS=str(a.step_ms))
         run_dir = work / "run"
-        learner = c.start_learner(run_dir, "--config", str(CONFIG), "--name", run, "--set", f"rollout.actors={n}",
-                                  "--set", f"rollout.envs_per_actor={a.envs_per_actor}",
-                                  "--set", f"rollout.batch_steps={batch}", "--total-steps", str(batch * iterations))
+        learner = c.start_learner(
+            run_dir,
+            "--config",
+            str(CONFIG),
+            "--name",
+            run,
+            "--set",
+            f"rollout.actors={n}",
+            "--set",
+            f"rollout.envs_per_actor={a.envs_per_actor}",
+            "--set",
+            f"rollout.batch_steps={batch}",
+            "--total-steps",
+            str(batch * iterations),
+        )
         wlogs = [work / f"weights-{i}.log" for i in range(n)]
-        actors = [c.start_actor(i, ENV_ID, seed=1000 * (i + 1), num_envs=a.envs_per_actor,
-                                extra=["--weights-log", wlogs[i], "--log-every", "50"]) for i in range(n)]
+        actors = [
+            c.start_actor(
+                i,
+                ENV_ID,
+                seed=1000 * (i + 1),
+                num_envs=a.envs_per_actor,
+                extra=["--weights-log", wlogs[i], "--log-every", "50"],
+            )
+            for i in range(n)
+        ]
         pids = [learner.pid] + [p.pid for p in actors]
         samples = []  # (iterations done, wall time, cpu seconds per pid)
         deadline = time.monotonic() + a.timeout
@@ -90,15 +110,19 @@ def run_one(n: int, a, work: Path) -> dict:
         window = [s for s in samples if a.warmup <= s[0] < len(rows)]
         (_, t0, c0), (_, t1, c1) = window[0], window[-1]
         share = [100.0 * (y - x) / (t1 - t0) for x, y in zip(c0, c1)]
-        steady = rows[a.warmup - 1:]
+        steady = rows[a.warmup - 1 :]
         sps = (steady[-1]["global_step"] - steady[0]["global_step"]) / (steady[-1]["wall_s"] - steady[0]["wall_s"])
         lat = latencies(c.log("learner"), wlogs, a.warmup)
         return {
-            "actors": n, "batch_steps": batch, "iterations": len(rows), "sps": round(sps, 1),
+            "actors": n,
+            "batch_steps": batch,
+            "iterations": len(rows),
+            "sps": round(sps, 1),
             "collect_s_mean": round(float(np.mean([r["time/collect_s"] for r in steady[1:]])), 4),
             "update_s_mean": round(float(np.mean([r["time/update_s"] for r in steady[1:]])), 4),
             "learner_cpu_pct": round(share[0], 1),
-            "actor_cpu_pct_mean": round(float(np.mean(share[1:])), 1), "actor_cpu_pct_max": round(max(share[1:]), 1),
+            "actor_cpu_pct_mean": round(float(np.mean(share[1:])), 1),
+            "actor_cpu_pct_max": round(max(share[1:]), 1),
             "latency_samples": len(lat),
             "latency_p50_ms": round(float(np.percentile(lat, 50)), 3) if lat else None,
             "latency_p99_ms": round(float(np.percentile(lat, 99)), 3) if lat else None,
@@ -129,27 +153,49 @@ def main(argv=None) -> int:
             "sps": {str(k): v["sps"] for k, v in per_n.items()},
             "efficiency": {str(k): round(v["sps"] / (k * base), 3) for k, v in per_n.items()} if base else None,
             "target_efficiency": 0.9,
-            "step_ms": a.step_ms, "envs_per_actor": a.envs_per_actor, "steps_per_chunk": a.steps_per_chunk,
+            "step_ms": a.step_ms,
+            "envs_per_actor": a.envs_per_actor,
+            "steps_per_chunk": a.steps_per_chunk,
             "ideal_sps_per_actor": round(a.envs_per_actor * 1000.0 / (a.envs_per_actor * a.step_ms), 1),
             "runs": list(per_n.values()),
         }
-        write_result("scaling", scaling, notes=(
-            "valex/Sleep-v0 (a step sleeps step_ms; K envs of an actor are stepped one after another, so one "
-            "actor's ceiling is 1000/step_ms steps/s), M1 sync, one namespace per actor host plus a learner "
-            "namespace (learner = router, TLS + ACL), on one 2-core machine. Weak scaling: every actor sends "
-            "K*T steps per version, batch = N*K*T, 4 PPO epochs of 4 minibatches. sps = steady-state "
-            "global steps per second from metrics.jsonl after the warm-up iterations; cpu_pct = CPU seconds "
-            "per wall second over the same window from /proc (100 = one core)."))
-        lat = {str(k): {"p50_ms": v["latency_p50_ms"], "p99_ms": v["latency_p99_ms"], "max_ms": v["latency_max_ms"],
-                        "samples": v["latency_samples"]} for k, v in per_n.items()}
-        write_result("broadcast-latency", {
-            "actors": [k for k in per_n], "by_actors": lat, "target_p99_ms": 5.0,
-            "p50_ms": {k: v["p50_ms"] for k, v in lat.items()}, "p99_ms": {k: v["p99_ms"] for k, v in lat.items()},
-        }, notes=(
-            "Per (actor, version) pair after the warm-up: actor arrival stamp (zenoh callback, valex-actor "
-            "--weights-log, time.time()) minus the learner's stamp taken just before it puts version v "
-            "(RUST_LOG=valex_learner::broadcast=debug). All namespaces share one kernel clock. In sync mode "
-            "every actor is idle, polling, when weights go out. Same runs as scaling.json."))
+        write_result(
+            "scaling",
+            scaling,
+            notes=(
+                "valex/Sleep-v0 (a step sleeps step_ms; K envs of an actor are stepped one after another, so one "
+                "actor's ceiling is 1000/step_ms steps/s), M1 sync, one namespace per actor host plus a learner "
+                "namespace (learner = router, TLS + ACL), on one 2-core machine. Weak scaling: every actor sends "
+                "K*T steps per version, batch = N*K*T, 4 PPO epochs of 4 minibatches. sps = steady-state "
+                "global steps per second from metrics.jsonl after the warm-up iterations; cpu_pct = CPU seconds "
+                "per wall second over the same window from /proc (100 = one core)."
+            ),
+        )
+        lat = {
+            str(k): {
+                "p50_ms": v["latency_p50_ms"],
+                "p99_ms": v["latency_p99_ms"],
+                "max_ms": v["latency_max_ms"],
+                "samples": v["latency_samples"],
+            }
+            for k, v in per_n.items()
+        }
+        write_result(
+            "broadcast-latency",
+            {
+                "actors": [k for k in per_n],
+                "by_actors": lat,
+                "target_p99_ms": 5.0,
+                "p50_ms": {k: v["p50_ms"] for k, v in lat.items()},
+                "p99_ms": {k: v["p99_ms"] for k, v in lat.items()},
+            },
+            notes=(
+                "Per (actor, version) pair after the warm-up: actor arrival stamp (zenoh callback, valex-actor "
+                "--weights-log, time.time()) minus the learner's stamp taken just before it puts version v "
+                "(RUST_LOG=valex_learner::broadcast=debug). All namespaces share one kernel clock. In sync mode "
+                "every actor is idle, polling, when weights go out. Same runs as scaling.json."
+            ),
+        )
     return 0
 
 

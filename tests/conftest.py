@@ -13,6 +13,7 @@ GOLDEN = ROOT / "tests" / "golden"
 def golden_dir() -> Path:
     return GOLDEN
 
+
 LEARNER = Path(os.environ.get("VALEX_LEARNER_BIN", ROOT / "target" / "release" / "valex-learner"))
 
 

@@ -30,8 +30,18 @@ def _net(rng, sizes: list) -> dict:
     return t
 
 
-def write_policy(directory, env_id="Pendulum-v1", obs_dim=3, act_dim=1, hidden=(16, 16), activation="tanh",
-                 explore=True, act_low=-2.0, act_high=2.0, seed=0) -> Path:
+def write_policy(
+    directory,
+    env_id="Pendulum-v1",
+    obs_dim=3,
+    act_dim=1,
+    hidden=(16, 16),
+    activation="tanh",
+    explore=True,
+    act_low=-2.0,
+    act_high=2.0,
+    seed=0,
+) -> Path:
     """A random M1 (``explore=False``) or M2 policy folder; the normaliser has non-trivial mean
     and variance so folding it into another format is actually checked."""
     d = Path(directory)
@@ -42,11 +52,23 @@ def write_policy(directory, env_id="Pendulum-v1", obs_dim=3, act_dim=1, hidden=(
     write_safetensors(d / "exploit.safetensors", _net(rng, sizes))
     if explore:
         write_safetensors(d / "explore.safetensors", _net(rng, sizes))
-    meta = {"format": "valex-policy-v1", "env_id": env_id, "method": "M2" if explore else "M1", "lambda": 0.01,
-            "version": 7, "global_step": 14336, "obs_dim": obs_dim, "act_dim": act_dim,
-            "act_low": [act_low] * act_dim, "act_high": [act_high] * act_dim,
-            "obs_mean": rng.normal(0, 1, obs_dim).tolist(), "obs_var": rng.uniform(0.05, 4, obs_dim).tolist(),
-            "obs_eps": 1e-8, "obs_clip": 5.0, "activations": acts}
+    meta = {
+        "format": "valex-policy-v1",
+        "env_id": env_id,
+        "method": "M2" if explore else "M1",
+        "lambda": 0.01,
+        "version": 7,
+        "global_step": 14336,
+        "obs_dim": obs_dim,
+        "act_dim": act_dim,
+        "act_low": [act_low] * act_dim,
+        "act_high": [act_high] * act_dim,
+        "obs_mean": rng.normal(0, 1, obs_dim).tolist(),
+        "obs_var": rng.uniform(0.05, 4, obs_dim).tolist(),
+        "obs_eps": 1e-8,
+        "obs_clip": 5.0,
+        "activations": acts,
+    }
     if explore:
         meta["explore_activations"] = acts
     (d / "policy.json").write_text(json.dumps(meta, indent=2))

@@ -28,19 +28,50 @@ def router(port: int) -> zenoh.Session:
 
 def random_policy(rng, d: int, a: int, hidden: int = 8, log_std: float = -0.5) -> p.PolicyParams:
     def dense(i, o, act):
-        return p.Dense(i, o, act, rng.normal(0, 1 / np.sqrt(i), (o, i)).astype(np.float32),
-                       rng.normal(0, 0.1, o).astype(np.float32))
-    return p.PolicyParams([dense(d, hidden, p.Activation.TANH), dense(hidden, hidden, p.Activation.RELU),
-                           dense(hidden, a, p.Activation.IDENTITY)],
-                          (log_std + rng.normal(0, 0.2, a)).astype(np.float32))
+        return p.Dense(
+            i,
+            o,
+            act,
+            rng.normal(0, 1 / np.sqrt(i), (o, i)).astype(np.float32),
+            rng.normal(0, 0.1, o).astype(np.float32),
+        )
+
+    return p.PolicyParams(
+        [
+            dense(d, hidden, p.Activation.TANH),
+            dense(hidden, hidden, p.Activation.RELU),
+            dense(hidden, a, p.Activation.IDENTITY),
+        ],
+        (log_std + rng.normal(0, 0.2, a)).astype(np.float32),
+    )
 
 
-def make_weights(rng, version: int, d: int, a: int, low, high, method=p.Method.M2, lam: float = 0.5,
-                 steps: int = 16, sync: bool = True) -> p.Weights:
+def make_weights(
+    rng,
+    version: int,
+    d: int,
+    a: int,
+    low,
+    high,
+    method=p.Method.M2,
+    lam: float = 0.5,
+    steps: int = 16,
+    sync: bool = True,
+) -> p.Weights:
     norm = p.ObsNorm(rng.normal(0, 0.1, d).astype(np.float32), rng.uniform(0.5, 2.0, d).astype(np.float32), 1e-8, 10.0)
-    return p.Weights(version, method, lam, d, a, np.asarray(low, np.float32), np.asarray(high, np.float32), norm,
-                     p.RolloutPlan(steps, sync), random_policy(rng, d, a),
-                     None if method == p.Method.M1 else random_policy(rng, d, a, log_std=0.0))
+    return p.Weights(
+        version,
+        method,
+        lam,
+        d,
+        a,
+        np.asarray(low, np.float32),
+        np.asarray(high, np.float32),
+        norm,
+        p.RolloutPlan(steps, sync),
+        random_policy(rng, d, a),
+        None if method == p.Method.M1 else random_policy(rng, d, a, log_std=0.0),
+    )
 
 
 class FakeLearner:
@@ -92,9 +123,13 @@ def actor_env() -> dict:
 def start_actor(port: int, run: str, *args: str) -> subprocess.Popen:
     """The real program, as its own process (never fork after zenoh: docs/design.md §7)."""
     env = actor_env()
-    return subprocess.Popen([sys.executable, "-m", "valex.actor", "--connect", f"tcp/127.0.0.1:{port}",
-                             "--run", run, "--quiet", *args],
-                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "valex.actor", "--connect", f"tcp/127.0.0.1:{port}", "--run", run, "--quiet", *args],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def wait_exit(proc: subprocess.Popen, timeout: float = 15.0):
@@ -105,4 +140,3 @@ def wait_exit(proc: subprocess.Popen, timeout: float = 15.0):
         out, err = proc.communicate()
         raise AssertionError(f"actor did not exit within {timeout} s; stderr:\n{err}")
     return proc.returncode, err
-

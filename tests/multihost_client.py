@@ -27,13 +27,29 @@ MARKER_SEQ = 10**9  # chunk_seq of every chunk an intruder forges: never a real 
 MARKER = b"VALX-INTRUDER"
 
 
-def rollout(actor: str, version: int = 0, seq: int = MARKER_SEQ, obs_dim: int = 2, act_dim: int = 1, t: int = 4,
-            k: int = 2) -> p.Rollout:
+def rollout(
+    actor: str, version: int = 0, seq: int = MARKER_SEQ, obs_dim: int = 2, act_dim: int = 1, t: int = 4, k: int = 2
+) -> p.Rollout:
     """A well-formed chunk of MountainCarContinuous's shape (obs 2, act 1)."""
     f = np.float32
-    return p.Rollout(actor, version, seq, t, k, obs_dim, act_dim, np.zeros((t + 1) * k * obs_dim, f),
-                     np.zeros(t * k * act_dim, f), np.zeros(t * k, f), np.zeros(t * k, np.uint8), np.zeros(t * k, f),
-                     np.zeros(t * k, f), np.zeros(t * k, np.uint8), np.zeros(t * k, np.uint8), np.zeros((0,), f))
+    return p.Rollout(
+        actor,
+        version,
+        seq,
+        t,
+        k,
+        obs_dim,
+        act_dim,
+        np.zeros((t + 1) * k * obs_dim, f),
+        np.zeros(t * k * act_dim, f),
+        np.zeros(t * k, f),
+        np.zeros(t * k, np.uint8),
+        np.zeros(t * k, f),
+        np.zeros(t * k, f),
+        np.zeros(t * k, np.uint8),
+        np.zeros(t * k, np.uint8),
+        np.zeros((0,), f),
+    )
 
 
 def bad_messages(actor: str) -> dict:
@@ -122,21 +138,30 @@ def main(argv) -> dict:
         def on_control(sample):
             seen["forged_stop"] += sample.payload.to_bytes() == forged_stop
 
-        subs = [watcher.declare_subscriber(keys.weights(run), on_weights),
-                watcher.declare_subscriber(keys.control(run), on_control)]
+        subs = [
+            watcher.declare_subscriber(keys.weights(run), on_weights),
+            watcher.declare_subscriber(keys.control(run), on_control),
+        ]
         barrier(watcher, run)  # its subscriptions reached the router before this reply left it
         s = session(config, endpoint)
         wait_for_route(s, keys.rollout(run, me))
-        hello = p.Hello(victim, "Evil-v0", 1, 2, 1, np.array([-1], np.float32), np.array([1], np.float32), 0, "x", 1, "x")
+        hello = p.Hello(
+            victim, "Evil-v0", 1, 2, 1, np.array([-1], np.float32), np.array([1], np.float32), 0, "x", 1, "x"
+        )
         forged = [(keys.rollout(run, victim), p.encode(rollout(victim, version=v))) for v in range(64)]
-        put_all(s, run, forged + [
-            (keys.rollout(run, victim), b"garbage on another actor's key"),
-            (keys.hello(run, victim), p.encode(hello)),
-            (keys.episode(run, victim), p.encode(p.EpisodeStats(victim, 0, 0, 1e9, 1, None, 1.0, None))),
-            (keys.weights(run), MARKER),
-            (keys.control(run), forged_stop),
-            (keys.rollout(run, me), b"garbage on its own key: the path works"),
-        ])
+        put_all(
+            s,
+            run,
+            forged
+            + [
+                (keys.rollout(run, victim), b"garbage on another actor's key"),
+                (keys.hello(run, victim), p.encode(hello)),
+                (keys.episode(run, victim), p.encode(p.EpisodeStats(victim, 0, 0, 1e9, 1, None, 1.0, None))),
+                (keys.weights(run), MARKER),
+                (keys.control(run), forged_stop),
+                (keys.rollout(run, me), b"garbage on its own key: the path works"),
+            ],
+        )
         # The watcher is connected and hears the learner (its queryable), so silence means refusal;
         # its reply crosses the router's link to it behind anything the router let through.
         seen["weights_reply"] = get_one(watcher, keys.weights(run), ROUTE_TIMEOUT_S) is not None

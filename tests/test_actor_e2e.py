@@ -58,32 +58,50 @@ def check_decisions(r: p.Rollout, w: p.Weights):
     explore = r.selected.ravel() == 1
     mu = np.where(explore[:, None], mu_e, mu_i)
     log_std = np.where(explore[:, None], w.explore.log_std, w.exploit.log_std)
-    np.testing.assert_allclose(r.behavior_logp.ravel(), log_prob(r.actions.reshape(-1, 1), mu, log_std),
-                               rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(
+        r.behavior_logp.ravel(), log_prob(r.actions.reshape(-1, 1), mu, log_std), rtol=1e-5, atol=1e-5
+    )
 
 
 def test_sync_actor_streams_exact_chunks_evaluates_and_stops(learner):
     port, fake = learner
     rng = np.random.default_rng(7)
     fake.serve(weights(rng, 1))
-    actor = start_actor(port, fake.run, "--env", ENV, "--num-envs", str(K), "--seed", str(SEED),
-                        "--actor-id", "e2e-actor")
+    actor = start_actor(
+        port, fake.run, "--env", ENV, "--num-envs", str(K), "--seed", str(SEED), "--actor-id", "e2e-actor"
+    )
     try:
         hello = fake.next(fake.hello, p.Hello, 20)
         assert hello is not None, "no Hello"
-        assert (hello.actor_id, hello.env_id, hello.num_envs, hello.obs_dim, hello.act_dim, hello.seed) == \
-            ("e2e-actor", ENV, K, 3, 1, SEED)
+        assert (hello.actor_id, hello.env_id, hello.num_envs, hello.obs_dim, hello.act_dim, hello.seed) == (
+            "e2e-actor",
+            ENV,
+            K,
+            3,
+            1,
+            SEED,
+        )
         assert hello.pid == actor.pid and list(hello.act_low) == [-2] and list(hello.act_high) == [2]
-        alive = [str(r.ok.key_expr) for r in fake.session.liveliness().get(f"valex/{fake.run}/alive/*", timeout=5)
-                 if r.ok is not None]
+        alive = [
+            str(r.ok.key_expr)
+            for r in fake.session.liveliness().get(f"valex/{fake.run}/alive/*", timeout=5)
+            if r.ok is not None
+        ]
         assert alive == [f"valex/{fake.run}/alive/e2e-actor"], alive
 
         chunks = []
         for n in range(28):  # 448 steps: two Pendulum episodes (200 steps) per env
             r = fake.next(fake.rollout, p.Rollout, 20)
             assert r is not None, f"chunk {n} did not arrive"
-            assert (r.actor_id, r.policy_version, r.chunk_seq, r.t, r.k, r.obs_dim, r.act_dim) == \
-                ("e2e-actor", n + 1, n, T, K, 3, 1)
+            assert (r.actor_id, r.policy_version, r.chunk_seq, r.t, r.k, r.obs_dim, r.act_dim) == (
+                "e2e-actor",
+                n + 1,
+                n,
+                T,
+                K,
+                3,
+                1,
+            )
             if n in (0, 5):  # sync: one chunk per version, then it waits
                 assert fake.next(fake.rollout, p.Rollout, 0.5) is None, "sent a second chunk for one version"
             if n == 3:  # a Stop for another actor is not ours
@@ -121,7 +139,7 @@ def test_sync_actor_streams_exact_chunks_evaluates_and_stops(learner):
         selected = np.concatenate([c.selected for c in chunks])
         for e in episodes:
             assert e.eval_request is None and e.success is None and e.length == 200
-            end = {0: 199, 1: 399}[[x.env_index for x in episodes[:episodes.index(e)]].count(e.env_index)]
+            end = {0: 199, 1: 399}[[x.env_index for x in episodes[: episodes.index(e)]].count(e.env_index)]
             steps = slice(end - 199, end + 1)
             assert e.episode_return == pytest.approx(rewards[steps, e.env_index].sum(), rel=1e-5)
             assert e.exploit_share == pytest.approx(float((selected[steps, e.env_index] == 0).mean()), abs=1e-6)
@@ -139,8 +157,9 @@ def test_sync_actor_streams_exact_chunks_evaluates_and_stops(learner):
         spec = env_spec_summary(envs)
         for req, version, got in ((9, current, evals[:2]), (10, current + 1, evals[2:])):
             ref = list(Evaluator(ENV, spec).run(Behaviour(fake.sent[version]), len(got), eval_seed(SEED, req)))
-            assert [(e.episode_return, e.length, e.exploit_share) for e in got] == \
-                [(pytest.approx(ret, rel=1e-9), length, 1.0) for ret, length, _ in ref]
+            assert [(e.episode_return, e.length, e.exploit_share) for e in got] == [
+                (pytest.approx(ret, rel=1e-9), length, 1.0) for ret, length, _ in ref
+            ]
 
         fake.control(p.Stop())
         code, err = wait_exit(actor)
@@ -254,7 +273,9 @@ def test_bad_env_exits_1_without_traceback():
 
 
 def test_missing_zenoh_config_exits_1():
-    code, err = wait_exit(start_actor(free_port(), run_name("cfg"), "--env", ENV, "--zenoh-config", "/nonexistent.json5"))
+    code, err = wait_exit(
+        start_actor(free_port(), run_name("cfg"), "--env", ENV, "--zenoh-config", "/nonexistent.json5")
+    )
     assert code == 1 and "--zenoh-config /nonexistent.json5: no such file" in err, err
 
 
@@ -280,9 +301,20 @@ def test_actor_started_before_the_learner_connects_and_exits_0_on_sigterm():
 
 
 def test_help_describes_the_options():
-    r = subprocess.run([sys.executable, "-m", "valex.actor", "--help"], capture_output=True, text=True, timeout=30,
-                       env=actor_env())
+    r = subprocess.run(
+        [sys.executable, "-m", "valex.actor", "--help"], capture_output=True, text=True, timeout=30, env=actor_env()
+    )
     assert r.returncode == 0
-    for option in ("--env", "--num-envs", "--connect", "--zenoh-config", "--run", "--actor-id", "--seed",
-                   "--timeout", "--max-chunks", "--quiet"):
+    for option in (
+        "--env",
+        "--num-envs",
+        "--connect",
+        "--zenoh-config",
+        "--run",
+        "--actor-id",
+        "--seed",
+        "--timeout",
+        "--max-chunks",
+        "--quiet",
+    ):
         assert option in r.stdout

@@ -22,17 +22,28 @@ RESULT = ROOT / "bench" / "results" / "broadcast-latency.json"
 
 @pytest.mark.parametrize("script", ["broadcast.py", "flood.py"])
 def test_help(script):
-    r = subprocess.run([sys.executable, str(ROOT / "bench" / script), "--help"], capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "bench" / script), "--help"], capture_output=True, text=True, timeout=60
+    )
     assert r.returncode == 0, r.stderr
     assert "--out" in r.stdout
 
 
 def test_flood_counts_sent_against_counted():
     import flood
+
     base = {"last_row_ingest": {"ingest/invalid": 0, "ingest/refused": 0, "ingest/dropped_overflow": 0}}
-    run = {"last_row_ingest": {"ingest/invalid": 7, "ingest/invalid_bad_magic": 4, "ingest/invalid_shape": 3,
-                               "ingest/invalid_malformed": 1, "ingest/refused": 5, "ingest/dropped_overflow": 2},
-           "flooder": {"expected_counters": {"invalid_bad_magic": 4, "invalid_shape": 4, "refused": 7}}}
+    run = {
+        "last_row_ingest": {
+            "ingest/invalid": 7,
+            "ingest/invalid_bad_magic": 4,
+            "ingest/invalid_shape": 3,
+            "ingest/invalid_malformed": 1,
+            "ingest/refused": 5,
+            "ingest/dropped_overflow": 2,
+        },
+        "flooder": {"expected_counters": {"invalid_bad_magic": 4, "invalid_shape": 4, "refused": 7}},
+    }
     c = flood.counters(base, run)
     assert c["by_counter"]["invalid_bad_magic"] == {"sent": 4, "counted": 4, "missing": 0, "counted_share": 1.0}
     assert c["by_counter"]["invalid_shape"]["missing"] == 1
@@ -46,9 +57,28 @@ def test_flood_counts_sent_against_counted():
 @pytest.mark.skipif(not BROADCAST_BIN.exists(), reason=f"{BROADCAST_BIN} not built (cargo test --release builds it)")
 def test_broadcast_receivers_only_tiny(tmp_path):
     out = tmp_path / "broadcast.json"
-    r = subprocess.run([sys.executable, str(ROOT / "bench" / "broadcast.py"), "--parts", "receivers", "--receivers", "1", "2",
-                        "--versions", "5", "--interval-ms", "20", "--out", str(out), "--carry-from", str(RESULT)],
-                       capture_output=True, text=True, timeout=180)
+    r = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "bench" / "broadcast.py"),
+            "--parts",
+            "receivers",
+            "--receivers",
+            "1",
+            "2",
+            "--versions",
+            "5",
+            "--interval-ms",
+            "20",
+            "--out",
+            str(out),
+            "--carry-from",
+            str(RESULT),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     fig = json.loads(out.read_text())["figures"]
     assert fig["payload_bytes"] > 40_000  # two 11-64-64-3 policies

@@ -32,22 +32,26 @@ def check_decisions(r: dict, w: p.Weights):
         np.testing.assert_array_equal(explore, r["kl"].ravel() <= np.float32(w.lambda_))
         mu = np.where(explore[:, None], mu_e, mu_i)
         log_std = np.where(explore[:, None], w.explore.log_std, w.exploit.log_std)
-    np.testing.assert_allclose(r["behavior_logp"].ravel(), log_prob(r["actions"].reshape(-1, a), mu, log_std),
-                               rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(
+        r["behavior_logp"].ravel(), log_prob(r["actions"].reshape(-1, a), mu, log_std), rtol=1e-5, atol=1e-4
+    )
 
 
-@pytest.mark.parametrize("env_id, k, method", [("Hopper-v5", 1, p.Method.M2), ("Pendulum-v1", 1, p.Method.M1),
-                                               ("Hopper-v5", 3, p.Method.M2)])
+@pytest.mark.parametrize(
+    "env_id, k, method", [("Hopper-v5", 1, p.Method.M2), ("Pendulum-v1", 1, p.Method.M1), ("Hopper-v5", 3, p.Method.M2)]
+)
 def test_collected_chunks_replay_exactly_on_a_sync_vector_env(env_id, k, method):
     seed, t, chunks = 4, 50, 5  # Pendulum: 250 steps, one truncation at 200
     envs, obs0 = make_vector_env(env_id, k, seed)
     spec = env_spec_summary(envs)
-    w = make_weights(np.random.default_rng(1), 1, spec.obs_dim, spec.act_dim, spec.act_low, spec.act_high,
-                     method=method)
+    w = make_weights(
+        np.random.default_rng(1), 1, spec.obs_dim, spec.act_dim, spec.act_low, spec.act_high, method=method
+    )
     if w.explore is not None:  # λ at the median D over the first observation's neighbourhood: both policies act
         x = Normalizer(w.obs_norm)(obs0[:1] + np.random.default_rng(2).normal(0, 0.5, (256, spec.obs_dim)))
-        w.lambda_ = float(np.median(kl_divergence(Mlp(w.exploit)(x), w.exploit.log_std, Mlp(w.explore)(x),
-                                                  w.explore.log_std)))
+        w.lambda_ = float(
+            np.median(kl_divergence(Mlp(w.exploit)(x), w.exploit.log_std, Mlp(w.explore)(x), w.explore.log_std))
+        )
     episodes = []
     collector = Collector(envs, obs0, spec, "a", seed, episodes.append)
     rollouts = []
@@ -56,8 +60,7 @@ def test_collected_chunks_replay_exactly_on_a_sync_vector_env(env_id, k, method)
         rollouts.append({f: np.copy(getattr(r, f)) for f in FIELDS})
         check_decisions(rollouts[-1], w)
 
-    ref = SyncVectorEnv([lambda: make_env(env_id) for _ in range(k)],
-                        autoreset_mode=AutoresetMode.SAME_STEP)
+    ref = SyncVectorEnv([lambda: make_env(env_id) for _ in range(k)], autoreset_mode=AutoresetMode.SAME_STEP)
     obs, _ = ref.reset(seed=[seed + i for i in range(k)])
     np.testing.assert_array_equal(rollouts[0]["obs"][0], obs.astype(np.float32))
     for prev, r in zip([None] + rollouts, rollouts):
@@ -79,12 +82,17 @@ def test_collected_chunks_replay_exactly_on_a_sync_vector_env(env_id, k, method)
     for j in range(k):
         starts = np.r_[0, np.flatnonzero(ends[:, j])[:-1] + 1]
         for s, e in zip(starts, np.flatnonzero(ends[:, j])):
-            expected.append((e, j, rewards[s:e + 1, j].sum(), e + 1 - s, float((selected[s:e + 1, j] == 0).mean())))
+            expected.append((e, j, rewards[s : e + 1, j].sum(), e + 1 - s, float((selected[s : e + 1, j] == 0).mean())))
     expected.sort()
     assert len(episodes) == len(expected) >= (1 if env_id == "Pendulum-v1" else 5)
     for got, (_, j, ret, length, share) in zip(episodes, expected):
-        assert (got.env_index, got.length, got.success, got.policy_version, got.eval_request) == \
-            (j, length, None, 1, None)
+        assert (got.env_index, got.length, got.success, got.policy_version, got.eval_request) == (
+            j,
+            length,
+            None,
+            1,
+            None,
+        )
         assert got.episode_return == pytest.approx(ret, rel=1e-5) and got.exploit_share == pytest.approx(share)
     if method != p.Method.M1:
         assert 0 < selected.mean() < 1, "both policies act"

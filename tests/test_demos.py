@@ -26,15 +26,31 @@ def golden_demos() -> Demos:
     obs = (np.arange(15, dtype=np.float64).reshape(5, 3) * 0.1 - 0.7).astype(np.float32)
     next_obs = obs + np.float32(0.05)
     actions = np.array([[-1.0, 0.25], [0.5, -0.125], [1.0, 1.0], [0.3, -0.7], [0.0, 0.1]], np.float32)
-    return Demos(obs, actions, next_obs, np.array([1, 0, 0, 1, 0], np.uint8), np.array([1.0, -0.5], np.float32),
-                 {"env_id": "valex/GoldenDemo-v0", "source": "synthetic (tests/test_demos.py)", "episodes": 3,
-                  "success_rate": 2 / 3, "kept": "success"})
+    return Demos(
+        obs,
+        actions,
+        next_obs,
+        np.array([1, 0, 0, 1, 0], np.uint8),
+        np.array([1.0, -0.5], np.float32),
+        {
+            "env_id": "valex/GoldenDemo-v0",
+            "source": "synthetic (tests/test_demos.py)",
+            "episodes": 3,
+            "success_rate": 2 / 3,
+            "kept": "success",
+        },
+    )
 
 
 def _as_json(d: Demos) -> dict:
-    return {"obs": d.obs.tolist(), "actions": d.actions.tolist(), "next_obs": d.next_obs.tolist(),
-            "episode_starts": d.episode_starts.tolist(), "returns": d.returns.tolist(),
-            "metadata": {"format": FORMAT, **d.metadata}}
+    return {
+        "obs": d.obs.tolist(),
+        "actions": d.actions.tolist(),
+        "next_obs": d.next_obs.tolist(),
+        "episode_starts": d.episode_starts.tolist(),
+        "returns": d.returns.tolist(),
+        "metadata": {"format": FORMAT, **d.metadata},
+    }
 
 
 def _assert_same(a: Demos, b: Demos):
@@ -51,8 +67,14 @@ def test_round_trip_keeps_dtypes_and_values(tmp_path):
     _assert_same(got, d)
     assert got.metadata["format"] == FORMAT and len(got) == 5 and not (tmp_path / "sub" / "d.npz.tmp").exists()
     with np.load(path) as z:  # what a Rust (npyz) reader sees: plain little-endian arrays, uint8 JSON
-        assert {k: z[k].dtype.str for k in z.files} == {"obs": "<f4", "actions": "<f4", "next_obs": "<f4",
-                                                       "episode_starts": "|u1", "returns": "<f4", "metadata": "|u1"}
+        assert {k: z[k].dtype.str for k in z.files} == {
+            "obs": "<f4",
+            "actions": "<f4",
+            "next_obs": "<f4",
+            "episode_starts": "|u1",
+            "returns": "<f4",
+            "metadata": "|u1",
+        }
     with zipfile.ZipFile(path) as z:
         assert all(i.compress_type == zipfile.ZIP_STORED for i in z.infolist())
 
@@ -72,9 +94,14 @@ def _write(path, **arrays):
 
 def _arrays(**over):
     d = golden_demos()
-    a = {"obs": d.obs, "actions": d.actions, "next_obs": d.next_obs, "episode_starts": d.episode_starts,
-         "returns": d.returns,
-         "metadata": np.frombuffer(json.dumps({"format": FORMAT, **d.metadata}).encode(), np.uint8)}
+    a = {
+        "obs": d.obs,
+        "actions": d.actions,
+        "next_obs": d.next_obs,
+        "episode_starts": d.episode_starts,
+        "returns": d.returns,
+        "metadata": np.frombuffer(json.dumps({"format": FORMAT, **d.metadata}).encode(), np.uint8),
+    }
     a.update(over)
     return {k: v for k, v in a.items() if v is not None}
 
@@ -84,22 +111,25 @@ def _meta(**over):
     return np.frombuffer(json.dumps({k: v for k, v in m.items() if v is not None}).encode(), np.uint8)
 
 
-@pytest.mark.parametrize("over, message", [
-    ({"next_obs": None}, "missing next_obs"),
-    ({"obs": np.zeros((5, 4), np.float32)}, "shapes disagree"),
-    ({"actions": np.zeros((4, 2), np.float32)}, "shapes disagree"),
-    ({"obs": np.zeros(5, np.float32)}, "must be 2-D"),
-    ({"obs": np.zeros((5, 3), np.float64)}, "obs has dtype float64"),
-    ({"episode_starts": np.array([0, 0, 0, 1, 0], np.uint8)}, "start with 1"),
-    ({"returns": np.zeros(3, np.float32)}, "returns"),
-    ({"actions": np.array([[np.nan, 0]] * 5, np.float32)}, "actions holds 5 non-finite"),
-    ({"next_obs": np.full((5, 3), np.inf, np.float32)}, "next_obs holds 15 non-finite"),
-    ({"metadata": np.frombuffer(b"\xff\xfe", np.uint8)}, "not UTF-8 JSON"),
-    ({"metadata": np.zeros(3, np.float32)}, "1-D uint8"),
-    ({"metadata": _meta(format="other-v9")}, "this valex reads 'valex-demos-v1'"),
-    ({"metadata": _meta(env_id=None)}, "lacks env_id"),
-    ({"metadata": _meta(kept="some")}, "kept='some'"),
-])
+@pytest.mark.parametrize(
+    "over, message",
+    [
+        ({"next_obs": None}, "missing next_obs"),
+        ({"obs": np.zeros((5, 4), np.float32)}, "shapes disagree"),
+        ({"actions": np.zeros((4, 2), np.float32)}, "shapes disagree"),
+        ({"obs": np.zeros(5, np.float32)}, "must be 2-D"),
+        ({"obs": np.zeros((5, 3), np.float64)}, "obs has dtype float64"),
+        ({"episode_starts": np.array([0, 0, 0, 1, 0], np.uint8)}, "start with 1"),
+        ({"returns": np.zeros(3, np.float32)}, "returns"),
+        ({"actions": np.array([[np.nan, 0]] * 5, np.float32)}, "actions holds 5 non-finite"),
+        ({"next_obs": np.full((5, 3), np.inf, np.float32)}, "next_obs holds 15 non-finite"),
+        ({"metadata": np.frombuffer(b"\xff\xfe", np.uint8)}, "not UTF-8 JSON"),
+        ({"metadata": np.zeros(3, np.float32)}, "1-D uint8"),
+        ({"metadata": _meta(format="other-v9")}, "this valex reads 'valex-demos-v1'"),
+        ({"metadata": _meta(env_id=None)}, "lacks env_id"),
+        ({"metadata": _meta(kept="some")}, "kept='some'"),
+    ],
+)
 def test_bad_files_are_refused_with_the_reason(tmp_path, over, message):
     path = _write(tmp_path / "bad.npz", **_arrays(**over))
     with pytest.raises(ValueError, match=message):
@@ -131,8 +161,14 @@ def test_record_expert_with_the_autopilot(tmp_path, capsys):
     assert s["successes"] == 3 and s["success_rate"] == 1.0 and s["kept"] == "success" and s["kept_episodes"] == 3
     assert "3/3 episodes" in err  # progress on stderr
     d = load_demos(out_file, ROUNDABOUT)
-    assert d.metadata == {"format": FORMAT, "env_id": ROUNDABOUT, "source": "autopilot", "episodes": 3,
-                          "success_rate": 1.0, "kept": "success"}
+    assert d.metadata == {
+        "format": FORMAT,
+        "env_id": ROUNDABOUT,
+        "source": "autopilot",
+        "episodes": 3,
+        "success_rate": 1.0,
+        "kept": "success",
+    }
     assert len(d) == s["transitions"] and d.obs.shape[1] == 20 and d.actions.shape[1] == 2
     assert np.all(np.abs(d.actions) <= 1.0) and d.returns.tolist() == [1.0, 1.0, 1.0]
     starts = np.flatnonzero(d.episode_starts)
@@ -147,8 +183,20 @@ def test_record_expert_with_the_autopilot(tmp_path, capsys):
 
 
 def test_record_expert_keeps_failures_only_when_asked(tmp_path, capsys):
-    rc, out, _ = _record(capsys, "--env", "valex/RoundaboutTwoCars-v0", "--episodes", "12", "--no-yield",
-                         "--keep", "all", "--out", str(tmp_path / "n.npz"), "--seed", "2000")
+    rc, out, _ = _record(
+        capsys,
+        "--env",
+        "valex/RoundaboutTwoCars-v0",
+        "--episodes",
+        "12",
+        "--no-yield",
+        "--keep",
+        "all",
+        "--out",
+        str(tmp_path / "n.npz"),
+        "--seed",
+        "2000",
+    )
     s = json.loads(out)
     assert rc == 0 and s["source"] == "autopilot-no-yield" and s["kept_episodes"] == 12 and s["successes"] < 12
     d = load_demos(tmp_path / "n.npz")
@@ -158,8 +206,11 @@ def test_record_expert_keeps_failures_only_when_asked(tmp_path, capsys):
 def _export_policy(d: Path, env_id="Pendulum-v1", obs_dim=3, act_dim=1) -> Path:
     """A tiny valex-policy-v1 folder (one linear layer), as the learner exports."""
     rng = np.random.default_rng(0)
-    tensors = {"policy.0.weight": rng.normal(0, 0.3, (act_dim, obs_dim)).astype("<f4"),
-               "policy.0.bias": np.zeros(act_dim, "<f4"), "policy.log_std": np.zeros(act_dim, "<f4")}
+    tensors = {
+        "policy.0.weight": rng.normal(0, 0.3, (act_dim, obs_dim)).astype("<f4"),
+        "policy.0.bias": np.zeros(act_dim, "<f4"),
+        "policy.log_std": np.zeros(act_dim, "<f4"),
+    }
     header, blob = {}, b""
     for name, t in tensors.items():
         header[name] = {"dtype": "F32", "shape": list(t.shape), "data_offsets": [len(blob), len(blob) + t.nbytes]}
@@ -167,10 +218,24 @@ def _export_policy(d: Path, env_id="Pendulum-v1", obs_dim=3, act_dim=1) -> Path:
     h = json.dumps(header).encode()
     d.mkdir(parents=True)
     (d / "exploit.safetensors").write_bytes(struct.pack("<Q", len(h)) + h + blob)
-    (d / "policy.json").write_text(json.dumps({
-        "format": "valex-policy-v1", "method": "M1", "env_id": env_id, "obs_dim": obs_dim, "act_dim": act_dim,
-        "act_low": [-2.0] * act_dim, "act_high": [2.0] * act_dim, "obs_mean": [0.0] * obs_dim,
-        "obs_var": [1.0] * obs_dim, "obs_eps": 1e-8, "obs_clip": 10.0, "activations": ["identity"]}))
+    (d / "policy.json").write_text(
+        json.dumps(
+            {
+                "format": "valex-policy-v1",
+                "method": "M1",
+                "env_id": env_id,
+                "obs_dim": obs_dim,
+                "act_dim": act_dim,
+                "act_low": [-2.0] * act_dim,
+                "act_high": [2.0] * act_dim,
+                "obs_mean": [0.0] * obs_dim,
+                "obs_var": [1.0] * obs_dim,
+                "obs_eps": 1e-8,
+                "obs_clip": 10.0,
+                "activations": ["identity"],
+            }
+        )
+    )
     return d
 
 
@@ -179,20 +244,40 @@ def test_record_expert_with_an_exported_policy_keeps_all_episodes(tmp_path, caps
     rc, out, err = _record(capsys, "--policy", str(pol), "--episodes", "2", "--out", str(tmp_path / "p.npz"))
     assert rc == 0, err
     s = json.loads(out)
-    assert (s["env_id"], s["successes"], s["success_rate"], s["kept"], s["transitions"]) == ("Pendulum-v1", None, None, "all", 400)
+    assert (s["env_id"], s["successes"], s["success_rate"], s["kept"], s["transitions"]) == (
+        "Pendulum-v1",
+        None,
+        None,
+        "all",
+        400,
+    )
     d = load_demos(tmp_path / "p.npz", "Pendulum-v1")
     assert d.metadata["source"] == f"policy:{pol}" and d.returns.shape == (2,) and np.all(d.returns < 0)
     assert np.all(np.abs(d.actions) <= 2.0)
-    rc, _, err = _record(capsys, "--policy", str(pol), "--env", "Pendulum-v1", "--keep", "success", "--episodes", "1",
-                         "--out", str(tmp_path / "q.npz"))
+    rc, _, err = _record(
+        capsys,
+        "--policy",
+        str(pol),
+        "--env",
+        "Pendulum-v1",
+        "--keep",
+        "success",
+        "--episodes",
+        "1",
+        "--out",
+        str(tmp_path / "q.npz"),
+    )
     assert rc == 1 and "does not report info['is_success']" in err and not (tmp_path / "q.npz").exists()
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--env", "Hopper-v5"], "autopilot drives only"),
-    (["--env", ROUNDABOUT, "--episodes", "0"], "at least 1"),
-    ([], "--env is required"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--env", "Hopper-v5"], "autopilot drives only"),
+        (["--env", ROUNDABOUT, "--episodes", "0"], "at least 1"),
+        ([], "--env is required"),
+    ],
+)
 def test_record_expert_errors(tmp_path, capsys, args, message):
     rc, _, err = _record(capsys, *args, "--out", str(tmp_path / "x.npz"))
     assert rc == 1 and message in err, err
@@ -211,6 +296,7 @@ if __name__ == "__main__" and sys.argv[1:] == []:
     d = golden_demos()
     save_demos(GOLDEN / "small.npz", d)
     fields = _as_json(load_demos(GOLDEN / "small.npz"))
-    (GOLDEN / "small.json").write_text("{\n" + ",\n".join(f" {json.dumps(k)}: {json.dumps(v)}" for k, v in fields.items())
-                                       + "\n}\n")
+    (GOLDEN / "small.json").write_text(
+        "{\n" + ",\n".join(f" {json.dumps(k)}: {json.dumps(v)}" for k, v in fields.items()) + "\n}\n"
+    )
     print(f"wrote {GOLDEN}/small.npz and small.json")

@@ -18,8 +18,11 @@ PYTHON = ROOT / ".venv" / "bin" / "python"
 @pytest.fixture
 def certs(tmp_path):
     out = tmp_path / "certs"
-    subprocess.run(["bash", MAKE_CERTS, out, "router=router,IP:10.0.0.5", "learner=learner", "actor=a0", "actor=a1"],
-                   check=True, capture_output=True)
+    subprocess.run(
+        ["bash", MAKE_CERTS, out, "router=router,IP:10.0.0.5", "learner=learner", "actor=a0", "actor=a1"],
+        check=True,
+        capture_output=True,
+    )
     return out
 
 
@@ -28,7 +31,9 @@ def openssl(*args):
 
 
 def config(*args):
-    text = subprocess.run([sys.executable, MAKE_CONFIG, *map(str, args)], capture_output=True, text=True, check=True).stdout
+    text = subprocess.run(
+        [sys.executable, MAKE_CONFIG, *map(str, args)], capture_output=True, text=True, check=True
+    ).stdout
     return json.loads("\n".join(line for line in text.splitlines() if not line.startswith("//")))
 
 
@@ -42,8 +47,9 @@ def test_each_certificate_names_its_participant_and_chains_to_the_ca(certs):
 
 
 def test_the_acl_denies_by_default_and_binds_each_actor_to_its_own_keys(certs):
-    acl = config("router", "--certs", certs, "--name", "router", "--run", "r", "--actors", "a0", "a1",
-                 "--learner", "learner")["access_control"]
+    acl = config(
+        "router", "--certs", certs, "--name", "router", "--run", "r", "--actors", "a0", "a1", "--learner", "learner"
+    )["access_control"]
     assert acl["enabled"] and acl["default_permission"] == "deny"
     rules = {r["id"]: r for r in acl["rules"]}
     subjects = {s["id"]: s["cert_common_names"] for s in acl["subjects"]}
@@ -58,17 +64,40 @@ def test_the_acl_denies_by_default_and_binds_each_actor_to_its_own_keys(certs):
         ("a1",): {"valex/r/hello/a1", "valex/r/rollout/a1", "valex/r/episode/a1"},
         ("learner",): {"valex/r/weights", "valex/r/control"},
     }
-    tokens = [k for r in acl["rules"] if r["flows"] == ["ingress"] and "liveliness_token" in r["messages"] for k in r["key_exprs"]]
+    tokens = [
+        k
+        for r in acl["rules"]
+        if r["flows"] == ["ingress"] and "liveliness_token" in r["messages"]
+        for k in r["key_exprs"]
+    ]
     assert sorted(tokens) == ["valex/r/alive/a0", "valex/r/alive/a1", "valex/r/learner"]
     tls = config("client", "--certs", certs, "--name", "a0")["transport"]["link"]["tls"]
     assert tls["enable_mtls"] and tls["connect_certificate"].endswith("a0.pem") and "listen_certificate" not in tls
 
 
 def test_the_generator_refuses_what_it_cannot_bind(certs, tmp_path):
-    r = subprocess.run([sys.executable, MAKE_CONFIG, "client", "--certs", certs, "--name", "a9"], capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, MAKE_CONFIG, "client", "--certs", certs, "--name", "a9"], capture_output=True, text=True
+    )
     assert r.returncode == 1 and str(certs / "a9.pem") in r.stderr
-    r = subprocess.run([sys.executable, MAKE_CONFIG, "router", "--certs", certs, "--name", "router", "--run", "r",
-                        "--actors", "a0", "a0"], capture_output=True, text=True)
+    r = subprocess.run(
+        [
+            sys.executable,
+            MAKE_CONFIG,
+            "router",
+            "--certs",
+            certs,
+            "--name",
+            "router",
+            "--run",
+            "r",
+            "--actors",
+            "a0",
+            "a0",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 2 and "twice" in r.stderr
 
 
@@ -76,13 +105,35 @@ def test_a_missing_certificate_is_named_by_the_learner_and_the_actor(certs, tmp_
     (certs / "a0.key").unlink()
     (certs / "router.pem").unlink()
     router_cfg = tmp_path / "router.json5"
-    router_cfg.write_text(json.dumps({"transport": {"link": {"tls": {"listen_certificate": str(certs / "router.pem")}}}}))
-    r = subprocess.run([learner_bin, "router", "--zenoh-config", router_cfg, "--listen", f"tls/127.0.0.1:{free_port()}"],
-                       capture_output=True, text=True, timeout=30)
+    router_cfg.write_text(
+        json.dumps({"transport": {"link": {"tls": {"listen_certificate": str(certs / "router.pem")}}}})
+    )
+    r = subprocess.run(
+        [learner_bin, "router", "--zenoh-config", router_cfg, "--listen", f"tls/127.0.0.1:{free_port()}"],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
     assert r.returncode == 1 and str(certs / "router.pem") in r.stderr, r.stderr
     actor_cfg = tmp_path / "a0.json5"
     actor_cfg.write_text(json.dumps({"transport": {"link": {"tls": {"connect_private_key": str(certs / "a0.key")}}}}))
-    r = subprocess.run([PYTHON, "-m", "valex.actor", "--env", "MountainCarContinuous-v0", "--zenoh-config", actor_cfg,
-                        "--connect", f"tls/127.0.0.1:{free_port()}", "--timeout", "30"],
-                       capture_output=True, text=True, timeout=60, env={**os.environ, "PYTHONPATH": str(ROOT / "actor-py")})
+    r = subprocess.run(
+        [
+            PYTHON,
+            "-m",
+            "valex.actor",
+            "--env",
+            "MountainCarContinuous-v0",
+            "--zenoh-config",
+            actor_cfg,
+            "--connect",
+            f"tls/127.0.0.1:{free_port()}",
+            "--timeout",
+            "30",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={**os.environ, "PYTHONPATH": str(ROOT / "actor-py")},
+    )
     assert r.returncode == 1 and str(certs / "a0.key") in r.stderr, r.stderr

@@ -20,7 +20,7 @@ from gymnasium.utils.env_checker import check_env
 
 import valex  # noqa: F401 (registers valex/Remote-v0 with gymnasium)
 from valex import protocol as p
-from valex.envserver import EnvClient, RemoteEnv, RemoteEnvError
+from valex.envserver import EnvClient, RemoteEnvError
 from valex.envserver import spaces
 from valex.envserver.server import EnvServer
 from valex.exported import load_policy
@@ -113,8 +113,12 @@ def test_the_session_limit_refuses_clearly_and_idle_sessions_time_out():
 
 
 def test_spaces_travel_exactly_and_unsupported_ones_are_named():
-    for space in (gym.spaces.Box(-np.inf, np.inf, (11,), np.float64), gym.spaces.Box(-1, 1, (2,), np.float32),
-                  gym.spaces.Box(0, 255, (4, 4, 3), np.uint8), gym.spaces.Discrete(5, start=-2)):
+    for space in (
+        gym.spaces.Box(-np.inf, np.inf, (11,), np.float64),
+        gym.spaces.Box(-1, 1, (2,), np.float32),
+        gym.spaces.Box(0, 255, (4, 4, 3), np.uint8),
+        gym.spaces.Discrete(5, start=-2),
+    ):
         wire = spaces.to_wire(space, "obs")
         back = p.decode_any(p.encode(p.EnvSpec(1, "x", 1, wire, wire, None, "s"))).observation_space
         assert spaces.from_wire(back) == space
@@ -138,8 +142,11 @@ class Server:
     def __init__(self, env_id, name, *extra):
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
         self.name = name
-        self.proc = subprocess.Popen([str(VALEX), "serve-env", "--env", env_id, "--name", name, "--listen", self.endpoint,
-                                      *extra], stderr=subprocess.PIPE, text=True)
+        self.proc = subprocess.Popen(
+            [str(VALEX), "serve-env", "--env", env_id, "--name", name, "--listen", self.endpoint, *extra],
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         self.log = []
         end = time.monotonic() + 60
         while not any("serving" in line for line in self.log):
@@ -212,8 +219,25 @@ def test_a_policy_returns_the_same_through_remote_env_as_locally(hopper, tmp_pat
     remote_env = hopper.env()
     assert _episodes(remote_env, policy, 11, 3) == local  # bit for bit: f64 on the wire
     remote_env.close()
-    out = subprocess.run([str(learner_bin), "eval", "--policy", str(pol_dir), "--remote-env", "hopper", "--connect",
-                          hopper.endpoint, "--episodes", "3", "--seed", "11"], capture_output=True, text=True, timeout=60)
+    out = subprocess.run(
+        [
+            str(learner_bin),
+            "eval",
+            "--policy",
+            str(pol_dir),
+            "--remote-env",
+            "hopper",
+            "--connect",
+            hopper.endpoint,
+            "--episodes",
+            "3",
+            "--seed",
+            "11",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 0, out.stderr
     rust = json.loads(out.stdout)
     assert rust["env_id"] == "Hopper-v5" and rust["episodes"] == 3
@@ -227,8 +251,9 @@ def test_the_rust_client_names_a_missing_server_and_a_mismatched_policy(hopper, 
     out = subprocess.run(base + ["--remote-env", "nobody"], capture_output=True, text=True, timeout=60)
     assert out.returncode == 1 and 'no reply from env server "nobody"' in out.stderr
     small = write_policy(tmp_path / "small", env_id="Hopper-v5", obs_dim=4, act_dim=3)
-    out = subprocess.run(base[:3] + [str(small)] + base[4:] + ["--remote-env", "hopper"], capture_output=True, text=True,
-                         timeout=60)
+    out = subprocess.run(
+        base[:3] + [str(small)] + base[4:] + ["--remote-env", "hopper"], capture_output=True, text=True, timeout=60
+    )
     assert out.returncode == 1 and "takes 4 and gives 3" in out.stderr, out.stderr
 
 
@@ -299,13 +324,21 @@ def test_a_server_killed_mid_episode_gives_the_client_an_error_not_a_hang():
 
 def test_a_vanished_client_is_timed_out_and_its_envs_closed():
     server = Server("MountainCarContinuous-v0", "lonely", "--max-sessions", "1", "--session-timeout", "1")
-    child = subprocess.Popen([sys.executable, "-c", f"""
+    child = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            f"""
 import time, valex, gymnasium as gym
 env = gym.make("valex/Remote-v0", name="lonely", connect="{server.endpoint}")
 env.reset(seed=0)
 print("open", flush=True)
 time.sleep(60)
-"""], stdout=subprocess.PIPE, text=True)
+""",
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     assert child.stdout.readline().strip() == "open"
     with pytest.raises(RemoteEnvError, match="session_limit"):
         EnvClient("lonely", [server.endpoint])
@@ -337,8 +370,12 @@ def test_a_forked_child_is_refused_instead_of_hanging(mcc):
 
 
 def test_serve_env_refuses_an_unknown_env_and_clients_name_a_missing_server():
-    out = subprocess.run([str(VALEX), "serve-env", "--env", "NoSuchEnv-v0", "--name", "x", "--listen",
-                          f"tcp/127.0.0.1:{free_port()}"], capture_output=True, text=True, timeout=60)
+    out = subprocess.run(
+        [str(VALEX), "serve-env", "--env", "NoSuchEnv-v0", "--name", "x", "--listen", f"tcp/127.0.0.1:{free_port()}"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 1 and "NoSuchEnv-v0" in out.stderr
     server = Server("MountainCarContinuous-v0", "here")
     try:
@@ -356,25 +393,53 @@ MAKE_CONFIG = ROOT / "deploy" / "zenoh" / "make-config.py"
 
 def test_behind_a_secured_router_a_client_reaches_only_the_envs_it_is_allowed(tmp_path, learner_bin):
     certs = tmp_path / "certs"
-    subprocess.run(["bash", MAKE_CERTS, certs, "router=router,IP:127.0.0.1", "env-server=mcc-server",
-                    "env-client=allowed", "env-client=stranger"], check=True, capture_output=True)
+    subprocess.run(
+        [
+            "bash",
+            MAKE_CERTS,
+            certs,
+            "router=router,IP:127.0.0.1",
+            "env-server=mcc-server",
+            "env-client=allowed",
+            "env-client=stranger",
+        ],
+        check=True,
+        capture_output=True,
+    )
 
     def config(role, name, *extra):
         out = tmp_path / f"{name}.json5"
-        subprocess.run([sys.executable, MAKE_CONFIG, role, "--certs", certs, "--name", name, "-o", out, *extra], check=True)
+        subprocess.run(
+            [sys.executable, MAKE_CONFIG, role, "--certs", certs, "--name", name, "-o", out, *extra], check=True
+        )
         return str(out)
 
-    router_cfg = config("router", "router", "--run", "envs", "--env-server", "mcc-server=mcc",
-                        "--env-client", "allowed=mcc")
+    router_cfg = config(
+        "router", "router", "--run", "envs", "--env-server", "mcc-server=mcc", "--env-client", "allowed=mcc"
+    )
     endpoint = f"tls/127.0.0.1:{free_port()}"
-    router = subprocess.Popen([str(learner_bin), "router", "--zenoh-config", router_cfg, "--listen", endpoint],
-                              stderr=subprocess.DEVNULL)
+    router = subprocess.Popen(
+        [str(learner_bin), "router", "--zenoh-config", router_cfg, "--listen", endpoint], stderr=subprocess.DEVNULL
+    )
     server = None
     try:
         time.sleep(1.0)
-        server = subprocess.Popen([str(VALEX), "serve-env", "--env", "MountainCarContinuous-v0", "--name", "mcc",
-                                   "--connect", endpoint, "--zenoh-config", config("client", "mcc-server")],
-                                  stderr=subprocess.PIPE, text=True)
+        server = subprocess.Popen(
+            [
+                str(VALEX),
+                "serve-env",
+                "--env",
+                "MountainCarContinuous-v0",
+                "--name",
+                "mcc",
+                "--connect",
+                endpoint,
+                "--zenoh-config",
+                config("client", "mcc-server"),
+            ],
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         assert "serving" in server.stderr.readline()
         time.sleep(0.5)  # the queryable's declaration reaches the router
         allowed = EnvClient("mcc", [endpoint], zenoh_config=config("client", "allowed"))

@@ -59,19 +59,24 @@ def test_same_step_autoreset_returns_the_reset_obs_and_keeps_the_final_obs_in_in
 
 
 @pytest.mark.parametrize("k", [1, 3])
-@pytest.mark.parametrize("env_id, kwargs", [
-    ("Pendulum-v1", {"max_episode_steps": 40}),  # truncations
-    ("Hopper-v5", {}),  # terminations (random actions fall within ~20 steps)
-    ("ValexToy-v0", {}),  # terminations with is_success, 2-D observations flattened
-])
+@pytest.mark.parametrize(
+    "env_id, kwargs",
+    [
+        ("Pendulum-v1", {"max_episode_steps": 40}),  # truncations
+        ("Hopper-v5", {}),  # terminations (random actions fall within ~20 steps)
+        ("ValexToy-v0", {}),  # terminations with is_success, 2-D observations flattened
+    ],
+)
 def test_steps_exactly_like_a_same_step_sync_vector_env(env_id, kwargs, k):
     seed, steps = 3, 300 // k
     ours = SameStepVectorEnv([make_env(env_id, **kwargs) for _ in range(k)])
     sync = SyncVectorEnv([lambda: make_env(env_id, **kwargs) for _ in range(k)], autoreset_mode=AutoresetMode.SAME_STEP)
     seeds = [seed + i for i in range(k)]
     np.testing.assert_array_equal(ours.reset(seed=seeds)[0], sync.reset(seed=seeds)[0])
-    assert (ours.single_observation_space, ours.single_action_space) == \
-        (sync.single_observation_space, sync.single_action_space)
+    assert (ours.single_observation_space, ours.single_action_space) == (
+        sync.single_observation_space,
+        sync.single_action_space,
+    )
     space = ours.single_action_space
     actions = np.random.default_rng(0).uniform(space.low, space.high, (steps, k, *space.shape)).astype(space.dtype)
     ends = 0
@@ -124,12 +129,15 @@ def test_hopper_summary_and_infos_reduced_to_success():
     np.testing.assert_array_equal(spec.act_high, [1, 1, 1])
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    ({"obs_space": gym.spaces.Discrete(4)}, "observation space Discrete"),
-    ({"act_space": gym.spaces.Discrete(2)}, "action space Discrete"),
-    ({"act_space": gym.spaces.Box(-np.inf, np.inf, (2,), np.float32)}, "unbounded"),
-    ({"act_space": gym.spaces.Box(-1, 1, (2, 2), np.float32)}, "not 1-D"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"obs_space": gym.spaces.Discrete(4)}, "observation space Discrete"),
+        ({"act_space": gym.spaces.Discrete(2)}, "action space Discrete"),
+        ({"act_space": gym.spaces.Box(-np.inf, np.inf, (2,), np.float32)}, "unbounded"),
+        ({"act_space": gym.spaces.Box(-1, 1, (2, 2), np.float32)}, "not 1-D"),
+    ],
+)
 def test_unsupported_spaces_are_refused_naming_env_and_space(kwargs, match):
     with pytest.raises(ValueError, match=f"ValexToy-v0: .*{match}"):
         make_env("ValexToy-v0", **kwargs)

@@ -86,10 +86,14 @@ def presets(tmp_path):
     d = tmp_path / "configs"
     d.mkdir()
     for m in ("m1", "m2"):
-        (d / f"mcc-{m}.toml").write_text(PRESET.format(name=f"mcc-{m}", method=m, steps=4096,
-                                                       extra="\n[selector]\nlambda = 0.01\n" if m == "m2" else ""))
-    (d / "mcc-m3.toml").write_text(PRESET.format(name="mcc-m3", method="m3", steps=4096,
-                                                 extra='\n[gail]\ndemos = "demos/not-there.npz"\n'))
+        (d / f"mcc-{m}.toml").write_text(
+            PRESET.format(
+                name=f"mcc-{m}", method=m, steps=4096, extra="\n[selector]\nlambda = 0.01\n" if m == "m2" else ""
+            )
+        )
+    (d / "mcc-m3.toml").write_text(
+        PRESET.format(name="mcc-m3", method="m3", steps=4096, extra='\n[gail]\ndemos = "demos/not-there.npz"\n')
+    )
     return d
 
 
@@ -117,23 +121,39 @@ def test_a_suite_is_the_grid_of_env_method_and_seeds(tmp_path, presets):
     s = load(tmp_path, presets, GRID, head='set = ["reward.normalize=false"]')
     assert [r.name for r in s.runs] == ["mcc-m1-s1", "mcc-m1-s2", "mcc-m2-s1", "mcc-m2-s2"]
     r = s.runs[2]
-    assert r.preset == presets / "mcc-m2.toml" and r.seed == 1 and r.total_steps == 2048 and r.env_id == "MountainCarContinuous-v0"
+    assert (
+        r.preset == presets / "mcc-m2.toml"
+        and r.seed == 1
+        and r.total_steps == 2048
+        and r.env_id == "MountainCarContinuous-v0"
+    )
     assert r.sets == ("reward.normalize=false", "eval.episodes=2", "ppo.update_epochs=1")
     # Without a budget in the suite, the preset's own run.total_steps is the target, not passed on.
     s = load(tmp_path, presets, '[[experiment]]\nenv = "mcc"\nmethods = ["m1"]\n')
     assert s.runs[0].total_steps == 4096 and not s.runs[0].budget_from_suite and s.runs[0].sets == ()
 
 
-@pytest.mark.parametrize("body, head, message", [
-    ('[[experiment]]\nenv = "mcc"\nmethods = ["m1"]\nseed = [1]\n', "", "unknown key seed"),
-    ('[[experiment]]\nenv = "mcc"\nmethods = ["m1"]\n', "seeds = [1]\nlocal_actor = 2", "unknown key local_actor"),
-    ('[[experiment]]\nenv = "hopper"\nmethods = ["m1"]\n', "", "unknown preset"),
-    ('[[experiment]]\nenv = "mcc"\nmethods = ["m4"]\n', "", "methods must be a non-empty list of m1, m2, m3"),
-    ('[[experiment]]\nenv = "mcc"\nmethods = ["m1"]\n[[experiment]]\nenv = "mcc"\nmethods = ["m1"]\n', "", "appears twice"),
-    ('[[experiment]]\nenv = "mcc"\nmethods = ["m1"]\nseeds = []\n', "", "seeds must be a non-empty list"),
-    ('[[experiment]]\nenv = "mcc"\nmethods = ["m1"]\ntotal_steps = -5\n', "", "total_steps must be a positive integer"),
-    ("", "", "no [[experiment]] tables"),
-])
+@pytest.mark.parametrize(
+    "body, head, message",
+    [
+        ('[[experiment]]\nenv = "mcc"\nmethods = ["m1"]\nseed = [1]\n', "", "unknown key seed"),
+        ('[[experiment]]\nenv = "mcc"\nmethods = ["m1"]\n', "seeds = [1]\nlocal_actor = 2", "unknown key local_actor"),
+        ('[[experiment]]\nenv = "hopper"\nmethods = ["m1"]\n', "", "unknown preset"),
+        ('[[experiment]]\nenv = "mcc"\nmethods = ["m4"]\n', "", "methods must be a non-empty list of m1, m2, m3"),
+        (
+            '[[experiment]]\nenv = "mcc"\nmethods = ["m1"]\n[[experiment]]\nenv = "mcc"\nmethods = ["m1"]\n',
+            "",
+            "appears twice",
+        ),
+        ('[[experiment]]\nenv = "mcc"\nmethods = ["m1"]\nseeds = []\n', "", "seeds must be a non-empty list"),
+        (
+            '[[experiment]]\nenv = "mcc"\nmethods = ["m1"]\ntotal_steps = -5\n',
+            "",
+            "total_steps must be a positive integer",
+        ),
+        ("", "", "no [[experiment]] tables"),
+    ],
+)
 def test_bad_suites_are_refused_with_the_reason(tmp_path, presets, body, head, message):
     with pytest.raises(SuiteError, match=message.replace("[", r"\[").replace("]", r"\]")):
         load(tmp_path, presets, body, head)
@@ -141,7 +161,11 @@ def test_bad_suites_are_refused_with_the_reason(tmp_path, presets, body, head, m
 
 def test_unknown_preset_lists_what_exists(tmp_path, presets):
     with pytest.raises(SuiteError) as e:
-        load(tmp_path, presets, '[[experiment]]\nenv = "mcc"\nmethods = ["m1"]\n[[experiment]]\nenv = "mcc2"\nmethods = ["m1"]\n')
+        load(
+            tmp_path,
+            presets,
+            '[[experiment]]\nenv = "mcc"\nmethods = ["m1"]\n[[experiment]]\nenv = "mcc2"\nmethods = ["m1"]\n',
+        )
     assert "mcc2-m1.toml" in str(e.value) and "presets for 'mcc2': none" in str(e.value)
 
 
@@ -172,24 +196,41 @@ def _finish(d: Path, step: int, eval_step=None):
 def test_plan_skips_finished_runs_and_resumes_interrupted_ones(tmp_path, presets):
     s = load(tmp_path, presets, GRID + '\n[[experiment]]\nenv = "mcc"\nmethods = ["m3"]\n')
     runs = tmp_path / "runs" / "t"
-    _finish(runs / "mcc-m1-s1", 2048, eval_step=2048)       # done
-    _finish(runs / "mcc-m1-s2", 1024)                       # interrupted after a checkpoint
-    (runs / "mcc-m2-s1").mkdir(parents=True)                # started, no checkpoint yet
+    _finish(runs / "mcc-m1-s1", 2048, eval_step=2048)  # done
+    _finish(runs / "mcc-m1-s2", 1024)  # interrupted after a checkpoint
+    (runs / "mcc-m2-s1").mkdir(parents=True)  # started, no checkpoint yet
     (runs / "mcc-m2-s1" / "learner.log").write_text("crashed")
     p = {x.run.name: x for x in plan(s, tmp_path / "runs", tmp_path)}
-    assert {k: v.status for k, v in p.items()} == {"mcc-m1-s1": "done", "mcc-m1-s2": "resume", "mcc-m2-s1": "restart",
-                                                  "mcc-m2-s2": "new", "mcc-m3-s1": "blocked"}
+    assert {k: v.status for k, v in p.items()} == {
+        "mcc-m1-s1": "done",
+        "mcc-m1-s2": "resume",
+        "mcc-m2-s1": "restart",
+        "mcc-m2-s2": "new",
+        "mcc-m3-s1": "blocked",
+    }
     assert p["mcc-m1-s2"].steps_done == 1024 and "demos/not-there.npz" in p["mcc-m3-s1"].note
     learner = Path("/bin/valex-learner")
     resume = command(p["mcc-m1-s2"], s, learner, 7447)
-    assert resume == [str(learner), "train", "--resume", str(runs / "mcc-m1-s2"), "--listen", "tcp/127.0.0.1:7447",
-                      "--total-steps", "2048"]
+    assert resume == [
+        str(learner),
+        "train",
+        "--resume",
+        str(runs / "mcc-m1-s2"),
+        "--listen",
+        "tcp/127.0.0.1:7447",
+        "--total-steps",
+        "2048",
+    ]
     restart = command(p["mcc-m2-s1"], s, learner, 7447)
     assert restart[:4] == [str(learner), "train", "--config", str(presets / "mcc-m2.toml")]
     assert restart[-1] == "--overwrite" and "--resume" not in restart
     new = command(p["mcc-m2-s2"], s, learner, 7447)
-    assert "--overwrite" not in new and new[new.index("--seed") + 1] == "2" and new[new.index("--run-dir") + 1] == \
-        str(runs / "mcc-m2-s2") and ["--set", "eval.episodes=2"] == new[new.index("--set"):new.index("--set") + 2]
+    assert (
+        "--overwrite" not in new
+        and new[new.index("--seed") + 1] == "2"
+        and new[new.index("--run-dir") + 1] == str(runs / "mcc-m2-s2")
+        and ["--set", "eval.episodes=2"] == new[new.index("--set") : new.index("--set") + 2]
+    )
     # A larger budget turns a finished run into one to resume.
     s2 = load(tmp_path, presets, GRID.replace("2048", "4096"))
     assert plan(s2, tmp_path / "runs", tmp_path)[0].status == "resume"
@@ -197,8 +238,19 @@ def test_plan_skips_finished_runs_and_resumes_interrupted_ones(tmp_path, presets
 
 def test_dry_run_shows_the_plan_and_runs_nothing(tmp_path, presets, capsys, monkeypatch):
     monkeypatch.setenv("VALEX_LEARNER_BIN", str(tmp_path / "missing-learner"))
-    assert valex(["experiment", "--suite", str(suite_file(tmp_path, presets, GRID)), "--dry-run",
-                  "--runs-dir", str(tmp_path / "runs")]) == 0
+    assert (
+        valex(
+            [
+                "experiment",
+                "--suite",
+                str(suite_file(tmp_path, presets, GRID)),
+                "--dry-run",
+                "--runs-dir",
+                str(tmp_path / "runs"),
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert out.count("new ") == 4 and "--listen tcp/127.0.0.1:<free port>" in out and "8,192 env steps to train" in out
     assert "missing-learner not found" in out and not (tmp_path / "runs").exists()
@@ -206,7 +258,10 @@ def test_dry_run_shows_the_plan_and_runs_nothing(tmp_path, presets, capsys, monk
 
 def test_a_missing_learner_binary_is_an_error(tmp_path, presets, capsys, monkeypatch):
     monkeypatch.setenv("VALEX_LEARNER_BIN", str(tmp_path / "missing-learner"))
-    assert valex(["experiment", "--suite", str(suite_file(tmp_path, presets, GRID)), "--runs-dir", str(tmp_path / "r")]) == 2
+    assert (
+        valex(["experiment", "--suite", str(suite_file(tmp_path, presets, GRID)), "--runs-dir", str(tmp_path / "r")])
+        == 2
+    )
     assert "VALEX_LEARNER_BIN" in capsys.readouterr().err
 
 
@@ -218,8 +273,15 @@ def test_a_suite_runs_once_then_is_skipped(tmp_path, presets, capsys, monkeypatc
     monkeypatch.setenv("VALEX_LEARNER_BIN", str(fake))
     monkeypatch.setenv("FAKE_LOG", str(calls))
     monkeypatch.setenv("FAKE_FAIL", "mcc-m2-s2")
-    args = ["experiment", "--suite", str(suite_file(tmp_path, presets, GRID)), "--runs-dir", str(tmp_path / "runs"),
-            "--local-actors", "3"]
+    args = [
+        "experiment",
+        "--suite",
+        str(suite_file(tmp_path, presets, GRID)),
+        "--runs-dir",
+        str(tmp_path / "runs"),
+        "--local-actors",
+        "3",
+    ]
     assert valex(args) == 1  # one run failed; the others still ran
     err = capsys.readouterr().err
     assert "FAILED   mcc-m2-s2 (exit 1)" in err and "told to fail" in err and "learner.log" in err
@@ -245,11 +307,26 @@ def test_ctrl_c_stops_the_suite_and_the_next_call_resumes(tmp_path, presets, mon
     fake.write_text(FAKE.format(python=sys.executable))
     fake.chmod(0o755)
     calls = tmp_path / "calls.jsonl"
-    env = {**os.environ, "VALEX_LEARNER_BIN": str(fake), "FAKE_LOG": str(calls), "FAKE_HANG": "1",
-           "PYTHONPATH": os.pathsep.join(filter(None, [str(Path(__import__("valex").__file__).parent.parent),
-                                                       os.environ.get("PYTHONPATH")]))}
+    env = {
+        **os.environ,
+        "VALEX_LEARNER_BIN": str(fake),
+        "FAKE_LOG": str(calls),
+        "FAKE_HANG": "1",
+        "PYTHONPATH": os.pathsep.join(
+            filter(None, [str(Path(__import__("valex").__file__).parent.parent), os.environ.get("PYTHONPATH")])
+        ),
+    }
     suite = suite_file(tmp_path, presets, '[[experiment]]\nenv = "mcc"\nmethods = ["m1"]\ntotal_steps = 2048\n')
-    args = [sys.executable, "-m", "valex.cli", "experiment", "--suite", str(suite), "--runs-dir", str(tmp_path / "runs")]
+    args = [
+        sys.executable,
+        "-m",
+        "valex.cli",
+        "experiment",
+        "--suite",
+        str(suite),
+        "--runs-dir",
+        str(tmp_path / "runs"),
+    ]
     p = subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     ck = tmp_path / "runs" / "t" / "mcc-m1-s1" / "checkpoints" / "00000001" / "state.json"
     deadline = time.time() + 30

@@ -44,7 +44,9 @@ def make_cluster(lab, tmp_path, learner_bin, **kw):
 
 
 def train(c, run_dir, iterations, *extra):
-    return c.start_learner(run_dir, "--config", str(CONFIG), "--name", c.run, "--total-steps", str(BATCH * iterations), *extra)
+    return c.start_learner(
+        run_dir, "--config", str(CONFIG), "--name", c.run, "--total-steps", str(BATCH * iterations), *extra
+    )
 
 
 def client(c, host, *args, timeout=120):
@@ -113,7 +115,9 @@ def test_a_killed_actor_is_logged_and_a_restarted_one_rejoins_with_current_weigh
     actors[1].send_signal(signal.SIGKILL)
     wait_for("the learner logs the loss", lambda: "actor actor-1 left" in c.log("learner").read_text(), 30, [learner])
     killed_at = len(jsonl(run_dir / "metrics.jsonl"))
-    wait_for("2 iterations without actor-1", lambda: len(jsonl(run_dir / "metrics.jsonl")) >= killed_at + 2, 60, [learner])
+    wait_for(
+        "2 iterations without actor-1", lambda: len(jsonl(run_dir / "metrics.jsonl")) >= killed_at + 2, 60, [learner]
+    )
     current = jsonl(run_dir / "metrics.jsonl")[-1]["policy_version"]
     c.start_actor(1, ENV_ID, seed=5000)
     finish(c, learner)
@@ -182,9 +186,23 @@ def test_a_killed_learner_resumes_from_its_checkpoint_and_the_same_actors_stream
 def test_a_client_without_a_valid_certificate_is_refused(lab, tmp_path, learner_bin):
     c = make_cluster(lab, tmp_path, learner_bin)
     other_ca = tmp_path / "other-ca"
-    subprocess.run(["bash", ROOT / "deploy/certs/make-certs.sh", other_ca, "actor=actor-0"], check=True, capture_output=True)
-    subprocess.run([sys.executable, ROOT / "deploy/zenoh/make-config.py", "client", "--certs", other_ca, "--name", "actor-0",
-                    "-o", tmp_path / "forged.json5"], check=True)
+    subprocess.run(
+        ["bash", ROOT / "deploy/certs/make-certs.sh", other_ca, "actor=actor-0"], check=True, capture_output=True
+    )
+    subprocess.run(
+        [
+            sys.executable,
+            ROOT / "deploy/zenoh/make-config.py",
+            "client",
+            "--certs",
+            other_ca,
+            "--name",
+            "actor-0",
+            "-o",
+            tmp_path / "forged.json5",
+        ],
+        check=True,
+    )
     no_cert = tmp_path / "no-cert.json5"
     no_cert.write_text(json.dumps({"transport": {"link": {"tls": {"root_ca_certificate": str(c.certs / "ca.pem")}}}}))
     time.sleep(0.5)
@@ -193,15 +211,37 @@ def test_a_client_without_a_valid_certificate_is_refused(lab, tmp_path, learner_
         r = client(c, "actor0", "connect", config, c.endpoint if config else c.endpoint.replace("tls/", "tcp/"))
         assert not r["connected"], config
     # The actor program says so and gives up after its --timeout.
-    r = lab.run("actor0", [PYTHON, "-m", "valex.actor", "--env", ENV_ID, "--connect", c.endpoint, "--zenoh-config", no_cert,
-                           "--run", c.run, "--actor-id", "actor-0", "--timeout", "2"], env=c.env)
+    r = lab.run(
+        "actor0",
+        [
+            PYTHON,
+            "-m",
+            "valex.actor",
+            "--env",
+            ENV_ID,
+            "--connect",
+            c.endpoint,
+            "--zenoh-config",
+            no_cert,
+            "--run",
+            c.run,
+            "--actor-id",
+            "actor-0",
+            "--timeout",
+            "2",
+        ],
+        env=c.env,
+    )
     assert r.returncode == 1 and "cannot reach a learner or router" in r.stderr, r.stderr[-2000:]
 
 
 @pytest.mark.parametrize("learner_routes", [False, True], ids=["zenohd-role", "learner-as-router"])
-def test_the_router_refuses_an_actor_on_another_actors_key_or_the_weights_key(lab, tmp_path, learner_bin, learner_routes):
-    c = make_cluster(lab, tmp_path, learner_bin, extra=("actor-2", "actor-3"), learner_routes=learner_routes,
-                     lease_ms=LONG_LEASE_MS)
+def test_the_router_refuses_an_actor_on_another_actors_key_or_the_weights_key(
+    lab, tmp_path, learner_bin, learner_routes
+):
+    c = make_cluster(
+        lab, tmp_path, learner_bin, extra=("actor-2", "actor-3"), learner_routes=learner_routes, lease_ms=LONG_LEASE_MS
+    )
     run_dir = tmp_path / "run"
     learner = train(c, run_dir, 20)
     actors = [c.start_actor(i, ENV_ID) for i in range(2)]
@@ -237,7 +277,6 @@ def test_bad_messages_are_dropped_and_counted_by_reason(lab, tmp_path, learner_b
     assert last["ingest/invalid"] == len(reasons) + 2
     assert last["ingest/refused"] == 1  # the chunk of another env's spaces
     assert last["global_step"] == BATCH * 20
-
 
 
 # Flaps: a session dropped for longer than the lease, then back. Whatever crossed the link
@@ -286,7 +325,9 @@ def test_actors_paused_past_the_lease_are_resynced_and_the_run_completes(lab, tm
 
 
 @ROLES
-def test_one_actors_link_cut_past_the_lease_is_resynced_and_the_run_completes(lab, tmp_path, learner_bin, learner_routes):
+def test_one_actors_link_cut_past_the_lease_is_resynced_and_the_run_completes(
+    lab, tmp_path, learner_bin, learner_routes
+):
     c, run_dir, learner, actors = flap_cluster(lab, tmp_path, learner_bin, learner_routes)
     lab.link("actor0", False)
     try:

@@ -18,7 +18,9 @@ def ref_forward(params: p.PolicyParams, x):
         h = row
         for d in params.layers:
             y = np.array([sum(d.weight[o, i] * h[i] for i in range(d.in_dim)) + d.bias[o] for o in range(d.out_dim)])
-            h = {p.Activation.IDENTITY: y, p.Activation.TANH: np.tanh(y), p.Activation.RELU: np.maximum(y, 0)}[d.activation]
+            h = {p.Activation.IDENTITY: y, p.Activation.TANH: np.tanh(y), p.Activation.RELU: np.maximum(y, 0)}[
+                d.activation
+            ]
         out.append(h)
     return np.array(out)
 

@@ -43,9 +43,19 @@ def test_actor_numpy_inference_matches_the_learner():
 def test_actor_selector_makes_the_learners_choices():
     n, d, a = CASE["n"], CASE["obs_dim"], CASE["act_dim"]
     nrm = CASE["obs_norm"]
-    w = p.Weights(1, p.Method.M2, CASE["lambda"], d, a, np.full(a, -1, np.float32), np.ones(a, np.float32),
-                  p.ObsNorm(f32(nrm["mean"], d), f32(nrm["var"], d), nrm["eps"], nrm["clip"]), p.RolloutPlan(8, True),
-                  golden._policy_from(CASE["exploit"]), golden._policy_from(CASE["explore"]))
+    w = p.Weights(
+        1,
+        p.Method.M2,
+        CASE["lambda"],
+        d,
+        a,
+        np.full(a, -1, np.float32),
+        np.ones(a, np.float32),
+        p.ObsNorm(f32(nrm["mean"], d), f32(nrm["var"], d), nrm["eps"], nrm["clip"]),
+        p.RolloutPlan(8, True),
+        golden._policy_from(CASE["exploit"]),
+        golden._policy_from(CASE["explore"]),
+    )
     _, _, sel, kl = policy.Behaviour(w).act(f32(CASE["obs_raw"], n, d), np.random.default_rng(0))
     want = np.asarray(CASE["expected"]["selected"], np.uint8)
     assert 0 < want.sum() < n, "the case has both choices"

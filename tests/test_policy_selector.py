@@ -35,10 +35,20 @@ def m2_weights(seed, hidden=(64, 64), hidden_e=None, out_act=p.Activation.IDENTI
     def policy(sizes, log_std):
         dims = [D, *sizes, A]
         acts = [p.Activation.TANH] * len(sizes) + [out_act]
-        return p.PolicyParams([p.Dense(i, o, act, rng.normal(0, 1 / np.sqrt(i), (o, i)).astype(np.float32),
-                                       rng.normal(0, 0.1, o).astype(np.float32))
-                               for i, o, act in zip(dims, dims[1:], acts)],
-                              (log_std + rng.normal(0, 0.2, A)).astype(np.float32))
+        return p.PolicyParams(
+            [
+                p.Dense(
+                    i,
+                    o,
+                    act,
+                    rng.normal(0, 1 / np.sqrt(i), (o, i)).astype(np.float32),
+                    rng.normal(0, 0.1, o).astype(np.float32),
+                )
+                for i, o, act in zip(dims, dims[1:], acts)
+            ],
+            (log_std + rng.normal(0, 0.2, A)).astype(np.float32),
+        )
+
     w.exploit, w.explore = policy(hidden, -0.5), policy(hidden if hidden_e is None else hidden_e, 0.0)
     return w
 
@@ -60,10 +70,14 @@ def run(w, obs, k, seed=0):
     beh, n = Behaviour(w), len(obs)
     z = np.random.default_rng(seed).standard_normal((n // k, k, A), dtype=np.float32)
     # Stale values where nothing may be left: decide (M2) or finish (M1) overwrites all of them.
-    a, logp, sel, kl = (np.full((n // k, k, A), np.nan, np.float32), np.full((n // k, k), np.nan, np.float32),
-                        np.full((n // k, k), 7, np.uint8), np.full((n // k, k), np.nan, np.float32))
+    a, logp, sel, kl = (
+        np.full((n // k, k, A), np.nan, np.float32),
+        np.full((n // k, k), np.nan, np.float32),
+        np.full((n // k, k), 7, np.uint8),
+        np.full((n // k, k), np.nan, np.float32),
+    )
     for i in range(n // k):
-        beh.decide(obs[i * k:(i + 1) * k], z[i], (a[i], sel[i], kl[i]))
+        beh.decide(obs[i * k : (i + 1) * k], z[i], (a[i], sel[i], kl[i]))
     beh.finish(z, sel, kl, logp)
     return a.reshape(n, A), logp.ravel(), sel.ravel(), kl.ravel(), z.reshape(n, A)
 
@@ -107,8 +121,9 @@ def test_policies_of_different_shapes_fall_back_to_two_forwards(obs, k):
     check_against_reference(w, obs, k)
 
 
-@pytest.mark.parametrize("hidden, out_act", [((7,), p.Activation.TANH), ((), p.Activation.IDENTITY),
-                                             ((5, 9), p.Activation.RELU)])
+@pytest.mark.parametrize(
+    "hidden, out_act", [((7,), p.Activation.TANH), ((), p.Activation.IDENTITY), ((5, 9), p.Activation.RELU)]
+)
 def test_output_activations_and_linear_policies(obs, hidden, out_act):
     """A non-identity output layer gets the noise/KL head as an extra layer; a linear policy carries
     the noise in its input."""
@@ -164,8 +179,19 @@ def test_behaviour_reproduces_the_learners_golden_case():
     n, d, a = c["n"], c["obs_dim"], c["act_dim"]
     nrm = c["obs_norm"]
     norm = p.ObsNorm(np.asarray(nrm["mean"], np.float32), np.asarray(nrm["var"], np.float32), nrm["eps"], nrm["clip"])
-    w = p.Weights(1, p.Method.M2, 0.0, d, a, -np.ones(a, np.float32), np.ones(a, np.float32), norm,
-                  p.RolloutPlan(16, True), golden._policy_from(c["exploit"]), golden._policy_from(c["explore"]))
+    w = p.Weights(
+        1,
+        p.Method.M2,
+        0.0,
+        d,
+        a,
+        -np.ones(a, np.float32),
+        np.ones(a, np.float32),
+        norm,
+        p.RolloutPlan(16, True),
+        golden._policy_from(c["exploit"]),
+        golden._policy_from(c["explore"]),
+    )
     obs = np.asarray(c["obs_raw"], np.float32).reshape(n, d)
     exp = c["expected"]
     beh = Behaviour(w)

@@ -30,12 +30,20 @@ def load():
 
     def layers(ls):
         return [
-            (np.asarray(layer["weight"], np.float64).reshape(layer["out_dim"], layer["in_dim"]), np.asarray(layer["bias"], np.float64), layer["activation"])
+            (
+                np.asarray(layer["weight"], np.float64).reshape(layer["out_dim"], layer["in_dim"]),
+                np.asarray(layer["bias"], np.float64),
+                layer["activation"],
+            )
             for layer in ls
         ]
 
     p = c["params"]
-    params = {"policy": layers(p["policy"]), "log_std": np.asarray(p["log_std"], np.float64), "value": layers(p["value"])}
+    params = {
+        "policy": layers(p["policy"]),
+        "log_std": np.asarray(p["log_std"], np.float64),
+        "value": layers(p["value"]),
+    }
     return c, inp, params
 
 
@@ -122,7 +130,9 @@ def loss_and_grads(cfg, inp, params):
         "log_std": dls,
         "value": mlp_backward(params["value"], vhs, dv[:, None]),
     }
-    terms = dict(policy_loss=pg_loss, value_loss=v_loss, entropy=entropy, loss=loss, approx_kl=approx_kl, clip_frac=clip_frac)
+    terms = dict(
+        policy_loss=pg_loss, value_loss=v_loss, entropy=entropy, loss=loss, approx_kl=approx_kl, clip_frac=clip_frac
+    )
     return terms, grads
 
 
@@ -131,7 +141,9 @@ def close(got, want, name):
     floor = 1e-4 * max(np.max(np.abs(want)), 1e-12)
     err = np.abs(got - want)
     bad = err > 1e-4 * np.abs(want) + floor
-    assert not bad.any(), f"{name}: max err {err.max():.3e} at {np.argmax(err)} (got {got.ravel()[np.argmax(err)]}, want {want.ravel()[np.argmax(err)]})"
+    assert not bad.any(), (
+        f"{name}: max err {err.max():.3e} at {np.argmax(err)} (got {got.ravel()[np.argmax(err)]}, want {want.ravel()[np.argmax(err)]})"
+    )
 
 
 def test_case_exercises_every_region():
@@ -180,22 +192,28 @@ def test_reference_backprop_matches_finite_differences():
         }
 
     for j in range(len(params["log_std"])):
+
         def m(s, j=j):
             p = copy()
             p["log_std"][j] += s
             return p
+
         assert fd(m) == pytest.approx(g["log_std"][j], rel=1e-5, abs=1e-8)
     for net in ("policy", "value"):
         for li, (w, b, _) in enumerate(params[net]):
             for _ in range(6):
                 r, col = rng.integers(w.shape[0]), rng.integers(w.shape[1])
+
                 def m(s, li=li, r=r, col=col):
                     p = copy()
                     p[net][li][0][r, col] += s
                     return p
+
                 assert fd(m) == pytest.approx(g[net][li][0][r, col], rel=1e-5, abs=1e-8), (net, li, r, col)
+
                 def mb(s, li=li, r=r):
                     p = copy()
                     p[net][li][1][r] += s
                     return p
+
                 assert fd(mb) == pytest.approx(g[net][li][1][r], rel=1e-5, abs=1e-8), (net, li, r)

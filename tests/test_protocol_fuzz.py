@@ -24,9 +24,18 @@ def corpus():
 
 def test_100k_mutated_messages_give_no_finding(corpus):
     report = fuzz.run(corpus, 0x5EED, 0, 100_000)
-    assert report["findings"] == [], f"rebuild with `python -m valex.protocol.fuzz --seed 24301 --show CASE`"
-    for reason in ("ok", "short_header", "bad_magic", "unsupported_version", "unknown_kind", "malformed", "shape",
-                   "non_finite", "invalid"):
+    assert report["findings"] == [], "rebuild with `python -m valex.protocol.fuzz --seed 24301 --show CASE`"
+    for reason in (
+        "ok",
+        "short_header",
+        "bad_magic",
+        "unsupported_version",
+        "unknown_kind",
+        "malformed",
+        "shape",
+        "non_finite",
+        "invalid",
+    ):
         assert report["by_outcome"].get(reason, 0) > 0, report["by_outcome"]
     assert set(report["by_mutator"]) == set(fuzz.MUTATORS)
 
@@ -36,8 +45,14 @@ def test_rust_and_python_decoders_agree_on_every_case(corpus):
     if not RUST_FUZZ.exists():
         pytest.fail(f"{RUST_FUZZ} is missing: `cargo test --release` (or `cargo build --release --examples`) builds it")
     start, cases = 3_000_000, 30_000  # a range the short runs above do not cover
-    rust = json.loads(subprocess.run([str(RUST_FUZZ), "--seed", "11", "--start", str(start), "--cases", str(cases)],
-                                     capture_output=True, text=True, check=True).stdout)
+    rust = json.loads(
+        subprocess.run(
+            [str(RUST_FUZZ), "--seed", "11", "--start", str(start), "--cases", str(cases)],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout
+    )
     py = fuzz.run(corpus, 11, start, cases)
     assert rust["corpus_files"] == len(corpus)
     assert rust["by_mutator"] == py["by_mutator"], "the generators differ"

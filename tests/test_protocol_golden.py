@@ -32,8 +32,9 @@ def test_rust_message_decodes_to_its_json_and_reencodes_identically(name):
 
 @pytest.mark.parametrize("name,msg", golden.samples())
 def test_python_golden_files_are_current(name, msg):
-    assert (GOLDEN / "py" / f"{name}.bin").read_bytes() == p.encode(msg), \
+    assert (GOLDEN / "py" / f"{name}.bin").read_bytes() == p.encode(msg), (
         "stale: run `python -m valex.protocol.golden tests/golden/py`"
+    )
     assert json.loads((GOLDEN / "py" / f"{name}.json").read_text()) == golden.to_json(msg)
 
 

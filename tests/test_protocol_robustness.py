@@ -14,7 +14,8 @@ def _rollout():
 
 def test_refusals_name_what_is_wrong():
     good = p.encode(golden.samples()[0][1])
-    v2 = bytearray(good); v2[4] = 2
+    v2 = bytearray(good)
+    v2[4] = 2
     with pytest.raises(p.ProtocolError, match="version 2 is not supported.*version 1") as e:
         p.decode_any(bytes(v2))
     assert e.value.reason == "unsupported_version"
@@ -26,13 +27,17 @@ def test_refusals_name_what_is_wrong():
         p.decode_any(good + b"\0")
 
     r = _rollout()
-    r.rewards = r.rewards.copy(); r.rewards.ravel()[2] = np.nan
+    r.rewards = r.rewards.copy()
+    r.rewards.ravel()[2] = np.nan
     with pytest.raises(p.ProtocolError, match=r"rewards\[2\] is not finite"):
         p.decode_any(p.encode(r))
-    r = _rollout(); r.final_obs = r.final_obs[:-1]
+    r = _rollout()
+    r.final_obs = r.final_obs[:-1]
     with pytest.raises(p.ProtocolError, match="final_obs: expected"):
         validate(r)
-    r = _rollout(); r.terminated = r.terminated.copy(); r.terminated[0, 0] = 2
+    r = _rollout()
+    r.terminated = r.terminated.copy()
+    r.terminated[0, 0] = 2
     with pytest.raises(p.ProtocolError, match="terminated: element 0 is 2"):
         p.decode_any(p.encode(r))
 
@@ -62,7 +67,8 @@ def test_each_refusal_is_its_named_error_with_the_rust_reason():
 
 def test_a_chunk_without_episode_ends_encodes_its_empty_final_obs():
     r = _rollout()
-    r.terminated = np.zeros_like(r.terminated); r.truncated = np.zeros_like(r.truncated)
+    r.terminated = np.zeros_like(r.terminated)
+    r.truncated = np.zeros_like(r.truncated)
     r.final_obs = np.zeros((0, r.obs_dim), np.float32)
     back = p.decode_any(p.encode(r))
     assert back.final_obs.shape == (0, r.obs_dim)

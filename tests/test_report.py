@@ -15,8 +15,21 @@ from valex.report.stats import across_seeds, median_with_never
 PNG = b"\x89PNG\r\n\x1a\n"
 
 
-def write_run(root, name, env_id, method, seed, final, curve=(), lam=0.01, success=None, snapshots=False,
-              steps_per_iter=2048, iterations=10, torn=False):
+def write_run(
+    root,
+    name,
+    env_id,
+    method,
+    seed,
+    final,
+    curve=(),
+    lam=0.01,
+    success=None,
+    snapshots=False,
+    steps_per_iter=2048,
+    iterations=10,
+    torn=False,
+):
     """One run folder: config.toml, metrics.jsonl (eval every 2 iterations from ``curve``),
     eval.json (``final`` = None leaves the run unfinished), snapshots.jsonl on a 3 × 2 grid."""
     d = root / name
@@ -24,11 +37,16 @@ def write_run(root, name, env_id, method, seed, final, curve=(), lam=0.01, succe
     (d / "config.toml").write_text(
         f'[run]\nname = "{name}"\nmethod = "{method.upper()}"\nseed = {seed}\ntotal_steps = {steps_per_iter * iterations}\n'
         f'dir = "{d}"\n\n[env]\nid = "{env_id}"\n\n[selector]\nlambda = {lam}\n\n[eval]\nepisodes = 5\n'
-        f'every_iterations = 2\n\n[transport]\nlisten = ["tcp/127.0.0.1:{1000 + seed}"]\n')
+        f'every_iterations = 2\n\n[transport]\nlisten = ["tcp/127.0.0.1:{1000 + seed}"]\n'
+    )
     rows = []
     for i in range(1, iterations + 1):
-        r = {"iteration": i, "global_step": i * steps_per_iter, "charts/episodic_return": float(i),
-             "selector/exploit_share": 1.0 if method == "m1" else min(1.0, i / iterations)}
+        r = {
+            "iteration": i,
+            "global_step": i * steps_per_iter,
+            "charts/episodic_return": float(i),
+            "selector/exploit_share": 1.0 if method == "m1" else min(1.0, i / iterations),
+        }
         if i % 2 == 0 and i // 2 - 1 < len(curve):
             r.update({"eval/global_step": i * steps_per_iter, "eval/return_mean": curve[i // 2 - 1]})
             if success is not None:
@@ -37,9 +55,19 @@ def write_run(root, name, env_id, method, seed, final, curve=(), lam=0.01, succe
     text = "\n".join(json.dumps(r) for r in rows) + "\n"
     (d / "metrics.jsonl").write_text(text + ('{"iteration": 11, "glob' if torn else ""))
     if final is not None:
-        (d / "eval.json").write_text(json.dumps({"policy_version": iterations, "global_step": steps_per_iter * iterations,
-                                                 "episodes": 5 if success is None else 50, "returns": [final] * 5,
-                                                 "mean": final, "std": 0.0, "success_rate": success}))
+        (d / "eval.json").write_text(
+            json.dumps(
+                {
+                    "policy_version": iterations,
+                    "global_step": steps_per_iter * iterations,
+                    "episodes": 5 if success is None else 50,
+                    "returns": [final] * 5,
+                    "mean": final,
+                    "std": 0.0,
+                    "success_rate": success,
+                }
+            )
+        )
     if snapshots:
         states = [[p, v] for p in (-1.2, -0.3, 0.6) for v in (-0.07, 0.07)]
         with open(d / "snapshots.jsonl", "w") as f:
@@ -47,9 +75,23 @@ def write_run(root, name, env_id, method, seed, final, curve=(), lam=0.01, succe
                 mu_i = [[0.1 * i * (k - 2.5)] for k in range(6)]
                 mu_e = [[0.05 * i * (2.5 - k)] for k in range(6)]
                 kl = [0.002 * i * (k + 1) for k in range(6)]
-                f.write(json.dumps({"iteration": i, "global_step": i * steps_per_iter, "policy_version": i,
-                                    "states": states, "mu_i": mu_i, "mu_e": mu_e, "sigma_i": [1.0 / i],
-                                    "sigma_e": [1.2 / i], "kl": kl, "selected": [0 if x > lam else 1 for x in kl]}) + "\n")
+                f.write(
+                    json.dumps(
+                        {
+                            "iteration": i,
+                            "global_step": i * steps_per_iter,
+                            "policy_version": i,
+                            "states": states,
+                            "mu_i": mu_i,
+                            "mu_e": mu_e,
+                            "sigma_i": [1.0 / i],
+                            "sigma_e": [1.2 / i],
+                            "kl": kl,
+                            "selected": [0 if x > lam else 1 for x in kl],
+                        }
+                    )
+                    + "\n"
+                )
     return d
 
 
@@ -58,17 +100,35 @@ def tree(tmp_path):
     runs = tmp_path / "runs"
     for seed, (a, b) in enumerate([(1000, 1500), (1200, 1700)], start=1):
         write_run(runs / "mujoco", f"hopper-m1-s{seed}", "Hopper-v5", "m1", seed, a, [100, 400, 800, a - 100, a])
-        write_run(runs / "mujoco", f"hopper-m2-s{seed}", "Hopper-v5", "m2", seed, b, [200, 900, 1400, b - 50, b],
-                  lam=0.03)
+        write_run(
+            runs / "mujoco", f"hopper-m2-s{seed}", "Hopper-v5", "m2", seed, b, [200, 900, 1400, b - 50, b], lam=0.03
+        )
     # Another λ: a separate variant, never averaged with the λ = 0.03 runs.
     write_run(runs / "mujoco", "hopper-lam-m2-s1", "Hopper-v5", "m2", 1, 300.0, [50, 100, 150, 200, 300], lam=0.06)
-    write_run(runs / "mcc", "mountaincar-m2-s1", "MountainCarContinuous-v0", "m2", 1, 93.0, [-5, 20, 92, 93, 93],
-              snapshots=True)
+    write_run(
+        runs / "mcc",
+        "mountaincar-m2-s1",
+        "MountainCarContinuous-v0",
+        "m2",
+        1,
+        93.0,
+        [-5, 20, 92, 93, 93],
+        snapshots=True,
+    )
     write_run(runs / "mcc", "mountaincar-m1-s1", "MountainCarContinuous-v0", "m1", 1, None, [-5, -3], torn=True)
     for m, sr in (("m1", 0.0), ("m2", 0.5), ("m3", 0.9)):
         for seed in (1, 2):
-            write_run(runs / "table1", f"one-{m}-s{seed}", "valex/RoundaboutOneCar-v0", m, seed, 0.1,
-                      [0.0, 0.1, 0.1, 0.1, 0.1], success=sr + 0.1 * (seed - 1), steps_per_iter=1024)
+            write_run(
+                runs / "table1",
+                f"one-{m}-s{seed}",
+                "valex/RoundaboutOneCar-v0",
+                m,
+                seed,
+                0.1,
+                [0.0, 0.1, 0.1, 0.1, 0.1],
+                success=sr + 0.1 * (seed - 1),
+                steps_per_iter=1024,
+            )
     return runs
 
 
@@ -76,8 +136,14 @@ def test_report_writes_every_figure_and_the_tables(tree, tmp_path):
     out = tmp_path / "report"
     res = build([tree], out, command="valex report runs --out report")
     names = sorted(p.name for p in res["written"])
-    assert names == ["eval_return_other.png", "fig1_exploit_share.png", "fig4_mujoco_eval_return.png",
-                     "fig5_policies.png", "results.md", "table1_success_rate.png"], res["skipped"]
+    assert names == [
+        "eval_return_other.png",
+        "fig1_exploit_share.png",
+        "fig4_mujoco_eval_return.png",
+        "fig5_policies.png",
+        "results.md",
+        "table1_success_rate.png",
+    ], res["skipped"]
     assert res["skipped"] == {}
     for p in res["written"]:
         if p.suffix == ".png":
@@ -93,19 +159,34 @@ def test_report_writes_every_figure_and_the_tables(tree, tmp_path):
     assert "| Hopper-v5 | 3000 | M1 | 0/2 | never |" in md
     assert "| MountainCarContinuous-v0 | 90 | M2 | 1/1 | 12k |" in md
     # Table I: scenario × method, mean ± std over 2 seeds of 50 trials.
-    assert "| valex/RoundaboutOneCar-v0 | 0.05 ± 0.05 (2 seeds × 50 trials) | 0.55 ± 0.05 (2 seeds × 50 trials) | " \
-           "0.95 ± 0.05 (2 seeds × 50 trials) |" in md
+    assert (
+        "| valex/RoundaboutOneCar-v0 | 0.05 ± 0.05 (2 seeds × 50 trials) | 0.55 ± 0.05 (2 seeds × 50 trials) | "
+        "0.95 ± 0.05 (2 seeds × 50 trials) |" in md
+    )
     assert "`hopper-lam-m2-s1`" in md and "valex report runs --out report" in md
     # Each group's resolved config beside the figures.
     configs = sorted(p.name for p in res["configs"])
     assert len(configs) == 8 and "Hopper-v5-m2-lambda0.06.toml" in configs and "RoundaboutOneCar-v0-m3.toml" in configs
-    assert 'lambda = 0.06' in (out / "configs" / "Hopper-v5-m2-lambda0.06.toml").read_text()
+    assert "lambda = 0.06" in (out / "configs" / "Hopper-v5-m2-lambda0.06.toml").read_text()
 
 
 def test_thresholds_and_excludes_from_the_command_line(tree, tmp_path, capsys):
     out = tmp_path / "r"
-    assert valex(["report", str(tree / "mujoco"), "--out", str(out), "--threshold", "Hopper=1000",
-                  "--exclude", "hopper-lam-*"]) == 0
+    assert (
+        valex(
+            [
+                "report",
+                str(tree / "mujoco"),
+                "--out",
+                str(out),
+                "--threshold",
+                "Hopper=1000",
+                "--exclude",
+                "hopper-lam-*",
+            ]
+        )
+        == 0
+    )
     err = capsys.readouterr().err
     assert "skipped Fig. 1" not in err and "skipped Fig. 5" in err and "skipped Table I" in err
     md = (out / "results.md").read_text()
@@ -119,8 +200,12 @@ def test_missing_groups_are_skipped_and_said_so(tmp_path):
     write_run(tmp_path / "runs", "hopper-m1-s1", "Hopper-v5", "m1", 1, 500.0, [100, 200])
     res = build([tmp_path / "runs"], tmp_path / "out")
     assert [p.name for p in res["written"]] == ["fig4_mujoco_eval_return.png", "results.md"]
-    assert set(res["skipped"]) == {"evaluation return, other envs", "Fig. 1 (exploit share)",
-                                   "Fig. 5 (πi and πe on a state grid)", "Table I (success rate)"}
+    assert set(res["skipped"]) == {
+        "evaluation return, other envs",
+        "Fig. 1 (exploit share)",
+        "Fig. 5 (πi and πe on a state grid)",
+        "Table I (success rate)",
+    }
     md = (tmp_path / "out" / "results.md").read_text()
     assert "Fig. 1 (exploit share): **skipped** — no M2/M3 runs" in md
 
@@ -139,8 +224,11 @@ def test_find_runs_does_not_descend_into_a_run(tree):
     found = find_runs([tree])
     assert nested not in found and len(found) == 13
     runs, groups = load([tree / "mujoco"])
-    assert [(g.method, g.variant, g.seeds) for g in groups] == [("m1", "", [1, 2]), ("m2", "λ=0.03", [1, 2]),
-                                                                ("m2", "λ=0.06", [1])]
+    assert [(g.method, g.variant, g.seeds) for g in groups] == [
+        ("m1", "", [1, 2]),
+        ("m2", "λ=0.03", [1, 2]),
+        ("m2", "λ=0.06", [1]),
+    ]
 
 
 def test_curves_across_seeds_and_median_with_never():

@@ -85,8 +85,13 @@ def test_observation_layout():
     np.testing.assert_allclose(obs[:6], [*ego.position / 100, *v / 20, math.cos(h), math.sin(h)], rtol=1e-6, atol=1e-7)
     for i, car in enumerate(e.cars):
         vc = car.speed * np.array([math.cos(car.heading), math.sin(car.heading)])
-        want = [*(car.position - ego.position) / 100, *(vc - v) / 20, math.cos(car.heading - h), math.sin(car.heading - h)]
-        np.testing.assert_allclose(obs[6 + 6 * i:12 + 6 * i], want, rtol=1e-5, atol=1e-6)
+        want = [
+            *(car.position - ego.position) / 100,
+            *(vc - v) / 20,
+            math.cos(car.heading - h),
+            math.sin(car.heading - h),
+        ]
+        np.testing.assert_allclose(obs[6 + 6 * i : 12 + 6 * i], want, rtol=1e-5, atol=1e-6)
     assert obs.dtype == np.float32 and obs.shape == (26,)
 
 
@@ -120,7 +125,9 @@ def test_success_ten_metres_along_the_north_exit():
         if term:
             break
     assert term and not trunc and infos[-1] == {"is_success": True, "outcome": "success"} and rewards[-1] == 1.0
-    assert all(i == {"is_success": False, "outcome": None} for i in infos[:-1]) and rewards[:-1] == [0.0] * (len(rewards) - 1)
+    assert all(i == {"is_success": False, "outcome": None} for i in infos[:-1]) and rewards[:-1] == [0.0] * (
+        len(rewards) - 1
+    )
     assert 4 <= len(rewards) <= 6
 
 
@@ -208,8 +215,10 @@ def test_speeds_are_clamped_and_cars_keep_their_lane():
     ap = _autopilot()
     while not (term or trunc):
         _, _, term, trunc, _ = env.step(ap(env))
-        assert all(car.lane_index[2] == (1 if len(e.network.graph[car.lane_index[0]][car.lane_index[1]]) == 2 else 0)
-                   for car in e.cars)
+        assert all(
+            car.lane_index[2] == (1 if len(e.network.graph[car.lane_index[0]][car.lane_index[1]]) == 2 else 0)
+            for car in e.cars
+        )
 
 
 def test_actions_are_saturated():

@@ -7,7 +7,6 @@ import subprocess
 import time
 from pathlib import Path
 
-import pytest
 
 from valex.exported import load_policy
 
@@ -19,8 +18,11 @@ TIMING = ("wall_s", "time/", "ingest/mb", "ingest/queue_peak_mb")  # timing-depe
 
 def train(learner_bin, config, run_dir: Path, *extra, timeout=600, check=True):
     """Runs `valex-learner train` to the end; `config=None` resumes the run in `run_dir`."""
-    source = ["--config", str(config), "--run-dir", str(run_dir), "--name", run_name(Path(config).stem)] \
-        if config else ["--resume", str(run_dir)]
+    source = (
+        ["--config", str(config), "--run-dir", str(run_dir), "--name", run_name(Path(config).stem)]
+        if config
+        else ["--resume", str(run_dir)]
+    )
     cmd = [str(learner_bin), "train", *source, "--listen", f"tcp/127.0.0.1:{free_port()}", *extra]
     env = {**os.environ, "VALEX_PYTHON": str(ROOT / ".venv" / "bin" / "python")}
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=ROOT, env=env)
@@ -54,6 +56,7 @@ def test_hopper_training_beats_the_barely_trained_policy(learner_bin, tmp_path):
     # The exported policy loads in Python without the learner and plays like the evaluated one.
     pol = load_policy(tmp_path / "full" / "policy")
     from valex.evaluation import Evaluator
+
     py_returns = [r for r, _, _ in Evaluator("Hopper-v5", pol.spec).run(pol, 3, seed=123)]
     assert abs(sum(py_returns) / 3 - after["mean"]) < 0.25 * after["mean"] + 50, (py_returns, after)
 
@@ -81,8 +84,10 @@ def test_same_seed_in_sync_mode_gives_identical_metrics(learner_bin, tmp_path):
     train(learner_bin, cfg, tmp_path / "b")
     a, b = untimed(metrics(tmp_path / "a")), untimed(metrics(tmp_path / "b"))
     assert len(a) == 6 and a == b
-    assert json.loads((tmp_path / "a" / "eval.json").read_text())["returns"] == \
-        json.loads((tmp_path / "b" / "eval.json").read_text())["returns"]
+    assert (
+        json.loads((tmp_path / "a" / "eval.json").read_text())["returns"]
+        == json.loads((tmp_path / "b" / "eval.json").read_text())["returns"]
+    )
     train(learner_bin, cfg, tmp_path / "c", "--seed", "4")
     c = untimed(metrics(tmp_path / "c"))
     assert c != a, "another seed gave the same run"
@@ -91,8 +96,20 @@ def test_same_seed_in_sync_mode_gives_identical_metrics(learner_bin, tmp_path):
 def test_resume_continues_versions_and_step_counters(learner_bin, tmp_path):
     cfg = CONFIGS / "pendulum-short.toml"
     run_dir = tmp_path / "run"
-    cmd = [str(learner_bin), "train", "--config", str(cfg), "--run-dir", str(run_dir), "--name", run_name("resume"),
-           "--listen", f"tcp/127.0.0.1:{free_port()}", "--total-steps", str(512 * 400)]
+    cmd = [
+        str(learner_bin),
+        "train",
+        "--config",
+        str(cfg),
+        "--run-dir",
+        str(run_dir),
+        "--name",
+        run_name("resume"),
+        "--listen",
+        f"tcp/127.0.0.1:{free_port()}",
+        "--total-steps",
+        str(512 * 400),
+    ]
     env = {**os.environ, "VALEX_PYTHON": str(ROOT / ".venv" / "bin" / "python")}
     p = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -127,15 +144,29 @@ def test_training_carries_on_when_an_actor_is_killed(learner_bin, tmp_path):
     run_dir = tmp_path / "run"
     env = {**os.environ, "VALEX_PYTHON": str(ROOT / ".venv" / "bin" / "python")}
     name = run_name("kill")
-    cmd = [str(learner_bin), "train", "--config", str(cfg), "--run-dir", str(run_dir), "--name", name,
-           "--listen", f"tcp/127.0.0.1:{free_port()}", "--total-steps", str(512 * 40)]
+    cmd = [
+        str(learner_bin),
+        "train",
+        "--config",
+        str(cfg),
+        "--run-dir",
+        str(run_dir),
+        "--name",
+        name,
+        "--listen",
+        f"tcp/127.0.0.1:{free_port()}",
+        "--total-steps",
+        str(512 * 40),
+    ]
     p = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.time() + 180
         while not (run_dir / "metrics.jsonl").exists() or len(metrics(run_dir)) < 2:
             assert p.poll() is None and time.time() < deadline
             time.sleep(0.2)
-        pids = subprocess.run(["pgrep", "-f", "--", f"--run {name} --actor-id actor-1"], capture_output=True, text=True).stdout.split()
+        pids = subprocess.run(
+            ["pgrep", "-f", "--", f"--run {name} --actor-id actor-1"], capture_output=True, text=True
+        ).stdout.split()
         assert pids, "actor-1 not found"
         for pid in pids:
             os.kill(int(pid), signal.SIGKILL)
@@ -151,15 +182,49 @@ def test_learner_refuses_an_actor_of_another_environment(learner_bin, tmp_path):
     port = free_port()
     name = run_name("refuse")
     env = {**os.environ, "VALEX_PYTHON": str(ROOT / ".venv" / "bin" / "python")}
-    learner = subprocess.Popen([str(learner_bin), "train", "--config", str(CONFIGS / "pendulum-short.toml"),
-                                "--run-dir", str(tmp_path / "run"), "--name", name, "--local-actors", "0",
-                                "--listen", f"tcp/127.0.0.1:{port}"],
-                               cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    learner = subprocess.Popen(
+        [
+            str(learner_bin),
+            "train",
+            "--config",
+            str(CONFIGS / "pendulum-short.toml"),
+            "--run-dir",
+            str(tmp_path / "run"),
+            "--name",
+            name,
+            "--local-actors",
+            "0",
+            "--listen",
+            f"tcp/127.0.0.1:{port}",
+        ],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
-        actor = subprocess.run([str(ROOT / ".venv" / "bin" / "python"), "-m", "valex.actor", "--env",
-                                "MountainCarContinuous-v0", "--connect", f"tcp/127.0.0.1:{port}", "--run", name,
-                                "--actor-id", "stranger", "--timeout", "60"],
-                               capture_output=True, text=True, timeout=90, env=env)
+        actor = subprocess.run(
+            [
+                str(ROOT / ".venv" / "bin" / "python"),
+                "-m",
+                "valex.actor",
+                "--env",
+                "MountainCarContinuous-v0",
+                "--connect",
+                f"tcp/127.0.0.1:{port}",
+                "--run",
+                name,
+                "--actor-id",
+                "stranger",
+                "--timeout",
+                "60",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=90,
+            env=env,
+        )
     finally:
         learner.send_signal(signal.SIGINT)
         _, err = learner.communicate(timeout=30)
@@ -177,10 +242,27 @@ def test_hostile_messages_during_training_are_dropped_and_counted(learner_bin, t
 
     port, name, run_dir = free_port(), run_name("hostile"), tmp_path / "run"
     env = {**os.environ, "VALEX_PYTHON": str(ROOT / ".venv" / "bin" / "python")}
-    proc = subprocess.Popen([str(learner_bin), "train", "--config", str(CONFIGS / "pendulum-short.toml"),
-                             "--run-dir", str(run_dir), "--name", name, "--listen", f"tcp/127.0.0.1:{port}",
-                             "--total-steps", str(512 * 200)],
-                            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            str(learner_bin),
+            "train",
+            "--config",
+            str(CONFIGS / "pendulum-short.toml"),
+            "--run-dir",
+            str(run_dir),
+            "--name",
+            name,
+            "--listen",
+            f"tcp/127.0.0.1:{port}",
+            "--total-steps",
+            str(512 * 200),
+        ],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         deadline = time.time() + 120
         while not (run_dir / "metrics.jsonl").exists():
@@ -188,13 +270,46 @@ def test_hostile_messages_during_training_are_dropped_and_counted(learner_bin, t
             time.sleep(0.1)
         session = open_session_retry([f"tcp/127.0.0.1:{port}"], 10)
         t, k, d, a = 4, 1, 3, 1
-        nan_obs = np.zeros((t + 1, k, d), np.float32); nan_obs[2, 0, 1] = np.nan
+        nan_obs = np.zeros((t + 1, k, d), np.float32)
+        nan_obs[2, 0, 1] = np.nan
         z = lambda *s: np.zeros(s, np.float32)  # noqa: E731
         u = lambda *s: np.zeros(s, np.uint8)  # noqa: E731
-        bad = p.Rollout("mallory", 0, 0, t, k, d, a, nan_obs, z(t, k, a), z(t, k), u(t, k), z(t, k), z(t, k),
-                        u(t, k), u(t, k), z(0, d))
-        spoof = p.Rollout("actor-0", 0, 0, t, k, d, a, z(t + 1, k, d), z(t, k, a), z(t, k), u(t, k), z(t, k),
-                          z(t, k), u(t, k), u(t, k), z(0, d))
+        bad = p.Rollout(
+            "mallory",
+            0,
+            0,
+            t,
+            k,
+            d,
+            a,
+            nan_obs,
+            z(t, k, a),
+            z(t, k),
+            u(t, k),
+            z(t, k),
+            z(t, k),
+            u(t, k),
+            u(t, k),
+            z(0, d),
+        )
+        spoof = p.Rollout(
+            "actor-0",
+            0,
+            0,
+            t,
+            k,
+            d,
+            a,
+            z(t + 1, k, d),
+            z(t, k, a),
+            z(t, k),
+            u(t, k),
+            z(t, k),
+            z(t, k),
+            u(t, k),
+            u(t, k),
+            z(0, d),
+        )
         pub = lambda key, b: session.put(key, b)  # noqa: E731
         route = session.declare_publisher(keys.rollout(name, "mallory"))
         deadline = time.time() + 60
@@ -204,8 +319,9 @@ def test_hostile_messages_during_training_are_dropped_and_counted(learner_bin, t
         route.undeclare()
         pub(keys.rollout(name, "mallory"), b"\x00garbage")
         pub(keys.rollout(name, "mallory"), p.encode(bad))
-        pub(keys.rollout(name, "mallory"), p.encode(spoof))   # actor-0's id on mallory's key
-        v2 = bytearray(p.encode(spoof)); v2[4] = 2
+        pub(keys.rollout(name, "mallory"), p.encode(spoof))  # actor-0's id on mallory's key
+        v2 = bytearray(p.encode(spoof))
+        v2[4] = 2
         pub(keys.hello(name, "mallory"), bytes(v2))
         # A round trip to the learner's queryable travels behind the puts: they have all arrived.
         assert get_one(session, keys.weights(name), 60) is not None

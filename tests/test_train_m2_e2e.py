@@ -7,7 +7,6 @@ import numpy as np
 
 from valex.exported import load_policy
 
-from conftest import ROOT
 from test_train_e2e import CONFIGS, metrics, train, untimed
 
 CFG = CONFIGS / "mountaincar-m2-short.toml"
@@ -18,11 +17,26 @@ def test_m2_short_run_reports_every_component_and_exports_both_policies(learner_
     assert "training M2 on MountainCarContinuous-v0" in r.stderr and "final evaluation" in r.stdout
     rows = metrics(tmp_path / "a")
     assert [x["iteration"] for x in rows] == list(range(1, 9)) and rows[-1]["global_step"] == 8192
-    for key in ("selector/exploit_share", "selector/kl_mean", "selector/kl_p90", "selector/mismatch",
-                "icm/forward_loss", "icm/inverse_loss", "icm/reward_raw_mean", "icm/reward_scaled_mean",
-                "exploit/policy_loss", "explore/policy_loss", "exploit/kl_to_old", "explore/kl_to_old",
-                "exploit/entropy", "explore/entropy", "exploit/std", "explore/std",
-                "time/update/icm", "time/update/policies"):
+    for key in (
+        "selector/exploit_share",
+        "selector/kl_mean",
+        "selector/kl_p90",
+        "selector/mismatch",
+        "icm/forward_loss",
+        "icm/inverse_loss",
+        "icm/reward_raw_mean",
+        "icm/reward_scaled_mean",
+        "exploit/policy_loss",
+        "explore/policy_loss",
+        "exploit/kl_to_old",
+        "explore/kl_to_old",
+        "exploit/entropy",
+        "explore/entropy",
+        "exploit/std",
+        "explore/std",
+        "time/update/icm",
+        "time/update/policies",
+    ):
         assert all(key in x for x in rows), key
     # The learner's selector agrees with the choices the actors recorded (same formula, same weights).
     assert max(x["selector/mismatch"] for x in rows) < 0.01
@@ -59,8 +73,15 @@ def test_m2_resume_continues_counters(learner_bin, tmp_path):
 
 
 def test_early_stop_once_the_exploit_share_holds(learner_bin, tmp_path):
-    r = train(learner_bin, CFG, tmp_path / "run", "--set", "selector.stop_exploit_share=0.0",
-              "--set", "selector.stop_iterations=3")
+    r = train(
+        learner_bin,
+        CFG,
+        tmp_path / "run",
+        "--set",
+        "selector.stop_exploit_share=0.0",
+        "--set",
+        "selector.stop_iterations=3",
+    )
     assert "trained 3072 steps in 3 iterations" in r.stdout, r.stdout
     assert "stopping early" in r.stderr
     assert (tmp_path / "run" / "eval.json").exists() and (tmp_path / "run" / "policy" / "explore.safetensors").exists()

@@ -6,7 +6,6 @@ import numpy as np
 
 from valex.demos import DemoWriter
 
-from conftest import ROOT
 from test_train_e2e import CONFIGS, metrics, train, untimed
 
 CFG = CONFIGS / "mountaincar-m3-short.toml"
@@ -38,9 +37,19 @@ def test_m3_short_run_trains_the_discriminator_and_is_reproducible(learner_bin, 
     assert "training M3 on MountainCarContinuous-v0" in r.stderr and "final evaluation" in r.stdout
     rows = metrics(tmp_path / "a")
     assert [x["iteration"] for x in rows] == list(range(1, 9)) and rows[-1]["global_step"] == 8192
-    for key in ("gail/loss", "gail/expert_accuracy", "gail/agent_accuracy", "gail/expert_d", "gail/agent_d",
-                "gail/reward_raw_mean", "gail/reward_scaled_mean", "time/update/gail",
-                "icm/forward_loss", "selector/exploit_share", "explore/policy_loss"):
+    for key in (
+        "gail/loss",
+        "gail/expert_accuracy",
+        "gail/agent_accuracy",
+        "gail/expert_d",
+        "gail/agent_d",
+        "gail/reward_raw_mean",
+        "gail/reward_scaled_mean",
+        "time/update/gail",
+        "icm/forward_loss",
+        "selector/exploit_share",
+        "explore/policy_loss",
+    ):
         assert all(key in x for x in rows), key
     # A scripted bang-bang expert against Gaussian agents: the discriminator learns to tell them
     # apart within a few iterations, and its reward is positive.

@@ -14,8 +14,12 @@ from conftest import free_port, run_name
 def test_rust_router_and_python_client_exchange_rollout_and_weights(learner_bin):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     run = run_name("loopback")
-    learner = subprocess.Popen([str(learner_bin), "probe", "--listen", endpoint, "--run", run, "--timeout", "20"],
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    learner = subprocess.Popen(
+        [str(learner_bin), "probe", "--listen", endpoint, "--run", run, "--timeout", "20"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         probe.run([endpoint], run, "loopback-actor", timeout_s=20)
         out, err = learner.communicate(timeout=20)
@@ -31,6 +35,10 @@ def test_probe_without_learner_fails_with_a_clear_error():
 
 
 def test_learner_refuses_a_bad_run_name(learner_bin):
-    r = subprocess.run([str(learner_bin), "probe", "--run", "a/*", "--listen", f"tcp/127.0.0.1:{free_port()}"],
-                       capture_output=True, text=True, timeout=20)
+    r = subprocess.run(
+        [str(learner_bin), "probe", "--run", "a/*", "--listen", f"tcp/127.0.0.1:{free_port()}"],
+        capture_output=True,
+        text=True,
+        timeout=20,
+    )
     assert r.returncode == 1 and "must be 1-128 characters" in r.stderr, r.stderr

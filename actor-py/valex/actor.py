@@ -76,13 +76,19 @@ def check_compatible(w: p.Weights, spec: EnvSpec, env_id: str) -> None:
     problems = []
     if (w.obs_dim, w.act_dim) != (spec.obs_dim, spec.act_dim):
         problems.append(f"obs_dim/act_dim {w.obs_dim}/{w.act_dim} vs the env's {spec.obs_dim}/{spec.act_dim}")
-    elif not (np.array_equal(np.asarray(w.act_low, np.float32), spec.act_low)
-              and np.array_equal(np.asarray(w.act_high, np.float32), spec.act_high)):
-        problems.append(f"action bounds {list(w.act_low)}..{list(w.act_high)} vs the env's "
-                        f"{list(spec.act_low)}..{list(spec.act_high)}")
+    elif not (
+        np.array_equal(np.asarray(w.act_low, np.float32), spec.act_low)
+        and np.array_equal(np.asarray(w.act_high, np.float32), spec.act_high)
+    ):
+        problems.append(
+            f"action bounds {list(w.act_low)}..{list(w.act_high)} vs the env's "
+            f"{list(spec.act_low)}..{list(spec.act_high)}"
+        )
     if problems:
-        raise ActorError(f"weights v{w.version} do not fit {env_id}: {'; '.join(problems)} "
-                         "(is the learner configured for another environment?)")
+        raise ActorError(
+            f"weights v{w.version} do not fit {env_id}: {'; '.join(problems)} "
+            "(is the learner configured for another environment?)"
+        )
 
 
 class Actor:
@@ -162,9 +168,19 @@ class Actor:
     # ------------------------------------------------------------------ messages out
 
     def hello(self) -> p.Hello:
-        return p.Hello(self.actor_id, self.args.env, self.args.num_envs, self.spec.obs_dim, self.spec.act_dim,
-                       self.spec.act_low, self.spec.act_high, self.args.seed, socket.gethostname(), os.getpid(),
-                       f"valex {__version__} actor (gymnasium {gym.__version__})")
+        return p.Hello(
+            self.actor_id,
+            self.args.env,
+            self.args.num_envs,
+            self.spec.obs_dim,
+            self.spec.act_dim,
+            self.spec.act_low,
+            self.spec.act_high,
+            self.args.seed,
+            socket.gethostname(),
+            os.getpid(),
+            f"valex {__version__} actor (gymnasium {gym.__version__})",
+        )
 
     def _publish_episode(self, stats: p.EpisodeStats) -> None:
         self.episode_pub.put(p.encode(stats))
@@ -182,8 +198,10 @@ class Actor:
             now = time.monotonic()
             if now >= deadline:
                 what = "no weights from a learner" if self.weights is None else "no route for Hello to the learner"
-                raise ActorError(f"{what} on run {self.run_name!r} within {self.args.timeout:g} s "
-                                 f"(connected to {self.args.connect}; is valex-learner running with this --run?)")
+                raise ActorError(
+                    f"{what} on run {self.run_name!r} within {self.args.timeout:g} s "
+                    f"(connected to {self.args.connect}; is valex-learner running with this --run?)"
+                )
             routed = self.hello_pub.matching_status.matching
             if (routed and not delivered) or (self.weights is None and now - last_hello >= HELLO_EVERY_S):
                 self.hello_pub.put(hello)
@@ -225,8 +243,10 @@ class Actor:
                 return
             self.run_ready_evals()
             if time.monotonic() >= deadline:
-                raise ActorError(f"no weights of version >= {min_version} ({why}) within {self.args.timeout:g} s; "
-                                 f"newest seen is v{self.weights.version}")
+                raise ActorError(
+                    f"no weights of version >= {min_version} ({why}) within {self.args.timeout:g} s; "
+                    f"newest seen is v{self.weights.version}"
+                )
             time.sleep(WAIT_POLL_S)
 
     def wait_for_route(self) -> None:
@@ -240,8 +260,10 @@ class Actor:
             self.poll_learner()
             self.poll_control()
             if time.monotonic() >= deadline:
-                raise ActorError(f"no route to the learner's rollout subscriber on run {self.run_name!r} within "
-                                 f"{self.args.timeout:g} s (connected to {self.args.connect})")
+                raise ActorError(
+                    f"no route to the learner's rollout subscriber on run {self.run_name!r} within "
+                    f"{self.args.timeout:g} s (connected to {self.args.connect})"
+                )
             time.sleep(0.01)
 
     # ------------------------------------------------------------------ evaluation
@@ -260,17 +282,20 @@ class Actor:
         beh = self.behaviour
         seed = eval_seed(self.args.seed, req.request_id)
         for ret, length, success in self.evaluator.run(beh, req.episodes, seed):
-            self._publish_episode(p.EpisodeStats(self.actor_id, beh.version, 0, ret, length, success, 1.0,
-                                                 req.request_id))
+            self._publish_episode(
+                p.EpisodeStats(self.actor_id, beh.version, 0, ret, length, success, 1.0, req.request_id)
+            )
         self.log(f"evaluation {req.request_id}: {req.episodes} episodes with weights v{beh.version}")
 
     # ------------------------------------------------------------------ main loop
 
     def run(self) -> int:
         self.fetch_initial_weights()
-        self.log(f"{self.actor_id}: {self.args.env} x{self.args.num_envs}, weights v{self.weights.version} "
-                 f"({self.weights.method.name}, {'sync' if self.weights.plan.sync else 'async'}, "
-                 f"T={self.weights.plan.steps_per_chunk})")
+        self.log(
+            f"{self.actor_id}: {self.args.env} x{self.args.num_envs}, weights v{self.weights.version} "
+            f"({self.weights.method.name}, {'sync' if self.weights.plan.sync else 'async'}, "
+            f"T={self.weights.plan.steps_per_chunk})"
+        )
         chunks, started = 0, time.monotonic()
         while self.args.max_chunks is None or chunks < self.args.max_chunks:
             try:
@@ -283,10 +308,14 @@ class Actor:
                 chunks += 1
                 if chunks % self.args.log_every == 0:
                     steps = chunks * rollout.t * rollout.k
-                    self.log(f"chunk {rollout.chunk_seq}: {steps} steps, {steps / (time.monotonic() - started):.0f} "
-                             f"steps/s, weights v{rollout.policy_version}")
+                    self.log(
+                        f"chunk {rollout.chunk_seq}: {steps} steps, {steps / (time.monotonic() - started):.0f} "
+                        f"steps/s, weights v{rollout.policy_version}"
+                    )
                 if self.weights.plan.sync:
-                    self.wait_for_version(rollout.policy_version + 1, "sync mode: next weights after a chunk", resync=True)
+                    self.wait_for_version(
+                        rollout.policy_version + 1, "sync mode: next weights after a chunk", resync=True
+                    )
                 else:
                     self.poll_learner()
                     self.poll_control()
@@ -319,28 +348,57 @@ class Actor:
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    ap = argparse.ArgumentParser(prog="valex-actor", description="Steps Gymnasium environments and streams "
-                                 "rollouts to the valex learner over zenoh. Exit status: 0 after Stop, SIGTERM/SIGINT "
-                                 "or --max-chunks; 1 on an error; 3 when the learner rejects this actor.")
-    ap.add_argument("--env", required=True, metavar="ID", help="Gymnasium environment id (Box obs, bounded Box actions)")
+    ap = argparse.ArgumentParser(
+        prog="valex-actor",
+        description="Steps Gymnasium environments and streams "
+        "rollouts to the valex learner over zenoh. Exit status: 0 after Stop, SIGTERM/SIGINT "
+        "or --max-chunks; 1 on an error; 3 when the learner rejects this actor.",
+    )
+    ap.add_argument(
+        "--env", required=True, metavar="ID", help="Gymnasium environment id (Box obs, bounded Box actions)"
+    )
     ap.add_argument("--num-envs", type=int, default=1, metavar="K", help="environments stepped together (default 1)")
-    ap.add_argument("--connect", action="append", metavar="ENDPOINT",
-                    help=f"learner or router endpoint, repeatable (default {DEFAULT_CONNECT})")
-    ap.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 config file (mode and endpoints are set on top)")
-    ap.add_argument("--run", default="default", metavar="NAME", help="run name: key namespace valex/<run>/... (default 'default')")
-    ap.add_argument("--actor-id", default=default_actor_id(), metavar="ID", help="this actor's name (default <hostname>-<pid>)")
-    ap.add_argument("--seed", type=int, default=0, metavar="S", help="env i is seeded with S+i on its first reset (default 0)")
-    ap.add_argument("--timeout", type=float, default=300.0, metavar="SECONDS",
-                    help="longest wait for the learner's (next) weights before giving up (default 300)")
+    ap.add_argument(
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help=f"learner or router endpoint, repeatable (default {DEFAULT_CONNECT})",
+    )
+    ap.add_argument(
+        "--zenoh-config", metavar="FILE", help="zenoh JSON5 config file (mode and endpoints are set on top)"
+    )
+    ap.add_argument(
+        "--run", default="default", metavar="NAME", help="run name: key namespace valex/<run>/... (default 'default')"
+    )
+    ap.add_argument(
+        "--actor-id", default=default_actor_id(), metavar="ID", help="this actor's name (default <hostname>-<pid>)"
+    )
+    ap.add_argument(
+        "--seed", type=int, default=0, metavar="S", help="env i is seeded with S+i on its first reset (default 0)"
+    )
+    ap.add_argument(
+        "--timeout",
+        type=float,
+        default=300.0,
+        metavar="SECONDS",
+        help="longest wait for the learner's (next) weights before giving up (default 300)",
+    )
     ap.add_argument("--max-chunks", type=int, metavar="N", help="stop after N chunks (tests)")
     ap.add_argument("--log-every", type=int, default=50, metavar="N", help="progress line every N chunks (default 50)")
     ap.add_argument("--quiet", action="store_true", help="no progress lines (errors are still printed)")
-    ap.add_argument("--weights-log", metavar="FILE", help="append '<version> <unix time>' per Weights arrival "
-                    "(broadcast latency, bench/scaling.py)")
+    ap.add_argument(
+        "--weights-log",
+        metavar="FILE",
+        help="append '<version> <unix time>' per Weights arrival (broadcast latency, bench/scaling.py)",
+    )
     args = ap.parse_args(argv)
     args.connect = args.connect or [DEFAULT_CONNECT]
-    for name, value, low in (("--num-envs", args.num_envs, 1), ("--seed", args.seed, 0),
-                             ("--log-every", args.log_every, 1), ("--max-chunks", args.max_chunks or 1, 1)):
+    for name, value, low in (
+        ("--num-envs", args.num_envs, 1),
+        ("--seed", args.seed, 0),
+        ("--log-every", args.log_every, 1),
+        ("--max-chunks", args.max_chunks or 1, 1),
+    ):
         if value < low:
             ap.error(f"{name} must be at least {low}, got {value}")
     if args.timeout <= 0:

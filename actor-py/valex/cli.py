@@ -14,6 +14,7 @@ def main(argv=None) -> int:
     sub = ap.add_subparsers(dest="command", required=True)
     from . import experiment, onnx_export, report  # each adds its subcommand and runs it (args.func)
     from .envserver import serve
+
     for tool in (experiment, report, onnx_export, serve):
         tool.add_parser(sub)
     pr = sub.add_parser("probe", help="transport self-check against `valex-learner probe`")
@@ -24,20 +25,32 @@ def main(argv=None) -> int:
     ev = sub.add_parser("eval", help="evaluate an exported policy (runs/<name>/policy) with its mean action")
     ev.add_argument("policy", help="policy folder written by valex-learner (runs/<name>/policy), or an .onnx file")
     ev.add_argument("--episodes", type=int, default=10)
-    ev.add_argument("--onnx", action="store_true", help="POLICY is an .onnx file (valex export-onnx): run it with onnxruntime")
+    ev.add_argument(
+        "--onnx", action="store_true", help="POLICY is an .onnx file (valex export-onnx): run it with onnxruntime"
+    )
     ev.add_argument("--seed", type=int, default=0)
     ev.add_argument("--env", help="environment id (default: the one the policy was trained on)")
-    ev.add_argument("--which", choices=["exploit", "explore"], default="exploit",
-                    help="πi (exploit, default) or, for M2/M3 runs, πe (explore)")
+    ev.add_argument(
+        "--which",
+        choices=["exploit", "explore"],
+        default="exploit",
+        help="πi (exploit, default) or, for M2/M3 runs, πe (explore)",
+    )
     rec = sub.add_parser("record-expert", help="run an expert and write its demonstrations (.npz) for GAIL")
     rec.add_argument("--env", help="environment id (default with --policy: the one it was trained on)")
     rec.add_argument("--episodes", type=int, default=1000)
     rec.add_argument("--out", required=True, help="demonstrations file to write, e.g. demos/<name>.npz")
     rec.add_argument("--seed", type=int, default=0, help="episode i is reset with seed + i")
-    rec.add_argument("--keep", choices=["success", "all"],
-                     help="episodes to keep (default: success where the env reports it, else all)")
-    rec.add_argument("--policy", help="exported learner policy (runs/<run>/policy) as the expert, with its mean "
-                                      "action; without it the roundabout autopilot drives")
+    rec.add_argument(
+        "--keep",
+        choices=["success", "all"],
+        help="episodes to keep (default: success where the env reports it, else all)",
+    )
+    rec.add_argument(
+        "--policy",
+        help="exported learner policy (runs/<run>/policy) as the expert, with its mean "
+        "action; without it the roundabout autopilot drives",
+    )
     rec.add_argument("--no-yield", action="store_true", help="autopilot without its yield rule (a weaker baseline)")
     args = ap.parse_args(argv)
     try:
@@ -45,6 +58,7 @@ def main(argv=None) -> int:
             return args.func(args)
         if args.command == "probe":
             from . import probe
+
             probe.run(args.connect or [DEFAULT_CONNECT], args.run, args.actor, args.timeout)
         elif args.command == "eval":
             _eval(args)
@@ -66,13 +80,24 @@ def _eval(args) -> None:
 
     if args.onnx or args.policy.endswith(".onnx"):
         from .onnx_export import OnnxPolicy
+
         pol = OnnxPolicy(args.policy)
     else:
         pol = load_policy(args.policy, args.which)
     env_id = args.env or pol.env_id
     returns = [r for r, _, _ in Evaluator(env_id, pol.spec).run(pol, args.episodes, args.seed)]
-    print(json.dumps({"env_id": env_id, "policy": getattr(pol, "which", args.which), "episodes": len(returns), "returns": returns,
-                      "mean": float(np.mean(returns)), "std": float(np.std(returns))}))
+    print(
+        json.dumps(
+            {
+                "env_id": env_id,
+                "policy": getattr(pol, "which", args.which),
+                "episodes": len(returns),
+                "returns": returns,
+                "mean": float(np.mean(returns)),
+                "std": float(np.std(returns)),
+            }
+        )
+    )
 
 
 def _record_expert(args) -> None:
@@ -89,12 +114,32 @@ def _record_expert(args) -> None:
         from .exported import load_policy
 
         env_id = load_policy(args.policy).env_id
-    s = record(env_id, args.episodes, args.out, seed=args.seed, keep=args.keep, policy_dir=args.policy,
-               yield_=not args.no_yield)
-    print(json.dumps({"env_id": s.env_id, "source": s.source, "out": str(args.out), "episodes": s.episodes,
-                      "successes": s.successes, "success_rate": s.success_rate, "kept": s.kept,
-                      "kept_episodes": s.kept_episodes, "transitions": s.transitions,
-                      "mean_return": float(np.mean(s.returns)), "seconds": round(s.seconds, 2)}))
+    s = record(
+        env_id,
+        args.episodes,
+        args.out,
+        seed=args.seed,
+        keep=args.keep,
+        policy_dir=args.policy,
+        yield_=not args.no_yield,
+    )
+    print(
+        json.dumps(
+            {
+                "env_id": s.env_id,
+                "source": s.source,
+                "out": str(args.out),
+                "episodes": s.episodes,
+                "successes": s.successes,
+                "success_rate": s.success_rate,
+                "kept": s.kept,
+                "kept_episodes": s.kept_episodes,
+                "transitions": s.transitions,
+                "mean_return": float(np.mean(s.returns)),
+                "seconds": round(s.seconds, 2),
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

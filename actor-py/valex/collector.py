@@ -41,15 +41,29 @@ class _Buffers:
         self.truncated = np.zeros((t, k), _U8)
         self.final_obs = np.zeros((t * k, d), _F32)
         self.noise = np.zeros((t, k, a), _F32)
-        self.steps = [(self.obs[i], self.noise[i], (self.actions[i], self.selected[i], self.kl[i]),
-                       (self.obs[i + 1], self.rewards[i], self.terminated[i], self.truncated[i])) for i in range(t)]
+        self.steps = [
+            (
+                self.obs[i],
+                self.noise[i],
+                (self.actions[i], self.selected[i], self.kl[i]),
+                (self.obs[i + 1], self.rewards[i], self.terminated[i], self.truncated[i]),
+            )
+            for i in range(t)
+        ]
 
 
 class Collector:
     """Owns the vector env's running state: the current observation and each env's episode."""
 
-    def __init__(self, envs, first_obs: np.ndarray, spec: EnvSpec, actor_id: str, seed: int,
-                 on_episode: Callable[[EpisodeStats], None]):
+    def __init__(
+        self,
+        envs,
+        first_obs: np.ndarray,
+        spec: EnvSpec,
+        actor_id: str,
+        seed: int,
+        on_episode: Callable[[EpisodeStats], None],
+    ):
         self.envs, self.spec, self.actor_id, self.on_episode = envs, spec, actor_id, on_episode
         self.k = envs.num_envs
         # Action noise has its own stream, independent of the envs' seeds (seed + i).
@@ -99,9 +113,24 @@ class Collector:
             self._carry(b, t, k)
         self.start = [0] * self.k
         final_obs = b.final_obs[:n_final]
-        rollout = Rollout(self.actor_id, behaviour.version, self.chunk_seq, t, self.k, self.spec.obs_dim,
-                          self.spec.act_dim, b.obs, b.actions, b.behavior_logp, b.selected, b.kl, b.rewards,
-                          b.terminated, b.truncated, final_obs)
+        rollout = Rollout(
+            self.actor_id,
+            behaviour.version,
+            self.chunk_seq,
+            t,
+            self.k,
+            self.spec.obs_dim,
+            self.spec.act_dim,
+            b.obs,
+            b.actions,
+            b.behavior_logp,
+            b.selected,
+            b.kl,
+            b.rewards,
+            b.terminated,
+            b.truncated,
+            final_obs,
+        )
         self.chunk_seq += 1
         return rollout
 
@@ -115,8 +144,18 @@ class Collector:
     def _end_episode(self, b: _Buffers, i: int, k: int, info: dict, version: int) -> None:
         self._carry(b, i + 1, k)
         length = self.carry_length[k]
-        self.on_episode(EpisodeStats(self.actor_id, version, k, self.carry_return[k], length, final_success(info, k),
-                                     (length - self.carry_explored[k]) / length, None))
+        self.on_episode(
+            EpisodeStats(
+                self.actor_id,
+                version,
+                k,
+                self.carry_return[k],
+                length,
+                final_success(info, k),
+                (length - self.carry_explored[k]) / length,
+                None,
+            )
+        )
         self.carry_return[k], self.carry_length[k], self.carry_explored[k] = 0.0, 0, 0
         self.start[k] = i + 1
 

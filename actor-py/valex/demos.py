@@ -76,15 +76,26 @@ class DemoWriter:
     def transitions(self) -> int:
         return sum(len(o) for o in self._obs)
 
-    def save(self, path, *, env_id: str, source: str, episodes: int, success_rate: Optional[float],
-             kept: str) -> Path:
+    def save(self, path, *, env_id: str, source: str, episodes: int, success_rate: Optional[float], kept: str) -> Path:
         if not self._obs:
             raise ValueError("no episode to save (with --keep success, did the expert never succeed?)")
-        return save_demos(path, Demos(np.concatenate(self._obs), np.concatenate(self._act), np.concatenate(self._next),
-                                      np.concatenate(self._starts), np.asarray(self._returns, np.float32),
-                                      {"env_id": env_id, "source": source, "episodes": int(episodes),
-                                       "success_rate": None if success_rate is None else float(success_rate),
-                                       "kept": kept}))
+        return save_demos(
+            path,
+            Demos(
+                np.concatenate(self._obs),
+                np.concatenate(self._act),
+                np.concatenate(self._next),
+                np.concatenate(self._starts),
+                np.asarray(self._returns, np.float32),
+                {
+                    "env_id": env_id,
+                    "source": source,
+                    "episodes": int(episodes),
+                    "success_rate": None if success_rate is None else float(success_rate),
+                    "kept": kept,
+                },
+            ),
+        )
 
 
 def save_demos(path, demos: Demos) -> Path:
@@ -122,8 +133,10 @@ def load_demos(path, env_id: Optional[str] = None) -> Demos:
         with np.load(path, allow_pickle=False) as z:
             missing = [k for k in KEYS if k not in z.files]
             if missing:
-                raise ValueError(f"{path}: not a valex demonstrations file: missing {', '.join(missing)} "
-                                 f"(has {', '.join(z.files) or 'nothing'})")
+                raise ValueError(
+                    f"{path}: not a valex demonstrations file: missing {', '.join(missing)} "
+                    f"(has {', '.join(z.files) or 'nothing'})"
+                )
             arrays = {k: z[k] for k in KEYS}
     except (zipfile.BadZipFile, OSError, EOFError) as e:
         raise ValueError(f"{path}: not a readable .npz file: {e}") from None
@@ -137,21 +150,30 @@ def load_demos(path, env_id: Optional[str] = None) -> Demos:
     _validate(arrays, meta, str(path))
     if env_id is not None and meta["env_id"] != env_id:
         raise ValueError(f"{path}: demonstrations are for {meta['env_id']!r}, not {env_id!r}")
-    return Demos(arrays["obs"], arrays["actions"], arrays["next_obs"], arrays["episode_starts"], arrays["returns"], meta)
+    return Demos(
+        arrays["obs"], arrays["actions"], arrays["next_obs"], arrays["episode_starts"], arrays["returns"], meta
+    )
 
 
 def _validate(a: dict, meta: dict, where: str) -> None:
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise ValueError(f"{where}: metadata format {meta.get('format') if isinstance(meta, dict) else meta!r}, "
-                         f"this valex reads {FORMAT!r}")
+        raise ValueError(
+            f"{where}: metadata format {meta.get('format') if isinstance(meta, dict) else meta!r}, "
+            f"this valex reads {FORMAT!r}"
+        )
     missing = [k for k in META_KEYS if k not in meta]
     if missing:
         raise ValueError(f"{where}: metadata lacks {', '.join(missing)}")
     if meta["kept"] not in ("success", "all"):
         raise ValueError(f"{where}: metadata kept={meta['kept']!r}, expected 'success' or 'all'")
     obs, act, nxt, starts, rets = (a[k] for k in KEYS[:5])
-    for name, arr, kind in (("obs", obs, "f"), ("actions", act, "f"), ("next_obs", nxt, "f"),
-                            ("episode_starts", starts, "u"), ("returns", rets, "f")):
+    for name, arr, kind in (
+        ("obs", obs, "f"),
+        ("actions", act, "f"),
+        ("next_obs", nxt, "f"),
+        ("episode_starts", starts, "u"),
+        ("returns", rets, "f"),
+    ):
         want = np.dtype("<f4") if kind == "f" else np.dtype("|u1")
         if arr.dtype != want:
             raise ValueError(f"{where}: {name} has dtype {arr.dtype}, expected {want.str}")
@@ -161,8 +183,10 @@ def _validate(a: dict, meta: dict, where: str) -> None:
     if n == 0:
         raise ValueError(f"{where}: no transitions")
     if act.shape[0] != n or nxt.shape != obs.shape or starts.shape != (n,):
-        raise ValueError(f"{where}: shapes disagree: obs {obs.shape}, actions {act.shape}, next_obs {nxt.shape}, "
-                         f"episode_starts {starts.shape}")
+        raise ValueError(
+            f"{where}: shapes disagree: obs {obs.shape}, actions {act.shape}, next_obs {nxt.shape}, "
+            f"episode_starts {starts.shape}"
+        )
     for name, arr in (("obs", obs), ("actions", act), ("next_obs", nxt), ("returns", rets)):
         if not np.all(np.isfinite(arr)):
             raise ValueError(f"{where}: {name} holds {int(np.sum(~np.isfinite(arr)))} non-finite values")

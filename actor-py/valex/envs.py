@@ -32,7 +32,9 @@ def _check_spaces(env_id: str, obs_space, act_space) -> None:
     if not isinstance(obs_space, gym.spaces.Box):
         raise ValueError(f"{env_id}: observation space {obs_space} is not a Box; valex handles Box observations only")
     if not isinstance(act_space, gym.spaces.Box):
-        raise ValueError(f"{env_id}: action space {act_space} is not a Box; valex handles continuous (Box) actions only")
+        raise ValueError(
+            f"{env_id}: action space {act_space} is not a Box; valex handles continuous (Box) actions only"
+        )
     if len(act_space.shape) != 1:
         raise ValueError(f"{env_id}: action space {act_space} is not 1-D; valex handles flat action vectors only")
     if not (np.all(np.isfinite(act_space.low)) and np.all(np.isfinite(act_space.high))):
@@ -105,9 +107,12 @@ class SameStepVectorEnv:
 
     def _episode_end_infos(self) -> dict:
         k = self.num_envs
-        return {"final_obs": np.full(k, None, object), "_final_obs": np.zeros(k, np.bool_),
-                "final_info": {"is_success": np.zeros(k, np.bool_), "_is_success": np.zeros(k, np.bool_)},
-                "_final_info": np.zeros(k, np.bool_)}
+        return {
+            "final_obs": np.full(k, None, object),
+            "_final_obs": np.zeros(k, np.bool_),
+            "final_info": {"is_success": np.zeros(k, np.bool_), "_is_success": np.zeros(k, np.bool_)},
+            "_final_info": np.zeros(k, np.bool_),
+        }
 
     def close(self) -> None:
         for env in self.envs:
@@ -126,6 +131,9 @@ def make_vector_env(env_id: str, num_envs: int, seed: int):
 def env_spec_summary(envs) -> EnvSpec:
     """Dimensions and action bounds of one sub-environment, as Hello and Weights carry them."""
     obs, act = envs.single_observation_space, envs.single_action_space
-    return EnvSpec(obs_dim=int(np.prod(obs.shape)), act_dim=int(np.prod(act.shape)),
-                   act_low=np.asarray(act.low, np.float32).ravel().copy(),
-                   act_high=np.asarray(act.high, np.float32).ravel().copy())
+    return EnvSpec(
+        obs_dim=int(np.prod(obs.shape)),
+        act_dim=int(np.prod(act.shape)),
+        act_low=np.asarray(act.low, np.float32).ravel().copy(),
+        act_high=np.asarray(act.high, np.float32).ravel().copy(),
+    )

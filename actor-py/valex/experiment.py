@@ -41,8 +41,8 @@ LOG = "learner.log"
 class Planned:
     run: RunSpec
     dir: Path
-    status: str          # done | resume | restart | new | blocked
-    steps_done: int      # env steps already trained (checkpoint or finished run)
+    status: str  # done | resume | restart | new | blocked
+    steps_done: int  # env steps already trained (checkpoint or finished run)
     note: str = ""
 
 
@@ -68,6 +68,7 @@ def latest_checkpoint(run_dir: Path) -> Optional[tuple]:
 
 def _config_budget(run_dir: Path) -> Optional[int]:
     from .suite import tomllib
+
     try:
         return int(tomllib.loads((run_dir / "config.toml").read_text())["run"]["total_steps"])
     except (OSError, ValueError, KeyError, TypeError):
@@ -86,8 +87,14 @@ def inspect(run: RunSpec, run_dir: Path, root: Path) -> Planned:
     if run.demos is not None:
         demos = Path(run.demos)
         if not (demos if demos.is_absolute() else root / demos).is_file():
-            return Planned(run, run_dir, "blocked", 0, f"demonstrations {run.demos} missing: record them first, as "
-                           f"the comment at the top of {run.preset.name} says")
+            return Planned(
+                run,
+                run_dir,
+                "blocked",
+                0,
+                f"demonstrations {run.demos} missing: record them first, as "
+                f"the comment at the top of {run.preset.name} says",
+            )
     ck = latest_checkpoint(run_dir)
     if ck is not None and ck[1] < run.total_steps:
         return Planned(run, run_dir, "resume", ck[1], f"from {ck[0].name} at step {ck[1]}")
@@ -114,8 +121,21 @@ def command(p: Planned, suite: Suite, learner: Path, port: int) -> list:
     if p.status == "resume":
         # The run's own config.toml holds its overrides and actor count; only the budget may grow.
         return [str(learner), "train", "--resume", str(p.dir), *listen, "--total-steps", str(r.total_steps)]
-    cmd = [str(learner), "train", "--config", str(r.preset), "--seed", str(r.seed), "--run-dir", str(p.dir),
-           "--name", f"x-{suite.name}-{r.name}", *listen, "--local-actors", str(r.local_actors)]
+    cmd = [
+        str(learner),
+        "train",
+        "--config",
+        str(r.preset),
+        "--seed",
+        str(r.seed),
+        "--run-dir",
+        str(p.dir),
+        "--name",
+        f"x-{suite.name}-{r.name}",
+        *listen,
+        "--local-actors",
+        str(r.local_actors),
+    ]
     if r.budget_from_suite:
         cmd += ["--total-steps", str(r.total_steps)]
     for kv in r.sets:
@@ -151,12 +171,20 @@ def _tail(path: Path, n: int = 6) -> str:
 
 def describe(plans: list, suite: Suite, learner: Path) -> str:
     """The dry-run table: one line per run and the command each would get."""
-    lines = [f"suite {suite.name} ({suite.path}): {len(plans)} runs" + (f" — {suite.description}" if suite.description else "")]
+    lines = [
+        f"suite {suite.name} ({suite.path}): {len(plans)} runs"
+        + (f" — {suite.description}" if suite.description else "")
+    ]
     for p in plans:
-        lines.append(f"  {p.status:8} {p.run.name:32} {p.run.env_id:28} {p.run.total_steps:>10,} steps"
-                     + (f"  ({p.note})" if p.note else ""))
+        lines.append(
+            f"  {p.status:8} {p.run.name:32} {p.run.env_id:28} {p.run.total_steps:>10,} steps"
+            + (f"  ({p.note})" if p.note else "")
+        )
         if p.status in ("new", "restart", "resume"):
-            lines.append("           " + shlex.join(command(p, suite, learner, 0)).replace("127.0.0.1:0", "127.0.0.1:<free port>"))
+            lines.append(
+                "           "
+                + shlex.join(command(p, suite, learner, 0)).replace("127.0.0.1:0", "127.0.0.1:<free port>")
+            )
     left = sum(p.run.total_steps - p.steps_done for p in plans if p.status in ("new", "restart", "resume"))
     counts = {s: sum(p.status == s for p in plans) for s in ("done", "resume", "restart", "new", "blocked")}
     lines.append("  " + ", ".join(f"{n} {s}" for s, n in counts.items() if n) + f"; {left:,} env steps to train")
@@ -168,8 +196,17 @@ class _Progress:
 
     def __init__(self, total: int, initial: int, desc: str):
         from tqdm import tqdm
-        self.bar = tqdm(total=total, initial=initial, desc=desc, unit="step", unit_scale=True, dynamic_ncols=True,
-                        smoothing=0.05, mininterval=1.0 if sys.stderr.isatty() else 30.0)
+
+        self.bar = tqdm(
+            total=total,
+            initial=initial,
+            desc=desc,
+            unit="step",
+            unit_scale=True,
+            dynamic_ncols=True,
+            smoothing=0.05,
+            mininterval=1.0 if sys.stderr.isatty() else 30.0,
+        )
 
     def advance(self, n: int) -> None:
         if n > 0:
@@ -195,8 +232,9 @@ def _run_one(p: Planned, suite: Suite, learner: Path, root: Path, bar: _Progress
     env.setdefault("VALEX_PYTHON", sys.executable)  # local actors run on this interpreter
     base = p.steps_done
     with open(p.dir / LOG, "a" if p.status == "resume" else "w") as log:
-        log.write(f"# valex experiment {suite.name}: {p.status} {time.strftime('%Y-%m-%d %H:%M:%S')}\n"
-                  f"# {shlex.join(cmd)}\n")
+        log.write(
+            f"# valex experiment {suite.name}: {p.status} {time.strftime('%Y-%m-%d %H:%M:%S')}\n# {shlex.join(cmd)}\n"
+        )
         log.flush()
         proc = subprocess.Popen(cmd, cwd=root, env=env, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
         shown = base
@@ -236,40 +274,56 @@ def execute(plans: list, suite: Suite, learner: Path, root: Path) -> int:
     try:
         for i, p in enumerate(todo, 1):
             bar.label(f"run {i}/{len(todo)} {p.run.name}")
-            bar.write(f"{p.status:8} {p.run.name} ({p.run.env_id}, {p.run.total_steps:,} steps"
-                      + (f", {p.note}" if p.note else "") + f") -> {p.dir / LOG}")
+            bar.write(
+                f"{p.status:8} {p.run.name} ({p.run.env_id}, {p.run.total_steps:,} steps"
+                + (f", {p.note}" if p.note else "")
+                + f") -> {p.dir / LOG}"
+            )
             t0 = time.time()
             code = _run_one(p, suite, learner, root, bar)
             if code == 0:
                 ev = _json(p.dir / "eval.json") or {}
                 sr = ev.get("success_rate")
-                bar.write(f"finished {p.run.name} in {time.time() - t0:.0f} s: eval return {ev.get('mean', float('nan')):.1f}"
-                          + (f", success rate {sr:.2f}" if sr is not None else ""))
+                bar.write(
+                    f"finished {p.run.name} in {time.time() - t0:.0f} s: eval return {ev.get('mean', float('nan')):.1f}"
+                    + (f", success rate {sr:.2f}" if sr is not None else "")
+                )
             else:
                 failed.append(p)
                 bar.write(f"FAILED   {p.run.name} (exit {code}), see {p.dir / LOG}:\n{_tail(p.dir / LOG)}")
     except KeyboardInterrupt:
         bar.close()
-        print("interrupted: run the same command again to continue (an interrupted run resumes from its newest "
-              "checkpoint)", file=sys.stderr)
+        print(
+            "interrupted: run the same command again to continue (an interrupted run resumes from its newest "
+            "checkpoint)",
+            file=sys.stderr,
+        )
         return 130
     bar.close()
     blocked = [p for p in plans if p.status == "blocked"]
     if failed or blocked:
-        print(f"{len(failed)} failed, {len(blocked)} blocked: "
-              + ", ".join(p.run.name for p in failed + blocked), file=sys.stderr)
+        print(
+            f"{len(failed)} failed, {len(blocked)} blocked: " + ", ".join(p.run.name for p in failed + blocked),
+            file=sys.stderr,
+        )
         return 1
     print(f"suite {suite.name}: all {len(plans)} runs done in {plans[0].dir.parent}", file=sys.stderr)
     return 0
 
 
 def add_parser(sub) -> None:
-    ap = sub.add_parser("experiment", help="run a suite of trainings (configs/suites/*.toml): env × method × seeds",
-                        description=__doc__.split("\n\n")[0])
+    ap = sub.add_parser(
+        "experiment",
+        help="run a suite of trainings (configs/suites/*.toml): env × method × seeds",
+        description=__doc__.split("\n\n")[0],
+    )
     ap.add_argument("--suite", required=True, help="suite name (configs/suites/<name>.toml) or path to a suite file")
     ap.add_argument("--dry-run", action="store_true", help="show what each run would do and its command; run nothing")
-    ap.add_argument("--runs-dir", default="runs/experiments", help="runs go to <runs-dir>/<suite name>/<run> "
-                    "(default runs/experiments)")
+    ap.add_argument(
+        "--runs-dir",
+        default="runs/experiments",
+        help="runs go to <runs-dir>/<suite name>/<run> (default runs/experiments)",
+    )
     ap.add_argument("--local-actors", type=int, help="actors per run (default: the suite's local_actors, else 1)")
     ap.set_defaults(func=main)
 
@@ -283,9 +337,14 @@ def main(args) -> int:
         return 2
     learner = learner_binary(root)
     plans = plan(suite, Path(args.runs_dir).resolve(), root)
-    missing = None if learner.is_file() and os.access(learner, os.X_OK) else (
-        f"learner binary {learner} not found: build it with `cargo build --release` (scripts/setup.sh) "
-        f"or point VALEX_LEARNER_BIN at it")
+    missing = (
+        None
+        if learner.is_file() and os.access(learner, os.X_OK)
+        else (
+            f"learner binary {learner} not found: build it with `cargo build --release` (scripts/setup.sh) "
+            f"or point VALEX_LEARNER_BIN at it"
+        )
+    )
     if args.dry_run:
         print(describe(plans, suite, learner))
         if missing:

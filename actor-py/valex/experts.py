@@ -13,7 +13,7 @@ from __future__ import annotations
 import sys
 import time
 from dataclasses import dataclass
-from typing import Callable, Optional
+from typing import Optional
 
 import numpy as np
 
@@ -55,13 +55,24 @@ def make_expert(env_id: str, env, policy_dir: Optional[str] = None, yield_: bool
     pol = load_policy(policy_dir)
     obs_dim, act_dim = int(np.prod(env.observation_space.shape)), int(np.prod(env.action_space.shape))
     if (pol.spec.obs_dim, pol.spec.act_dim) != (obs_dim, act_dim):
-        raise ValueError(f"{policy_dir}: policy obs/act dims {pol.spec.obs_dim}/{pol.spec.act_dim} do not fit "
-                         f"{env_id} ({obs_dim}/{act_dim}); it was trained on {pol.env_id}")
+        raise ValueError(
+            f"{policy_dir}: policy obs/act dims {pol.spec.obs_dim}/{pol.spec.act_dim} do not fit "
+            f"{env_id} ({obs_dim}/{act_dim}); it was trained on {pol.env_id}"
+        )
     return (lambda env, obs: pol.act(obs)), f"policy:{policy_dir}"
 
 
-def record(env_id: str, episodes: int, out, *, seed: int = 0, keep: Optional[str] = None,
-           policy_dir: Optional[str] = None, yield_: bool = True, progress: bool = True) -> RecordStats:
+def record(
+    env_id: str,
+    episodes: int,
+    out,
+    *,
+    seed: int = 0,
+    keep: Optional[str] = None,
+    policy_dir: Optional[str] = None,
+    yield_: bool = True,
+    progress: bool = True,
+) -> RecordStats:
     """Runs ``episodes`` expert episodes (episode i reset with ``seed + i``) and writes the kept
     ones to ``out``. ``keep``: "success", "all", or None for "success" where the env reports it."""
     if episodes < 1:
@@ -111,14 +122,25 @@ def record(env_id: str, episodes: int, out, *, seed: int = 0, keep: Optional[str
         env.close()
     rate = successes / episodes if reports_success else None
     writer.save(out, env_id=env_id, source=source, episodes=episodes, success_rate=rate, kept=keep)
-    return RecordStats(env_id, source, episodes, successes if reports_success else None, keep, writer.episodes,
-                       writer.transitions, returns, time.perf_counter() - t0)
+    return RecordStats(
+        env_id,
+        source,
+        episodes,
+        successes if reports_success else None,
+        keep,
+        writer.episodes,
+        writer.transitions,
+        returns,
+        time.perf_counter() - t0,
+    )
 
 
 def _check_autopilot(env_id: str) -> None:
     if env_id not in ROUNDABOUT_IDS:
-        raise ValueError(f"the autopilot drives only {', '.join(ROUNDABOUT_IDS)}; for {env_id} pass "
-                         "--policy runs/<run>/policy (an exported learner policy)")
+        raise ValueError(
+            f"the autopilot drives only {', '.join(ROUNDABOUT_IDS)}; for {env_id} pass "
+            "--policy runs/<run>/policy (an exported learner policy)"
+        )
 
 
 class _Progress:

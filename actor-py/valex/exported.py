@@ -32,9 +32,9 @@ def read_safetensors(path: Path) -> dict:
     (n,) = struct.unpack_from("<Q", raw)
     if 8 + n > len(raw):
         raise ValueError(f"{path}: header length {n} overruns the file")
-    header = json.loads(raw[8:8 + n])
+    header = json.loads(raw[8 : 8 + n])
     header.pop("__metadata__", None)
-    data = memoryview(raw)[8 + n:]
+    data = memoryview(raw)[8 + n :]
     out = {}
     for name, t in header.items():
         if t["dtype"] != "F32":
@@ -74,12 +74,22 @@ class ExportedPolicy:
             w, b = t[f"policy.{i}.weight"], t[f"policy.{i}.bias"]
             layers.append(Dense(w.shape[1], w.shape[0], _ACT[act], w, b))
         self.env_id = meta["env_id"]
-        self.spec = EnvSpec(meta["obs_dim"], meta["act_dim"], np.asarray(meta["act_low"], np.float32),
-                            np.asarray(meta["act_high"], np.float32))
+        self.spec = EnvSpec(
+            meta["obs_dim"],
+            meta["act_dim"],
+            np.asarray(meta["act_low"], np.float32),
+            np.asarray(meta["act_high"], np.float32),
+        )
         if layers[0].in_dim != self.spec.obs_dim or layers[-1].out_dim != self.spec.act_dim:
             raise ValueError(f"{d}: tensors do not match obs_dim {self.spec.obs_dim} / act_dim {self.spec.act_dim}")
-        self.norm = Normalizer(ObsNorm(np.asarray(meta["obs_mean"], np.float32), np.asarray(meta["obs_var"], np.float32),
-                                       meta["obs_eps"], meta["obs_clip"]))
+        self.norm = Normalizer(
+            ObsNorm(
+                np.asarray(meta["obs_mean"], np.float32),
+                np.asarray(meta["obs_var"], np.float32),
+                meta["obs_eps"],
+                meta["obs_clip"],
+            )
+        )
         self.pi = Gaussian(PolicyParams(layers, t["policy.log_std"]))
 
     def mean_action(self, obs_raw: np.ndarray) -> np.ndarray:

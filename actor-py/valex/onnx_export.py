@@ -32,24 +32,32 @@ def build_model(pol):
 
     f32 = np.float32
     norm = pol.norm
-    inits = [numpy_helper.from_array(np.asarray(norm.mean, f32), "obs_mean"),
-             numpy_helper.from_array(np.asarray(norm.std, f32), "obs_std"),  # sqrt(var + eps) in float32, as numpy
-             numpy_helper.from_array(np.asarray(-norm.clip, f32).reshape(()), "clip_low"),
-             numpy_helper.from_array(np.asarray(norm.clip, f32).reshape(()), "clip_high")]
-    nodes = [helper.make_node("Sub", [INPUT, "obs_mean"], ["centred"]),
-             helper.make_node("Div", ["centred", "obs_std"], ["scaled"]),
-             helper.make_node("Clip", ["scaled", "clip_low", "clip_high"], ["x0"])]
+    inits = [
+        numpy_helper.from_array(np.asarray(norm.mean, f32), "obs_mean"),
+        numpy_helper.from_array(np.asarray(norm.std, f32), "obs_std"),  # sqrt(var + eps) in float32, as numpy
+        numpy_helper.from_array(np.asarray(-norm.clip, f32).reshape(()), "clip_low"),
+        numpy_helper.from_array(np.asarray(norm.clip, f32).reshape(()), "clip_high"),
+    ]
+    nodes = [
+        helper.make_node("Sub", [INPUT, "obs_mean"], ["centred"]),
+        helper.make_node("Div", ["centred", "obs_std"], ["scaled"]),
+        helper.make_node("Clip", ["scaled", "clip_low", "clip_high"], ["x0"]),
+    ]
     x = "x0"
     layers = pol.pi.mlp.layers
     for i, (wt, b, act) in enumerate(layers):
-        inits += [numpy_helper.from_array(np.ascontiguousarray(wt, f32), f"policy.{i}.weight_t"),
-                  numpy_helper.from_array(np.asarray(b, f32), f"policy.{i}.bias")]
+        inits += [
+            numpy_helper.from_array(np.ascontiguousarray(wt, f32), f"policy.{i}.weight_t"),
+            numpy_helper.from_array(np.asarray(b, f32), f"policy.{i}.bias"),
+        ]
         last = i == len(layers) - 1
         name = act.name.lower()
         pre = OUTPUT if last and name == "identity" else f"h{i}_pre"
         # MatMul then Add, the order of numpy's ``x @ Wᵀ + b`` (valex.policy.Mlp).
-        nodes += [helper.make_node("MatMul", [x, f"policy.{i}.weight_t"], [f"h{i}_mm"]),
-                  helper.make_node("Add", [f"h{i}_mm", f"policy.{i}.bias"], [pre])]
+        nodes += [
+            helper.make_node("MatMul", [x, f"policy.{i}.weight_t"], [f"h{i}_mm"]),
+            helper.make_node("Add", [f"h{i}_mm", f"policy.{i}.bias"], [pre]),
+        ]
         out = OUTPUT if last else f"h{i}"
         if name == "tanh":
             nodes.append(helper.make_node("Tanh", [pre], [out]))
@@ -60,17 +68,33 @@ def build_model(pol):
         x = out
     spec, meta = pol.spec, pol.meta
     graph = helper.make_graph(
-        nodes, f"valex_{pol.which}",
+        nodes,
+        f"valex_{pol.which}",
         [helper.make_tensor_value_info(INPUT, TensorProto.FLOAT, ["batch", spec.obs_dim])],
-        [helper.make_tensor_value_info(OUTPUT, TensorProto.FLOAT, ["batch", spec.act_dim])], inits)
-    model = helper.make_model(graph, producer_name="valex export-onnx", opset_imports=[helper.make_opsetid("", OPSET)],
-                              doc_string=f"valex {pol.which} policy ({'πi' if pol.which == 'exploit' else 'πe'}) of a "
-                                         f"{meta.get('method')} run on {pol.env_id}: raw observation -> mean action")
+        [helper.make_tensor_value_info(OUTPUT, TensorProto.FLOAT, ["batch", spec.act_dim])],
+        inits,
+    )
+    model = helper.make_model(
+        graph,
+        producer_name="valex export-onnx",
+        opset_imports=[helper.make_opsetid("", OPSET)],
+        doc_string=f"valex {pol.which} policy ({'πi' if pol.which == 'exploit' else 'πe'}) of a "
+        f"{meta.get('method')} run on {pol.env_id}: raw observation -> mean action",
+    )
     model.ir_version = IR_VERSION
-    props = {"valex_format": "valex-onnx-v1", "which": pol.which, "env_id": pol.env_id, "method": meta.get("method"),
-             "version": meta.get("version"), "global_step": meta.get("global_step"), "obs_dim": spec.obs_dim,
-             "act_dim": spec.act_dim, "act_low": spec.act_low.tolist(), "act_high": spec.act_high.tolist(),
-             "log_std": np.asarray(pol.pi.log_std, f32).tolist()}
+    props = {
+        "valex_format": "valex-onnx-v1",
+        "which": pol.which,
+        "env_id": pol.env_id,
+        "method": meta.get("method"),
+        "version": meta.get("version"),
+        "global_step": meta.get("global_step"),
+        "obs_dim": spec.obs_dim,
+        "act_dim": spec.act_dim,
+        "act_low": spec.act_low.tolist(),
+        "act_high": spec.act_high.tolist(),
+        "log_std": np.asarray(pol.pi.log_std, f32).tolist(),
+    }
     helper.set_model_props(model, {k: json.dumps(v) for k, v in props.items()})
     return model
 
@@ -114,8 +138,12 @@ class OnnxPolicy:
             raise ValueError(f"{self.path}: not written by valex export-onnx (no valex_format metadata)")
         self.meta = props
         self.which, self.env_id = props["which"], props["env_id"]
-        self.spec = EnvSpec(props["obs_dim"], props["act_dim"], np.asarray(props["act_low"], np.float32),
-                            np.asarray(props["act_high"], np.float32))
+        self.spec = EnvSpec(
+            props["obs_dim"],
+            props["act_dim"],
+            np.asarray(props["act_low"], np.float32),
+            np.asarray(props["act_high"], np.float32),
+        )
 
     def mean_action(self, obs_raw: np.ndarray) -> np.ndarray:
         x = np.asarray(obs_raw, np.float32).reshape(-1, self.spec.obs_dim)
@@ -123,8 +151,11 @@ class OnnxPolicy:
 
 
 def add_parser(sub) -> None:
-    ap = sub.add_parser("export-onnx", help="write an exported policy as ONNX (exploit.onnx, explore.onnx)",
-                        description=__doc__.split("\n\n")[0])
+    ap = sub.add_parser(
+        "export-onnx",
+        help="write an exported policy as ONNX (exploit.onnx, explore.onnx)",
+        description=__doc__.split("\n\n")[0],
+    )
     ap.add_argument("policy", help="policy folder written by valex-learner (runs/<name>/policy)")
     ap.add_argument("--out", help="folder for the .onnx files (default: the policy folder)")
     ap.set_defaults(func=main)

@@ -32,8 +32,13 @@ _CARRIER = {_TANH: 20.0, _RELU: 1.0, _IDENTITY: 1.0}
 
 def _augmented(params: PolicyParams) -> list:
     """Per layer ``([Wᵀ; b] (in+1, out) float64, activation)``."""
-    return [(np.vstack([np.asarray(d.weight, _F64).reshape(d.out_dim, d.in_dim).T, np.asarray(d.bias, _F64)[None]]),
-             Activation(d.activation)) for d in params.layers]
+    return [
+        (
+            np.vstack([np.asarray(d.weight, _F64).reshape(d.out_dim, d.in_dim).T, np.asarray(d.bias, _F64)[None]]),
+            Activation(d.activation),
+        )
+        for d in params.layers
+    ]
 
 
 class Mlp:
@@ -91,8 +96,11 @@ def log_prob(a: np.ndarray, mu: np.ndarray, log_std: np.ndarray) -> np.ndarray:
     """``−½ Σ ((a − μ)/σ)² − Σ log σ − ½ A log 2π`` over the last axis (reference form)."""
     a, mu, log_std = (np.asarray(v, _F32) for v in (a, mu, log_std))
     z = (a - mu) / np.exp(log_std)
-    return (-_F32(0.5) * np.sum(z * z, axis=-1) - np.sum(np.broadcast_to(log_std, z.shape), axis=-1)
-            - _F32(a.shape[-1]) * _HALF_LOG_2PI)
+    return (
+        -_F32(0.5) * np.sum(z * z, axis=-1)
+        - np.sum(np.broadcast_to(log_std, z.shape), axis=-1)
+        - _F32(a.shape[-1]) * _HALF_LOG_2PI
+    )
 
 
 def kl_divergence(mu_p, log_std_p, mu_q, log_std_q) -> np.ndarray:
@@ -115,7 +123,7 @@ def _chain(params: PolicyParams, kl_scale, inv_std: np.ndarray) -> list:
     a = len(params.log_std)
     head = np.zeros((2 * a + 1, a if kl_scale is None else 2 * a))  # rows [μ, 1, z]
     head[:a, :a] = np.eye(a)
-    head[a + 1:, :a] = np.diag(np.exp(np.asarray(params.log_std, _F32)).astype(_F64))  # σ as Gaussian has it
+    head[a + 1 :, :a] = np.diag(np.exp(np.asarray(params.log_std, _F32)).astype(_F64))  # σ as Gaussian has it
     if kl_scale is not None:
         head[:a, a:] = np.diag(kl_scale)
     mats = _augmented(params)
@@ -124,13 +132,13 @@ def _chain(params: PolicyParams, kl_scale, inv_std: np.ndarray) -> list:
     if act == _IDENTITY:
         top = np.zeros((last.shape[0], a + 1))
         top[:, :a], top[-1, a] = last, 1.0
-        mats[-1] = (np.vstack([top @ head[:a + 1], head[a + 1:]]), _IDENTITY)
+        mats[-1] = (np.vstack([top @ head[: a + 1], head[a + 1 :]]), _IDENTITY)
     else:
         mats.append((head, _IDENTITY))
     for i in range(len(mats) - 1):
         m, act = mats[i]
         out = np.zeros((m.shape[0], m.shape[1] + 1 + (a if i == len(mats) - 2 else 0)))
-        out[:, :m.shape[1]] = m
+        out[:, : m.shape[1]] = m
         out[-1, m.shape[1]] = _CARRIER[act]  # rows [h, 1]: the last row holds the bias
         mats[i] = (out, act)
     return mats
@@ -147,8 +155,10 @@ class _Net:
     layer's output, which is the next layer's input as it stands (carrier column included)."""
 
     def __init__(self, chains: list):
-        self.mats = [np.ascontiguousarray(np.stack([c[i][0] for c in chains]) if len(chains) > 1 else chains[0][i][0],
-                                          _F32) for i in range(len(chains[0]))]
+        self.mats = [
+            np.ascontiguousarray(np.stack([c[i][0] for c in chains]) if len(chains) > 1 else chains[0][i][0], _F32)
+            for i in range(len(chains[0]))
+        ]
         self.acts = [act for _, act in chains[0]]
         self.lead = (2,) if len(chains) > 1 else ()
 
@@ -164,16 +174,44 @@ class _Net:
         inp = np.ones((k, self.mats[0].shape[-2]), _F32)
         bufs = [inp] + [np.empty((*self.lead, k, m.shape[-1]), _F32) for m in self.mats]
         mm = np.matmul if self.lead else np.dot
-        chain = [(mm, bufs[i], self.mats[i], bufs[i + 1], self.acts[i],
-                  np.zeros_like(bufs[i + 1]) if self.acts[i] == _RELU else None) for i in range(len(self.mats) - 1)]
+        chain = [
+            (
+                mm,
+                bufs[i],
+                self.mats[i],
+                bufs[i + 1],
+                self.acts[i],
+                np.zeros_like(bufs[i + 1]) if self.acts[i] == _RELU else None,
+            )
+            for i in range(len(self.mats) - 1)
+        ]
         d = inp.shape[1] - 1 - (act_dim if len(self.mats) == 1 else 0)
         return inp[:, :d], chain, (bufs[-2][..., -act_dim:], mm, bufs[-2], self.mats[-1], bufs[-1])
 
 
 class _Plan:
     """Everything :meth:`Behaviour.decide` touches for one batch size K, allocated once."""
-    __slots__ = ("mean", "lo", "hi", "x", "copies", "hidden", "lasts", "mu_i", "lam", "kl_i", "kl_e", "dk", "d",
-                 "selb", "selc", "cand_i", "cand_e", "cands")
+
+    __slots__ = (
+        "mean",
+        "lo",
+        "hi",
+        "x",
+        "copies",
+        "hidden",
+        "lasts",
+        "mu_i",
+        "lam",
+        "kl_i",
+        "kl_e",
+        "dk",
+        "d",
+        "selb",
+        "selc",
+        "cand_i",
+        "cand_e",
+        "cands",
+    )
 
 
 class Behaviour:

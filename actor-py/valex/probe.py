@@ -19,21 +19,55 @@ from .transport import get_one, open_session_retry, recv_timeout, reliable_publi
 
 def sample_messages(actor: str, seed: int = 0, t: int = 8, k: int = 2, d: int = 5, a: int = 2):
     rng = np.random.default_rng(seed)
-    term = np.zeros((t, k), np.uint8); term[3, 0] = 1
-    trunc = np.zeros((t, k), np.uint8); trunc[5, 1] = 1
-    hello = p.Hello(actor, "probe", k, d, a, np.full(a, -1, np.float32), np.full(a, 1, np.float32), seed,
-                    socket.gethostname(), os.getpid(), f"valex {__version__} probe")
+    term = np.zeros((t, k), np.uint8)
+    term[3, 0] = 1
+    trunc = np.zeros((t, k), np.uint8)
+    trunc[5, 1] = 1
+    hello = p.Hello(
+        actor,
+        "probe",
+        k,
+        d,
+        a,
+        np.full(a, -1, np.float32),
+        np.full(a, 1, np.float32),
+        seed,
+        socket.gethostname(),
+        os.getpid(),
+        f"valex {__version__} probe",
+    )
     f32 = lambda *s: rng.standard_normal(s).astype(np.float32)  # noqa: E731
-    rollout = p.Rollout(actor, 0, 41, t, k, d, a, f32(t + 1, k, d), f32(t, k, a), f32(t, k),
-                        rng.integers(0, 2, (t, k)).astype(np.uint8), np.abs(f32(t, k)), f32(t, k), term, trunc,
-                        f32(2, d))
+    rollout = p.Rollout(
+        actor,
+        0,
+        41,
+        t,
+        k,
+        d,
+        a,
+        f32(t + 1, k, d),
+        f32(t, k, a),
+        f32(t, k),
+        rng.integers(0, 2, (t, k)).astype(np.uint8),
+        np.abs(f32(t, k)),
+        f32(t, k),
+        term,
+        trunc,
+        f32(2, d),
+    )
     return hello, rollout
 
 
 def expected_weights(hello: p.Hello, rollout: p.Rollout) -> dict:
     obs = rollout.obs.reshape(-1, rollout.obs_dim).astype(np.float64)
-    return {"version": rollout.chunk_seq + 1, "obs_dim": hello.obs_dim, "act_dim": hello.act_dim,
-            "mean": obs.mean(0), "var": obs.var(0), "steps": rollout.t}
+    return {
+        "version": rollout.chunk_seq + 1,
+        "obs_dim": hello.obs_dim,
+        "act_dim": hello.act_dim,
+        "mean": obs.mean(0),
+        "var": obs.var(0),
+        "steps": rollout.t,
+    }
 
 
 class ProbeMismatch(ValueError):
@@ -48,12 +82,16 @@ def _expect(ok: bool, what: str) -> None:
 def check_weights(w: p.Weights, exp: dict) -> None:
     _expect(w.version == exp["version"], f"Weights version {w.version}, expected {exp['version']}")
     dims = (w.obs_dim, w.act_dim)
-    _expect(dims == (exp["obs_dim"], exp["act_dim"]), f"Weights dims {dims}, expected {(exp['obs_dim'], exp['act_dim'])}")
+    _expect(
+        dims == (exp["obs_dim"], exp["act_dim"]), f"Weights dims {dims}, expected {(exp['obs_dim'], exp['act_dim'])}"
+    )
     for name, got in (("mean", w.obs_norm.mean), ("var", w.obs_norm.var)):
         close = np.allclose(got, exp[name], rtol=1e-5, atol=1e-6)
         _expect(close, f"obs_norm.{name} {np.asarray(got)} differs from the Rollout's {exp[name]}")
     plan = w.plan
-    _expect(plan.steps_per_chunk == exp["steps"] and plan.sync, f"rollout plan {plan}, expected {exp['steps']} steps, sync")
+    _expect(
+        plan.steps_per_chunk == exp["steps"] and plan.sync, f"rollout plan {plan}, expected {exp['steps']} steps, sync"
+    )
     _expect(len(w.exploit.layers) == 1, f"πi has {len(w.exploit.layers)} layers, the probe's has 1")
     layer = w.exploit.layers[0]
     shape = (exp["act_dim"], exp["obs_dim"])
@@ -62,7 +100,8 @@ def check_weights(w: p.Weights, exp: dict) -> None:
 
 
 def run(connect, run_name: str = "probe", actor: str = "probe-actor", timeout_s: float = 30.0) -> None:
-    keys.check_name("run", run_name); keys.check_name("actor", actor)
+    keys.check_name("run", run_name)
+    keys.check_name("actor", actor)
     session = open_session_retry(connect, timeout_s)
     try:
         echo_sub = session.declare_subscriber(f"valex/{run_name}/probe/echo")
@@ -92,7 +131,9 @@ def run(connect, run_name: str = "probe", actor: str = "probe-actor", timeout_s:
         if queried is None:
             raise TimeoutError("the learner's weights queryable did not answer")
         check_weights(p.decode(queried, p.Weights), exp)
-        print(f"probe: Rollout ({len(sent)} bytes) echoed byte-for-byte; Weights v{published.version} "
-              f"checked (published and queried); round trip {rtt * 1e3:.0f} ms")
+        print(
+            f"probe: Rollout ({len(sent)} bytes) echoed byte-for-byte; Weights v{published.version} "
+            f"checked (published and queried); round trip {rtt * 1e3:.0f} ms"
+        )
     finally:
         session.close()

@@ -54,19 +54,20 @@ class SuiteError(ValueError):
 @dataclass(frozen=True)
 class RunSpec:
     """One learner run of the grid."""
-    name: str                 # folder name inside the suite's folder: <experiment>-<method>-s<seed>
+
+    name: str  # folder name inside the suite's folder: <experiment>-<method>-s<seed>
     experiment: str
-    env: str                  # preset prefix, e.g. "hopper"
-    method: str               # m1 | m2 | m3
+    env: str  # preset prefix, e.g. "hopper"
+    method: str  # m1 | m2 | m3
     seed: int
     preset: Path
-    env_id: str               # [env].id of the preset (after overrides)
-    total_steps: int          # the budget the run must reach
-    budget_from_suite: bool   # True: pass --total-steps (else the preset's own budget)
-    sets: tuple = ()          # "KEY=VALUE" strings for --set
+    env_id: str  # [env].id of the preset (after overrides)
+    total_steps: int  # the budget the run must reach
+    budget_from_suite: bool  # True: pass --total-steps (else the preset's own budget)
+    sets: tuple = ()  # "KEY=VALUE" strings for --set
     local_actors: int = 1
-    demos: Optional[str] = None   # M3: gail.demos, relative to the repository root unless absolute
-    stop_early: bool = False      # selector.stop_exploit_share is set: the run may end before total_steps
+    demos: Optional[str] = None  # M3: gail.demos, relative to the repository root unless absolute
+    stop_early: bool = False  # selector.stop_exploit_share is set: the run may end before total_steps
 
 
 @dataclass
@@ -101,8 +102,9 @@ def find_suite(name_or_path: str, root: Path) -> Path:
     if cand.is_file():
         return cand
     known = sorted(x.stem for x in (root / "configs" / "suites").glob("*.toml"))
-    raise SuiteError(f"unknown suite {name_or_path!r}: give a .toml path or one of {', '.join(known) or '(none)'}"
-                     f" (configs/suites/)")
+    raise SuiteError(
+        f"unknown suite {name_or_path!r}: give a .toml path or one of {', '.join(known) or '(none)'} (configs/suites/)"
+    )
 
 
 def toml_value(v) -> str:
@@ -126,7 +128,7 @@ def _sets(raw, where: str) -> dict:
         return {k: toml_value(v) for k, v in _flatten(raw).items()}
     if isinstance(raw, list) and all(isinstance(x, str) and "=" in x for x in raw):
         return dict(x.split("=", 1) for x in raw)
-    raise SuiteError(f"{where}.set must be a table of key = value or a list of \"KEY=VALUE\" strings, not {raw!r}")
+    raise SuiteError(f'{where}.set must be a table of key = value or a list of "KEY=VALUE" strings, not {raw!r}')
 
 
 def _flatten(d: dict, prefix: str = "") -> dict:
@@ -143,8 +145,10 @@ def _flatten(d: dict, prefix: str = "") -> dict:
 def _check_keys(table: dict, allowed: set, where: str) -> None:
     bad = sorted(set(table) - allowed)
     if bad:
-        raise SuiteError(f"{where}: unknown key{'s' if len(bad) > 1 else ''} {', '.join(bad)} "
-                         f"(allowed: {', '.join(sorted(allowed))})")
+        raise SuiteError(
+            f"{where}: unknown key{'s' if len(bad) > 1 else ''} {', '.join(bad)} "
+            f"(allowed: {', '.join(sorted(allowed))})"
+        )
 
 
 def _seeds(v, where: str) -> list:
@@ -202,7 +206,9 @@ def load_suite(path: Path, root: Path, local_actors: Optional[int] = None) -> Su
         _check_keys(ex, EXPERIMENT_KEYS, where)
         env = ex.get("env")
         if not (isinstance(env, str) and _SAFE.match(env)):
-            raise SuiteError(f"{where}: env must name a preset prefix such as \"hopper\" (configs/hopper-m1.toml), not {env!r}")
+            raise SuiteError(
+                f'{where}: env must name a preset prefix such as "hopper" (configs/hopper-m1.toml), not {env!r}'
+            )
         label = ex.get("name", env)
         if not (isinstance(label, str) and _SAFE.match(label)):
             raise SuiteError(f"{where}: name {label!r} must be letters, digits, '.', '_' or '-'")
@@ -220,8 +226,10 @@ def load_suite(path: Path, root: Path, local_actors: Optional[int] = None) -> Su
             preset = configs / f"{env}-{method}.toml"
             if not preset.is_file():
                 have = sorted(p.stem for p in configs.glob(f"{env}-m*.toml"))
-                raise SuiteError(f"{where}: unknown preset {preset} (env {env!r}, method {method}); presets for "
-                                 f"{env!r}: {', '.join(have) or 'none'}; all presets are in {configs}")
+                raise SuiteError(
+                    f"{where}: unknown preset {preset} (env {env!r}, method {method}); presets for "
+                    f"{env!r}: {', '.join(have) or 'none'}; all presets are in {configs}"
+                )
             try:
                 flat = _apply_sets(tomllib.loads(preset.read_text()), sets)
             except tomllib.TOMLDecodeError as e:
@@ -234,15 +242,27 @@ def load_suite(path: Path, root: Path, local_actors: Optional[int] = None) -> Su
             for seed in seeds:
                 run_name = f"{label}-{method}-s{seed}"
                 if run_name in seen:
-                    raise SuiteError(f"{where}: run {run_name} appears twice: give experiments with the same env "
-                                     f"distinct names")
+                    raise SuiteError(
+                        f"{where}: run {run_name} appears twice: give experiments with the same env distinct names"
+                    )
                 seen.add(run_name)
-                suite.runs.append(RunSpec(
-                    name=run_name, experiment=label, env=env, method=method, seed=seed, preset=preset,
-                    env_id=env_id, total_steps=target, budget_from_suite=budget is not None,
-                    sets=tuple(f"{k}={v}" for k, v in sets.items()), local_actors=actors,
-                    demos=flat.get("gail.demos") if method == "m3" else None,
-                    stop_early=flat.get("selector.stop_exploit_share") is not None and method != "m1"))
+                suite.runs.append(
+                    RunSpec(
+                        name=run_name,
+                        experiment=label,
+                        env=env,
+                        method=method,
+                        seed=seed,
+                        preset=preset,
+                        env_id=env_id,
+                        total_steps=target,
+                        budget_from_suite=budget is not None,
+                        sets=tuple(f"{k}={v}" for k, v in sets.items()),
+                        local_actors=actors,
+                        demos=flat.get("gail.demos") if method == "m3" else None,
+                        stop_early=flat.get("selector.stop_exploit_share") is not None and method != "m1",
+                    )
+                )
     return suite
 
 

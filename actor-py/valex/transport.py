@@ -11,8 +11,13 @@ import zenoh
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 # The TLS settings that hold a file path, as the learner's net/tls_files.rs.
-TLS_FILE_KEYS = ("root_ca_certificate", "listen_certificate", "listen_private_key", "connect_certificate",
-                 "connect_private_key")
+TLS_FILE_KEYS = (
+    "root_ca_certificate",
+    "listen_certificate",
+    "listen_private_key",
+    "connect_certificate",
+    "connect_private_key",
+)
 
 
 class ConfigFileError(ValueError):
@@ -35,21 +40,28 @@ def check_tls_files(conf: zenoh.Config) -> None:
         except OSError as e:
             raise ConfigFileError(f"zenoh config {setting}: cannot read {path}: {e.strerror}") from None
 
+
 # The process that started zenoh's runtime here. A child forked after that inherits the runtime
 # without its threads, and a session opened there hangs: refuse with an error instead.
 _runtime_pid: Optional[int] = None
 
 
-def open_session(connect: Sequence[str] = (DEFAULT_CONNECT,), mode: str = "client",
-                 config_file: Optional[str] = None, listen: Sequence[str] = ()) -> zenoh.Session:
+def open_session(
+    connect: Sequence[str] = (DEFAULT_CONNECT,),
+    mode: str = "client",
+    config_file: Optional[str] = None,
+    listen: Sequence[str] = (),
+) -> zenoh.Session:
     """Opens a client session to the learner (or a zenohd router), or with ``mode="router"`` and
     ``listen`` one that others connect to. Multicast scouting is off: explicit endpoints only, so
     runs and tests on one host never find each other."""
     global _runtime_pid
     if _runtime_pid is not None and _runtime_pid != os.getpid():
-        raise RuntimeError("zenoh cannot be used in a process forked after its parent opened a zenoh session; "
-                           "start it with the 'spawn' or 'forkserver' multiprocessing context instead (e.g. "
-                           "gymnasium.vector.AsyncVectorEnv(..., context='spawn'))")
+        raise RuntimeError(
+            "zenoh cannot be used in a process forked after its parent opened a zenoh session; "
+            "start it with the 'spawn' or 'forkserver' multiprocessing context instead (e.g. "
+            "gymnasium.vector.AsyncVectorEnv(..., context='spawn'))"
+        )
     _runtime_pid = os.getpid()
     zenoh.init_log_from_env_or("error")
     conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()

@@ -29,7 +29,9 @@ def audit(run_dir: Path, actors) -> tuple:
     for r, b in zip(rows, batches):
         step += sum(ch["steps"] for ch in b["chunks"])
         if r["global_step"] != step:
-            problems.append(f"global_step: iteration {r['iteration']} says {r['global_step']}, its chunks sum to {step}")
+            problems.append(
+                f"global_step: iteration {r['iteration']} says {r['global_step']}, its chunks sum to {step}"
+            )
         for ch in b["chunks"]:
             if ch["version"] != b["policy_version"] or ch["actor"] not in actors:
                 problems.append(f"chunk: {ch} in the batch of version {b['policy_version']}")
@@ -43,8 +45,13 @@ def audit(run_dir: Path, actors) -> tuple:
     if not states or [s["iteration"] for s in states] != sorted({s["iteration"] for s in states}):
         problems.append(f"checkpoints: not strictly increasing: {[s['iteration'] for s in states]}")
     for s in states:
-        if s["iteration"] > len(rows) or s["global_step"] != rows[s["iteration"] - 1]["global_step"] \
-                or s["version"] != s["iteration"]:
-            problems.append(f"checkpoint {s['iteration']}: step {s['global_step']}, version {s['version']} "
-                            "disagree with the metrics")
+        if (
+            s["iteration"] > len(rows)
+            or s["global_step"] != rows[s["iteration"] - 1]["global_step"]
+            or s["version"] != s["iteration"]
+        ):
+            problems.append(
+                f"checkpoint {s['iteration']}: step {s['global_step']}, version {s['version']} "
+                "disagree with the metrics"
+            )
     return rows, batches, problems

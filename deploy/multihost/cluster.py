@@ -35,8 +35,18 @@ class Cluster:
     ``lease_ms`` shortens zenoh's lease (default 10 s) so that a short outage drops sessions and
     exercises reconnection."""
 
-    def __init__(self, lab: netns.Lab, workdir: Path, run: str, actors: int, learner_bin: Path, python: Path,
-                 extra: tuple = (), lease_ms: int | None = None, learner_routes: bool = False):
+    def __init__(
+        self,
+        lab: netns.Lab,
+        workdir: Path,
+        run: str,
+        actors: int,
+        learner_bin: Path,
+        python: Path,
+        extra: tuple = (),
+        lease_ms: int | None = None,
+        learner_routes: bool = False,
+    ):
         self.lab, self.dir, self.run = lab, Path(workdir), run
         self.learner_bin, self.python = Path(learner_bin), Path(python)
         self.actor_ids = [f"actor-{i}" for i in range(actors)]
@@ -45,17 +55,45 @@ class Cluster:
         self.learner_routes = learner_routes
         router = "learner" if learner_routes else "router"
         self.endpoint = f"tls/{lab.ip(router)}:{PORT}"
-        subprocess.run(["bash", str(ROOT / "deploy/certs/make-certs.sh"), str(self.certs), f"router=router,IP:{lab.ip('router')}",
-                        f"learner=learner,IP:{lab.ip('learner')}", *[f"actor={a}" for a in self.actor_ids + list(extra)]],
-                       check=True, capture_output=True)
+        subprocess.run(
+            [
+                "bash",
+                str(ROOT / "deploy/certs/make-certs.sh"),
+                str(self.certs),
+                f"router=router,IP:{lab.ip('router')}",
+                f"learner=learner,IP:{lab.ip('learner')}",
+                *[f"actor={a}" for a in self.actor_ids + list(extra)],
+            ],
+            check=True,
+            capture_output=True,
+        )
         make = [sys.executable, str(ROOT / "deploy/zenoh/make-config.py")]
         lease = ["--lease-ms", str(lease_ms)] if lease_ms else []
-        subprocess.run([*make, "router", "--certs", str(self.certs), "--name", router, "--run", run, "--actors",
-                        *self.actor_ids, *extra, *([] if learner_routes else ["--learner", "learner"]), *lease,
-                        "-o", str(self.config(router))], check=True)
+        subprocess.run(
+            [
+                *make,
+                "router",
+                "--certs",
+                str(self.certs),
+                "--name",
+                router,
+                "--run",
+                run,
+                "--actors",
+                *self.actor_ids,
+                *extra,
+                *([] if learner_routes else ["--learner", "learner"]),
+                *lease,
+                "-o",
+                str(self.config(router)),
+            ],
+            check=True,
+        )
         for name in [*([] if learner_routes else ["learner"]), *self.actor_ids, *extra]:
-            subprocess.run([*make, "client", "--certs", str(self.certs), "--name", name, *lease,
-                            "-o", str(self.config(name))], check=True)
+            subprocess.run(
+                [*make, "client", "--certs", str(self.certs), "--name", name, *lease, "-o", str(self.config(name))],
+                check=True,
+            )
 
     def config(self, name: str) -> Path:
         return self.dir / f"{name}.json5"
@@ -66,26 +104,64 @@ class Cluster:
     def start_router(self) -> subprocess.Popen:
         """Starts the router and waits until it listens: a learner in client mode gives up at once
         when no router answers (actors retry)."""
-        p = self.lab.start("router", [self.learner_bin, "router", "--zenoh-config", self.config("router"),
-                                      "--listen", f"tls/0.0.0.0:{PORT}"], self.log("router"), env=self.env)
+        p = self.lab.start(
+            "router",
+            [self.learner_bin, "router", "--zenoh-config", self.config("router"), "--listen", f"tls/0.0.0.0:{PORT}"],
+            self.log("router"),
+            env=self.env,
+        )
         wait_for("the router", lambda: "listening on" in self.log("router").read_text(), 30, [p])
         return p
 
     def start_learner(self, run_dir: Path, *args: str) -> subprocess.Popen:
         """`valex-learner train`, as the router or as its client; ``args`` choose config or --resume."""
-        net = ["--listen", f"tls/0.0.0.0:{PORT}"] if self.learner_routes else ["--zenoh-mode", "client", "--connect", self.endpoint]
-        return self.lab.start("learner", [self.learner_bin, "train", *args, "--run-dir", run_dir, *net,
-                                          "--zenoh-config", self.config("learner")],
-                              self.log("learner"), env=self.env, cwd=ROOT)
+        net = (
+            ["--listen", f"tls/0.0.0.0:{PORT}"]
+            if self.learner_routes
+            else ["--zenoh-mode", "client", "--connect", self.endpoint]
+        )
+        return self.lab.start(
+            "learner",
+            [self.learner_bin, "train", *args, "--run-dir", run_dir, *net, "--zenoh-config", self.config("learner")],
+            self.log("learner"),
+            env=self.env,
+            cwd=ROOT,
+        )
 
-    def start_actor(self, i: int, env_id: str, seed: int | None = None, num_envs: int = 2, extra=()) -> subprocess.Popen:
+    def start_actor(
+        self, i: int, env_id: str, seed: int | None = None, num_envs: int = 2, extra=()
+    ) -> subprocess.Popen:
         """Actor i on its host; ``extra`` appends valex-actor flags (e.g. ``--weights-log``)."""
         a = self.actor_ids[i]
-        return self.lab.start(f"actor{i}", [self.python, "-m", "valex.actor", "--env", env_id, "--num-envs", num_envs,
-                                            "--connect", self.endpoint, "--zenoh-config", self.config(a), "--run", self.run,
-                                            "--actor-id", a, "--seed", 1000 * (i + 1) if seed is None else seed,
-                                            "--timeout", "120", "--log-every", "1", *extra],
-                              self.log(a), env=self.env)
+        return self.lab.start(
+            f"actor{i}",
+            [
+                self.python,
+                "-m",
+                "valex.actor",
+                "--env",
+                env_id,
+                "--num-envs",
+                num_envs,
+                "--connect",
+                self.endpoint,
+                "--zenoh-config",
+                self.config(a),
+                "--run",
+                self.run,
+                "--actor-id",
+                a,
+                "--seed",
+                1000 * (i + 1) if seed is None else seed,
+                "--timeout",
+                "120",
+                "--log-every",
+                "1",
+                *extra,
+            ],
+            self.log(a),
+            env=self.env,
+        )
 
 
 def wait_for(what: str, cond, timeout: float, procs=()) -> None:
@@ -103,7 +179,11 @@ def wait_for(what: str, cond, timeout: float, procs=()) -> None:
 def add_program_args(ap: argparse.ArgumentParser) -> None:
     """--learner-bin and --python, for every program that drives a lab (this one, bench/chaos.py,
     bench/scaling.py)."""
-    ap.add_argument("--learner-bin", type=Path, default=Path(os.environ.get("VALEX_LEARNER_BIN", ROOT / "target/release/valex-learner")))
+    ap.add_argument(
+        "--learner-bin",
+        type=Path,
+        default=Path(os.environ.get("VALEX_LEARNER_BIN", ROOT / "target/release/valex-learner")),
+    )
     ap.add_argument("--python", type=Path, default=ROOT / ".venv/bin/python")
 
 
@@ -120,10 +200,16 @@ def lab_ready() -> bool:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="cluster.py", description=__doc__.split("\n\n")[0])
     ap.add_argument("--actors", type=int, default=2, help="actor hosts (default 2)")
-    ap.add_argument("--config", type=Path, default=ROOT / "tests/configs/mountaincar-multihost.toml", help="learner preset")
+    ap.add_argument(
+        "--config", type=Path, default=ROOT / "tests/configs/mountaincar-multihost.toml", help="learner preset"
+    )
     ap.add_argument("--total-steps", type=int, default=8192)
     add_program_args(ap)
-    ap.add_argument("--keep", type=Path, help="folder for certificates, configs, logs and the run (default: a temporary one, deleted)")
+    ap.add_argument(
+        "--keep",
+        type=Path,
+        help="folder for certificates, configs, logs and the run (default: a temporary one, deleted)",
+    )
     a = ap.parse_args(argv)
     if not lab_ready():
         return 1
@@ -135,14 +221,27 @@ def main(argv=None) -> int:
         with netns.Lab(hosts) as lab:
             c = Cluster(lab, work, run, a.actors, a.learner_bin, a.python)
             c.start_router()
-            learner = c.start_learner(work / "run", "--config", str(a.config), "--name", run,
-                                      "--set", f"rollout.actors={a.actors}", "--total-steps", str(a.total_steps))
+            learner = c.start_learner(
+                work / "run",
+                "--config",
+                str(a.config),
+                "--name",
+                run,
+                "--set",
+                f"rollout.actors={a.actors}",
+                "--total-steps",
+                str(a.total_steps),
+            )
             env_id = tomllib.loads(a.config.read_text())["env"]["id"]
             for i in range(a.actors):
                 c.start_actor(i, env_id)
             code = learner.wait()
             print(c.log("learner").read_text()[-2000:])
-            print(f"learner exited {code}; certificates, configs and logs in {work}" if a.keep else f"learner exited {code}")
+            print(
+                f"learner exited {code}; certificates, configs and logs in {work}"
+                if a.keep
+                else f"learner exited {code}"
+            )
             return code
 
 

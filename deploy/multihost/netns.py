@@ -70,8 +70,21 @@ class Lab:
             sh("ip", "-n", self.switch, "link", "add", "br0", "type", "bridge")
             sh("ip", "-n", self.switch, "link", "set", "br0", "up")
             for h in self.hosts:
-                sh("ip", "link", "add", self._port(h), "netns", self.switch, "type", "veth",
-                   "peer", "name", "eth0", "netns", self.ns(h))
+                sh(
+                    "ip",
+                    "link",
+                    "add",
+                    self._port(h),
+                    "netns",
+                    self.switch,
+                    "type",
+                    "veth",
+                    "peer",
+                    "name",
+                    "eth0",
+                    "netns",
+                    self.ns(h),
+                )
                 sh("ip", "-n", self.switch, "link", "set", self._port(h), "master", "br0", "up")
                 sh("ip", "-n", self.ns(h), "addr", "add", f"{self.ip(h)}/24", "dev", "eth0")
                 sh("ip", "-n", self.ns(h), "link", "set", "eth0", "up")
@@ -100,18 +113,31 @@ class Lab:
             subprocess.run(["ip", "netns", "del", ns], capture_output=True)
         self._made.clear()
 
-    def start(self, host: str, argv: list, log: Path, env: dict | None = None, cwd: Path | None = None) -> subprocess.Popen:
+    def start(
+        self, host: str, argv: list, log: Path, env: dict | None = None, cwd: Path | None = None
+    ) -> subprocess.Popen:
         """Runs ``argv`` on ``host`` in its own process group, stdout and stderr to ``log``."""
         with open(log, "ab") as out:
-            p = subprocess.Popen(["ip", "netns", "exec", self.ns(host), *map(str, argv)], stdout=out,
-                                 stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env, cwd=cwd,
-                                 start_new_session=True)
+            p = subprocess.Popen(
+                ["ip", "netns", "exec", self.ns(host), *map(str, argv)],
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
+                env=env,
+                cwd=cwd,
+                start_new_session=True,
+            )
         self.procs.append(p)
         return p
 
     def run(self, host: str, argv: list, timeout: float = 60, env: dict | None = None) -> subprocess.CompletedProcess:
-        return subprocess.run(["ip", "netns", "exec", self.ns(host), *map(str, argv)], capture_output=True,
-                              text=True, timeout=timeout, env=env)
+        return subprocess.run(
+            ["ip", "netns", "exec", self.ns(host), *map(str, argv)],
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+            env=env,
+        )
 
     def link(self, host: str, up: bool) -> None:
         """Takes the host's link down (or up) at the switch: its packets go nowhere meanwhile."""
@@ -128,16 +154,21 @@ class Lab:
 def teardown_on_signals() -> None:
     """SIGTERM and SIGHUP raise SystemExit (Ctrl-C already raises KeyboardInterrupt), so the
     `with Lab(...)` block exits and tears down."""
+
     def leave(signum, frame):
         raise SystemExit(128 + signum)
+
     signal.signal(signal.SIGTERM, leave)
     signal.signal(signal.SIGHUP, leave)
 
 
 def clean() -> int:
     """Deletes every `valex-*` namespace: what a SIGKILLed lab left (and any other lab's: run it alone)."""
-    names = [line.split()[0] for line in subprocess.run(["ip", "netns", "list"], capture_output=True,
-                                                        text=True).stdout.splitlines() if line.startswith("valex-")]
+    names = [
+        line.split()[0]
+        for line in subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout.splitlines()
+        if line.startswith("valex-")
+    ]
     for ns in names:
         for pid in subprocess.run(["ip", "netns", "pids", ns], capture_output=True, text=True).stdout.split():
             try:

@@ -33,8 +33,13 @@ def tls(certs: Path, name: str, listens: bool) -> dict:
     enable_mtls makes a listener demand a client certificate (where the router learns the CN)
     and a connecting side present one."""
     pem, key = str(certs / f"{name}.pem"), str(certs / f"{name}.key")
-    section = {"root_ca_certificate": str(certs / "ca.pem"), "enable_mtls": True,
-               "connect_certificate": pem, "connect_private_key": key, "verify_name_on_connect": True}
+    section = {
+        "root_ca_certificate": str(certs / "ca.pem"),
+        "enable_mtls": True,
+        "connect_certificate": pem,
+        "connect_private_key": key,
+        "verify_name_on_connect": True,
+    }
     if listens:
         section.update(listen_certificate=pem, listen_private_key=key)
     return {"link": {"tls": section}}
@@ -50,19 +55,31 @@ def env_rules(k: str, servers: dict, clients: dict) -> dict:
     per_cn: dict = {}
     for cn, env in servers.items():
         keys = [f"{k}/env/{env}/*"]
-        per_cn.setdefault(cn, []).extend([
-            rule(f"env-server-{cn}-in", "ingress", ["declare_queryable", "reply"], keys),
-            rule(f"env-server-{cn}-out", "egress", ["query"], keys)])
+        per_cn.setdefault(cn, []).extend(
+            [
+                rule(f"env-server-{cn}-in", "ingress", ["declare_queryable", "reply"], keys),
+                rule(f"env-server-{cn}-out", "egress", ["query"], keys),
+            ]
+        )
     for cn, envs in clients.items():
         keys = [f"{k}/env/{env}/*" for env in envs]
-        per_cn.setdefault(cn, []).extend([
-            rule(f"env-client-{cn}-in", "ingress", ["query"], keys),
-            rule(f"env-client-{cn}-out", "egress", ["reply", "declare_queryable"], keys)])
+        per_cn.setdefault(cn, []).extend(
+            [
+                rule(f"env-client-{cn}-in", "ingress", ["query"], keys),
+                rule(f"env-client-{cn}-out", "egress", ["reply", "declare_queryable"], keys),
+            ]
+        )
     return per_cn
 
 
-def acl(run: str, actors: list, learner: str | None, routers: list, env_servers: dict | None = None,
-        env_clients: dict | None = None) -> dict:
+def acl(
+    run: str,
+    actors: list,
+    learner: str | None,
+    routers: list,
+    env_servers: dict | None = None,
+    env_clients: dict | None = None,
+) -> dict:
     """Default deny. An actor may put only on its own hello / rollout / episode keys and hold only
     its own liveliness token; it may subscribe to and query the weights, subscribe to control,
     and receive what the learner sends. Only the learner (a client CN, when zenohd routes) may put
@@ -72,7 +89,9 @@ def acl(run: str, actors: list, learner: str | None, routers: list, env_servers:
     common = [
         rule("actor-in", "ingress", ["declare_subscriber"], [f"{k}/weights", f"{k}/control"]),
         rule("actor-query", "ingress", ["query"], [f"{k}/weights"]),
-        rule("actor-learner-token-in", "ingress", ["declare_liveliness_subscriber", "liveliness_query"], [f"{k}/learner"]),
+        rule(
+            "actor-learner-token-in", "ingress", ["declare_liveliness_subscriber", "liveliness_query"], [f"{k}/learner"]
+        ),
         rule("actor-from-learner", "egress", ["put"], [f"{k}/weights", f"{k}/control"]),
         rule("actor-replies", "egress", ["reply", "declare_queryable"], [f"{k}/weights"]),
         rule("actor-learner-token-out", "egress", ["liveliness_token"], [f"{k}/learner"]),
@@ -82,8 +101,10 @@ def acl(run: str, actors: list, learner: str | None, routers: list, env_servers:
     rules += common
     common_ids = [r["id"] for r in common]
     for a in actors:
-        own = [rule(f"actor-{a}-put", "ingress", ["put"], [f"{k}/{s}/{a}" for s in ACTOR_STREAMS]),
-               rule(f"actor-{a}-token", "ingress", ["liveliness_token"], [f"{k}/alive/{a}"])]
+        own = [
+            rule(f"actor-{a}-put", "ingress", ["put"], [f"{k}/{s}/{a}" for s in ACTOR_STREAMS]),
+            rule(f"actor-{a}-token", "ingress", ["liveliness_token"], [f"{k}/alive/{a}"]),
+        ]
         rules += own
         subjects.append({"id": f"actor-{a}", "cert_common_names": [a]})
         policies.append({"id": f"actor-{a}", "rules": common_ids + [r["id"] for r in own], "subjects": [f"actor-{a}"]})
@@ -94,16 +115,32 @@ def acl(run: str, actors: list, learner: str | None, routers: list, env_servers:
             rule("learner-subscribe", "ingress", ["declare_subscriber"], [f"{k}/{s}/*" for s in ACTOR_STREAMS]),
             rule("learner-alive", "ingress", ["declare_liveliness_subscriber", "liveliness_query"], [f"{k}/alive/*"]),
             rule("learner-token", "ingress", ["liveliness_token"], [f"{k}/learner"]),
-            rule("learner-out", "egress", ["put", "query", "declare_subscriber", "liveliness_token",
-                                           "declare_liveliness_subscriber"], [f"{k}/**"]),
+            rule(
+                "learner-out",
+                "egress",
+                ["put", "query", "declare_subscriber", "liveliness_token", "declare_liveliness_subscriber"],
+                [f"{k}/**"],
+            ),
         ]
         rules += mine
         subjects.append({"id": "learner", "cert_common_names": [learner]})
         policies.append({"id": "learner", "rules": [r["id"] for r in mine], "subjects": ["learner"]})
     if routers:
-        everything = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
-                      "liveliness_token", "liveliness_query", "declare_liveliness_subscriber"]
-        rules += [rule("router-in", "ingress", everything, [f"{k}/**"]), rule("router-out", "egress", everything, [f"{k}/**"])]
+        everything = [
+            "put",
+            "delete",
+            "declare_subscriber",
+            "query",
+            "reply",
+            "declare_queryable",
+            "liveliness_token",
+            "liveliness_query",
+            "declare_liveliness_subscriber",
+        ]
+        rules += [
+            rule("router-in", "ingress", everything, [f"{k}/**"]),
+            rule("router-out", "egress", everything, [f"{k}/**"]),
+        ]
         subjects.append({"id": "routers", "cert_common_names": list(routers)})
         policies.append({"id": "routers", "rules": ["router-in", "router-out"], "subjects": ["routers"]})
     # A CN that is also an actor or the learner gets the env rules in its own policy (one subject per CN).
@@ -126,8 +163,12 @@ def transport(a, listens: bool) -> dict:
 
 
 def router_config(a) -> dict:
-    return {"mode": "router", "scouting": {"multicast": {"enabled": False}}, "transport": transport(a, listens=True),
-            "access_control": acl(a.run, a.actors, a.learner, a.router, dict(a.env_server), dict(a.env_client))}
+    return {
+        "mode": "router",
+        "scouting": {"multicast": {"enabled": False}},
+        "transport": transport(a, listens=True),
+        "access_control": acl(a.run, a.actors, a.learner, a.router, dict(a.env_server), dict(a.env_client)),
+    }
 
 
 def client_config(a) -> dict:
@@ -148,32 +189,71 @@ def pair(value: str) -> tuple:
 
 
 def parse(argv):
-    ap = argparse.ArgumentParser(prog="make-config.py", description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="make-config.py",
+        description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     sub = ap.add_subparsers(dest="role", required=True)
-    for role, text in (("router", "config of zenohd or of the learner as router: TLS listener, mTLS, ACL"),
-                       ("client", "config of an actor, or of the learner as a zenohd client: TLS connect")):
+    for role, text in (
+        ("router", "config of zenohd or of the learner as router: TLS listener, mTLS, ACL"),
+        ("client", "config of an actor, or of the learner as a zenohd client: TLS connect"),
+    ):
         p = sub.add_parser(role, help=text)
-        p.add_argument("--certs", type=Path, required=True, help="folder of ca.pem and NAME.pem / NAME.key (deploy/certs/make-certs.sh)")
+        p.add_argument(
+            "--certs",
+            type=Path,
+            required=True,
+            help="folder of ca.pem and NAME.pem / NAME.key (deploy/certs/make-certs.sh)",
+        )
         p.add_argument("--name", required=True, help="this participant's certificate name (its CN)")
-        p.add_argument("--mount", type=Path, help="where the certificates will be on the host running the config "
-                                                  "(e.g. a Kubernetes Secret's mount path; default: --certs)")
-        p.add_argument("--lease-ms", type=int, help="zenoh lease (default 10000): a silent peer is dropped after it, "
-                                                    "and a client starts reconnecting")
+        p.add_argument(
+            "--mount",
+            type=Path,
+            help="where the certificates will be on the host running the config "
+            "(e.g. a Kubernetes Secret's mount path; default: --certs)",
+        )
+        p.add_argument(
+            "--lease-ms",
+            type=int,
+            help="zenoh lease (default 10000): a silent peer is dropped after it, and a client starts reconnecting",
+        )
         p.add_argument("-o", "--out", type=Path, help="file to write (default: stdout)")
         if role == "router":
             p.add_argument("--run", required=True, help="run name: the ACL covers valex/<run>/...")
             p.add_argument("--actors", nargs="*", default=[], metavar="ID", help="actor ids = their certificates' CNs")
-            p.add_argument("--learner", metavar="CN", help="the learner's CN, when it connects as a client (zenohd routes)")
-            p.add_argument("--router", nargs="*", default=[], metavar="CN", help="CNs of peer routers this one meshes with")
-            p.add_argument("--env-server", nargs="*", default=[], type=pair, metavar="CN=ENV",
-                           help="a `valex serve-env --name ENV` whose certificate is CN (one env per CN)")
-            p.add_argument("--env-client", nargs="*", default=[], type=lambda v: (pair(v)[0], pair(v)[1].split("+")),
-                           metavar="CN=ENV[+ENV]", help="a client (RemoteEnv, valex-learner eval) allowed to use these envs")
+            p.add_argument(
+                "--learner", metavar="CN", help="the learner's CN, when it connects as a client (zenohd routes)"
+            )
+            p.add_argument(
+                "--router", nargs="*", default=[], metavar="CN", help="CNs of peer routers this one meshes with"
+            )
+            p.add_argument(
+                "--env-server",
+                nargs="*",
+                default=[],
+                type=pair,
+                metavar="CN=ENV",
+                help="a `valex serve-env --name ENV` whose certificate is CN (one env per CN)",
+            )
+            p.add_argument(
+                "--env-client",
+                nargs="*",
+                default=[],
+                type=lambda v: (pair(v)[0], pair(v)[1].split("+")),
+                metavar="CN=ENV[+ENV]",
+                help="a client (RemoteEnv, valex-learner eval) allowed to use these envs",
+            )
     a = ap.parse_args(argv)
     envs = [n for cn, env in getattr(a, "env_server", []) for n in (cn, env)]
     envs += [n for cn, names in getattr(a, "env_client", []) for n in (cn, *names)]
-    for n in [a.name] + getattr(a, "actors", []) + ([a.learner] if getattr(a, "learner", None) else []) + getattr(a, "router", []) + envs:
+    for n in (
+        [a.name]
+        + getattr(a, "actors", [])
+        + ([a.learner] if getattr(a, "learner", None) else [])
+        + getattr(a, "router", [])
+        + envs
+    ):
         if not NAME.fullmatch(n):
             ap.error(f"{n!r}: names must be 1-128 characters of A-Z a-z 0-9 _ - .")
     if a.role == "router" and len(set(a.actors)) != len(a.actors):
@@ -190,7 +270,10 @@ def main(argv=None) -> int:
     a = parse(argv)
     missing = [p for p in (a.certs / "ca.pem", a.certs / f"{a.name}.pem", a.certs / f"{a.name}.key") if not p.is_file()]
     if missing:
-        print(f"error: missing {', '.join(map(str, missing))} (make them with deploy/certs/make-certs.sh)", file=sys.stderr)
+        print(
+            f"error: missing {', '.join(map(str, missing))} (make them with deploy/certs/make-certs.sh)",
+            file=sys.stderr,
+        )
         return 1
     text = render(a, argv)
     if a.out:

@@ -8,29 +8,22 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use std::time::Instant;
-use valex_learner::nn::set_zeroupper;
 use valex_learner::config::PpoConfig;
 use valex_learner::method::ppo::{PpoBatch, PpoLearner};
+use valex_learner::nn::set_zeroupper;
 
 const OBS: usize = 17;
 const ACT: usize = 6;
 
 fn arg<'a>(args: &'a [String], name: &str, default: &'a str) -> &'a str {
-    args.iter()
-        .position(|a| a == name)
-        .and_then(|i| args.get(i + 1))
-        .map_or(default, |s| s.as_str())
+    args.iter().position(|a| a == name).and_then(|i| args.get(i + 1)).map_or(default, |s| s.as_str())
 }
 
 /// Median samples/s over `repeats` timed windows of about `seconds` each.
 fn measure(mb: usize, seconds: f64, repeats: usize) -> anyhow::Result<(f64, Vec<f64>)> {
     let mut l = PpoLearner::new(OBS, ACT, PpoConfig::default(), 1)?;
     let mut rng = ChaCha8Rng::seed_from_u64(2);
-    let mut normal = |n: usize| -> Vec<f32> {
-        (0..n)
-            .map(|_| rng.sample::<f32, _>(StandardNormal))
-            .collect()
-    };
+    let mut normal = |n: usize| -> Vec<f32> { (0..n).map(|_| rng.sample::<f32, _>(StandardNormal)).collect() };
     let obs = normal(mb * OBS);
     let actions = normal(mb * ACT);
     let behavior_logp: Vec<f32> = normal(mb).iter().map(|x| x - 8.0).collect();
@@ -68,10 +61,7 @@ fn measure(mb: usize, seconds: f64, repeats: usize) -> anyhow::Result<(f64, Vec<
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
-    let mbs: Vec<usize> = arg(&args, "--mb", "64,2048")
-        .split(',')
-        .map(str::parse)
-        .collect::<Result<_, _>>()?;
+    let mbs: Vec<usize> = arg(&args, "--mb", "64,2048").split(',').map(str::parse).collect::<Result<_, _>>()?;
     let seconds: f64 = arg(&args, "--seconds", "1.0").parse()?;
     let repeats: usize = arg(&args, "--repeats", "5").parse()?;
     let modes: Vec<bool> = match arg(&args, "--zeroupper", "both") {
@@ -85,17 +75,12 @@ fn main() -> anyhow::Result<()> {
         for &mb in &mbs {
             let (median, all) = measure(mb, seconds, repeats)?;
             let key = format!("mb{mb}_zeroupper_{}", if zu { "on" } else { "off" });
-            out.insert(
-                key,
-                serde_json::json!({"samples_per_s": median, "windows": all}),
-            );
+            out.insert(key, serde_json::json!({"samples_per_s": median, "windows": all}));
         }
     }
     out.insert(
         "avx".into(),
-        serde_json::json!(
-            cfg!(target_arch = "x86_64") && std::arch::is_x86_feature_detected!("avx")
-        ),
+        serde_json::json!(cfg!(target_arch = "x86_64") && std::arch::is_x86_feature_detected!("avx")),
     );
     println!("{}", serde_json::Value::Object(out));
     Ok(())

@@ -169,7 +169,9 @@ fn weights(shape: &Shape, version: u64) -> Result<Weights> {
 /// A client session as the learner opens one (transport.rs): the file's TLS settings, explicit
 /// endpoint, no multicast scouting.
 async fn open(config: &PathBuf, connect: &str) -> Result<zenoh::Session> {
-    let mut c = zenoh::Config::from_file(config).map_err(|e| anyhow!("{e}")).with_context(|| format!("reading {}", config.display()))?;
+    let mut c = zenoh::Config::from_file(config)
+        .map_err(|e| anyhow!("{e}"))
+        .with_context(|| format!("reading {}", config.display()))?;
     for (k, v) in [
         ("mode", "\"client\"".to_string()),
         ("scouting/multicast/enabled", "false".into()),
@@ -178,7 +180,10 @@ async fn open(config: &PathBuf, connect: &str) -> Result<zenoh::Session> {
     ] {
         c.insert_json5(k, &v).map_err(|e| anyhow!("zenoh config {k} = {v}: {e}"))?;
     }
-    zenoh::open(c).await.map_err(|e| anyhow!("{e}")).with_context(|| format!("opening a session to {connect} with {}", config.display()))
+    zenoh::open(c)
+        .await
+        .map_err(|e| anyhow!("{e}"))
+        .with_context(|| format!("opening a session to {connect} with {}", config.display()))
 }
 
 async fn publish(
@@ -199,7 +204,9 @@ async fn publish(
         .congestion_control(CongestionControl::Block)
         .await
         .map_err(|e| anyhow!("declaring publisher {key}: {e}"))?;
-    let mut out = std::io::BufWriter::new(std::fs::File::create(&stamps).with_context(|| format!("creating {}", stamps.display()))?);
+    let mut out = std::io::BufWriter::new(
+        std::fs::File::create(&stamps).with_context(|| format!("creating {}", stamps.display()))?,
+    );
     let bytes = encode(&weights(&shape, 0)?).len();
     eprintln!("publish: {bytes}-byte Weights on {key}; warm-up until {} exists", go_file.display());
     let started = Instant::now();
@@ -240,7 +247,14 @@ async fn publish(
 /// What a callback hands the writer thread: session index, version, stamp, payload.
 type Arrival = (usize, u64, f64, zenoh::bytes::ZBytes);
 
-async fn receive(net: Net, config_dir: PathBuf, names: Vec<String>, last: u64, timeout: Duration, out: PathBuf) -> Result<()> {
+async fn receive(
+    net: Net,
+    config_dir: PathBuf,
+    names: Vec<String>,
+    last: u64,
+    timeout: Duration,
+    out: PathBuf,
+) -> Result<()> {
     let mut interrupt = signal(SignalKind::interrupt())?;
     let mut terminate = signal(SignalKind::terminate())?;
     let key = keys::weights(&net.run);
@@ -317,7 +331,10 @@ async fn receive(net: Net, config_dir: PathBuf, names: Vec<String>, last: u64, t
         let _ = s.close().await;
     }
     let (received, undecodable) = writer.join().map_err(|_| anyhow!("writer thread panicked"))?;
-    println!("{}", json!({ "exit": reason, "sessions": names.len(), "received": received, "undecodable": undecodable }));
+    println!(
+        "{}",
+        json!({ "exit": reason, "sessions": names.len(), "received": received, "undecodable": undecodable })
+    );
     if reason == "timeout" {
         bail!("not every session received v{last} within {timeout:?}");
     }
@@ -327,7 +344,17 @@ async fn receive(net: Net, config_dir: PathBuf, names: Vec<String>, last: u64, t
 #[tokio::main]
 async fn main() -> Result<()> {
     match Args::parse().cmd {
-        Cmd::Publish { net, shape, zenoh_config, versions, interval_ms, warmup_interval_ms, go_file, ready_timeout, stamps } => {
+        Cmd::Publish {
+            net,
+            shape,
+            zenoh_config,
+            versions,
+            interval_ms,
+            warmup_interval_ms,
+            go_file,
+            ready_timeout,
+            stamps,
+        } => {
             publish(
                 net,
                 shape,
@@ -346,7 +373,9 @@ async fn main() -> Result<()> {
         }
         Cmd::Size { shape } => {
             let w = weights(&shape, 0)?;
-            let params = |p: &PolicyParams| p.layers.iter().map(|l| l.weight.len() + l.bias.len()).sum::<usize>() + p.log_std.len();
+            let params = |p: &PolicyParams| {
+                p.layers.iter().map(|l| l.weight.len() + l.bias.len()).sum::<usize>() + p.log_std.len()
+            };
             println!(
                 "{}",
                 json!({ "payload_bytes": encode(&w).len(), "exploit_params": params(&w.exploit),

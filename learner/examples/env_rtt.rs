@@ -16,7 +16,12 @@ async fn main() -> Result<()> {
         _ => anyhow::bail!("usage: env_rtt ENDPOINT RUN NAME K STEPS [ZENOH_CONFIG]"),
     };
     let (k, steps): (u32, usize) = (k.parse().context("K")?, steps.parse().context("STEPS")?);
-    let net = transport::TransportConfig { mode: "client".into(), listen: vec![], connect: vec![endpoint.clone()], zenoh_config: config };
+    let net = transport::TransportConfig {
+        mode: "client".into(),
+        listen: vec![],
+        connect: vec![endpoint.clone()],
+        zenoh_config: config,
+    };
     let session = transport::open(&net).await?;
     let mut env = RemoteEnv::open(session, run, name, k, Duration::from_secs(10)).await?;
     let actions = vec![0.0; env.num_envs() * env.action_size()];

@@ -130,7 +130,9 @@ async fn main() -> Result<()> {
     let a = Args::parse();
     keys::check_name("actor", &a.actor)?;
     let mut config = match &a.zenoh_config {
-        Some(p) => zenoh::Config::from_file(p).map_err(|e| anyhow!("{e}")).with_context(|| format!("reading {}", p.display()))?,
+        Some(p) => zenoh::Config::from_file(p)
+            .map_err(|e| anyhow!("{e}"))
+            .with_context(|| format!("reading {}", p.display()))?,
         None => zenoh::Config::default(),
     };
     for (k, v) in [
@@ -142,7 +144,10 @@ async fn main() -> Result<()> {
     }
     // zenoh's own warnings and errors (a link closed after a put blocked too long) go to the log.
     zenoh::init_log_from_env_or("error");
-    let session = zenoh::open(config).await.map_err(|e| anyhow!("{e}")).with_context(|| format!("connecting to {}", a.connect))?;
+    let session = zenoh::open(config)
+        .await
+        .map_err(|e| anyhow!("{e}"))
+        .with_context(|| format!("connecting to {}", a.connect))?;
     let key = keys::rollout(&a.run, &a.actor);
     // Block, as an actor's rollout publisher does: as fast as the link takes them, none dropped here.
     let publisher = session
@@ -159,7 +164,8 @@ async fn main() -> Result<()> {
     // A signal ends the loop between two puts, so every counted message was handed to zenoh whole.
     let stop: Arc<Mutex<Option<&'static str>>> = Arc::default();
     {
-        let (mut int, mut term, stop) = (signal(SignalKind::interrupt())?, signal(SignalKind::terminate())?, stop.clone());
+        let (mut int, mut term, stop) =
+            (signal(SignalKind::interrupt())?, signal(SignalKind::terminate())?, stop.clone());
         tokio::spawn(async move {
             let why = tokio::select! { _ = int.recv() => "SIGINT", _ = term.recv() => "SIGTERM" };
             *stop.lock().expect("stop lock") = Some(why);

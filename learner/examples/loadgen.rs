@@ -95,7 +95,8 @@ fn invalid(a: &Args) -> Vec<(&'static str, String, Vec<u8>)> {
 #[tokio::main]
 async fn main() -> Result<()> {
     let a = Args::parse();
-    let cfg = TransportConfig { mode: "client".into(), listen: vec![], connect: vec![a.connect.clone()], zenoh_config: None };
+    let cfg =
+        TransportConfig { mode: "client".into(), listen: vec![], connect: vec![a.connect.clone()], zenoh_config: None };
     let session = transport::open(&cfg).await?;
     let rollout_key = |actor: &str| keys::rollout(&a.run, actor);
     let mut valid = Vec::new();

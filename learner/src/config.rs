@@ -8,7 +8,6 @@ use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use valex_protocol::Method;
 
-
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Config {
@@ -106,7 +105,9 @@ impl RolloutConfig {
         if self.batch_steps % lanes != 0 || self.batch_steps < lanes {
             bail!(
                 "rollout.batch_steps = {} does not split evenly over {} actors × {} envs",
-                self.batch_steps, self.actors, self.envs_per_actor
+                self.batch_steps,
+                self.actors,
+                self.envs_per_actor
             );
         }
         u32::try_from(self.batch_steps / lanes).context("steps per chunk exceed u32")
@@ -256,7 +257,11 @@ impl Config {
             bail!("ppo.update_epochs and ppo.num_minibatches must be at least 1");
         }
         if p.num_minibatches as u64 > self.rollout.batch_steps {
-            bail!("ppo.num_minibatches = {} exceeds rollout.batch_steps = {}", p.num_minibatches, self.rollout.batch_steps);
+            bail!(
+                "ppo.num_minibatches = {} exceeds rollout.batch_steps = {}",
+                p.num_minibatches,
+                self.rollout.batch_steps
+            );
         }
         if !(p.init_log_std.is_finite() && (-5.0..=2.0).contains(&p.init_log_std)) {
             bail!("ppo.init_log_std must lie in [-5, 2], not {}", p.init_log_std);
@@ -511,7 +516,12 @@ impl SnapshotConfig {
         }
         let d = self.points.len();
         if d == 0 || self.low.len() != d || self.high.len() != d {
-            bail!("snapshots.low, .high and .points must list one value per observation dimension (got {}, {}, {})", self.low.len(), self.high.len(), d);
+            bail!(
+                "snapshots.low, .high and .points must list one value per observation dimension (got {}, {}, {})",
+                self.low.len(),
+                self.high.len(),
+                d
+            );
         }
         if self.points.contains(&0) || self.low.iter().chain(&self.high).any(|x| !x.is_finite()) {
             bail!("snapshots.points must be at least 1 and snapshots.low/high finite");
@@ -566,7 +576,8 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("c.toml");
         std::fs::write(&path, MINIMAL).unwrap();
-        let sets = ["reward.normalize=false", "icm.eta = 0.25", "selector.policy_data=own", "run.method=m2"].map(String::from);
+        let sets =
+            ["reward.normalize=false", "icm.eta = 0.25", "selector.policy_data=own", "run.method=m2"].map(String::from);
         let c = Config::load_with(&path, &sets, &[]).unwrap();
         assert!(!c.reward.normalize);
         assert_eq!(c.icm.eta, 0.25);

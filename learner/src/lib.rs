@@ -14,10 +14,10 @@
 #![allow(clippy::manual_is_multiple_of)]
 
 pub mod config;
+pub mod method;
+pub mod net;
 pub mod nn;
 pub mod rl;
-pub mod method;
-pub mod wire;
-pub mod net;
 pub mod run;
 pub mod tools;
+pub mod wire;

@@ -14,7 +14,11 @@ use valex_learner::tools::{evaluate, probe, router, sink};
 use valex_protocol::Method;
 
 #[derive(Parser)]
-#[command(name = "valex-learner", version, about = "valex learner: trains exploitation and exploration policies from actors over Zenoh")]
+#[command(
+    name = "valex-learner",
+    version,
+    about = "valex learner: trains exploitation and exploration policies from actors over Zenoh"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Cmd,
@@ -182,10 +186,18 @@ async fn eval(a: EvalArgs) -> Result<()> {
         anyhow::bail!("--episodes must be at least 1");
     }
     let mut policy = exported::ExportedPolicy::load(&a.policy, &a.which)?;
-    let net = TransportConfig { mode: "client".into(), listen: vec![], connect: a.connect, zenoh_config: a.zenoh_config };
+    let net =
+        TransportConfig { mode: "client".into(), listen: vec![], connect: a.connect, zenoh_config: a.zenoh_config };
     let session = transport::open(&net).await?;
-    let mut env = remote_env::RemoteEnv::open(session, &a.run, &a.remote_env, 1, Duration::from_secs_f64(a.timeout)).await?;
-    eprintln!("valex: evaluating {} ({}) on {} served by {}", a.policy.display(), a.which, env.spec.env_id, env.spec.server);
+    let mut env =
+        remote_env::RemoteEnv::open(session, &a.run, &a.remote_env, 1, Duration::from_secs_f64(a.timeout)).await?;
+    eprintln!(
+        "valex: evaluating {} ({}) on {} served by {}",
+        a.policy.display(),
+        a.which,
+        env.spec.env_id,
+        env.spec.server
+    );
     let bar = indicatif::ProgressBar::new(a.episodes as u64).with_style(
         indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} episodes {elapsed}").expect("static template"),
     );
@@ -202,7 +214,10 @@ impl TrainArgs {
     /// The typed flags as config keys, one row each: a flag given replaces its key after the
     /// `--set` overrides, so `--seed 2` and `--set run.seed=2` are one thing.
     fn overrides(&self) -> Result<Vec<(&'static str, toml::Value)>> {
-        fn value<T: serde::Serialize + ?Sized>(key: &'static str, x: Option<&T>) -> Result<Option<(&'static str, toml::Value)>> {
+        fn value<T: serde::Serialize + ?Sized>(
+            key: &'static str,
+            x: Option<&T>,
+        ) -> Result<Option<(&'static str, toml::Value)>> {
             x.map(|x| Ok((key, toml::Value::try_from(x).with_context(|| format!("the value for {key}"))?))).transpose()
         }
         let list = |v: &Vec<String>| (!v.is_empty()).then_some(v.clone());
@@ -242,8 +257,14 @@ async fn train(args: TrainArgs) -> Result<()> {
     let (cfg, resume, overwrite) = resolve(args)?;
     eprintln!(
         "valex: training {:?} on {} for {} steps (run {}, seed {}, {} actors x {} envs, {:?} mode), {}",
-        cfg.run.method, cfg.env.id, cfg.run.total_steps, cfg.run.name, cfg.run.seed, cfg.rollout.actors,
-        cfg.rollout.envs_per_actor, cfg.rollout.mode,
+        cfg.run.method,
+        cfg.env.id,
+        cfg.run.total_steps,
+        cfg.run.name,
+        cfg.run.seed,
+        cfg.rollout.actors,
+        cfg.rollout.envs_per_actor,
+        cfg.rollout.mode,
         if cfg.transport.mode == "client" {
             format!("zenoh client of {:?}", cfg.transport.connect)
         } else {
@@ -253,12 +274,18 @@ async fn train(args: TrainArgs) -> Result<()> {
     let summary = run::train(cfg, resume, overwrite).await?;
     println!(
         "trained {} steps in {} iterations, {:.0} s; run folder {}",
-        summary.global_step, summary.iterations, summary.wall_s, summary.run_dir.display()
+        summary.global_step,
+        summary.iterations,
+        summary.wall_s,
+        summary.run_dir.display()
     );
     if let Some(ev) = summary.eval {
         println!(
             "final evaluation (πi v{}, {} episodes, deterministic): return {:.1} ± {:.1}{}",
-            ev.policy_version, ev.summary.episodes, ev.summary.mean, ev.summary.std,
+            ev.policy_version,
+            ev.summary.episodes,
+            ev.summary.mean,
+            ev.summary.std,
             ev.summary.success_rate.map(|s| format!(", success {:.0}%", 100.0 * s)).unwrap_or_default()
         );
     }
@@ -288,7 +315,9 @@ fn main() -> ExitCode {
     one_malloc_arena();
     let cli = Cli::parse();
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,zenoh=warn".into()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,zenoh=warn".into()),
+        )
         .with_writer(std::io::stderr)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();

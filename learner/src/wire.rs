@@ -103,7 +103,8 @@ mod tests {
         let stats: Vec<f32> = (0..200 * OBS).map(|_| rng.random_range(-3.0f32..5.0)).collect();
         norm.update(&stats).unwrap();
         // Some observations far outside the statistics, so the ±clip is exercised.
-        let obs_raw: Vec<f32> = (0..N * OBS).map(|i| if i % 17 == 0 { 80.0 } else { rng.random_range(-4.0f32..6.0) }).collect();
+        let obs_raw: Vec<f32> =
+            (0..N * OBS).map(|i| if i % 17 == 0 { 80.0 } else { rng.random_range(-4.0f32..6.0) }).collect();
         let actions: Vec<f32> = (0..N * ACT).map(|_| rng.random_range(-1.5f32..1.5)).collect();
 
         let mut obs = vec![0f32; N * OBS];
@@ -117,7 +118,9 @@ mod tests {
         let logp_i = rows(&mean_i, &pi_i.log_std);
         let logp_e = rows(&mean_e, &pi_e.log_std);
         let kl: Vec<f64> = (0..N)
-            .map(|n| dist::kl(&mean_i[n * ACT..(n + 1) * ACT], &pi_i.log_std, &mean_e[n * ACT..(n + 1) * ACT], &pi_e.log_std))
+            .map(|n| {
+                dist::kl(&mean_i[n * ACT..(n + 1) * ACT], &pi_i.log_std, &mean_e[n * ACT..(n + 1) * ACT], &pi_e.log_std)
+            })
             .collect();
         // λ between two of the case's D values, far from both (no float rounding can flip a
         // choice), so the selector's choices are part of the case.

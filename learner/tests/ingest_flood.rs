@@ -5,9 +5,9 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use valex_learner::net::ingest::{self, Event};
-use valex_learner::net::counters::Counters;
 use valex_learner::config::TransportConfig;
+use valex_learner::net::counters::Counters;
+use valex_learner::net::ingest::{self, Event};
 use valex_learner::net::transport;
 use valex_protocol::{encode, golden, keys, AnyMessage, Hello, Rollout};
 
@@ -45,7 +45,8 @@ fn free_port() -> u16 {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_flood_is_bounded_counted_and_spares_a_quiet_actor() {
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let router = TransportConfig { mode: "router".into(), listen: vec![endpoint.clone()], connect: vec![], zenoh_config: None };
+    let router =
+        TransportConfig { mode: "router".into(), listen: vec![endpoint.clone()], connect: vec![], zenoh_config: None };
     let learner = transport::open(&router).await.unwrap();
     let counters = Arc::new(Counters::default());
     let budget = 2 << 20;
@@ -83,7 +84,11 @@ async fn a_flood_is_bounded_counted_and_spares_a_quiet_actor() {
         if s.items + s.evicted == queued && Counters::get(&counters.invalid) == garbage {
             break;
         }
-        assert!(Instant::now() < deadline, "not all messages arrived: {s:?}, {} invalid", Counters::get(&counters.invalid));
+        assert!(
+            Instant::now() < deadline,
+            "not all messages arrived: {s:?}, {} invalid",
+            Counters::get(&counters.invalid)
+        );
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
     let s = ingest.queue.stats();

@@ -220,7 +220,10 @@ fn the_scan_sees_uses_of_each_kind() {
     assert_eq!(paths_in("use crate::nn::{Mlp, MlpWork};", &here), vec![vec!["nn".to_string()]]);
     let group = paths_in("use crate::{config::Config, rl::dist};", &here);
     assert_eq!(group, vec![vec!["config".to_string(), "Config".into()], vec!["rl".to_string(), "dist".into()]]);
-    assert_eq!(paths_in("use super::super::algo::Algo;", &here), vec![vec!["method".to_string(), "algo".into(), "Algo".into()]]);
+    assert_eq!(
+        paths_in("use super::super::algo::Algo;", &here),
+        vec![vec!["method".to_string(), "algo".into(), "Algo".into()]]
+    );
     assert!(paths_in(&code("use valex_learner::run::train; // crate::tools"), &here).is_empty());
     assert!(paths_in(&code("let s = \"crate::run\";"), &here).is_empty());
 }
@@ -249,9 +252,18 @@ fn measure(text: &str) -> (usize, Vec<(String, usize, usize)>) {
         counted += 1;
         let t = code(l);
         let head = t.trim_start();
-        let is_fn = ["fn ", "pub fn ", "pub(crate) fn ", "pub(super) fn ", "async fn ", "pub async fn ", "const fn ", "pub const fn "]
-            .iter()
-            .any(|p| head.starts_with(p));
+        let is_fn = [
+            "fn ",
+            "pub fn ",
+            "pub(crate) fn ",
+            "pub(super) fn ",
+            "async fn ",
+            "pub async fn ",
+            "const fn ",
+            "pub const fn ",
+        ]
+        .iter()
+        .any(|p| head.starts_with(p));
         if is_fn && !head.trim_end().ends_with(';') {
             let ind = indent(l);
             let mut j = i;
@@ -261,7 +273,13 @@ fn measure(text: &str) -> (usize, Vec<(String, usize, usize)>) {
                 }
                 j += 1;
             }
-            let name: String = head.split("fn ").nth(1).unwrap_or("").chars().take_while(|c| c.is_alphanumeric() || *c == '_').collect();
+            let name: String = head
+                .split("fn ")
+                .nth(1)
+                .unwrap_or("")
+                .chars()
+                .take_while(|c| c.is_alphanumeric() || *c == '_')
+                .collect();
             fns.push((name, i + 1, j - i + 1));
         }
         i += 1;

@@ -31,22 +31,10 @@ fn minibatch_step_does_not_allocate_after_warm_up() {
     let (n, od, ad) = (64, 17, 6);
     let mut l = PpoLearner::new(od, ad, PpoConfig::default(), 0).unwrap();
     let f = |k: usize, s: f32| -> Vec<f32> { (0..k).map(|i| ((i as f32) * s).sin()).collect() };
-    let (obs, act, logp, adv, ret, oldv) = (
-        f(n * od, 0.37),
-        f(n * ad, 0.11),
-        f(n, 0.5),
-        f(n, 0.9),
-        f(n, 0.3),
-        f(n, 0.7),
-    );
-    let b = PpoBatch {
-        obs: &obs,
-        actions: &act,
-        behavior_logp: &logp,
-        advantages: &adv,
-        returns: &ret,
-        old_values: &oldv,
-    };
+    let (obs, act, logp, adv, ret, oldv) =
+        (f(n * od, 0.37), f(n * ad, 0.11), f(n, 0.5), f(n, 0.9), f(n, 0.3), f(n, 0.7));
+    let b =
+        PpoBatch { obs: &obs, actions: &act, behavior_logp: &logp, advantages: &adv, returns: &ret, old_values: &oldv };
     l.minibatch_step(&b).unwrap();
     let before = ALLOCS.load(Ordering::Relaxed);
     for _ in 0..20 {

@@ -61,6 +61,10 @@ fn main() {
     let mb = bytes.len() as f64 / 1e6;
     println!(
         "{{\"bytes\": {}, \"encode_mbps\": {:.1}, \"decode_mbps\": {:.1}, \"encode_us\": {:.2}, \"decode_us\": {:.2}}}",
-        bytes.len(), mb / enc, mb / dec, enc * 1e6, dec * 1e6
+        bytes.len(),
+        mb / enc,
+        mb / dec,
+        enc * 1e6,
+        dec * 1e6
     );
 }

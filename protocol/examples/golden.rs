@@ -4,9 +4,10 @@
 use std::path::PathBuf;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let dir = std::env::args().nth(1).map(PathBuf::from).unwrap_or_else(|| {
-        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../tests/golden/rust")
-    });
+    let dir = std::env::args()
+        .nth(1)
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../tests/golden/rust"));
     std::fs::create_dir_all(&dir)?;
     for (name, msg) in valex_protocol::golden::samples() {
         std::fs::write(dir.join(format!("{name}.bin")), msg.encode())?;

@@ -69,11 +69,7 @@ pub enum AnyMessage {
 
 // fixint + explicit limit: `DefaultOptions::new()` alone would be varint and disagree with Python.
 fn options(limit: u64) -> impl Options {
-    bincode::DefaultOptions::new()
-        .with_fixint_encoding()
-        .with_little_endian()
-        .reject_trailing_bytes()
-        .with_limit(limit)
+    bincode::DefaultOptions::new().with_fixint_encoding().with_little_endian().reject_trailing_bytes().with_limit(limit)
 }
 
 /// Encodes header and body into one buffer (one allocation, sized up front).

@@ -120,7 +120,8 @@ fn mutate(m: usize, b: &mut Vec<u8>, corpus: &[Vec<u8>], rng: &mut Rng) {
         }
         4 => {
             // Plausible u64 length prefixes: values no larger than the message.
-            let spots: Vec<usize> = (HEADER_LEN..len.saturating_sub(7)).filter(|&i| u64_at(b, i) <= len as u64).collect();
+            let spots: Vec<usize> =
+                (HEADER_LEN..len.saturating_sub(7)).filter(|&i| u64_at(b, i) <= len as u64).collect();
             if !spots.is_empty() {
                 let i = spots[rng.below(spots.len())];
                 let v = u64_at(b, i);

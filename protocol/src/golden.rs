@@ -4,8 +4,8 @@
 //! bytes. Values are dyadic rationals so that JSON round-trips them exactly in both languages.
 
 use crate::{
-    Activation, AnyMessage, Command, Control, Dense, Dtype, EnvErrorCode, EnvReply, EnvRequest, EnvSpec,
-    EpisodeStats, Hello, Method, ObsNorm, PolicyParams, Rollout, RolloutPlan, Space, Weights,
+    Activation, AnyMessage, Command, Control, Dense, Dtype, EnvErrorCode, EnvReply, EnvRequest, EnvSpec, EpisodeStats,
+    Hello, Method, ObsNorm, PolicyParams, Rollout, RolloutPlan, Space, Weights,
 };
 
 /// Deterministic dyadic values: `seed`-dependent multiples of 1/64 in [-4, 4).
@@ -134,7 +134,10 @@ pub fn samples() -> Vec<(&'static str, AnyMessage)> {
         ),
         (
             "control_resync",
-            AnyMessage::Control(Control { target: Some("actor-0".into()), command: Command::Resync { policy_version: 12 } }),
+            AnyMessage::Control(Control {
+                target: Some("actor-0".into()),
+                command: Command::Resync { policy_version: 12 },
+            }),
         ),
         ("env_open", AnyMessage::EnvRequest(EnvRequest::Open { client: "eval@host-a".into(), num_envs: 2 })),
         (
@@ -163,7 +166,12 @@ pub fn samples() -> Vec<(&'static str, AnyMessage)> {
                     low: vec![-10.0, -1.5, 0.0, -(2f64.powi(100))],
                     high: vec![10.0, 1.5, 0.25, 2f64.powi(100)],
                 },
-                action_space: Space::Box { shape: vec![3], dtype: Dtype::Float32, low: vec![-1.0; 3], high: vec![1.0; 3] },
+                action_space: Space::Box {
+                    shape: vec![3],
+                    dtype: Dtype::Float32,
+                    low: vec![-1.0; 3],
+                    high: vec![1.0; 3],
+                },
                 max_episode_steps: Some(1000),
                 server: "hopper on host-a (pid 4242)".into(),
             })),
@@ -204,7 +212,10 @@ pub fn samples() -> Vec<(&'static str, AnyMessage)> {
         ("env_closed", AnyMessage::EnvReply(EnvReply::Closed)),
         (
             "env_error",
-            AnyMessage::EnvReply(EnvReply::Error { code: EnvErrorCode::NotReset, message: "env 1 ended: reset it first".into() }),
+            AnyMessage::EnvReply(EnvReply::Error {
+                code: EnvErrorCode::NotReset,
+                message: "env 1 ended: reset it first".into(),
+            }),
         ),
     ]
 }

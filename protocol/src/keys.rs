@@ -18,20 +18,40 @@ pub fn check_name(what: &'static str, name: &str) -> Result<(), ProtocolError> {
     }
 }
 
-pub fn hello(run: &str, actor: &str) -> String { format!("valex/{run}/hello/{actor}") }
-pub fn rollout(run: &str, actor: &str) -> String { format!("valex/{run}/rollout/{actor}") }
-pub fn episode(run: &str, actor: &str) -> String { format!("valex/{run}/episode/{actor}") }
-pub fn alive(run: &str, actor: &str) -> String { format!("valex/{run}/alive/{actor}") }
+pub fn hello(run: &str, actor: &str) -> String {
+    format!("valex/{run}/hello/{actor}")
+}
+pub fn rollout(run: &str, actor: &str) -> String {
+    format!("valex/{run}/rollout/{actor}")
+}
+pub fn episode(run: &str, actor: &str) -> String {
+    format!("valex/{run}/episode/{actor}")
+}
+pub fn alive(run: &str, actor: &str) -> String {
+    format!("valex/{run}/alive/{actor}")
+}
 /// The learner's liveliness token: actors refetch weights when it comes back after going away.
-pub fn learner(run: &str) -> String { format!("valex/{run}/learner") }
-pub fn weights(run: &str) -> String { format!("valex/{run}/weights") }
-pub fn control(run: &str) -> String { format!("valex/{run}/control") }
+pub fn learner(run: &str) -> String {
+    format!("valex/{run}/learner")
+}
+pub fn weights(run: &str) -> String {
+    format!("valex/{run}/weights")
+}
+pub fn control(run: &str) -> String {
+    format!("valex/{run}/control")
+}
 /// Every actor's key under one stream, for the learner's subscribers: `valex/<run>/<stream>/*`.
-pub fn all(run: &str, stream: &str) -> String { format!("valex/{run}/{stream}/*") }
+pub fn all(run: &str, stream: &str) -> String {
+    format!("valex/{run}/{stream}/*")
+}
 /// The last chunk of a per-actor key: the actor id.
-pub fn actor_of(key: &str) -> Option<&str> { key.rsplit('/').next().filter(|s| !s.is_empty()) }
+pub fn actor_of(key: &str) -> Option<&str> {
+    key.rsplit('/').next().filter(|s| !s.is_empty())
+}
 /// Environment-server endpoints: `valex/<run>/env/<name>/{spec,reset,step,close}`.
-pub fn env(run: &str, name: &str, op: &str) -> String { format!("valex/{run}/env/{name}/{op}") }
+pub fn env(run: &str, name: &str, op: &str) -> String {
+    format!("valex/{run}/env/{name}/{op}")
+}
 
 #[cfg(test)]
 mod tests {

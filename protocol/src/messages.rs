@@ -237,13 +237,26 @@ pub struct EnvSpec {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum EnvRequest {
     /// Open a session of `num_envs` envs (0: the server's default).
-    Open { client: String, num_envs: u32 },
+    Open {
+        client: String,
+        num_envs: u32,
+    },
     /// Reset the envs where `mask` is 1 (every env when `mask` is empty); env i gets `seed + i`.
     /// `options` is Gymnasium's `options` dict as JSON, or empty for none.
-    Reset { session: u64, seed: Option<u64>, mask: Vec<u8>, options: String },
+    Reset {
+        session: u64,
+        seed: Option<u64>,
+        mask: Vec<u8>,
+        options: String,
+    },
     /// `(K, action flat size)` actions, one row per env.
-    Step { session: u64, actions: Vec<f64> },
-    Close { session: u64 },
+    Step {
+        session: u64,
+        actions: Vec<f64>,
+    },
+    Close {
+        session: u64,
+    },
 }
 
 /// Why the server refused a request.
@@ -269,7 +282,12 @@ pub enum EnvReply {
     Spec(EnvSpec),
     /// `(K, obs flat size)` observations (of every env, reset or not) and each env's info dict
     /// as JSON (`{}` for envs not reset); only JSON-representable scalar entries are kept.
-    Reset { num_envs: u32, obs_size: u32, obs: Vec<f64>, infos: Vec<String> },
+    Reset {
+        num_envs: u32,
+        obs_size: u32,
+        obs: Vec<f64>,
+        infos: Vec<String>,
+    },
     /// `(K, obs flat size)` observations after the step, `(K,)` rewards and flags, infos as JSON.
     /// No autoreset: an env that ended returns its final observation and waits for a reset.
     Step {
@@ -282,5 +300,8 @@ pub enum EnvReply {
         infos: Vec<String>,
     },
     Closed,
-    Error { code: EnvErrorCode, message: String },
+    Error {
+        code: EnvErrorCode,
+        message: String,
+    },
 }

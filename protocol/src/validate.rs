@@ -1,15 +1,15 @@
 //! Post-decode checks: every length against its shape fields, every float finite, every flag 0/1.
 
 use crate::{
-    codec::Kind, Command, Control, Dense, EnvReply, EnvRequest, EnvSpec, EpisodeStats, Hello, Message,
-    ObsNorm, PolicyParams, ProtocolError, Rollout, Space, Weights,
+    codec::Kind, Command, Control, Dense, EnvReply, EnvRequest, EnvSpec, EpisodeStats, Hello, Message, ObsNorm,
+    PolicyParams, ProtocolError, Rollout, Space, Weights,
 };
 
 /// Multiplies shape fields without overflow; a product that overflows cannot match any length.
 fn product(field: &'static str, dims: &[u32]) -> Result<u64, ProtocolError> {
-    dims.iter().try_fold(1u64, |acc, &d| acc.checked_mul(d as u64)).ok_or_else(|| {
-        ProtocolError::Invalid { field, reason: format!("shape {dims:?} overflows") }
-    })
+    dims.iter()
+        .try_fold(1u64, |acc, &d| acc.checked_mul(d as u64))
+        .ok_or_else(|| ProtocolError::Invalid { field, reason: format!("shape {dims:?} overflows") })
 }
 
 fn len_is<T>(field: &'static str, v: &[T], expected: u64) -> Result<(), ProtocolError> {
@@ -34,7 +34,11 @@ fn finite64(field: &'static str, v: &[f64]) -> Result<(), ProtocolError> {
 }
 
 fn finite_scalar(field: &'static str, x: f64) -> Result<(), ProtocolError> {
-    if x.is_finite() { Ok(()) } else { Err(ProtocolError::NonFinite { field, index: 0 }) }
+    if x.is_finite() {
+        Ok(())
+    } else {
+        Err(ProtocolError::NonFinite { field, index: 0 })
+    }
 }
 
 fn flags(field: &'static str, v: &[u8]) -> Result<(), ProtocolError> {
@@ -153,10 +157,16 @@ fn obs_norm(n: &ObsNorm, obs_dim: u32) -> Result<(), ProtocolError> {
         return Err(ProtocolError::Invalid { field: "obs_norm.var", reason: format!("element {i} is negative") });
     }
     if !(n.eps.is_finite() && n.eps > 0.0) {
-        return Err(ProtocolError::Invalid { field: "obs_norm.eps", reason: format!("{} is not a positive number", n.eps) });
+        return Err(ProtocolError::Invalid {
+            field: "obs_norm.eps",
+            reason: format!("{} is not a positive number", n.eps),
+        });
     }
     if !(n.clip.is_finite() && n.clip > 0.0) {
-        return Err(ProtocolError::Invalid { field: "obs_norm.clip", reason: format!("{} is not a positive number", n.clip) });
+        return Err(ProtocolError::Invalid {
+            field: "obs_norm.clip",
+            reason: format!("{} is not a positive number", n.clip),
+        });
     }
     Ok(())
 }
@@ -174,7 +184,9 @@ impl Message for Weights {
         match (&self.explore, self.method) {
             (Some(p), _) => policy("explore", p, self.obs_dim, self.act_dim),
             (None, crate::Method::M1) => Ok(()),
-            (None, m) => Err(ProtocolError::Invalid { field: "explore", reason: format!("{m:?} needs an exploration policy") }),
+            (None, m) => {
+                Err(ProtocolError::Invalid { field: "explore", reason: format!("{m:?} needs an exploration policy") })
+            }
         }
     }
 }
@@ -185,7 +197,10 @@ impl Message for EpisodeStats {
         finite_scalar("episode_return", self.episode_return)?;
         finite_scalar("exploit_share", self.exploit_share as f64)?;
         if !(0.0..=1.0).contains(&self.exploit_share) {
-            return Err(ProtocolError::Invalid { field: "exploit_share", reason: format!("{} is outside [0, 1]", self.exploit_share) });
+            return Err(ProtocolError::Invalid {
+                field: "exploit_share",
+                reason: format!("{} is outside [0, 1]", self.exploit_share),
+            });
         }
         Ok(())
     }
@@ -213,7 +228,10 @@ fn space(field: &'static str, s: &Space) -> Result<(), ProtocolError> {
             }
             let size = product(field, shape)?;
             if size > MAX_SPACE_SIZE {
-                return Err(ProtocolError::Invalid { field, reason: format!("Box of {size} elements exceeds {MAX_SPACE_SIZE}") });
+                return Err(ProtocolError::Invalid {
+                    field,
+                    reason: format!("Box of {size} elements exceeds {MAX_SPACE_SIZE}"),
+                });
             }
             len_is("space.low", low, size)?;
             len_is("space.high", high, size)?;
@@ -224,7 +242,10 @@ fn space(field: &'static str, s: &Space) -> Result<(), ProtocolError> {
                 }
             }
             if let Some(i) = low.iter().zip(high).position(|(l, h)| l > h) {
-                return Err(ProtocolError::Invalid { field, reason: format!("low[{i}] = {} exceeds high[{i}] = {}", low[i], high[i]) });
+                return Err(ProtocolError::Invalid {
+                    field,
+                    reason: format!("low[{i}] = {} exceeds high[{i}] = {}", low[i], high[i]),
+                });
             }
             Ok(())
         }

@@ -20,7 +20,12 @@ fn roundtrip(m: &EnvReply) -> Result<EnvReply, ProtocolError> {
 
 #[test]
 fn infinite_box_bounds_travel_but_nan_bounds_are_refused() {
-    let inf = spec(Space::Box { shape: vec![2], dtype: Dtype::Float64, low: vec![f64::NEG_INFINITY; 2], high: vec![f64::INFINITY; 2] });
+    let inf = spec(Space::Box {
+        shape: vec![2],
+        dtype: Dtype::Float64,
+        low: vec![f64::NEG_INFINITY; 2],
+        high: vec![f64::INFINITY; 2],
+    });
     assert_eq!(roundtrip(&inf).unwrap(), inf);
     let nan = spec(Space::Box { shape: vec![2], dtype: Dtype::Float64, low: vec![0.0, f64::NAN], high: vec![1.0; 2] });
     assert_eq!(roundtrip(&nan).unwrap_err(), ProtocolError::NonFinite { field: "space.low", index: 1 });
@@ -72,7 +77,10 @@ fn replies_must_agree_with_their_shape_fields() {
 #[test]
 fn requests_with_nan_actions_or_bad_masks_are_refused() {
     let step = EnvRequest::Step { session: 3, actions: vec![0.5, f64::INFINITY] };
-    assert_eq!(decode::<EnvRequest>(&encode(&step)).unwrap_err(), ProtocolError::NonFinite { field: "actions", index: 1 });
+    assert_eq!(
+        decode::<EnvRequest>(&encode(&step)).unwrap_err(),
+        ProtocolError::NonFinite { field: "actions", index: 1 }
+    );
     let reset = EnvRequest::Reset { session: 3, seed: None, mask: vec![1, 3], options: String::new() };
     assert!(decode::<EnvRequest>(&encode(&reset)).is_err());
 }

@@ -9,8 +9,8 @@ fn finite() -> impl Strategy<Value = f32> {
 }
 
 fn rollout() -> impl Strategy<Value = Rollout> {
-    (1u32..5, 1u32..4, 1u32..6, 1u32..4, any::<u64>(), any::<u64>(), "[a-z0-9-]{1,12}")
-        .prop_flat_map(|(t, k, d, a, version, seq, actor)| {
+    (1u32..5, 1u32..4, 1u32..6, 1u32..4, any::<u64>(), any::<u64>(), "[a-z0-9-]{1,12}").prop_flat_map(
+        |(t, k, d, a, version, seq, actor)| {
             let steps = (t * k) as usize;
             (
                 prop::collection::vec(finite(), ((t + 1) * k * d) as usize),
@@ -43,7 +43,8 @@ fn rollout() -> impl Strategy<Value = Rollout> {
                         final_obs,
                     })
                 })
-        })
+        },
+    )
 }
 
 fn policy(obs: u32, act: u32) -> impl Strategy<Value = PolicyParams> {
@@ -77,7 +78,12 @@ fn weights() -> impl Strategy<Value = Weights> {
                     act_dim: a,
                     act_low: vec![-1.0; a as usize],
                     act_high: vec![1.0; a as usize],
-                    obs_norm: ObsNorm { mean: mean.clone(), var: mean.iter().map(|x| x.abs()).collect(), eps: 1e-8, clip: 10.0 },
+                    obs_norm: ObsNorm {
+                        mean: mean.clone(),
+                        var: mean.iter().map(|x| x.abs()).collect(),
+                        eps: 1e-8,
+                        clip: 10.0,
+                    },
                     plan: RolloutPlan { steps_per_chunk: 64, sync },
                     exploit,
                     explore: (method != Method::M1).then_some(explore),
@@ -133,8 +139,22 @@ fn a_million_mutated_messages_give_no_finding() {
     let corpus = fuzz::load_corpus(&[&golden.join("rust"), &golden.join("py")]).unwrap();
     assert!(corpus.len() >= 10, "golden corpus missing: {} files", corpus.len());
     let report = fuzz::run(&corpus, 0x5eed, 0..1_000_000, |_, _| {});
-    assert!(report.findings.is_empty(), "findings (rebuild with `--example fuzz -- --seed 24301 --show CASE`): {:?}", report.findings);
-    for class in ["ok", "short_header", "bad_magic", "unsupported_version", "unknown_kind", "malformed", "shape", "non_finite", "invalid"] {
+    assert!(
+        report.findings.is_empty(),
+        "findings (rebuild with `--example fuzz -- --seed 24301 --show CASE`): {:?}",
+        report.findings
+    );
+    for class in [
+        "ok",
+        "short_header",
+        "bad_magic",
+        "unsupported_version",
+        "unknown_kind",
+        "malformed",
+        "shape",
+        "non_finite",
+        "invalid",
+    ] {
         assert!(report.by_outcome.contains_key(class), "no {class} among {:?}", report.by_outcome);
     }
     assert!(report.by_mutator.len() == fuzz::MUTATORS.len(), "{:?}", report.by_mutator);
@@ -146,7 +166,9 @@ fn a_million_mutated_messages_give_no_finding() {
 fn the_fuzzer_reports_panics_and_rebuilds_cases() {
     let hook = std::panic::take_hook();
     std::panic::set_hook(Box::new(|_| {}));
-    let caught = std::panic::catch_unwind(|| fuzz::outcome_of(|_: &[u8]| -> Result<bool, ProtocolError> { panic!("boom") }, b"x"));
+    let caught = std::panic::catch_unwind(|| {
+        fuzz::outcome_of(|_: &[u8]| -> Result<bool, ProtocolError> { panic!("boom") }, b"x")
+    });
     std::panic::set_hook(hook);
     assert_eq!(caught.unwrap(), "panic");
     let corpus = vec![b"VALX\x01\x00\x01\x00abc".to_vec()];
@@ -171,7 +193,10 @@ fn refusals_name_what_is_wrong() {
     trailing.push(0);
     assert!(matches!(decode_any(&trailing), Err(ProtocolError::Malformed { .. })));
 
-    let mut r = match &golden::samples()[1].1 { AnyMessage::Rollout(r) => r.clone(), _ => unreachable!() };
+    let mut r = match &golden::samples()[1].1 {
+        AnyMessage::Rollout(r) => r.clone(),
+        _ => unreachable!(),
+    };
     r.rewards[2] = f32::NAN;
     assert_eq!(decode::<Rollout>(&encode(&r)), Err(ProtocolError::NonFinite { field: "rewards", index: 2 }));
     r.rewards[2] = 0.0;

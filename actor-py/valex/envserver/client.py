@@ -68,9 +68,16 @@ class EnvClient:
     Every call waits at most ``timeout`` seconds for the reply and then raises ``TimeoutError``
     naming the server; a refused request raises :class:`RemoteEnvError`."""
 
-    def __init__(self, name: str, connect: Sequence[str] = (DEFAULT_LISTEN,), run: str = DEFAULT_RUN,
-                 num_envs: int = 0, timeout: float = DEFAULT_TIMEOUT_S, zenoh_config: Optional[str] = None,
-                 client: Optional[str] = None):
+    def __init__(
+        self,
+        name: str,
+        connect: Sequence[str] = (DEFAULT_LISTEN,),
+        run: str = DEFAULT_RUN,
+        num_envs: int = 0,
+        timeout: float = DEFAULT_TIMEOUT_S,
+        zenoh_config: Optional[str] = None,
+        client: Optional[str] = None,
+    ):
         keys.check_name("run", run)
         keys.check_name("name", name)
         self.name, self.run, self.timeout = name, run, float(timeout)
@@ -94,9 +101,11 @@ class EnvClient:
         try:
             reply = self._zenoh.get(key, payload=p.encode(request), timeout=self.timeout).recv()
         except zenoh.ZError:  # the reply channel closed empty: no server answered in time
-            raise TimeoutError(f"no reply from env server {self.name!r} on {key} within {self.timeout:g} s "
-                               f"(is `valex serve-env --name {self.name}` running and reachable at "
-                               f"{list(self._connect)}?)") from None
+            raise TimeoutError(
+                f"no reply from env server {self.name!r} on {key} within {self.timeout:g} s "
+                f"(is `valex serve-env --name {self.name}` running and reachable at "
+                f"{list(self._connect)}?)"
+            ) from None
         ok = reply.ok is not None
         raw = (reply.ok if ok else reply.err).payload.to_bytes()
         try:
@@ -106,29 +115,38 @@ class EnvClient:
         if isinstance(msg, p.EnvError):
             raise RemoteEnvError(msg.code, msg.message)
         if not isinstance(msg, expect):
-            raise RemoteEnvError(p.EnvErrorCode.BAD_REQUEST, f"{key} answered {type(msg).__name__}, not {expect.__name__}")
+            raise RemoteEnvError(
+                p.EnvErrorCode.BAD_REQUEST, f"{key} answered {type(msg).__name__}, not {expect.__name__}"
+            )
         return msg
 
     def _check(self, msg) -> None:
         if msg.num_envs != self.num_envs or msg.obs_size != p.space_flat_size(self.spec.observation_space):
-            raise RemoteEnvError(p.EnvErrorCode.BAD_REQUEST,
-                                 f"reply of {msg.num_envs} x {msg.obs_size} observations does not match the session's spec")
+            raise RemoteEnvError(
+                p.EnvErrorCode.BAD_REQUEST,
+                f"reply of {msg.num_envs} x {msg.obs_size} observations does not match the session's spec",
+            )
 
     def _infos(self, msg) -> list:
         """The replies' info dicts; anything else from a server is its fault, named."""
         try:
             infos = [json.loads(i) for i in msg.infos]
         except json.JSONDecodeError as e:
-            raise RemoteEnvError(p.EnvErrorCode.BAD_REQUEST, f"env server {self.name!r} sent an info that is not JSON: {e}") from None
+            raise RemoteEnvError(
+                p.EnvErrorCode.BAD_REQUEST, f"env server {self.name!r} sent an info that is not JSON: {e}"
+            ) from None
         if not all(isinstance(i, dict) for i in infos):
-            raise RemoteEnvError(p.EnvErrorCode.BAD_REQUEST, f"env server {self.name!r} sent an info that is not a JSON object")
+            raise RemoteEnvError(
+                p.EnvErrorCode.BAD_REQUEST, f"env server {self.name!r} sent an info that is not a JSON object"
+            )
         return infos
 
     def reset(self, seed: Optional[int] = None, mask=None, options: Optional[dict] = None):
         """``(obs (K, obs size) f64, infos)``; env i gets ``seed + i``; with ``mask`` only those envs reset."""
         mask = np.zeros(0, np.uint8) if mask is None else np.asarray(mask, np.uint8)
-        msg = self._call("reset", p.EnvReset(self._sid(), seed, mask, json.dumps(options) if options else ""),
-                         p.EnvResetReply)
+        msg = self._call(
+            "reset", p.EnvReset(self._sid(), seed, mask, json.dumps(options) if options else ""), p.EnvResetReply
+        )
         self._check(msg)
         return msg.obs, self._infos(msg)
 
@@ -136,11 +154,12 @@ class EnvClient:
         """``(obs, rewards, terminated, truncated, infos)`` for ``(K, action size)`` actions."""
         a = np.asarray(actions, np.float64).reshape(-1)
         if a.size != self.num_envs * self._act_size:
-            raise ValueError(f"expected {self.num_envs} x {self._act_size} action values for {self.action_space}, got {a.size}")
+            raise ValueError(
+                f"expected {self.num_envs} x {self._act_size} action values for {self.action_space}, got {a.size}"
+            )
         msg = self._call("step", p.EnvStep(self._sid(), a), p.EnvStepReply)
         self._check(msg)
-        return (msg.obs, msg.rewards, msg.terminated.astype(bool), msg.truncated.astype(bool),
-                self._infos(msg))
+        return (msg.obs, msg.rewards, msg.terminated.astype(bool), msg.truncated.astype(bool), self._infos(msg))
 
     def _sid(self) -> int:
         if self._session_id is None:
@@ -166,10 +185,22 @@ class RemoteEnv(gym.Env):
 
     metadata = {"render_modes": []}
 
-    def __init__(self, name: str, connect: Any = DEFAULT_LISTEN, run: str = DEFAULT_RUN,
-                 timeout: float = DEFAULT_TIMEOUT_S, zenoh_config: Optional[str] = None):
-        self._client = EnvClient(name, [connect] if isinstance(connect, str) else list(connect), run, num_envs=1,
-                                 timeout=timeout, zenoh_config=zenoh_config)
+    def __init__(
+        self,
+        name: str,
+        connect: Any = DEFAULT_LISTEN,
+        run: str = DEFAULT_RUN,
+        timeout: float = DEFAULT_TIMEOUT_S,
+        zenoh_config: Optional[str] = None,
+    ):
+        self._client = EnvClient(
+            name,
+            [connect] if isinstance(connect, str) else list(connect),
+            run,
+            num_envs=1,
+            timeout=timeout,
+            zenoh_config=zenoh_config,
+        )
         self.observation_space = self._client.observation_space
         self.action_space = self._client.action_space
         self.remote_env_id = self._client.spec.env_id

@@ -22,25 +22,51 @@ log = logging.getLogger("valex.serve-env")
 
 
 def add_parser(sub) -> None:
-    sp = sub.add_parser("serve-env", help="serve a Gymnasium environment over zenoh (clients: valex.RemoteEnv, "
-                                          "valex-learner eval --remote-env)",
-                        description="Serves a Gymnasium environment over zenoh queryables on "
-                                    "valex/<run>/env/<name>/{spec,reset,step,close}: each client opens a session "
-                                    "with its own env instances, then resets and steps them.")
-    sp.add_argument("--env", required=True, metavar="ID", help="Gymnasium id, e.g. Hopper-v5 or valex/RoundaboutOneCar-v0")
-    sp.add_argument("--name", required=True, metavar="NAME", help="name clients ask for (key valex/<run>/env/<NAME>/...)")
-    sp.add_argument("--num-envs", type=int, default=1, metavar="K", help="envs per session, stepped as one batch: "
-                                                                         "the default and the most a client may ask for (default 1)")
+    sp = sub.add_parser(
+        "serve-env",
+        help="serve a Gymnasium environment over zenoh (clients: valex.RemoteEnv, valex-learner eval --remote-env)",
+        description="Serves a Gymnasium environment over zenoh queryables on "
+        "valex/<run>/env/<name>/{spec,reset,step,close}: each client opens a session "
+        "with its own env instances, then resets and steps them.",
+    )
+    sp.add_argument(
+        "--env", required=True, metavar="ID", help="Gymnasium id, e.g. Hopper-v5 or valex/RoundaboutOneCar-v0"
+    )
+    sp.add_argument(
+        "--name", required=True, metavar="NAME", help="name clients ask for (key valex/<run>/env/<NAME>/...)"
+    )
+    sp.add_argument(
+        "--num-envs",
+        type=int,
+        default=1,
+        metavar="K",
+        help="envs per session, stepped as one batch: the default and the most a client may ask for (default 1)",
+    )
     sp.add_argument("--run", default=DEFAULT_RUN, help=f"key namespace valex/<run>/... (default {DEFAULT_RUN!r})")
-    sp.add_argument("--listen", action="append", metavar="ENDPOINT",
-                    help=f"serve directly on this endpoint (router mode; default {DEFAULT_LISTEN} unless --connect)")
-    sp.add_argument("--connect", action="append", metavar="ENDPOINT",
-                    help="join a learner or zenohd router as a client instead, e.g. tcp/10.0.0.5:7447")
+    sp.add_argument(
+        "--listen",
+        action="append",
+        metavar="ENDPOINT",
+        help=f"serve directly on this endpoint (router mode; default {DEFAULT_LISTEN} unless --connect)",
+    )
+    sp.add_argument(
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help="join a learner or zenohd router as a client instead, e.g. tcp/10.0.0.5:7447",
+    )
     sp.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 config file (TLS, access control, ...)")
     sp.add_argument("--max-sessions", type=int, default=8, help="sessions open at once; more are refused (default 8)")
-    sp.add_argument("--session-timeout", type=float, default=300.0, metavar="SECONDS",
-                    help="close a session idle this long: its client is gone (default 300)")
-    sp.add_argument("--max-request-bytes", type=int, default=16 << 20, help="larger requests are refused (default 16 MiB)")
+    sp.add_argument(
+        "--session-timeout",
+        type=float,
+        default=300.0,
+        metavar="SECONDS",
+        help="close a session idle this long: its client is gone (default 300)",
+    )
+    sp.add_argument(
+        "--max-request-bytes", type=int, default=16 << 20, help="larger requests are refused (default 16 MiB)"
+    )
     sp.add_argument("--env-kwargs", default="{}", metavar="JSON", help="keyword arguments for gymnasium.make, as JSON")
     sp.set_defaults(func=run)
 
@@ -51,7 +77,7 @@ def serve(session: zenoh.Session, server: EnvServer, run: str, stop: threading.E
     prefix = keys.env(run, server.name, "")
 
     def on_query(query) -> None:
-        op = str(query.key_expr)[len(prefix):]
+        op = str(query.key_expr)[len(prefix) :]
         payload = query.payload.to_bytes() if query.payload is not None else b""
         with lock:
             ok, reply = server.handle(op, payload)
@@ -63,8 +89,15 @@ def serve(session: zenoh.Session, server: EnvServer, run: str, stop: threading.E
         query.drop()  # sends the final message now, not when the object is collected
 
     queryable = session.declare_queryable(prefix + "*", on_query)
-    log.info("serving %s as %r (%d env(s) per session, at most %d sessions) on %s{spec,reset,step,close}%s",
-             server.env_id, server.name, server.num_envs, server.max_sessions, prefix, where)
+    log.info(
+        "serving %s as %r (%d env(s) per session, at most %d sessions) on %s{spec,reset,step,close}%s",
+        server.env_id,
+        server.name,
+        server.num_envs,
+        server.max_sessions,
+        prefix,
+        where,
+    )
     try:
         while not stop.wait(min(1.0, server.session_timeout / 4)):
             with lock:
@@ -86,8 +119,9 @@ def run(args) -> int:
         env_kwargs = json.loads(args.env_kwargs)
     except json.JSONDecodeError as e:
         raise ValueError(f"--env-kwargs is not JSON: {e}") from None
-    server = EnvServer(args.env, args.name, args.num_envs, args.max_sessions, args.session_timeout,
-                       args.max_request_bytes, env_kwargs)
+    server = EnvServer(
+        args.env, args.name, args.num_envs, args.max_sessions, args.session_timeout, args.max_request_bytes, env_kwargs
+    )
     if args.connect:
         session = open_session(args.connect, mode="client", config_file=args.zenoh_config)
         where = f"connected to {args.connect}"

@@ -55,14 +55,28 @@ class Session:
 
 
 class EnvServer:
-    def __init__(self, env_id: str, name: str, num_envs: int = 1, max_sessions: int = 8,
-                 session_timeout: float = 300.0, max_request_bytes: int = 16 << 20, env_kwargs: Optional[dict] = None):
+    def __init__(
+        self,
+        env_id: str,
+        name: str,
+        num_envs: int = 1,
+        max_sessions: int = 8,
+        session_timeout: float = 300.0,
+        max_request_bytes: int = 16 << 20,
+        env_kwargs: Optional[dict] = None,
+    ):
         if num_envs < 1 or max_sessions < 1 or session_timeout <= 0 or max_request_bytes < p.HEADER_LEN:
-            raise ValueError(f"--num-envs {num_envs} / --max-sessions {max_sessions}: both must be at least 1; "
-                             f"--session-timeout {session_timeout} / --max-request-bytes {max_request_bytes}: "
-                             f"positive, the latter at least {p.HEADER_LEN}")
+            raise ValueError(
+                f"--num-envs {num_envs} / --max-sessions {max_sessions}: both must be at least 1; "
+                f"--session-timeout {session_timeout} / --max-request-bytes {max_request_bytes}: "
+                f"positive, the latter at least {p.HEADER_LEN}"
+            )
         self.env_id, self.name, self.num_envs = env_id, name, num_envs
-        self.max_sessions, self.session_timeout, self.max_request_bytes = max_sessions, session_timeout, max_request_bytes
+        self.max_sessions, self.session_timeout, self.max_request_bytes = (
+            max_sessions,
+            session_timeout,
+            max_request_bytes,
+        )
         self.env_kwargs = dict(env_kwargs or {})
         self.sessions: dict[int, Session] = {}
         self.refused: dict[p.EnvErrorCode, int] = {}  # per code, since the server started
@@ -124,15 +138,19 @@ class EnvServer:
             raise RequestError(p.EnvErrorCode.BAD_REQUEST, f"unknown operation {op!r}: use one of {', '.join(OPS)}")
         size = len(memoryview(payload))
         if size > self.max_request_bytes:
-            raise RequestError(p.EnvErrorCode.TOO_LARGE,
-                               f"request of {size} bytes exceeds this server's limit of {self.max_request_bytes}")
+            raise RequestError(
+                p.EnvErrorCode.TOO_LARGE,
+                f"request of {size} bytes exceeds this server's limit of {self.max_request_bytes}",
+            )
         try:
             req = p.decode_any(payload, self.max_request_bytes)
         except p.ProtocolError as e:
             raise RequestError(p.EnvErrorCode.BAD_REQUEST, str(e)) from None
         if not isinstance(req, OPS[op]):
-            raise RequestError(p.EnvErrorCode.BAD_REQUEST, f"{type(req).__name__} sent to the {op!r} key, "
-                                                           f"which takes {OPS[op].__name__}")
+            raise RequestError(
+                p.EnvErrorCode.BAD_REQUEST,
+                f"{type(req).__name__} sent to the {op!r} key, which takes {OPS[op].__name__}",
+            )
         if isinstance(req, p.EnvOpen):
             return self._open(req)
         s = self._session(req.session)
@@ -147,21 +165,27 @@ class EnvServer:
     def _session(self, sid: int) -> Session:
         s = self.sessions.get(sid)
         if s is None:
-            raise RequestError(p.EnvErrorCode.UNKNOWN_SESSION,
-                               f"session {sid:#x} is not open on {self.server} (closed, timed out after "
-                               f"{self.session_timeout:g} s idle, or never opened)")
+            raise RequestError(
+                p.EnvErrorCode.UNKNOWN_SESSION,
+                f"session {sid:#x} is not open on {self.server} (closed, timed out after "
+                f"{self.session_timeout:g} s idle, or never opened)",
+            )
         return s
 
     def _open(self, req: p.EnvOpen) -> p.EnvSpec:
         self.reap()
         if len(self.sessions) >= self.max_sessions:
-            raise RequestError(p.EnvErrorCode.SESSION_LIMIT,
-                               f"{self.server} has {len(self.sessions)} sessions open, its limit "
-                               f"(--max-sessions {self.max_sessions}); close one or wait for an idle one to time out")
+            raise RequestError(
+                p.EnvErrorCode.SESSION_LIMIT,
+                f"{self.server} has {len(self.sessions)} sessions open, its limit "
+                f"(--max-sessions {self.max_sessions}); close one or wait for an idle one to time out",
+            )
         k = req.num_envs or self.num_envs
         if k > self.num_envs:
-            raise RequestError(p.EnvErrorCode.BAD_REQUEST,
-                               f"{k} envs asked for; this server opens at most {self.num_envs} per session (--num-envs)")
+            raise RequestError(
+                p.EnvErrorCode.BAD_REQUEST,
+                f"{k} envs asked for; this server opens at most {self.num_envs} per session (--num-envs)",
+            )
         envs = []
         try:
             for _ in range(k):
@@ -172,7 +196,9 @@ class EnvServer:
             raise RequestError(p.EnvErrorCode.ENV_FAILURE, f"making {self.env_id}: {e}") from None
         sid = secrets.randbits(63) | 1
         self.sessions[sid] = Session(sid, req.client, envs, np.zeros((k, self.obs_size)), np.zeros(k, bool))
-        log.info("session %#x opened for %s: %d x %s (%d open)", sid, req.client or "?", k, self.env_id, len(self.sessions))
+        log.info(
+            "session %#x opened for %s: %d x %s (%d open)", sid, req.client or "?", k, self.env_id, len(self.sessions)
+        )
         return p.EnvSpec(sid, self.env_id, k, self.wire_obs, self.wire_act, self.max_episode_steps, self.server)
 
     def _reset(self, s: Session, req: p.EnvReset) -> p.EnvResetReply:
@@ -185,7 +211,9 @@ class EnvServer:
         except json.JSONDecodeError as e:
             raise RequestError(p.EnvErrorCode.BAD_REQUEST, f"options are not JSON: {e}") from None
         if options is not None and not isinstance(options, dict):
-            raise RequestError(p.EnvErrorCode.BAD_REQUEST, f"options must be a JSON object, not {type(options).__name__}")
+            raise RequestError(
+                p.EnvErrorCode.BAD_REQUEST, f"options must be a JSON object, not {type(options).__name__}"
+            )
         infos = ["{}"] * k
         for i in np.flatnonzero(mask):
             seed = None if req.seed is None else (req.seed + int(i)) % 2**64
@@ -193,7 +221,9 @@ class EnvServer:
                 obs, info = s.envs[i].reset(seed=seed, options=options)
             except Exception as e:
                 s.live[i] = False
-                raise RequestError(p.EnvErrorCode.ENV_FAILURE, f"env {i}: reset raised {type(e).__name__}: {e}") from None
+                raise RequestError(
+                    p.EnvErrorCode.ENV_FAILURE, f"env {i}: reset raised {type(e).__name__}: {e}"
+                ) from None
             s.obs[i] = self._observation(obs, i)
             s.live[i] = True
             infos[i] = spaces.info_json(info)
@@ -202,12 +232,16 @@ class EnvServer:
     def _step(self, s: Session, req: p.EnvStep) -> p.EnvStepReply:
         k = len(s.envs)
         if req.actions.size != k * self.act_size:
-            raise RequestError(p.EnvErrorCode.BAD_REQUEST,
-                               f"actions: expected {k} x {self.act_size} = {k * self.act_size} values "
-                               f"for {self.action_space}, got {req.actions.size}")
+            raise RequestError(
+                p.EnvErrorCode.BAD_REQUEST,
+                f"actions: expected {k} x {self.act_size} = {k * self.act_size} values "
+                f"for {self.action_space}, got {req.actions.size}",
+            )
         if not s.live.all():
-            raise RequestError(p.EnvErrorCode.NOT_RESET,
-                               f"envs {np.flatnonzero(~s.live).tolist()} have no episode running: reset them first")
+            raise RequestError(
+                p.EnvErrorCode.NOT_RESET,
+                f"envs {np.flatnonzero(~s.live).tolist()} have no episode running: reset them first",
+            )
         rows = req.actions.reshape(k, self.act_size)
         for i in range(k):
             try:
@@ -220,7 +254,9 @@ class EnvServer:
                 obs, r, te, tr, info = env.step(spaces.value_of(self.action_space, rows[i]))
             except Exception as e:
                 s.live[i] = False
-                raise RequestError(p.EnvErrorCode.ENV_FAILURE, f"env {i}: step raised {type(e).__name__}: {e}") from None
+                raise RequestError(
+                    p.EnvErrorCode.ENV_FAILURE, f"env {i}: step raised {type(e).__name__}: {e}"
+                ) from None
             s.obs[i] = self._observation(obs, i)
             if not np.isfinite(r):
                 s.live[i] = False
@@ -234,8 +270,10 @@ class EnvServer:
     def _observation(self, obs, i: int) -> np.ndarray:
         row = spaces.flat_value(obs)
         if row.size != self.obs_size or not np.isfinite(row).all():
-            raise RequestError(p.EnvErrorCode.ENV_FAILURE,
-                               f"env {i}: observation of {row.size} values (space: {self.obs_size}) or not finite")
+            raise RequestError(
+                p.EnvErrorCode.ENV_FAILURE,
+                f"env {i}: observation of {row.size} values (space: {self.obs_size}) or not finite",
+            )
         return row
 
     # ------------------------------------------------------------------ lifetime

@@ -12,8 +12,13 @@ import numpy as np
 
 from .. import protocol as p
 
-_DTYPES = {np.dtype(np.float32): p.Dtype.FLOAT32, np.dtype(np.float64): p.Dtype.FLOAT64,
-           np.dtype(np.uint8): p.Dtype.UINT8, np.dtype(np.int32): p.Dtype.INT32, np.dtype(np.int64): p.Dtype.INT64}
+_DTYPES = {
+    np.dtype(np.float32): p.Dtype.FLOAT32,
+    np.dtype(np.float64): p.Dtype.FLOAT64,
+    np.dtype(np.uint8): p.Dtype.UINT8,
+    np.dtype(np.int32): p.Dtype.INT32,
+    np.dtype(np.int64): p.Dtype.INT64,
+}
 _NUMPY = {v: k for k, v in _DTYPES.items()}
 
 
@@ -21,10 +26,15 @@ def to_wire(space: gym.Space, what: str) -> p.Space:
     """The message form of a Gymnasium space; ``ValueError`` for the kinds the server does not serve."""
     if isinstance(space, gym.spaces.Box):
         if space.dtype not in _DTYPES:
-            raise ValueError(f"{what} {space} has dtype {space.dtype}; served Box dtypes: "
-                             f"{', '.join(str(d) for d in _DTYPES)}")
-        return p.BoxSpace(tuple(int(d) for d in space.shape), _DTYPES[space.dtype],
-                          np.asarray(space.low, np.float64).ravel(), np.asarray(space.high, np.float64).ravel())
+            raise ValueError(
+                f"{what} {space} has dtype {space.dtype}; served Box dtypes: {', '.join(str(d) for d in _DTYPES)}"
+            )
+        return p.BoxSpace(
+            tuple(int(d) for d in space.shape),
+            _DTYPES[space.dtype],
+            np.asarray(space.low, np.float64).ravel(),
+            np.asarray(space.high, np.float64).ravel(),
+        )
     if isinstance(space, gym.spaces.Discrete):
         return p.DiscreteSpace(int(space.n), int(space.start))
     raise ValueError(f"{what} {space} is neither a Box nor a Discrete space: the env server serves those two")
@@ -34,8 +44,12 @@ def from_wire(space: p.Space) -> gym.Space:
     """The Gymnasium space a message describes (the server's own, bounds and dtype bit for bit)."""
     if isinstance(space, p.BoxSpace):
         dtype = _NUMPY[space.dtype]
-        return gym.spaces.Box(np.asarray(space.low).reshape(space.shape).astype(dtype),
-                              np.asarray(space.high).reshape(space.shape).astype(dtype), space.shape, dtype)
+        return gym.spaces.Box(
+            np.asarray(space.low).reshape(space.shape).astype(dtype),
+            np.asarray(space.high).reshape(space.shape).astype(dtype),
+            space.shape,
+            dtype,
+        )
     return gym.spaces.Discrete(space.n, start=space.start)
 
 
@@ -58,7 +72,9 @@ def check_action(space: gym.Space, row: np.ndarray, env_index: int) -> None:
     if isinstance(space, gym.spaces.Discrete):
         a = row[0]
         if a != math.floor(a) or not space.start <= a < space.start + space.n:
-            raise ValueError(f"env {env_index}: action {a} is not an integer in [{space.start}, {space.start + space.n})")
+            raise ValueError(
+                f"env {env_index}: action {a} is not an integer in [{space.start}, {space.start + space.n})"
+            )
     elif np.issubdtype(space.dtype, np.integer):
         info = np.iinfo(space.dtype)  # outside it, the cast to the space's dtype would wrap around
         if np.any(row != np.floor(row)) or np.any(row < info.min) or np.any(row > info.max):

@@ -80,12 +80,23 @@ class _Writer:
     def raw(self, fmt: str, *v):
         self.parts.append(_struct(fmt).pack(*v))
 
-    def u8(self, v): self.raw("B", v)
-    def u32(self, v): self.raw("I", v)
-    def u64(self, v): self.raw("Q", v)
-    def f32(self, v): self.raw("f", v)
-    def f64(self, v): self.raw("d", v)
-    def bool(self, v): self.raw("B", 1 if v else 0)
+    def u8(self, v):
+        self.raw("B", v)
+
+    def u32(self, v):
+        self.raw("I", v)
+
+    def u64(self, v):
+        self.raw("Q", v)
+
+    def f32(self, v):
+        self.raw("f", v)
+
+    def f64(self, v):
+        self.raw("d", v)
+
+    def bool(self, v):
+        self.raw("B", 1 if v else 0)
 
     def str(self, s: str):
         b = s.encode("utf-8")
@@ -128,7 +139,7 @@ class _Reader:
     def _take(self, n: int) -> memoryview:
         if n > len(self.buf) - self.pos:
             raise self._bad(f"needs {n} more bytes at offset {self.pos}, {len(self.buf) - self.pos} remain")
-        v = self.buf[self.pos:self.pos + n]
+        v = self.buf[self.pos : self.pos + n]
         self.pos += n
         return v
 
@@ -136,11 +147,20 @@ class _Reader:
         st = _struct(fmt)
         return st.unpack_from(self._take(st.size))[0]
 
-    def u8(self): return self.raw("B")
-    def u32(self): return self.raw("I")
-    def u64(self): return self.raw("Q")
-    def f32(self): return self.raw("f")
-    def f64(self): return self.raw("d")
+    def u8(self):
+        return self.raw("B")
+
+    def u32(self):
+        return self.raw("I")
+
+    def u64(self):
+        return self.raw("Q")
+
+    def f32(self):
+        return self.raw("f")
+
+    def f64(self):
+        return self.raw("d")
 
     def bool(self):
         v = self.u8()
@@ -162,7 +182,8 @@ class _Reader:
         # A view, not a copy: decoded arrays share the received buffer (read-only for bytes).
         return np.frombuffer(self._take(n * dtype.itemsize), dtype=dtype)
 
-    def i64(self): return self.raw("q")
+    def i64(self):
+        return self.raw("q")
 
     def strs(self):
         n = self.u64()
@@ -193,37 +214,68 @@ class _Reader:
 
 
 def _w_hello(w: _Writer, m: Hello):
-    w.str(m.actor_id); w.str(m.env_id); w.u32(m.num_envs); w.u32(m.obs_dim); w.u32(m.act_dim)
-    w.array(m.act_low, F32); w.array(m.act_high, F32); w.u64(m.seed); w.str(m.host); w.u32(m.pid)
+    w.str(m.actor_id)
+    w.str(m.env_id)
+    w.u32(m.num_envs)
+    w.u32(m.obs_dim)
+    w.u32(m.act_dim)
+    w.array(m.act_low, F32)
+    w.array(m.act_high, F32)
+    w.u64(m.seed)
+    w.str(m.host)
+    w.u32(m.pid)
     w.str(m.software)
 
 
 def _r_hello(r: _Reader) -> Hello:
-    return Hello(actor_id=r.str(), env_id=r.str(), num_envs=r.u32(), obs_dim=r.u32(), act_dim=r.u32(),
-                 act_low=r.array(F32), act_high=r.array(F32), seed=r.u64(), host=r.str(), pid=r.u32(),
-                 software=r.str())
-
-
+    return Hello(
+        actor_id=r.str(),
+        env_id=r.str(),
+        num_envs=r.u32(),
+        obs_dim=r.u32(),
+        act_dim=r.u32(),
+        act_low=r.array(F32),
+        act_high=r.array(F32),
+        seed=r.u64(),
+        host=r.str(),
+        pid=r.u32(),
+        software=r.str(),
+    )
 
 
 def _w_rollout(w: _Writer, m: Rollout):
-    w.str(m.actor_id); w.u64(m.policy_version); w.u64(m.chunk_seq)
-    w.u32(m.t); w.u32(m.k); w.u32(m.obs_dim); w.u32(m.act_dim)
+    w.str(m.actor_id)
+    w.u64(m.policy_version)
+    w.u64(m.chunk_seq)
+    w.u32(m.t)
+    w.u32(m.k)
+    w.u32(m.obs_dim)
+    w.u32(m.act_dim)
     for name, dtype in ROLLOUT_ARRAYS:
         w.array(getattr(m, name), dtype)
 
 
 def _r_rollout(r: _Reader) -> Rollout:
-    head = dict(actor_id=r.str(), policy_version=r.u64(), chunk_seq=r.u64(), t=r.u32(), k=r.u32(),
-                obs_dim=r.u32(), act_dim=r.u32())
+    head = dict(
+        actor_id=r.str(),
+        policy_version=r.u64(),
+        chunk_seq=r.u64(),
+        t=r.u32(),
+        k=r.u32(),
+        obs_dim=r.u32(),
+        act_dim=r.u32(),
+    )
     return Rollout(**head, **{name: r.array(dtype) for name, dtype in ROLLOUT_ARRAYS})
 
 
 def _w_policy(w: _Writer, p: PolicyParams):
     w.u64(len(p.layers))
     for d in p.layers:
-        w.u32(d.in_dim); w.u32(d.out_dim); w.u32(int(d.activation))
-        w.array(d.weight, F32); w.array(d.bias, F32)
+        w.u32(d.in_dim)
+        w.u32(d.out_dim)
+        w.u32(int(d.activation))
+        w.array(d.weight, F32)
+        w.array(d.bias, F32)
     w.array(p.log_std, F32)
 
 
@@ -231,17 +283,30 @@ def _r_policy(r: _Reader) -> PolicyParams:
     n = r.u64()
     if n > len(r.buf) - r.pos:  # each layer takes well over one byte
         raise r._bad(f"{n} layers overrun the payload")
-    layers = [Dense(in_dim=r.u32(), out_dim=r.u32(), activation=Activation(r.variant(3)),
-                    weight=r.array(F32), bias=r.array(F32)) for _ in range(n)]
+    layers = [
+        Dense(
+            in_dim=r.u32(), out_dim=r.u32(), activation=Activation(r.variant(3)), weight=r.array(F32), bias=r.array(F32)
+        )
+        for _ in range(n)
+    ]
     return PolicyParams(layers=layers, log_std=r.array(F32))
 
 
 def _w_weights(w: _Writer, m: Weights):
-    w.u64(m.version); w.u32(int(m.method)); w.f32(m.lambda_); w.u32(m.obs_dim); w.u32(m.act_dim)
-    w.array(m.act_low, F32); w.array(m.act_high, F32)
+    w.u64(m.version)
+    w.u32(int(m.method))
+    w.f32(m.lambda_)
+    w.u32(m.obs_dim)
+    w.u32(m.act_dim)
+    w.array(m.act_low, F32)
+    w.array(m.act_high, F32)
     n = m.obs_norm
-    w.array(n.mean, F32); w.array(n.var, F32); w.f32(n.eps); w.f32(n.clip)
-    w.u32(m.plan.steps_per_chunk); w.bool(m.plan.sync)
+    w.array(n.mean, F32)
+    w.array(n.var, F32)
+    w.f32(n.eps)
+    w.f32(n.clip)
+    w.u32(m.plan.steps_per_chunk)
+    w.bool(m.plan.sync)
     _w_policy(w, m.exploit)
     w.option(m.explore, lambda p: _w_policy(w, p))
 
@@ -256,19 +321,43 @@ def _r_weights(r: _Reader) -> Weights:
     plan = RolloutPlan(steps_per_chunk=r.u32(), sync=r.bool())
     exploit = _r_policy(r)
     explore = r.option(lambda: _r_policy(r))
-    return Weights(version=version, method=method, lambda_=lam, obs_dim=obs_dim, act_dim=act_dim,
-                   act_low=low, act_high=high, obs_norm=norm, plan=plan, exploit=exploit, explore=explore)
+    return Weights(
+        version=version,
+        method=method,
+        lambda_=lam,
+        obs_dim=obs_dim,
+        act_dim=act_dim,
+        act_low=low,
+        act_high=high,
+        obs_norm=norm,
+        plan=plan,
+        exploit=exploit,
+        explore=explore,
+    )
 
 
 def _w_episode(w: _Writer, m: EpisodeStats):
-    w.str(m.actor_id); w.u64(m.policy_version); w.u32(m.env_index); w.f64(m.episode_return)
-    w.u32(m.length); w.option(m.success, w.bool); w.f32(m.exploit_share); w.option(m.eval_request, w.u64)
+    w.str(m.actor_id)
+    w.u64(m.policy_version)
+    w.u32(m.env_index)
+    w.f64(m.episode_return)
+    w.u32(m.length)
+    w.option(m.success, w.bool)
+    w.f32(m.exploit_share)
+    w.option(m.eval_request, w.u64)
 
 
 def _r_episode(r: _Reader) -> EpisodeStats:
-    return EpisodeStats(actor_id=r.str(), policy_version=r.u64(), env_index=r.u32(),
-                        episode_return=r.f64(), length=r.u32(), success=r.option(r.bool),
-                        exploit_share=r.f32(), eval_request=r.option(r.u64))
+    return EpisodeStats(
+        actor_id=r.str(),
+        policy_version=r.u64(),
+        env_index=r.u32(),
+        episode_return=r.f64(),
+        length=r.u32(),
+        success=r.option(r.bool),
+        exploit_share=r.f32(),
+        eval_request=r.option(r.u64),
+    )
 
 
 def _w_control(w: _Writer, m: Control):
@@ -277,11 +366,16 @@ def _w_control(w: _Writer, m: Control):
     if isinstance(c, Stop):
         w.u32(0)
     elif isinstance(c, Evaluate):
-        w.u32(1); w.u64(c.request_id); w.u32(c.episodes); w.u64(c.policy_version)
+        w.u32(1)
+        w.u64(c.request_id)
+        w.u32(c.episodes)
+        w.u64(c.policy_version)
     elif isinstance(c, Reject):
-        w.u32(2); w.str(c.reason)
+        w.u32(2)
+        w.str(c.reason)
     else:
-        w.u32(3); w.u64(c.policy_version)
+        w.u32(3)
+        w.u64(c.policy_version)
 
 
 def _r_control(r: _Reader) -> Control:
@@ -298,12 +392,17 @@ def _r_control(r: _Reader) -> Control:
 
 def _w_space(w: _Writer, sp: Space):
     if isinstance(sp, BoxSpace):
-        w.u32(0); w.u64(len(sp.shape))
+        w.u32(0)
+        w.u64(len(sp.shape))
         for d in sp.shape:
             w.u32(d)
-        w.u32(int(sp.dtype)); w.array(sp.low, F64); w.array(sp.high, F64)
+        w.u32(int(sp.dtype))
+        w.array(sp.low, F64)
+        w.array(sp.high, F64)
     else:
-        w.u32(1); w.u64(sp.n); w.raw("q", sp.start)
+        w.u32(1)
+        w.u64(sp.n)
+        w.raw("q", sp.start)
 
 
 def _r_space(r: _Reader) -> Space:
@@ -319,11 +418,16 @@ def _r_space(r: _Reader) -> Space:
 def _w_env_request(w: _Writer, m):
     w.u32(m.VARIANT)
     if isinstance(m, EnvOpen):
-        w.str(m.client); w.u32(m.num_envs)
+        w.str(m.client)
+        w.u32(m.num_envs)
     elif isinstance(m, EnvReset):
-        w.u64(m.session); w.option(m.seed, w.u64); w.array(m.mask, U8); w.str(m.options)
+        w.u64(m.session)
+        w.option(m.seed, w.u64)
+        w.array(m.mask, U8)
+        w.str(m.options)
     elif isinstance(m, EnvStep):
-        w.u64(m.session); w.array(m.actions, F64)
+        w.u64(m.session)
+        w.array(m.actions, F64)
     else:
         w.u64(m.session)
 
@@ -342,28 +446,55 @@ def _r_env_request(r: _Reader):
 def _w_env_reply(w: _Writer, m):
     w.u32(m.VARIANT)
     if isinstance(m, EnvSpec):
-        w.u64(m.session); w.str(m.env_id); w.u32(m.num_envs)
-        _w_space(w, m.observation_space); _w_space(w, m.action_space)
-        w.option(m.max_episode_steps, w.u32); w.str(m.server)
+        w.u64(m.session)
+        w.str(m.env_id)
+        w.u32(m.num_envs)
+        _w_space(w, m.observation_space)
+        _w_space(w, m.action_space)
+        w.option(m.max_episode_steps, w.u32)
+        w.str(m.server)
     elif isinstance(m, EnvResetReply):
-        w.u32(m.num_envs); w.u32(m.obs_size); w.array(m.obs, F64); w.strs(m.infos)
+        w.u32(m.num_envs)
+        w.u32(m.obs_size)
+        w.array(m.obs, F64)
+        w.strs(m.infos)
     elif isinstance(m, EnvStepReply):
-        w.u32(m.num_envs); w.u32(m.obs_size); w.array(m.obs, F64); w.array(m.rewards, F64)
-        w.array(m.terminated, U8); w.array(m.truncated, U8); w.strs(m.infos)
+        w.u32(m.num_envs)
+        w.u32(m.obs_size)
+        w.array(m.obs, F64)
+        w.array(m.rewards, F64)
+        w.array(m.terminated, U8)
+        w.array(m.truncated, U8)
+        w.strs(m.infos)
     elif isinstance(m, EnvError):
-        w.u32(int(m.code)); w.str(m.message)
+        w.u32(int(m.code))
+        w.str(m.message)
 
 
 def _r_env_reply(r: _Reader):
     v = r.variant(5)
     if v == 0:
-        return EnvSpec(session=r.u64(), env_id=r.str(), num_envs=r.u32(), observation_space=_r_space(r),
-                       action_space=_r_space(r), max_episode_steps=r.option(r.u32), server=r.str())
+        return EnvSpec(
+            session=r.u64(),
+            env_id=r.str(),
+            num_envs=r.u32(),
+            observation_space=_r_space(r),
+            action_space=_r_space(r),
+            max_episode_steps=r.option(r.u32),
+            server=r.str(),
+        )
     if v == 1:
         return EnvResetReply(num_envs=r.u32(), obs_size=r.u32(), obs=r.array(F64), infos=r.strs())
     if v == 2:
-        return EnvStepReply(num_envs=r.u32(), obs_size=r.u32(), obs=r.array(F64), rewards=r.array(F64),
-                            terminated=r.array(U8), truncated=r.array(U8), infos=r.strs())
+        return EnvStepReply(
+            num_envs=r.u32(),
+            obs_size=r.u32(),
+            obs=r.array(F64),
+            rewards=r.array(F64),
+            terminated=r.array(U8),
+            truncated=r.array(U8),
+            infos=r.strs(),
+        )
     if v == 3:
         return EnvClosed()
     return EnvError(code=EnvErrorCode(r.variant(6)), message=r.str())
@@ -401,7 +532,9 @@ def peek_header(payload) -> Kind:
         raise BadMagic(f"bad magic {magic.hex()}: not a valex message")
     version, raw = struct.unpack_from("<HH", buf, 4)
     if version != PROTOCOL_VERSION:
-        raise UnsupportedVersion(f"protocol version {version} is not supported (this side speaks version {PROTOCOL_VERSION})")
+        raise UnsupportedVersion(
+            f"protocol version {version} is not supported (this side speaks version {PROTOCOL_VERSION})"
+        )
     try:
         return Kind(raw)
     except ValueError:

@@ -26,8 +26,20 @@ from .errors import ProtocolError
 from .codec import decode_any, encode
 from .types import HEADER_LEN
 
-MUTATORS = ("bit_flip", "byte_set", "truncate", "extend", "length_field", "u32_field", "float_poison",
-            "splice", "delete_range", "duplicate_range", "header", "random")
+MUTATORS = (
+    "bit_flip",
+    "byte_set",
+    "truncate",
+    "extend",
+    "length_field",
+    "u32_field",
+    "float_poison",
+    "splice",
+    "delete_range",
+    "duplicate_range",
+    "header",
+    "random",
+)
 FINDINGS = ("crash", "noncanonical")
 _M64 = (1 << 64) - 1
 _FNV_OFFSET, _FNV_PRIME = 0xCBF29CE484222325, 0x100000001B3
@@ -76,7 +88,7 @@ def load_corpus(dirs) -> list:
 
 
 def _u64(b, i) -> int:
-    return int.from_bytes(b[i:i + 8], "little")
+    return int.from_bytes(b[i : i + 8], "little")
 
 
 def _length_spots(b: bytearray) -> np.ndarray:
@@ -114,7 +126,7 @@ def _mutate(m: int, b: bytearray, corpus: list, rng: Rng) -> bytearray:
                 c = rng.below(6)
                 b[i] = rng.byte() if c == 5 else (0x00, 0x01, 0x7F, 0x80, 0xFF)[c]
     elif m == 2 and n > 0:
-        del b[rng.below(n):]
+        del b[rng.below(n) :]
     elif m == 3:
         b += rng.bytes(1 + rng.below(32))
     elif m == 4:
@@ -126,21 +138,21 @@ def _mutate(m: int, b: bytearray, corpus: list, rng: Rng) -> bytearray:
             new = (0, v + 1, v - 1, v * 2, _M64, 1 << 32, None, n - i)[c]
             if c == 6:
                 new = (1 << 62) | (rng.next() >> 2)
-            b[i:i + 8] = (new & _M64).to_bytes(8, "little")
+            b[i : i + 8] = (new & _M64).to_bytes(8, "little")
     elif m == 5 and n >= 4:
         i = rng.below(n - 3)
         c = rng.below(7)
         v = rng.next() & 0xFFFFFFFF if c == 6 else (0, 1, 2, 0xFFFFFFFF, 0x80000000, 0x10000)[c]
-        b[i:i + 4] = v.to_bytes(4, "little")
+        b[i : i + 4] = v.to_bytes(4, "little")
     elif m == 6 and n >= 4:
         c = rng.below(7)
         if c == 6 and n >= 8:
             i = rng.below(n - 7)
-            b[i:i + 8] = struct.pack("<d", float("nan"))
+            b[i : i + 8] = struct.pack("<d", float("nan"))
         elif c < 6:
             i = rng.below(n - 3)
             bits = (0x7FC00000, 0x7F800000, 0xFF800000, 0x80000000, 0x00000001, 0x7F7FFFFF)[c]
-            b[i:i + 4] = bits.to_bytes(4, "little")
+            b[i : i + 4] = bits.to_bytes(4, "little")
     elif m == 7:
         other = corpus[rng.below(len(corpus))]
         cut = rng.below(n + 1)
@@ -149,12 +161,12 @@ def _mutate(m: int, b: bytearray, corpus: list, rng: Rng) -> bytearray:
     elif m == 8 and n > 0:
         a = rng.below(n)
         k = 1 + rng.below(min(n - a, 64))
-        del b[a:a + k]
+        del b[a : a + k]
     elif m == 9 and n > 0:
         a = rng.below(n)
         k = 1 + rng.below(min(n - a, 64))
         at = rng.below(n + 1)
-        b[at:at] = b[a:a + k]
+        b[at:at] = b[a : a + k]
     elif m == 10 and n >= HEADER_LEN:
         c = rng.below(3)
         if c == 0:
@@ -213,11 +225,21 @@ def run(corpus: list, seed: int, start: int, cases: int, hang_s: float = 10.0) -
             findings.append({"case": i, "outcome": o})
     faulthandler.cancel_dump_traceback_later()
     seconds = time.perf_counter() - t0
-    return {"decoder": "python", "seed": seed, "start": start, "cases": cases, "corpus_files": len(corpus),
-            "seconds": seconds, "inputs_per_s": cases / seconds, "by_outcome": dict(sorted(by_outcome.items())),
-            "by_mutator": dict(sorted(by_mutator.items())), "findings": findings,
-            "crashes": sum(by_outcome[f] for f in FINDINGS), "digest": f"{digest:016x}",
-            "slowest_case": {"case": slowest[1], "us": slowest[0] * 1e6}}
+    return {
+        "decoder": "python",
+        "seed": seed,
+        "start": start,
+        "cases": cases,
+        "corpus_files": len(corpus),
+        "seconds": seconds,
+        "inputs_per_s": cases / seconds,
+        "by_outcome": dict(sorted(by_outcome.items())),
+        "by_mutator": dict(sorted(by_mutator.items())),
+        "findings": findings,
+        "crashes": sum(by_outcome[f] for f in FINDINGS),
+        "digest": f"{digest:016x}",
+        "slowest_case": {"case": slowest[1], "us": slowest[0] * 1e6},
+    }
 
 
 def main(argv=None):
@@ -231,8 +253,12 @@ def main(argv=None):
     corpus = load_corpus(a.corpus or golden_dirs())
     if a.show is not None:
         raw, applied = case(corpus, a.seed, a.show)
-        print(json.dumps({"case": a.show, "hex": raw.hex(), "mutators": [MUTATORS[m] for m in applied],
-                          "outcome": outcome(raw)}, sort_keys=True))
+        print(
+            json.dumps(
+                {"case": a.show, "hex": raw.hex(), "mutators": [MUTATORS[m] for m in applied], "outcome": outcome(raw)},
+                sort_keys=True,
+            )
+        )
         return
     print(json.dumps(run(corpus, a.seed, a.start, a.cases), sort_keys=True))
 

@@ -14,11 +14,33 @@ def check_name(what: str, name: str) -> str:
     return name
 
 
-def hello(run: str, actor: str) -> str: return f"valex/{run}/hello/{actor}"
-def rollout(run: str, actor: str) -> str: return f"valex/{run}/rollout/{actor}"
-def episode(run: str, actor: str) -> str: return f"valex/{run}/episode/{actor}"
-def alive(run: str, actor: str) -> str: return f"valex/{run}/alive/{actor}"
-def learner(run: str) -> str: return f"valex/{run}/learner"  # the learner's liveliness token
-def weights(run: str) -> str: return f"valex/{run}/weights"
-def control(run: str) -> str: return f"valex/{run}/control"
-def env(run: str, name: str, op: str) -> str: return f"valex/{run}/env/{name}/{op}"
+def hello(run: str, actor: str) -> str:
+    return f"valex/{run}/hello/{actor}"
+
+
+def rollout(run: str, actor: str) -> str:
+    return f"valex/{run}/rollout/{actor}"
+
+
+def episode(run: str, actor: str) -> str:
+    return f"valex/{run}/episode/{actor}"
+
+
+def alive(run: str, actor: str) -> str:
+    return f"valex/{run}/alive/{actor}"
+
+
+def learner(run: str) -> str:
+    return f"valex/{run}/learner"  # the learner's liveliness token
+
+
+def weights(run: str) -> str:
+    return f"valex/{run}/weights"
+
+
+def control(run: str) -> str:
+    return f"valex/{run}/control"
+
+
+def env(run: str, name: str, op: str) -> str:
+    return f"valex/{run}/env/{name}/{op}"

@@ -31,9 +31,15 @@ class Kind(enum.IntEnum):
     ENV_REPLY = 7
 
 
-KIND_NAME = {Kind.HELLO: "Hello", Kind.ROLLOUT: "Rollout", Kind.WEIGHTS: "Weights",
-              Kind.EPISODE_STATS: "EpisodeStats", Kind.CONTROL: "Control", Kind.ENV_REQUEST: "EnvRequest",
-              Kind.ENV_REPLY: "EnvReply"}
+KIND_NAME = {
+    Kind.HELLO: "Hello",
+    Kind.ROLLOUT: "Rollout",
+    Kind.WEIGHTS: "Weights",
+    Kind.EPISODE_STATS: "EpisodeStats",
+    Kind.CONTROL: "Control",
+    Kind.ENV_REQUEST: "EnvRequest",
+    Kind.ENV_REPLY: "EnvReply",
+}
 
 
 class Method(enum.IntEnum):
@@ -89,9 +95,17 @@ class Rollout:
 
 
 # The Rollout's arrays in wire order, with their dtypes.
-ROLLOUT_ARRAYS = [("obs", F32), ("actions", F32), ("behavior_logp", F32), ("selected", U8),
-                   ("kl", F32), ("rewards", F32), ("terminated", U8), ("truncated", U8),
-                   ("final_obs", F32)]
+ROLLOUT_ARRAYS = [
+    ("obs", F32),
+    ("actions", F32),
+    ("behavior_logp", F32),
+    ("selected", U8),
+    ("kl", F32),
+    ("rewards", F32),
+    ("terminated", U8),
+    ("truncated", U8),
+    ("final_obs", F32),
+]
 
 
 @dataclass
@@ -172,6 +186,7 @@ class Reject:
 @dataclass
 class Resync:
     """The learner collects ``policy_version`` and has no chunk of ours for it (see the Rust doc)."""
+
     policy_version: int
 
 
@@ -189,6 +204,7 @@ class Control:
 
 class Dtype(enum.IntEnum):
     """Element type of a Box space; values travel as f64, which holds each of these exactly."""
+
     FLOAT32 = 0
     FLOAT64 = 1
     UINT8 = 2

@@ -28,7 +28,6 @@ from .types import (
 )
 
 
-
 def _shape(field, a, expected):
     if a.size != expected:
         raise ShapeMismatch(f"{field}: expected {expected} elements, got {a.size}")
@@ -54,8 +53,10 @@ def _positive(field, x):
 
 
 def _bounds(act_dim, low, high):
-    _shape("act_low", low, act_dim); _shape("act_high", high, act_dim)
-    _finite("act_low", low); _finite("act_high", high)
+    _shape("act_low", low, act_dim)
+    _shape("act_high", high, act_dim)
+    _finite("act_low", low)
+    _finite("act_high", high)
     bad = np.flatnonzero(np.asarray(low) > np.asarray(high))
     if bad.size:
         i = int(bad[0])
@@ -63,7 +64,9 @@ def _bounds(act_dim, low, high):
 
 
 def _v_hello(m: Hello):
-    _positive("num_envs", m.num_envs); _positive("obs_dim", m.obs_dim); _positive("act_dim", m.act_dim)
+    _positive("num_envs", m.num_envs)
+    _positive("obs_dim", m.obs_dim)
+    _positive("act_dim", m.act_dim)
     _bounds(m.act_dim, m.act_low, m.act_high)
 
 
@@ -88,24 +91,31 @@ def _v_policy(field, p: PolicyParams, obs_dim, act_dim):
         raise Invalid(f"{field}: no layers")
     width = obs_dim
     for i, d in enumerate(p.layers):
-        _positive("layers.in_dim", d.in_dim); _positive("layers.out_dim", d.out_dim)
-        _shape("layers.weight", d.weight, d.out_dim * d.in_dim); _shape("layers.bias", d.bias, d.out_dim)
-        _finite("layers.weight", d.weight); _finite("layers.bias", d.bias)
+        _positive("layers.in_dim", d.in_dim)
+        _positive("layers.out_dim", d.out_dim)
+        _shape("layers.weight", d.weight, d.out_dim * d.in_dim)
+        _shape("layers.bias", d.bias, d.out_dim)
+        _finite("layers.weight", d.weight)
+        _finite("layers.bias", d.bias)
         if d.in_dim != width:
             raise Invalid(f"{field}: layer {i} takes {d.in_dim} inputs but receives {width}")
         width = d.out_dim
     if width != act_dim:
         raise Invalid(f"{field}: outputs {width} values, act_dim is {act_dim}")
-    _shape("log_std", p.log_std, act_dim); _finite("log_std", p.log_std)
+    _shape("log_std", p.log_std, act_dim)
+    _finite("log_std", p.log_std)
 
 
 def _v_weights(m: Weights):
-    _positive("obs_dim", m.obs_dim); _positive("act_dim", m.act_dim)
+    _positive("obs_dim", m.obs_dim)
+    _positive("act_dim", m.act_dim)
     _finite("lambda", m.lambda_)
     _bounds(m.act_dim, m.act_low, m.act_high)
     n = m.obs_norm
-    _shape("obs_norm.mean", n.mean, m.obs_dim); _shape("obs_norm.var", n.var, m.obs_dim)
-    _finite("obs_norm.mean", n.mean); _finite("obs_norm.var", n.var)
+    _shape("obs_norm.mean", n.mean, m.obs_dim)
+    _shape("obs_norm.var", n.var, m.obs_dim)
+    _finite("obs_norm.mean", n.mean)
+    _finite("obs_norm.var", n.var)
     neg = np.flatnonzero(np.asarray(n.var) < 0)
     if neg.size:
         raise Invalid(f"obs_norm.var: element {int(neg[0])} is negative")
@@ -146,7 +156,8 @@ def _v_space(field, sp: Space):
             size *= d
         if size > MAX_SPACE_SIZE:
             raise Invalid(f"{field}: Box of {size} elements exceeds {MAX_SPACE_SIZE}")
-        _shape("space.low", sp.low, size); _shape("space.high", sp.high, size)
+        _shape("space.low", sp.low, size)
+        _shape("space.high", sp.high, size)
         for name, v in (("space.low", sp.low), ("space.high", sp.high)):
             nan = np.flatnonzero(np.isnan(v))
             if nan.size:
@@ -177,20 +188,28 @@ def _v_observed(m):
 def _v_env_reply(m):
     if isinstance(m, EnvSpec):
         _positive("num_envs", m.num_envs)
-        _v_space("observation_space", m.observation_space); _v_space("action_space", m.action_space)
+        _v_space("observation_space", m.observation_space)
+        _v_space("action_space", m.action_space)
     elif isinstance(m, EnvResetReply):
         _v_observed(m)
     elif isinstance(m, EnvStepReply):
         _v_observed(m)
         for f in ("rewards", "terminated", "truncated"):
             _shape(f, getattr(m, f), m.num_envs)
-        _flags("terminated", m.terminated); _flags("truncated", m.truncated)
+        _flags("terminated", m.terminated)
+        _flags("truncated", m.truncated)
         _finite("rewards", m.rewards)
 
 
-VALIDATE = {Kind.HELLO: _v_hello, Kind.ROLLOUT: _v_rollout, Kind.WEIGHTS: _v_weights,
-             Kind.EPISODE_STATS: _v_episode, Kind.CONTROL: _v_control, Kind.ENV_REQUEST: _v_env_request,
-             Kind.ENV_REPLY: _v_env_reply}
+VALIDATE = {
+    Kind.HELLO: _v_hello,
+    Kind.ROLLOUT: _v_rollout,
+    Kind.WEIGHTS: _v_weights,
+    Kind.EPISODE_STATS: _v_episode,
+    Kind.CONTROL: _v_control,
+    Kind.ENV_REQUEST: _v_env_request,
+    Kind.ENV_REPLY: _v_env_reply,
+}
 
 
 def reshape(m):

@@ -65,13 +65,17 @@ def build(paths, out, exclude=(), thresholds=None, fig5_run=None, command: str =
         "Thresholds: `--threshold ENV=VALUE`, defaults in `valex/report/tables.py`.",
         "",
         eff or "No env with a threshold.",
-        *([""] + [f"No threshold for {', '.join(no_threshold)}: give one with `--threshold ENV=VALUE`."]
-          if no_threshold else []),
+        *(
+            [""] + [f"No threshold for {', '.join(no_threshold)}: give one with `--threshold ENV=VALUE`."]
+            if no_threshold
+            else []
+        ),
         "",
         "## Table I: success rate",
         "",
-        t1 if t1 else "**Pending**: no run reports a success rate (`success_rate` in eval.json; the roundabout "
-                      "scenarios do).",
+        t1
+        if t1
+        else "**Pending**: no run reports a success rate (`success_rate` in eval.json; the roundabout scenarios do).",
         "",
         "## Runs",
         "",
@@ -87,7 +91,9 @@ def build(paths, out, exclude=(), thresholds=None, fig5_run=None, command: str =
 
 def _slug(g) -> str:
     text = f"{g.env_id.split('/')[-1]}-{g.method}" + (f"-{g.variant}" if g.variant else "")
-    return "".join(c if c.isalnum() or c in "._-" else "_" for c in text.replace("λ", "lambda").replace("=", "")).strip("_")
+    return "".join(c if c.isalnum() or c in "._-" else "_" for c in text.replace("λ", "lambda").replace("=", "")).strip(
+        "_"
+    )
 
 
 def write_configs(groups: list, folder: Path) -> list:
@@ -98,17 +104,23 @@ def write_configs(groups: list, folder: Path) -> list:
     for g in groups:
         r = g.runs[0]
         path = folder / f"{_slug(g)}.toml"
-        path.write_text(f"# Resolved config of run folder {r.name} ({g.label}, seed {r.seed}); the group's other seeds "
-                        f"({', '.join(map(str, g.seeds))}) differ\n# only in run.seed, run.name, run.dir and the "
-                        f"transport. Written by valex report.\n" + (r.path / "config.toml").read_text())
+        path.write_text(
+            f"# Resolved config of run folder {r.name} ({g.label}, seed {r.seed}); the group's other seeds "
+            f"({', '.join(map(str, g.seeds))}) differ\n# only in run.seed, run.name, run.dir and the "
+            f"transport. Written by valex report.\n" + (r.path / "config.toml").read_text()
+        )
         paths.append(path)
     return paths
 
 
 def path_name(key: str) -> str:
-    return {"fig4": "Fig. 4 (MuJoCo evaluation return)", "eval_other": "evaluation return, other envs",
-            "fig1": "Fig. 1 (exploit share)", "fig5": "Fig. 5 (πi and πe on a state grid)",
-            "table1": "Table I (success rate)"}[key]
+    return {
+        "fig4": "Fig. 4 (MuJoCo evaluation return)",
+        "eval_other": "evaluation return, other envs",
+        "fig1": "Fig. 1 (exploit share)",
+        "fig5": "Fig. 5 (πi and πe on a state grid)",
+        "table1": "Table I (success rate)",
+    }[key]
 
 
 def _threshold(text: str) -> tuple:
@@ -120,23 +132,43 @@ def _threshold(text: str) -> tuple:
 
 
 def add_parser(sub) -> None:
-    ap = sub.add_parser("report", help="figures (PNG) and tables (results.md) from run folders",
-                        description=__doc__.split("\n\n")[0])
+    ap = sub.add_parser(
+        "report", help="figures (PNG) and tables (results.md) from run folders", description=__doc__.split("\n\n")[0]
+    )
     ap.add_argument("runs", nargs="+", help="run folders, or folders to search for them (recursively)")
     ap.add_argument("--out", required=True, help="folder for the PNGs and results.md")
-    ap.add_argument("--exclude", action="append", default=[], metavar="GLOB",
-                    help="leave out run folders whose name matches (repeatable), e.g. '*probe*'")
-    ap.add_argument("--threshold", action="append", default=[], metavar="ENV=VALUE",
-                    help="return threshold for the sample-efficiency table (repeatable), e.g. Hopper-v5=2500")
-    ap.add_argument("--fig5-run", help="the run folder Fig. 5 shows (default: lowest seed of the first M2/M3 "
-                    "MountainCarContinuous run with snapshots)")
+    ap.add_argument(
+        "--exclude",
+        action="append",
+        default=[],
+        metavar="GLOB",
+        help="leave out run folders whose name matches (repeatable), e.g. '*probe*'",
+    )
+    ap.add_argument(
+        "--threshold",
+        action="append",
+        default=[],
+        metavar="ENV=VALUE",
+        help="return threshold for the sample-efficiency table (repeatable), e.g. Hopper-v5=2500",
+    )
+    ap.add_argument(
+        "--fig5-run",
+        help="the run folder Fig. 5 shows (default: lowest seed of the first M2/M3 "
+        "MountainCarContinuous run with snapshots)",
+    )
     ap.set_defaults(func=main)
 
 
 def main(args) -> int:
     try:
-        res = build(args.runs, args.out, args.exclude, dict(map(_threshold, args.threshold)), args.fig5_run,
-                    command=shlex.join(["valex", *sys.argv[1:]]) if sys.argv[1:2] == ["report"] else "valex report")
+        res = build(
+            args.runs,
+            args.out,
+            args.exclude,
+            dict(map(_threshold, args.threshold)),
+            args.fig5_run,
+            command=shlex.join(["valex", *sys.argv[1:]]) if sys.argv[1:2] == ["report"] else "valex report",
+        )
     except FileNotFoundError as e:
         print(f"error: {e}", file=sys.stderr)
         return 1

@@ -24,8 +24,10 @@ STATE_NAMES = {"MountainCarContinuous": ("position", "velocity")}
 
 def _plt():
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     return plt
 
 
@@ -38,6 +40,7 @@ def _steps_axis(ax) -> None:
         if abs(x) >= 1e3:
             return f"{x / 1e3:g}k"
         return f"{x:g}"
+
     ax.xaxis.set_major_formatter(FuncFormatter(fmt))
     ax.set_xlabel("environment steps")
     ax.grid(alpha=0.3)
@@ -67,7 +70,9 @@ def _curve_panel(ax, groups: list, curve, smooth_window=None, label=None) -> boo
             continue
         x, m, sd, n = agg
         color, ls = style[id(g)]
-        ax.plot(x, m, color=color, ls=ls, lw=1.6, label=f"{label(g) if label else g.label}, {n} seed{'s' if n != 1 else ''}")
+        ax.plot(
+            x, m, color=color, ls=ls, lw=1.6, label=f"{label(g) if label else g.label}, {n} seed{'s' if n != 1 else ''}"
+        )
         if n > 1:
             ax.fill_between(x, m - sd, m + sd, color=color, alpha=0.18, lw=0)
         drawn = True
@@ -87,6 +92,7 @@ def _panels(n: int, width: float = 5.0, height: float = 3.8):
 def _suptitle(fig, text: str, size: float = 11) -> None:
     """A title wrapped to the figure's width (a one-panel figure is narrow)."""
     import textwrap
+
     fig.suptitle(textwrap.fill(text, int(fig.get_figwidth() * 72 / (0.55 * size))), fontsize=size)
 
 
@@ -114,8 +120,11 @@ def _by_env(groups: list, keep) -> dict:
 
 
 def _eval_figure(groups: list, path: Path, title: str):
-    envs = {e: gs for e, gs in _by_env(groups, lambda g: True).items()
-            if any(len(r.eval_curve()[0]) for g in gs for r in g.runs)}
+    envs = {
+        e: gs
+        for e, gs in _by_env(groups, lambda g: True).items()
+        if any(len(r.eval_curve()[0]) for g in gs for r in g.runs)
+    }
     if not envs:
         return None
     plt, fig, axes = _panels(len(envs))
@@ -135,8 +144,11 @@ def fig4_mujoco(groups: list, out: Path):
     mj = [g for g in groups if is_mujoco(g.env_id)]
     if not mj:
         return None, "no MuJoCo runs"
-    p = _eval_figure(mj, out / "fig4_mujoco_eval_return.png",
-                     "Fig. 4 analog: evaluation return of πi vs environment steps (mean ± std over seeds)")
+    p = _eval_figure(
+        mj,
+        out / "fig4_mujoco_eval_return.png",
+        "Fig. 4 analog: evaluation return of πi vs environment steps (mean ± std over seeds)",
+    )
     return (p, None) if p else (None, "MuJoCo runs have no evaluation yet")
 
 
@@ -145,8 +157,9 @@ def fig_eval_other(groups: list, out: Path):
     other = [g for g in groups if not is_mujoco(g.env_id)]
     if not other:
         return None, "no runs outside MuJoCo"
-    p = _eval_figure(other, out / "eval_return_other.png",
-                     "Evaluation return of πi vs environment steps (mean ± std over seeds)")
+    p = _eval_figure(
+        other, out / "eval_return_other.png", "Evaluation return of πi vs environment steps (mean ± std over seeds)"
+    )
     return (p, None) if p else (None, "those runs have no evaluation yet")
 
 
@@ -173,8 +186,12 @@ def fig1_exploit_share(groups: list, out: Path):
         ax.set_ylabel("exploit share (steps acting with πi)")
         _steps_axis(ax)
         ax.legend(fontsize=8, loc="best")
-    _suptitle(fig, "Fig. 1 analog: share of steps the Policy Selector gave to πi (KL(πi‖πe) > λ), mean ± std over "
-              f"seeds, moving average over {window} iteration{'s' if window != 1 else ''}", 10)
+    _suptitle(
+        fig,
+        "Fig. 1 analog: share of steps the Policy Selector gave to πi (KL(πi‖πe) > λ), mean ± std over "
+        f"seeds, moving average over {window} iteration{'s' if window != 1 else ''}",
+        10,
+    )
     return _save(plt, fig, out / "fig1_exploit_share.png"), None
 
 
@@ -206,8 +223,11 @@ def fig5_policies(groups: list, out: Path, chosen=None, columns: int = 4):
     """Paper Fig. 5: μ and σ of πi and πe over training on a grid of states (snapshots.jsonl, §2)."""
     run = _snapshot_run(groups, chosen)
     if run is None:
-        return None, ("run given for Fig. 5 has no snapshots or is not M2/M3" if chosen else
-                      "no M2/M3 run with snapshots.jsonl (set [snapshots] in its config)")
+        return None, (
+            "run given for Fig. 5 has no snapshots or is not M2/M3"
+            if chosen
+            else "no M2/M3 run with snapshots.jsonl (set [snapshots] in its config)"
+        )
     snaps = [json.loads(line) for line in run.snapshots.read_text().splitlines() if line.strip()]
     if not snaps:
         return None, f"{run.snapshots} is empty"
@@ -233,8 +253,15 @@ def fig5_policies(groups: list, out: Path, chosen=None, columns: int = 4):
     ax = fig.add_subplot(top[0, 0])
     for mu, name, c in ((mu_i, "πi", COLORS["m1"]), (mu_e, "πe", COLORS["m2"])):
         ax.plot(steps, mu.mean(1), color=c, label=f"{name}: mean over the grid")
-        ax.fill_between(steps, np.percentile(mu, 10, 1), np.percentile(mu, 90, 1), color=c, alpha=0.12, lw=0,
-                        label=f"{name}: 10th–90th percentile")
+        ax.fill_between(
+            steps,
+            np.percentile(mu, 10, 1),
+            np.percentile(mu, 90, 1),
+            color=c,
+            alpha=0.12,
+            lw=0,
+            label=f"{name}: 10th–90th percentile",
+        )
     ax.set_ylabel(f"μ(s) over the state grid{dim}")
     ax.set_title("mean action μ")
     _steps_axis(ax)
@@ -242,7 +269,9 @@ def fig5_policies(groups: list, out: Path, chosen=None, columns: int = 4):
     ax = fig.add_subplot(top[0, 1])
     for sig, name, c in ((sig_i, "πi", COLORS["m1"]), (sig_e, "πe", COLORS["m2"])):
         for j in range(act_dim):
-            ax.plot(steps, sig[:, j], color=c, ls=STYLES[j % 4], label=f"σ of {name}" + (f" dim {j}" if act_dim > 1 else ""))
+            ax.plot(
+                steps, sig[:, j], color=c, ls=STYLES[j % 4], label=f"σ of {name}" + (f" dim {j}" if act_dim > 1 else "")
+            )
     ax.set_ylabel("σ (state-independent), log scale")
     ax.set_yscale("log")
     ax.set_title("standard deviation σ")
@@ -263,19 +292,29 @@ def fig5_policies(groups: list, out: Path, chosen=None, columns: int = 4):
         vmax = float(np.abs(np.concatenate([mu_i[picks], mu_e[picks]])).max()) or 1.0
         kl = np.array([np.asarray(snaps[k]["kl"], float) for k in picks])
         lkl = np.log10(np.maximum(kl, 1e-8))
-        rows = [(mu_i, "μ of πi", f"μ of πi{dim}", "RdBu_r", -vmax, vmax),
-                (mu_e, "μ of πe", f"μ of πe{dim}", "RdBu_r", -vmax, vmax),
-                (None, "log10 D", "log10 D, D = KL(πi‖πe)", "viridis", lkl.min(), lkl.max())]
+        rows = [
+            (mu_i, "μ of πi", f"μ of πi{dim}", "RdBu_r", -vmax, vmax),
+            (mu_e, "μ of πe", f"μ of πe{dim}", "RdBu_r", -vmax, vmax),
+            (None, "log10 D", "log10 D, D = KL(πi‖πe)", "viridis", lkl.min(), lkl.max()),
+        ]
         for row, (src, short, label, cmap, lo, hi) in enumerate(rows, start=1):
             for c, k in enumerate(picks):
                 vals = src[k] if src is not None else lkl[c]
                 ax = fig.add_subplot(gs[row, c])
                 img = vals[order].reshape(n0, n1).T
-                im = ax.imshow(img, origin="lower", extent=ext, aspect="auto", cmap=cmap, vmin=lo, vmax=hi,
-                               interpolation="nearest")
+                im = ax.imshow(
+                    img, origin="lower", extent=ext, aspect="auto", cmap=cmap, vmin=lo, vmax=hi, interpolation="nearest"
+                )
                 if src is None and np.isfinite(lam) and lam > 0 and lo < np.log10(lam) < hi:
-                    ax.contour(np.linspace(ext[0], ext[1], n0), np.linspace(ext[2], ext[3], n1), img,
-                               levels=[np.log10(lam)], colors="white", linewidths=1.2, linestyles="solid")
+                    ax.contour(
+                        np.linspace(ext[0], ext[1], n0),
+                        np.linspace(ext[2], ext[3], n1),
+                        img,
+                        levels=[np.log10(lam)],
+                        colors="white",
+                        linewidths=1.2,
+                        linestyles="solid",
+                    )
                 if row == 1:
                     ax.set_title(f"step {int(steps[k]):,}", fontsize=9)
                 if c == 0:
@@ -286,8 +325,11 @@ def fig5_policies(groups: list, out: Path, chosen=None, columns: int = 4):
             cb = fig.colorbar(im, cax=fig.add_subplot(gs[row, cols]))
             cb.set_label(label, fontsize=8)
             cb.ax.tick_params(labelsize=7)
-    _suptitle(fig, f"Fig. 5 analog: πi and πe on {run.env_id} during training ({run.method.upper()}, seed {run.seed}, "
-              f"{run.name}); white line: D = λ")
+    _suptitle(
+        fig,
+        f"Fig. 5 analog: πi and πe on {run.env_id} during training ({run.method.upper()}, seed {run.seed}, "
+        f"{run.name}); white line: D = λ",
+    )
     return _save(plt, fig, out / "fig5_policies.png"), None
 
 
@@ -305,10 +347,24 @@ def table1_success(groups: list, out: Path):
             m, sd, n = stats.mean_std(r.success_rate for r in g.runs)
             j = methods.index(g.label)
             x = i - 0.4 + width * (j + 0.5)
-            ax.bar(x, m, width, yerr=sd if n > 1 else None, capsize=3, color=COLORS.get(g.method, "tab:gray"),
-                   alpha=0.85 if not g.variant else 0.55, label=g.label if i == 0 or g.label not in
-                   ax.get_legend_handles_labels()[1] else None)
-            ax.text(x, min(m + (sd if n > 1 else 0), 1.0) + 0.02, f"{m:.2f}\n{n} seed{'s' if n != 1 else ''}", ha="center", va="bottom", fontsize=7)
+            ax.bar(
+                x,
+                m,
+                width,
+                yerr=sd if n > 1 else None,
+                capsize=3,
+                color=COLORS.get(g.method, "tab:gray"),
+                alpha=0.85 if not g.variant else 0.55,
+                label=g.label if i == 0 or g.label not in ax.get_legend_handles_labels()[1] else None,
+            )
+            ax.text(
+                x,
+                min(m + (sd if n > 1 else 0), 1.0) + 0.02,
+                f"{m:.2f}\n{n} seed{'s' if n != 1 else ''}",
+                ha="center",
+                va="bottom",
+                fontsize=7,
+            )
     ax.set_xticks(range(len(envs)), list(envs), fontsize=8)
     ax.set_ylim(0, 1.18)
     ax.set_ylabel("success rate of πi (final evaluation)")
@@ -318,5 +374,10 @@ def table1_success(groups: list, out: Path):
     return _save(plt, fig, out / "table1_success_rate.png"), None
 
 
-FIGURES = {"fig4": fig4_mujoco, "eval_other": fig_eval_other, "fig1": fig1_exploit_share, "fig5": fig5_policies,
-           "table1": table1_success}
+FIGURES = {
+    "fig4": fig4_mujoco,
+    "eval_other": fig_eval_other,
+    "fig1": fig1_exploit_share,
+    "fig5": fig5_policies,
+    "table1": table1_success,
+}

@@ -25,15 +25,35 @@ else:  # pragma: no cover - Python 3.10
 
 # Config keys that do not change what a run measures: identity, where it ran, how often it was
 # looked at. Everything else separates variants.
-IGNORED = ("run.name", "run.seed", "run.dir", "transport.", "actors.", "checkpoint.", "snapshots.",
-           "eval.timeout_s", "eval.every_iterations")
+IGNORED = (
+    "run.name",
+    "run.seed",
+    "run.dir",
+    "transport.",
+    "actors.",
+    "checkpoint.",
+    "snapshots.",
+    "eval.timeout_s",
+    "eval.every_iterations",
+)
 # Sections a method does not use (docs/design.md §2, Methods): resolved configs still carry their
 # defaults, which changed between versions (M1 runs with λ = 0.5 and 0.01 are the same experiment).
 UNUSED = {"m1": ("selector.", "icm.", "gail.", "reward.gail_weight"), "m2": ("gail.", "reward.gail_weight")}
 SHORT = {"selector.lambda": "λ", "run.total_steps": "steps"}
 METHOD_ORDER = {"m1": 0, "m2": 1, "m3": 2}
-MUJOCO = ("Hopper", "HalfCheetah", "Walker2d", "Ant", "Humanoid", "HumanoidStandup", "Swimmer", "Reacher",
-          "Pusher", "InvertedPendulum", "InvertedDoublePendulum")
+MUJOCO = (
+    "Hopper",
+    "HalfCheetah",
+    "Walker2d",
+    "Ant",
+    "Humanoid",
+    "HumanoidStandup",
+    "Swimmer",
+    "Reacher",
+    "Pusher",
+    "InvertedPendulum",
+    "InvertedDoublePendulum",
+)
 
 
 def is_mujoco(env_id: str) -> bool:
@@ -65,7 +85,7 @@ def _read_jsonl(path: Path) -> list:
 @dataclass
 class Run:
     path: Path
-    config: dict          # flattened config.toml
+    config: dict  # flattened config.toml
     eval: Optional[dict]  # eval.json, None while the run is unfinished
     variant: str = ""
 
@@ -104,15 +124,21 @@ class Run:
 
     def series(self, key: str) -> tuple:
         """``(global_step, value)`` arrays of a per-iteration metric, non-finite values dropped."""
-        pts = [(r["global_step"], r[key]) for r in self.rows if isinstance(r.get(key), (int, float))
-               and math.isfinite(r[key])]
+        pts = [
+            (r["global_step"], r[key])
+            for r in self.rows
+            if isinstance(r.get(key), (int, float)) and math.isfinite(r[key])
+        ]
         return [s for s, _ in pts], [v for _, v in pts]
 
     def eval_curve(self, key: str = "return_mean") -> tuple:
         """Periodic deterministic evaluations of πi (``eval/<key>`` at ``eval/global_step``), then
         the final one from eval.json (``mean`` or ``success_rate``)."""
-        pts = [(r["eval/global_step"], r[f"eval/{key}"]) for r in self.rows
-               if "eval/global_step" in r and isinstance(r.get(f"eval/{key}"), (int, float))]
+        pts = [
+            (r["eval/global_step"], r[f"eval/{key}"])
+            for r in self.rows
+            if "eval/global_step" in r and isinstance(r.get(f"eval/{key}"), (int, float))
+        ]
         final_key = {"return_mean": "mean", "success_rate": "success_rate"}.get(key)
         if self.eval and final_key and isinstance(self.eval.get(final_key), (int, float)):
             step = int(self.eval.get("global_step", self.last_step))
@@ -198,8 +224,13 @@ def _fmt(v) -> str:
 
 def _signature(run: Run) -> tuple:
     skip = IGNORED + UNUSED.get(run.method, ())
-    return tuple(sorted((k, json.dumps(v, sort_keys=True)) for k, v in run.config.items()
-                        if not any(k == p or (p.endswith(".") and k.startswith(p)) for p in skip)))
+    return tuple(
+        sorted(
+            (k, json.dumps(v, sort_keys=True))
+            for k, v in run.config.items()
+            if not any(k == p or (p.endswith(".") and k.startswith(p)) for p in skip)
+        )
+    )
 
 
 def group_runs(runs: list) -> list:

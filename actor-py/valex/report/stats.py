@@ -71,11 +71,12 @@ def iqm(values) -> float:
     if v.size == 0:
         return math.nan
     cut = int(0.25 * v.size)
-    return float(v[cut:v.size - cut].mean())
+    return float(v[cut : v.size - cut].mean())
 
 
-def stratified_bootstrap_ci(scores: dict, statistic=iqm, reps: int = 2000, confidence: float = 0.95,
-                            seed: int = 0) -> tuple:
+def stratified_bootstrap_ci(
+    scores: dict, statistic=iqm, reps: int = 2000, confidence: float = 0.95, seed: int = 0
+) -> tuple:
     """Percentile bootstrap CI of ``statistic`` over the runs of several tasks (``{task: per-seed
     values}``), resampling seeds with replacement within each task so every replicate keeps each
     task's share of runs (rliable's stratified bootstrap, Agarwal et al. 2021). One task: a plain

@@ -17,8 +17,14 @@ from . import stats
 # (or the goal) is clearly there at these budgets — PPO at 1M steps passes them on Hopper and
 # Walker2d, and on HalfCheetah where it runs rather than flips. MountainCarContinuous: Gymnasium's
 # reward_threshold (90). Others fall back to Gymnasium's reward_threshold when the env has one.
-DEFAULT_THRESHOLDS = {"Hopper": 3000.0, "Walker2d": 3000.0, "HalfCheetah": 1500.0, "Ant": 2000.0,
-                      "MountainCarContinuous": 90.0, "Pendulum": -200.0}
+DEFAULT_THRESHOLDS = {
+    "Hopper": 3000.0,
+    "Walker2d": 3000.0,
+    "HalfCheetah": 1500.0,
+    "Ant": 2000.0,
+    "MountainCarContinuous": 90.0,
+    "Pendulum": -200.0,
+}
 
 
 def threshold_for(env_id: str, overrides: dict) -> Optional[float]:
@@ -32,6 +38,7 @@ def threshold_for(env_id: str, overrides: dict) -> Optional[float]:
             return DEFAULT_THRESHOLDS[key]
     try:
         import gymnasium as gym
+
         t = gym.spec(env_id).reward_threshold
         return float(t) if t is not None else None
     except Exception:  # unknown or unregistered ids: no threshold, the table says so
@@ -65,11 +72,21 @@ def final_returns(groups: list) -> str:
         episodes = sorted({int(r.eval.get("episodes", 0)) for r in done})
         per_seed = ", ".join(f"s{r.seed}: {r.final_return:.1f}" for r in done)
         unfinished = len(g.runs) - len(done)
-        rows.append([g.env_id, g.label, f"{n}" + (f" (+{unfinished} unfinished)" if unfinished else ""),
-                     "/".join(_steps(s) for s in steps) or "–", "/".join(map(str, episodes)) or "–",
-                     _pm(m, sd, n), _iqm_ci([r.final_return for r in done]), per_seed or "–"])
-    return _table(["env", "method", "seeds", "steps", "episodes", "final return (mean ± std)",
-                   "IQM [95 % CI]", "per seed"], rows)
+        rows.append(
+            [
+                g.env_id,
+                g.label,
+                f"{n}" + (f" (+{unfinished} unfinished)" if unfinished else ""),
+                "/".join(_steps(s) for s in steps) or "–",
+                "/".join(map(str, episodes)) or "–",
+                _pm(m, sd, n),
+                _iqm_ci([r.final_return for r in done]),
+                per_seed or "–",
+            ]
+        )
+    return _table(
+        ["env", "method", "seeds", "steps", "episodes", "final return (mean ± std)", "IQM [95 % CI]", "per seed"], rows
+    )
 
 
 def _iqm_ci(values: list, digits: int = 1) -> str:
@@ -96,9 +113,19 @@ def sample_efficiency(groups: list, thresholds: dict) -> tuple:
         firsts = [stats.first_reaching(*r.eval_curve(), t) for r in g.runs]
         reached = sum(f is not None for f in firsts)
         med = stats.median_with_never(firsts)
-        rows.append([g.env_id, f"{t:g}", g.label, f"{reached}/{len(firsts)}", _steps(med),
-                     ", ".join(f"s{r.seed}: {_steps(f)}" for r, f in zip(g.runs, firsts))])
-    table = _table(["env", "threshold", "method", "seeds reaching it", "median steps", "per seed"], rows) if rows else ""
+        rows.append(
+            [
+                g.env_id,
+                f"{t:g}",
+                g.label,
+                f"{reached}/{len(firsts)}",
+                _steps(med),
+                ", ".join(f"s{r.seed}: {_steps(f)}" for r, f in zip(g.runs, firsts)),
+            ]
+        )
+    table = (
+        _table(["env", "threshold", "method", "seeds reaching it", "median steps", "per seed"], rows) if rows else ""
+    )
     return table, missing
 
 
@@ -125,6 +152,8 @@ def table1(groups: list) -> Optional[str]:
 
 
 def run_list(groups: list) -> str:
-    rows = [[g.env_id, g.label, ", ".join(str(s) for s in g.seeds), ", ".join(f"`{r.name}`" for r in g.runs)]
-            for g in groups]
+    rows = [
+        [g.env_id, g.label, ", ".join(str(s) for s in g.seeds), ", ".join(f"`{r.name}`" for r in g.runs)]
+        for g in groups
+    ]
     return _table(["env", "method", "seeds", "run folders"], rows)

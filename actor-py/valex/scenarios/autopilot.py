@@ -50,8 +50,16 @@ class Autopilot:
     MIN_STEER_SPEED = 3.0
     BRAKE = 4.0  # m/s², comfortable braking for the commit test
 
-    def __init__(self, yield_: bool = True, target_speed: float = 9.0, look_upstream: float = 80.0,
-                 gap_s: float = 1.5, clear_m: float = 8.0, stop_m: float = 5.0, start_acc: float = 2.5):
+    def __init__(
+        self,
+        yield_: bool = True,
+        target_speed: float = 9.0,
+        look_upstream: float = 80.0,
+        gap_s: float = 1.5,
+        clear_m: float = 8.0,
+        stop_m: float = 5.0,
+        start_acc: float = 2.5,
+    ):
         self.yield_ = yield_
         self.target_speed, self.look_upstream, self.gap_s, self.clear_m = target_speed, look_upstream, gap_s, clear_m
         self.stop_m, self.start_acc = stop_m, start_acc
@@ -62,8 +70,9 @@ class Autopilot:
         self._lanes = [env.network.get_lane(i) for i in EGO_ROUTE]
         self._start_s = np.concatenate([[0.0], np.cumsum([lane.length for lane in self._lanes])])
         self._idx, self._committed = 0, False
-        self._shadow = _Shadow(env.road, env.ego.position.copy(), env.ego.heading, env.ego.speed,
-                               target_lane_index=EGO_ROUTE[0])
+        self._shadow = _Shadow(
+            env.road, env.ego.position.copy(), env.ego.heading, env.ego.speed, target_lane_index=EGO_ROUTE[0]
+        )
 
     def __call__(self, env) -> np.ndarray:
         env = env.unwrapped
@@ -91,13 +100,15 @@ class Autopilot:
         to_merge = merge_s - route_s
         # Once it could no longer stop comfortably before the stop point, it goes: braking then
         # would leave it standing in the ring.
-        if not self._committed and ego.speed > 1.0 and to_merge - self.stop_m + 1.0 < ego.speed ** 2 / (2 * self.BRAKE):
+        if not self._committed and ego.speed > 1.0 and to_merge - self.stop_m + 1.0 < ego.speed**2 / (2 * self.BRAKE):
             self._committed = True
         if self.yield_ and not self._committed and to_merge > 0 and self._must_yield(env, to_merge):
             gap = self._desired_gap(ego.speed, 0.0) - self.D0 + self.stop_m
             acc -= self.COMFORT_ACC * (gap / max(merge_s - route_s, 0.1)) ** 2
-        return np.array([min(max(acc, -ACC_MAX), ACC_MAX) / ACC_MAX,
-                         min(max(steering, -STEER_MAX), STEER_MAX) / STEER_MAX], np.float32)
+        return np.array(
+            [min(max(acc, -ACC_MAX), ACC_MAX) / ACC_MAX, min(max(steering, -STEER_MAX), STEER_MAX) / STEER_MAX],
+            np.float32,
+        )
 
     def _desired_gap(self, v: float, v_lead: float) -> float:
         return self.D0 + v * self.TIME_GAP + v * (v - v_lead) / (2 * math.sqrt(self.COMFORT_ACC * 5.0))
@@ -137,7 +148,7 @@ def _travel_time(distance: float, v: float, acc: float, v_max: float) -> float:
     """Seconds to cover ``distance`` from speed ``v`` accelerating at ``acc`` up to ``v_max``."""
     v = max(v, 0.0)
     t_up = max(v_max - v, 0.0) / acc
-    d_up = v * t_up + 0.5 * acc * t_up ** 2
+    d_up = v * t_up + 0.5 * acc * t_up**2
     if distance <= d_up:
         return (-v + math.sqrt(v * v + 2 * acc * distance)) / acc
     return t_up + (distance - d_up) / v_max

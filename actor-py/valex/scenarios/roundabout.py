@@ -78,15 +78,23 @@ OUTCOMES = ("success", "crash", "offroad", "wrong_way", "wrong_exit", "timeout")
 
 # The ego's lanes from the south entry to the north exit, through the outer ring lane (the sine
 # entry ends beside it, so that is where a driver merges).
-EGO_ROUTE = (("ser", "ses", 0), ("ses", "se", 0), ("se", "ex", 1), ("ex", "ee", 1), ("ee", "nx", 1),
-             ("nx", "nxs", 0), ("nxs", "nxr", 0))
+EGO_ROUTE = (
+    ("ser", "ses", 0),
+    ("ses", "se", 0),
+    ("se", "ex", 1),
+    ("ex", "ee", 1),
+    ("ee", "nx", 1),
+    ("nx", "nxs", 0),
+    ("nxs", "nxr", 0),
+)
 MERGE_ROAD = ("se", "ex")  # the ring road the entry feeds; the merge point is its start
 RING_RADIUS = 24.0  # outer ring lane, where the other cars drive
 RING_LENGTH = 2 * math.pi * RING_RADIUS
 MERGE_PHASE = math.radians(66.0)  # polar angle of the merge point (highway-env's alpha = 24°)
 GOAL_LANES = (("nx", "nxs", 0), ("nxs", "nxr", 0))
-OTHER_EXIT_LANES = tuple((a, b, 0) for a, b in (("ex", "exs"), ("exs", "exr"), ("wx", "wxs"), ("wxs", "wxr"),
-                                                  ("sx", "sxs"), ("sxs", "sxr")))
+OTHER_EXIT_LANES = tuple(
+    (a, b, 0) for a, b in (("ex", "exs"), ("exs", "exr"), ("wx", "wxs"), ("wxs", "wxr"), ("sx", "sxs"), ("sxs", "sxr"))
+)
 NPC_DESTINATIONS = ("exr", "nxr", "wxr")  # every one of them passes the merge first
 
 # Spawn distributions (metres, m/s, seconds): tuned so that the autopilot without its yield rule
@@ -103,8 +111,10 @@ NPC_MAX_UPSTREAM = 75.0  # beyond it a car could leave by the west exit before t
 def build_network() -> RoadNetwork:
     """highway-env's roundabout road network (its ``RoundaboutEnv._make_road`` needs only a random
     generator and two config keys, given here by a stand-in; the network is deterministic)."""
-    host = types.SimpleNamespace(np_random=np.random.default_rng(0),
-                                 config={"show_trajectories": False, "neighbour_vehicles_connected_lanes": False})
+    host = types.SimpleNamespace(
+        np_random=np.random.default_rng(0),
+        config={"show_trajectories": False, "neighbour_vehicles_connected_lanes": False},
+    )
     _HighwayRoundabout._make_road(host)
     return host.road.network
 
@@ -173,7 +183,11 @@ class LaneTable:
     def on_lanes(self, x: float, y: float, margin: float = 0.0):
         """``(on, longitudinal, lateral, heading)``: ``on`` as highway-env's ``on_lane``."""
         long, lat, head = self.query(x, y)
-        on = (np.abs(lat) <= self.half_width + margin) & (long >= -Vehicle.LENGTH) & (long < self.length + Vehicle.LENGTH)
+        on = (
+            (np.abs(lat) <= self.half_width + margin)
+            & (long >= -Vehicle.LENGTH)
+            & (long < self.length + Vehicle.LENGTH)
+        )
         return on, long, lat, head
 
 
@@ -198,8 +212,9 @@ class RingCar(IDMVehicle):
     current lane or the next lane of its route (including the ego as it merges in front)."""
 
     def __init__(self, road, position, heading, speed, lane_index, destination: str):
-        super().__init__(road, position, heading, speed, target_lane_index=lane_index, target_speed=speed,
-                         enable_lane_change=False)
+        super().__init__(
+            road, position, heading, speed, target_lane_index=lane_index, target_speed=speed, enable_lane_change=False
+        )
         self.lane_index, self.lane = lane_index, road.network.get_lane(lane_index)
         self.plan_route_to(destination)
         self._next_for = self._next = None
@@ -364,8 +379,9 @@ class RoundaboutEnv(gym.Env):
                 if len(lanes) == 2 and isinstance(lane, CircularLane):
                     s, lat = lane.local_coordinates(pos)
                     if 0.0 <= s < lane.length and abs(lat) < 1e-6:
-                        return RingCar(self.road, lane.position(s, 0.0), lane.heading_at(s), speed,
-                                       (_from, _to, 1), destination)
+                        return RingCar(
+                            self.road, lane.position(s, 0.0), lane.heading_at(s), speed, (_from, _to, 1), destination
+                        )
         raise AssertionError(f"no ring lane at {upstream} m upstream of the merge")
 
     def step(self, action):
@@ -373,8 +389,10 @@ class RoundaboutEnv(gym.Env):
         if not (math.isfinite(a0) and math.isfinite(a1)):
             raise ValueError(f"action {action!r} is not finite")
         ego = self.ego
-        ego.action = {"acceleration": ACC_MAX * min(max(a0, -1.0), 1.0),
-                      "steering": STEER_MAX * min(max(a1, -1.0), 1.0)}
+        ego.action = {
+            "acceleration": ACC_MAX * min(max(a0, -1.0), 1.0),
+            "steering": STEER_MAX * min(max(a1, -1.0), 1.0),
+        }
         road = self.road
         for _ in range(FRAMES):
             for car in self.cars:
@@ -385,8 +403,13 @@ class RoundaboutEnv(gym.Env):
         reward = 1.0 if outcome == "success" else -1.0 if outcome in ("crash", "offroad", "wrong_way") else 0.0
         terminated = outcome is not None and outcome != "timeout"
         truncated = outcome == "timeout"
-        return self._observation(), reward, terminated, truncated, {"is_success": outcome == "success",
-                                                                     "outcome": outcome}
+        return (
+            self._observation(),
+            reward,
+            terminated,
+            truncated,
+            {"is_success": outcome == "success", "outcome": outcome},
+        )
 
     def _update_ego_lane(self):
         """All-lane query for the ego: ``(on, aligned, longitudinal)`` per lane; sets ``ego.lane``."""
@@ -427,9 +450,14 @@ class RoundaboutEnv(gym.Env):
         for c in self.cars:
             hc = c.heading
             cc, sc = math.cos(hc), math.sin(hc)
-            out += [(float(c.position[0]) - x) / POS_SCALE, (float(c.position[1]) - y) / POS_SCALE,
-                    (c.speed * cc - vx) / VEL_SCALE, (c.speed * sc - vy) / VEL_SCALE,
-                    cc * ch + sc * sh, sc * ch - cc * sh]
+            out += [
+                (float(c.position[0]) - x) / POS_SCALE,
+                (float(c.position[1]) - y) / POS_SCALE,
+                (c.speed * cc - vx) / VEL_SCALE,
+                (c.speed * sc - vy) / VEL_SCALE,
+                cc * ch + sc * sh,
+                sc * ch - cc * sh,
+            ]
         out += self._route_features(x, y, ch, sh)
         obs = np.array(out, np.float32)
         np.clip(obs, -OBS_CLIP, OBS_CLIP, out=obs)

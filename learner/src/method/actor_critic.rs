@@ -13,11 +13,7 @@ use crate::rl::dist;
 #[derive(Debug, thiserror::Error)]
 pub enum PpoError {
     #[error("batch field {what}: length {got}, expected {expected}")]
-    Shape {
-        what: &'static str,
-        got: usize,
-        expected: usize,
-    },
+    Shape { what: &'static str, got: usize, expected: usize },
     #[error("batch field {0} holds a non-finite value")]
     NonFinite(&'static str),
     #[error("empty batch")]
@@ -46,12 +42,7 @@ pub struct AcGrads {
 }
 
 impl ActorCritic {
-    pub fn new(
-        obs_dim: usize,
-        act_dim: usize,
-        hidden: &[usize],
-        seed: u64,
-    ) -> Result<Self, MlpError> {
+    pub fn new(obs_dim: usize, act_dim: usize, hidden: &[usize], seed: u64) -> Result<Self, MlpError> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let sizes = |out: usize| [&[obs_dim][..], hidden, &[out]].concat();
         let mut policy = Mlp::new(&sizes(act_dim), Activation::Tanh, Activation::Identity)?;
@@ -59,11 +50,7 @@ impl ActorCritic {
         // CleanRL builds the critic first, then the actor; order only matters for the stream.
         value.init_orthogonal(2f32.sqrt(), 1.0, &mut rng);
         policy.init_orthogonal(2f32.sqrt(), 0.01, &mut rng);
-        Ok(ActorCritic {
-            policy,
-            log_std: vec![0.0; act_dim],
-            value,
-        })
+        Ok(ActorCritic { policy, log_std: vec![0.0; act_dim], value })
     }
 
     pub fn obs_dim(&self) -> usize {
@@ -83,22 +70,12 @@ impl ActorCritic {
     }
 
     /// μ(s) for `obs (n, obs_dim)` (already normalised) → `(n, act_dim)`.
-    pub fn policy_mean<'w>(
-        &self,
-        obs: &[f32],
-        n: usize,
-        work: &'w mut MlpWork,
-    ) -> Result<&'w [f32], MlpError> {
+    pub fn policy_mean<'w>(&self, obs: &[f32], n: usize, work: &'w mut MlpWork) -> Result<&'w [f32], MlpError> {
         self.policy.forward(obs, n, work)
     }
 
     /// V(s) for `obs (n, obs_dim)` → `(n)`.
-    pub fn values<'w>(
-        &self,
-        obs: &[f32],
-        n: usize,
-        work: &'w mut MlpWork,
-    ) -> Result<&'w [f32], MlpError> {
+    pub fn values<'w>(&self, obs: &[f32], n: usize, work: &'w mut MlpWork) -> Result<&'w [f32], MlpError> {
         self.value.forward(obs, n, work)
     }
 
@@ -114,11 +91,7 @@ impl ActorCritic {
     ) -> Result<(), MlpError> {
         let a = self.act_dim();
         if actions.len() != n * a || logp.len() != n {
-            return Err(MlpError::Len {
-                what: "actions/logp",
-                got: actions.len(),
-                expected: n * a,
-            });
+            return Err(MlpError::Len { what: "actions/logp", got: actions.len(), expected: n * a });
         }
         let mu = self.policy.forward(obs, n, work)?;
         for i in 0..n {
@@ -131,12 +104,7 @@ impl ActorCritic {
 
     /// Named tensors of a buffer triple with this model's layout:
     /// `policy.{i}.weight|bias`, `policy.log_std`, `value.{i}.weight|bias`.
-    pub fn named<'a>(
-        &self,
-        p: &'a [f32],
-        ls: &'a [f32],
-        v: &'a [f32],
-    ) -> Vec<(String, Vec<usize>, &'a [f32])> {
+    pub fn named<'a>(&self, p: &'a [f32], ls: &'a [f32], v: &'a [f32]) -> Vec<(String, Vec<usize>, &'a [f32])> {
         let mut t = self.policy.named("policy", p);
         t.push(("policy.log_std".into(), vec![ls.len()], ls));
         t.extend(self.value.named("value", v));
@@ -144,45 +112,29 @@ impl ActorCritic {
     }
 
     pub(super) fn arch_metadata(&self) -> HashMap<String, String> {
-        let hidden: Vec<usize> = self
-            .policy
-            .layers()
-            .map(|l| l.out_dim)
-            .take(self.policy.num_layers() - 1)
-            .collect();
+        let hidden: Vec<usize> = self.policy.layers().map(|l| l.out_dim).take(self.policy.num_layers() - 1).collect();
         HashMap::from([
             ("obs_dim".into(), self.obs_dim().to_string()),
             ("act_dim".into(), self.act_dim().to_string()),
-            (
-                "hidden".into(),
-                serde_json::to_string(&hidden).unwrap_or_default(),
-            ),
+            ("hidden".into(), serde_json::to_string(&hidden).unwrap_or_default()),
             ("activation".into(), Activation::Tanh.name().into()),
         ])
     }
 
     /// Parameters as safetensors bytes (policy export; architecture in the metadata).
     pub fn to_safetensors(&self) -> Result<Vec<u8>, TensorIoError> {
-        save_tensors(
-            &self.named(self.policy.params(), &self.log_std, self.value.params()),
-            self.arch_metadata(),
-        )
+        save_tensors(&self.named(self.policy.params(), &self.log_std, self.value.params()), self.arch_metadata())
     }
 
     /// Rebuild from [`ActorCritic::to_safetensors`] bytes.
     pub fn from_safetensors(bytes: &[u8]) -> Result<Self, PpoError> {
         let (mut map, meta) = load_tensors(bytes)?;
-        let get = |k: &str| {
-            meta.get(k)
-                .ok_or_else(|| TensorIoError::Metadata(k.into(), "missing".into()))
-        };
+        let get = |k: &str| meta.get(k).ok_or_else(|| TensorIoError::Metadata(k.into(), "missing".into()));
         let parse_err = |k: &str, e: String| TensorIoError::Metadata(k.into(), e);
-        let obs: usize = get("obs_dim")?
-            .parse()
-            .map_err(|e: std::num::ParseIntError| parse_err("obs_dim", e.to_string()))?;
-        let act: usize = get("act_dim")?
-            .parse()
-            .map_err(|e: std::num::ParseIntError| parse_err("act_dim", e.to_string()))?;
+        let obs: usize =
+            get("obs_dim")?.parse().map_err(|e: std::num::ParseIntError| parse_err("obs_dim", e.to_string()))?;
+        let act: usize =
+            get("act_dim")?.parse().map_err(|e: std::num::ParseIntError| parse_err("act_dim", e.to_string()))?;
         let hidden: Vec<usize> =
             serde_json::from_str(get("hidden")?).map_err(|e| parse_err("hidden", e.to_string()))?;
         // The metadata is untrusted: before allocating a model of that size, require every

@@ -27,18 +27,18 @@ use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 use valex_protocol::Method;
 
-use crate::rl::batch::Batch;
 use crate::config::{Config, PolicyData};
 use crate::method::demos::Demos;
-use crate::rl::dist;
-use crate::rl::gae::gae;
 use crate::method::gail::{Gail, Pairs};
 use crate::method::icm::{Icm, IcmBatch};
-use crate::nn::MlpWork;
-use crate::rl::normalize::ObsNormalizer;
 use crate::method::ppo::{ActorCritic, PpoBatch, PpoLearner};
-use crate::method::{PolicyStats, UpdateStats};
 use crate::method::selector::{self, SelectorStats, EXPLOIT, EXPLORE};
+use crate::method::{PolicyStats, UpdateStats};
+use crate::nn::MlpWork;
+use crate::rl::batch::Batch;
+use crate::rl::dist;
+use crate::rl::gae::gae;
+use crate::rl::normalize::ObsNormalizer;
 use crate::rl::returns::{self, mean, Scalers};
 
 /// The run's spaces, fixed by the first accepted Hello (or a checkpoint).
@@ -123,7 +123,8 @@ impl Algo {
             let path = cfg.gail.demos.as_deref().context("method M3 needs gail.demos")?;
             let demos = Demos::load(path, Some(&spaces.env_id))?;
             demos.check_dims(d, a)?;
-            let gail = Gail::new(d, a, cfg.gail.clone(), component_seed(seed, "gail")).context("building the discriminator")?;
+            let gail = Gail::new(d, a, cfg.gail.clone(), component_seed(seed, "gail"))
+                .context("building the discriminator")?;
             let expert_actions = unit_actions(&demos.actions, &spaces);
             Some(Imitation { gail, demos, expert_actions })
         } else {
@@ -204,7 +205,8 @@ impl Algo {
             stats.selector_mismatch = self.selector_mismatch(&pe.ac, batch, &obs, version)?;
             stages.done("selector");
         }
-        let streams = Streams { obs: &obs, next_obs: &next_obs, extrinsic: &extrinsic, intrinsic: intrinsic.as_deref() };
+        let streams =
+            Streams { obs: &obs, next_obs: &next_obs, extrinsic: &extrinsic, intrinsic: intrinsic.as_deref() };
         self.train_policies(batch, &streams, progress, &mut stats, &mut stages)?;
         self.obs_norm.update(&batch.obs)?;
         stages.done("obs_stats");
@@ -233,7 +235,13 @@ impl Algo {
 
     /// M3: trains the discriminator on the batch against as many demonstration pairs, then
     /// r_gail from the trained model.
-    fn train_gail(&mut self, obs: &[f32], actions: &[f32], stats: &mut UpdateStats, stages: &mut Stages) -> Result<Option<Vec<f32>>> {
+    fn train_gail(
+        &mut self,
+        obs: &[f32],
+        actions: &[f32],
+        stats: &mut UpdateStats,
+        stages: &mut Stages,
+    ) -> Result<Option<Vec<f32>>> {
         let Some(Imitation { gail, demos, expert_actions }) = self.gail.as_mut() else { return Ok(None) };
         let pairs = Pairs { obs, actions };
         let norm = &self.obs_norm;
@@ -291,7 +299,8 @@ impl Algo {
         let own = self.policy_data == PolicyData::Own;
         let exploit = &mut self.exploit;
         let mut train_exploit = || {
-            train_policy(exploit, s.obs, s.next_obs, s.extrinsic, batch, own.then_some(EXPLOIT), lr).context("PPO update of πi")
+            train_policy(exploit, s.obs, s.next_obs, s.extrinsic, batch, own.then_some(EXPLOIT), lr)
+                .context("PPO update of πi")
         };
         match (self.explore.as_mut(), s.intrinsic) {
             (Some(pe), Some(r)) => {
@@ -299,7 +308,8 @@ impl Algo {
                 // each. In sync mode the actors wait for the weights, so both cores are free.
                 let (pi, pe) = std::thread::scope(|scope| {
                     let other = scope.spawn(|| {
-                        train_policy(pe, s.obs, s.next_obs, r, batch, own.then_some(EXPLORE), lr).context("PPO update of πe")
+                        train_policy(pe, s.obs, s.next_obs, r, batch, own.then_some(EXPLORE), lr)
+                            .context("PPO update of πe")
                     });
                     (train_exploit(), other.join())
                 });
@@ -324,13 +334,17 @@ impl Algo {
         let mut work = MlpWork::default();
         for s in batch.segments.iter().filter(|s| s.version == version) {
             let rows = s.start..s.start + s.t * s.k;
-            let kl = selector::divergences(&self.exploit.ac, pe, &obs[rows.start * d..rows.end * d], rows.len(), &mut work)?;
-            differ += kl.iter().zip(&batch.selected[rows.clone()]).filter(|(&k, &sel)| selector::choose(k, self.lambda) != sel).count();
+            let kl =
+                selector::divergences(&self.exploit.ac, pe, &obs[rows.start * d..rows.end * d], rows.len(), &mut work)?;
+            differ += kl
+                .iter()
+                .zip(&batch.selected[rows.clone()])
+                .filter(|(&k, &sel)| selector::choose(k, self.lambda) != sel)
+                .count();
             checked += rows.len();
         }
         Ok((checked > 0).then(|| differ as f64 / checked as f64))
     }
-
 }
 
 /// Actions as the env executed them (clipped to its bounds; the wire carries them as sampled),

@@ -63,7 +63,8 @@ impl Demos {
         let bad = |msg: String| DemoError::Bad { path: path.to_path_buf(), msg };
         let mut npz = NpzArchive::open(path).map_err(|e| bad(format!("cannot open as .npz: {e}")))?;
         let meta_bytes: Vec<u8> = read(&mut npz, "metadata", &bad)?.1;
-        let meta: DemoMeta = serde_json::from_slice(&meta_bytes).map_err(|e| bad(format!("metadata is not valid JSON: {e}")))?;
+        let meta: DemoMeta =
+            serde_json::from_slice(&meta_bytes).map_err(|e| bad(format!("metadata is not valid JSON: {e}")))?;
         if meta.format != FORMAT {
             return Err(bad(format!("format {:?}, expected {FORMAT:?}", meta.format)));
         }
@@ -96,7 +97,17 @@ impl Demos {
                 return Err(bad(format!("{name} holds a non-finite value at flat index {i}")));
             }
         }
-        Ok(Demos { path: path.to_path_buf(), meta, obs_dim: d, act_dim: a, obs, actions, next_obs, episode_starts, returns })
+        Ok(Demos {
+            path: path.to_path_buf(),
+            meta,
+            obs_dim: d,
+            act_dim: a,
+            obs,
+            actions,
+            next_obs,
+            episode_starts,
+            returns,
+        })
     }
 
     /// The run's dimensions must be the file's.
@@ -123,7 +134,11 @@ fn read<T: npyz::Deserialize>(
         .by_name(name)
         .map_err(|e| {
             // The reader takes stored members only (no deflate dependency).
-            let hint = if e.to_string().to_lowercase().contains("compression") { " (write with np.savez, not np.savez_compressed)" } else { "" };
+            let hint = if e.to_string().to_lowercase().contains("compression") {
+                " (write with np.savez, not np.savez_compressed)"
+            } else {
+                ""
+            };
             bad(format!("array {name}: {e}{hint}"))
         })?
         .ok_or_else(|| bad(format!("missing array {name}")))?;
@@ -191,14 +206,17 @@ pub(crate) mod testing {
         starts[0] = 1;
         starts[n / 2] = 1;
         let (n, d, act) = (n as u64, d as u64, act as u64);
-        write(path, &Arrays {
-            obs: (&obs, [n, d]),
-            actions: (&actions, [n, act]),
-            next_obs: (&next, [n, d]),
-            episode_starts: &starts,
-            returns: &[1.0, -1.0],
-            metadata: &meta(env_id),
-        });
+        write(
+            path,
+            &Arrays {
+                obs: (&obs, [n, d]),
+                actions: (&actions, [n, act]),
+                next_obs: (&next, [n, d]),
+                episode_starts: &starts,
+                returns: &[1.0, -1.0],
+                metadata: &meta(env_id),
+            },
+        );
     }
 }
 
@@ -243,7 +261,9 @@ mod tests {
         let flat = |key: &str| -> Vec<f32> {
             let v = &want[key];
             let rows: Vec<&serde_json::Value> = match v.as_array().unwrap().first() {
-                Some(serde_json::Value::Array(_)) => v.as_array().unwrap().iter().flat_map(|r| r.as_array().unwrap()).collect(),
+                Some(serde_json::Value::Array(_)) => {
+                    v.as_array().unwrap().iter().flat_map(|r| r.as_array().unwrap()).collect()
+                }
                 _ => v.as_array().unwrap().iter().collect(),
             };
             rows.iter().map(|x| x.as_f64().unwrap() as f32).collect()

@@ -93,9 +93,11 @@ impl ExportedPolicy {
     /// Loads `which` (`exploit` = πi or `explore` = πe) from a policy folder.
     pub fn load(dir: &Path, which: &str) -> Result<Self> {
         let meta_path = dir.join("policy.json");
-        let text = std::fs::read_to_string(&meta_path)
-            .with_context(|| format!("reading {} (is {} a policy folder, runs/<name>/policy?)", meta_path.display(), dir.display()))?;
-        let meta: ExportMeta = serde_json::from_str(&text).with_context(|| format!("parsing {}", meta_path.display()))?;
+        let text = std::fs::read_to_string(&meta_path).with_context(|| {
+            format!("reading {} (is {} a policy folder, runs/<name>/policy?)", meta_path.display(), dir.display())
+        })?;
+        let meta: ExportMeta =
+            serde_json::from_str(&text).with_context(|| format!("parsing {}", meta_path.display()))?;
         if meta.format != EXPORT_FORMAT {
             bail!("{}: format {:?}, this learner reads {EXPORT_FORMAT:?}", meta_path.display(), meta.format);
         }
@@ -103,7 +105,11 @@ impl ExportedPolicy {
             "exploit" => meta.activations.clone(),
             "explore" => match &meta.explore_activations {
                 Some(a) => a.clone(),
-                None => bail!("{} holds no exploration policy (method {:?}; πe exists for M2 and M3)", dir.display(), meta.method),
+                None => bail!(
+                    "{} holds no exploration policy (method {:?}; πe exists for M2 and M3)",
+                    dir.display(),
+                    meta.method
+                ),
             },
             other => bail!("policy {other:?}: choose exploit or explore"),
         };
@@ -111,8 +117,12 @@ impl ExportedPolicy {
         let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
         let mlp = policy_mlp(&bytes, &activations).with_context(|| format!("loading {}", path.display()))?;
         let (d, a) = (meta.obs_dim, meta.act_dim);
-        if mlp.in_dim() != d || mlp.out_dim() != a || meta.obs_mean.len() != d || meta.obs_var.len() != d
-            || meta.act_low.len() != a || meta.act_high.len() != a
+        if mlp.in_dim() != d
+            || mlp.out_dim() != a
+            || meta.obs_mean.len() != d
+            || meta.obs_var.len() != d
+            || meta.act_low.len() != a
+            || meta.act_high.len() != a
         {
             bail!("{}: tensors or normaliser do not match obs_dim {d} / act_dim {a} of policy.json", dir.display());
         }

@@ -22,13 +22,15 @@
 //! the expert, so standing still costs, but where the discriminator wins everywhere ending the
 //! episode pays (docs/design.md §2 has what each did on the roundabouts).
 
-
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use crate::config::{GailConfig, RewardForm};
-use crate::nn::{load_tensors, save_tensors, Activation, AdamConfig, Flow, Minibatches, Mlp, MlpError, MlpWork, Optimizer, TensorIoError};
+use crate::nn::{
+    load_tensors, save_tensors, Activation, AdamConfig, Flow, Minibatches, Mlp, MlpError, MlpWork, Optimizer,
+    TensorIoError,
+};
 
 #[derive(Debug, thiserror::Error)]
 pub enum GailError {
@@ -252,7 +254,8 @@ impl Gail {
         let [ga_obs, ga_act, ge_raw, ge_act] = &mut self.gather;
         let mut ge_obs = Vec::new();
         let mut total = GailStats::default();
-        let (disc, opt, grads, work, max_norm) = (&mut self.disc, &mut self.opt, &mut self.grads, &mut self.work, self.cfg.max_grad_norm);
+        let (disc, opt, grads, work, max_norm) =
+            (&mut self.disc, &mut self.opt, &mut self.grads, &mut self.work, self.cfg.max_grad_norm);
         self.minibatches.run(n, self.cfg.epochs, self.cfg.minibatch_size, |rows, rng| -> anyhow::Result<Flow> {
             for buf in [&mut *ga_obs, &mut *ga_act, &mut *ge_raw, &mut *ge_act] {
                 buf.clear();
@@ -322,7 +325,14 @@ impl GailStats {
     /// Means over the minibatches.
     fn finish(&mut self) {
         let m = self.minibatches.max(1) as f64;
-        for x in [&mut self.loss, &mut self.expert_accuracy, &mut self.agent_accuracy, &mut self.expert_d, &mut self.agent_d, &mut self.grad_norm] {
+        for x in [
+            &mut self.loss,
+            &mut self.expert_accuracy,
+            &mut self.agent_accuracy,
+            &mut self.expert_d,
+            &mut self.agent_d,
+            &mut self.grad_norm,
+        ] {
             *x /= m;
         }
     }

@@ -10,9 +10,7 @@ use serde_json::Value;
 use std::path::PathBuf;
 
 fn path(name: &str) -> PathBuf {
-    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../tests/golden/numerics")
-        .join(name)
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/golden/numerics").join(name)
 }
 
 /// Same structure, and every number within 1e-5 relative + 1e-6 absolute (faer's runtime SIMD
@@ -20,30 +18,19 @@ fn path(name: &str) -> PathBuf {
 fn json_close(a: &Value, b: &Value, at: &str) -> Result<(), String> {
     match (a, b) {
         (Value::Number(x), Value::Number(y)) => {
-            let (x, y) = (
-                x.as_f64().unwrap_or(f64::NAN),
-                y.as_f64().unwrap_or(f64::NAN),
-            );
+            let (x, y) = (x.as_f64().unwrap_or(f64::NAN), y.as_f64().unwrap_or(f64::NAN));
             if (x - y).abs() <= 1e-5 * x.abs().max(y.abs()) + 1e-6 {
                 Ok(())
             } else {
                 Err(format!("{at}: {x} vs {y}"))
             }
         }
-        (Value::Array(x), Value::Array(y)) if x.len() == y.len() => x
-            .iter()
-            .zip(y)
-            .enumerate()
-            .try_for_each(|(i, (p, q))| json_close(p, q, &format!("{at}[{i}]"))),
-        (Value::Object(x), Value::Object(y)) if x.len() == y.len() => {
-            x.iter().try_for_each(|(k, p)| {
-                json_close(
-                    p,
-                    y.get(k).ok_or(format!("{at}.{k} missing"))?,
-                    &format!("{at}.{k}"),
-                )
-            })
+        (Value::Array(x), Value::Array(y)) if x.len() == y.len() => {
+            x.iter().zip(y).enumerate().try_for_each(|(i, (p, q))| json_close(p, q, &format!("{at}[{i}]")))
         }
+        (Value::Object(x), Value::Object(y)) if x.len() == y.len() => x
+            .iter()
+            .try_for_each(|(k, p)| json_close(p, y.get(k).ok_or(format!("{at}.{k} missing"))?, &format!("{at}.{k}"))),
         _ if a == b => Ok(()),
         _ => Err(format!("{at}: {a} vs {b}")),
     }
@@ -54,11 +41,7 @@ pub(crate) fn check_or_regenerate(name: &str, fresh: &Value) {
     let p = path(name);
     if std::env::var("VALEX_REGEN_GOLDEN").is_ok_and(|v| v == "1") {
         std::fs::create_dir_all(p.parent().expect("golden dir")).expect("create golden dir");
-        std::fs::write(
-            &p,
-            serde_json::to_string_pretty(fresh).expect("json") + "\n",
-        )
-        .expect("write golden");
+        std::fs::write(&p, serde_json::to_string_pretty(fresh).expect("json") + "\n").expect("write golden");
         eprintln!("wrote {}", p.display());
         return;
     }
@@ -66,19 +49,16 @@ pub(crate) fn check_or_regenerate(name: &str, fresh: &Value) {
         .unwrap_or_else(|e| panic!("{}: {e}; regenerate with VALEX_REGEN_GOLDEN=1", p.display()));
     let committed: Value = serde_json::from_str(&text).expect("golden file is JSON");
     if let Err(e) = json_close(fresh, &committed, "") {
-        panic!(
-            "{} is stale ({e}); regenerate with VALEX_REGEN_GOLDEN=1 and rerun pytest",
-            p.display()
-        );
+        panic!("{} is stale ({e}); regenerate with VALEX_REGEN_GOLDEN=1 and rerun pytest", p.display());
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::rl::dist;
-    use crate::nn::MlpWork;
     use crate::method::ppo::ActorCritic;
+    use crate::nn::MlpWork;
+    use crate::rl::dist;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
     use rand_distr::StandardNormal;
@@ -109,18 +89,15 @@ mod tests {
         let mut w = MlpWork::default();
         let mut actions = vec![0.0; n * act_dim];
         let mut logp_i = vec![0.0; n];
-        pi.sample(&obs, n, &mut rng, &mut w, &mut actions, &mut logp_i)
-            .expect("sample");
+        pi.sample(&obs, n, &mut rng, &mut w, &mut actions, &mut logp_i).expect("sample");
         let mu_i = pi.policy_mean(&obs, n, &mut w).expect("fwd").to_vec();
         let mu_e = pe.policy_mean(&obs, n, &mut w).expect("fwd").to_vec();
         let values_i = pi.values(&obs, n, &mut w).expect("fwd").to_vec();
         let rows = |m: &[f32], i: usize| m[i * act_dim..(i + 1) * act_dim].to_vec();
-        let logp_e: Vec<f32> = (0..n)
-            .map(|i| dist::log_prob(&rows(&actions, i), &rows(&mu_e, i), &pe.log_std))
-            .collect();
-        let kl: Vec<f64> = (0..n)
-            .map(|i| dist::kl(&rows(&mu_i, i), &pi.log_std, &rows(&mu_e, i), &pe.log_std))
-            .collect();
+        let logp_e: Vec<f32> =
+            (0..n).map(|i| dist::log_prob(&rows(&actions, i), &rows(&mu_e, i), &pe.log_std)).collect();
+        let kl: Vec<f64> =
+            (0..n).map(|i| dist::kl(&rows(&mu_i, i), &pi.log_std, &rows(&mu_e, i), &pe.log_std)).collect();
         let layers = |m: &crate::nn::Mlp| -> Value {
             m.layers()
                 .map(|l| {

@@ -171,7 +171,11 @@ impl IcmModel {
         let (phi_next, pred) = (&work.enc.output()[n * f..], work.fwd.output());
         Ok((0..n)
             .map(|i| {
-                let e: f32 = pred[i * f..(i + 1) * f].iter().zip(&phi_next[i * f..(i + 1) * f]).map(|(p, t)| (p - t) * (p - t)).sum();
+                let e: f32 = pred[i * f..(i + 1) * f]
+                    .iter()
+                    .zip(&phi_next[i * f..(i + 1) * f])
+                    .map(|(p, t)| (p - t) * (p - t))
+                    .sum();
                 0.5 * eta * e
             })
             .collect())
@@ -287,7 +291,8 @@ impl Icm {
         let n = b.validate(d, a)?;
         let mut gather = std::mem::take(&mut self.work.gather);
         let mut stats = IcmStats::default();
-        let (model, cfg, opt, work, grads) = (&mut self.model, &self.cfg, &mut self.opt, &mut self.work, &mut self.grads);
+        let (model, cfg, opt, work, grads) =
+            (&mut self.model, &self.cfg, &mut self.opt, &mut self.work, &mut self.grads);
         let result = self.minibatches.run(n, cfg.epochs, cfg.minibatch_size, |rows, _| {
             nn::gather(&mut gather, [(b.obs, d), (b.next_obs, d), (b.actions, a)], rows);
             let [obs, next_obs, actions] = &gather;

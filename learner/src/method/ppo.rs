@@ -24,7 +24,9 @@ use serde::Serialize;
 
 pub use super::actor_critic::{AcGrads, ActorCritic, PpoError};
 use crate::config::PpoConfig;
-use crate::nn::{self, io, load_tensors, save_tensors, AdamConfig, Flow, Minibatches, MlpWork, Optimizer, TensorIoError};
+use crate::nn::{
+    self, io, load_tensors, save_tensors, AdamConfig, Flow, Minibatches, MlpWork, Optimizer, TensorIoError,
+};
 use crate::rl::dist;
 
 /// A PPO batch, `N` samples, row-major. `obs` is already normalised.
@@ -55,11 +57,7 @@ impl PpoBatch<'_> {
         ];
         for (what, data, expected) in fields {
             if data.len() != expected {
-                return Err(PpoError::Shape {
-                    what,
-                    got: data.len(),
-                    expected,
-                });
+                return Err(PpoError::Shape { what, got: data.len(), expected });
             }
             if data.iter().any(|x| !x.is_finite()) {
                 return Err(PpoError::NonFinite(what));
@@ -193,7 +191,13 @@ fn policy_loss_and_grad(
 }
 
 /// Σ of the (clipped) squared value errors; vf_coef · ½ · ∂/∂V / n into `work.dv`.
-fn value_loss_and_grad(ac: &ActorCritic, mb: &PpoBatch<'_>, cfg: &PpoConfig, work: &mut PpoWork, n: usize) -> Result<f64, PpoError> {
+fn value_loss_and_grad(
+    ac: &ActorCritic,
+    mb: &PpoBatch<'_>,
+    cfg: &PpoConfig,
+    work: &mut PpoWork,
+    n: usize,
+) -> Result<f64, PpoError> {
     let eps = cfg.clip_coef;
     let v = ac.value.forward(mb.obs, n, &mut work.vw)?;
     work.dv.resize(n, 0.0);
@@ -298,7 +302,11 @@ impl PpoLearner {
             let mb = PpoBatch { obs, actions, behavior_logp, advantages, returns, old_values };
             let (t, norm) = step(ac, cfg, opt, work, grads, &mb)?;
             stats.add(&t, norm);
-            Ok(if matches!(cfg.target_kl, Some(k) if t.approx_kl > k as f64) { Flow::StopAfterEpoch } else { Flow::Continue })
+            Ok(if matches!(cfg.target_kl, Some(k) if t.approx_kl > k as f64) {
+                Flow::StopAfterEpoch
+            } else {
+                Flow::Continue
+            })
         });
         self.work.gather = gather;
         stats.epochs = result?;
@@ -324,7 +332,8 @@ impl PpoLearner {
         let mut ac = self.ac.clone();
         ac.load_tensor_map(&mut map)?;
         let opt = self.opt.read(&meta, |pre| {
-            let mut sub: io::TensorMap = map.iter().filter_map(|(k, v)| Some((k.strip_prefix(pre)?.to_string(), v.clone()))).collect();
+            let mut sub: io::TensorMap =
+                map.iter().filter_map(|(k, v)| Some((k.strip_prefix(pre)?.to_string(), v.clone()))).collect();
             let mut tmp = ac.clone();
             tmp.load_tensor_map(&mut sub)?;
             Ok(vec![tmp.policy.params().to_vec(), tmp.log_std.clone(), tmp.value.params().to_vec()])

@@ -9,9 +9,9 @@
 
 use serde::Serialize;
 
-use crate::rl::dist;
-use crate::nn::{MlpError, MlpWork};
 use crate::method::ppo::ActorCritic;
+use crate::nn::{MlpError, MlpWork};
+use crate::rl::dist;
 
 /// Selector codes as the wire carries them (`Rollout.selected`).
 pub const EXPLOIT: u8 = 0;
@@ -28,11 +28,19 @@ pub fn choose(d: f64, lambda: f32) -> u8 {
 }
 
 /// D for every row of `obs (n, obs_dim)` (already normalised).
-pub fn divergences(pi: &ActorCritic, pe: &ActorCritic, obs: &[f32], n: usize, work: &mut MlpWork) -> Result<Vec<f64>, MlpError> {
+pub fn divergences(
+    pi: &ActorCritic,
+    pe: &ActorCritic,
+    obs: &[f32],
+    n: usize,
+    work: &mut MlpWork,
+) -> Result<Vec<f64>, MlpError> {
     let a = pi.act_dim();
     let mu_i = pi.policy_mean(obs, n, work)?.to_vec();
     let mu_e = pe.policy_mean(obs, n, work)?;
-    Ok((0..n).map(|r| dist::kl(&mu_i[r * a..(r + 1) * a], &pi.log_std, &mu_e[r * a..(r + 1) * a], &pe.log_std)).collect())
+    Ok((0..n)
+        .map(|r| dist::kl(&mu_i[r * a..(r + 1) * a], &pi.log_std, &mu_e[r * a..(r + 1) * a], &pe.log_std))
+        .collect())
 }
 
 /// What one batch's selections looked like: the paper's Fig. 1 ratio and the spread of D.
@@ -104,7 +112,10 @@ mod tests {
         let sel: Vec<u8> = kl.iter().map(|&d| choose(d as f64, 0.5)).collect();
         let s = SelectorStats::of(&kl, &sel);
         assert!((s.exploit_share - 50.0 / 101.0).abs() < 1e-9, "{s:?}");
-        assert!((s.kl_mean - 0.5).abs() < 1e-6 && (s.kl_p10 - 0.1).abs() < 1e-6 && (s.kl_p90 - 0.9).abs() < 1e-6, "{s:?}");
+        assert!(
+            (s.kl_mean - 0.5).abs() < 1e-6 && (s.kl_p10 - 0.1).abs() < 1e-6 && (s.kl_p90 - 0.9).abs() < 1e-6,
+            "{s:?}"
+        );
         assert_eq!(SelectorStats::of(&[], &[]), SelectorStats::default());
     }
 }

@@ -7,8 +7,8 @@ use serde_json::{json, Value};
 
 use super::Algo;
 use crate::config::SnapshotConfig;
-use crate::nn::MlpWork;
 use crate::method::selector;
+use crate::nn::MlpWork;
 
 impl SnapshotConfig {
     /// The grid's raw states, row-major `(N, D)`, the last dimension varying fastest.
@@ -24,7 +24,11 @@ impl SnapshotConfig {
             for j in (0..obs_dim).rev() {
                 let (p, i) = (self.points[j], rest % self.points[j]);
                 rest /= p;
-                row[j] = if p == 1 { self.low[j] } else { self.low[j] + (self.high[j] - self.low[j]) * i as f32 / (p - 1) as f32 };
+                row[j] = if p == 1 {
+                    self.low[j]
+                } else {
+                    self.low[j] + (self.high[j] - self.low[j]) * i as f32 / (p - 1) as f32
+                };
             }
             out.extend(row);
         }

@@ -11,7 +11,9 @@ use crate::net::counters::Counters;
 pub enum Admission {
     Accept,
     /// Made by a version too old for this mode (sync: any older one); dropped and counted.
-    Stale { lag: u64 },
+    Stale {
+        lag: u64,
+    },
     /// Claims a version the learner has not published: a confused or hostile sender.
     Future,
 }
@@ -34,7 +36,14 @@ pub fn admit(current: u64, chunk_version: u64, mode: Mode, max_policy_lag: u64) 
 
 /// The checks a decoded chunk passes before it may join version `current`'s batch: the run's
 /// spaces `(obs_dim, act_dim)`, then [`admit`]. A refusal is counted (`refused`, `stale`).
-pub fn admit_chunk(counters: &Counters, spaces: (usize, usize), current: u64, r: &Rollout, mode: Mode, max_policy_lag: u64) -> bool {
+pub fn admit_chunk(
+    counters: &Counters,
+    spaces: (usize, usize),
+    current: u64,
+    r: &Rollout,
+    mode: Mode,
+    max_policy_lag: u64,
+) -> bool {
     if (r.obs_dim as usize, r.act_dim as usize) != spaces {
         Counters::bump(&counters.refused, 1);
         return false;

@@ -152,7 +152,9 @@ impl RefusalLog {
                 return;
             }
         }
-        tracing::warn!("dropped a message on {key}: {err} (further ones from {sender} are counted, logged once a minute)");
+        tracing::warn!(
+            "dropped a message on {key}: {err} (further ones from {sender} are counted, logged once a minute)"
+        );
         self.last.insert(sender.to_string(), now);
     }
 }

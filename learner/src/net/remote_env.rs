@@ -61,7 +61,11 @@ impl RemoteEnv {
 
     fn check(&self, num_envs: u32, obs_size: u32) -> Result<()> {
         if num_envs != self.spec.num_envs || obs_size as usize != self.obs_size() {
-            bail!("reply of {num_envs} x {obs_size} observations; the session has {} x {}", self.spec.num_envs, self.obs_size());
+            bail!(
+                "reply of {num_envs} x {obs_size} observations; the session has {} x {}",
+                self.spec.num_envs,
+                self.obs_size()
+            );
         }
         Ok(())
     }
@@ -93,7 +97,9 @@ impl Client {
             Err(err) => err.payload().to_bytes().into_owned(),
         };
         match decode::<EnvReply>(&bytes).with_context(|| format!("undecodable reply on {key}"))? {
-            EnvReply::Error { code, message } => bail!("env server {:?} refused the request: {code:?}: {message}", self.name),
+            EnvReply::Error { code, message } => {
+                bail!("env server {:?} refused the request: {code:?}: {message}", self.name)
+            }
             ok => Ok(ok),
         }
     }

@@ -56,19 +56,9 @@ impl Activation {
         debug_assert!(!bias.is_empty() && y.len() % bias.len() == 0);
         let rows = y.chunks_exact_mut(bias.len());
         match self {
-            Activation::Identity => {
-                rows.for_each(|r| r.iter_mut().zip(bias).for_each(|(v, &b)| *v += b))
-            }
-            Activation::Tanh => rows.for_each(|r| {
-                r.iter_mut()
-                    .zip(bias)
-                    .for_each(|(v, &b)| *v = tanh_fast(*v + b))
-            }),
-            Activation::Relu => rows.for_each(|r| {
-                r.iter_mut()
-                    .zip(bias)
-                    .for_each(|(v, &b)| *v = (*v + b).max(0.0))
-            }),
+            Activation::Identity => rows.for_each(|r| r.iter_mut().zip(bias).for_each(|(v, &b)| *v += b)),
+            Activation::Tanh => rows.for_each(|r| r.iter_mut().zip(bias).for_each(|(v, &b)| *v = tanh_fast(*v + b))),
+            Activation::Relu => rows.for_each(|r| r.iter_mut().zip(bias).for_each(|(v, &b)| *v = (*v + b).max(0.0))),
         }
     }
 
@@ -141,17 +131,7 @@ mod tests {
                 worst = xf;
             }
         }
-        for &x in &[
-            0.0f32,
-            1e-30,
-            -1e-30,
-            1e-7,
-            -1e-7,
-            f32::MIN_POSITIVE,
-            1e-3,
-            100.0,
-            -100.0,
-        ] {
+        for &x in &[0.0f32, 1e-30, -1e-30, 1e-7, -1e-7, f32::MIN_POSITIVE, 1e-3, 100.0, -100.0] {
             let err = (tanh_fast(x) as f64 - (x as f64).tanh()).abs();
             max_err = max_err.max(err);
         }
@@ -159,10 +139,7 @@ mod tests {
         assert!(max_err < 1e-6, "tanh_fast max error {max_err:e} at {worst}");
         assert_eq!(tanh_fast(0.0), 0.0);
         assert!(tanh_fast(f32::NAN).is_nan(), "NaN propagates");
-        assert!(
-            (tanh_fast(-0.5) + tanh_fast(0.5)).abs() == 0.0,
-            "odd symmetry"
-        );
+        assert!((tanh_fast(-0.5) + tanh_fast(0.5)).abs() == 0.0, "odd symmetry");
     }
 
     #[test]
@@ -184,12 +161,7 @@ mod tests {
                 if act == Activation::Relu && pre[i] == 0.0 {
                     continue; // kink
                 }
-                assert!(
-                    (fd - dz[i]).abs() < 2e-3,
-                    "{act:?} at {}: fd {fd} vs {}",
-                    pre[i],
-                    dz[i]
-                );
+                assert!((fd - dz[i]).abs() < 2e-3, "{act:?} at {}: fd {fd} vs {}", pre[i], dz[i]);
             }
         }
     }

@@ -25,12 +25,7 @@ pub struct AdamConfig {
 
 impl Default for AdamConfig {
     fn default() -> Self {
-        AdamConfig {
-            lr: 3e-4,
-            beta1: 0.9,
-            beta2: 0.999,
-            eps: 1e-5,
-        }
+        AdamConfig { lr: 3e-4, beta1: 0.9, beta2: 0.999, eps: 1e-5 }
     }
 }
 
@@ -43,10 +38,7 @@ pub struct AdamMoments {
 
 impl AdamMoments {
     pub fn zeros(len: usize) -> Self {
-        AdamMoments {
-            m: vec![0.0; len],
-            v: vec![0.0; len],
-        }
+        AdamMoments { m: vec![0.0; len], v: vec![0.0; len] }
     }
 }
 
@@ -76,23 +68,13 @@ impl Adam {
     /// Apply the step `t` (after [`Adam::begin_step`]) to one tensor.
     pub fn update(&self, params: &mut [f32], grads: &[f32], st: &mut AdamMoments) {
         debug_assert!(params.len() == grads.len() && st.m.len() == params.len());
-        let AdamConfig {
-            lr,
-            beta1: b1,
-            beta2: b2,
-            eps,
-        } = self.cfg;
+        let AdamConfig { lr, beta1: b1, beta2: b2, eps } = self.cfg;
         let t = self.t.max(1) as i32;
         let bc1 = 1.0 - (b1 as f64).powi(t);
         let bc2 = 1.0 - (b2 as f64).powi(t);
         let step = (lr as f64 / bc1) as f32;
         let inv_sqrt_bc2 = (1.0 / bc2.sqrt()) as f32;
-        for (((p, &g), m), v) in params
-            .iter_mut()
-            .zip(grads)
-            .zip(st.m.iter_mut())
-            .zip(st.v.iter_mut())
-        {
+        for (((p, &g), m), v) in params.iter_mut().zip(grads).zip(st.m.iter_mut()).zip(st.v.iter_mut()) {
             *m = b1 * *m + (1.0 - b1) * g;
             *v = b2 * *v + (1.0 - b2) * g * g;
             *p -= step * *m / (v.sqrt() * inv_sqrt_bc2 + eps);
@@ -107,12 +89,7 @@ mod tests {
     /// Two steps by hand in f64 from the equations in the module doc.
     #[test]
     fn two_steps_match_hand_computation() {
-        let cfg = AdamConfig {
-            lr: 0.1,
-            beta1: 0.9,
-            beta2: 0.999,
-            eps: 1e-5,
-        };
+        let cfg = AdamConfig { lr: 0.1, beta1: 0.9, beta2: 0.999, eps: 1e-5 };
         let mut adam = Adam::new(cfg);
         let mut p = vec![1.0f32, -2.0, 0.5];
         let g1 = [0.3f32, -1.0, 0.0];

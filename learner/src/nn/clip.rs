@@ -15,11 +15,7 @@ fn sum_sq(g: &[f32]) -> f64 {
             }
         }
         total += acc.iter().map(|&a| a as f64).sum::<f64>();
-        total += it
-            .remainder()
-            .iter()
-            .map(|&x| (x as f64) * (x as f64))
-            .sum::<f64>();
+        total += it.remainder().iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>();
     }
     total
 }

@@ -13,11 +13,7 @@ pub fn orthogonal<R: Rng + ?Sized>(rows: usize, cols: usize, gain: f32, rng: &mu
         return Vec::new();
     }
     // Work on the tall orientation (m ≥ n) so the thin Q has orthonormal columns.
-    let (m, n) = if rows >= cols {
-        (rows, cols)
-    } else {
-        (cols, rows)
-    };
+    let (m, n) = if rows >= cols { (rows, cols) } else { (cols, rows) };
     let a = Mat::<f64>::from_fn(m, n, |_, _| rng.sample::<f64, _>(StandardNormal));
     let qr = a.qr();
     let q = qr.compute_thin_Q();
@@ -47,11 +43,7 @@ mod tests {
     fn check(rows: usize, cols: usize, gain: f32) {
         let mut rng = ChaCha8Rng::seed_from_u64(7);
         let w = orthogonal(rows, cols, gain, &mut rng);
-        let (k, along_rows) = if rows <= cols {
-            (rows, true)
-        } else {
-            (cols, false)
-        };
+        let (k, along_rows) = if rows <= cols { (rows, true) } else { (cols, false) };
         let g2 = (gain as f64) * (gain as f64);
         for a in 0..k {
             for b in 0..k {
@@ -66,10 +58,7 @@ mod tests {
                     }
                 }
                 let expect = if a == b { g2 } else { 0.0 };
-                assert!(
-                    (dot - expect).abs() < 1e-5 * g2.max(1.0),
-                    "{rows}x{cols} ({a},{b}): {dot}"
-                );
+                assert!((dot - expect).abs() < 1e-5 * g2.max(1.0), "{rows}x{cols} ({a},{b}): {dot}");
             }
         }
     }

@@ -14,11 +14,7 @@ pub enum TensorIoError {
     #[error("tensor {0} missing")]
     Missing(String),
     #[error("tensor {name}: shape {got:?}, expected {expected:?}")]
-    Shape {
-        name: String,
-        got: Vec<usize>,
-        expected: Vec<usize>,
-    },
+    Shape { name: String, got: Vec<usize>, expected: Vec<usize> },
     #[error("metadata {0}: {1}")]
     Metadata(String, String),
 }
@@ -38,19 +34,13 @@ pub fn save_tensors(
     tensors: &[(String, Vec<usize>, &[f32])],
     metadata: HashMap<String, String>,
 ) -> Result<Vec<u8>, TensorIoError> {
-    let bytes: Vec<Vec<u8>> = tensors
-        .iter()
-        .map(|(_, _, d)| d.iter().flat_map(|x| x.to_le_bytes()).collect())
-        .collect();
+    let bytes: Vec<Vec<u8>> =
+        tensors.iter().map(|(_, _, d)| d.iter().flat_map(|x| x.to_le_bytes()).collect()).collect();
     let mut views = Vec::with_capacity(tensors.len());
     for ((name, shape, _), b) in tensors.iter().zip(&bytes) {
         views.push((name.clone(), TensorView::new(Dtype::F32, shape.clone(), b)?));
     }
-    let meta = if metadata.is_empty() {
-        None
-    } else {
-        Some(metadata)
-    };
+    let meta = if metadata.is_empty() { None } else { Some(metadata) };
     Ok(safetensors::tensor::serialize(views, meta)?)
 }
 
@@ -62,42 +52,19 @@ pub fn load_tensors(bytes: &[u8]) -> Result<(TensorMap, HashMap<String, String>)
     let mut out = BTreeMap::new();
     for (name, view) in st.tensors() {
         if view.dtype() != Dtype::F32 {
-            return Err(TensorIoError::Dtype {
-                name,
-                dtype: view.dtype(),
-            });
+            return Err(TensorIoError::Dtype { name, dtype: view.dtype() });
         }
-        let data = view
-            .data()
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect();
-        out.insert(
-            name,
-            NamedTensor {
-                shape: view.shape().to_vec(),
-                data,
-            },
-        );
+        let data = view.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+        out.insert(name, NamedTensor { shape: view.shape().to_vec(), data });
     }
     Ok((out, meta))
 }
 
 /// Take tensor `name` out of a loaded map, checking its shape.
-pub(crate) fn take(
-    map: &mut TensorMap,
-    name: &str,
-    expected: &[usize],
-) -> Result<Vec<f32>, TensorIoError> {
-    let t = map
-        .remove(name)
-        .ok_or_else(|| TensorIoError::Missing(name.to_string()))?;
+pub(crate) fn take(map: &mut TensorMap, name: &str, expected: &[usize]) -> Result<Vec<f32>, TensorIoError> {
+    let t = map.remove(name).ok_or_else(|| TensorIoError::Missing(name.to_string()))?;
     if t.shape != expected {
-        return Err(TensorIoError::Shape {
-            name: name.into(),
-            got: t.shape,
-            expected: expected.to_vec(),
-        });
+        return Err(TensorIoError::Shape { name: name.into(), got: t.shape, expected: expected.to_vec() });
     }
     Ok(t.data)
 }
@@ -112,29 +79,13 @@ mod tests {
         let b = [0.125f32];
         let mut meta = HashMap::new();
         meta.insert("k".to_string(), "v".to_string());
-        let bytes = save_tensors(
-            &[
-                ("a".into(), vec![2, 3], &a[..]),
-                ("b".into(), vec![1], &b[..]),
-            ],
-            meta,
-        )
-        .unwrap();
+        let bytes = save_tensors(&[("a".into(), vec![2, 3], &a[..]), ("b".into(), vec![1], &b[..])], meta).unwrap();
         let (mut map, meta) = load_tensors(&bytes).unwrap();
         assert_eq!(meta.get("k").map(String::as_str), Some("v"));
         assert_eq!(take(&mut map, "a", &[2, 3]).unwrap(), a.to_vec());
-        assert!(matches!(
-            take(&mut map, "b", &[2]),
-            Err(TensorIoError::Shape { .. })
-        ));
-        assert!(matches!(
-            take(&mut map, "zz", &[1]),
-            Err(TensorIoError::Missing(_))
-        ));
-        assert!(
-            load_tensors(&bytes[..bytes.len() - 3]).is_err(),
-            "truncated input is an error"
-        );
+        assert!(matches!(take(&mut map, "b", &[2]), Err(TensorIoError::Shape { .. })));
+        assert!(matches!(take(&mut map, "zz", &[1]), Err(TensorIoError::Missing(_))));
+        assert!(load_tensors(&bytes[..bytes.len() - 3]).is_err(), "truncated input is an error");
         assert!(load_tensors(b"garbage").is_err());
     }
 }

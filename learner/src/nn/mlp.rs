@@ -14,11 +14,7 @@ pub enum MlpError {
     #[error("an MLP needs at least an input and an output size, all > 0; got {0:?}")]
     Sizes(Vec<usize>),
     #[error("{what}: length {got}, expected {expected}")]
-    Len {
-        what: &'static str,
-        got: usize,
-        expected: usize,
-    },
+    Len { what: &'static str, got: usize, expected: usize },
     #[error("layer {0} does not exist")]
     NoLayer(usize),
 }
@@ -27,11 +23,7 @@ fn check_len(what: &'static str, got: usize, expected: usize) -> Result<(), MlpE
     if got == expected {
         Ok(())
     } else {
-        Err(MlpError::Len {
-            what,
-            got,
-            expected,
-        })
+        Err(MlpError::Len { what, got, expected })
     }
 }
 
@@ -88,29 +80,15 @@ impl Mlp {
         let mut off = 0;
         for (l, w) in sizes.windows(2).enumerate() {
             let activation = if l + 2 == sizes.len() { output } else { hidden };
-            layers.push(LayerSpec {
-                in_dim: w[0],
-                out_dim: w[1],
-                activation,
-                w_off: off,
-                b_off: off + w[0] * w[1],
-            });
+            layers.push(LayerSpec { in_dim: w[0], out_dim: w[1], activation, w_off: off, b_off: off + w[0] * w[1] });
             off += w[0] * w[1] + w[1];
         }
-        Ok(Mlp {
-            layers,
-            params: vec![0.0; off],
-        })
+        Ok(Mlp { layers, params: vec![0.0; off] })
     }
 
     /// CleanRL `layer_init`: orthogonal weights with `hidden_gain` on hidden layers and
     /// `output_gain` on the last layer, biases 0.
-    pub fn init_orthogonal<R: Rng + ?Sized>(
-        &mut self,
-        hidden_gain: f32,
-        output_gain: f32,
-        rng: &mut R,
-    ) {
+    pub fn init_orthogonal<R: Rng + ?Sized>(&mut self, hidden_gain: f32, output_gain: f32, rng: &mut R) {
         let n = self.layers.len();
         for l in 0..n {
             let s = self.layers[l].clone();
@@ -174,28 +152,15 @@ impl Mlp {
 
     /// Forward pass on `x (batch, in_dim)`; returns the output `(batch, out_dim)`, and keeps every
     /// layer's output in `work` for [`Mlp::backward`].
-    pub fn forward<'w>(
-        &self,
-        x: &[f32],
-        batch: usize,
-        work: &'w mut MlpWork,
-    ) -> Result<&'w [f32], MlpError> {
+    pub fn forward<'w>(&self, x: &[f32], batch: usize, work: &'w mut MlpWork) -> Result<&'w [f32], MlpError> {
         check_len("input", x.len(), batch * self.in_dim())?;
         self.prepare(batch, work);
         for (l, s) in self.layers.iter().enumerate() {
             let (before, rest) = work.acts.split_at_mut(l);
             let input: &[f32] = if l == 0 { x } else { &before[l - 1] };
             let y = &mut rest[0][..];
-            gemm::x_wt(
-                y,
-                input,
-                &self.params[s.w_off..s.b_off],
-                batch,
-                s.in_dim,
-                s.out_dim,
-            );
-            s.activation
-                .apply_bias(y, &self.params[s.b_off..s.b_off + s.out_dim]);
+            gemm::x_wt(y, input, &self.params[s.w_off..s.b_off], batch, s.in_dim, s.out_dim);
+            s.activation.apply_bias(y, &self.params[s.b_off..s.b_off + s.out_dim]);
         }
         Ok(&work.acts[self.layers.len() - 1])
     }
@@ -214,16 +179,8 @@ impl Mlp {
         // The batch is the one of the cached forward; a mismatching x or dout means the cache
         // belongs to another call.
         let b = work.batch;
-        check_len(
-            "input (batch of the cached forward)",
-            x.len(),
-            b * self.in_dim(),
-        )?;
-        check_len(
-            "dout (batch of the cached forward)",
-            dout.len(),
-            b * self.out_dim(),
-        )?;
+        check_len("input (batch of the cached forward)", x.len(), b * self.in_dim())?;
+        check_len("dout (batch of the cached forward)", dout.len(), b * self.out_dim())?;
         check_len("grads", grads.len(), self.params.len())?;
         if let Some(d) = &dx {
             check_len("dx", d.len(), b * self.in_dim())?;
@@ -231,15 +188,13 @@ impl Mlp {
         let MlpWork { acts, ga, gb, .. } = work;
         let n = self.layers.len();
         let last = &self.layers[n - 1];
-        last.activation
-            .backward(&acts[n - 1], dout, &mut ga[..b * last.out_dim]);
+        last.activation.backward(&acts[n - 1], dout, &mut ga[..b * last.out_dim]);
         let mut dx = dx;
         for l in (0..n).rev() {
             let s = &self.layers[l];
             let input: &[f32] = if l == 0 { x } else { &acts[l - 1] };
             let dz = &ga[..b * s.out_dim];
-            let (gw, gbias) =
-                grads[s.w_off..s.b_off + s.out_dim].split_at_mut(s.in_dim * s.out_dim);
+            let (gw, gbias) = grads[s.w_off..s.b_off + s.out_dim].split_at_mut(s.in_dim * s.out_dim);
             gemm::dzt_x(gw, dz, input, b, s.in_dim, s.out_dim);
             gbias.fill(0.0);
             for row in dz.chunks_exact(s.out_dim) {
@@ -250,8 +205,7 @@ impl Mlp {
                 let dprev = &mut gb[..b * s.in_dim];
                 gemm::dz_w(dprev, dz, w, b, s.in_dim, s.out_dim);
                 let prev = &self.layers[l - 1];
-                prev.activation
-                    .backward(&acts[l - 1], dprev, &mut ga[..b * s.in_dim]);
+                prev.activation.backward(&acts[l - 1], dprev, &mut ga[..b * s.in_dim]);
             } else if let Some(d) = dx.as_deref_mut() {
                 gemm::dz_w(d, dz, w, b, s.in_dim, s.out_dim);
             }
@@ -278,28 +232,15 @@ impl Mlp {
     pub fn named<'a>(&self, prefix: &str, flat: &'a [f32]) -> Vec<(String, Vec<usize>, &'a [f32])> {
         let mut v = Vec::with_capacity(2 * self.layers.len());
         for (i, s) in self.layers.iter().enumerate() {
-            v.push((
-                format!("{prefix}.{i}.weight"),
-                vec![s.out_dim, s.in_dim],
-                &flat[s.w_off..s.b_off],
-            ));
-            v.push((
-                format!("{prefix}.{i}.bias"),
-                vec![s.out_dim],
-                &flat[s.b_off..s.b_off + s.out_dim],
-            ));
+            v.push((format!("{prefix}.{i}.weight"), vec![s.out_dim, s.in_dim], &flat[s.w_off..s.b_off]));
+            v.push((format!("{prefix}.{i}.bias"), vec![s.out_dim], &flat[s.b_off..s.b_off + s.out_dim]));
         }
         v
     }
 
     /// Inverse of [`Mlp::named`]: fill `flat` (parameter layout) from a loaded tensor map,
     /// checking every shape.
-    pub fn load_named(
-        &self,
-        prefix: &str,
-        map: &mut io::TensorMap,
-        flat: &mut [f32],
-    ) -> Result<(), io::TensorIoError> {
+    pub fn load_named(&self, prefix: &str, map: &mut io::TensorMap, flat: &mut [f32]) -> Result<(), io::TensorIoError> {
         for (i, s) in self.layers.iter().enumerate() {
             let w = io::take(map, &format!("{prefix}.{i}.weight"), &[s.out_dim, s.in_dim])?;
             let b = io::take(map, &format!("{prefix}.{i}.bias"), &[s.out_dim])?;
@@ -377,18 +318,12 @@ mod tests {
             for (i, (&a, &f)) in an.iter().zip(fd.iter()).enumerate() {
                 let a = a as f64;
                 let tol = 1e-3 * a.abs().max(f.abs()) + 2e-4 * inf;
-                assert!(
-                    (a - f).abs() <= tol,
-                    "{sizes:?} {hidden:?} {name}[{i}]: analytic {a} fd {f}"
-                );
+                assert!((a - f).abs() <= tol, "{sizes:?} {hidden:?} {name}[{i}]: analytic {a} fd {f}");
                 num += (a - f).powi(2);
                 den += a * a;
             }
             let rel = (num / den).sqrt();
-            assert!(
-                rel < 1e-3,
-                "{sizes:?} {hidden:?} {name}: relative error {rel:e}"
-            );
+            assert!(rel < 1e-3, "{sizes:?} {hidden:?} {name}: relative error {rel:e}");
         }
     }
 
@@ -425,11 +360,7 @@ mod tests {
                     for k in 0..l.in_dim {
                         s += l.weight[j * l.in_dim + k] as f64 * h[r * l.in_dim + k] as f64;
                     }
-                    o[r * l.out_dim + j] = if l.activation == Activation::Tanh {
-                        s.tanh()
-                    } else {
-                        s
-                    };
+                    o[r * l.out_dim + j] = if l.activation == Activation::Tanh { s.tanh() } else { s };
                 }
             }
             h = o.iter().map(|&v| v as f32).collect();
@@ -470,10 +401,7 @@ mod tests {
         let other = Mlp::new(&[3, 4, 2], Activation::Relu, Activation::Identity).unwrap();
         let (mut map, _) = load_tensors(&bytes).unwrap();
         let mut f = vec![0.0; other.num_params()];
-        assert!(
-            other.load_named("enc", &mut map, &mut f).is_err(),
-            "shape mismatch is an error"
-        );
+        assert!(other.load_named("enc", &mut map, &mut f).is_err(), "shape mismatch is an error");
     }
 
     #[test]
@@ -486,25 +414,13 @@ mod tests {
         assert!(m.set_layer(0, &[0.0; 11], &[0.0; 4]).is_err());
         assert!(m.set_layer(5, &[], &[]).is_err());
         let mut g = vec![0.0; m.num_params()];
-        assert!(
-            m.backward(&[0.0; 3], &[0.0; 2], &mut w, &mut g, None)
-                .is_err(),
-            "no forward cached"
-        );
+        assert!(m.backward(&[0.0; 3], &[0.0; 2], &mut w, &mut g, None).is_err(), "no forward cached");
         m.forward(&[0.0; 6], 2, &mut w).unwrap();
-        assert!(
-            m.backward(&[0.0; 6], &[0.0; 2], &mut w, &mut g, None)
-                .is_err(),
-            "dout of another batch"
-        );
-        m.backward(&[0.0; 6], &[0.0; 4], &mut w, &mut g, None)
-            .unwrap();
+        assert!(m.backward(&[0.0; 6], &[0.0; 2], &mut w, &mut g, None).is_err(), "dout of another batch");
+        m.backward(&[0.0; 6], &[0.0; 4], &mut w, &mut g, None).unwrap();
         m.set_layer(1, &[1.0; 8], &[0.5, -0.5]).unwrap();
         let l = m.layer(1).unwrap();
-        assert_eq!(
-            (l.in_dim, l.out_dim, l.activation),
-            (4, 2, Activation::Identity)
-        );
+        assert_eq!((l.in_dim, l.out_dim, l.activation), (4, 2, Activation::Identity));
         assert_eq!(l.bias, &[0.5, -0.5]);
     }
 }

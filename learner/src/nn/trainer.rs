@@ -118,7 +118,8 @@ impl Optimizer {
     pub fn moment_tensors<'a>(&'a self, named: impl Fn(&[&'a [f32]]) -> Vec<Tensor<'a>>) -> Vec<Tensor<'a>> {
         let m: Vec<&[f32]> = self.moments.iter().map(|x| x.m.as_slice()).collect();
         let v: Vec<&[f32]> = self.moments.iter().map(|x| x.v.as_slice()).collect();
-        let prefixed = |pre: &'static str, t: Vec<Tensor<'a>>| t.into_iter().map(move |(n, s, d)| (format!("{pre}{n}"), s, d));
+        let prefixed =
+            |pre: &'static str, t: Vec<Tensor<'a>>| t.into_iter().map(move |(n, s, d)| (format!("{pre}{n}"), s, d));
         prefixed("adam.m.", named(&m)).chain(prefixed("adam.v.", named(&v))).collect()
     }
 
@@ -138,7 +139,8 @@ impl Optimizer {
     ) -> Result<Optimizer, TensorIoError> {
         let (m, v) = (read("adam.m.")?, read("adam.v.")?);
         let moments: Vec<AdamMoments> = m.into_iter().zip(v).map(|(m, v)| AdamMoments { m, v }).collect();
-        if moments.len() != self.moments.len() || moments.iter().zip(&self.moments).any(|(a, b)| a.m.len() != b.m.len()) {
+        if moments.len() != self.moments.len() || moments.iter().zip(&self.moments).any(|(a, b)| a.m.len() != b.m.len())
+        {
             return Err(TensorIoError::Metadata("adam moments".into(), "groups differ from the model's".into()));
         }
         let t = meta
@@ -189,7 +191,10 @@ mod tests {
         let names: Vec<&str> = tensors.iter().map(|(n, _, _)| n.as_str()).collect();
         assert_eq!(names, ["adam.m.a", "adam.m.b", "adam.v.a", "adam.v.b"]);
         let by_name = |pre: &str| -> Result<Vec<Vec<f32>>, TensorIoError> {
-            Ok(["a", "b"].iter().map(|n| tensors.iter().find(|(k, _, _)| *k == format!("{pre}{n}")).unwrap().2.to_vec()).collect())
+            Ok(["a", "b"]
+                .iter()
+                .map(|n| tensors.iter().find(|(k, _, _)| *k == format!("{pre}{n}")).unwrap().2.to_vec())
+                .collect())
         };
         let fresh = Optimizer::new(AdamConfig::default(), &[3, 2]);
         assert_eq!(fresh.read(&opt.metadata(), by_name).unwrap(), opt);

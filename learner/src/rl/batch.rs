@@ -3,7 +3,6 @@
 
 use valex_protocol::Rollout;
 
-
 /// Accepted chunks flattened chunk after chunk, each chunk time-major `(t, k)`, so GAE can run
 /// per chunk on its own contiguous segment.
 #[derive(Debug, Default, Clone)]
@@ -116,7 +115,10 @@ mod tests {
         assert_eq!(&b.next_obs[4 * d..5 * d], &r.final_obs[d..2 * d]);
         // (t=2,k=1): last step, not done -> obs row (t=3,k=1) = flat row 7.
         assert_eq!(&b.next_obs[5 * d..6 * d], &r.obs[7 * d..8 * d]);
-        assert_eq!(b.segments, vec![Segment { actor: "actor-0".into(), t: 3, k: 2, start: 0, version: r.policy_version }]);
+        assert_eq!(
+            b.segments,
+            vec![Segment { actor: "actor-0".into(), t: 3, k: 2, start: 0, version: r.policy_version }]
+        );
         assert_eq!(b.total_lag, 0);
     }
 

@@ -33,14 +33,7 @@ pub fn log_prob(a: &[f32], mu: &[f32], log_std: &[f32]) -> f32 {
 /// Backward of `g · log π(a)` for one row: OVERWRITES `dmu` with g·∂logπ/∂μ and ADDS
 /// g·∂logπ/∂logσ to `dlog_std` (log σ is shared by the batch, so its gradient accumulates).
 #[inline]
-pub fn log_prob_backward(
-    a: &[f32],
-    mu: &[f32],
-    log_std: &[f32],
-    g: f32,
-    dmu: &mut [f32],
-    dlog_std: &mut [f32],
-) {
+pub fn log_prob_backward(a: &[f32], mu: &[f32], log_std: &[f32], g: f32, dmu: &mut [f32], dlog_std: &mut [f32]) {
     debug_assert!(a.len() == mu.len() && dmu.len() == mu.len() && dlog_std.len() == mu.len());
     for j in 0..a.len() {
         let inv_var = (-2.0 * log_std[j]).exp();
@@ -58,9 +51,7 @@ pub fn entropy(log_std: &[f32]) -> f32 {
 
 /// Closed-form KL(p‖q) between two diagonal Gaussians, computed in f64 for one row.
 pub fn kl(mu_p: &[f32], log_std_p: &[f32], mu_q: &[f32], log_std_q: &[f32]) -> f64 {
-    debug_assert!(
-        mu_p.len() == mu_q.len() && log_std_p.len() == mu_p.len() && log_std_q.len() == mu_p.len()
-    );
+    debug_assert!(mu_p.len() == mu_q.len() && log_std_p.len() == mu_p.len() && log_std_q.len() == mu_p.len());
     let mut s = 0.0f64;
     for j in 0..mu_p.len() {
         let (lp, lq) = (log_std_p[j] as f64, log_std_q[j] as f64);
@@ -127,23 +118,13 @@ mod tests {
             let (mut p, mut m) = (mu, mu);
             p[j] += h;
             m[j] -= h;
-            let fd = g as f64 * (log_prob(&a, &p, &ls) as f64 - log_prob(&a, &m, &ls) as f64)
-                / (2.0 * h as f64);
-            assert!(
-                (fd - dmu[j] as f64).abs() < 1e-3 * fd.abs().max(1e-2),
-                "dmu[{j}] {fd} vs {}",
-                dmu[j]
-            );
+            let fd = g as f64 * (log_prob(&a, &p, &ls) as f64 - log_prob(&a, &m, &ls) as f64) / (2.0 * h as f64);
+            assert!((fd - dmu[j] as f64).abs() < 1e-3 * fd.abs().max(1e-2), "dmu[{j}] {fd} vs {}", dmu[j]);
             let (mut p, mut m) = (ls, ls);
             p[j] += h;
             m[j] -= h;
-            let fd = g as f64 * (log_prob(&a, &mu, &p) as f64 - log_prob(&a, &mu, &m) as f64)
-                / (2.0 * h as f64);
-            assert!(
-                (fd - dls[j] as f64).abs() < 1e-3 * fd.abs().max(1e-2),
-                "dls[{j}] {fd} vs {}",
-                dls[j]
-            );
+            let fd = g as f64 * (log_prob(&a, &mu, &p) as f64 - log_prob(&a, &mu, &m) as f64) / (2.0 * h as f64);
+            assert!((fd - dls[j] as f64).abs() < 1e-3 * fd.abs().max(1e-2), "dls[{j}] {fd} vs {}", dls[j]);
             let fd_h = (entropy(&p) as f64 - entropy(&m) as f64) / (2.0 * h as f64);
             assert!((fd_h - 1.0).abs() < 1e-3, "dH/dlogσ {fd_h}");
         }
@@ -162,11 +143,7 @@ mod tests {
             acc -= log_prob(&a, &mu, &ls) as f64;
         }
         let mc = acc / n as f64;
-        assert!(
-            (mc - entropy(&ls) as f64).abs() < 0.01,
-            "{mc} vs {}",
-            entropy(&ls)
-        );
+        assert!((mc - entropy(&ls) as f64).abs() < 0.01, "{mc} vs {}", entropy(&ls));
     }
 
     /// KL(p‖q) = E_p[log p − log q], estimated with 400k samples; standard error here ≈ 3e-3.
@@ -189,10 +166,7 @@ mod tests {
         }
         let mean = s / n as f64;
         let se = ((s2 / n as f64 - mean * mean) / n as f64).sqrt();
-        assert!(
-            (mean - closed).abs() < 4.0 * se,
-            "MC {mean} ± {se} vs closed {closed}"
-        );
+        assert!((mean - closed).abs() < 4.0 * se, "MC {mean} ± {se} vs closed {closed}");
         assert!(closed > 0.1, "test case must not be trivial");
         assert!(kl(&mu_p, &ls_p, &mu_p, &ls_p).abs() < 1e-12, "KL(p‖p) = 0");
     }

@@ -17,7 +17,11 @@ pub struct EpisodeSummary {
 }
 
 impl EpisodeSummary {
-    pub fn new(returns: Vec<f64>, lengths: Vec<u32>, successes: impl IntoIterator<Item = Option<bool>>) -> EpisodeSummary {
+    pub fn new(
+        returns: Vec<f64>,
+        lengths: Vec<u32>,
+        successes: impl IntoIterator<Item = Option<bool>>,
+    ) -> EpisodeSummary {
         let n = returns.len().max(1) as f64;
         let mean = returns.iter().sum::<f64>() / n;
         let std = (returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n).sqrt();

@@ -41,11 +41,7 @@ pub fn gae(
         ("truncated", truncated.len()),
     ] {
         if got != n {
-            return Err(GaeShapeError {
-                what,
-                got,
-                expected: n,
-            });
+            return Err(GaeShapeError { what, got, expected: n });
         }
     }
     let mut adv = vec![0.0f32; n];
@@ -81,18 +77,7 @@ mod tests {
         let next_values = [1.5, 2.0, 10.0, 3.0, 2.0, 99.0, 4.0, 6.0];
         let terminated = [0, 0, 0, 0, 0, 1, 0, 0];
         let truncated = [0, 0, 1, 0, 0, 0, 0, 0];
-        let (adv, ret) = gae(
-            &rewards,
-            &values,
-            &next_values,
-            &terminated,
-            &truncated,
-            t,
-            k,
-            g,
-            l,
-        )
-        .unwrap();
+        let (adv, ret) = gae(&rewards, &values, &next_values, &terminated, &truncated, t, k, g, l).unwrap();
         // env 0:
         //  t=3: δ = 1 + 0.9·4 − 2 = 2.6;             A = 2.6
         //  t=2: δ = 0 + 0.9·2 − 1 = 0.8;             A = 0.8 + 0.45·2.6 = 1.97
@@ -105,12 +90,7 @@ mod tests {
         //  t=0: δ = 0 + 0.9·2 − 1 = 0.8;             A = 0.8 + 0.45·2.6 = 1.97
         let expect = [6.125, 1.97, 9.5, 2.6, 1.97, 2.0, 2.6, 5.4];
         for i in 0..8 {
-            assert!(
-                (adv[i] - expect[i]).abs() < 1e-5,
-                "adv[{i}] = {} expected {}",
-                adv[i],
-                expect[i]
-            );
+            assert!((adv[i] - expect[i]).abs() < 1e-5, "adv[{i}] = {} expected {}", adv[i], expect[i]);
             assert!((ret[i] - (expect[i] + values[i])).abs() < 1e-5);
         }
     }
@@ -132,10 +112,7 @@ mod tests {
 
     #[test]
     fn shape_mismatch_is_an_error() {
-        let e = gae(
-            &[0.0; 3], &[0.0; 4], &[0.0; 4], &[0; 4], &[0; 4], 2, 2, 0.99, 0.95,
-        )
-        .unwrap_err();
+        let e = gae(&[0.0; 3], &[0.0; 4], &[0.0; 4], &[0; 4], &[0; 4], 2, 2, 0.99, 0.95).unwrap_err();
         assert_eq!(e.what, "rewards");
     }
 }

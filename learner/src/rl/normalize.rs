@@ -20,11 +20,7 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum NormalizeError {
     #[error("{what}: length {got} is not a multiple of / equal to {dim}")]
-    Shape {
-        what: &'static str,
-        got: usize,
-        dim: usize,
-    },
+    Shape { what: &'static str, got: usize, dim: usize },
     #[error("non-finite value in {0}")]
     NonFinite(&'static str),
 }
@@ -38,11 +34,7 @@ pub struct RunningMeanStd {
 
 impl RunningMeanStd {
     pub fn new(dim: usize) -> Self {
-        RunningMeanStd {
-            mean: vec![0.0; dim],
-            var: vec![1.0; dim],
-            count: 1e-4,
-        }
+        RunningMeanStd { mean: vec![0.0; dim], var: vec![1.0; dim], count: 1e-4 }
     }
 
     pub fn dim(&self) -> usize {
@@ -54,11 +46,7 @@ impl RunningMeanStd {
     pub fn update(&mut self, batch: &[f32]) -> Result<(), NormalizeError> {
         let d = self.dim();
         if d == 0 || batch.len() % d != 0 {
-            return Err(NormalizeError::Shape {
-                what: "batch",
-                got: batch.len(),
-                dim: d,
-            });
+            return Err(NormalizeError::Shape { what: "batch", got: batch.len(), dim: d });
         }
         if batch.iter().any(|x| !x.is_finite()) {
             return Err(NormalizeError::NonFinite("batch"));
@@ -80,21 +68,13 @@ impl RunningMeanStd {
             }
         }
         var.iter_mut().for_each(|v| *v /= n as f64);
-        self.merge(&RunningMeanStd {
-            mean,
-            var,
-            count: n as f64,
-        })
+        self.merge(&RunningMeanStd { mean, var, count: n as f64 })
     }
 
     /// Chan's parallel combination with another set of statistics of the same dimension.
     pub fn merge(&mut self, other: &RunningMeanStd) -> Result<(), NormalizeError> {
         if other.dim() != self.dim() {
-            return Err(NormalizeError::Shape {
-                what: "merge",
-                got: other.dim(),
-                dim: self.dim(),
-            });
+            return Err(NormalizeError::Shape { what: "merge", got: other.dim(), dim: self.dim() });
         }
         let (na, nb) = (self.count, other.count);
         let n = na + nb;
@@ -119,11 +99,7 @@ pub struct ObsNormalizer {
 
 impl ObsNormalizer {
     pub fn new(dim: usize) -> Self {
-        ObsNormalizer {
-            rms: RunningMeanStd::new(dim),
-            clip: 10.0,
-            eps: 1e-8,
-        }
+        ObsNormalizer { rms: RunningMeanStd::new(dim), clip: 10.0, eps: 1e-8 }
     }
 
     pub fn update(&mut self, raw: &[f32]) -> Result<(), NormalizeError> {
@@ -134,18 +110,9 @@ impl ObsNormalizer {
     pub fn normalize(&self, raw: &[f32], out: &mut [f32]) -> Result<(), NormalizeError> {
         let d = self.rms.dim();
         if d == 0 || raw.len() % d != 0 || out.len() != raw.len() {
-            return Err(NormalizeError::Shape {
-                what: "obs",
-                got: raw.len(),
-                dim: d,
-            });
+            return Err(NormalizeError::Shape { what: "obs", got: raw.len(), dim: d });
         }
-        let scale: Vec<f32> = self
-            .rms
-            .var
-            .iter()
-            .map(|v| (1.0 / (v + self.eps).sqrt()) as f32)
-            .collect();
+        let scale: Vec<f32> = self.rms.var.iter().map(|v| (1.0 / (v + self.eps).sqrt()) as f32).collect();
         let mean: Vec<f32> = self.rms.mean.iter().map(|&m| m as f32).collect();
         for (o, r) in out.chunks_exact_mut(d).zip(raw.chunks_exact(d)) {
             for j in 0..d {
@@ -168,13 +135,7 @@ pub struct RewardScaler {
 
 impl RewardScaler {
     pub fn new(num_envs: usize, gamma: f64) -> Self {
-        RewardScaler {
-            gamma,
-            eps: 1e-8,
-            clip: 10.0,
-            returns: vec![0.0; num_envs],
-            rms: RunningMeanStd::new(1),
-        }
+        RewardScaler { gamma, eps: 1e-8, clip: 10.0, returns: vec![0.0; num_envs], rms: RunningMeanStd::new(1) }
     }
 
     /// Restart env `k`'s discounted return (episode end seen out of band).
@@ -187,19 +148,10 @@ impl RewardScaler {
     /// One vector-env step: `rewards[k]`, `ended[k]` (terminated or truncated) → `out[k]`.
     /// Order as Gymnasium's NormalizeReward: G ← γG + r, update stats with G, scale r,
     /// then zero G where the episode ended.
-    pub fn scale_step(
-        &mut self,
-        rewards: &[f32],
-        ended: &[u8],
-        out: &mut [f32],
-    ) -> Result<(), NormalizeError> {
+    pub fn scale_step(&mut self, rewards: &[f32], ended: &[u8], out: &mut [f32]) -> Result<(), NormalizeError> {
         let k = self.returns.len();
         if rewards.len() != k || ended.len() != k || out.len() != k {
-            return Err(NormalizeError::Shape {
-                what: "rewards",
-                got: rewards.len(),
-                dim: k,
-            });
+            return Err(NormalizeError::Shape { what: "rewards", got: rewards.len(), dim: k });
         }
         if rewards.iter().any(|r| !r.is_finite()) {
             return Err(NormalizeError::NonFinite("rewards"));
@@ -220,29 +172,12 @@ impl RewardScaler {
     }
 
     /// A time-major `(T, K)` chunk, step by step (same as T calls to [`RewardScaler::scale_step`]).
-    pub fn scale_chunk(
-        &mut self,
-        rewards: &[f32],
-        ended: &[u8],
-        out: &mut [f32],
-    ) -> Result<(), NormalizeError> {
+    pub fn scale_chunk(&mut self, rewards: &[f32], ended: &[u8], out: &mut [f32]) -> Result<(), NormalizeError> {
         let k = self.returns.len();
-        if k == 0
-            || rewards.len() % k != 0
-            || ended.len() != rewards.len()
-            || out.len() != rewards.len()
-        {
-            return Err(NormalizeError::Shape {
-                what: "rewards",
-                got: rewards.len(),
-                dim: k,
-            });
+        if k == 0 || rewards.len() % k != 0 || ended.len() != rewards.len() || out.len() != rewards.len() {
+            return Err(NormalizeError::Shape { what: "rewards", got: rewards.len(), dim: k });
         }
-        for ((r, e), o) in rewards
-            .chunks_exact(k)
-            .zip(ended.chunks_exact(k))
-            .zip(out.chunks_exact_mut(k))
-        {
+        for ((r, e), o) in rewards.chunks_exact(k).zip(ended.chunks_exact(k)).zip(out.chunks_exact_mut(k)) {
             self.scale_step(r, e, o)?;
         }
         Ok(())
@@ -261,9 +196,7 @@ mod tests {
 
     #[test]
     fn batched_updates_and_merge_match_direct_statistics() {
-        let data: Vec<f32> = (0..300)
-            .map(|i| ((i * 37 % 101) as f32) * 0.1 - 3.0)
-            .collect();
+        let data: Vec<f32> = (0..300).map(|i| ((i * 37 % 101) as f32) * 0.1 - 3.0).collect();
         let mut a = RunningMeanStd::new(3);
         a.update(&data[..90]).unwrap();
         a.update(&data[90..]).unwrap();
@@ -277,16 +210,8 @@ mod tests {
             let (m, v) = direct(&col);
             for s in [&a, &b] {
                 // The 1e-4 prior count shifts the figures by ~1e-6 relative.
-                assert!(
-                    (s.mean[j] - m).abs() < 1e-5 * (1.0 + m.abs()),
-                    "{} vs {m}",
-                    s.mean[j]
-                );
-                assert!(
-                    (s.var[j] - v).abs() < 1e-5 * (1.0 + v),
-                    "{} vs {v}",
-                    s.var[j]
-                );
+                assert!((s.mean[j] - m).abs() < 1e-5 * (1.0 + m.abs()), "{} vs {m}", s.mean[j]);
+                assert!((s.var[j] - v).abs() < 1e-5 * (1.0 + v), "{} vs {v}", s.var[j]);
             }
         }
         assert!(a.update(&data[..4]).is_err(), "ragged batch");
@@ -321,11 +246,7 @@ mod tests {
         let expect = 2.0 / (s.rms.var[0] + 1e-8).sqrt();
         assert!((out[1] as f64 - expect).abs() < 1e-5);
         // Tight, heavily counted statistics: a unit reward scales far beyond 10 and is clipped.
-        s.rms = RunningMeanStd {
-            mean: vec![0.0],
-            var: vec![1e-4],
-            count: 1e9,
-        };
+        s.rms = RunningMeanStd { mean: vec![0.0], var: vec![1e-4], count: 1e9 };
         s.returns = vec![0.0, 0.0];
         let mut big = [0.0f32; 2];
         s.scale_step(&[1.0, 0.0], &[0, 0], &mut big).unwrap();

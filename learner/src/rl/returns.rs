@@ -18,7 +18,8 @@ pub type Scalers = BTreeMap<String, RewardScaler>;
 pub fn scale(scalers: &mut Scalers, raw: &mut [f32], batch: &Batch, gamma: f64) -> Result<()> {
     for s in &batch.segments {
         let r = s.start..s.start + s.t * s.k;
-        let ended: Vec<u8> = batch.terminated[r.clone()].iter().zip(&batch.truncated[r.clone()]).map(|(a, b)| a | b).collect();
+        let ended: Vec<u8> =
+            batch.terminated[r.clone()].iter().zip(&batch.truncated[r.clone()]).map(|(a, b)| a | b).collect();
         let scaler = scalers.entry(s.actor.clone()).or_insert_with(|| RewardScaler::new(s.k, gamma));
         if scaler.returns.len() != s.k {
             // The actor restarted with another K: its old return streams are meaningless.

@@ -112,7 +112,8 @@ pub fn remove_leftovers(run_dir: &Path) -> Result<usize> {
     for entry in std::fs::read_dir(&root).with_context(|| format!("listing {}", root.display()))? {
         let path = entry?.path();
         if path.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with(".tmp-")) {
-            std::fs::remove_dir_all(&path).with_context(|| format!("removing the unfinished checkpoint {}", path.display()))?;
+            std::fs::remove_dir_all(&path)
+                .with_context(|| format!("removing the unfinished checkpoint {}", path.display()))?;
             removed += 1;
         }
     }
@@ -177,7 +178,9 @@ mod tests {
 
     fn batch(v: u64) -> Batch {
         let (t, k, d, a) = (16usize, 2usize, 3usize, 2usize);
-        let f = |n: usize, s: f32| -> Vec<f32> { (0..n).map(|i| s * (((i * 7919 + v as usize) % 13) as f32 / 6.5 - 1.0)).collect() };
+        let f = |n: usize, s: f32| -> Vec<f32> {
+            (0..n).map(|i| s * (((i * 7919 + v as usize) % 13) as f32 / 6.5 - 1.0)).collect()
+        };
         let r = Rollout {
             actor_id: "a0".into(),
             policy_version: v,
@@ -211,8 +214,11 @@ mod tests {
             assert!(saved.join(f).exists(), "{f}");
         }
         // One flat object, as written before AlgoState existed: older checkpoints keep loading.
-        let json: serde_json::Value = serde_json::from_slice(&std::fs::read(saved.join("state.json")).unwrap()).unwrap();
-        for key in ["iteration", "spaces", "obs_norm", "reward_scalers", "exploit_shuffle", "icm_shuffle", "exploit_streak"] {
+        let json: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(saved.join("state.json")).unwrap()).unwrap();
+        for key in
+            ["iteration", "spaces", "obs_norm", "reward_scalers", "exploit_shuffle", "icm_shuffle", "exploit_streak"]
+        {
             assert!(json.get(key).is_some(), "state.json lacks {key}: {json}");
         }
         let (mut b, st) = load(&saved, &cfg).unwrap();

@@ -38,7 +38,14 @@ pub(super) async fn first_spaces(lp: &mut Loop) -> Result<Spaces> {
 /// The chunks of version `v`'s batch, in a fixed order (actor id, then arrival) so that a sync
 /// run is reproducible from its seed: until `rollout.batch_steps` steps are in, or in sync mode
 /// every live actor has delivered and no chunk came for 5 s (some actors died).
-pub(super) async fn batch(lp: &mut Loop, spaces: &Spaces, v: u64, plan: &RolloutPlan, state: &TrainState, clock: &Clock) -> Result<Vec<Rollout>> {
+pub(super) async fn batch(
+    lp: &mut Loop,
+    spaces: &Spaces,
+    v: u64,
+    plan: &RolloutPlan,
+    state: &TrainState,
+    clock: &Clock,
+) -> Result<Vec<Rollout>> {
     let cfg = lp.cfg.clone();
     let mut chunks: BTreeMap<String, Vec<Rollout>> = BTreeMap::new();
     let mut steps = 0u64;

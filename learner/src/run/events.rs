@@ -95,7 +95,11 @@ impl Outbox {
 }
 
 /// Serves the current weights to late joiners.
-pub(super) async fn serve_weights(session: zenoh::Session, key: String, current: Arc<RwLock<Arc<Vec<u8>>>>) -> Result<()> {
+pub(super) async fn serve_weights(
+    session: zenoh::Session,
+    key: String,
+    current: Arc<RwLock<Arc<Vec<u8>>>>,
+) -> Result<()> {
     let queryable = session.declare_queryable(key.clone()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
     while let Ok(query) = queryable.recv_async().await {
         let bytes = current.read().expect("weights lock").clone();
@@ -188,7 +192,8 @@ impl Loop {
     /// The links the zenoh session has open right now (to the router, or from each client when
     /// the learner routes): what it is actually connected to, whatever the config asked for.
     pub(super) async fn links(&self) -> String {
-        let links: Vec<String> = self.session.info().links().await.map(|l| format!("{} → {} ({})", l.src(), l.dst(), l.zid())).collect();
+        let links: Vec<String> =
+            self.session.info().links().await.map(|l| format!("{} → {} ({})", l.src(), l.dst(), l.zid())).collect();
         if links.is_empty() {
             let t = &self.cfg.transport;
             format!("none open (mode {}, listen {:?}, connect {:?})", t.mode, t.listen, t.connect)
@@ -204,14 +209,24 @@ impl Loop {
         let seen: Vec<String> = self
             .actors
             .iter()
-            .map(|(id, a)| format!("{id} {:.0} s ago ({})", a.last_seen.elapsed().as_secs_f64(), if a.alive { "live" } else { "left" }))
+            .map(|(id, a)| {
+                format!(
+                    "{id} {:.0} s ago ({})",
+                    a.last_seen.elapsed().as_secs_f64(),
+                    if a.alive { "live" } else { "left" }
+                )
+            })
             .collect();
         seen.join(", ")
     }
 
     /// Sends [`Command::Resync`] for `version` to each live actor that needs one and has not
     /// delivered a chunk of this collection, at most once per [`RESYNC_EVERY`].
-    pub(super) async fn send_resyncs(&mut self, version: u64, delivered: &BTreeMap<String, Vec<Rollout>>) -> Result<()> {
+    pub(super) async fn send_resyncs(
+        &mut self,
+        version: u64,
+        delivered: &BTreeMap<String, Vec<Rollout>>,
+    ) -> Result<()> {
         let due: Vec<String> = self
             .actors
             .iter()
@@ -220,7 +235,9 @@ impl Loop {
             .map(|(id, _)| id.clone())
             .collect();
         for id in due {
-            self.progress.suspend(|| tracing::info!("actor {id}: resync to v{version} (its chunk or our weights may have been lost)"));
+            self.progress.suspend(|| {
+                tracing::info!("actor {id}: resync to v{version} (its chunk or our weights may have been lost)")
+            });
             self.out.control(Some(id.clone()), Command::Resync { policy_version: version }).await?;
             if let Some(a) = self.actors.get_mut(&id) {
                 a.last_resync = Some(Instant::now());
@@ -258,7 +275,13 @@ impl Loop {
                     Ok(()) => {
                         if !self.actors.contains_key(&h.actor_id) {
                             self.progress.suspend(|| {
-                                tracing::info!("actor {} joined from {} ({} × {})", h.actor_id, h.host, h.num_envs, h.env_id)
+                                tracing::info!(
+                                    "actor {} joined from {} ({} × {})",
+                                    h.actor_id,
+                                    h.host,
+                                    h.num_envs,
+                                    h.env_id
+                                )
                             });
                         }
                         self.actors.entry(h.actor_id.clone()).or_insert_with(ActorInfo::new).alive = true;
@@ -359,7 +382,9 @@ impl Loop {
         for id in ids {
             if let Some(e) = self.evals.remove(&id) {
                 if let Some(new) = self.request_eval(e.version, e.global_step).await? {
-                    self.progress.suspend(|| tracing::info!("evaluation {id} of v{} asked again as {new} (actor {actor} flapped)", e.version));
+                    self.progress.suspend(|| {
+                        tracing::info!("evaluation {id} of v{} asked again as {new} (actor {actor} flapped)", e.version)
+                    });
                 }
             }
         }

@@ -23,18 +23,29 @@ impl MetricsWriter {
     pub fn open(run_dir: &Path) -> Result<MetricsWriter> {
         let append = |file: &str| {
             let path = run_dir.join(file);
-            OpenOptions::new().create(true).append(true).open(&path).with_context(|| format!("opening {}", path.display()))
+            OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(&path)
+                .with_context(|| format!("opening {}", path.display()))
         };
         let (jsonl, batches) = (append("metrics.jsonl")?, append("batches.jsonl")?);
         let tb_dir = run_dir.join("tensorboard");
         std::fs::create_dir_all(&tb_dir).with_context(|| format!("creating {}", tb_dir.display()))?;
-        Ok(MetricsWriter { jsonl: BufWriter::new(jsonl), batches: BufWriter::new(batches), tb: SummaryWriter::new(&tb_dir) })
+        Ok(MetricsWriter {
+            jsonl: BufWriter::new(jsonl),
+            batches: BufWriter::new(batches),
+            tb: SummaryWriter::new(&tb_dir),
+        })
     }
 
     /// Appends one `batches.jsonl` line: the iteration, the version trained, and its chunks
     /// ([`trained_chunks`]).
     pub fn record_batch(&mut self, iteration: u64, version: u64, chunks: Vec<Value>) -> Result<()> {
-        serde_json::to_writer(&mut self.batches, &json!({"iteration": iteration, "policy_version": version, "chunks": chunks}))?;
+        serde_json::to_writer(
+            &mut self.batches,
+            &json!({"iteration": iteration, "policy_version": version, "chunks": chunks}),
+        )?;
         self.batches.write_all(b"\n")?;
         self.batches.flush().context("writing batches.jsonl")
     }

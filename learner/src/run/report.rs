@@ -141,6 +141,10 @@ fn write_snapshot(run_dir: &Path, algo: &Algo, states: &[f32], state: &TrainStat
     v["global_step"] = json!(state.global_step);
     v["policy_version"] = json!(state.version);
     let path = run_dir.join("snapshots.jsonl");
-    let mut f = std::fs::OpenOptions::new().create(true).append(true).open(&path).with_context(|| format!("opening {}", path.display()))?;
+    let mut f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&path)
+        .with_context(|| format!("opening {}", path.display()))?;
     writeln!(f, "{v}").with_context(|| format!("writing {}", path.display()))
 }

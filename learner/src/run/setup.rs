@@ -50,7 +50,10 @@ pub(super) fn prepare(cfg: &Config, resume: bool, overwrite: bool) -> Result<(Pa
 fn restore(cfg: &Config, run_dir: &Path) -> Result<(Algo, TrainState)> {
     let leftovers = checkpoint::remove_leftovers(run_dir)?;
     if leftovers > 0 {
-        tracing::warn!("removed {leftovers} unfinished checkpoint write(s) from {} (a learner killed while saving)", run_dir.join("checkpoints").display());
+        tracing::warn!(
+            "removed {leftovers} unfinished checkpoint write(s) from {} (a learner killed while saving)",
+            run_dir.join("checkpoints").display()
+        );
     }
     let dir = checkpoint::latest(run_dir)?
         .with_context(|| format!("--resume: no checkpoint in {}", run_dir.join("checkpoints").display()))?;
@@ -58,13 +61,21 @@ fn restore(cfg: &Config, run_dir: &Path) -> Result<(Algo, TrainState)> {
     if state.global_step >= cfg.run.total_steps {
         bail!(
             "{} has already trained {} of run.total_steps = {}: raise --total-steps to continue it",
-            run_dir.display(), state.global_step, cfg.run.total_steps
+            run_dir.display(),
+            state.global_step,
+            cfg.run.total_steps
         );
     }
     for file in ["metrics.jsonl", "batches.jsonl", "snapshots.jsonl"] {
         metrics::truncate_after(run_dir, file, state.iteration)?;
     }
-    tracing::info!("resuming from {} (iteration {}, version {}, step {})", dir.display(), state.iteration, state.version, state.global_step);
+    tracing::info!(
+        "resuming from {} (iteration {}, version {}, step {})",
+        dir.display(),
+        state.iteration,
+        state.version,
+        state.global_step
+    );
     Ok((algo, state))
 }
 
@@ -100,7 +111,8 @@ pub(super) async fn start(cfg: &Config, run_dir: &Path) -> Result<(Loop, Service
     let local = start_local_actors(cfg, run_dir)?;
     let progress = ProgressBar::new(cfg.run.total_steps);
     progress.set_style(
-        ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} steps  {msg}").expect("static template"),
+        ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} steps  {msg}")
+            .expect("static template"),
     );
     let lp = Loop {
         cfg: cfg.clone(),

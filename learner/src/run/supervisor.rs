@@ -74,7 +74,8 @@ async fn supervise(i: u32, l: Launch, mut stop: watch::Receiver<bool>) {
     let id = actor_id(i);
     let mut backoff = Duration::from_millis(500);
     loop {
-        let log = match std::fs::OpenOptions::new().create(true).append(true).open(l.log_dir.join(format!("{id}.log"))) {
+        let log = match std::fs::OpenOptions::new().create(true).append(true).open(l.log_dir.join(format!("{id}.log")))
+        {
             Ok(f) => f,
             Err(e) => {
                 tracing::error!("{id}: cannot open its log file: {e}");
@@ -94,7 +95,10 @@ async fn supervise(i: u32, l: Launch, mut stop: watch::Receiver<bool>) {
         let mut child = match cmd.spawn() {
             Ok(c) => c,
             Err(e) => {
-                tracing::error!("{id}: cannot start {} -m valex.actor: {e} (is the .venv set up? scripts/setup.sh)", l.python.display());
+                tracing::error!(
+                    "{id}: cannot start {} -m valex.actor: {e} (is the .venv set up? scripts/setup.sh)",
+                    l.python.display()
+                );
                 return;
             }
         };

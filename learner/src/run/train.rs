@@ -120,7 +120,8 @@ fn log_early_stop(lp: &Loop, state: &TrainState) {
     lp.progress.suspend(|| {
         tracing::info!(
             "stopping early at step {}: exploit share ≥ {share} for {} iterations (selector.stop_exploit_share)",
-            state.global_step, state.exploit_streak
+            state.global_step,
+            state.exploit_streak
         )
     });
 }

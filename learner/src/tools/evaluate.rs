@@ -31,13 +31,19 @@ pub async fn run(
         bail!("evaluation steps one env; the session has {}", env.num_envs());
     }
     if !matches!(env.spec.action_space, Space::Box { .. }) {
-        bail!("served action space {:?} is not a Box: valex policies act in continuous Box spaces", env.spec.action_space);
+        bail!(
+            "served action space {:?} is not a Box: valex policies act in continuous Box spaces",
+            env.spec.action_space
+        );
     }
     let (d, a) = (policy.meta.obs_dim, policy.meta.act_dim);
     if env.obs_size() != d || env.action_size() != a {
         bail!(
             "served {} has {} observation and {} action values; the policy in {} takes {d} and gives {a}",
-            env.spec.env_id, env.obs_size(), env.action_size(), policy.dir.display()
+            env.spec.env_id,
+            env.obs_size(),
+            env.action_size(),
+            policy.dir.display()
         );
     }
     if env.spec.env_id != policy.meta.env_id {

@@ -68,7 +68,9 @@ pub fn derived_weights(hello: &Hello, rollout: &Rollout) -> Weights {
 async fn next(inbox: &transport::Inbox, what: &str, timeout: Duration) -> Result<Vec<u8>> {
     let sample = tokio::time::timeout(timeout, inbox.recv_async())
         .await
-        .with_context(|| format!("no {what} within {timeout:?}: is an actor running `valex probe` against this endpoint?"))?
+        .with_context(|| {
+            format!("no {what} within {timeout:?}: is an actor running `valex probe` against this endpoint?")
+        })?
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     Ok(transport::payload(&sample).into_owned())
 }
@@ -85,7 +87,14 @@ pub async fn run(cfg: &TransportConfig, run: &str, timeout: Duration) -> Result<
     let hello: Hello = decode(&next(&hellos, "Hello", timeout).await?).context("decoding Hello")?;
     println!(
         "probe: Hello from {} on {} (pid {}): {} x {}, obs {}, act {}, {}",
-        hello.actor_id, hello.host, hello.pid, hello.num_envs, hello.env_id, hello.obs_dim, hello.act_dim, hello.software
+        hello.actor_id,
+        hello.host,
+        hello.pid,
+        hello.num_envs,
+        hello.env_id,
+        hello.obs_dim,
+        hello.act_dim,
+        hello.software
     );
     let bytes = next(&rollouts, "Rollout", timeout).await?;
     let rollout: Rollout = decode(&bytes).context("decoding Rollout")?;
@@ -94,13 +103,15 @@ pub async fn run(cfg: &TransportConfig, run: &str, timeout: Duration) -> Result<
     }
     println!(
         "probe: Rollout #{} from {}: T={} K={}, {} episode ends, {} bytes",
-        rollout.chunk_seq, rollout.actor_id, rollout.t, rollout.k, rollout.num_done(), bytes.len()
+        rollout.chunk_seq,
+        rollout.actor_id,
+        rollout.t,
+        rollout.k,
+        rollout.num_done(),
+        bytes.len()
     );
     let weights = encode(&derived_weights(&hello, &rollout));
-    let queryable = session
-        .declare_queryable(keys::weights(run))
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let queryable = session.declare_queryable(keys::weights(run)).await.map_err(|e| anyhow::anyhow!("{e}"))?;
     echo_pub.put(encode(&rollout)).await.map_err(|e| anyhow::anyhow!("{e}"))?;
     weights_pub.put(weights.clone()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
     println!("probe: echoed the Rollout and published Weights ({} bytes); serving them to one query", weights.len());

@@ -11,11 +11,11 @@ use anyhow::{Context, Result};
 use serde_json::{json, Map, Value};
 use valex_protocol::keys;
 
-use crate::net::admission::admit_chunk;
 use crate::config::Mode;
-use crate::net::ingest::{self, Event};
-use crate::net::counters::Counters;
 use crate::config::TransportConfig;
+use crate::net::admission::admit_chunk;
+use crate::net::counters::Counters;
+use crate::net::ingest::{self, Event};
 use crate::net::transport;
 
 /// How long to run, and for how long at first not to drain the queue (as during a long update),

@@ -14,7 +14,9 @@ fn round_trip(a: &Algo, cfg: &Config) -> Result<Algo> {
     let saved = a.state()?;
     let state: AlgoState = serde_json::from_str(&serde_json::to_string(&saved.state)?)?;
     let mut b = Algo::new(cfg, a.spaces.clone())?;
-    let read = |name: &str| saved.files.iter().find(|(n, _)| *n == name).map(|(_, b)| b.clone()).with_context(|| format!("no {name}"));
+    let read = |name: &str| {
+        saved.files.iter().find(|(n, _)| *n == name).map(|(_, b)| b.clone()).with_context(|| format!("no {name}"))
+    };
     b.restore(&state, read)?;
     Ok(b)
 }
@@ -157,7 +159,10 @@ fn checkpoint_round_trip_restores_every_m2_component() {
     assert_ne!(c.exploit.ac, a.exploit.ac);
     assert_ne!(c.icm.as_ref().unwrap().model, a.icm.as_ref().unwrap().model);
     // An M1 state cannot be restored as M2: the error names the missing file.
-    let m1 = Config { run: crate::config::RunConfig { method: valex_protocol::Method::M1, ..cfg.run.clone() }, ..cfg.clone() };
+    let m1 = Config {
+        run: crate::config::RunConfig { method: valex_protocol::Method::M1, ..cfg.run.clone() },
+        ..cfg.clone()
+    };
     let e = round_trip(&Algo::new(&m1, spaces()).unwrap(), &cfg).err().expect("M1 state restored as M2");
     assert!(format!("{e:#}").contains("explore.safetensors"), "{e:#}");
 }
@@ -171,13 +176,19 @@ fn identical_seeds_would_never_exploit_so_components_draw_their_own() {
     let same = crate::method::ppo::ActorCritic::new(D, A, &cfg.ppo.hidden, cfg.run.seed).unwrap();
     assert_eq!(same, a.exploit.ac, "πi keeps the run seed");
     let obs = vec![0.3f32; 4 * D];
-    let kl = crate::method::selector::divergences(&a.exploit.ac, &same, &obs, 4, &mut crate::nn::MlpWork::default()).unwrap();
-    assert!(kl.iter().all(|&d| crate::method::selector::choose(d, cfg.selector.lambda) == crate::method::selector::EXPLORE));
+    let kl = crate::method::selector::divergences(&a.exploit.ac, &same, &obs, 4, &mut crate::nn::MlpWork::default())
+        .unwrap();
+    assert!(kl
+        .iter()
+        .all(|&d| crate::method::selector::choose(d, cfg.selector.lambda) == crate::method::selector::EXPLORE));
 }
 
 #[test]
 fn own_policy_data_trains_each_policy_on_its_own_steps() {
-    let cfg = Config { selector: crate::config::SelectorConfig { policy_data: crate::config::PolicyData::Own, ..Default::default() }, ..config() };
+    let cfg = Config {
+        selector: crate::config::SelectorConfig { policy_data: crate::config::PolicyData::Own, ..Default::default() },
+        ..config()
+    };
     let mut a = Algo::new(&cfg, spaces()).unwrap();
     let b = batch(0, 3);
     let s = a.update(&b, 0, 0.0).unwrap();

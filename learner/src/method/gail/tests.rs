@@ -124,8 +124,14 @@ fn bad_batches_are_errors_and_softplus_never_overflows() {
     let d = Discriminator::new(OBS, ACT, &[4], 0).unwrap();
     let mut w = DiscWork::default();
     let obs = vec![0.0; 2 * OBS];
-    assert!(matches!(d.rewards(&Pairs { obs: &obs, actions: &[0.0; 3] }, RewardForm::Positive, &mut w), Err(GailError::Shape { .. })));
-    assert!(matches!(d.rewards(&Pairs { obs: &obs, actions: &[0.0, f32::NAN, 0.0, 0.0] }, RewardForm::Logit, &mut w), Err(GailError::NonFinite("actions"))));
+    assert!(matches!(
+        d.rewards(&Pairs { obs: &obs, actions: &[0.0; 3] }, RewardForm::Positive, &mut w),
+        Err(GailError::Shape { .. })
+    ));
+    assert!(matches!(
+        d.rewards(&Pairs { obs: &obs, actions: &[0.0, f32::NAN, 0.0, 0.0] }, RewardForm::Logit, &mut w),
+        Err(GailError::NonFinite("actions"))
+    ));
     let mut g = vec![0.0; d.net.num_params()];
     let ok = Pairs { obs: &obs, actions: &[0.0; 4] };
     let none = Pairs { obs: &[], actions: &[] };

@@ -10,7 +10,13 @@ const OBS: usize = 3;
 const ACT: usize = 2;
 
 fn cfg(target_grad: bool) -> IcmConfig {
-    IcmConfig { feature_dim: 4, encoder_hidden: vec![6], model_hidden: vec![5], forward_target_grad: target_grad, ..IcmConfig::default() }
+    IcmConfig {
+        feature_dim: 4,
+        encoder_hidden: vec![6],
+        model_hidden: vec![5],
+        forward_target_grad: target_grad,
+        ..IcmConfig::default()
+    }
 }
 
 /// Point-mass dynamics s' = s + 0.1·[a, a₀ − a₁]: what an ICM can learn to predict.
@@ -56,8 +62,10 @@ fn gradcheck_icm_loss_both_target_settings() {
             }
             let mut w = IcmWork::default();
             m.run(&b, 12, &mut w).unwrap();
-            let lf: f64 = w.fwd.output().iter().zip(&frozen).map(|(p, t)| 0.5 * ((p - t) * (p - t)) as f64).sum::<f64>() / 12.0;
-            let li: f64 = w.inv.output().iter().zip(&act).map(|(p, t)| ((p - t) * (p - t)) as f64).sum::<f64>() / (12 * ACT) as f64;
+            let lf: f64 =
+                w.fwd.output().iter().zip(&frozen).map(|(p, t)| 0.5 * ((p - t) * (p - t)) as f64).sum::<f64>() / 12.0;
+            let li: f64 = w.inv.output().iter().zip(&act).map(|(p, t)| ((p - t) * (p - t)) as f64).sum::<f64>()
+                / (12 * ACT) as f64;
             (1.0 - c.beta as f64) * li + c.beta as f64 * lf
         };
         let h = 2e-3f32;
@@ -121,7 +129,10 @@ fn novel_transitions_earn_more_reward_than_familiar_ones() {
     let (o, n, a) = transitions(256, -1.0, &mut rng);
     let last = icm.train(&IcmBatch { obs: &o, next_obs: &n, actions: &a }).unwrap();
     let first = first.unwrap();
-    assert!(last.forward_loss < 0.5 * first.forward_loss && last.inverse_loss < first.inverse_loss, "{first:?} -> {last:?}");
+    assert!(
+        last.forward_loss < 0.5 * first.forward_loss && last.inverse_loss < first.inverse_loss,
+        "{first:?} -> {last:?}"
+    );
     assert!(familiar < 0.5 * mean(&before), "training lowers the familiar reward: {} -> {familiar}", mean(&before));
     assert!(novel > 3.0 * familiar, "novel {novel} vs familiar {familiar}");
 }

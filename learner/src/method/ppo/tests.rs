@@ -59,38 +59,19 @@ fn make_case() -> Case {
     let mut work = MlpWork::default();
     let mut actions = vec![0.0; N * ACT];
     let mut logp = vec![0.0; N];
-    ac.sample(&obs, N, &mut rng, &mut work, &mut actions, &mut logp)
-        .unwrap();
+    ac.sample(&obs, N, &mut rng, &mut work, &mut actions, &mut logp).unwrap();
     // Kinks of the loss (r = 1 ± ε, r = c, |V − V_old| = ε) are kept ≥ 0.03 away so central
     // differences never straddle one: r = exp(shift) exactly at these parameters.
     let shift = Uniform::new(-1.5f32, 1.5).unwrap();
     let kinks = [0.8f32.ln(), 1.2f32.ln(), 3.0f32.ln()];
-    let blogp: Vec<f32> = logp
-        .iter()
-        .map(|l| l - draw_away(&mut rng, shift, &kinks))
-        .collect();
+    let blogp: Vec<f32> = logp.iter().map(|l| l - draw_away(&mut rng, shift, &kinks)).collect();
     let adv: Vec<f32> = (0..N).map(|_| 0.5 + normal(&mut rng)).collect();
     let v = ac.values(&obs, N, &mut work).unwrap().to_vec();
     let ret: Vec<f32> = v.iter().map(|v| v + normal(&mut rng)).collect();
     let off = Uniform::new(-0.6f32, 0.6).unwrap();
-    let oldv: Vec<f32> = v
-        .iter()
-        .map(|v| v + draw_away(&mut rng, off, &[-0.2, 0.2]))
-        .collect();
-    let cfg = PpoConfig {
-        ent_coef: 0.01,
-        ..PpoConfig::default()
-    };
-    Case {
-        ac,
-        cfg,
-        obs,
-        actions,
-        blogp,
-        adv,
-        ret,
-        oldv,
-    }
+    let oldv: Vec<f32> = v.iter().map(|v| v + draw_away(&mut rng, off, &[-0.2, 0.2])).collect();
+    let cfg = PpoConfig { ent_coef: 0.01, ..PpoConfig::default() };
+    Case { ac, cfg, obs, actions, blogp, adv, ret, oldv }
 }
 
 fn draw_away(rng: &mut ChaCha8Rng, d: Uniform<f32>, kinks: &[f32]) -> f32 {
@@ -112,12 +93,7 @@ fn regions(c: &Case) -> [usize; 4] {
     let s = (c.adv.iter().map(|a| (a - m).powi(2)).sum::<f32>() / (N - 1) as f32).sqrt();
     let [mut clipped, mut dual, mut unclipped, mut vclip] = [0; 4];
     for i in 0..N {
-        let r = (dist::log_prob(
-            &c.actions[i * ACT..][..ACT],
-            &mu[i * ACT..][..ACT],
-            &c.ac.log_std,
-        ) - c.blogp[i])
-            .exp();
+        let r = (dist::log_prob(&c.actions[i * ACT..][..ACT], &mu[i * ACT..][..ACT], &c.ac.log_std) - c.blogp[i]).exp();
         let a = (c.adv[i] - m) / s;
         if a < 0.0 && r > 3.0 {
             dual += 1;
@@ -134,18 +110,13 @@ fn regions(c: &Case) -> [usize; 4] {
 
 fn loss_of(ac: &ActorCritic, c: &Case) -> f64 {
     let mut g = ac.zero_grads();
-    loss_and_grad(ac, &c.batch(), &c.cfg, &mut PpoWork::default(), &mut g)
-        .unwrap()
-        .loss
+    loss_and_grad(ac, &c.batch(), &c.cfg, &mut PpoWork::default(), &mut g).unwrap().loss
 }
 
 #[test]
 fn case_covers_every_region() {
     let [unclipped, clipped, dual, vclip] = regions(&make_case());
-    assert!(
-        unclipped >= 2 && clipped >= 2 && dual >= 1 && vclip >= 2,
-        "{unclipped} {clipped} {dual} {vclip}"
-    );
+    assert!(unclipped >= 2 && clipped >= 2 && dual >= 1 && vclip >= 2, "{unclipped} {clipped} {dual} {vclip}");
 }
 
 /// Central differences (h = 2e-3) on every parameter of policy, log σ and value.
@@ -168,16 +139,9 @@ fn gradcheck_ppo_loss_all_regions() {
         }
         (loss_of(&acs[0], &c) - loss_of(&acs[1], &c)) / (2.0 * h as f64)
     };
-    for (which, name, an) in [
-        (0, "policy", &g.policy),
-        (1, "log_std", &g.log_std),
-        (2, "value", &g.value),
-    ] {
+    for (which, name, an) in [(0, "policy", &g.policy), (1, "log_std", &g.log_std), (2, "value", &g.value)] {
         let inf = an.iter().fold(0.0f64, |m, &v| m.max((v as f64).abs()));
-        assert!(
-            inf > 1e-3,
-            "{name}: gradient must not vanish in the test case"
-        );
+        assert!(inf > 1e-3, "{name}: gradient must not vanish in the test case");
         let (mut num, mut den) = (0.0, 0.0);
         for (i, &a) in an.iter().enumerate() {
             let (a, f) = (a as f64, fd(which, i));
@@ -213,19 +177,11 @@ fn dual_clip_bounds_negative_advantage_loss() {
     };
     let mut g = c.ac.zero_grads();
     let t = loss_and_grad(&c.ac, &big, &c.cfg, &mut PpoWork::default(), &mut g).unwrap();
-    assert!(
-        (t.policy_loss - 6.0).abs() < 1e-6,
-        "loss = −c·A = 6, got {}",
-        t.policy_loss
-    );
+    assert!((t.policy_loss - 6.0).abs() < 1e-6, "loss = −c·A = 6, got {}", t.policy_loss);
     assert!(g.policy.iter().all(|&x| x == 0.0) && g.log_std.iter().all(|&x| x == 0.0));
     c.cfg.dual_clip = None;
     let t = loss_and_grad(&c.ac, &big, &c.cfg, &mut PpoWork::default(), &mut g).unwrap();
-    assert!(
-        t.policy_loss > 30.0,
-        "unbounded without dual-clip: {}",
-        t.policy_loss
-    );
+    assert!(t.policy_loss > 30.0, "unbounded without dual-clip: {}", t.policy_loss);
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -290,15 +246,8 @@ fn golden_case_is_current() {
 #[test]
 fn safetensors_round_trip_with_optimizer_state() {
     let c = make_case();
-    let mut l = PpoLearner::from_model(
-        c.ac.clone(),
-        PpoConfig {
-            update_epochs: 1,
-            num_minibatches: 4,
-            ..c.cfg.clone()
-        },
-        1,
-    );
+    let mut l =
+        PpoLearner::from_model(c.ac.clone(), PpoConfig { update_epochs: 1, num_minibatches: 4, ..c.cfg.clone() }, 1);
     l.update(&c.batch()).unwrap();
     let bytes = l.to_safetensors().unwrap();
     let mut fresh = PpoLearner::from_model(c.ac.clone(), l.cfg.clone(), 1);
@@ -324,52 +273,21 @@ fn safetensors_round_trip_with_optimizer_state() {
     // Metadata claiming a huge model is rejected before anything that size is allocated.
     let (map, mut meta) = crate::nn::load_tensors(&policy_only).unwrap();
     meta.insert("hidden".into(), "[100000000000, 8]".into());
-    let t: Vec<(String, Vec<usize>, &[f32])> = map
-        .iter()
-        .map(|(k, v)| (k.clone(), v.shape.clone(), &v.data[..]))
-        .collect();
+    let t: Vec<(String, Vec<usize>, &[f32])> =
+        map.iter().map(|(k, v)| (k.clone(), v.shape.clone(), &v.data[..])).collect();
     let forged = crate::nn::save_tensors(&t, meta).unwrap();
-    assert!(matches!(
-        ActorCritic::from_safetensors(&forged),
-        Err(PpoError::Io(_))
-    ));
+    assert!(matches!(ActorCritic::from_safetensors(&forged), Err(PpoError::Io(_))));
     let other = PpoLearner::new(5, 2, PpoConfig::default(), 0).unwrap();
-    assert!(
-        fresh
-            .clone()
-            .load_safetensors(&other.to_safetensors().unwrap())
-            .is_err(),
-        "shape mismatch"
-    );
+    assert!(fresh.clone().load_safetensors(&other.to_safetensors().unwrap()).is_err(), "shape mismatch");
 }
 
 #[test]
 fn config_defaults_are_cleanrl_and_unknown_keys_are_rejected() {
     let c: PpoConfig = serde_json::from_str("{}").unwrap();
     assert_eq!(c, PpoConfig::default());
-    assert_eq!(
-        (
-            c.learning_rate,
-            c.update_epochs,
-            c.num_minibatches,
-            c.clip_coef
-        ),
-        (3e-4, 10, 32, 0.2)
-    );
-    assert_eq!(
-        (
-            c.vf_coef,
-            c.ent_coef,
-            c.max_grad_norm,
-            c.gamma,
-            c.gae_lambda
-        ),
-        (0.5, 0.0, 0.5, 0.99, 0.95)
-    );
-    assert_eq!(
-        (c.clip_vloss, c.norm_adv, c.dual_clip, c.adam_eps),
-        (true, true, Some(3.0), 1e-5)
-    );
+    assert_eq!((c.learning_rate, c.update_epochs, c.num_minibatches, c.clip_coef), (3e-4, 10, 32, 0.2));
+    assert_eq!((c.vf_coef, c.ent_coef, c.max_grad_norm, c.gamma, c.gae_lambda), (0.5, 0.0, 0.5, 0.99, 0.95));
+    assert_eq!((c.clip_vloss, c.norm_adv, c.dual_clip, c.adam_eps), (true, true, Some(3.0), 1e-5));
     let c: PpoConfig = serde_json::from_str(r#"{"dual_clip": null, "target_kl": 0.02}"#).unwrap();
     assert_eq!((c.dual_clip, c.target_kl), (None, Some(0.02)));
     assert!(serde_json::from_str::<PpoConfig>(r#"{"clip": 0.1}"#).is_err());
@@ -389,16 +307,9 @@ fn cleanrl_init_gains() {
     assert!((n - 1.0).abs() < 1e-5);
     let h0 = ac.policy.layer(0).unwrap();
     // Tall 64×17: columns of norm √2.
-    let col0 = (0..64)
-        .map(|r| h0.weight[r * 17].powi(2))
-        .sum::<f32>()
-        .sqrt();
+    let col0 = (0..64).map(|r| h0.weight[r * 17].powi(2)).sum::<f32>().sqrt();
     assert!((col0 - 2f32.sqrt()).abs() < 1e-5);
-    assert!(ac
-        .policy
-        .layers()
-        .chain(ac.value.layers())
-        .all(|l| l.bias.iter().all(|&b| b == 0.0)));
+    assert!(ac.policy.layers().chain(ac.value.layers()).all(|l| l.bias.iter().all(|&b| b == 0.0)));
     assert_eq!(ac.log_std, vec![0.0; 6]);
 }
 
@@ -408,29 +319,13 @@ fn bad_batches_are_errors_not_panics() {
     let mut l = PpoLearner::from_model(c.ac.clone(), c.cfg.clone(), 0);
     let mut b = c.batch();
     b.returns = &c.ret[..3];
-    assert!(matches!(
-        l.update(&b),
-        Err(PpoError::Shape {
-            what: "returns",
-            ..
-        })
-    ));
+    assert!(matches!(l.update(&b), Err(PpoError::Shape { what: "returns", .. })));
     let nan = vec![f32::NAN; N];
     let mut b = c.batch();
     b.advantages = &nan;
-    assert!(matches!(
-        l.update(&b),
-        Err(PpoError::NonFinite("advantages"))
-    ));
+    assert!(matches!(l.update(&b), Err(PpoError::NonFinite("advantages"))));
     let e: [f32; 0] = [];
-    let empty = PpoBatch {
-        obs: &e,
-        actions: &e,
-        behavior_logp: &e,
-        advantages: &e,
-        returns: &e,
-        old_values: &e,
-    };
+    let empty = PpoBatch { obs: &e, actions: &e, behavior_logp: &e, advantages: &e, returns: &e, old_values: &e };
     assert!(matches!(l.update(&empty), Err(PpoError::Empty)));
     assert_eq!(l.ac, c.ac, "a rejected batch changes nothing");
 }
@@ -438,11 +333,7 @@ fn bad_batches_are_errors_not_panics() {
 #[test]
 fn target_kl_stops_early_and_stats_are_sane() {
     let c = make_case();
-    let cfg = PpoConfig {
-        target_kl: Some(0.0),
-        num_minibatches: 4,
-        ..c.cfg.clone()
-    };
+    let cfg = PpoConfig { target_kl: Some(0.0), num_minibatches: 4, ..c.cfg.clone() };
     let mut l = PpoLearner::from_model(c.ac.clone(), cfg, 0);
     let s = l.update(&c.batch()).unwrap();
     assert_eq!((s.epochs, s.minibatches), (1, 4), "{s:?}");
@@ -468,11 +359,7 @@ struct Reach {
 
 impl Reach {
     fn new(k: usize, rng: &mut ChaCha8Rng) -> Self {
-        let mut e = Reach {
-            x: vec![0.0; k],
-            g: vec![0.0; k],
-            t: vec![0; k],
-        };
+        let mut e = Reach { x: vec![0.0; k], g: vec![0.0; k], t: vec![0; k] };
         (0..k).for_each(|i| e.reset(i, rng));
         e
     }
@@ -487,11 +374,7 @@ impl Reach {
     fn step(&mut self, i: usize, a: f32) -> (f32, bool, [f32; 2]) {
         self.x[i] = (self.x[i] + 0.2 * a.clamp(-1.0, 1.0)).clamp(-1.5, 1.5);
         self.t[i] += 1;
-        (
-            -(self.x[i] - self.g[i]).abs(),
-            self.t[i] == EP_LEN,
-            self.obs(i),
-        )
+        (-(self.x[i] - self.g[i]).abs(), self.t[i] == EP_LEN, self.obs(i))
     }
 }
 
@@ -515,10 +398,7 @@ fn evaluate(ac: &ActorCritic) -> f32 {
 #[test]
 fn ppo_learns_target_reaching() {
     let (k, t_len, iters) = (16, 64, 30);
-    let cfg = PpoConfig {
-        num_minibatches: 16,
-        ..PpoConfig::default()
-    };
+    let cfg = PpoConfig { num_minibatches: 16, ..PpoConfig::default() };
     let mut l = PpoLearner::new(2, 1, cfg.clone(), 5).unwrap();
     let untrained = evaluate(&l.ac);
     let mut rng = ChaCha8Rng::seed_from_u64(6);
@@ -529,19 +409,10 @@ fn ppo_learns_target_reaching() {
     for it in 0..iters {
         l.set_lr(cfg.learning_rate * (1.0 - it as f32 / iters as f32));
         let (mut obs, mut act, mut logp) = (Vec::with_capacity(n * 2), vec![0.0; n], vec![0.0; n]);
-        let (mut rew, mut trunc, mut next_obs) =
-            (vec![0.0; n], vec![0u8; n], Vec::with_capacity(n * 2));
+        let (mut rew, mut trunc, mut next_obs) = (vec![0.0; n], vec![0u8; n], Vec::with_capacity(n * 2));
         for t in 0..t_len {
             let o: Vec<f32> = (0..k).flat_map(|i| env.obs(i)).collect();
-            l.ac.sample(
-                &o,
-                k,
-                &mut rng,
-                &mut w,
-                &mut act[t * k..(t + 1) * k],
-                &mut logp[t * k..(t + 1) * k],
-            )
-            .unwrap();
+            l.ac.sample(&o, k, &mut rng, &mut w, &mut act[t * k..(t + 1) * k], &mut logp[t * k..(t + 1) * k]).unwrap();
             for i in 0..k {
                 let (r, tr, fin) = env.step(i, act[t * k + i]);
                 rew[t * k + i] = r;
@@ -556,18 +427,7 @@ fn ppo_learns_target_reaching() {
         let values = l.values(&obs, n).unwrap();
         let next_values = l.values(&next_obs, n).unwrap();
         let term = vec![0u8; n];
-        let (adv, ret) = gae(
-            &rew,
-            &values,
-            &next_values,
-            &term,
-            &trunc,
-            t_len,
-            k,
-            cfg.gamma,
-            cfg.gae_lambda,
-        )
-        .unwrap();
+        let (adv, ret) = gae(&rew, &values, &next_values, &term, &trunc, t_len, k, cfg.gamma, cfg.gae_lambda).unwrap();
         let batch = PpoBatch {
             obs: &obs,
             actions: &act,
@@ -579,10 +439,7 @@ fn ppo_learns_target_reaching() {
         l.update(&batch).unwrap();
     }
     let trained = evaluate(&l.ac);
-    eprintln!(
-        "reach: untrained {untrained:.2}, trained {trained:.2}, {:.2?}",
-        start.elapsed()
-    );
+    eprintln!("reach: untrained {untrained:.2}, trained {trained:.2}, {:.2?}", start.elapsed());
     assert!(untrained < -10.0, "untrained baseline {untrained}");
     assert!(trained > -4.0, "PPO did not learn: {untrained} → {trained}");
 }
