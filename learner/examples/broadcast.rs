@@ -186,6 +186,8 @@ async fn open(config: &PathBuf, connect: &str) -> Result<zenoh::Session> {
         .with_context(|| format!("opening a session to {connect} with {}", config.display()))
 }
 
+// One argument per `publish` flag: the subcommand hands them over as parsed.
+#[allow(clippy::too_many_arguments)]
 async fn publish(
     net: Net,
     shape: Shape,
