@@ -33,14 +33,30 @@ from common import ROOT, free_port, write_result  # noqa: E402
 ENV = "Hopper-v5"
 
 
-
 def valex_sps(steps: int, actors: int, envs: int, method: str = "m1", backend: str = "gymnasium") -> float:
     run_dir = Path(tempfile.mkdtemp(prefix="valex-sps-"))
-    cmd = [str(ROOT / "target/release/valex-learner"), "train", "--config", str(ROOT / f"configs/hopper-{method}.toml"),
-           "--local-actors", str(actors), "--envs-per-actor", str(envs), "--total-steps", str(steps),
-           "--env-backend", backend, "--rollout-mode", "sync",
-           "--run-dir", str(run_dir), "--name", f"sps-{method}-{backend}-{actors}x{envs}",
-           "--listen", f"tcp/127.0.0.1:{free_port()}"]
+    cmd = [
+        str(ROOT / "target/release/valex-learner"),
+        "train",
+        "--config",
+        str(ROOT / f"configs/hopper-{method}.toml"),
+        "--local-actors",
+        str(actors),
+        "--envs-per-actor",
+        str(envs),
+        "--total-steps",
+        str(steps),
+        "--env-backend",
+        backend,
+        "--rollout-mode",
+        "sync",
+        "--run-dir",
+        str(run_dir),
+        "--name",
+        f"sps-{method}-{backend}-{actors}x{envs}",
+        "--listen",
+        f"tcp/127.0.0.1:{free_port()}",
+    ]
     subprocess.run(cmd, cwd=ROOT, check=True, capture_output=True)
     rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
     first, last = rows[0], rows[-1]
@@ -88,15 +104,22 @@ def run_py(python: str, code: str) -> float:
 
 def cleanrl_sps(python: str, path: str, steps: int) -> float:
     t = time.perf_counter()
-    out = subprocess.run([python, path, "--env-id", ENV, "--total-timesteps", str(steps), "--no-cuda"],
-                         capture_output=True, text=True, check=True, cwd=tempfile.mkdtemp()).stdout
+    out = subprocess.run(
+        [python, path, "--env-id", ENV, "--total-timesteps", str(steps), "--no-cuda"],
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=tempfile.mkdtemp(),
+    ).stdout
     sps = [float(m) for m in re.findall(r"SPS:\s*([0-9.]+)", out)]
     return sps[-1] if sps else steps / (time.perf_counter() - t)
 
 
 def layout(text: str) -> tuple:
     actors, _, k = text.partition("x")
-    if not (actors.isdigit() and k.isdigit() and int(actors) >= 1 and int(k) >= 1 and 2048 % (int(actors) * int(k)) == 0):
+    if not (
+        actors.isdigit() and k.isdigit() and int(actors) >= 1 and int(k) >= 1 and 2048 % (int(actors) * int(k)) == 0
+    ):
         raise argparse.ArgumentTypeError(f"{text!r}: expected ACTORSxK with ACTORS x K dividing the batch of 2048")
     return int(actors), int(k)
 
@@ -111,9 +134,14 @@ def main():
     ap.add_argument("--cleanrl", help="path to CleanRL's ppo_continuous_action.py (optional)")
     ap.add_argument("--steps", type=int, default=40960, help="valex, SB3 and CleanRL steps (at least 2 batches)")
     ap.add_argument("--raw-steps", type=int, default=30000, help="steps of each raw loop")
-    ap.add_argument("--envpool-layout", type=layout, default=(2, 8), metavar="ACTORSxK",
-                    help="local actors x envs per actor of the envpool contenders (default 2x8); the raw "
-                    "EnvPool loop steps K envs on 2 threads")
+    ap.add_argument(
+        "--envpool-layout",
+        type=layout,
+        default=(2, 8),
+        metavar="ACTORSxK",
+        help="local actors x envs per actor of the envpool contenders (default 2x8); the raw "
+        "EnvPool loop steps K envs on 2 threads",
+    )
     a = ap.parse_args()
     if a.steps < 2 * 2048:
         ap.error("--steps must cover at least 2 batches of 2048 (valex's SPS is timed from the first iteration's end)")
@@ -164,16 +192,19 @@ def main():
         "steps": a.steps,
         "raw_steps": a.raw_steps,
     }
-    write_result("e2e-sps", figures,
-                 "valex_sps: the presets' layout, 2 local actors x 1 env (batch 2048 = 2 x 1024 steps); _2x8: 2 actors "
-                 "x 8 envs x 128 steps; _1x1: one actor, one env, as CleanRL/SB3. m2_*: the same layouts with "
-                 "configs/hopper-m2.toml (πi and πe, ICM, selector), m2_over_m1 their ratio to M1's. sb3_sps is the faster of 1 and 2 "
-                 "torch threads (null without --bench-python). raw_env_sps: one process, one gymnasium env, actions "
-                 "drawn before the timed loop, env.step + reset only; fraction_of_2x_raw = valex_sps / (2 x raw_env_sps), "
-                 "the gymnasium limit on 2 cores. *_envpool: env.backend = envpool, envpool_layout actors x K, one "
-                 "EnvPool thread per actor. raw_envpool_sps: one EnvPool of K envs on 2 threads, actions drawn "
-                 "before the timed loop, EnvPool's own autoreset (its reset steps counted). cleanrl_sps null "
-                 "unless --cleanrl is given. All contenders: PPO batch 2048, 10 epochs x 32 minibatches, sync.")
+    write_result(
+        "e2e-sps",
+        figures,
+        "valex_sps: the presets' layout, 2 local actors x 1 env (batch 2048 = 2 x 1024 steps); _2x8: 2 actors "
+        "x 8 envs x 128 steps; _1x1: one actor, one env, as CleanRL/SB3. m2_*: the same layouts with "
+        "configs/hopper-m2.toml (πi and πe, ICM, selector), m2_over_m1 their ratio to M1's. sb3_sps is the faster of 1 and 2 "
+        "torch threads (null without --bench-python). raw_env_sps: one process, one gymnasium env, actions "
+        "drawn before the timed loop, env.step + reset only; fraction_of_2x_raw = valex_sps / (2 x raw_env_sps), "
+        "the gymnasium limit on 2 cores. *_envpool: env.backend = envpool, envpool_layout actors x K, one "
+        "EnvPool thread per actor. raw_envpool_sps: one EnvPool of K envs on 2 threads, actions drawn "
+        "before the timed loop, EnvPool's own autoreset (its reset steps counted). cleanrl_sps null "
+        "unless --cleanrl is given. All contenders: PPO batch 2048, 10 epochs x 32 minibatches, sync.",
+    )
 
 
 if __name__ == "__main__":

@@ -34,7 +34,9 @@ def _check_spaces(env_id: str, obs_space, act_space) -> None:
     if not isinstance(obs_space, gym.spaces.Box):
         raise ValueError(f"{env_id}: observation space {obs_space} is not a Box; valex handles Box observations only")
     if not isinstance(act_space, gym.spaces.Box):
-        raise ValueError(f"{env_id}: action space {act_space} is not a Box; valex handles continuous (Box) actions only")
+        raise ValueError(
+            f"{env_id}: action space {act_space} is not a Box; valex handles continuous (Box) actions only"
+        )
     if len(act_space.shape) != 1:
         raise ValueError(f"{env_id}: action space {act_space} is not 1-D; valex handles flat action vectors only")
     if not (np.all(np.isfinite(act_space.low)) and np.all(np.isfinite(act_space.high))):
@@ -107,9 +109,12 @@ class SameStepVectorEnv:
 
     def _episode_end_infos(self) -> dict:
         k = self.num_envs
-        return {"final_obs": np.full(k, None, object), "_final_obs": np.zeros(k, np.bool_),
-                "final_info": {"is_success": np.zeros(k, np.bool_), "_is_success": np.zeros(k, np.bool_)},
-                "_final_info": np.zeros(k, np.bool_)}
+        return {
+            "final_obs": np.full(k, None, object),
+            "_final_obs": np.zeros(k, np.bool_),
+            "final_info": {"is_success": np.zeros(k, np.bool_), "_is_success": np.zeros(k, np.bool_)},
+            "_final_info": np.zeros(k, np.bool_),
+        }
 
     def close(self) -> None:
         for env in self.envs:
@@ -154,8 +159,9 @@ class EnvPoolVectorEnv:
 
     def _make(self, seeds) -> None:
         self.seeds = [int(s) % _INT32 for s in seeds]  # EnvPool takes int32 seeds
-        self.pool = import_envpool().make_gymnasium(self.env_id, num_envs=len(self.seeds), seed=self.seeds,
-                                           num_threads=self.num_threads)
+        self.pool = import_envpool().make_gymnasium(
+            self.env_id, num_envs=len(self.seeds), seed=self.seeds, num_threads=self.num_threads
+        )
         self._fresh = True
 
     def reset(self, *, seed=None):
@@ -185,9 +191,18 @@ class EnvPoolVectorEnv:
         mask[ids] = True
         reset_obs, info = self.pool.reset(env_id=ids.astype(np.int32))
         obs_out[info["env_id"]] = reset_obs
-        return obs_out, reward, terminated, truncated, {
-            "final_obs": final_obs, "_final_obs": mask, "_final_info": mask.copy(),
-            "final_info": {"is_success": np.zeros(k, np.bool_), "_is_success": np.zeros(k, np.bool_)}}
+        return (
+            obs_out,
+            reward,
+            terminated,
+            truncated,
+            {
+                "final_obs": final_obs,
+                "_final_obs": mask,
+                "_final_info": mask.copy(),
+                "final_info": {"is_success": np.zeros(k, np.bool_), "_is_success": np.zeros(k, np.bool_)},
+            },
+        )
 
     def close(self) -> None:
         self.pool.close()
@@ -203,8 +218,10 @@ def import_envpool():
 
 def check_envpool_id(env_id: str) -> None:
     if env_id not in ENVPOOL_IDS:
-        raise ValueError(f"the envpool backend has no {env_id!r}: it steps {', '.join(ENVPOOL_IDS)} only "
-                         "(use the gymnasium backend for other ids)")
+        raise ValueError(
+            f"the envpool backend has no {env_id!r}: it steps {', '.join(ENVPOOL_IDS)} only "
+            "(use the gymnasium backend for other ids)"
+        )
 
 
 def make_vector_env(env_id: str, num_envs: int, seed: int, backend: str = "gymnasium"):
@@ -226,6 +243,9 @@ def make_vector_env(env_id: str, num_envs: int, seed: int, backend: str = "gymna
 def env_spec_summary(envs) -> EnvSpec:
     """Dimensions and action bounds of one sub-environment, as Hello and Weights carry them."""
     obs, act = envs.single_observation_space, envs.single_action_space
-    return EnvSpec(obs_dim=int(np.prod(obs.shape)), act_dim=int(np.prod(act.shape)),
-                   act_low=np.asarray(act.low, np.float32).ravel().copy(),
-                   act_high=np.asarray(act.high, np.float32).ravel().copy())
+    return EnvSpec(
+        obs_dim=int(np.prod(obs.shape)),
+        act_dim=int(np.prod(act.shape)),
+        act_low=np.asarray(act.low, np.float32).ravel().copy(),
+        act_high=np.asarray(act.high, np.float32).ravel().copy(),
+    )

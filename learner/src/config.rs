@@ -8,7 +8,6 @@ use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use valex_protocol::Method;
 
-
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Config {
@@ -135,7 +134,9 @@ impl RolloutConfig {
         if self.batch_steps % lanes != 0 || self.batch_steps < lanes {
             bail!(
                 "rollout.batch_steps = {} does not split evenly over {} actors × {} envs",
-                self.batch_steps, self.actors, self.envs_per_actor
+                self.batch_steps,
+                self.actors,
+                self.envs_per_actor
             );
         }
         u32::try_from(self.batch_steps / lanes).context("steps per chunk exceed u32")
@@ -291,7 +292,11 @@ impl Config {
             bail!("ppo.update_epochs and ppo.num_minibatches must be at least 1");
         }
         if p.num_minibatches as u64 > self.rollout.batch_steps {
-            bail!("ppo.num_minibatches = {} exceeds rollout.batch_steps = {}", p.num_minibatches, self.rollout.batch_steps);
+            bail!(
+                "ppo.num_minibatches = {} exceeds rollout.batch_steps = {}",
+                p.num_minibatches,
+                self.rollout.batch_steps
+            );
         }
         if !(p.init_log_std.is_finite() && (-5.0..=2.0).contains(&p.init_log_std)) {
             bail!("ppo.init_log_std must lie in [-5, 2], not {}", p.init_log_std);
@@ -546,7 +551,12 @@ impl SnapshotConfig {
         }
         let d = self.points.len();
         if d == 0 || self.low.len() != d || self.high.len() != d {
-            bail!("snapshots.low, .high and .points must list one value per observation dimension (got {}, {}, {})", self.low.len(), self.high.len(), d);
+            bail!(
+                "snapshots.low, .high and .points must list one value per observation dimension (got {}, {}, {})",
+                self.low.len(),
+                self.high.len(),
+                d
+            );
         }
         if self.points.contains(&0) || self.low.iter().chain(&self.high).any(|x| !x.is_finite()) {
             bail!("snapshots.points must be at least 1 and snapshots.low/high finite");
@@ -601,7 +611,8 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("c.toml");
         std::fs::write(&path, MINIMAL).unwrap();
-        let sets = ["reward.normalize=false", "icm.eta = 0.25", "selector.policy_data=own", "run.method=m2"].map(String::from);
+        let sets =
+            ["reward.normalize=false", "icm.eta = 0.25", "selector.policy_data=own", "run.method=m2"].map(String::from);
         let c = Config::load_with(&path, &sets, &[]).unwrap();
         assert!(!c.reward.normalize);
         assert_eq!(c.icm.eta, 0.25);
@@ -636,7 +647,10 @@ mod tests {
         let e = Config::parse(&MINIMAL.replace("[env]\n", "[env]\nbackend = \"brax\"\n")).unwrap_err();
         let e = format!("{e:#}");
         assert!(e.contains("brax") && e.contains("gymnasium") && e.contains("envpool"), "{e}");
-        let c = Config::parse(&MINIMAL.replace("Hopper-v5", "Pendulum-v1").replace("[env]\n", "[env]\nbackend = \"envpool\"\n")).unwrap();
+        let c = Config::parse(
+            &MINIMAL.replace("Hopper-v5", "Pendulum-v1").replace("[env]\n", "[env]\nbackend = \"envpool\"\n"),
+        )
+        .unwrap();
         let e = format!("{:#}", c.validate().unwrap_err());
         assert!(e.contains("Pendulum-v1") && e.contains("Hopper-v5, HalfCheetah-v5, Walker2d-v5"), "{e}");
         let mut c = Config::parse(&MINIMAL.replace("Hopper-v5", "Pendulum-v1")).unwrap();

@@ -38,7 +38,14 @@ pub(super) async fn first_spaces(lp: &mut Loop) -> Result<Spaces> {
 /// The chunks of version `v`'s batch, in a fixed order (actor id, then arrival) so that a sync
 /// run is reproducible from its seed: until `rollout.batch_steps` steps are in, or in sync mode
 /// every live actor has delivered and no chunk came for 5 s (some actors died).
-pub(super) async fn batch(lp: &mut Loop, spaces: &Spaces, v: u64, plan: &RolloutPlan, state: &TrainState, clock: &Clock) -> Result<Vec<Rollout>> {
+pub(super) async fn batch(
+    lp: &mut Loop,
+    spaces: &Spaces,
+    v: u64,
+    plan: &RolloutPlan,
+    state: &TrainState,
+    clock: &Clock,
+) -> Result<Vec<Rollout>> {
     let cfg = lp.cfg.clone();
     let mut chunks: BTreeMap<String, Vec<Rollout>> = BTreeMap::new();
     let mut steps = 0u64;
@@ -58,6 +65,12 @@ pub(super) async fn batch(lp: &mut Loop, spaces: &Spaces, v: u64, plan: &Rollout
             continue;
         };
         let Some(r) = lp.handle(event, Some(spaces)).await? else { continue };
+        if !lp.actors.contains_key(&r.actor_id) {
+            // Only an actor whose Hello was accepted may fill a share of the batch: a valid
+            // certificate alone must not let a client train the policy on its data.
+            Counters::bump(&lp.counters.refused, 1);
+            continue;
+        }
         let dims = (spaces.obs_dim, spaces.act_dim);
         let admitted = admit_chunk(&lp.counters, dims, v, &r, cfg.rollout.mode, cfg.rollout.max_policy_lag);
         lp.chunk_outcome(&r.actor_id, admitted, r.policy_version < v);

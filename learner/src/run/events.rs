@@ -55,6 +55,14 @@ impl ActorInfo {
     }
 }
 
+/// An evaluation asked of one actor, and its episodes as they arrive.
+pub(super) struct PendingEval {
+    pub(super) version: u64,
+    pub(super) global_step: u64,
+    pub(super) target: String,
+    pub(super) episodes: Vec<EpisodeStats>,
+}
+
 /// Pause between two Resyncs to one actor: long enough for its chunk to arrive, so a repeat
 /// rarely makes a duplicate (counted `ingest/stale` if it does); a repeat covers a Resync that
 /// reached the router before the returning actor's control subscription did.
@@ -87,7 +95,11 @@ impl Outbox {
 }
 
 /// Serves the current weights to late joiners.
-pub(super) async fn serve_weights(session: zenoh::Session, key: String, current: Arc<RwLock<Arc<Vec<u8>>>>) -> Result<()> {
+pub(super) async fn serve_weights(
+    session: zenoh::Session,
+    key: String,
+    current: Arc<RwLock<Arc<Vec<u8>>>>,
+) -> Result<()> {
     let queryable = session.declare_queryable(key.clone()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
     while let Ok(query) = queryable.recv_async().await {
         let bytes = current.read().expect("weights lock").clone();
@@ -140,7 +152,7 @@ pub(super) struct Loop {
     pub(super) recent_successes: VecDeque<bool>,
     pub(super) recent_lengths: VecDeque<u32>,
     pub(super) episodes_total: u64,
-    pub(super) evals: BTreeMap<u64, (u64, u64, Vec<EpisodeStats>)>,
+    pub(super) evals: BTreeMap<u64, PendingEval>,
     pub(super) next_eval_id: u64,
     pub(super) last_event: Instant,
     pub(super) progress: ProgressBar,
@@ -180,7 +192,8 @@ impl Loop {
     /// The links the zenoh session has open right now (to the router, or from each client when
     /// the learner routes): what it is actually connected to, whatever the config asked for.
     pub(super) async fn links(&self) -> String {
-        let links: Vec<String> = self.session.info().links().await.map(|l| format!("{} → {} ({})", l.src(), l.dst(), l.zid())).collect();
+        let links: Vec<String> =
+            self.session.info().links().await.map(|l| format!("{} → {} ({})", l.src(), l.dst(), l.zid())).collect();
         if links.is_empty() {
             let t = &self.cfg.transport;
             format!("none open (mode {}, listen {:?}, connect {:?})", t.mode, t.listen, t.connect)
@@ -196,14 +209,24 @@ impl Loop {
         let seen: Vec<String> = self
             .actors
             .iter()
-            .map(|(id, a)| format!("{id} {:.0} s ago ({})", a.last_seen.elapsed().as_secs_f64(), if a.alive { "live" } else { "left" }))
+            .map(|(id, a)| {
+                format!(
+                    "{id} {:.0} s ago ({})",
+                    a.last_seen.elapsed().as_secs_f64(),
+                    if a.alive { "live" } else { "left" }
+                )
+            })
             .collect();
         seen.join(", ")
     }
 
     /// Sends [`Command::Resync`] for `version` to each live actor that needs one and has not
     /// delivered a chunk of this collection, at most once per [`RESYNC_EVERY`].
-    pub(super) async fn send_resyncs(&mut self, version: u64, delivered: &BTreeMap<String, Vec<Rollout>>) -> Result<()> {
+    pub(super) async fn send_resyncs(
+        &mut self,
+        version: u64,
+        delivered: &BTreeMap<String, Vec<Rollout>>,
+    ) -> Result<()> {
         let due: Vec<String> = self
             .actors
             .iter()
@@ -212,7 +235,9 @@ impl Loop {
             .map(|(id, _)| id.clone())
             .collect();
         for id in due {
-            self.progress.suspend(|| tracing::info!("actor {id}: resync to v{version} (its chunk or our weights may have been lost)"));
+            self.progress.suspend(|| {
+                tracing::info!("actor {id}: resync to v{version} (its chunk or our weights may have been lost)")
+            });
             self.out.control(Some(id.clone()), Command::Resync { policy_version: version }).await?;
             if let Some(a) = self.actors.get_mut(&id) {
                 a.last_resync = Some(Instant::now());
@@ -250,7 +275,13 @@ impl Loop {
                     Ok(()) => {
                         if !self.actors.contains_key(&h.actor_id) {
                             self.progress.suspend(|| {
-                                tracing::info!("actor {} joined from {} ({} × {})", h.actor_id, h.host, h.num_envs, h.env_id)
+                                tracing::info!(
+                                    "actor {} joined from {} ({} × {})",
+                                    h.actor_id,
+                                    h.host,
+                                    h.num_envs,
+                                    h.env_id
+                                )
                             });
                         }
                         self.actors.entry(h.actor_id.clone()).or_insert_with(ActorInfo::new).alive = true;
@@ -265,6 +296,7 @@ impl Loop {
             }
             Event::Alive { actor, alive } => {
                 if let Some(a) = self.actors.get_mut(&actor) {
+                    let flapped = a.alive != alive;
                     if a.alive && !alive {
                         self.progress.suspend(|| tracing::warn!("actor {actor} left"));
                     } else if !a.alive && alive {
@@ -274,14 +306,17 @@ impl Loop {
                         a.last_resync = None;
                     }
                     a.alive = alive;
+                    if flapped {
+                        self.reassign_evals(&actor).await?;
+                    }
                 }
                 Ok(None)
             }
             Event::Episode(ep) => {
                 match ep.eval_request {
                     Some(id) => {
-                        if let Some((_, _, eps)) = self.evals.get_mut(&id) {
-                            eps.push(ep);
+                        if let Some(e) = self.evals.get_mut(&id) {
+                            e.episodes.push(ep);
                         }
                     }
                     None => self
@@ -332,21 +367,39 @@ impl Loop {
         };
         let id = self.next_eval_id;
         self.next_eval_id += 1;
-        self.evals.insert(id, (version, global_step, Vec::new()));
+        self.evals.insert(id, PendingEval { version, global_step, target: target.clone(), episodes: Vec::new() });
         let episodes = self.cfg.eval.episodes;
         self.out.control(Some(target), Command::Evaluate { request_id: id, episodes, policy_version: version }).await?;
         Ok(Some(id))
     }
 
+    /// The evaluations asked of `actor`, asked again under new ids of a live actor (itself if it
+    /// is back): an actor whose session dropped cannot tell that from a new learner, and drops the
+    /// requests it held, and some of its episodes may have been lost. Late episodes of the old
+    /// ids are ignored, so no evaluation mixes two attempts.
+    pub(super) async fn reassign_evals(&mut self, actor: &str) -> Result<()> {
+        let ids: Vec<u64> = self.evals.iter().filter(|(_, e)| e.target == actor).map(|(id, _)| *id).collect();
+        for id in ids {
+            if let Some(e) = self.evals.remove(&id) {
+                if let Some(new) = self.request_eval(e.version, e.global_step).await? {
+                    self.progress.suspend(|| {
+                        tracing::info!("evaluation {id} of v{} asked again as {new} (actor {actor} flapped)", e.version)
+                    });
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// Evaluations whose episodes are all in.
     pub(super) fn finished_evals(&mut self) -> Vec<EvalResult> {
         let need = self.cfg.eval.episodes as usize;
-        let done: Vec<u64> = self.evals.iter().filter(|(_, (_, _, e))| e.len() >= need).map(|(id, _)| *id).collect();
+        let done: Vec<u64> = self.evals.iter().filter(|(_, e)| e.episodes.len() >= need).map(|(id, _)| *id).collect();
         done.into_iter()
             .filter_map(|id| self.evals.remove(&id))
-            .map(|(v, step, mut eps)| {
-                eps.truncate(need);
-                EvalResult::from_episodes(v, step, &eps)
+            .map(|mut e| {
+                e.episodes.truncate(need);
+                EvalResult::from_episodes(e.version, e.global_step, &e.episodes)
             })
             .collect()
     }
@@ -359,10 +412,10 @@ pub struct Interrupted;
 
 /// Asks for the final evaluation of πi and waits for it; writes `eval.json`.
 pub(super) async fn final_eval(lp: &mut Loop, state: &TrainState) -> Result<Option<EvalResult>> {
-    let Some(id) = lp.request_eval(state.version, state.global_step).await? else {
+    if lp.request_eval(state.version, state.global_step).await?.is_none() {
         tracing::warn!("no live actor for the final evaluation");
         return Ok(None);
-    };
+    }
     lp.progress.set_message(format!("evaluating πi v{} ({} episodes)", state.version, lp.cfg.eval.episodes));
     let deadline = Instant::now() + Duration::from_secs(lp.cfg.eval.timeout_s);
     loop {
@@ -371,8 +424,12 @@ pub(super) async fn final_eval(lp: &mut Loop, state: &TrainState) -> Result<Opti
             std::fs::write(lp.run_dir.join("eval.json"), serde_json::to_vec_pretty(&ev)?)?;
             return Ok(Some(ev));
         }
-        if Instant::now() > deadline || !lp.evals.contains_key(&id) {
+        if Instant::now() > deadline {
             bail!("the final evaluation did not finish within {} s (eval.timeout_s)", lp.cfg.eval.timeout_s);
+        }
+        if !lp.evals.values().any(|e| e.version == state.version) {
+            // Its actor left with no other live one to take it over: ask whoever comes back.
+            lp.request_eval(state.version, state.global_step).await?;
         }
         if let Some(e) = lp.next_event(Duration::from_millis(200)).await? {
             lp.handle(e, None).await?;
