@@ -64,8 +64,7 @@ fn default_method() -> Method {
 pub struct EnvConfig {
     /// Gymnasium id (any Box-observation, Box-action env), e.g. `Hopper-v5`.
     pub id: String,
-    /// What steps the actors' envs: gymnasium (default, any id) or envpool (one C++ batch of
-    /// the K envs per actor, for the ids in [`ENVPOOL_IDS`]).
+    /// What steps the actors' envs: gymnasium (default) or envpool (the ids in [`ENVPOOL_IDS`]).
     #[serde(default)]
     pub backend: EnvBackend,
 }
@@ -84,10 +83,7 @@ pub enum EnvBackend {
 impl EnvBackend {
     /// The value of the actor's `--backend`.
     pub fn name(self) -> &'static str {
-        match self {
-            EnvBackend::Gymnasium => "gymnasium",
-            EnvBackend::Envpool => "envpool",
-        }
+        [("gymnasium", EnvBackend::Gymnasium), ("envpool", EnvBackend::Envpool)].iter().find(|x| x.1 == self).unwrap().0
     }
 }
 
