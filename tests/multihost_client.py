@@ -96,8 +96,19 @@ def barrier(s: zenoh.Session, run: str) -> None:
     """A round trip to the learner's weights queryable: on each link the reply travels behind what
     this session sent before it (one priority, one FIFO), so on its return the learner has
     received every earlier message of this session."""
-    if get_one(s, keys.weights(run), ROUTE_TIMEOUT_S) is None:
+    if query_weights(s, run) is None:
         raise SystemExit(f"the learner's weights queryable did not answer within {ROUTE_TIMEOUT_S:g} s")
+
+
+def query_weights(s: zenoh.Session, run: str):
+    """The weights queryable's reply, asked again every 5 s up to ROUTE_TIMEOUT_S: a query lost
+    with a TLS link that failed (zenoh#2557) is never answered, and zenoh waits out its timeout."""
+    end = time.monotonic() + ROUTE_TIMEOUT_S
+    while time.monotonic() < end:
+        reply = get_one(s, keys.weights(run), 5.0)
+        if reply is not None:
+            return reply
+    return None
 
 
 def put_all(s: zenoh.Session, run: str, items) -> None:
@@ -164,7 +175,7 @@ def main(argv) -> dict:
         )
         # The watcher is connected and hears the learner (its queryable), so silence means refusal;
         # its reply crosses the router's link to it behind anything the router let through.
-        seen["weights_reply"] = get_one(watcher, keys.weights(run), ROUTE_TIMEOUT_S) is not None
+        seen["weights_reply"] = query_weights(watcher, run) is not None
         s.close()
         for sub in subs:
             sub.undeclare()

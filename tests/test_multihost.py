@@ -123,7 +123,7 @@ def test_a_killed_actor_is_logged_and_a_restarted_one_rejoins_with_current_weigh
     finish(c, learner)
     log = c.log("learner").read_text()
     assert "actor actor-1 is back" in log, log[-3000:]
-    first = re.findall(r"actor-1: \S+ x2, weights v(\d+)", c.log("actor-1").read_text())
+    first = re.findall(r"actor-1: \S+ x2 \(\w+\), weights v(\d+)", c.log("actor-1").read_text())
     assert len(first) == 2 and int(first[1]) >= current, first  # the restart started from current weights
     _, batches = assert_books_balance(run_dir)
     ones = versions_of(batches, "actor-1")
