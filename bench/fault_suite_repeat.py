@@ -34,7 +34,6 @@ SUITES = [
 
 
 def spin() -> None:
-    os.nice(0)
     while True:
         pass
 

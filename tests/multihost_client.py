@@ -133,6 +133,10 @@ def main(argv) -> dict:
         wait_for_route(s, keys.rollout(run, me))
         wait_for_route(s, keys.episode(run, me))
         msgs = bad_messages(me)
+        # A chunk the learner would train on if it came from a registered actor: the run's spaces
+        # and the version it is collecting. This client never sent a Hello.
+        current = p.decode(query_weights(s, run), p.Weights).version
+        msgs["unregistered"] = p.encode(rollout(me, version=current, seq=0))
         ep = p.EpisodeStats(me, 0, 0, float("nan"), 10, None, 1.0, None)
         put_all(s, run, [(keys.rollout(run, me), b) for b in msgs.values()] + [(keys.episode(run, me), p.encode(ep))])
         s.close()

@@ -275,7 +275,9 @@ def test_bad_messages_are_dropped_and_counted_by_reason(lab, tmp_path, learner_b
         assert last.get(f"ingest/invalid_{reason}") == 1, (reason, sent, last)
     assert last.get("ingest/invalid_non_finite") == 2  # the chunk and the episode
     assert last["ingest/invalid"] == len(reasons) + 2
-    assert last["ingest/refused"] == 1  # the chunk of another env's spaces
+    # The chunk of another env's spaces, and a well-formed chunk from a client that never sent a
+    # Hello (the books audit above checks it was not trained).
+    assert last["ingest/refused"] == 2
     assert last["global_step"] == BATCH * 20
 
 
