@@ -1,27 +1,35 @@
-"""Step round trips of `valex serve-env` on loopback, beside the local step time
-(docs/design.md §4 "Environment server").
+"""Step round trips of `valex serve-env` on loopback, beside the local step time, and where a
+round trip goes (docs/design.md §4 "Environment server").
 
-    PYTHONPATH=actor-py .venv/bin/python bench/env_server_rtt.py [--steps 5000]
+    PYTHONPATH=actor-py .venv/bin/python bench/env_server_rtt.py [--steps 5000] [--out FILE]
 
 Per env (MountainCarContinuous-v0, whose step costs little, so the figures are mostly transport;
 and Hopper-v5): ``local_step_us``, the median time of one ``env.step`` of a ``gymnasium.make``
-env in this process; ``handle_k{1,16}_us``, the server's own cost of one step request of K envs
-(decode, K env steps, encode) called in process; and per client (the Python ``EnvClient`` that
-``RemoteEnv`` uses, and the learner's Rust client, ``learner/examples/env_rtt.rs``) the p50 and
-p99 of ``--steps`` step round trips at K = 1 and K = 16 against a server in another process.
-``zenoh_floor_p50_us`` is a query answered at once by a bare Python queryable: the part of a
-round trip no env server can save. ``server_k{1,16}_handling_{p50,p99}_us`` is the same
-work as ``handle_k*_us`` timed by the server itself inside its query callback, between requests
-that arrive one round trip apart (its caches and the core have gone cold by then). Each figure is measured twice: with zenoh's default unicast
-transport and, prefixed ``lowlatency_``, with its low-latency one on both ends
-(bench/zenoh-lowlatency.json5). The top-level figures are MountainCarContinuous-v0's with the
-Python client and the default transport. Writes bench/results/env-server-rtt.json.
+env in this process, and ``local_k16_step_us``, of stepping 16 such envs one after the other;
+``handle_k{1,16}_us``, the server's own cost of one step request of K envs (decode, K env steps,
+encode) called in process; and per client (the Python ``EnvClient`` that ``RemoteEnv`` uses, and
+the learner's Rust client, ``learner/examples/env_rtt.rs``) the p50 and p99 of ``--steps`` step
+round trips at K = 1 and K = 16 against a server in another process, each action computed from
+the observation the step before returned. Steps take the fast path (a publication each way);
+``query_python_k*`` is the same Python client on the query path (a query per step, as before the
+fast path). ``server_k{1,16}_handling_{p50,p99}_us`` is what the server measures inside its
+zenoh callback, from the request's payload to its reply sent, and ``server_k*_overhead_*_us`` that
+time beyond the envs' own step calls: ``server_overhead_k1_us`` is MountainCar's p50.
+``zenoh_floor_p50_us`` is a query answered at once by a bare Python queryable,
+``zenoh_pubsub_floor_p50_us`` a publication answered at once by a bare Python subscriber the way
+the fast path answers: the parts of a round trip no env server can save. ``breakdown_k1_us``
+splits MountainCar's K = 1 Python round trip into those parts. Each round trip is measured twice:
+with zenoh's default unicast transport and, prefixed ``lowlatency_``, with its low-latency one on
+both ends (bench/zenoh-lowlatency.json5). The top-level figures are MountainCarContinuous-v0's
+with the Python client and the default transport. Writes bench/results/env-server-rtt.json.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import queue
 import re
 import subprocess
 import sys
@@ -45,15 +53,19 @@ ENVS = ["MountainCarContinuous-v0", "Hopper-v5"]
 RUN = "bench"
 LOWLATENCY = str(Path(__file__).resolve().parent / "zenoh-lowlatency.json5")
 TRANSPORTS = {"": None, "lowlatency_": LOWLATENCY}
+WARMUP = 200
 
 FLOOR_SERVER = """
 import sys, time, zenoh
 from valex.transport import open_session
+from valex.envserver.serve import fast_publisher
 s = open_session((), mode="router", listen=[sys.argv[1]], config_file=sys.argv[2] or None)
 def reply(q):
     q.reply(q.key_expr, b"x" * 64)
     q.drop()
 q = s.declare_queryable("bench/floor", reply)
+pub = fast_publisher(s, "bench/pong")
+sub = s.declare_subscriber("bench/ping", lambda sample: pub.put(b"x" * 64))
 print("ready", flush=True)
 time.sleep(3600)
 """
@@ -63,17 +75,29 @@ def pct(xs, q) -> float:
     return round(float(np.percentile(xs, q)), 1)
 
 
-def local_step_us(env_id: str, steps: int) -> float:
-    env = gym.make(env_id)
-    env.reset(seed=0)
-    action = np.zeros(env.action_space.shape, env.action_space.dtype)
+def policy(obs: np.ndarray, act_size: int) -> np.ndarray:
+    """An action from the observation, as a policy's would be (no shortcut of a constant action)."""
+    return np.tanh(obs[:, np.arange(act_size) % obs.shape[1]])
+
+
+def local_step_us(env_id: str, steps: int, k: int = 1) -> float:
+    """Median time of stepping ``k`` local envs one after the other (ended ones reset outside it)."""
+    envs = [gym.make(env_id) for _ in range(k)]
+    obs = np.stack([env.reset(seed=i)[0] for i, env in enumerate(envs)]).astype(np.float64)
+    act_size = int(np.prod(envs[0].action_space.shape))
     times = []
-    for _ in range(steps):
+    for _ in range(max(steps // k, 200)):
+        actions = policy(obs, act_size).astype(envs[0].action_space.dtype)
+        done = np.zeros(k, bool)
         t = time.perf_counter()
-        _, _, term, trunc, _ = env.step(action)
+        for i, env in enumerate(envs):
+            obs[i], _, term, trunc, _ = env.step(actions[i])
+            done[i] = term or trunc
         times.append(time.perf_counter() - t)
-        if term or trunc:
-            env.reset()
+        for i in np.flatnonzero(done):
+            obs[i] = envs[i].reset()[0]
+    for env in envs:
+        env.close()
     return round(float(np.median(times)) * 1e6, 2)
 
 
@@ -82,33 +106,34 @@ def handle_us(env_id: str, k: int, steps: int) -> float:
     ok, raw = server.handle("spec", p.encode(p.EnvOpen("bench", k)))
     sid = p.decode_any(raw).session
     reset = p.encode(p.EnvReset(sid, 0, np.zeros(0, np.uint8), ""))
-    server.handle("reset", reset)
-    step = p.encode(p.EnvStep(sid, np.zeros(k * server.act_size)))
+    obs = p.decode_any(server.handle("reset", reset)[1]).obs
     times = []
-    for _ in range(steps):
+    for seq in range(steps):
+        step = p.encode(p.EnvAct(sid, seq, np.zeros(0, np.uint8), False, policy(obs, server.act_size)))
         t = time.perf_counter()
-        ok, raw = server.handle("step", step)
+        ok, raw = server.handle("act", step, key_session=sid)
         times.append(time.perf_counter() - t)
         reply = p.decode_any(raw)
+        obs = reply.obs
         if reply.terminated.any() or reply.truncated.any():
-            server.handle("reset", reset)
+            obs = p.decode_any(server.handle("reset", reset)[1]).obs
     server.close()
     return round(float(np.median(times)) * 1e6, 2)
 
 
-def python_rtt(endpoint: str, name: str, k: int, steps: int, config) -> list:
-    client = EnvClient(name, [endpoint], RUN, num_envs=k, zenoh_config=config)
-    client.reset(seed=0)
-    actions = np.zeros((k, int(np.prod(client.action_space.shape))))
+def python_rtt(endpoint: str, name: str, k: int, steps: int, config, fast: bool = True) -> list:
+    client = EnvClient(name, [endpoint], RUN, num_envs=k, zenoh_config=config, fast=fast)
+    obs, _ = client.reset(seed=0)
+    act_size = int(np.prod(client.action_space.shape))
     times = []
-    for i in range(steps + 200):
+    for i in range(steps + WARMUP):
         t = time.perf_counter()
-        _, _, term, trunc, _ = client.step(actions)
-        if i >= 200:
+        obs, _, term, trunc, _ = client.step(policy(obs, act_size))
+        if i >= WARMUP:
             times.append((time.perf_counter() - t) * 1e6)
         done = term | trunc
         if done.any():
-            client.reset(mask=done)
+            obs, _ = client.reset(mask=done)
     client.close()
     return times
 
@@ -124,7 +149,9 @@ def rust_rtt(endpoint: str, name: str, k: int, steps: int, config) -> list:
     return json.loads(out.stdout)["rtt_us"]
 
 
-def zenoh_floor(steps: int, config) -> float:
+def zenoh_floors(steps: int, config) -> tuple[float, float]:
+    """p50 of a bare query round trip and of a bare publication answered by a publication."""
+    from valex.envserver.serve import fast_publisher
     from valex.transport import open_session
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -134,25 +161,66 @@ def zenoh_floor(steps: int, config) -> float:
     try:
         assert proc.stdout.readline().strip() == "ready"
         s = open_session([endpoint], config_file=config)
-        times = []
-        for i in range(steps + 200):
+        query = []
+        for i in range(steps + WARMUP):
             t = time.perf_counter()
             s.get("bench/floor", payload=b"y" * 64, timeout=5.0).recv()
-            if i >= 200:
-                times.append((time.perf_counter() - t) * 1e6)
+            if i >= WARMUP:
+                query.append((time.perf_counter() - t) * 1e6)
+        inbox: queue.SimpleQueue = queue.SimpleQueue()
+        sub = s.declare_subscriber("bench/pong", lambda sample: inbox.put(sample.payload.to_bytes()))
+        pub = fast_publisher(s, "bench/ping")
+        s.get("bench/floor", payload=b"y", timeout=5.0).recv()  # the declarations have arrived
+        pubsub = []
+        for i in range(steps + WARMUP):
+            t = time.perf_counter()
+            pub.put(b"y" * 64)
+            inbox.get(timeout=5.0)
+            if i >= WARMUP:
+                pubsub.append((time.perf_counter() - t) * 1e6)
+        sub.undeclare()
         s.close()
-        return pct(times, 50)
+        return pct(query, 50), pct(pubsub, 50)
     finally:
         proc.kill()
         proc.wait()
 
 
-HANDLING = re.compile(r"handling time p50 ([0-9.]+) us, p99 ([0-9.]+) us")
+def codec_us(env_id: str, k: int, reps: int = 5000) -> dict:
+    """The Python client's own share of a step, in process: encoding the request, decoding and
+    checking the reply (with its K info dicts)."""
+    server = EnvServer(env_id, "bench", num_envs=k)
+    sid = p.decode_any(server.handle("spec", p.encode(p.EnvOpen("bench", k)))[1]).session
+    obs = p.decode_any(server.handle("reset", p.encode(p.EnvReset(sid, 0, np.zeros(0, np.uint8), "")))[1]).obs
+    actions = policy(obs, server.act_size)
+    request = p.encode(p.EnvAct(sid, 1, np.zeros(0, np.uint8), False, actions))
+    reply = server.handle("act", request, key_session=sid)[1]
+    server.close()
+
+    def median_us(fn) -> float:
+        times = []
+        for _ in range(reps):
+            t = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - t)
+        return round(float(np.median(times)) * 1e6, 2)
+
+    return {
+        "client_encode": median_us(lambda: p.encode(p.EnvAct(sid, 1, np.zeros(0, np.uint8), False, actions))),
+        "client_decode": median_us(lambda: [json.loads(i) for i in p.decode_any(reply).infos]),
+    }
+
+
+HANDLING = re.compile(
+    r"handling time p50 ([0-9.]+) us, p99 ([0-9.]+) us; steps beyond the envs' own calls "
+    r"p50 ([0-9.na]+) us, p99 ([0-9.na]+) us"
+)
 
 
 def serve(env_id: str, k: int, config, work) -> tuple:
     """Runs ``work(endpoint)`` against `valex serve-env --num-envs K`; returns the server's own
-    p50 / p99 handling time per request (in its query callback), which it logs when stopped."""
+    p50 / p99 handling time per request and p50 / p99 beyond the envs' step calls, as it logs
+    them when stopped."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     server = subprocess.Popen(
         [
@@ -182,11 +250,14 @@ def serve(env_id: str, k: int, config, work) -> tuple:
         server.terminate()
         log = server.communicate(timeout=30)[1]
     found = HANDLING.search(log)
-    return (float(found[1]), float(found[2])) if found else (None, None)
+    return tuple(float(found[i]) for i in range(1, 5)) if found else (None,) * 4
 
 
 def measure_clients(row: dict, prefix: str, endpoint: str, env_id: str, k: int, steps: int, config) -> None:
-    for client, measure in (("python", python_rtt), ("rust", rust_rtt)):
+    clients = [("python", python_rtt), ("rust", rust_rtt)]
+    if not prefix:
+        clients.append(("query_python", lambda *a: python_rtt(*a, fast=False)))
+    for client, measure in clients:
         rtt = measure(endpoint, "bench", k, steps, config)
         name = f"{prefix}{client}_k{k}"
         row[f"{name}_p50_us"], row[f"{name}_p99_us"] = pct(rtt, 50), pct(rtt, 99)
@@ -196,19 +267,24 @@ def measure_clients(row: dict, prefix: str, endpoint: str, env_id: str, k: int, 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--steps", type=int, default=5000, help="timed step round trips per client and K")
+    ap.add_argument("--out", type=Path, help="write here instead of bench/results/ (a trial run)")
     args = ap.parse_args()
     if not RUST_CLIENT.exists():
         sys.exit(f"{RUST_CLIENT} is missing: cargo build --release --example env_rtt")
+    load_at_start = os.getloadavg()[0]
     per_env = {
         env_id: {
             "local_step_us": local_step_us(env_id, args.steps),
+            "local_k16_step_us": local_step_us(env_id, args.steps, 16),
             **{f"handle_k{k}_us": handle_us(env_id, k, min(args.steps, 2000)) for k in (1, 16)},
         }
         for env_id in ENVS
     }
     floors = {}
     for prefix, config in TRANSPORTS.items():
-        floors[f"{prefix}zenoh_floor_p50_us"] = zenoh_floor(args.steps, config)
+        floors[f"{prefix}zenoh_floor_p50_us"], floors[f"{prefix}zenoh_pubsub_floor_p50_us"] = zenoh_floors(
+            args.steps, config
+        )
         for env_id in ENVS:
             row = per_env[env_id]
             for k in (1, 16):
@@ -218,22 +294,50 @@ def main() -> None:
                     config,
                     lambda endpoint: measure_clients(row, prefix, endpoint, env_id, k, args.steps, config),
                 )
-                row[f"{prefix}server_k{k}_handling_p50_us"], row[f"{prefix}server_k{k}_handling_p99_us"] = handling
+                for name, value in zip(("handling_p50", "handling_p99", "overhead_p50", "overhead_p99"), handling):
+                    row[f"{prefix}server_k{k}_{name}_us"] = value
+    for row in per_env.values():  # the K = 16 targets, as ratios to stepping 16 local envs
+        local = row["local_k16_step_us"]
+        row["server_k16_handling_over_local"] = round(row["server_k16_handling_p50_us"] / local, 3)
+        for client in ("python", "rust"):
+            row[f"{client}_k16_over_local"] = round(row[f"{client}_k16_p50_us"] / local, 3)
     head = per_env[ENVS[0]]
+    codec = codec_us(ENVS[0], 1)
+    breakdown = {
+        **codec,
+        "zenoh_pubsub_floor": floors["zenoh_pubsub_floor_p50_us"],
+        "server_handling": head["server_k1_handling_p50_us"],
+        "of_which_env_step": round(head["server_k1_handling_p50_us"] - head["server_k1_overhead_p50_us"], 1),
+    }
+    breakdown["unaccounted"] = round(
+        head["python_k1_p50_us"]
+        - breakdown["client_encode"]
+        - breakdown["client_decode"]
+        - breakdown["zenoh_pubsub_floor"]
+        - breakdown["server_handling"],
+        1,
+    )
     figures = {
         "env": ENVS[0],
         "client": "python",
         "local_step_us": head["local_step_us"],
         **{f"k{k}_{q}_us": head[f"python_k{k}_{q}_us"] for k in (1, 16) for q in ("p50", "p99")},
+        "server_overhead_k1_us": head["server_k1_overhead_p50_us"],
         **floors,
+        "breakdown_k1_us": breakdown,
         "steps": args.steps,
+        "loadavg_1m_at_start": load_at_start,
         "per_env": per_env,
     }
     print(json.dumps(figures, indent=2))
     write_result(
         "env-server-rtt",
         figures,
-        notes="Server and client on one host over loopback TCP, neither pinned; target p50 <= 200 us at K = 1.",
+        notes="Server and client on one host over loopback TCP, neither pinned; steps on the fast path "
+        "(a publication each way). Targets (issue 19): MountainCar K = 1 p50 <= 250 us from Python, <= 150 us "
+        "from Rust, p99 <= 2 x p50, server_overhead_k1_us <= 30; Hopper K = 16 server handling <= 1.15 x and "
+        "round trip <= 1.3 x local_k16_step_us.",
+        path=args.out,
     )
 
 

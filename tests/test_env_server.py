@@ -6,12 +6,10 @@ vector envs of RemoteEnvs, bad requests, a killed server and a vanished client."
 import functools
 import json
 import os
-import signal
 import subprocess
 import sys
 import time
 from collections import Counter
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -27,8 +25,8 @@ from valex.exported import load_policy
 
 from conftest import ROOT, free_port
 from exported_policy import write_policy
+from served_env import VALEX, Server
 
-VALEX = Path(sys.executable).parent / "valex"
 Code = p.EnvErrorCode
 
 
@@ -136,40 +134,6 @@ def test_spaces_travel_exactly_and_unsupported_ones_are_named():
 # ----------------------------------------------------------------------------- over zenoh
 
 
-class Server:
-    """`valex serve-env` in its own process on a free loopback port."""
-
-    def __init__(self, env_id, name, *extra):
-        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
-        self.name = name
-        self.proc = subprocess.Popen(
-            [str(VALEX), "serve-env", "--env", env_id, "--name", name, "--listen", self.endpoint, *extra],
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        self.log = []
-        end = time.monotonic() + 60
-        while not any("serving" in line for line in self.log):
-            line = self.proc.stderr.readline()
-            if not line and self.proc.poll() is not None or time.monotonic() > end:
-                self.stop()
-                raise RuntimeError(f"serve-env did not start: {''.join(self.log)}")
-            self.log.append(line)
-
-    def env(self, **kw):
-        return gym.make("valex/Remote-v0", name=self.name, connect=self.endpoint, **kw)
-
-    def stop(self):
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-        self.log.append(self.proc.stderr.read())
-        return "".join(self.log)
-
-
 @pytest.fixture(scope="module")
 def hopper():
     s = Server("Hopper-v5", "hopper")
@@ -275,8 +239,8 @@ def test_a_client_names_a_server_that_sends_bad_infos():
     client.name = "odd"
     for infos, text in ((["{nope"], "not JSON"), (["[1]"], "not a JSON object")):
         with pytest.raises(RemoteEnvError, match=f"'odd' sent an info that is {text}"):
-            client._infos(p.EnvResetReply(1, 1, np.zeros((1, 1)), infos))
-    assert client._infos(p.EnvResetReply(1, 1, np.zeros((1, 1)), ['{"a": 1}'])) == [{"a": 1}]
+            client.decode_infos(p.EnvResetReply(1, 1, np.zeros((1, 1)), infos))
+    assert client.decode_infos(p.EnvResetReply(1, 1, np.zeros((1, 1)), ['{"a": 1}'])) == [{"a": 1}]
 
 
 def test_a_batched_session_of_16_envs(mcc):
@@ -305,21 +269,6 @@ def test_vector_envs_of_remote_envs(mcc, vector):
         got, want = venv.step(action), twins.step(action)
         assert all(np.array_equal(x, y) for x, y in zip(got[:4], want[:4]))
     venv.close()
-
-
-def test_a_server_killed_mid_episode_gives_the_client_an_error_not_a_hang():
-    server = Server("MountainCarContinuous-v0", "doomed")
-    env = server.env(timeout=2.0)
-    env.reset(seed=0)
-    env.step(np.zeros(1, np.float32))
-    server.proc.kill()
-    server.proc.wait()
-    start = time.monotonic()
-    with pytest.raises(TimeoutError, match="'doomed'"):
-        env.step(np.zeros(1, np.float32))
-    assert time.monotonic() - start < 5.0
-    env.close()  # the server is gone: closing still returns
-    server.stop()
 
 
 def test_a_vanished_client_is_timed_out_and_its_envs_closed():

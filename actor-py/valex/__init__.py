@@ -23,9 +23,27 @@ def register_envs() -> None:
         if env_id not in registry:
             register(id=env_id, entry_point="valex.scenarios.roundabout:RoundaboutEnv", kwargs={"cars": cars})
     if REMOTE_ID not in registry:  # an env served by `valex serve-env`; the server applies any time limit
-        register(id=REMOTE_ID, entry_point="valex.envserver.client:RemoteEnv")
+        register(
+            id=REMOTE_ID,
+            entry_point="valex.envserver.client:RemoteEnv",
+            vector_entry_point="valex.envserver.vector:RemoteVectorEnv",  # gymnasium.make_vec: one session of K
+        )
     if SLEEP_ID not in registry:  # a step costing wall time, not CPU: simulated actor hosts (bench/scaling.py)
         register(id=SLEEP_ID, entry_point="valex.sleep_env:SleepEnv")
 
 
 register_envs()
+
+
+def __getattr__(name: str):
+    """``valex.RemoteVectorEnv`` (and ``valex.RemoteEnv``), imported on first use: zenoh is not
+    loaded by ``import valex``."""
+    if name == "RemoteVectorEnv":
+        from .envserver.vector import RemoteVectorEnv
+
+        return RemoteVectorEnv
+    if name == "RemoteEnv":
+        from .envserver.client import RemoteEnv
+
+        return RemoteEnv
+    raise AttributeError(f"module 'valex' has no attribute {name!r}")

@@ -51,22 +51,39 @@ def rule(rule_id: str, flow: str, messages: list, key_exprs: list) -> dict:
 
 def env_rules(k: str, servers: dict, clients: dict) -> dict:
     """Rules per CN for the environment server (`valex serve-env --run RUN --name ENV`): a server CN
-    may serve only its env's keys, a client CN may query only the envs it is listed for."""
+    may serve only its env's keys, a client CN may use only the envs it is listed for: queries
+    (open, reset, close), the sessions' fast-path publications (`act/*` and `obs/*`) and the
+    server's liveliness token (`alive`)."""
     per_cn: dict = {}
     for cn, env in servers.items():
-        keys = [f"{k}/env/{env}/*"]
+        keys = [f"{k}/env/{env}/**"]
         per_cn.setdefault(cn, []).extend(
             [
-                rule(f"env-server-{cn}-in", "ingress", ["declare_queryable", "reply"], keys),
-                rule(f"env-server-{cn}-out", "egress", ["query"], keys),
+                rule(
+                    f"env-server-{cn}-in",
+                    "ingress",
+                    ["declare_queryable", "reply", "declare_subscriber", "put", "liveliness_token"],
+                    keys,
+                ),
+                rule(f"env-server-{cn}-out", "egress", ["query", "put", "declare_subscriber"], keys),
             ]
         )
     for cn, envs in clients.items():
-        keys = [f"{k}/env/{env}/*" for env in envs]
+        keys = [f"{k}/env/{env}/**" for env in envs]
         per_cn.setdefault(cn, []).extend(
             [
-                rule(f"env-client-{cn}-in", "ingress", ["query"], keys),
-                rule(f"env-client-{cn}-out", "egress", ["reply", "declare_queryable"], keys),
+                rule(
+                    f"env-client-{cn}-in",
+                    "ingress",
+                    ["query", "put", "declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"],
+                    keys,
+                ),
+                rule(
+                    f"env-client-{cn}-out",
+                    "egress",
+                    ["reply", "declare_queryable", "put", "declare_subscriber", "liveliness_token"],
+                    keys,
+                ),
             ]
         )
     return per_cn

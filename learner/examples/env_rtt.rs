@@ -1,6 +1,7 @@
 //! Step round trips of a served env from the Rust client, for bench/env_server_rtt.py:
 //! `env_rtt ENDPOINT RUN NAME K STEPS [ZENOH_CONFIG]` prints one JSON line of per-step round trips in µs
-//! (after a warm-up of 200 steps; envs that end are reset between steps, outside the timing).
+//! (after a warm-up of 200 steps; envs that end are reset between steps, outside the timing). Each
+//! action is computed from the observation the step before returned, as a policy's would be.
 
 use std::time::{Duration, Instant};
 
@@ -24,18 +25,24 @@ async fn main() -> Result<()> {
     };
     let session = transport::open(&net).await?;
     let mut env = RemoteEnv::open(session, run, name, k, Duration::from_secs(10)).await?;
-    let actions = vec![0.0; env.num_envs() * env.action_size()];
-    env.reset(Some(0), &[]).await?;
+    let (obs_size, act_size) = (env.obs_size(), env.action_size());
+    let mut actions = vec![0.0; env.num_envs() * act_size];
+    let mut obs = env.reset(Some(0), &[]).await?;
     let mut rtt_us = Vec::with_capacity(steps);
     for i in 0..steps + 200 {
         let t = Instant::now();
+        for (j, a) in actions.iter_mut().enumerate() {
+            let (env_i, k) = (j / act_size, j % act_size);
+            *a = obs[env_i * obs_size + k % obs_size].tanh();
+        }
         let step = env.step(&actions).await?;
         if i >= 200 {
             rtt_us.push(t.elapsed().as_secs_f64() * 1e6);
         }
+        obs = step.obs;
         let done: Vec<bool> = step.terminated.iter().zip(&step.truncated).map(|(a, b)| a | b).collect();
         if done.iter().any(|&d| d) {
-            env.reset(None, &done).await?;
+            obs = env.reset(None, &done).await?;
         }
     }
     env.close().await?;

@@ -155,6 +155,16 @@ pub fn samples() -> Vec<(&'static str, AnyMessage)> {
         ),
         ("env_close", AnyMessage::EnvRequest(EnvRequest::Close { session: 0x0123_4567_89ab_cdef })),
         (
+            "env_act",
+            AnyMessage::EnvRequest(EnvRequest::Act {
+                session: 0x0123_4567_89ab_cdef,
+                seq: 41,
+                reset: vec![0, 1],
+                autoreset: true,
+                actions: f64s(values(6, 11)),
+            }),
+        ),
+        (
             "env_spec",
             AnyMessage::EnvReply(EnvReply::Spec(EnvSpec {
                 session: 0x0123_4567_89ab_cdef,
@@ -210,6 +220,20 @@ pub fn samples() -> Vec<(&'static str, AnyMessage)> {
             }),
         ),
         ("env_closed", AnyMessage::EnvReply(EnvReply::Closed)),
+        (
+            "env_acted",
+            AnyMessage::EnvReply(EnvReply::Acted {
+                seq: 41,
+                num_envs: 2,
+                obs_size: 3,
+                obs: f64s(values(6, 12)),
+                rewards: vec![0.0, -2.75],
+                terminated: vec![0, 0],
+                truncated: vec![0, 1],
+                infos: vec![r#"{"reset":true}"#.into(), r#"{"TimeLimit.truncated":true}"#.into()],
+                final_obs: vec![0.5, -1.0, 0.125],
+            }),
+        ),
         (
             "env_error",
             AnyMessage::EnvReply(EnvReply::Error {

@@ -52,6 +52,14 @@ pub fn actor_of(key: &str) -> Option<&str> {
 pub fn env(run: &str, name: &str, op: &str) -> String {
     format!("valex/{run}/env/{name}/{op}")
 }
+/// A session's fast-path keys: `valex/<run>/env/<name>/{act,obs}/<session as 16 hex digits>`.
+pub fn env_session(run: &str, name: &str, way: &str, session: u64) -> String {
+    format!("valex/{run}/env/{name}/{way}/{session:016x}")
+}
+/// The env server's liveliness token: a client sees it go when the server stops or dies.
+pub fn env_alive(run: &str, name: &str) -> String {
+    format!("valex/{run}/env/{name}/alive")
+}
 
 #[cfg(test)]
 mod tests {
@@ -75,5 +83,7 @@ mod tests {
         assert_eq!(all("r", "hello"), "valex/r/hello/*");
         assert_eq!(actor_of("valex/r/rollout/a0"), Some("a0"));
         assert_eq!(env("r", "hopper", "step"), "valex/r/env/hopper/step");
+        assert_eq!(env_session("r", "hopper", "act", 0xab), "valex/r/env/hopper/act/00000000000000ab");
+        assert_eq!(env_alive("r", "hopper"), "valex/r/env/hopper/alive");
     }
 }

@@ -186,6 +186,8 @@ pub struct Control {
 // ----------------------------------------------------------------------------- environment server
 // Gymnasium semantics over queries on `valex/<run>/env/<name>/{spec,reset,step,close}`: the
 // request goes in the query payload, the reply (or an `EnvReply::Error`) comes back as its answer.
+// The fast path (`Act` / `Acted`) is a publication each way instead, on the session's own keys
+// `valex/<run>/env/<name>/act/<session>` and `…/obs/<session>` (`keys::env_session`).
 
 /// Element type of a Box space. Values travel as f64, which holds every f32, u8 and i32 exactly
 /// (and i64 up to 2^53), so a client rebuilds the server's arrays bit for bit.
@@ -257,6 +259,21 @@ pub enum EnvRequest {
     Close {
         session: u64,
     },
+    /// The fast path's step, published on the session's `act` key; answered by
+    /// [`EnvReply::Acted`] (or an `Error`) on its `obs` key.
+    Act {
+        session: u64,
+        /// Echoed by the reply: a client tells its answer from a late one.
+        seq: u64,
+        /// Envs (1) reset, unseeded, instead of stepped, their action rows ignored: gymnasium's
+        /// next-step autoreset. Empty: step every env.
+        reset: Vec<u8>,
+        /// Reset every env that ends in this step at once, its final observation in the reply's
+        /// `final_obs`: Stable-Baselines3's same-step autoreset.
+        autoreset: bool,
+        /// `(K, action flat size)`.
+        actions: Vec<f64>,
+    },
 }
 
 /// Why the server refused a request.
@@ -303,5 +320,19 @@ pub enum EnvReply {
     Error {
         code: EnvErrorCode,
         message: String,
+    },
+    /// The answer to [`EnvRequest::Act`]: as `Step`, with `obs` after any reset. An env reset
+    /// instead of stepped reports reward 0, both flags 0 and its reset info.
+    Acted {
+        seq: u64,
+        num_envs: u32,
+        obs_size: u32,
+        obs: Vec<f64>,
+        rewards: Vec<f64>,
+        terminated: Vec<u8>,
+        truncated: Vec<u8>,
+        infos: Vec<String>,
+        /// With `autoreset`: the final observations of the envs that ended, in env order; else empty.
+        final_obs: Vec<f64>,
     },
 }

@@ -271,6 +271,10 @@ impl Message for EnvRequest {
             EnvRequest::Open { .. } | EnvRequest::Close { .. } => Ok(()),
             EnvRequest::Reset { mask, .. } => flags("mask", mask),
             EnvRequest::Step { actions, .. } => finite64("actions", actions),
+            EnvRequest::Act { reset, actions, .. } => {
+                flags("reset", reset)?;
+                finite64("actions", actions)
+            }
         }
     }
 }
@@ -283,6 +287,26 @@ fn observed(num_envs: u32, obs_size: u32, obs: &[f64], infos: &[String]) -> Resu
     finite64("obs", obs)
 }
 
+/// A step's outcome, shared by `Step` and `Acted`.
+fn stepped(
+    num_envs: u32,
+    obs_size: u32,
+    obs: &[f64],
+    rewards: &[f64],
+    terminated: &[u8],
+    truncated: &[u8],
+    infos: &[String],
+) -> Result<(), ProtocolError> {
+    observed(num_envs, obs_size, obs, infos)?;
+    let k = num_envs as u64;
+    len_is("rewards", rewards, k)?;
+    len_is("terminated", terminated, k)?;
+    len_is("truncated", truncated, k)?;
+    flags("terminated", terminated)?;
+    flags("truncated", truncated)?;
+    finite64("rewards", rewards)
+}
+
 impl Message for EnvReply {
     const KIND: Kind = Kind::EnvReply;
     fn validate(&self) -> Result<(), ProtocolError> {
@@ -290,14 +314,23 @@ impl Message for EnvReply {
             EnvReply::Spec(s) => env_spec(s),
             EnvReply::Reset { num_envs, obs_size, obs, infos } => observed(*num_envs, *obs_size, obs, infos),
             EnvReply::Step { num_envs, obs_size, obs, rewards, terminated, truncated, infos } => {
-                observed(*num_envs, *obs_size, obs, infos)?;
-                let k = *num_envs as u64;
-                len_is("rewards", rewards, k)?;
-                len_is("terminated", terminated, k)?;
-                len_is("truncated", truncated, k)?;
-                flags("terminated", terminated)?;
-                flags("truncated", truncated)?;
-                finite64("rewards", rewards)
+                stepped(*num_envs, *obs_size, obs, rewards, terminated, truncated, infos)
+            }
+            EnvReply::Acted { num_envs, obs_size, obs, rewards, terminated, truncated, infos, final_obs, .. } => {
+                stepped(*num_envs, *obs_size, obs, rewards, terminated, truncated, infos)?;
+                // Zero rows, or one per env that ended (obs_size 0 would make any length a multiple).
+                let ended = terminated.iter().zip(truncated).filter(|(a, b)| **a == 1 || **b == 1).count() as u64;
+                let rows = if *obs_size == 0 { 0 } else { final_obs.len() as u64 / *obs_size as u64 };
+                if final_obs.len() as u64 != rows * *obs_size as u64 || (rows != 0 && rows != ended) {
+                    return Err(ProtocolError::Invalid {
+                        field: "final_obs",
+                        reason: format!(
+                            "{} values are neither empty nor one row of {obs_size} per ended env ({ended})",
+                            final_obs.len()
+                        ),
+                    });
+                }
+                finite64("final_obs", final_obs)
             }
             EnvReply::Closed | EnvReply::Error { .. } => Ok(()),
         }

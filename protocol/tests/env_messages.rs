@@ -84,3 +84,30 @@ fn requests_with_nan_actions_or_bad_masks_are_refused() {
     let reset = EnvRequest::Reset { session: 3, seed: None, mask: vec![1, 3], options: String::new() };
     assert!(decode::<EnvRequest>(&encode(&reset)).is_err());
 }
+
+#[test]
+fn acted_replies_hold_no_final_rows_or_one_per_ended_env() {
+    let acted = |final_obs: Vec<f64>| EnvReply::Acted {
+        seq: 4,
+        num_envs: 2,
+        obs_size: 2,
+        obs: vec![0.0; 4],
+        rewards: vec![1.0, 0.0],
+        terminated: vec![1, 0],
+        truncated: vec![0, 0],
+        infos: vec!["{}".into(), "{}".into()],
+        final_obs,
+    };
+    for ok in [vec![], vec![0.5, -0.5]] {
+        assert_eq!(roundtrip(&acted(ok.clone())).unwrap(), acted(ok));
+    }
+    for bad in [vec![0.5; 4], vec![0.5; 3]] {
+        assert!(matches!(roundtrip(&acted(bad)).unwrap_err(), ProtocolError::Invalid { field: "final_obs", .. }));
+    }
+    assert_eq!(
+        roundtrip(&acted(vec![0.5, f64::NAN])).unwrap_err(),
+        ProtocolError::NonFinite { field: "final_obs", index: 1 }
+    );
+    let act = EnvRequest::Act { session: 3, seq: 1, reset: vec![2, 0], autoreset: false, actions: vec![0.0; 2] };
+    assert!(matches!(decode::<EnvRequest>(&encode(&act)).unwrap_err(), ProtocolError::Invalid { field: "reset", .. }));
+}

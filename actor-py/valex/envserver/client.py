@@ -7,8 +7,10 @@ from __future__ import annotations
 
 import json
 import os
+import queue
 import socket
 import threading
+import time
 from typing import Any, Optional, Sequence
 
 import gymnasium as gym
@@ -19,7 +21,7 @@ from .. import protocol as p
 from ..protocol import keys
 from ..transport import open_session
 from . import spaces
-from .serve import DEFAULT_LISTEN, DEFAULT_RUN
+from .serve import DEFAULT_LISTEN, DEFAULT_RUN, fast_publisher
 
 DEFAULT_TIMEOUT_S = 10.0
 
@@ -30,6 +32,14 @@ class RemoteEnvError(RuntimeError):
     def __init__(self, code: p.EnvErrorCode, message: str):
         super().__init__(f"{code.name.lower()}: {message}")
         self.code = code
+
+
+class ServerGone(ConnectionError):
+    """The env server's liveliness token went: it stopped, died or restarted, and the session's
+    envs went with it."""
+
+
+_GONE = object()  # the liveliness watch's word in a client's inbox
 
 
 class _SharedSessions:
@@ -65,49 +75,103 @@ _SESSIONS = _SharedSessions()
 class EnvClient:
     """One session on a served env: ``reset`` and ``step`` take and return ``(K, …)`` arrays.
 
-    Every call waits at most ``timeout`` seconds for the reply and then raises ``TimeoutError``
-    naming the server; a refused request raises :class:`RemoteEnvError`."""
+    Open, reset and close are queries; with ``fast`` (the default) steps take the fast path, a
+    publication each way on the session's own keys (:meth:`act`). Every call waits at most
+    ``timeout`` seconds for the reply and then raises ``TimeoutError`` naming the server; a server
+    that goes away (its liveliness token vanishes) fails the waiting call and every later one at
+    once with :class:`ServerGone`; a refused request raises :class:`RemoteEnvError`."""
 
     def __init__(
         self,
         name: str,
-        connect: Sequence[str] = (DEFAULT_LISTEN,),
+        connect: Sequence[str] | str = (DEFAULT_LISTEN,),
         run: str = DEFAULT_RUN,
         num_envs: int = 0,
         timeout: float = DEFAULT_TIMEOUT_S,
         zenoh_config: Optional[str] = None,
         client: Optional[str] = None,
+        fast: bool = True,
     ):
         keys.check_name("run", run)
         keys.check_name("name", name)
         self.name, self.run, self.timeout = name, run, float(timeout)
-        self._connect, self._config = tuple(connect), zenoh_config
+        self._connect, self._config = (connect,) if isinstance(connect, str) else tuple(connect), zenoh_config
         self._zenoh = _SESSIONS.acquire(self._connect, zenoh_config)
         self._session_id: Optional[int] = None
+        self._inbox: queue.SimpleQueue = queue.SimpleQueue()  # fast-path replies, and _GONE
+        self._gone = False
+        self._seen = threading.Event()  # the server's liveliness token is here
+        self._declared: list = []  # undeclared on close
         try:
+            self._declared.append(
+                self._zenoh.liveliness().declare_subscriber(keys.env_alive(run, name), self._on_alive, history=True)
+            )
+            # A server still starting (or restarting) is waited for, up to the timeout; its token
+            # comes after its queryable, so the Open finds the queryable declared.
+            if not self._seen.wait(self.timeout):
+                raise self._no_reply(keys.env(run, name, "spec"), "running and reachable")
             spec = self._call("spec", p.EnvOpen(client or f"{socket.gethostname()}-{os.getpid()}", num_envs), p.EnvSpec)
         except BaseException:
+            self._undeclare()
             _SESSIONS.release(self._connect, self._config)
             raise
         self.spec = spec
         self._session_id = spec.session
+        self._seq = 0
+        self._act_pub = None
+        if fast:  # declared before the first step: reset's round trip carries the declaration
+            self._declared.append(
+                self._zenoh.declare_subscriber(
+                    keys.env_session(run, name, "obs", spec.session), lambda s: self._inbox.put(s.payload.to_bytes())
+                )
+            )
+            self._act_pub = fast_publisher(self._zenoh, keys.env_session(run, name, "act", spec.session))
+            self._declared.append(self._act_pub)
         self.num_envs = spec.num_envs
         self.observation_space = spaces.from_wire(spec.observation_space)
         self.action_space = spaces.from_wire(spec.action_space)
         self._act_size = p.space_flat_size(spec.action_space)
 
+    def _on_alive(self, sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            self._seen.set()
+        elif self._session_id is not None:  # the server of this session went
+            self._gone = True
+            self._inbox.put(_GONE)
+        else:
+            self._seen.clear()
+
+    def _no_reply(self, key: str, state: str) -> TimeoutError:
+        return TimeoutError(
+            f"no reply from env server {self.name!r} on {key} within {self.timeout:g} s "
+            f"(is `valex serve-env --name {self.name}` {state} at {list(self._connect)}?)"
+        )
+
+    def _raise_gone(self):
+        raise ServerGone(
+            f"env server {self.name!r} went away (stopped, restarted or unreachable): "
+            f"session {self._session_id or 0:#x} and its envs are gone; open a new one"
+        )
+
+    def _undeclare(self) -> None:
+        for d in reversed(self._declared):
+            d.undeclare()
+        self._declared.clear()
+
     def _call(self, op: str, request, expect):
+        if self._gone:
+            self._raise_gone()
         key = keys.env(self.run, self.name, op)
         try:
             reply = self._zenoh.get(key, payload=p.encode(request), timeout=self.timeout).recv()
         except zenoh.ZError:  # the reply channel closed empty: no server answered in time
-            raise TimeoutError(
-                f"no reply from env server {self.name!r} on {key} within {self.timeout:g} s "
-                f"(is `valex serve-env --name {self.name}` running and reachable at "
-                f"{list(self._connect)}?)"
-            ) from None
+            if self._gone:
+                self._raise_gone()
+            raise self._no_reply(key, "running and reachable") from None
         ok = reply.ok is not None
-        raw = (reply.ok if ok else reply.err).payload.to_bytes()
+        return self._reply((reply.ok if ok else reply.err).payload.to_bytes(), key, expect)
+
+    def _reply(self, raw: bytes, key: str, expect):
         try:
             msg = p.decode_any(raw)
         except p.ProtocolError as e:
@@ -127,7 +191,7 @@ class EnvClient:
                 f"reply of {msg.num_envs} x {msg.obs_size} observations does not match the session's spec",
             )
 
-    def _infos(self, msg) -> list:
+    def decode_infos(self, msg) -> list:
         """The replies' info dicts; anything else from a server is its fault, named."""
         try:
             infos = [json.loads(i) for i in msg.infos]
@@ -148,18 +212,63 @@ class EnvClient:
             "reset", p.EnvReset(self._sid(), seed, mask, json.dumps(options) if options else ""), p.EnvResetReply
         )
         self._check(msg)
-        return msg.obs, self._infos(msg)
+        return msg.obs, self.decode_infos(msg)
 
-    def step(self, actions):
-        """``(obs, rewards, terminated, truncated, infos)`` for ``(K, action size)`` actions."""
+    def _flat_actions(self, actions) -> np.ndarray:
         a = np.asarray(actions, np.float64).reshape(-1)
         if a.size != self.num_envs * self._act_size:
             raise ValueError(
                 f"expected {self.num_envs} x {self._act_size} action values for {self.action_space}, got {a.size}"
             )
-        msg = self._call("step", p.EnvStep(self._sid(), a), p.EnvStepReply)
+        return a
+
+    def step(self, actions):
+        """``(obs, rewards, terminated, truncated, infos)`` for ``(K, action size)`` actions."""
+        if self._act_pub is not None:
+            msg = self.act(actions)
+        else:
+            msg = self._call("step", p.EnvStep(self._sid(), self._flat_actions(actions)), p.EnvStepReply)
+            self._check(msg)
+        return (msg.obs, msg.rewards, msg.terminated.astype(bool), msg.truncated.astype(bool), self.decode_infos(msg))
+
+    def act(self, actions, reset=None, autoreset: bool = False) -> p.EnvActed:
+        """One fast-path step (:class:`valex.protocol.EnvActed`): envs where ``reset`` is true are
+        reset instead of stepped (gymnasium's next-step autoreset); with ``autoreset``, envs that
+        end now are reset at once, their final observations in ``final_obs`` (SB3's same-step)."""
+        if self._act_pub is None:
+            raise RuntimeError("this EnvClient was opened with fast=False: act needs the fast path")
+        if self._gone:
+            self._raise_gone()
+        a = self._flat_actions(actions)
+        mask = np.zeros(0, np.uint8) if reset is None else np.asarray(reset, np.uint8).reshape(-1)
+        if mask.size not in (0, self.num_envs):
+            raise ValueError(f"reset has {mask.size} entries, the session {self.num_envs} envs")
+        while True:  # anything already here answered an earlier request that timed out
+            try:
+                self._inbox.get_nowait()
+            except queue.Empty:
+                break
+        self._seq += 1
+        self._act_pub.put(p.encode(p.EnvAct(self._sid(), self._seq, mask, autoreset, a)))
+        key = keys.env_session(self.run, self.name, "obs", self._sid())
+        deadline = time.monotonic() + self.timeout
+        while True:
+            try:
+                raw = self._inbox.get(timeout=max(0.0, deadline - time.monotonic()))
+            except queue.Empty:
+                raise self._no_reply(key, "still running and reachable") from None
+            if raw is _GONE:
+                self._raise_gone()
+            msg = self._reply(raw, key, p.EnvActed)
+            if msg.seq == self._seq:
+                break
         self._check(msg)
-        return (msg.obs, msg.rewards, msg.terminated.astype(bool), msg.truncated.astype(bool), self._infos(msg))
+        ended = int(np.count_nonzero(msg.terminated | msg.truncated))
+        if autoreset and msg.final_obs.shape[0] != ended:
+            raise RemoteEnvError(
+                p.EnvErrorCode.BAD_REQUEST, f"{key}: {msg.final_obs.shape[0]} final observations for {ended} ended envs"
+            )
+        return msg
 
     def _sid(self) -> int:
         if self._session_id is None:
@@ -171,11 +280,13 @@ class EnvClient:
         if self._session_id is None:
             return
         try:
-            self._call("close", p.EnvClose(self._session_id), p.EnvClosed)
-        except (TimeoutError, RemoteEnvError):
+            if not self._gone:
+                self._call("close", p.EnvClose(self._session_id), p.EnvClosed)
+        except (TimeoutError, RemoteEnvError, ServerGone):
             pass
         finally:
             self._session_id = None
+            self._undeclare()
             _SESSIONS.release(self._connect, self._config)
 
 
@@ -193,14 +304,7 @@ class RemoteEnv(gym.Env):
         timeout: float = DEFAULT_TIMEOUT_S,
         zenoh_config: Optional[str] = None,
     ):
-        self._client = EnvClient(
-            name,
-            [connect] if isinstance(connect, str) else list(connect),
-            run,
-            num_envs=1,
-            timeout=timeout,
-            zenoh_config=zenoh_config,
-        )
+        self._client = EnvClient(name, connect, run, num_envs=1, timeout=timeout, zenoh_config=zenoh_config)
         self.observation_space = self._client.observation_space
         self.action_space = self._client.action_space
         self.remote_env_id = self._client.spec.env_id

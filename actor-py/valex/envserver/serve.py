@@ -1,14 +1,18 @@
 """``valex serve-env``: an :class:`EnvServer` behind zenoh queryables on
-``valex/<run>/env/<name>/{spec,reset,step,close}``. The transport side only: bytes to
+``valex/<run>/env/<name>/{spec,reset,step,close}`` and, for the fast path, a subscriber on each
+session's ``…/act/<session>`` that publishes the answer on ``…/obs/<session>``; a liveliness token
+on ``…/alive`` lets clients see the server go. The transport side only: bytes to
 :meth:`EnvServer.handle` and its bytes back, one request at a time."""
 
 from __future__ import annotations
 
 import json
 import logging
+import re
 import signal
 import sys
 import threading
+import time
 
 import zenoh
 
@@ -18,6 +22,7 @@ from .server import EnvServer
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7450"
 DEFAULT_RUN = "envs"
+FAST_SID = re.compile(r"[0-9a-f]{16}")  # the last chunk of a session's act key
 log = logging.getLogger("valex.serve-env")
 
 
@@ -72,25 +77,54 @@ def add_parser(sub) -> None:
 
 
 def serve(session: zenoh.Session, server: EnvServer, run: str, stop: threading.Event, where: str = "") -> None:
-    """Answers queries until ``stop`` is set; idle sessions are reaped about 4× per timeout."""
+    """Answers queries and the sessions' fast-path publications until ``stop`` is set; idle
+    sessions are reaped about 4× per timeout."""
     lock = threading.Lock()
     prefix = keys.env(run, server.name, "")
+    act_prefix = keys.env(run, server.name, "act/")
+    replies: dict[int, zenoh.Publisher] = {}  # per session, declared on its first step
 
     def on_query(query) -> None:
+        start = time.perf_counter()
         op = str(query.key_expr)[len(prefix) :]
         payload = query.payload.to_bytes() if query.payload is not None else b""
         with lock:
             ok, reply = server.handle(op, payload)
-        # Errors go back as error replies, so a generic zenoh client also sees them as such.
-        if ok:
-            query.reply(query.key_expr, reply)
-        else:
-            query.reply_err(reply)
-        query.drop()  # sends the final message now, not when the object is collected
+            # Errors go back as error replies, so a generic zenoh client also sees them as such.
+            if ok:
+                query.reply(query.key_expr, reply)
+            else:
+                query.reply_err(reply)
+            query.drop()  # sends the final message now, not when the object is collected
+            server.record(op, time.perf_counter() - start)
+
+    def on_act(sample) -> None:
+        start = time.perf_counter()
+        chunk = str(sample.key_expr)[len(act_prefix) :]
+        sid = int(chunk, 16) if FAST_SID.fullmatch(chunk) else None
+        if sid is None:
+            log.warning("ignored a publication on %s: not a session's act key", sample.key_expr)
+            return
+        with lock:
+            _, reply = server.handle("act", sample.payload.to_bytes(), key_session=sid)
+            pub = replies.get(sid)
+            if pub is None and sid in server.sessions:
+                pub = replies[sid] = fast_publisher(session, keys.env_session(run, server.name, "obs", sid))
+            if pub is not None:
+                pub.put(reply)
+            else:  # no such session (closed, reaped, or opened on a server before a restart)
+                session.put(keys.env_session(run, server.name, "obs", sid), reply, express=True)
+            server.record("act", time.perf_counter() - start)
+
+    def forget_closed() -> None:
+        for sid in [sid for sid in replies if sid not in server.sessions]:
+            replies.pop(sid).undeclare()
 
     queryable = session.declare_queryable(prefix + "*", on_query)
+    subscriber = session.declare_subscriber(act_prefix + "*", on_act)
+    token = session.liveliness().declare_token(keys.env_alive(run, server.name))
     log.info(
-        "serving %s as %r (%d env(s) per session, at most %d sessions) on %s{spec,reset,step,close}%s",
+        "serving %s as %r (%d env(s) per session, at most %d sessions) on %s{spec,reset,step,close,act/*}%s",
         server.env_id,
         server.name,
         server.num_envs,
@@ -102,13 +136,28 @@ def serve(session: zenoh.Session, server: EnvServer, run: str, stop: threading.E
         while not stop.wait(min(1.0, server.session_timeout / 4)):
             with lock:
                 server.reap()
+                forget_closed()
     finally:
+        token.undeclare()
+        subscriber.undeclare()
         queryable.undeclare()
         with lock:
             server.close()
+            forget_closed()
             handling = server.handling_us()
         if handling:
-            log.info("served %d requests; handling time p50 %.1f us, p99 %.1f us", server.requests, *handling)
+            log.info(
+                "served %d requests; handling time p50 %.1f us, p99 %.1f us; steps beyond the envs' own calls "
+                "p50 %.1f us, p99 %.1f us",
+                server.requests,
+                *handling,
+            )
+
+
+def fast_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """A fast-path publisher: sent at once, not batched (express), and never dropped (Block):
+    a lost step would stall its client until the timeout."""
+    return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK, express=True)
 
 
 def run(args) -> int:

@@ -1,8 +1,9 @@
 """The environment server's sessions and request handling (docs/design.md §4 "Environment server").
 
 :class:`EnvServer` turns request bytes into reply bytes and never touches the network: the zenoh
-side (:mod:`valex.envserver.serve`) calls :meth:`EnvServer.handle` for every query, under one
-lock, so envs are stepped by one thread at a time. Each session owns its K env instances; a
+side (:mod:`valex.envserver.serve`) calls :meth:`EnvServer.handle` for every query and fast-path
+publication, under one lock, so envs are stepped by one thread at a time. Each session owns its
+K env instances (an :class:`~valex.envserver.batch.EnvBatch`); a
 session idle for ``session_timeout`` seconds is closed, so a client that vanished does not keep
 its envs forever.
 """
@@ -25,11 +26,13 @@ import numpy as np
 from .. import protocol as p
 from .. import register_envs
 from . import spaces
+from .batch import EnvBatch, EnvFailure
 
 log = logging.getLogger("valex.serve-env")
 WARN_EVERY_S = 60.0  # a refused request is logged once a minute per error code, then counted
 
-OPS = {"spec": p.EnvOpen, "reset": p.EnvReset, "step": p.EnvStep, "close": p.EnvClose}
+# The query keys and what each takes; "act" is the fast path's (a publication on the session's key).
+OPS = {"spec": p.EnvOpen, "reset": p.EnvReset, "step": p.EnvStep, "close": p.EnvClose, "act": p.EnvAct}
 
 
 class RequestError(Exception):
@@ -44,14 +47,8 @@ class RequestError(Exception):
 class Session:
     id: int
     client: str
-    envs: list
-    obs: np.ndarray  # (K, obs flat size) f64: each env's latest observation
-    live: np.ndarray  # (K,) bool: reset since its episode last ended
+    batch: EnvBatch
     last_used: float = field(default_factory=time.monotonic)
-
-    def close(self) -> None:
-        for env in self.envs:
-            env.close()
 
 
 class EnvServer:
@@ -82,6 +79,8 @@ class EnvServer:
         self.refused: dict[p.EnvErrorCode, int] = {}  # per code, since the server started
         self.requests = 0
         self._handle_s: deque = deque(maxlen=100_000)  # the latest requests' handling times
+        self._overhead_s: deque = deque(maxlen=100_000)  # the latest steps' handling beyond the envs
+        self.last_step_s = 0.0
         self._warned: dict[p.EnvErrorCode, tuple[float, int]] = {}  # code -> (last logged, count then)
         self.server = f"{name} on {socket.gethostname()} (pid {os.getpid()})"
         probe = self._make()  # fail before serving: bad id, kwargs or spaces
@@ -104,25 +103,33 @@ class EnvServer:
 
     # ------------------------------------------------------------------ requests
 
-    def handle(self, op: str, payload) -> tuple[bool, bytes]:
-        """``(ok, reply bytes)`` for one request sent to ``…/env/<name>/<op>``; never raises for
-        anything a client sends."""
-        start = time.perf_counter()
+    def handle(self, op: str, payload, key_session: Optional[int] = None) -> tuple[bool, bytes]:
+        """``(ok, reply bytes)`` for one request sent to ``…/env/<name>/<op>`` (or, for "act", to
+        the session ``key_session``'s act key); never raises for anything a client sends.
+        ``last_step_s`` is then the time spent in the envs' own calls."""
         self.requests += 1
+        self.last_step_s = 0.0
         try:
-            return True, p.encode(self._dispatch(op, payload))
+            return True, p.encode(self._dispatch(op, payload, key_session))
         except RequestError as e:
             self._refused(op, e)
             return False, p.encode(p.EnvError(e.code, str(e)))
-        finally:
-            self._handle_s.append(time.perf_counter() - start)
 
-    def handling_us(self) -> Optional[tuple[float, float]]:
-        """p50 and p99 of the latest requests' handling time (decode, envs, encode) in µs."""
+    def record(self, op: str, handling_s: float) -> None:
+        """Books one served request: its handling time as the transport measured it (payload in
+        to reply sent) and, for steps, that time beyond the envs' own calls."""
+        self._handle_s.append(handling_s)
+        if op in ("step", "act"):
+            self._overhead_s.append(handling_s - self.last_step_s)
+
+    def handling_us(self) -> Optional[tuple[float, float, float, float]]:
+        """p50 and p99 of the latest requests' handling time, then of the steps' time beyond the
+        envs' own calls, in µs (NaN without steps)."""
         if not self._handle_s:
             return None
         q = np.percentile(np.asarray(self._handle_s) * 1e6, [50, 99])
-        return float(q[0]), float(q[1])
+        o = np.percentile(np.asarray(self._overhead_s) * 1e6, [50, 99]) if self._overhead_s else (np.nan,) * 2
+        return float(q[0]), float(q[1]), float(o[0]), float(o[1])
 
     def _refused(self, op: str, e: RequestError) -> None:
         n = self.refused[e.code] = self.refused.get(e.code, 0) + 1
@@ -133,7 +140,7 @@ class EnvServer:
             log.warning("refused a %s request: %s%s", op, e, more)
             self._warned[e.code] = (now, n)
 
-    def _dispatch(self, op: str, payload):
+    def _dispatch(self, op: str, payload, key_session: Optional[int]):
         if op not in OPS:
             raise RequestError(p.EnvErrorCode.BAD_REQUEST, f"unknown operation {op!r}: use one of {', '.join(OPS)}")
         size = len(memoryview(payload))
@@ -153,12 +160,23 @@ class EnvServer:
             )
         if isinstance(req, p.EnvOpen):
             return self._open(req)
+        if key_session is not None and req.session != key_session:
+            raise RequestError(
+                p.EnvErrorCode.BAD_REQUEST, f"a request for session {req.session:#x} on session {key_session:#x}'s key"
+            )
         s = self._session(req.session)
         s.last_used = time.monotonic()
-        if isinstance(req, p.EnvReset):
-            return self._reset(s, req)
-        if isinstance(req, p.EnvStep):
-            return self._step(s, req)
+        try:
+            if isinstance(req, p.EnvStep):
+                return self._step(s, req)
+            if isinstance(req, p.EnvAct):
+                return self._act(s, req)
+            if isinstance(req, p.EnvReset):
+                return self._reset(s, req)
+        except EnvFailure as e:
+            raise RequestError(e.code, str(e)) from None
+        finally:
+            self.last_step_s, s.batch.step_s = s.batch.step_s, 0.0
         self._close(s.id, "closed by its client")
         return p.EnvClosed()
 
@@ -195,17 +213,17 @@ class EnvServer:
                 env.close()
             raise RequestError(p.EnvErrorCode.ENV_FAILURE, f"making {self.env_id}: {e}") from None
         sid = secrets.randbits(63) | 1
-        self.sessions[sid] = Session(sid, req.client, envs, np.zeros((k, self.obs_size)), np.zeros(k, bool))
+        self.sessions[sid] = Session(sid, req.client, EnvBatch(envs, self.observation_space, self.action_space))
         log.info(
             "session %#x opened for %s: %d x %s (%d open)", sid, req.client or "?", k, self.env_id, len(self.sessions)
         )
         return p.EnvSpec(sid, self.env_id, k, self.wire_obs, self.wire_act, self.max_episode_steps, self.server)
 
     def _reset(self, s: Session, req: p.EnvReset) -> p.EnvResetReply:
-        k = len(s.envs)
-        mask = np.ones(k, bool) if req.mask.size == 0 else np.asarray(req.mask, bool)
-        if mask.size != k:
-            raise RequestError(p.EnvErrorCode.BAD_REQUEST, f"mask has {mask.size} entries, the session {k} envs")
+        b = s.batch
+        mask = np.ones(b.k, bool) if req.mask.size == 0 else np.asarray(req.mask, bool)
+        if mask.size != b.k:
+            raise RequestError(p.EnvErrorCode.BAD_REQUEST, f"mask has {mask.size} entries, the session {b.k} envs")
         try:
             options = json.loads(req.options) if req.options else None
         except json.JSONDecodeError as e:
@@ -214,73 +232,39 @@ class EnvServer:
             raise RequestError(
                 p.EnvErrorCode.BAD_REQUEST, f"options must be a JSON object, not {type(options).__name__}"
             )
-        infos = ["{}"] * k
-        for i in np.flatnonzero(mask):
-            seed = None if req.seed is None else (req.seed + int(i)) % 2**64
-            try:
-                obs, info = s.envs[i].reset(seed=seed, options=options)
-            except Exception as e:
-                s.live[i] = False
-                raise RequestError(
-                    p.EnvErrorCode.ENV_FAILURE, f"env {i}: reset raised {type(e).__name__}: {e}"
-                ) from None
-            s.obs[i] = self._observation(obs, i)
-            s.live[i] = True
-            infos[i] = spaces.info_json(info)
-        return p.EnvResetReply(k, self.obs_size, s.obs, infos)
+        infos = b.reset(mask, req.seed, options)
+        return p.EnvResetReply(b.k, self.obs_size, b.obs, infos)
 
-    def _step(self, s: Session, req: p.EnvStep) -> p.EnvStepReply:
-        k = len(s.envs)
-        if req.actions.size != k * self.act_size:
+    def _actions(self, b: EnvBatch, actions: np.ndarray) -> None:
+        if actions.size != b.k * self.act_size:
             raise RequestError(
                 p.EnvErrorCode.BAD_REQUEST,
-                f"actions: expected {k} x {self.act_size} = {k * self.act_size} values "
-                f"for {self.action_space}, got {req.actions.size}",
+                f"actions: expected {b.k} x {self.act_size} = {b.k * self.act_size} values "
+                f"for {self.action_space}, got {actions.size}",
             )
-        if not s.live.all():
-            raise RequestError(
-                p.EnvErrorCode.NOT_RESET,
-                f"envs {np.flatnonzero(~s.live).tolist()} have no episode running: reset them first",
-            )
-        rows = req.actions.reshape(k, self.act_size)
-        for i in range(k):
-            try:
-                spaces.check_action(self.action_space, rows[i], i)
-            except ValueError as e:
-                raise RequestError(p.EnvErrorCode.BAD_REQUEST, str(e)) from None
-        rewards, term, trunc, infos = np.zeros(k), np.zeros(k, np.uint8), np.zeros(k, np.uint8), ["{}"] * k
-        for i, env in enumerate(s.envs):
-            try:
-                obs, r, te, tr, info = env.step(spaces.value_of(self.action_space, rows[i]))
-            except Exception as e:
-                s.live[i] = False
-                raise RequestError(
-                    p.EnvErrorCode.ENV_FAILURE, f"env {i}: step raised {type(e).__name__}: {e}"
-                ) from None
-            s.obs[i] = self._observation(obs, i)
-            if not np.isfinite(r):
-                s.live[i] = False
-                raise RequestError(p.EnvErrorCode.ENV_FAILURE, f"env {i}: reward {r} is not finite")
-            rewards[i], term[i], trunc[i] = r, te, tr
-            infos[i] = spaces.info_json(info)
-            if te or tr:
-                s.live[i] = False
-        return p.EnvStepReply(k, self.obs_size, s.obs, rewards, term, trunc, infos)
 
-    def _observation(self, obs, i: int) -> np.ndarray:
-        row = spaces.flat_value(obs)
-        if row.size != self.obs_size or not np.isfinite(row).all():
+    def _step(self, s: Session, req: p.EnvStep) -> p.EnvStepReply:
+        b = s.batch
+        self._actions(b, req.actions)
+        infos, _ = b.step(req.actions, np.zeros(b.k, bool), False)
+        return p.EnvStepReply(b.k, self.obs_size, b.obs, b.rewards, b.terminated, b.truncated, infos)
+
+    def _act(self, s: Session, req: p.EnvAct) -> p.EnvActed:
+        b = s.batch
+        self._actions(b, req.actions)
+        if req.reset.size not in (0, b.k):
             raise RequestError(
-                p.EnvErrorCode.ENV_FAILURE,
-                f"env {i}: observation of {row.size} values (space: {self.obs_size}) or not finite",
+                p.EnvErrorCode.BAD_REQUEST, f"reset has {req.reset.size} entries, the session {b.k} envs"
             )
-        return row
+        reset = np.zeros(b.k, bool) if req.reset.size == 0 else req.reset.astype(bool)
+        infos, final = b.step(req.actions, reset, req.autoreset)
+        return p.EnvActed(req.seq, b.k, self.obs_size, b.obs, b.rewards, b.terminated, b.truncated, infos, final)
 
     # ------------------------------------------------------------------ lifetime
 
     def _close(self, sid: int, why: str) -> None:
         s = self.sessions.pop(sid)
-        s.close()
+        s.batch.close()
         log.info("session %#x (%s) %s (%d open)", sid, s.client or "?", why, len(self.sessions))
 
     def reap(self, now: Optional[float] = None) -> int:

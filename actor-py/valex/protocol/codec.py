@@ -27,6 +27,8 @@ from .types import (
     Dense,
     DiscreteSpace,
     Dtype,
+    EnvAct,
+    EnvActed,
     EnvClose,
     EnvClosed,
     EnvError,
@@ -428,19 +430,50 @@ def _w_env_request(w: _Writer, m):
     elif isinstance(m, EnvStep):
         w.u64(m.session)
         w.array(m.actions, F64)
+    elif isinstance(m, EnvAct):
+        w.u64(m.session)
+        w.u64(m.seq)
+        w.array(m.reset, U8)
+        w.bool(m.autoreset)
+        w.array(m.actions, F64)
     else:
         w.u64(m.session)
 
 
 def _r_env_request(r: _Reader):
-    v = r.variant(4)
+    v = r.variant(5)
     if v == 0:
         return EnvOpen(client=r.str(), num_envs=r.u32())
     if v == 1:
         return EnvReset(session=r.u64(), seed=r.option(r.u64), mask=r.array(U8), options=r.str())
     if v == 2:
         return EnvStep(session=r.u64(), actions=r.array(F64))
+    if v == 4:
+        return EnvAct(session=r.u64(), seq=r.u64(), reset=r.array(U8), autoreset=r.bool(), actions=r.array(F64))
     return EnvClose(session=r.u64())
+
+
+def _w_stepped(w: _Writer, m):
+    """A step's outcome: the fields ``EnvStepReply`` and ``EnvActed`` share, in their order."""
+    w.u32(m.num_envs)
+    w.u32(m.obs_size)
+    w.array(m.obs, F64)
+    w.array(m.rewards, F64)
+    w.array(m.terminated, U8)
+    w.array(m.truncated, U8)
+    w.strs(m.infos)
+
+
+def _r_stepped(r: _Reader) -> dict:
+    return dict(
+        num_envs=r.u32(),
+        obs_size=r.u32(),
+        obs=r.array(F64),
+        rewards=r.array(F64),
+        terminated=r.array(U8),
+        truncated=r.array(U8),
+        infos=r.strs(),
+    )
 
 
 def _w_env_reply(w: _Writer, m):
@@ -459,20 +492,18 @@ def _w_env_reply(w: _Writer, m):
         w.array(m.obs, F64)
         w.strs(m.infos)
     elif isinstance(m, EnvStepReply):
-        w.u32(m.num_envs)
-        w.u32(m.obs_size)
-        w.array(m.obs, F64)
-        w.array(m.rewards, F64)
-        w.array(m.terminated, U8)
-        w.array(m.truncated, U8)
-        w.strs(m.infos)
+        _w_stepped(w, m)
     elif isinstance(m, EnvError):
         w.u32(int(m.code))
         w.str(m.message)
+    elif isinstance(m, EnvActed):
+        w.u64(m.seq)
+        _w_stepped(w, m)
+        w.array(m.final_obs, F64)
 
 
 def _r_env_reply(r: _Reader):
-    v = r.variant(5)
+    v = r.variant(6)
     if v == 0:
         return EnvSpec(
             session=r.u64(),
@@ -486,17 +517,12 @@ def _r_env_reply(r: _Reader):
     if v == 1:
         return EnvResetReply(num_envs=r.u32(), obs_size=r.u32(), obs=r.array(F64), infos=r.strs())
     if v == 2:
-        return EnvStepReply(
-            num_envs=r.u32(),
-            obs_size=r.u32(),
-            obs=r.array(F64),
-            rewards=r.array(F64),
-            terminated=r.array(U8),
-            truncated=r.array(U8),
-            infos=r.strs(),
-        )
+        return EnvStepReply(**_r_stepped(r))
     if v == 3:
         return EnvClosed()
+    if v == 5:
+        seq = r.u64()
+        return EnvActed(seq=seq, **_r_stepped(r), final_obs=r.array(F64))
     return EnvError(code=EnvErrorCode(r.variant(6)), message=r.str())
 
 

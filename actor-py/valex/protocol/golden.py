@@ -38,13 +38,14 @@ _DTYPE = {
     m.Dtype.INT64: "Int64",
 }
 _CODE = {c: "".join(w.capitalize() for w in c.name.split("_")) for c in m.EnvErrorCode}
-_REQUEST = {m.EnvOpen: "Open", m.EnvReset: "Reset", m.EnvStep: "Step", m.EnvClose: "Close"}
+_REQUEST = {m.EnvOpen: "Open", m.EnvReset: "Reset", m.EnvStep: "Step", m.EnvClose: "Close", m.EnvAct: "Act"}
 _REPLY = {
     m.EnvSpec: "Spec",
     m.EnvResetReply: "Reset",
     m.EnvStepReply: "Step",
     m.EnvClosed: "Closed",
     m.EnvError: "Error",
+    m.EnvActed: "Acted",
 }
 
 
@@ -120,7 +121,16 @@ def _env_from(kind, obj):
         )
     if cls is m.EnvError:
         return m.EnvError({v: k for k, v in _CODE.items()}[b["code"]], b["message"])
-    arrays = {"mask": _u8, "actions": _f64, "obs": _f64, "rewards": _f64, "terminated": _u8, "truncated": _u8}
+    arrays = {
+        "mask": _u8,
+        "reset": _u8,
+        "actions": _f64,
+        "obs": _f64,
+        "rewards": _f64,
+        "terminated": _u8,
+        "truncated": _u8,
+        "final_obs": _f64,
+    }
     return cls(**{f: arrays[f](v) if f in arrays else v for f, v in b.items()})
 
 
@@ -355,6 +365,7 @@ def samples() -> list:
         ("env_reset_masked", m.EnvReset(9, 2**40, _u8([0, 1, 1]), '{"mode": "eval"}')),
         ("env_step", m.EnvStep(9, _values(6, 7).astype(np.float64).reshape(3, 2))),
         ("env_close", m.EnvClose(9)),
+        ("env_act", m.EnvAct(9, 2**64 - 1, _u8([]), False, _values(3, 11).astype(np.float64).reshape(3, 1))),
         (
             "env_spec",
             m.EnvSpec(
@@ -396,6 +407,20 @@ def samples() -> list:
             ),
         ),
         ("env_closed", m.EnvClosed()),
+        (
+            "env_acted",
+            m.EnvActed(
+                7,
+                3,
+                2,
+                _values(6, 12).astype(np.float64).reshape(3, 2),
+                _f64([1.5, 0.0, -0.25]),
+                _u8([1, 0, 0]),
+                _u8([0, 0, 1]),
+                ['{"x": 0.5}', "{}", '{"TimeLimit.truncated": true}'],
+                _f64([[0.25, -3.0], [2.0, 0.125]]),
+            ),
+        ),
         ("env_error", m.EnvError(m.EnvErrorCode.SESSION_LIMIT, "server round has 8 sessions open (limit 8) ✗")),
     ]
 

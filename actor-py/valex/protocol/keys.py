@@ -44,3 +44,12 @@ def control(run: str) -> str:
 
 def env(run: str, name: str, op: str) -> str:
     return f"valex/{run}/env/{name}/{op}"
+
+
+def env_session(run: str, name: str, way: str, session: int) -> str:
+    """A session's fast-path keys: ``valex/<run>/env/<name>/{act,obs}/<session as 16 hex digits>``."""
+    return f"valex/{run}/env/{name}/{way}/{session:016x}"
+
+
+def env_alive(run: str, name: str) -> str:
+    return f"valex/{run}/env/{name}/alive"  # the env server's liveliness token

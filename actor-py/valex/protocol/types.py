@@ -276,6 +276,19 @@ class EnvClose:
 
 
 @dataclass
+class EnvAct:
+    """The fast path's step, published on the session's ``act`` key (``keys.env_session``)."""
+
+    session: int
+    seq: int  # echoed by the reply
+    reset: np.ndarray  # (K,) u8: reset (unseeded) instead of stepped; empty: step every env
+    autoreset: bool  # reset envs that end now, their final observations in the reply's final_obs
+    actions: np.ndarray  # (K, action flat size) f64 (flat after decoding)
+    KIND = Kind.ENV_REQUEST
+    VARIANT = 4
+
+
+@dataclass
 class EnvSpec:
     session: int
     env_id: str
@@ -325,7 +338,24 @@ class EnvError:
     VARIANT = 4
 
 
-EnvRequest = Union[EnvOpen, EnvReset, EnvStep, EnvClose]
-EnvReply = Union[EnvSpec, EnvResetReply, EnvStepReply, EnvClosed, EnvError]
+@dataclass
+class EnvActed:
+    """The answer to :class:`EnvAct`; an env reset instead of stepped has reward 0, flags 0."""
+
+    seq: int
+    num_envs: int
+    obs_size: int
+    obs: np.ndarray  # (K, obs_size) f64, after any reset
+    rewards: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    infos: list
+    final_obs: np.ndarray  # (ended envs, obs_size) f64 with autoreset, else empty
+    KIND = Kind.ENV_REPLY
+    VARIANT = 5
+
+
+EnvRequest = Union[EnvOpen, EnvReset, EnvStep, EnvClose, EnvAct]
+EnvReply = Union[EnvSpec, EnvResetReply, EnvStepReply, EnvClosed, EnvError, EnvActed]
 
 Message = Union[Hello, Rollout, Weights, EpisodeStats, Control, EnvRequest, EnvReply]

@@ -10,6 +10,8 @@ from .errors import Invalid, NonFinite, ShapeMismatch
 from .types import (
     BoxSpace,
     Control,
+    EnvAct,
+    EnvActed,
     EnvReset,
     EnvResetReply,
     EnvSpec,
@@ -175,6 +177,9 @@ def _v_env_request(m):
         _flags("mask", m.mask)
     elif isinstance(m, EnvStep):
         _finite("actions", m.actions)
+    elif isinstance(m, EnvAct):
+        _flags("reset", m.reset)
+        _finite("actions", m.actions)
 
 
 def _v_observed(m):
@@ -192,13 +197,27 @@ def _v_env_reply(m):
         _v_space("action_space", m.action_space)
     elif isinstance(m, EnvResetReply):
         _v_observed(m)
-    elif isinstance(m, EnvStepReply):
+    elif isinstance(m, (EnvStepReply, EnvActed)):
         _v_observed(m)
         for f in ("rewards", "terminated", "truncated"):
             _shape(f, getattr(m, f), m.num_envs)
         _flags("terminated", m.terminated)
         _flags("truncated", m.truncated)
         _finite("rewards", m.rewards)
+        if isinstance(m, EnvActed):
+            _v_final_obs(m)
+
+
+def _v_final_obs(m):
+    """Zero rows, or one per env that ended (obs_size 0 would make any length a multiple)."""
+    ended = int(np.count_nonzero((m.terminated == 1) | (m.truncated == 1)))
+    rows = m.final_obs.size // m.obs_size if m.obs_size else 0
+    if m.final_obs.size != rows * m.obs_size or (rows != 0 and rows != ended):
+        raise Invalid(
+            f"final_obs: {m.final_obs.size} values are neither empty nor one row of {m.obs_size} "
+            f"per ended env ({ended})"
+        )
+    _finite("final_obs", m.final_obs)
 
 
 VALIDATE = {
@@ -221,8 +240,10 @@ def reshape(m):
         for f in ("behavior_logp", "selected", "kl", "rewards", "terminated", "truncated"):
             setattr(m, f, getattr(m, f).reshape(t, k))
         m.final_obs = m.final_obs.reshape(-1, d)
-    elif isinstance(m, (EnvResetReply, EnvStepReply)):
+    elif isinstance(m, (EnvResetReply, EnvStepReply, EnvActed)):
         m.obs = m.obs.reshape(m.num_envs, m.obs_size)
+        if isinstance(m, EnvActed):
+            m.final_obs = m.final_obs.reshape(-1, m.obs_size) if m.obs_size else m.final_obs.reshape(0, 0)
     elif isinstance(m, Weights):
         for p in filter(None, (m.exploit, m.explore)):
             for layer in p.layers:

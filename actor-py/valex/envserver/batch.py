@@ -1,0 +1,176 @@
+"""The K envs of one session, stepped as one batch (docs/design.md §4 "Environment server").
+
+One request is one pass: the action rows are checked and cast to the space's dtype once for the
+whole batch, each env writes its observation into a preallocated ``(K, obs size)`` row, and
+finiteness is checked once at the end. ``step_s`` accumulates the time spent inside the envs'
+own ``step``/``reset`` calls, so the server can report its overhead beyond them."""
+
+from __future__ import annotations
+
+import json
+import time
+from typing import Optional
+
+import gymnasium as gym
+import numpy as np
+
+from .. import protocol as p
+from . import spaces
+
+_SCALARS = frozenset({bool, int, float, str, type(None), np.float64})  # json.dumps takes them as they are
+
+
+class EnvFailure(Exception):
+    """An env raised or produced a value the wire cannot carry; ``code`` for the error reply."""
+
+    def __init__(self, code: p.EnvErrorCode, message: str):
+        super().__init__(message)
+        self.code = code
+
+
+def info_json(info: dict) -> str:
+    """:func:`spaces.info_json`, without its per-entry filtering when every entry is a plain scalar."""
+    if not info:
+        return "{}"
+    if all(type(v) in _SCALARS for v in info.values()) and all(type(k) is str for k in info):
+        try:
+            return json.dumps(info, allow_nan=False)
+        except ValueError:  # a non-finite float: the filtering path drops it
+            pass
+    return spaces.info_json(info)
+
+
+class EnvBatch:
+    def __init__(self, envs: list, observation_space: gym.Space, action_space: gym.Space):
+        self.envs = envs
+        self.k = k = len(envs)
+        self.obs_space, self.act_space = observation_space, action_space
+        self.obs_shape = () if isinstance(observation_space, gym.spaces.Discrete) else observation_space.shape
+        self.obs_size = int(np.prod(self.obs_shape, dtype=np.int64))
+        self.act_size = 1 if isinstance(action_space, gym.spaces.Discrete) else int(np.prod(action_space.shape))
+        self.obs = np.zeros((k, self.obs_size))
+        self._obs_rows = [self.obs[i].reshape(self.obs_shape) for i in range(k)]  # views, written in place
+        self.rewards = np.zeros(k)
+        self.terminated = np.zeros(k, np.uint8)
+        self.truncated = np.zeros(k, np.uint8)
+        self.live = np.zeros(k, bool)  # reset since its episode last ended
+        self.step_s = 0.0
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
+
+    # ------------------------------------------------------------------ actions and observations
+
+    def actions(self, flat: np.ndarray) -> np.ndarray:
+        """The ``(K, …)`` actions in the space's own dtype, one cast for the batch; a bad request
+        names the first env whose row a Discrete or integer Box cannot take."""
+        rows = flat.reshape(self.k, self.act_size)
+        space = self.act_space
+        if isinstance(space, gym.spaces.Discrete):
+            col = rows[:, 0]
+            bad = (col != np.floor(col)) | (col < space.start) | (col >= space.start + space.n)
+        elif np.issubdtype(space.dtype, np.integer):
+            info = np.iinfo(space.dtype)  # outside it, the cast would wrap around
+            bad = ((rows != np.floor(rows)) | (rows < info.min) | (rows > info.max)).any(axis=1)
+        else:
+            return rows.reshape((self.k, *space.shape)).astype(space.dtype)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            try:
+                spaces.check_action(space, rows[i], i)  # the message for that kind of space
+            except ValueError as e:
+                raise EnvFailure(p.EnvErrorCode.BAD_REQUEST, str(e)) from None
+        if isinstance(space, gym.spaces.Discrete):
+            return rows[:, 0].astype(np.int64)
+        return rows.reshape((self.k, *space.shape)).astype(space.dtype)
+
+    def _put_obs(self, i: int, obs) -> None:
+        if getattr(obs, "shape", None) == self.obs_shape:
+            self._obs_rows[i][...] = obs
+            return
+        row = spaces.flat_value(obs)  # a list, a scalar, a wrong shape: checked the slow way
+        if row.size != self.obs_size:
+            self.live[i] = False
+            raise EnvFailure(
+                p.EnvErrorCode.ENV_FAILURE, f"env {i}: observation of {row.size} values (space: {self.obs_size})"
+            )
+        self.obs[i] = row
+
+    def _check_finite(self, rows: np.ndarray, rewards: bool = True) -> None:
+        bad = ~np.isfinite(self.obs[rows]).all(axis=1)
+        if rewards:
+            bad |= ~np.isfinite(self.rewards[rows])
+        if bad.any():
+            i = int(rows[np.flatnonzero(bad)[0]])
+            self.live[rows[bad]] = False
+            raise EnvFailure(p.EnvErrorCode.ENV_FAILURE, f"env {i}: observation or reward not finite")
+
+    # ------------------------------------------------------------------ reset and step
+
+    def _reset_one(self, i: int, seed: Optional[int], options: Optional[dict]) -> str:
+        t = time.perf_counter()
+        try:
+            obs, info = self.envs[i].reset(seed=seed, options=options)
+        except Exception as e:
+            self.live[i] = False
+            raise EnvFailure(p.EnvErrorCode.ENV_FAILURE, f"env {i}: reset raised {type(e).__name__}: {e}") from None
+        finally:
+            self.step_s += time.perf_counter() - t
+        self._put_obs(i, obs)
+        self.live[i] = True
+        return info_json(info)
+
+    def reset(self, mask: np.ndarray, seed: Optional[int], options: Optional[dict]) -> list:
+        """Resets the masked envs (env i gets ``seed + i``); returns the K infos (``{}`` for the others)."""
+        infos = ["{}"] * self.k
+        rows = np.flatnonzero(mask)
+        for i in rows:
+            infos[i] = self._reset_one(int(i), None if seed is None else (seed + int(i)) % 2**64, options)
+        self._check_finite(rows, rewards=False)
+        return infos
+
+    def step(self, flat_actions: np.ndarray, reset: np.ndarray, autoreset: bool) -> tuple[list, np.ndarray]:
+        """Steps every env not in ``reset`` and resets those instead (reward 0, flags 0); with
+        ``autoreset``, also resets the envs that end now. Returns the K infos and the final
+        observations of the envs autoreset, ``(ended, obs size)`` (empty without ``autoreset``)."""
+        acts = self.actions(flat_actions)
+        waiting = np.flatnonzero(~self.live & ~reset)
+        if waiting.size:
+            raise EnvFailure(
+                p.EnvErrorCode.NOT_RESET, f"envs {waiting.tolist()} have no episode running: reset them first"
+            )
+        infos = ["{}"] * self.k
+        rewards, term, trunc, rows = self.rewards, self.terminated, self.truncated, self._obs_rows
+        clock, step_s = time.perf_counter, 0.0
+        for i, env in enumerate(self.envs):
+            if reset[i]:
+                continue
+            t = clock()
+            try:
+                obs, rewards[i], term[i], trunc[i], info = env.step(acts[i])
+            except Exception as e:
+                self.live[i] = False
+                raise EnvFailure(p.EnvErrorCode.ENV_FAILURE, f"env {i}: step raised {type(e).__name__}: {e}") from None
+            finally:
+                step_s += clock() - t
+            if getattr(obs, "shape", None) == self.obs_shape:
+                rows[i][...] = obs
+            else:
+                self._put_obs(i, obs)
+            infos[i] = info_json(info)
+        self.step_s += step_s
+        self._check_finite(np.flatnonzero(~reset))
+        ended = (term | trunc).astype(bool) & ~reset
+        self.live[ended] = False
+        for i in np.flatnonzero(reset):
+            rewards[i], term[i], trunc[i] = 0.0, 0, 0
+            infos[i] = self._reset_one(int(i), None, None)
+        self._check_finite(np.flatnonzero(reset), rewards=False)
+        if not autoreset or not ended.any():
+            return infos, self.obs[:0]
+        final = self.obs[ended].copy()
+        for i in np.flatnonzero(ended):
+            self._reset_one(int(i), None, None)  # SB3 keeps the final step's info, not the reset's
+        self._check_finite(np.flatnonzero(ended), rewards=False)
+        return infos, final

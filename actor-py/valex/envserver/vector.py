@@ -1,0 +1,111 @@
+"""``valex.RemoteVectorEnv``: a gymnasium ``VectorEnv`` of K served envs over one
+:class:`EnvClient` session, one round trip per step for all K (docs/design.md §4 "Environment
+server"). ``gymnasium.make_vec("valex/Remote-v0", num_envs=K, name=…)`` makes one."""
+
+from __future__ import annotations
+
+from typing import Any, Optional
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from .client import DEFAULT_TIMEOUT_S, EnvClient
+from .serve import DEFAULT_LISTEN, DEFAULT_RUN
+
+
+def batch_obs(space: gym.Space, flat: np.ndarray) -> np.ndarray:
+    """``(K, obs size)`` wire rows as the batched observation space's array (its dtype and shape)."""
+    if isinstance(space, gym.spaces.Discrete):
+        return flat[:, 0].astype(np.int64)
+    return flat.reshape((flat.shape[0], *space.shape)).astype(space.dtype)
+
+
+def seed_groups(seed, k: int) -> list[tuple[Optional[int], np.ndarray]]:
+    """Gymnasium's ``seed`` (None, an int: env i gets seed + i, or a list of K) as resets the
+    server can do, ``(base seed, mask)`` with env i of the mask getting base + i: one for None or
+    an int, one per env for a list."""
+    if seed is None or isinstance(seed, (int, np.integer)):
+        return [(None if seed is None else int(seed), np.ones(k, bool))]
+    seeds = list(seed)
+    if len(seeds) != k:
+        raise ValueError(f"{len(seeds)} seeds for {k} envs")
+    return [(None if s is None else int(s) - i, np.arange(k) == i) for i, s in enumerate(seeds)]
+
+
+class RemoteVectorEnv(VectorEnv):
+    """K envs of ``valex serve-env --name NAME --num-envs K'`` (K ≤ K') stepped as one batch,
+    with gymnasium's autoreset modes: next-step (the default, as ``SyncVectorEnv``), same-step
+    (``final_obs`` and ``final_info`` in the infos; the reset's own info is not returned) or
+    disabled. Same seeds give the same trajectories as a local ``SyncVectorEnv``."""
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        *,
+        name: str,
+        connect: Any = DEFAULT_LISTEN,
+        run: str = DEFAULT_RUN,
+        timeout: float = DEFAULT_TIMEOUT_S,
+        zenoh_config: Optional[str] = None,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+    ):
+        self.autoreset_mode = AutoresetMode(autoreset_mode)
+        self._client = EnvClient(name, connect, run, num_envs=num_envs, timeout=timeout, zenoh_config=zenoh_config)
+        self.num_envs = self._client.num_envs
+        self.single_observation_space = self._client.observation_space
+        self.single_action_space = self._client.action_space
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.metadata = {"render_modes": [], "autoreset_mode": self.autoreset_mode}
+        self.remote_env_id = self._client.spec.env_id
+        self._autoreset = np.zeros(self.num_envs, bool)
+
+    def _vector_infos(self, infos: list, extra: Optional[dict] = None) -> dict:
+        out: dict = {}
+        for i, info in enumerate(infos):
+            if info:
+                out = self._add_info(out, info, i)
+        for i, info in (extra or {}).items():
+            out = self._add_info(out, info, i)
+        return out
+
+    def reset(self, *, seed=None, options: Optional[dict] = None):
+        super().reset(seed=seed if isinstance(seed, (int, np.integer)) else None)  # this object's np_random
+        options = dict(options or {})
+        only = options.pop("reset_mask", None)
+        if only is not None and (np.asarray(only).shape != (self.num_envs,) or not np.asarray(only).any()):
+            raise ValueError(f"options['reset_mask'] must be a ({self.num_envs},) bool array with a True value")
+        infos = [{}] * self.num_envs
+        for base, mask in seed_groups(seed, self.num_envs):
+            if only is not None:
+                mask = mask & np.asarray(only, bool)
+            if not mask.any():
+                continue
+            obs, got = self._client.reset(base, mask=mask, options=options or None)
+            infos = [g if m else i for i, g, m in zip(infos, got, mask)]
+        self._autoreset[only if only is not None else slice(None)] = False
+        return batch_obs(self.single_observation_space, obs), self._vector_infos(infos)
+
+    def step(self, actions):
+        rows = np.asarray(actions).reshape(self.num_envs, -1)
+        next_step = self.autoreset_mode == AutoresetMode.NEXT_STEP
+        same_step = self.autoreset_mode == AutoresetMode.SAME_STEP
+        msg = self._client.act(
+            rows, reset=self._autoreset if next_step and self._autoreset.any() else None, autoreset=same_step
+        )
+        term, trunc = msg.terminated.astype(bool), msg.truncated.astype(bool)
+        infos = self._client.decode_infos(msg)
+        extra = {}
+        if same_step:
+            space = self.single_observation_space
+            for row, i in enumerate(np.flatnonzero(term | trunc)):
+                extra[int(i)] = {"final_obs": batch_obs(space, msg.final_obs[row : row + 1])[0], "final_info": infos[i]}
+                infos[i] = {}
+        self._autoreset = term | trunc
+        obs = batch_obs(self.single_observation_space, msg.obs)
+        return obs, msg.rewards.copy(), term, trunc, self._vector_infos(infos, extra)
+
+    def close_extras(self, **kwargs) -> None:
+        self._client.close()

@@ -1,0 +1,142 @@
+"""Vector envs on `valex serve-env` against the same envs in this process (docs/design.md §4
+"Environment server"). Needs Stable-Baselines3 (not a valex dependency):
+
+    PYTHONPATH=actor-py SB3_PYTHON bench/env_server_vector.py [--envs 8] [--out FILE]
+
+SB3_PYTHON: an interpreter with stable-baselines3 (and torch), valex (``pip install --no-deps -e
+actor-py``) and eclipse-zenoh.
+
+One server (``python -m valex.envserver --num-envs K``, this interpreter) serves K Hopper-v5 envs
+to one session. ``gym_vector_*``: steps per second of ``valex.RemoteVectorEnv`` and of a local
+``gymnasium.vector.SyncVectorEnv`` of K envs, each action computed from the last observation
+(``gym_vector_remote_over_local`` is their ratio). ``sb3_*``: the wall time of SB3 PPO's rollout
+collection (``collect_rollouts``, timed between its rollout-start and rollout-end callbacks, not
+its update) on ``valex.envserver.sb3.RemoteVecEnv`` and on a local ``DummyVecEnv`` of K envs
+(``sb3_remote_over_local``: local time over remote time, so > 1 means remote is faster). The two
+sides alternate, ``--rounds`` times each, and the medians are compared. Writes
+bench/results/env-server-vector.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import free_port, write_result  # noqa: E402
+
+from valex.envserver.vector import RemoteVectorEnv  # noqa: E402
+
+ENV = "Hopper-v5"
+RUN = "bench"
+
+
+def start_server(k: int) -> tuple[subprocess.Popen, str]:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    cmd = [sys.executable, "-m", "valex.envserver", "--env", ENV, "--name", "vec", "--run", RUN]
+    server = subprocess.Popen([*cmd, "--num-envs", str(k), "--listen", endpoint], stderr=subprocess.PIPE, text=True)
+    while "serving" not in (line := server.stderr.readline()):
+        if not line:
+            sys.exit("the env server did not start")
+    return server, endpoint
+
+
+def vector_sps(venv, steps: int) -> float:
+    obs, _ = venv.reset(seed=0)
+    act = venv.single_action_space.shape[0]
+    t = time.perf_counter()
+    for _ in range(steps):
+        obs, *_ = venv.step(np.tanh(obs[:, :act]))
+    return steps * venv.num_envs / (time.perf_counter() - t)
+
+
+def rollout_seconds(venv, n_steps: int, rounds: int) -> list:
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Clock(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.times, self._t = [], 0.0
+
+        def _on_rollout_start(self) -> None:
+            self._t = time.perf_counter()
+
+        def _on_rollout_end(self) -> None:
+            self.times.append(time.perf_counter() - self._t)
+
+        def _on_step(self) -> bool:
+            return True
+
+    torch.set_num_threads(1)
+    model = PPO(
+        "MlpPolicy", venv, n_steps=n_steps, batch_size=n_steps * venv.num_envs, n_epochs=1, seed=0, device="cpu"
+    )
+    clock = Clock()
+    model.learn(total_timesteps=n_steps * venv.num_envs * rounds, callback=clock)
+    return clock.times
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--envs", type=int, default=8, help="K, the envs of one session (default 8)")
+    ap.add_argument("--steps", type=int, default=2000, help="vector steps per gym measurement")
+    ap.add_argument("--n-steps", type=int, default=256, help="PPO n_steps: vector steps per rollout")
+    ap.add_argument("--rounds", type=int, default=5, help="measurements per side, alternating")
+    ap.add_argument("--out", type=Path, help="write here instead of bench/results/ (a trial run)")
+    args = ap.parse_args()
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from valex.envserver.sb3 import RemoteVecEnv
+
+    load_at_start = os.getloadavg()[0]
+    k = args.envs
+    server, endpoint = start_server(k)
+    try:
+        remote = RemoteVectorEnv(k, name="vec", connect=endpoint, run=RUN)
+        local = gym.vector.SyncVectorEnv([lambda: gym.make(ENV) for _ in range(k)])
+        gym_remote, gym_local = [], []
+        for _ in range(args.rounds):
+            gym_remote.append(vector_sps(remote, args.steps))
+            gym_local.append(vector_sps(local, args.steps))
+        remote.close()
+        local.close()
+        sb3_remote = rollout_seconds(RemoteVecEnv("vec", k, endpoint, RUN), args.n_steps, args.rounds)
+        sb3_local = rollout_seconds(DummyVecEnv([lambda: gym.make(ENV) for _ in range(k)]), args.n_steps, args.rounds)
+    finally:
+        server.terminate()
+        server.communicate(timeout=30)
+    med = lambda xs: round(float(np.median(xs)), 4)  # noqa: E731
+    figures = {
+        "env": ENV,
+        "num_envs": k,
+        "gym_vector_remote_sps": med(gym_remote),
+        "gym_vector_local_sps": med(gym_local),
+        "gym_vector_remote_over_local": round(med(gym_remote) / med(gym_local), 3),
+        "sb3_rollout_remote_s": med(sb3_remote),
+        "sb3_rollout_local_s": med(sb3_local),
+        "sb3_remote_over_local": round(med(sb3_local) / med(sb3_remote), 3),
+        "sb3_n_steps": args.n_steps,
+        "gym_steps": args.steps,
+        "rounds": args.rounds,
+        "loadavg_1m_at_start": load_at_start,
+    }
+    write_result(
+        "env-server-vector",
+        figures,
+        notes=f"One server process serving {k} {ENV} envs to one session over loopback TCP; the local side "
+        "steps the same envs in this process. Targets (issue 19): both ratios >= 0.8.",
+        path=args.out,
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,150 @@
+"""The environment server's fast path (a publication each way per step, docs/design.md §4):
+next-step and same-step resets in one request, and what a client sees when its server is
+killed, stopped, frozen or restarted — an error naming it, within its timeout, never a hang."""
+
+import signal
+import time
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from valex import protocol as p
+from valex.envserver import EnvClient, ServerGone
+from valex.envserver.server import EnvServer
+
+from served_env import Server
+
+Code = p.EnvErrorCode
+NO_RESET = np.zeros(0, np.uint8)
+
+
+def act(server, sid, seq, actions, reset=NO_RESET, autoreset=False, key_session=None):
+    msg = p.EnvAct(sid, seq, np.asarray(reset, np.uint8), autoreset, np.asarray(actions, np.float64))
+    ok, raw = server.handle("act", p.encode(msg), key_session=sid if key_session is None else key_session)
+    reply = p.decode_any(raw)
+    assert ok == isinstance(reply, p.EnvActed), reply
+    return reply
+
+
+def test_act_resets_where_asked_and_autoresets_what_ended_like_local_envs():
+    server = EnvServer("CartPole-v1", "cart", num_envs=2)
+    sid = p.decode_any(server.handle("spec", p.encode(p.EnvOpen("t", 2)))[1]).session
+    server.handle("reset", p.encode(p.EnvReset(sid, 3, NO_RESET, "")))
+    local = [gym.make("CartPole-v1") for _ in range(2)]
+    for i, env in enumerate(local):
+        env.reset(seed=3 + i)
+    ended_once = False
+    for seq in range(1, 200):
+        a = np.array([[seq % 2], [(seq // 3) % 2]], np.float64)
+        reply = act(server, sid, seq, a, autoreset=True)
+        assert reply.seq == seq
+        rows = iter(reply.final_obs)
+        for i, env in enumerate(local):
+            obs, r, term, trunc, _ = env.step(int(a[i, 0]))
+            assert reply.rewards[i] == r and (reply.terminated[i], reply.truncated[i]) == (term, trunc)
+            if term or trunc:  # its final observation in final_obs, the next episode's first in obs
+                ended_once = True
+                assert np.array_equal(next(rows), obs)
+                obs, _ = env.reset()
+            assert np.array_equal(reply.obs[i], obs)
+        assert next(rows, None) is None
+    assert ended_once
+    # Next-step: env 1 is reset instead of stepped, reward 0, flags 0; env 0 steps.
+    reply = act(server, sid, 500, [[1.0], [1.0]], reset=[0, 1])
+    assert reply.rewards[1] == 0 and reply.terminated[1] == reply.truncated[1] == 0 and reply.final_obs.size == 0
+    assert reply.rewards[0] == 1.0
+
+
+def test_bad_act_requests_are_refused_by_name():
+    server = EnvServer("CartPole-v1", "cart", num_envs=2)
+    sid = p.decode_any(server.handle("spec", p.encode(p.EnvOpen("t", 2)))[1]).session
+    assert act(server, sid, 1, [[1.0], [0.0]]).code == Code.NOT_RESET
+    server.handle("reset", p.encode(p.EnvReset(sid, 3, NO_RESET, "")))
+    for kwargs, code, text in (
+        (dict(reset=[1, 0, 0]), Code.BAD_REQUEST, "reset has 3 entries"),
+        (dict(key_session=sid ^ 2), Code.BAD_REQUEST, "on session"),
+        (dict(actions=[[0.5], [0.0]]), Code.BAD_REQUEST, "env 0: action 0.5 is not an integer"),
+    ):
+        reply = act(server, sid, 2, kwargs.pop("actions", [[1.0], [0.0]]), **kwargs)
+        assert reply.code == code and text in reply.message, reply
+    # Still steps after the refusals.
+    assert isinstance(act(server, sid, 3, [[1.0], [0.0]]), p.EnvActed)
+
+
+def test_acted_replies_must_hold_one_final_row_per_ended_env():
+    ok = p.EnvActed(
+        1,
+        2,
+        2,
+        np.zeros((2, 2)),
+        np.zeros(2),
+        np.array([1, 0], np.uint8),
+        np.zeros(2, np.uint8),
+        ["{}", "{}"],
+        np.ones((1, 2)),
+    )
+    assert p.decode_any(p.encode(ok)).final_obs.shape == (1, 2)
+    for final in (np.ones((2, 2)), np.ones(3)):
+        ok.final_obs = final
+        with pytest.raises(p.ProtocolError, match="final_obs"):
+            p.decode_any(p.encode(ok))
+
+
+def _stepping_client(server, timeout):
+    client = EnvClient(server.name, [server.endpoint], timeout=timeout)
+    client.reset(seed=0)
+    client.step(np.zeros((1, 1)))
+    return client
+
+
+def _fails_fast(client, error, timeout):
+    start = time.monotonic()
+    with pytest.raises(error, match=repr(client.name)):
+        client.step(np.zeros((1, 1)))
+    return time.monotonic() - start < timeout / 2
+
+
+@pytest.mark.parametrize("how", ["kill", "stop"])
+def test_a_server_that_goes_away_fails_the_client_at_once_not_after_its_timeout(how):
+    server = Server("MountainCarContinuous-v0", "doomed")
+    client = _stepping_client(server, timeout=60.0)
+    if how == "kill":
+        server.proc.kill()
+        server.proc.wait()
+    else:
+        server.stop()
+    assert _fails_fast(client, ServerGone, 60.0)  # its liveliness token went, not the 60 s
+    assert _fails_fast(client, ServerGone, 60.0)  # and every later call
+    client.close()  # the server is gone: closing still returns, at once
+    server.stop()
+
+
+def test_a_restarted_server_fails_the_old_session_and_serves_a_new_one():
+    server = Server("MountainCarContinuous-v0", "phoenix")
+    client = _stepping_client(server, timeout=60.0)
+    server.proc.kill()
+    server.proc.wait()
+    again = Server("MountainCarContinuous-v0", "phoenix", endpoint=server.endpoint)
+    try:
+        assert _fails_fast(client, ServerGone, 60.0)
+        client.close()
+        fresh = _stepping_client(again, timeout=10.0)
+        fresh.close()
+    finally:
+        again.stop()
+
+
+def test_a_frozen_server_gives_a_timeout_naming_it():
+    server = Server("MountainCarContinuous-v0", "frozen")
+    client = _stepping_client(server, timeout=1.0)
+    server.proc.send_signal(signal.SIGSTOP)  # alive to the network, answering nothing
+    try:
+        start = time.monotonic()
+        with pytest.raises(TimeoutError, match="'frozen'"):
+            client.step(np.zeros((1, 1)))
+        assert time.monotonic() - start >= 1.0
+    finally:
+        server.proc.send_signal(signal.SIGCONT)
+    client.close()
+    server.stop()
