@@ -15,11 +15,13 @@ Return distributions: ``--episodes`` episodes per backend through valex's own ve
 M1 returns: ``valex-learner train --config configs/<env>-m1.toml --env-backend B --seed S`` per
 backend and seed (bench/m1_mujoco.py's runner), the final deterministic evaluation of πi (which
 steps Gymnasium's env under both backends) and the last training episodes' return. Writes
-bench/results/envpool-equivalence.json (rewritten after every training run)."""
+bench/results/envpool-equivalence.json after every training run; run again, it keeps the runs
+already there (same budget and layout) and trains only the missing ones."""
 
 from __future__ import annotations
 
 import argparse
+import json
 import statistics
 import sys
 from pathlib import Path
@@ -28,7 +30,7 @@ import gymnasium as gym
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import write_result  # noqa: E402
+from common import ROOT, write_result  # noqa: E402
 from m1_mujoco import run_seed, summarise  # noqa: E402
 
 from valex.envs import ENVPOOL_IDS, env_spec_summary, import_envpool, make_vector_env  # noqa: E402
@@ -178,7 +180,19 @@ def main():
     ap.add_argument("--agreement-steps", type=int, default=3000)
     ap.add_argument("--episodes", type=int, default=100, help="random-action episodes per backend")
     ap.add_argument("--local-actors", type=int, default=2)
+    ap.add_argument(
+        "--backends",
+        nargs="+",
+        default=["envpool", "gymnasium"],
+        choices=["envpool", "gymnasium"],
+        help="backends to train M1 on, in this order, each over every env",
+    )
+    ap.add_argument("--fresh", action="store_true", help="ignore the runs already in the results file")
     a = ap.parse_args()
+    path = ROOT / "bench" / "results" / "envpool-equivalence.json"
+    old = {} if a.fresh or not path.exists() else json.loads(path.read_text()).get("figures", {})
+    if old.get("total_steps") != a.total_steps or old.get("local_actors") != a.local_actors:
+        old = {}  # runs of another budget or layout are not these runs
     figures = {"envs": {}, "total_steps": a.total_steps, "seeds": a.seeds, "local_actors": a.local_actors}
 
     def save():
@@ -191,27 +205,32 @@ def main():
             "actions, K = 1, valex's vector env per backend. m1: configs/<env>-m1.toml with --env-backend, "
             "eval = 10 deterministic episodes of πi on Gymnasium's env after training, train = last 100 "
             "training episodes; m1_envpool_within_gymnasium_spread: the envpool mean within the gymnasium "
-            "seeds' min..max widened by their std.",
+            "seeds' min..max widened by their std. Resumable: the runs already in the file (same budget "
+            "and layout) are kept when the command is run again.",
         )
 
     for env_id in a.envs:
-        fig = figures["envs"][env_id] = {
-            "spaces": spaces(env_id),
-            "step_agreement": step_agreement(env_id, a.agreement_steps),
-            "return_distributions": return_distributions(env_id, a.episodes, 0),
+        prev = old.get("envs", {}).get(env_id, {})
+        figures["envs"][env_id] = {
+            "spaces": prev.get("spaces") or spaces(env_id),
+            "step_agreement": prev.get("step_agreement") or step_agreement(env_id, a.agreement_steps),
+            "return_distributions": prev.get("return_distributions") or return_distributions(env_id, a.episodes, 0),
             "m1": {},
         }
         save()
-        if a.total_steps <= 0:
-            continue
-        for backend in ("gymnasium", "envpool"):
+    for backend in a.backends if a.total_steps > 0 else []:
+        for env_id in a.envs:
+            fig = figures["envs"][env_id]
+            prev = old.get("envs", {}).get(env_id, {}).get("m1", {}).get(backend, {})
+            done = {r["seed"]: r for r in prev.get("runs", [])}
             runs = []
             for seed in a.seeds:
-                runs.append(run_seed(env_id, seed, a.total_steps, a.local_actors, backend))
-                fig["m1"][backend] = summarise(runs)
+                runs.append(done.get(seed) or run_seed(env_id, seed, a.total_steps, a.local_actors, backend))
+                fig["m1"][backend] = {**summarise(runs), "runs": runs}
+                fig["m1_envpool_within_gymnasium_spread"] = within_spread(
+                    fig["m1"].get("gymnasium"), fig["m1"].get("envpool")
+                )
                 save()
-        fig["m1_envpool_within_gymnasium_spread"] = within_spread(fig["m1"].get("gymnasium"), fig["m1"].get("envpool"))
-        save()
 
 
 if __name__ == "__main__":
