@@ -65,7 +65,7 @@ def reply(q):
     q.drop()
 q = s.declare_queryable("bench/floor", reply)
 pub = fast_publisher(s, "bench/pong")
-sub = s.declare_subscriber("bench/ping", lambda sample: pub.put(b"x" * 64))
+sub = s.declare_subscriber("bench/ping", zenoh.handlers.Callback(lambda sample: pub.put(b"x" * 64), indirect=False))
 print("ready", flush=True)
 time.sleep(3600)
 """
@@ -151,6 +151,8 @@ def rust_rtt(endpoint: str, name: str, k: int, steps: int, config) -> list:
 
 def zenoh_floors(steps: int, config) -> tuple[float, float]:
     """p50 of a bare query round trip and of a bare publication answered by a publication."""
+    import zenoh
+
     from valex.envserver.serve import fast_publisher
     from valex.transport import open_session
 
@@ -168,7 +170,9 @@ def zenoh_floors(steps: int, config) -> tuple[float, float]:
             if i >= WARMUP:
                 query.append((time.perf_counter() - t) * 1e6)
         inbox: queue.SimpleQueue = queue.SimpleQueue()
-        sub = s.declare_subscriber("bench/pong", lambda sample: inbox.put(sample.payload.to_bytes()))
+        sub = s.declare_subscriber(
+            "bench/pong", zenoh.handlers.Callback(lambda sample: inbox.put(sample.payload.to_bytes()), indirect=False)
+        )
         pub = fast_publisher(s, "bench/ping")
         s.get("bench/floor", payload=b"y", timeout=5.0).recv()  # the declarations have arrived
         pubsub = []

@@ -1,4 +1,4 @@
-"""bench/broadcast.py and bench/flood.py (issue 18, items 6 and 7): their options, flood.py's
+"""bench/broadcast.py and bench/flood.py (issue 18, items 6 and 7) and the env-server benches (issue 19): their options, flood.py's
 bookkeeping, and broadcast.py end to end at a tiny size on the multi-host harness (root and
 network namespaces, else skipped). The full-size runs are the lead's, on a quiet machine."""
 
@@ -20,7 +20,7 @@ BROADCAST_BIN = ROOT / "target" / "release" / "examples" / "broadcast"
 RESULT = ROOT / "bench" / "results" / "broadcast-latency.json"
 
 
-@pytest.mark.parametrize("script", ["broadcast.py", "flood.py"])
+@pytest.mark.parametrize("script", ["broadcast.py", "flood.py", "env_server_rtt.py", "env_server_vector.py"])
 def test_help(script):
     r = subprocess.run(
         [sys.executable, str(ROOT / "bench" / script), "--help"], capture_output=True, text=True, timeout=60

@@ -137,7 +137,8 @@ def test_a_restarted_server_fails_the_old_session_and_serves_a_new_one():
 
 def test_a_frozen_server_gives_a_timeout_naming_it():
     server = Server("MountainCarContinuous-v0", "frozen")
-    client = _stepping_client(server, timeout=1.0)
+    client = _stepping_client(server, timeout=60.0)  # generous while the server still answers
+    client.timeout = 1.0
     server.proc.send_signal(signal.SIGSTOP)  # alive to the network, answering nothing
     try:
         start = time.monotonic()

@@ -121,8 +121,9 @@ class EnvClient:
         self._act_pub = None
         if fast:  # declared before the first step: reset's round trip carries the declaration
             self._declared.append(
-                self._zenoh.declare_subscriber(
-                    keys.env_session(run, name, "obs", spec.session), lambda s: self._inbox.put(s.payload.to_bytes())
+                self._zenoh.declare_subscriber(  # direct: on zenoh's thread, no hand-over to a Python one
+                    keys.env_session(run, name, "obs", spec.session),
+                    zenoh.handlers.Callback(lambda s: self._inbox.put(s.payload.to_bytes()), indirect=False),
                 )
             )
             self._act_pub = fast_publisher(self._zenoh, keys.env_session(run, name, "act", spec.session))

@@ -82,7 +82,6 @@ def serve(session: zenoh.Session, server: EnvServer, run: str, stop: threading.E
     lock = threading.Lock()
     prefix = keys.env(run, server.name, "")
     act_prefix = keys.env(run, server.name, "act/")
-    replies: dict[int, zenoh.Publisher] = {}  # per session, declared on its first step
 
     def on_query(query) -> None:
         start = time.perf_counter()
@@ -101,27 +100,20 @@ def serve(session: zenoh.Session, server: EnvServer, run: str, stop: threading.E
     def on_act(sample) -> None:
         start = time.perf_counter()
         chunk = str(sample.key_expr)[len(act_prefix) :]
-        sid = int(chunk, 16) if FAST_SID.fullmatch(chunk) else None
-        if sid is None:
+        if not FAST_SID.fullmatch(chunk):
             log.warning("ignored a publication on %s: not a session's act key", sample.key_expr)
             return
+        sid = int(chunk, 16)
         with lock:
             _, reply = server.handle("act", sample.payload.to_bytes(), key_session=sid)
-            pub = replies.get(sid)
-            if pub is None and sid in server.sessions:
-                pub = replies[sid] = fast_publisher(session, keys.env_session(run, server.name, "obs", sid))
-            if pub is not None:
-                pub.put(reply)
-            else:  # no such session (closed, reaped, or opened on a server before a restart)
-                session.put(keys.env_session(run, server.name, "obs", sid), reply, express=True)
+            # Also an error for a session this server does not know (closed, reaped, or opened on
+            # the server before a restart): its client learns why instead of timing out.
+            fast_put(session, keys.env_session(run, server.name, "obs", sid), reply)
             server.record("act", time.perf_counter() - start)
 
-    def forget_closed() -> None:
-        for sid in [sid for sid in replies if sid not in server.sessions]:
-            replies.pop(sid).undeclare()
-
-    queryable = session.declare_queryable(prefix + "*", on_query)
-    subscriber = session.declare_subscriber(act_prefix + "*", on_act)
+    # Direct callbacks, on zenoh's own thread: not handed to a Python thread first (one wake-up less).
+    queryable = session.declare_queryable(prefix + "*", zenoh.handlers.Callback(on_query, indirect=False))
+    subscriber = session.declare_subscriber(act_prefix + "*", zenoh.handlers.Callback(on_act, indirect=False))
     token = session.liveliness().declare_token(keys.env_alive(run, server.name))
     log.info(
         "serving %s as %r (%d env(s) per session, at most %d sessions) on %s{spec,reset,step,close,act/*}%s",
@@ -136,14 +128,12 @@ def serve(session: zenoh.Session, server: EnvServer, run: str, stop: threading.E
         while not stop.wait(min(1.0, server.session_timeout / 4)):
             with lock:
                 server.reap()
-                forget_closed()
     finally:
         token.undeclare()
         subscriber.undeclare()
         queryable.undeclare()
         with lock:
             server.close()
-            forget_closed()
             handling = server.handling_us()
         if handling:
             log.info(
@@ -154,10 +144,17 @@ def serve(session: zenoh.Session, server: EnvServer, run: str, stop: threading.E
             )
 
 
+# The fast path's publications go at once, not batched (express), and are never dropped (Block):
+# a lost step would stall its client until the timeout.
+FAST = dict(congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+
+
 def fast_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
-    """A fast-path publisher: sent at once, not batched (express), and never dropped (Block):
-    a lost step would stall its client until the timeout."""
-    return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+    return session.declare_publisher(key, **FAST)
+
+
+def fast_put(session: zenoh.Session, key: str, payload: bytes) -> None:
+    session.put(key, payload, **FAST)
 
 
 def run(args) -> int:
