@@ -188,6 +188,12 @@ def main():
         help="backends to train M1 on, in this order, each over every env",
     )
     ap.add_argument("--fresh", action="store_true", help="ignore the runs already in the results file")
+    ap.add_argument(
+        "--reference",
+        type=Path,
+        help="an earlier results file of bench/m1_mujoco.py (gymnasium backend, same presets): envs without "
+        "gymnasium runs here are compared against its seeds instead, recorded as m1_gymnasium_reference",
+    )
     a = ap.parse_args()
     path = ROOT / "bench" / "results" / "envpool-equivalence.json"
     old = {} if a.fresh or not path.exists() else json.loads(path.read_text()).get("figures", {})
@@ -205,7 +211,8 @@ def main():
             "actions, K = 1, valex's vector env per backend. m1: configs/<env>-m1.toml with --env-backend, "
             "eval = 10 deterministic episodes of πi on Gymnasium's env after training, train = last 100 "
             "training episodes; m1_envpool_within_gymnasium_spread: the envpool mean within the gymnasium "
-            "seeds' min..max widened by their std. Resumable: the runs already in the file (same budget "
+            "seeds' min..max widened by their std (m1_envpool_within_reference_spread: the same against an earlier "
+            "gymnasium run, m1_gymnasium_reference, where this file has none). Resumable: the runs already in the file (same budget "
             "and layout) are kept when the command is run again.",
         )
 
@@ -231,6 +238,27 @@ def main():
                     fig["m1"].get("gymnasium"), fig["m1"].get("envpool")
                 )
                 save()
+    if a.reference:
+        compare_to_reference(figures, a.reference)
+        save()
+
+
+def compare_to_reference(figures: dict, path: Path) -> None:
+    """For envs without gymnasium runs in this file: the envpool mean within the seed spread of
+    an earlier gymnasium run of the same preset (another commit and perhaps another CPU, named)."""
+    ref = json.loads(path.read_text())
+    for env_id, fig in figures["envs"].items():
+        if "gymnasium" in fig["m1"] or env_id not in ref["figures"]:
+            continue
+        r = ref["figures"][env_id]
+        fig["m1_gymnasium_reference"] = {
+            "file": str(path.relative_to(ROOT) if path.is_absolute() else path),
+            "commit": ref["commit"],
+            "date": ref["date"],
+            "machine": ref["machine"],
+            **{k: r[k] for k in ("returns", "mean", "std", "seeds", "steps")},
+        }
+        fig["m1_envpool_within_reference_spread"] = within_spread(r, fig["m1"].get("envpool"))
 
 
 if __name__ == "__main__":
