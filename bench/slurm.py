@@ -1,0 +1,141 @@
+"""valex.sbatch under a real Slurm: brings up a one-node cluster from Debian's packages
+(deploy/slurm/local-cluster.sh: munged, MariaDB + slurmdbd, slurmctld, slurmd), submits
+`sbatch --wait deploy/slurm/valex.sbatch CONFIG`, reads the job's state and exit code from
+`sacct` and the steps trained from the run's own metrics.jsonl (the budget from its resolved
+config.toml), and writes bench/results/slurm.json. Root; packages: local-cluster.sh install.
+
+  python3 bench/slurm.py [--config deploy/slurm/hopper-smoke.toml] [--keep DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+import tomllib
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import ROOT, free_port, write_result  # noqa: E402
+
+CLUSTER = ROOT / "deploy/slurm/local-cluster.sh"
+SBATCH = "deploy/slurm/valex.sbatch"
+TERMINAL = {"COMPLETED", "FAILED", "CANCELLED", "TIMEOUT", "OUT_OF_MEMORY", "NODE_FAIL", "PREEMPTED"}
+
+
+def sacct(job: str, env: dict, timeout: float = 60) -> dict:
+    """The job's accounting row once slurmdbd has its final state (it is sent after the job ends)."""
+    end = time.monotonic() + timeout
+    while True:
+        out = subprocess.run(
+            ["sacct", "-j", job, "-X", "-n", "-P", "-o", "JobID,State,ExitCode,Elapsed,NNodes"],
+            env=env,
+            capture_output=True,
+            text=True,
+        ).stdout.strip()
+        if out:
+            jobid, state, exit_code, elapsed, nnodes = out.splitlines()[0].split("|")
+            if state.split()[0] in TERMINAL:
+                return {
+                    "jobid": jobid,
+                    "state": state,
+                    "exit_code": exit_code,
+                    "elapsed": elapsed,
+                    "nodes": int(nnodes),
+                }
+        if time.monotonic() > end:
+            raise RuntimeError(f"sacct -j {job}: no final state within {timeout:g} s (last: {out!r})")
+        time.sleep(0.5)
+
+
+def run_figures(run_dir: Path) -> dict:
+    """Steps trained (the last metrics row) and the budget, both from the run's own files."""
+    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    config = tomllib.loads((run_dir / "config.toml").read_text())
+    evaluation = json.loads((run_dir / "eval.json").read_text()) if (run_dir / "eval.json").exists() else None
+    return {
+        "steps": rows[-1]["global_step"],
+        "total_steps": config["run"]["total_steps"],
+        "iterations": len(rows),
+        "actors": config["rollout"]["actors"],
+        "eval": evaluation,
+    }
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="slurm.py", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--config", default="deploy/slurm/hopper-smoke.toml", help="preset, relative to the checkout")
+    ap.add_argument("--keep", type=Path, help="keep the cluster's folder (configs, logs) and the run here")
+    ap.add_argument("--out", type=Path, help="results file (default bench/results/slurm.json)")
+    a = ap.parse_args(argv)
+    if os.geteuid() != 0 or shutil.which("sbatch") is None:
+        print(f"error: needs root and Slurm's packages (sudo {CLUSTER.relative_to(ROOT)} install)", file=sys.stderr)
+        return 1
+    with tempfile.TemporaryDirectory(prefix="valex-slurm-") as tmp:
+        work = a.keep or Path(tmp)
+        cluster = work / "cluster"
+        up = subprocess.run(["bash", CLUSTER, "up", cluster], capture_output=True, text=True)
+        if up.returncode != 0:
+            print(up.stdout + up.stderr, file=sys.stderr)
+            return 1
+        env = {**os.environ, "SLURM_CONF": str(cluster / "slurm.conf")}
+        run = f"slurm-{os.getpid()}"
+        try:
+            cmd = [
+                "sbatch",
+                "--wait",
+                "--parsable",
+                "--nodes=1",
+                f"--output={work}/job-%j.out",
+                f"--export=ALL,RUN={run},VALEX_PORT={free_port()}",
+                SBATCH,
+                a.config,
+            ]
+            print("+", shlex.join(cmd), flush=True)
+            t0 = time.time()
+            job = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
+            wall = time.time() - t0
+            job_id = job.stdout.strip().split(";")[0]
+            if not job_id:
+                print(job.stdout + job.stderr, file=sys.stderr)
+                return 1
+            acct = sacct(job_id, env)
+            run_dir = ROOT / "runs" / run
+            figures = {
+                "exit": job.returncode,
+                "state": acct["state"],
+                "sacct": acct,
+                # sbatch --wait polls the job's state at growing intervals: its wall time exceeds sacct's Elapsed.
+                "wall_s": round(wall, 1),
+                "sbatch_command": shlex.join(cmd[:1] + ["--wait", "--nodes=1", SBATCH, a.config]),
+                **run_figures(run_dir),
+                "slurm_version": subprocess.run(["slurmd", "-V"], capture_output=True, text=True).stdout.strip(),
+            }
+            print((work / f"job-{job_id}.out").read_text()[-3000:])
+        finally:
+            subprocess.run(["bash", CLUSTER, "down", cluster], capture_output=True)
+            if not a.keep:
+                shutil.rmtree(ROOT / "runs" / run, ignore_errors=True)
+            elif (ROOT / "runs" / run).exists():
+                shutil.move(ROOT / "runs" / run, work / run)
+    ok = figures["exit"] == 0 and figures["state"] == "COMPLETED" and figures["steps"] == figures["total_steps"]
+    write_result(
+        "slurm",
+        figures,
+        notes="One-node cluster (munged, MariaDB + slurmdbd, slurmctld, slurmd from Debian bookworm, "
+        "proctrack/linuxproc, no systemd) on this machine: router, learner and the actors of "
+        "valex.sbatch on one node over TLS with the ACL. steps: the last metrics.jsonl row; "
+        "total_steps: the run's config.toml.",
+        path=a.out,
+    )
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
