@@ -1,5 +1,7 @@
 # The learner, a client of valex-router. Its run folder is on a volume, so a restarted pod
-# continues the run: the command resumes when a checkpoint exists. RUN and CONFIG are set here.
+# continues the run: the command resumes when a checkpoint exists. RUN and CONFIG are set here;
+# ACTORS must equal the actor StatefulSet's replicas (each batch waits for that many actors);
+# TRAIN_ARGS adds `valex-learner train` flags (e.g. --total-steps 4096).
 apiVersion: v1
 kind: PersistentVolumeClaim
 metadata:
@@ -25,12 +27,15 @@ spec:
           env:
             - { name: RUN, value: hopper-m1 }
             - { name: CONFIG, value: /opt/valex/configs/hopper-m1.toml }
+            - { name: ACTORS, value: "2" }
+            - { name: TRAIN_ARGS, value: "" }
           command: ["sh", "-c"]
           args:
             - >-
               net="--zenoh-mode client --connect tls/valex-router:7447 --zenoh-config /etc/valex/zenoh/learner.json5";
-              if [ -d /runs/$RUN/checkpoints ]; then exec valex-learner train --resume /runs/$RUN $net;
-              else exec valex-learner train --config $CONFIG --name $RUN --run-dir /runs/$RUN $net; fi
+              if [ -d /runs/$RUN/checkpoints ]; then exec valex-learner train --resume /runs/$RUN $net $TRAIN_ARGS;
+              else exec valex-learner train --config $CONFIG --name $RUN --run-dir /runs/$RUN
+              --set rollout.actors=$ACTORS $net $TRAIN_ARGS; fi
           volumeMounts:
             - { name: runs, mountPath: /runs }
             - { name: certs, mountPath: /etc/valex/certs, readOnly: true }

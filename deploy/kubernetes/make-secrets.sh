@@ -1,12 +1,16 @@
 #!/usr/bin/env bash
 # Certificates and zenoh configs for the manifests here, as a Secret (valex-certs) and a
 # ConfigMap (valex-zenoh) applied with kubectl:
-#   deploy/kubernetes/make-secrets.sh RUN N_ACTORS [OUT_DIR]
-# Actor i is valex-actor-<i> (the StatefulSet's pod names). The CA key stays in OUT_DIR
-# (default ./valex-k8s-certs): keep it, to add certificates later, and off the cluster.
+#   deploy/kubernetes/make-secrets.sh [--files-only] RUN N_ACTORS [OUT_DIR]
+# --files-only writes OUT_DIR (the Secret's files, and the ConfigMap's in OUT_DIR/zenoh) and stops
+# before kubectl (deploy/kubernetes/pods.py mounts them as the pods would see them). Actor i is
+# valex-actor-<i> (the StatefulSet's pod names). The CA key stays in OUT_DIR (default
+# ./valex-k8s-certs): keep it, to add certificates later, and off the cluster.
 set -euo pipefail
-[ "${1:-}" = -h ] || [ "${1:-}" = --help ] && { sed -n '2,6p' "$0" | sed 's/^# \{0,1\}//'; exit 0; }
-[ $# -ge 2 ] || { echo "usage: $0 RUN N_ACTORS [OUT_DIR]" >&2; exit 2; }
+[ "${1:-}" = -h ] || [ "${1:-}" = --help ] && { sed -n '2,9p' "$0" | sed 's/^# \{0,1\}//'; exit 0; }
+apply=1
+[ "${1:-}" = --files-only ] && { apply=0; shift; }
+[ $# -ge 2 ] || { echo "usage: $0 [--files-only] RUN N_ACTORS [OUT_DIR]" >&2; exit 2; }
 run=$1 n=$2 out=${3:-valex-k8s-certs}
 here=$(cd "$(dirname "$0")/.." && pwd)
 actors=$(for i in $(seq 0 $((n - 1))); do echo "valex-actor-$i"; done)
@@ -17,6 +21,7 @@ $make router --certs "$out" --mount /etc/valex/certs --name router --run "$run" 
 for name in learner $actors; do
   $make client --certs "$out" --mount /etc/valex/certs --name "$name" -o "$out/zenoh/$name.json5"
 done
+[ $apply = 1 ] || exit 0
 kubectl create secret generic valex-certs --dry-run=client -o yaml \
   --from-file="$out/ca.pem" $(for x in router learner $actors; do printf -- '--from-file=%s ' "$out/$x.pem" "$out/$x.key"; done) | kubectl apply -f -
 kubectl create configmap valex-zenoh --dry-run=client -o yaml --from-file="$out/zenoh" | kubectl apply -f -

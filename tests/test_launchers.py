@@ -1,0 +1,108 @@
+"""deploy/'s launchers checked the way their users meet them: the systemd units verified and rated
+against a staged root (deploy/systemd/check.py), the Kubernetes manifests validated against their
+Kubernetes version's schemas (deploy/kubernetes/validate.py), and the manifests' pod layout run
+as processes in network namespaces, driven by the manifests' own fields (deploy/kubernetes/pods.py).
+Where a tool cannot exist here they skip with the reason; under CI (root, scripts/setup.sh
+installs the tools) a missing tool is a failure instead."""
+
+import copy
+import os
+import sys
+
+import pytest
+
+from conftest import ROOT
+
+sys.path.insert(0, str(ROOT / "deploy" / "systemd"))
+sys.path.insert(0, str(ROOT / "deploy" / "kubernetes"))
+sys.path.insert(0, str(ROOT / "deploy" / "multihost"))
+import books  # noqa: E402
+import check as units  # noqa: E402
+import netns  # noqa: E402
+import validate  # noqa: E402
+
+ACTOR_BIN = ROOT / ".venv" / "bin" / "valex-actor"
+IN_CI = bool(os.environ.get("CI"))
+
+
+def unavailable(reason):
+    """Skips with the reason, except under CI, which must have every tool these tests need."""
+    if reason:
+        (pytest.fail if IN_CI else pytest.skip)(reason)
+
+
+def test_every_unit_verifies_without_a_word_and_rates_ok(learner_bin):
+    unavailable(units.why_not())
+    result = units.check(learner_bin, ACTOR_BIN)
+    assert set(result) == {"valex-actor@0.service", "valex-learner.service", "valex-router.service"}
+    assert units.failures(result) == [], result
+
+
+def test_a_unit_whose_program_is_not_installed_fails_verification(tmp_path, learner_bin):
+    unavailable(units.why_not())
+    units.stage(tmp_path, learner_bin, ACTOR_BIN)
+    (tmp_path / "opt/valex/.venv/bin/valex-actor").unlink()
+    r = units.check_unit(tmp_path, "valex-actor@0.service")
+    assert "/opt/valex/.venv/bin/valex-actor is not executable" in r["verify_output"], r
+
+
+def test_every_manifest_passes_strict_schema_validation():
+    unavailable(None if validate.tool() else "kubernetes-validate is not installed (scripts/setup.sh)")
+    result = validate.validate()
+    assert set(result) == {"actors.yaml", "learner.yaml", "router.yaml"}
+    assert all(r["valid"] for r in result.values()), result
+
+
+def test_a_misspelt_manifest_field_fails_strict_validation(tmp_path):
+    unavailable(None if validate.tool() else "kubernetes-validate is not installed (scripts/setup.sh)")
+    bad = tmp_path / "router.yaml"
+    # Without --strict this passes: Kubernetes would ignore the field and mount the Secret writable.
+    bad.write_text((ROOT / "deploy/kubernetes/router.yaml").read_text().replace("readOnly:", "readonly:"))
+    (r,) = validate.validate(paths=[bad]).values()
+    assert not r["valid"] and "'readonly' was unexpected" in r["output"], r
+
+
+# A short run of the manifests' preset (configs/hopper-m1.toml): two iterations of 2048 steps.
+STEPS = 4096
+SHORT = {"valex-learner": {"TRAIN_ARGS": f"--total-steps {STEPS} --set eval.episodes=1"}}
+
+
+def pods_module():
+    try:
+        import pods
+    except ImportError as e:
+        unavailable(f"{e} (PyYAML comes with kubernetes-validate: scripts/setup.sh)")
+    return pods
+
+
+@pytest.fixture
+def image_bin(tmp_path, learner_bin):
+    """The image's PATH: its two programs."""
+    unavailable(netns.available())
+    bindir = tmp_path / "image-bin"
+    bindir.mkdir()
+    (bindir / "valex-learner").symlink_to(learner_bin)
+    (bindir / "valex-actor").symlink_to(ACTOR_BIN)
+    return bindir
+
+
+def test_the_manifests_pod_layout_trains_with_every_actor_in_every_batch(image_bin, tmp_path):
+    pods = pods_module()
+    layout, learner, run_dir = pods.run_layout(tmp_path / "cluster", image_bin, overrides=SHORT)
+    actors = [p.name for p in layout.pod("valex-actor-")]
+    assert actors == ["valex-actor-0", "valex-actor-1"]
+    assert learner.env()["ACTORS"] == str(len(actors)), "learner.yaml's ACTORS must equal the StatefulSet's replicas"
+    rows, batches, problems = books.audit(run_dir, actors)
+    assert not problems, problems
+    assert rows[-1]["global_step"] == STEPS
+    assert all(sorted(ch["actor"] for ch in b["chunks"]) == actors for b in batches), batches
+
+
+def test_a_wrong_port_in_a_manifest_fails_the_layout(image_bin, tmp_path):
+    pods = pods_module()
+    docs = copy.deepcopy(pods.load())
+    (router,) = [d for d in docs if d["kind"] == "Deployment" and d["metadata"]["name"] == "valex-router"]
+    container = router["spec"]["template"]["spec"]["containers"][0]
+    container["command"] = [a.replace(":7447", ":7448") for a in container["command"]]
+    with pytest.raises(pods.PodFailed, match="pod valex-learner-.* exited"):
+        pods.run_layout(tmp_path / "cluster", image_bin, docs=docs, overrides=SHORT, timeout=120)
