@@ -175,7 +175,6 @@ class Layout:
         self.overrides = overrides or {}
         self.secrets = self.work / "secrets"
         self._made_dirs: list[Path] = []
-        self._etc: list[Path] = []
         self.procs: dict[str, subprocess.Popen] = {}
 
     def pod(self, prefix: str) -> list:
@@ -197,15 +196,6 @@ class Layout:
         for m in reversed(missing):
             m.mkdir()
             self._made_dirs.append(m)
-
-    def _hosts(self, lab: netns.Lab, pod: Pod) -> None:
-        """/etc/netns/<ns>/hosts: `ip netns exec` binds it over /etc/hosts, the cluster DNS here."""
-        d = Path("/etc/netns") / lab.ns(pod.name)
-        d.mkdir(parents=True)
-        self._etc.append(d)
-        lines = ["127.0.0.1 localhost", f"{lab.ip(pod.name)} {pod.name}"]
-        lines += [f"{lab.ip(target.name)} {svc}" for svc, target in self.services.items()]
-        (d / "hosts").write_text("\n".join(lines) + "\n")
 
     def start(self, lab: netns.Lab, pod: Pod, workload: str) -> subprocess.Popen:
         env = {**pod.env(), **self.overrides.get(workload, {})}
@@ -230,7 +220,6 @@ class Layout:
         exports = " ".join(shlex.quote(f"{k}={v}") for k, v in container_env.items())
         # `ip netns exec` gives each process its own mount namespace: the binds stay in this pod.
         script = " && ".join([*prelude, f"cd {WORKDIR}", f'exec env -i {exports} "$@"'])
-        self._hosts(lab, pod)
         log = self.work / f"{pod.name}.log"
         p = lab.start(pod.name, ["unshare", "--uts", "sh", "-c", script, "pod", *pod.argv(env)], log)
         self.procs[pod.name] = p
@@ -245,10 +234,6 @@ class Layout:
                 d.rmdir()
             except OSError:
                 pass
-        for d in self._etc:
-            for f in d.iterdir():
-                f.unlink()
-            d.rmdir()
 
 
 class PodFailed(AssertionError):
@@ -278,6 +263,8 @@ def run_layout(work: Path, bindir: Path, docs: list | None = None, overrides: di
     hosts = [p.name for p in layout.pods]
     try:
         with netns.Lab(hosts) as lab:
+            # The cluster DNS: pod names and Service names.
+            lab.resolve({**{h: h for h in hosts}, **{svc: pod.name for svc, pod in layout.services.items()}})
             layout.start(lab, router, "valex-router")
             wait_running(layout, lambda: "listening on" in layout.log(router.name), "the router listens", 60)
             p = layout.start(lab, learner, "valex-learner")

@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 SUBNET = "10.77.0"
+ETC_NETNS = Path("/etc/netns")
 
 
 def available() -> str | None:
@@ -111,7 +112,17 @@ class Lab:
                 pass
         for ns in reversed(self._made):
             subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+            shutil.rmtree(ETC_NETNS / ns, ignore_errors=True)
         self._made.clear()
+
+    def resolve(self, names: dict) -> None:
+        """Names (name -> host) every host resolves to that host's address: each namespace's
+        /etc/netns/<ns>/hosts, which `ip netns exec` binds over /etc/hosts (removed on close)."""
+        lines = ["127.0.0.1 localhost"] + [f"{self.ip(h)} {name}" for name, h in names.items()]
+        for h in self.hosts:
+            d = ETC_NETNS / self.ns(h)
+            d.mkdir(parents=True, exist_ok=True)
+            (d / "hosts").write_text("\n".join(lines) + "\n")
 
     def start(
         self, host: str, argv: list, log: Path, env: dict | None = None, cwd: Path | None = None
