@@ -8,6 +8,10 @@
 #   deploy/slurm/local-cluster.sh down DIR       # stops the daemons started by `up DIR`
 # Ports (SLURM_PORT_BASE, default 16817): slurmctld +0, slurmd +1, slurmdbd +2, MariaDB +3, all
 # on this host only. bench/slurm.py brings a cluster up, runs the job and takes it down.
+# SLURM_NETNS="NS:ADDR ..." makes one node per network namespace instead (nodes n0, n1, ...;
+# deploy/multihost/netns.py makes them): the controller, its database and n0's slurmd in the
+# first, one slurmd in each other; munge's socket is a file, so one munged serves them all. Run
+# the client commands (sbatch, sacct) in the first namespace: `ip netns exec NS sbatch ...`.
 set -euo pipefail
 usage() { sed -n '2,10p' "$0" | sed 's/^# \{0,1\}//'; exit "${1:-0}"; }
 PACKAGES=(munge slurm-wlm slurmdbd slurm-client mariadb-server mariadb-client)
@@ -22,6 +26,20 @@ esac
 base=${SLURM_PORT_BASE:-16817}
 node=$(hostname -s)
 export SLURM_CONF=$dir/slurm.conf
+read -r -a netns <<<"${SLURM_NETNS:-}"
+# inns NS CMD...: CMD in network namespace NS (as is when NS is empty).
+inns() { local ns=$1; shift; if [ -n "$ns" ]; then ip netns exec "$ns" "$@"; else "$@"; fi; }
+ctl_ns=
+if [ ${#netns[@]} -gt 0 ]; then
+  ctl_ns=${netns[0]%%:*}
+  nodes_conf=$(for i in "${!netns[@]}"; do echo "NodeName=n$i NodeAddr=${netns[$i]#*:} CPUs=$(nproc) State=UNKNOWN"; done)
+  ctl_host="$node(${netns[0]#*:})"  # slurmctld checks its host name; n0's address is where it listens
+  first=n0
+else
+  nodes_conf="NodeName=$node CPUs=$(nproc) State=UNKNOWN"
+  ctl_host=$node
+  first=$node
+fi
 
 # Polls until the command succeeds: what a daemon says when it is ready is that it answers.
 wait_until() {
@@ -35,10 +53,19 @@ wait_until() {
 # Starts a daemon in the foreground mode (-D and the like) in its own session; its pid goes to
 # DIR/pids so that `down` ends exactly these processes.
 start() {
-  local name=$1; shift
+  local name=$1 ns=$2; shift 2
+  # ip netns exec mounts a sysfs of the namespace's own, without the cgroup file systems slurmd
+  # insists on finding (even with proctrack/linuxproc): mount them again as the host has them
+  # (pid 1's mounts). Each exec keeps the pid.
+  [ -z "$ns" ] || set -- ip netns exec "$ns" sh -c "$cgroups_as_host"'; exec "$@"' _ "$@"
   setsid "$@" >"$dir/log/$name.out" 2>&1 </dev/null &
   echo "$! $name" >>"$dir/pids"
 }
+
+cgroups_as_host='mount -t tmpfs -o mode=755 tmpfs /sys/fs/cgroup
+while read -r src dst type opts _; do
+  case $dst in /sys/fs/cgroup/*) mkdir -p "$dst"; mount -t "$type" -o "$opts" "$src" "$dst" ;; esac
+done </proc/1/mounts'
 
 down() {
   [ -f "$dir/pids" ] || return 0
@@ -58,13 +85,14 @@ for tool in munged mungekey slurmctld slurmd slurmdbd sacctmgr sbatch mariadbd m
   command -v "$tool" >/dev/null || { echo "error: $tool is not installed: run $0 install" >&2; exit 1; }
 done
 [ ! -f "$dir/pids" ] || { echo "error: $dir already has a cluster: $0 down $dir" >&2; exit 1; }
-mkdir -p "$dir"/{log,munge,ctld,slurmd,mysql}
+mkdir -p "$dir"/{log,munge,ctld,mysql} "$dir/slurmd/$first"
+for i in "${!netns[@]}"; do mkdir -p "$dir/slurmd/n$i"; done
 chmod 0700 "$dir/munge"
 trap 'echo "error: bringing the cluster up failed; stopping what started" >&2; down' ERR
 
 # munge: the credentials every Slurm message carries; its own key and socket here.
 mungekey --create --keyfile="$dir/munge/munge.key" --force
-start munged munged --foreground --force --socket="$dir/munge/socket" --key-file="$dir/munge/munge.key" \
+start munged "" munged --foreground --force --socket="$dir/munge/socket" --key-file="$dir/munge/munge.key" \
   --pid-file="$dir/munge/munged.pid" --seed-file="$dir/munge/seed" --log-file="$dir/log/munged.log"
 wait_until munged 20 munge --socket="$dir/munge/socket" -n
 
@@ -72,10 +100,10 @@ wait_until munged 20 munge --socket="$dir/munge/socket" -n
 pass=$(openssl rand -hex 16)
 mariadb-install-db --no-defaults --datadir="$dir/mysql" --user=root --auth-root-authentication-method=socket \
   --skip-test-db >"$dir/log/mariadb-install.log" 2>&1
-start mariadbd mariadbd --no-defaults --datadir="$dir/mysql" --user=root --socket="$dir/mysql.sock" \
+start mariadbd "$ctl_ns" mariadbd --no-defaults --datadir="$dir/mysql" --user=root --socket="$dir/mysql.sock" \
   --port=$((base + 3)) --bind-address=127.0.0.1 --skip-name-resolve --pid-file="$dir/mysql.pid" \
   --innodb-buffer-pool-size=32M --log-error="$dir/log/mariadb.log"
-sql() { mariadb --no-defaults --socket="$dir/mysql.sock" -uroot -e "$1"; }
+sql() { inns "$ctl_ns" mariadb --no-defaults --socket="$dir/mysql.sock" -uroot -e "$1"; }
 wait_until MariaDB 60 sql 'SELECT 1'
 sql "CREATE DATABASE slurm_acct_db; CREATE USER 'slurm'@'127.0.0.1' IDENTIFIED BY '$pass';
      GRANT ALL ON slurm_acct_db.* TO 'slurm'@'127.0.0.1';"
@@ -100,7 +128,7 @@ EOF
 )
 cat >"$SLURM_CONF" <<EOF
 ClusterName=valex
-SlurmctldHost=$node
+SlurmctldHost=$ctl_host
 SlurmctldPort=$base
 SlurmdPort=$((base + 1))
 $auth
@@ -108,11 +136,11 @@ CredType=cred/munge
 SlurmUser=root
 SlurmdUser=root
 StateSaveLocation=$dir/ctld
-SlurmdSpoolDir=$dir/slurmd
+SlurmdSpoolDir=$dir/slurmd/%n
 SlurmctldPidFile=$dir/slurmctld.pid
-SlurmdPidFile=$dir/slurmd.pid
+SlurmdPidFile=$dir/slurmd-%n.pid
 SlurmctldLogFile=$dir/log/slurmctld.log
-SlurmdLogFile=$dir/log/slurmd.log
+SlurmdLogFile=$dir/log/slurmd-%n.log
 ProctrackType=proctrack/linuxproc
 TaskPlugin=task/none
 JobAcctGatherType=jobacct_gather/linux
@@ -126,18 +154,23 @@ ReturnToService=2
 SchedulerType=sched/backfill
 SelectType=select/cons_tres
 SelectTypeParameters=CR_CPU
-NodeName=$node CPUs=$(nproc) State=UNKNOWN
+$nodes_conf
 PartitionName=main Nodes=ALL Default=YES MaxTime=INFINITE State=UP
 EOF
 
-start slurmdbd slurmdbd -D
-wait_until slurmdbd 60 sacctmgr -n list cluster
-sacctmgr -i add cluster valex >/dev/null
-start slurmctld slurmctld -D -f "$SLURM_CONF"
-ctld_up() { scontrol ping | grep -q UP; }
+start slurmdbd "$ctl_ns" slurmdbd -D
+wait_until slurmdbd 60 inns "$ctl_ns" sacctmgr -n list cluster
+inns "$ctl_ns" sacctmgr -i add cluster valex >/dev/null
+start slurmctld "$ctl_ns" slurmctld -D -f "$SLURM_CONF"
+ctld_up() { inns "$ctl_ns" scontrol ping | grep -q UP; }
 wait_until slurmctld 60 ctld_up
-start slurmd slurmd -D -f "$SLURM_CONF"
-node_idle() { [ "$(sinfo -h -n "$node" -o %T)" = idle ]; }
-wait_until "slurmd (node $node idle)" 60 node_idle
+if [ ${#netns[@]} -gt 0 ]; then
+  for i in "${!netns[@]}"; do start "slurmd-n$i" "${netns[$i]%%:*}" slurmd -D -f "$SLURM_CONF" -N "n$i"; done
+else
+  start slurmd "" slurmd -D -f "$SLURM_CONF"
+fi
+count=$(( ${#netns[@]} > 0 ? ${#netns[@]} : 1 ))
+all_idle() { [ "$(inns "$ctl_ns" sinfo -h -t idle -o %D)" = "$count" ]; }
+wait_until "slurmd ($count nodes idle)" 60 all_idle
 trap - ERR
 echo "export SLURM_CONF=$SLURM_CONF"
