@@ -1,13 +1,17 @@
 # The image the manifests run (valex:latest): valex-learner and valex-actor on PATH, presets in
-# /opt/valex/configs. Build from the repository root: docker build -f deploy/kubernetes/Dockerfile -t valex .
-FROM rust:1-bookworm AS build
-WORKDIR /src
-COPY . .
-RUN cargo build --release -p valex-learner
-
-FROM python:3.11-slim-bookworm
+# /opt/valex/configs. It builds from what a machine without an image registry reaches: a Debian
+# bookworm root file system made by mmdebstrap (Python 3.11 from Debian), the learner built on the
+# host (bookworm's glibc) and the wheels of actor-py and its dependencies. build-image.sh makes
+# that context and builds this with buildah:
+#   deploy/kubernetes/build-image.sh            # context: rootfs.tar, valex-learner, wheels/, configs/
+FROM scratch
+ADD rootfs.tar /
+COPY valex-learner /usr/local/bin/valex-learner
+COPY configs /opt/valex/configs
+COPY wheels /tmp/wheels
+# The venv at /opt/valex/.venv is where the learner looks for local actors' Python, as in a checkout.
+RUN python3 -m venv /opt/valex/.venv \
+ && /opt/valex/.venv/bin/pip install --no-cache-dir --no-index --find-links /tmp/wheels valex \
+ && rm -rf /tmp/wheels
+ENV PATH=/opt/valex/.venv/bin:/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin
 WORKDIR /opt/valex
-COPY --from=build /src/target/release/valex-learner /usr/local/bin/valex-learner
-COPY actor-py actor-py
-COPY configs configs
-RUN pip install --no-cache-dir ./actor-py
