@@ -62,9 +62,11 @@ start() {
   echo "$! $name" >>"$dir/pids"
 }
 
-cgroups_as_host='mount -t tmpfs -o mode=755 tmpfs /sys/fs/cgroup
-while read -r src dst type opts _; do
-  case $dst in /sys/fs/cgroup/*) mkdir -p "$dst"; mount -t "$type" -o "$opts" "$src" "$dst" ;; esac
+# In mount order, so a parent (cgroup v1's tmpfs, made writable for the mount points) comes first;
+# on a cgroup v2 host it is the one cgroup2 mount at /sys/fs/cgroup.
+cgroups_as_host='while read -r src dst type opts _; do
+  [ "$type" = tmpfs ] && opts=rw,mode=755
+  case $dst in /sys/fs/cgroup | /sys/fs/cgroup/*) mkdir -p "$dst"; mount -t "$type" -o "$opts" "$src" "$dst" ;; esac
 done </proc/1/mounts'
 
 down() {
