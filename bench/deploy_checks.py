@@ -61,8 +61,8 @@ def image(work: Path) -> dict:
     """Runs build-image.sh; on failure keeps the command, its exit code and the end of its output."""
     cmd = ["bash", str(ROOT / "deploy/kubernetes/build-image.sh"), str(work)]
     t0 = time.time()
-    r = subprocess.run(cmd, capture_output=True, text=True)
-    out = (r.stdout + r.stderr).strip().splitlines()
+    r = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    out = r.stdout.strip().splitlines()
     return {
         "built_and_ran": r.returncode == 0,
         "command": "deploy/kubernetes/build-image.sh WORK_DIR",
