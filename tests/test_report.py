@@ -129,7 +129,24 @@ def tree(tmp_path):
                 success=sr + 0.1 * (seed - 1),
                 steps_per_iter=1024,
             )
+    for m in ("m1", "m2"):
+        write_visits(runs / "table1" / f"one-{m}-s1", m2=m == "m2")
     return runs
+
+
+def write_visits(d, m2: bool, bins=(5, 9), windows=4):
+    """visits.jsonl as the learner writes it (rl/visits.rs): a window per line, cells row-major."""
+    n = bins[0] * bins[1]
+    with open(d / "visits.jsonl", "w") as f:
+        for w in range(1, windows + 1):
+            counts = [(c * w) % 7 for c in range(n)]
+            line = {"dims": [0, 1], "low": [-0.5, -0.9], "high": [0.5, 0.9], "bins": list(bins), "counts": counts}
+            line |= {"outside": 3, "iteration": 20 * w, "global_step": 20480 * w}
+            if m2:
+                line["explore_share"] = [None if k == 0 else 0.5 for k in counts]
+                line["kl_mean"] = [None if k == 0 else 0.01 * k for k in counts]
+                line["intrinsic_mean"] = [None if k == 0 else 0.1 * k for k in counts]
+            f.write(json.dumps(line) + "\n")
 
 
 def test_report_writes_every_figure_and_the_tables(tree, tmp_path):
@@ -143,6 +160,7 @@ def test_report_writes_every_figure_and_the_tables(tree, tmp_path):
         "fig5_policies.png",
         "results.md",
         "table1_success_rate.png",
+        "visits.png",
     ], res["skipped"]
     assert res["skipped"] == {}
     for p in res["written"]:
@@ -205,6 +223,7 @@ def test_missing_groups_are_skipped_and_said_so(tmp_path):
         "Fig. 1 (exploit share)",
         "Fig. 5 (πi and πe on a state grid)",
         "Table I (success rate)",
+        "where training went (visits.jsonl)",
     }
     md = (tmp_path / "out" / "results.md").read_text()
     assert "Fig. 1 (exploit share): **skipped** — no M2/M3 runs" in md

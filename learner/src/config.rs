@@ -21,6 +21,9 @@ pub struct Config {
     pub reward: RewardConfig,
     #[serde(default)]
     pub selector: SelectorConfig,
+    /// What πe learns from besides the curiosity reward (M2, M3).
+    #[serde(default)]
+    pub explore: ExploreConfig,
     /// The curiosity module of M2/M3 (πe's reward).
     #[serde(default)]
     pub icm: IcmConfig,
@@ -29,6 +32,8 @@ pub struct Config {
     pub gail: GailConfig,
     #[serde(default)]
     pub snapshots: SnapshotConfig,
+    #[serde(default)]
+    pub visits: VisitsConfig,
     #[serde(default)]
     pub eval: EvalConfig,
     #[serde(default)]
@@ -173,6 +178,11 @@ pub struct SelectorConfig {
     /// the policies' σ shrink; on MountainCarContinuous (one dimension) λ = 0.5 was never
     /// reached and 0.1 explored too much, 0.01 worked.
     pub lambda: f32,
+    /// Adaptive λ (off when absent): after every update, λ becomes the (1 − share)-quantile of
+    /// D over the batch's states under the updated policies, so the next batch exploits on
+    /// about this share of its steps whatever scale D has. `lambda` is then only the first
+    /// batch's λ. A fixed λ is fragile: once σ shrinks, D > λ everywhere and πe never acts again.
+    pub target_exploit_share: Option<f64>,
     pub policy_data: PolicyData,
     /// Algorithm 1's stop: end training once the exploit share has stayed at least this for
     /// `stop_iterations` iterations in a row (off when absent).
@@ -182,7 +192,32 @@ pub struct SelectorConfig {
 
 impl Default for SelectorConfig {
     fn default() -> Self {
-        SelectorConfig { lambda: 0.01, policy_data: PolicyData::All, stop_exploit_share: None, stop_iterations: 10 }
+        SelectorConfig {
+            lambda: 0.01,
+            target_exploit_share: None,
+            policy_data: PolicyData::All,
+            stop_exploit_share: None,
+            stop_iterations: 10,
+        }
+    }
+}
+
+/// πe's objective beyond the paper's (which is r_i alone, episodic): the defaults are the paper's.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ExploreConfig {
+    /// β in πe's advantage A_i + β·A_x, A_x being πi's extrinsic advantage (from Vi): πe keeps
+    /// a value head per stream and mixes advantages, not rewards (Burda et al. 2019, RND §2.3).
+    pub extrinsic_weight: f32,
+    /// false: πe's intrinsic returns run through episode ends (a termination bootstraps from
+    /// V_e(s') as a time limit does), so curiosity is not cut short by reaching the goal or by a
+    /// crash (RND's non-episodic intrinsic return). true: the paper's episodic returns.
+    pub episodic: bool,
+}
+
+impl Default for ExploreConfig {
+    fn default() -> Self {
+        ExploreConfig { extrinsic_weight: 0.0, episodic: true }
     }
 }
 
@@ -316,6 +351,15 @@ impl Config {
         }
         if !(g.learning_rate.is_finite() && g.learning_rate > 0.0) || g.epochs == 0 || g.minibatch_size == 0 {
             bail!("gail.learning_rate must be positive and gail.epochs, gail.minibatch_size at least 1");
+        }
+        if let Some(x) = self.selector.target_exploit_share {
+            if !(x > 0.0 && x < 1.0) {
+                bail!("selector.target_exploit_share must lie strictly between 0 and 1, not {x}");
+            }
+        }
+        let b = self.explore.extrinsic_weight;
+        if !(b.is_finite() && b >= 0.0) {
+            bail!("explore.extrinsic_weight must be a non-negative number, not {b}");
         }
         if let Some(x) = self.selector.stop_exploit_share {
             if !(0.0..=1.0).contains(&x) || self.selector.stop_iterations == 0 {
@@ -565,6 +609,43 @@ impl SnapshotConfig {
     }
 }
 
+/// `[visits]`: a histogram of the raw observation dimensions `dims` over the box `low`..`high`
+/// in `bins` cells, with the mean intrinsic reward, D and πe's share per cell, one line of
+/// `visits.jsonl` per window of `every_iterations` iterations (rl/visits.rs).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct VisitsConfig {
+    /// 0: off.
+    pub every_iterations: u64,
+    pub dims: [usize; 2],
+    pub low: [f32; 2],
+    pub high: [f32; 2],
+    pub bins: [usize; 2],
+}
+
+impl Default for VisitsConfig {
+    fn default() -> Self {
+        VisitsConfig { every_iterations: 0, dims: [0, 1], low: [-1.0; 2], high: [1.0; 2], bins: [32; 2] }
+    }
+}
+
+impl VisitsConfig {
+    /// Checks against the observation size the run's spaces give.
+    pub fn validate(&self, obs_dim: usize) -> Result<()> {
+        if self.every_iterations == 0 {
+            return Ok(());
+        }
+        if self.dims.iter().any(|&d| d >= obs_dim) || self.dims[0] == self.dims[1] {
+            bail!("visits.dims {:?} must be two different observation dimensions below {obs_dim}", self.dims);
+        }
+        let box_ok = (0..2).all(|j| self.low[j].is_finite() && self.high[j].is_finite() && self.low[j] < self.high[j]);
+        if !box_ok || self.bins.iter().any(|&b| !(1..=256).contains(&b)) {
+            bail!("visits.low must lie below visits.high (finite) and visits.bins in 1..=256");
+        }
+        Ok(())
+    }
+}
+
 /// How the learner's session joins the network.
 #[derive(Debug, Clone, serde::Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
@@ -633,6 +714,26 @@ mod tests {
         assert_eq!(c.num_iterations(), 2);
         assert_eq!(c.run_dir(), PathBuf::from("runs/t"));
         assert_eq!(c.env.backend, EnvBackend::Gymnasium);
+    }
+
+    #[test]
+    fn m2_variant_knobs_are_checked() {
+        let with = |extra: &str| Config::parse(&format!("{MINIMAL}{extra}")).unwrap().validate();
+        with("[selector]\ntarget_exploit_share = 0.5\n[explore]\nextrinsic_weight = 0.3\nepisodic = false\n").unwrap();
+        for (extra, key) in [
+            ("[selector]\ntarget_exploit_share = 1.0\n", "target_exploit_share"),
+            ("[selector]\ntarget_exploit_share = 0.0\n", "target_exploit_share"),
+            ("[explore]\nextrinsic_weight = -1.0\n", "extrinsic_weight"),
+            ("[explore]\nextrinsic_weight = nan\n", "extrinsic_weight"),
+        ] {
+            let e = with(extra).unwrap_err();
+            assert!(format!("{e:#}").contains(key), "{extra}: {e:#}");
+        }
+        let d = Config::parse(MINIMAL).unwrap();
+        assert_eq!(
+            (d.selector.target_exploit_share, d.explore.extrinsic_weight, d.explore.episodic),
+            (None, 0.0, true)
+        );
     }
 
     #[test]

@@ -120,6 +120,7 @@ def path_name(key: str) -> str:
         "fig1": "Fig. 1 (exploit share)",
         "fig5": "Fig. 5 (πi and πe on a state grid)",
         "table1": "Table I (success rate)",
+        "visits": "where training went (visits.jsonl)",
     }[key]
 
 

@@ -374,10 +374,76 @@ def table1_success(groups: list, out: Path):
     return _save(plt, fig, out / "table1_success_rate.png"), None
 
 
+VISIT_AXES = {"valex/Roundabout": ("ego x (m, east)", "ego y (m, south)", 100.0)}
+
+
+def _visit_axes(env_id: str, dims: list) -> tuple:
+    """Axis names and the scale back to the env's units: the roundabouts' first two observation
+    numbers are the ego's position in metres / 100."""
+    for prefix, (x, y, scale) in VISIT_AXES.items():
+        if env_id.startswith(prefix) and list(dims) == [0, 1]:
+            return x, y, scale
+    return f"observation[{dims[0]}]", f"observation[{dims[1]}]", 1.0
+
+
+def fig_visits(groups: list, out: Path, max_rows: int = 8):
+    """Where training went (visits.jsonl, `[visits]`): per run, the steps' cells in the first and
+    the last quarter of training (log counts), and over all of training the mean intrinsic reward
+    and the share of steps πe took per cell (M2/M3)."""
+    runs = [r for g in groups for r in g.runs if (r.path / "visits.jsonl").is_file()]
+    if not runs:
+        return None, "no run with visits.jsonl (set [visits] in its config)"
+    runs = sorted(runs, key=lambda r: (r.env_id, r.method, r.variant, r.seed))[:max_rows]
+    plt = _plt()
+    fig, axes = plt.subplots(len(runs), 4, figsize=(15, 3.4 * len(runs) + 0.6), squeeze=False)
+    for row, run in zip(axes, runs):
+        lines = [json.loads(x) for x in (run.path / "visits.jsonl").read_text().splitlines() if x.strip()]
+        if not lines:
+            continue
+        bins, low, high = lines[0]["bins"], lines[0]["low"], lines[0]["high"]
+        xname, yname, scale = _visit_axes(run.env_id, lines[0]["dims"])
+        ext = [low[0] * scale, high[0] * scale, high[1] * scale, low[1] * scale]  # y down: the env's south
+        cube = lambda key: np.array(  # noqa: E731
+            [[np.nan if v is None else v for v in ln.get(key) or [np.nan] * len(ln["counts"])] for ln in lines], float
+        ).reshape(len(lines), *bins)
+        counts = cube("counts")
+        q = max(1, len(lines) // 4)
+        panels = [
+            (np.log10(1 + counts[:q].sum(0)), f"steps, first {q} windows (log10 1+n)", "magma"),
+            (np.log10(1 + counts[-q:].sum(0)), f"steps, last {q} windows (log10 1+n)", "magma"),
+        ]
+        total = counts.sum(0)
+        for key, title, cmap in (
+            ("intrinsic_mean", "mean raw intrinsic reward", "viridis"),
+            ("explore_share", "share of steps πe took", "coolwarm"),
+        ):
+            vals = cube(key)
+            if np.isnan(vals).all():
+                panels.append((None, f"{title}: M1 has none", None))
+                continue
+            w = np.where(np.isnan(vals), 0.0, vals * counts).sum(0)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                panels.append((np.where(total > 0, w / total, np.nan), f"{title}, all of training", cmap))
+        for c, (ax, (img, title, cmap)) in enumerate(zip(row, panels)):
+            ax.set_title(title, fontsize=9)
+            if img is None:
+                ax.axis("off")
+                continue
+            im = ax.imshow(img.T, extent=ext, origin="upper", aspect="equal", cmap=cmap, interpolation="nearest")
+            fig.colorbar(im, ax=ax, fraction=0.046)
+            ax.set_xlabel(xname, fontsize=8)
+            ax.tick_params(labelsize=7)
+            if c == 0:
+                ax.set_ylabel(f"{run.name}\n{yname}", fontsize=8)
+    _suptitle(fig, "Where training went: the cells of the steps trained on (visits.jsonl), per run")
+    return _save(plt, fig, out / "visits.png"), None
+
+
 FIGURES = {
     "fig4": fig4_mujoco,
     "eval_other": fig_eval_other,
     "fig1": fig1_exploit_share,
     "fig5": fig5_policies,
     "table1": table1_success,
+    "visits": fig_visits,
 }

@@ -27,7 +27,7 @@ use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 use valex_protocol::Method;
 
-use crate::config::{Config, PolicyData};
+use crate::config::{Config, ExploreConfig, PolicyData};
 use crate::method::demos::Demos;
 use crate::method::gail::{Gail, Pairs};
 use crate::method::icm::{Icm, IcmBatch};
@@ -74,8 +74,13 @@ pub struct Algo {
     pub(super) extrinsic_scalers: Scalers,
     pub(super) intrinsic_scalers: Scalers,
     pub(super) gail_scalers: Scalers,
+    /// λ the next weights ship: fixed, or adapted after every update (`target_exploit_share`).
     pub(super) lambda: f32,
+    pub(super) target_exploit_share: Option<f64>,
+    pub(super) explore_cfg: ExploreConfig,
     pub(super) policy_data: PolicyData,
+    /// r_i of the last update's steps, before scaling (for `[visits]`).
+    pub(super) last_intrinsic: Option<Vec<f32>>,
     pub(super) env_weight: f32,
     pub(super) gail_weight: f32,
     pub(super) normalize_reward: bool,
@@ -145,7 +150,10 @@ impl Algo {
             gail_weight: cfg.reward.gail_weight,
             normalize_reward: cfg.reward.normalize,
             lambda: cfg.selector.lambda,
+            target_exploit_share: cfg.selector.target_exploit_share,
+            explore_cfg: cfg.explore.clone(),
             policy_data: cfg.selector.policy_data,
+            last_intrinsic: None,
         })
     }
 
@@ -160,6 +168,11 @@ impl Algo {
     /// λ of the Policy Selector.
     pub fn lambda(&self) -> f32 {
         self.lambda
+    }
+
+    /// r_i of the last update's steps, before scaling (M2, M3).
+    pub fn last_intrinsic(&self) -> Option<&[f32]> {
+        self.last_intrinsic.as_deref()
     }
 
     /// The observation statistics the actors normalise with.
@@ -197,6 +210,7 @@ impl Algo {
         };
         let actions = unit_actions(&batch.actions, &self.spaces);
         let intrinsic = self.train_icm(&obs, &next_obs, &actions, &mut stats, &mut stages)?;
+        self.last_intrinsic.clone_from(&intrinsic);
         let imitation = self.train_gail(&obs, &actions, &mut stats, &mut stages)?;
         let (extrinsic, intrinsic) = self.reward_streams(batch, imitation, intrinsic, &mut stats)?;
         stages.done("rewards");
@@ -210,6 +224,13 @@ impl Algo {
         self.train_policies(batch, &streams, progress, &mut stats, &mut stages)?;
         self.obs_norm.update(&batch.obs)?;
         stages.done("obs_stats");
+        if let Some(share) = self.target_exploit_share {
+            if let Some(lambda) = self.adapt_lambda(batch, share)? {
+                self.lambda = lambda;
+                stats.lambda_next = Some(lambda as f64);
+            }
+            stages.done("lambda");
+        }
         stats.timings = stages.0;
         Ok(stats)
     }
@@ -284,7 +305,8 @@ impl Algo {
         Ok((extrinsic, intrinsic))
     }
 
-    /// PPO on πi from r_x and, for M2/M3, beside it on a second thread PPO on πe from r_i.
+    /// PPO on πi from r_x and, for M2/M3, beside it on a second thread PPO on πe from r_i
+    /// (its advantage plus β times πi's extrinsic one when `explore.extrinsic_weight` = β > 0).
     fn train_policies(
         &mut self,
         batch: &Batch,
@@ -297,19 +319,22 @@ impl Algo {
         let lr = if cfg.anneal_lr { ((1.0 - progress) * cfg.learning_rate as f64) as f32 } else { cfg.learning_rate };
         stats.learning_rate = lr;
         let own = self.policy_data == PolicyData::Own;
+        let x = targets(&mut self.exploit, s.obs, s.next_obs, s.extrinsic, batch, true).context("GAE of πi")?;
         let exploit = &mut self.exploit;
-        let mut train_exploit = || {
-            train_policy(exploit, s.obs, s.next_obs, s.extrinsic, batch, own.then_some(EXPLOIT), lr)
-                .context("PPO update of πi")
-        };
+        let mut train_exploit =
+            || train_policy(exploit, s.obs, &x, batch, own.then_some(EXPLOIT), lr).context("PPO update of πi");
         match (self.explore.as_mut(), s.intrinsic) {
             (Some(pe), Some(r)) => {
+                let mut e = targets(pe, s.obs, s.next_obs, r, batch, self.explore_cfg.episodic).context("GAE of πe")?;
+                let beta = self.explore_cfg.extrinsic_weight;
+                if beta > 0.0 {
+                    e.advantages.iter_mut().zip(&x.advantages).for_each(|(a, ax)| *a += beta * ax);
+                }
                 // πi and πe learn from the same read-only batch into disjoint models: one thread
                 // each. In sync mode the actors wait for the weights, so both cores are free.
                 let (pi, pe) = std::thread::scope(|scope| {
                     let other = scope.spawn(|| {
-                        train_policy(pe, s.obs, s.next_obs, r, batch, own.then_some(EXPLORE), lr)
-                            .context("PPO update of πe")
+                        train_policy(pe, s.obs, &e, batch, own.then_some(EXPLORE), lr).context("PPO update of πe")
                     });
                     (train_exploit(), other.join())
                 });
@@ -323,6 +348,18 @@ impl Algo {
             }
         }
         Ok(())
+    }
+
+    /// Adaptive λ: the (1 − share)-quantile of D over the batch's states, normalised with the
+    /// statistics the next weights ship, under the updated policies.
+    fn adapt_lambda(&self, batch: &Batch, share: f64) -> Result<Option<f32>> {
+        let Some(pe) = &self.explore else { return Ok(None) };
+        let n = batch.len();
+        let mut obs = vec![0f32; n * self.spaces.obs_dim];
+        self.obs_norm.normalize(&batch.obs, &mut obs)?;
+        let mut d = selector::divergences(&self.exploit.ac, &pe.ac, &obs, n, &mut MlpWork::default())?;
+        d.sort_by(f64::total_cmp);
+        Ok(Some(d[((n - 1) as f64 * (1.0 - share)).round() as usize] as f32))
     }
 
     /// Share of the steps made by version `version` (whose policies the learner still holds)
@@ -362,30 +399,43 @@ fn unit_actions(actions: &[f32], spaces: &Spaces) -> Vec<f32> {
         .collect()
 }
 
-/// V(s), V(s'), GAE per chunk, then PPO on all rows or on the rows `only` chose.
-fn train_policy(
+/// What one policy's PPO step learns toward: V(s) and, from GAE per chunk, advantages and
+/// value targets.
+struct Targets {
+    values: Vec<f32>,
+    advantages: Vec<f32>,
+    returns: Vec<f32>,
+}
+
+/// V(s), V(s'), GAE per chunk. `episodic = false` treats every termination as a time limit
+/// (bootstrap from V(s'), the trace still cut), for πe's non-episodic intrinsic returns.
+fn targets(
     learner: &mut PpoLearner,
     obs: &[f32],
     next_obs: &[f32],
     rewards: &[f32],
     batch: &Batch,
-    only: Option<u8>,
-    lr: f32,
-) -> Result<PolicyStats> {
+    episodic: bool,
+) -> Result<Targets> {
     let n = batch.len();
     let values = learner.values(obs, n)?;
     let next_values = learner.values(next_obs, n)?;
     let (gamma, lam) = (learner.cfg.gamma, learner.cfg.gae_lambda);
-    let mut advantages = Vec::with_capacity(n);
-    let mut returns = Vec::with_capacity(n);
+    let (mut advantages, mut returns) = (Vec::with_capacity(n), Vec::with_capacity(n));
     for s in &batch.segments {
         let r = s.start..s.start + s.t * s.k;
+        let (terminated, truncated) = if episodic {
+            (batch.terminated[r.clone()].to_vec(), batch.truncated[r.clone()].to_vec())
+        } else {
+            let ends = batch.terminated[r.clone()].iter().zip(&batch.truncated[r.clone()]).map(|(a, b)| a | b);
+            (vec![0u8; r.len()], ends.collect())
+        };
         let (adv, ret) = gae(
             &rewards[r.clone()],
             &values[r.clone()],
-            &next_values[r.clone()],
-            &batch.terminated[r.clone()],
-            &batch.truncated[r],
+            &next_values[r],
+            &terminated,
+            &truncated,
             s.t,
             s.k,
             gamma,
@@ -394,6 +444,19 @@ fn train_policy(
         advantages.extend(adv);
         returns.extend(ret);
     }
+    Ok(Targets { values, advantages, returns })
+}
+
+/// PPO toward `t` on all rows or on the rows `only` chose.
+fn train_policy(
+    learner: &mut PpoLearner,
+    obs: &[f32],
+    t: &Targets,
+    batch: &Batch,
+    only: Option<u8>,
+    lr: f32,
+) -> Result<PolicyStats> {
+    let n = batch.len();
     let (d, a) = (batch.obs_dim, batch.act_dim);
     let rows: Vec<usize> = match only {
         Some(code) => (0..n).filter(|&i| batch.selected[i] == code).collect(),
@@ -419,9 +482,9 @@ fn train_policy(
         obs: &sub_obs,
         actions: &pick(&batch.actions, a),
         behavior_logp: &pick(&batch.behavior_logp, 1),
-        advantages: &pick(&advantages, 1),
-        returns: &pick(&returns, 1),
-        old_values: &pick(&values, 1),
+        advantages: &pick(&t.advantages, 1),
+        returns: &pick(&t.returns, 1),
+        old_values: &pick(&t.values, 1),
     })?;
     let new_mu = learner.ac.policy_mean(&sub_obs, m, &mut work)?;
     let kl_to_old = (0..m)

@@ -58,6 +58,9 @@ pub struct AlgoState {
     pub icm_shuffle: Option<RngState>,
     #[serde(default)]
     pub gail_shuffle: Option<RngState>,
+    /// λ the next weights ship, when adapted (`selector.target_exploit_share`).
+    #[serde(default)]
+    pub lambda: Option<f32>,
 }
 
 /// An [`Algo`] as files: `(file name, bytes)` per component, and its non-tensor state.
@@ -95,6 +98,7 @@ impl Algo {
             explore_shuffle: self.explore.as_ref().map(|pe| RngState::of(pe.shuffle_rng())),
             icm_shuffle: self.icm.as_ref().map(|icm| RngState::of(icm.shuffle_rng())),
             gail_shuffle: self.gail.as_ref().map(|im| RngState::of(im.gail.rng())),
+            lambda: self.target_exploit_share.map(|_| self.lambda),
         };
         Ok(Saved { files, state })
     }
@@ -129,6 +133,9 @@ impl Algo {
         self.extrinsic_scalers = state.reward_scalers.clone();
         self.intrinsic_scalers = state.intrinsic_scalers.clone();
         self.gail_scalers = state.gail_scalers.clone();
+        if let (Some(lambda), Some(_)) = (state.lambda, self.target_exploit_share) {
+            self.lambda = lambda;
+        }
         Ok(())
     }
 }

@@ -40,6 +40,8 @@ pub struct UpdateStats {
     pub selector: SelectorStats,
     /// Share of version-v steps whose recorded choice differs from the learner's own.
     pub selector_mismatch: Option<f64>,
+    /// The adapted λ the next weights ship (`selector.target_exploit_share`).
+    pub lambda_next: Option<f64>,
     /// Seconds per stage, in order.
     pub timings: Vec<(&'static str, f64)>,
 }
@@ -98,6 +100,9 @@ impl UpdateStats {
             ] {
                 out.push((format!("gail/{k}"), x));
             }
+        }
+        if let Some(l) = self.lambda_next {
+            out.push(("selector/lambda".into(), l));
         }
         if let Some(m) = self.selector_mismatch {
             out.push(("selector/mismatch".into(), m));

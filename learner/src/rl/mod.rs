@@ -1,6 +1,6 @@
 //! Reinforcement-learning arithmetic on plain arrays: Gaussian policies' densities, GAE,
 //! observation and return normalisers, return scaling of reward streams, batches and episode
-//! summaries. Below the methods, above `nn`; no I/O.
+//! summaries, where training goes. Below the methods, above `nn`; no I/O.
 
 pub mod batch;
 pub mod dist;
@@ -8,3 +8,4 @@ pub mod episodes;
 pub mod gae;
 pub mod normalize;
 pub mod returns;
+pub mod visits;

@@ -1,6 +1,6 @@
 //! What each iteration reports: a row of `metrics.jsonl` (and TensorBoard), the chunks it
-//! trained on (`batches.jsonl`), a policy snapshot every `snapshots.every_iterations`, and the
-//! progress line.
+//! trained on (`batches.jsonl`), a policy snapshot every `snapshots.every_iterations`, where
+//! training went every `visits.every_iterations` (`visits.jsonl`), and the progress line.
 
 use std::io::Write;
 use std::path::Path;
@@ -14,6 +14,8 @@ use super::events::Loop;
 use super::metrics::MetricsWriter;
 use crate::method::{Algo, UpdateStats};
 use crate::net::ingest;
+use crate::rl::batch::Batch;
+use crate::rl::visits::{Steps, Visits};
 
 /// The run's clocks: wall time before this process (a resumed run's) and since it started.
 pub(super) struct Clock {
@@ -55,6 +57,7 @@ pub(super) struct Report {
     metrics: MetricsWriter,
     /// The grid of raw states snapshots are taken on, when `[snapshots]` is on.
     snapshot_states: Option<Vec<f32>>,
+    visits: Option<Visits>,
 }
 
 impl Report {
@@ -65,7 +68,30 @@ impl Report {
         } else {
             None
         };
-        Ok(Report { metrics: MetricsWriter::open(&lp.run_dir)?, snapshot_states })
+        cfg.visits.validate(algo.spaces().obs_dim)?;
+        let visits = (cfg.visits.every_iterations > 0).then(|| Visits::new(cfg.visits.clone()));
+        Ok(Report { metrics: MetricsWriter::open(&lp.run_dir)?, snapshot_states, visits })
+    }
+
+    /// Adds the batch iteration `state.iteration` trained on to the visits window; at the
+    /// window's end appends it to `visits.jsonl`.
+    pub(super) fn visits(&mut self, lp: &Loop, algo: &Algo, batch: &Batch, state: &TrainState) -> Result<()> {
+        let Some(v) = self.visits.as_mut() else { return Ok(()) };
+        let steps = Steps {
+            obs: &batch.obs,
+            obs_dim: batch.obs_dim,
+            kl: &batch.kl,
+            selected: &batch.selected,
+            intrinsic: algo.last_intrinsic(),
+        };
+        v.add(&steps);
+        let every = lp.cfg.visits.every_iterations;
+        if state.iteration % every != 0 && state.global_step < lp.cfg.run.total_steps {
+            return Ok(());
+        }
+        let stamp = json!({"iteration": state.iteration, "global_step": state.global_step});
+        let row = v.take(algo.explore_policy().is_some(), stamp);
+        append_line(&lp.run_dir.join("visits.jsonl"), &row)
     }
 
     /// Writes what iteration `state.iteration` (trained on `trained`, chunks of version `v`)
@@ -140,11 +166,14 @@ fn write_snapshot(run_dir: &Path, algo: &Algo, states: &[f32], state: &TrainStat
     v["iteration"] = json!(state.iteration);
     v["global_step"] = json!(state.global_step);
     v["policy_version"] = json!(state.version);
-    let path = run_dir.join("snapshots.jsonl");
+    append_line(&run_dir.join("snapshots.jsonl"), &v)
+}
+
+fn append_line(path: &Path, v: &Value) -> Result<()> {
     let mut f = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
-        .open(&path)
+        .open(path)
         .with_context(|| format!("opening {}", path.display()))?;
     writeln!(f, "{v}").with_context(|| format!("writing {}", path.display()))
 }

@@ -70,10 +70,12 @@ async fn run_loop(lp: &mut Loop, restored: Option<(Algo, TrainState)>) -> Result
         drop(chunks);
         let progress = state.iteration as f64 / cfg.num_iterations() as f64;
         let update_start = Instant::now();
-        let (returned, stats) = update(algo, batch, v, progress, state.iteration + 1).await?;
+        let (returned, batch, stats) = update(algo, batch, v, progress, state.iteration + 1).await?;
         algo = returned;
         let timing = Timing { collect_s, update_s: update_start.elapsed().as_secs_f64() };
         let stop_early = advance(lp, &algo, &mut state, &stats, &clock);
+        report.visits(lp, &algo, &batch, &state)?;
+        drop(batch);
         report.iteration(lp, &algo, &state, &stats, (v, trained), timing)?;
         clock.show_progress(lp, &state);
         if stop_early {
@@ -89,14 +91,20 @@ async fn run_loop(lp: &mut Loop, restored: Option<(Algo, TrainState)>) -> Result
 }
 
 /// The update on a blocking thread (it takes the cores while the async side keeps serving).
-async fn update(mut algo: Algo, batch: Batch, v: u64, progress: f64, iteration: u64) -> Result<(Algo, UpdateStats)> {
-    let (algo, stats) = tokio::task::spawn_blocking(move || {
+async fn update(
+    mut algo: Algo,
+    batch: Batch,
+    v: u64,
+    progress: f64,
+    iteration: u64,
+) -> Result<(Algo, Batch, UpdateStats)> {
+    let (algo, batch, stats) = tokio::task::spawn_blocking(move || {
         let stats = algo.update(&batch, v, progress);
-        (algo, stats)
+        (algo, batch, stats)
     })
     .await
     .context("update thread panicked")?;
-    Ok((algo, stats.with_context(|| format!("update of iteration {iteration}"))?))
+    Ok((algo, batch, stats.with_context(|| format!("update of iteration {iteration}"))?))
 }
 
 /// Counts the iteration; returns whether the selector's stop rule has fired: the exploit share

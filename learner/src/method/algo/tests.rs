@@ -198,3 +198,65 @@ fn own_policy_data_trains_each_policy_on_its_own_steps() {
     let all = Algo::new(&config(), spaces()).unwrap().update(&b, 0, 0.0).unwrap();
     assert_eq!((all.exploit.samples, all.explore.unwrap().samples), (b.len(), b.len()));
 }
+
+#[test]
+fn adaptive_lambda_targets_the_exploit_share_and_survives_a_checkpoint() {
+    use crate::method::selector::{choose, divergences};
+    let mut cfg = config();
+    cfg.selector.target_exploit_share = Some(0.3);
+    let mut a = Algo::new(&cfg, spaces()).unwrap();
+    let b = batch(0, 3);
+    let s = a.update(&b, 0, 0.0).unwrap();
+    let lambda = a.lambda();
+    assert_eq!(s.lambda_next, Some(lambda as f64));
+    assert_ne!(lambda, cfg.selector.lambda);
+    // Under the updated policies and the statistics the next weights ship, D > λ on ~30 % of
+    // the batch's states (the quantile's index rounds, λ rounds to f32).
+    let mut obs = vec![0f32; b.len() * D];
+    a.obs_norm.normalize(&b.obs, &mut obs).unwrap();
+    let pe = &a.explore.as_ref().unwrap().ac;
+    let d = divergences(&a.exploit.ac, pe, &obs, b.len(), &mut MlpWork::default()).unwrap();
+    let share = d.iter().filter(|&&x| choose(x, lambda) == EXPLOIT).count() as f64 / b.len() as f64;
+    assert!((share - 0.3).abs() <= 1.5 / b.len() as f64, "exploit share {share} at λ = {lambda}");
+    assert_eq!(round_trip(&a, &cfg).unwrap().lambda(), lambda, "λ is in the checkpoint");
+    // Without a target, λ stays the configured one and is not reported.
+    let mut fixed = Algo::new(&config(), spaces()).unwrap();
+    assert_eq!(fixed.update(&b, 0, 0.0).unwrap().lambda_next, None);
+    assert_eq!(fixed.lambda(), config().selector.lambda);
+}
+
+#[test]
+fn non_episodic_targets_treat_terminations_as_time_limits() {
+    let mut a = Algo::new(&config(), spaces()).unwrap();
+    let b = batch(0, 3);
+    let mut as_limits = b.clone();
+    for i in 0..b.len() {
+        as_limits.truncated[i] |= as_limits.terminated[i];
+        as_limits.terminated[i] = 0;
+    }
+    let t = |a: &mut Algo, b: &Batch, episodic: bool| {
+        targets(&mut a.exploit, &b.obs, &b.next_obs, &b.rewards, b, episodic).unwrap().advantages
+    };
+    let non = t(&mut a, &b, false);
+    assert_eq!(non, t(&mut a, &as_limits, true));
+    assert_ne!(non, t(&mut a, &b, true), "the batch has a termination");
+}
+
+#[test]
+fn extrinsic_weight_moves_only_pi_e_and_zero_is_the_paper() {
+    let b = batch(0, 3);
+    let updated = |cfg: Config| {
+        let mut a = Algo::new(&cfg, spaces()).unwrap();
+        a.update(&b, 0, 0.0).unwrap();
+        a
+    };
+    let paper = updated(config());
+    let mut c = config();
+    c.explore.extrinsic_weight = 0.5;
+    let mixed = updated(c);
+    assert_eq!(mixed.exploit.ac, paper.exploit.ac, "πi does not see β");
+    assert_ne!(mixed.explore.as_ref().unwrap().ac, paper.explore.as_ref().unwrap().ac);
+    let mut c = config();
+    c.explore.episodic = false;
+    assert_ne!(updated(c).explore.as_ref().unwrap().ac, paper.explore.as_ref().unwrap().ac);
+}

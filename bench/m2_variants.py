@@ -1,0 +1,130 @@
+"""Issue 16's figures from the run folders of a suite whose experiments are named <task>.<method>
+(configs/suites/m2-screen.toml): per task and method the per-seed figure, its interquartile mean
+and 95 % bootstrap CI over seeds, and the task's own measures.
+
+    .venv/bin/python bench/m2_variants.py runs/experiments/m2-screen [--recommended NAME]
+
+The figure of a run:
+- roundabout_*: the final success rate (eval.json: deterministic trials of πi); beside it
+  `success_rate` (mean over seeds), and per seed the best training success rate (share of the
+  last 100 training episodes, behaviour policy) and `steps_to_train_success_0.9`;
+- mcc_*: the final evaluation's mean return; `solved` counts seeds whose final evaluation reached
+  the flag in every episode (min return > 0), `median_steps_to_goal` is the median over seeds of
+  the first periodic evaluation where every episode reached the flag (a seed that never did
+  counts as never, so the median is null when half the seeds never did);
+- any other task (MuJoCo): the final evaluation's mean return.
+A folder without eval.json is an unfinished run: listed, left out of the figures. The results
+file is merged: tasks and methods it has that the folder lacks are kept.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+import statistics
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import ROOT, write_result  # noqa: E402
+
+from valex.report.stats import iqm, stratified_bootstrap_ci  # noqa: E402
+
+RUN = re.compile(r"^(?P<task>[A-Za-z0-9_-]+)\.(?P<method>[A-Za-z0-9_]+)-m[123]-s(?P<seed>\d+)$")
+
+
+def rows(run: Path) -> list:
+    path = run / "metrics.jsonl"
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
+
+
+def one_run(run: Path, task: str) -> dict | None:
+    """The figures of one finished run, or None."""
+    try:
+        final = json.loads((run / "eval.json").read_text())
+    except (OSError, ValueError):
+        return None
+    metrics = rows(run)
+    out = {"steps": int(final["global_step"]), "return": float(final["mean"])}
+    if task.startswith("roundabout"):
+        train = [(r["global_step"], r["charts/success_rate"]) for r in metrics if "charts/success_rate" in r]
+        out["figure"] = out["success_rate"] = float(final["success_rate"])
+        out["max_train_success_rate"] = max((x for _, x in train), default=None)
+        out["steps_to_train_success_0.9"] = next((s for s, x in train if x >= 0.9), None)
+    elif task.startswith("mcc"):
+        out["figure"] = out["return"]
+        out["final_min"] = min(final["returns"])
+        out["steps_to_goal"] = next(
+            (r["eval/global_step"] for r in metrics if "eval/return_min" in r and r["eval/return_min"] > 0), None
+        )
+    else:
+        out["figure"] = out["return"]
+    shares = [r["selector/exploit_share"] for r in metrics if "selector/exploit_share" in r]
+    if shares and any("icm/forward_loss" in r for r in metrics):
+        out["exploit_share_mean"] = round(statistics.mean(shares), 3)
+    return out
+
+
+def summarise(task: str, runs: dict) -> dict:
+    """`runs`: seed → figures of one run."""
+    per_seed = {str(s): r["figure"] for s, r in sorted(runs.items())}
+    values = list(per_seed.values())
+    lo, hi = stratified_bootstrap_ci({task: values})
+    out = {
+        "per_seed": per_seed,
+        "iqm": iqm(values),
+        "ci95": [lo, hi],
+        "steps": min(r["steps"] for r in runs.values()),
+        "runs": {str(s): r for s, r in sorted(runs.items())},
+    }
+    if task.startswith("roundabout"):
+        out["success_rate"] = statistics.mean(values)
+    if task.startswith("mcc"):
+        out["solved"] = sum(r["final_min"] > 0 for r in runs.values())
+        firsts = sorted(math.inf if r["steps_to_goal"] is None else r["steps_to_goal"] for r in runs.values())
+        med = statistics.median(firsts)
+        out["median_steps_to_goal"] = None if math.isinf(med) else med
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("folder", type=Path, help="a suite's run folder, e.g. runs/experiments/m2-screen")
+    ap.add_argument("--recommended", help="the variant the presets recommend (figures.recommended)")
+    ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "m2-variants.json")
+    a = ap.parse_args()
+    if not a.folder.is_dir():
+        sys.exit(f"error: {a.folder} is not a folder of runs")
+    found, unfinished = {}, []
+    for run in sorted(p for p in a.folder.iterdir() if p.is_dir()):
+        m = RUN.match(run.name)
+        if not m:
+            continue
+        r = one_run(run, m["task"])
+        if r is None:
+            unfinished.append(run.name)
+            continue
+        found.setdefault(m["task"], {}).setdefault(m["method"], {})[int(m["seed"])] = r
+    old = json.loads(a.out.read_text()).get("figures", {}) if a.out.exists() else {}
+    figures = {k: v for k, v in old.items() if k not in ("recommended", "unfinished")}
+    for task, methods in found.items():
+        for method, runs in methods.items():
+            figures.setdefault(task, {})[method] = summarise(task, runs)
+    figures["recommended"] = a.recommended or old.get("recommended")
+    figures["unfinished"] = unfinished
+    write_result(
+        "m2-variants",
+        figures,
+        f"From {a.folder}: experiments named <task>.<method> (configs/suites/m2-screen.toml). per_seed = final "
+        "success rate (roundabouts, deterministic πi) or final mean eval return (others); iqm = interquartile mean "
+        "over seeds; ci95 = 95 % percentile bootstrap over seeds (2000 replicates, seeded); mcc solved = seeds whose "
+        "final evaluation reached the flag in every episode, median_steps_to_goal = median first periodic "
+        "evaluation with every episode at the flag. m2_paper = today's M2 presets.",
+        path=a.out,
+    )
+
+
+if __name__ == "__main__":
+    main()
