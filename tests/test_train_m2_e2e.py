@@ -100,3 +100,30 @@ def test_m1_export_has_no_exploration_policy(tmp_path):
         ExportedPolicy(d, "explore")
     with pytest.raises(ValueError, match="choose one of"):
         ExportedPolicy(d, "both")
+
+
+def test_m2_variants_adapt_lambda_and_record_where_training_went(learner_bin, tmp_path):
+    """Issue 16's switches end to end: adaptive λ holds the exploit share near its target, πe on
+    A_i + β·A_x with non-episodic intrinsic returns trains, and [visits] writes its windows."""
+    sets = {
+        "selector.target_exploit_share": "0.5",
+        "explore.episodic": "false",
+        "explore.extrinsic_weight": "1.0",
+        "visits.every_iterations": "4",
+        "visits.low": "[-1.2, -0.07]",
+        "visits.high": "[0.6, 0.07]",
+        "visits.bins": "[18, 14]",
+    }
+    train(learner_bin, CFG, tmp_path / "run", *[x for k, v in sets.items() for x in ("--set", f"{k}={v}")])
+    rows = metrics(tmp_path / "run")
+    lambdas = [x["selector/lambda"] for x in rows]
+    assert len(set(lambdas)) == len(rows) and min(lambdas) > 0, lambdas
+    # Iteration 1 runs on the configured λ; from then on each batch exploits about half its steps.
+    shares = [x["selector/exploit_share"] for x in rows[1:]]
+    assert 0.3 <= float(np.mean(shares)) <= 0.7, shares
+    lines = [json.loads(line) for line in (tmp_path / "run" / "visits.jsonl").read_text().splitlines()]
+    assert [v["iteration"] for v in lines] == [4, 8]
+    for v in lines:
+        assert len(v["counts"]) == 18 * 14 and sum(v["counts"]) + v["outside"] == 4 * 1024
+        seen = [i for i, n in enumerate(v["counts"]) if n > 0]
+        assert all(v["intrinsic_mean"][i] is not None and 0 <= v["explore_share"][i] <= 1 for i in seen)
