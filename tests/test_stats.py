@@ -39,3 +39,19 @@ def test_stratified_resampling_keeps_each_tasks_share_of_runs():
     scores = {"low": [0.0, 0.0, 0.0], "high": [100.0, 100.0, 100.0]}
     lo, hi = stratified_bootstrap_ci(scores, statistic=np.mean, reps=500)
     assert (lo, hi) == (50.0, 50.0)
+
+
+def test_iqm_band_is_the_iqm_per_point_inside_its_interval():
+    from valex.report.stats import iqm_band, seed_curves
+
+    rng = np.random.default_rng(1)
+    ys = rng.normal(size=(8, 5)) + np.arange(5)
+    mid, lo, hi = iqm_band(ys)
+    assert np.allclose(mid, [iqm(ys[:, j]) for j in range(5)])
+    assert np.all(lo <= mid) and np.all(mid <= hi) and np.all(hi - lo > 0)
+    # One seed: no spread to resample.
+    one, lo1, hi1 = iqm_band(ys[:1])
+    assert np.allclose(one, ys[0]) and np.allclose(lo1, hi1)
+    grid, stacked = seed_curves([([0, 2, 4], [0.0, 2.0, 4.0]), ([1, 2, 3, 5], [1.0, 1.0, 1.0, 1.0])])
+    assert grid.tolist() == [1, 2, 3, 4] and stacked.shape == (2, 4)
+    assert stacked[0].tolist() == [1.0, 2.0, 3.0, 4.0]

@@ -58,23 +58,25 @@ def _style(groups: list) -> dict:
 
 
 def _curve_panel(ax, groups: list, curve, smooth_window=None, label=None) -> bool:
-    """Mean ± std over seeds of ``curve(run) -> (steps, values)`` for each group; False if nothing drawn."""
+    """IQM over seeds of ``curve(run) -> (steps, values)`` with its 95 % bootstrap CI as a band,
+    for each group; False if nothing drawn."""
     drawn = False
     style = _style(groups)
     for g in groups:
         curves = [curve(r) for r in g.runs]
         if smooth_window:
             curves = [(s, stats.smooth(v, smooth_window)) for s, v in curves]
-        agg = stats.across_seeds(curves)
-        if agg is None:
+        got = stats.seed_curves(curves)
+        if got is None:
             continue
-        x, m, sd, n = agg
+        x, ys = got
+        mid, lo, hi = stats.iqm_band(ys)
+        n = len(ys)
         color, ls = style[id(g)]
-        ax.plot(
-            x, m, color=color, ls=ls, lw=1.6, label=f"{label(g) if label else g.label}, {n} seed{'s' if n != 1 else ''}"
-        )
+        name = label(g) if label else g.label
+        ax.plot(x, mid, color=color, ls=ls, lw=1.6, label=f"{name}, {n} seed{'s' if n != 1 else ''}")
         if n > 1:
-            ax.fill_between(x, m - sd, m + sd, color=color, alpha=0.18, lw=0)
+            ax.fill_between(x, lo, hi, color=color, alpha=0.18, lw=0)
         drawn = True
     return drawn
 
@@ -147,7 +149,7 @@ def fig4_mujoco(groups: list, out: Path):
     p = _eval_figure(
         mj,
         out / "fig4_mujoco_eval_return.png",
-        "Fig. 4 analog: evaluation return of πi vs environment steps (mean ± std over seeds)",
+        "Fig. 4 analog: evaluation return of πi vs environment steps (IQM over seeds, band: 95 % bootstrap CI)",
     )
     return (p, None) if p else (None, "MuJoCo runs have no evaluation yet")
 
@@ -158,7 +160,9 @@ def fig_eval_other(groups: list, out: Path):
     if not other:
         return None, "no runs outside MuJoCo"
     p = _eval_figure(
-        other, out / "eval_return_other.png", "Evaluation return of πi vs environment steps (mean ± std over seeds)"
+        other,
+        out / "eval_return_other.png",
+        "Evaluation return of πi vs environment steps (IQM over seeds, band: 95 % bootstrap CI)",
     )
     return (p, None) if p else (None, "those runs have no evaluation yet")
 
@@ -188,8 +192,8 @@ def fig1_exploit_share(groups: list, out: Path):
         ax.legend(fontsize=8, loc="best")
     _suptitle(
         fig,
-        "Fig. 1 analog: share of steps the Policy Selector gave to πi (KL(πi‖πe) > λ), mean ± std over "
-        f"seeds, moving average over {window} iteration{'s' if window != 1 else ''}",
+        "Fig. 1 analog: share of steps the Policy Selector gave to πi (KL(πi‖πe) > λ), IQM over seeds "
+        f"(band: 95 % bootstrap CI), moving average over {window} iteration{'s' if window != 1 else ''}",
         10,
     )
     return _save(plt, fig, out / "fig1_exploit_share.png"), None

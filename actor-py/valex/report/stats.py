@@ -31,10 +31,20 @@ def smooth(values, window: int) -> np.ndarray:
 
 
 def across_seeds(curves: list) -> Optional[tuple]:
-    """``(steps, mean, std, n)`` of several ``(steps, values)`` curves on the steps they share:
-    the union of their steps between the latest first step and the earliest last one, each curve
-    linearly interpolated there (seeds of one config evaluate at the same steps, so nothing is
-    interpolated then). None when no curve has a point."""
+    """``(steps, mean, std, n)`` of several ``(steps, values)`` curves on :func:`seed_curves`'
+    grid; None when no curve has a point."""
+    got = seed_curves(curves)
+    if got is None:
+        return None
+    grid, ys = got
+    return grid, ys.mean(0), ys.std(0), len(ys)
+
+
+def seed_curves(curves: list) -> Optional[tuple]:
+    """``(steps, ys (seeds, points))``: several ``(steps, values)`` curves on the steps they
+    share, the union of their steps between the latest first step and the earliest last one,
+    each curve linearly interpolated there (seeds of one config evaluate at the same steps, so
+    nothing is interpolated then). None when no curve has a point."""
     curves = [(np.asarray(s, float), np.asarray(v, float)) for s, v in curves if len(s)]
     if not curves:
         return None
@@ -42,8 +52,22 @@ def across_seeds(curves: list) -> Optional[tuple]:
     grid = np.unique(np.concatenate([s[(s >= lo) & (s <= hi)] for s, _ in curves]))
     if grid.size == 0:
         grid = np.array([hi])
-    ys = np.stack([np.interp(grid, s, v) for s, v in curves])
-    return grid, ys.mean(0), ys.std(0), len(curves)
+    return grid, np.stack([np.interp(grid, s, v) for s, v in curves])
+
+
+def iqm_band(ys, reps: int = 2000, confidence: float = 0.95, seed: int = 0) -> tuple:
+    """Per column of ``ys (seeds, points)``: the IQM over seeds and its percentile-bootstrap CI
+    (seeds resampled with replacement, the same draws for every point, so a band is a band of
+    curves). Seeded, as :func:`stratified_bootstrap_ci`."""
+    ys = np.asarray(ys, float)
+    n = ys.shape[0]
+    cut = int(0.25 * n)
+    trimmed = lambda a: np.sort(a, axis=-2)[..., cut : n - cut, :].mean(-2)  # noqa: E731
+    idx = np.random.default_rng(seed).integers(0, n, (reps, n))
+    boot = trimmed(ys[idx])
+    tail = 100 * (1 - confidence) / 2
+    lo, hi = np.percentile(boot, [tail, 100 - tail], axis=0)
+    return trimmed(ys), lo, hi
 
 
 def first_reaching(steps, values, threshold: float) -> Optional[int]:
