@@ -78,9 +78,9 @@ pub fn trained_chunks(chunks: &[Rollout]) -> Vec<Value> {
         .collect()
 }
 
-/// On resume: drops the rows of `file` (`metrics.jsonl`, `batches.jsonl`, `snapshots.jsonl`) written after the
-/// checkpoint being resumed from, so the file holds each iteration once. Written to a
-/// temporary file and renamed.
+/// On resume: drops the rows of `file` (`metrics.jsonl`, `batches.jsonl`, `snapshots.jsonl`,
+/// `visits.jsonl`) written after the checkpoint being resumed from, so the file holds each
+/// iteration once. Written to a temporary file and renamed.
 pub fn truncate_after(run_dir: &Path, file: &str, iteration: u64) -> Result<()> {
     let path = run_dir.join(file);
     let Ok(text) = std::fs::read_to_string(&path) else { return Ok(()) };

@@ -66,7 +66,7 @@ fn restore(cfg: &Config, run_dir: &Path) -> Result<(Algo, TrainState)> {
             cfg.run.total_steps
         );
     }
-    for file in ["metrics.jsonl", "batches.jsonl", "snapshots.jsonl"] {
+    for file in ["metrics.jsonl", "batches.jsonl", "snapshots.jsonl", "visits.jsonl"] {
         metrics::truncate_after(run_dir, file, state.iteration)?;
     }
     tracing::info!(

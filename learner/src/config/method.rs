@@ -1,0 +1,257 @@
+//! The algorithm's hyperparameters: PPO, the reward streams, the selector, πe's objective, the
+//! ICM and the discriminator (`[ppo]`, `[reward]`, `[selector]`, `[explore]`, `[icm]`, `[gail]`).
+//! The selector's and πe's range checks are here, the others in [`super::Config::validate`].
+
+use anyhow::{bail, Result};
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RewardConfig {
+    /// w_env: weight of the environment reward in πi's stream.
+    pub env_weight: f32,
+    /// w_gail: weight of the (scaled) GAIL reward in πi's stream (M3).
+    pub gail_weight: f32,
+    /// Scale each stream by the running std of its discounted return, clip ±10 (NormalizeReward).
+    pub normalize: bool,
+}
+
+impl Default for RewardConfig {
+    fn default() -> Self {
+        RewardConfig { env_weight: 1.0, gail_weight: 1.0, normalize: true }
+    }
+}
+
+/// Which steps each policy's PPO update learns from (M2, M3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PolicyData {
+    /// Every step, weighted by π_new(a|s) / exp(behaviour log-prob), dual-clipped.
+    All,
+    /// Only the steps the policy itself chose (ablation).
+    Own,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SelectorConfig {
+    /// λ: exploit when KL(πi ‖ πe) > λ (M2, M3). D sums over action dimensions and grows as
+    /// the policies' σ shrink; on MountainCarContinuous (one dimension) λ = 0.5 was never
+    /// reached and 0.1 explored too much, 0.01 worked.
+    pub lambda: f32,
+    /// Adaptive λ (off when absent): after every update, λ becomes the (1 − share)-quantile of
+    /// D over the batch's states under the updated policies, so the next batch exploits on
+    /// about this share of its steps whatever scale D has. `lambda` is then only the first
+    /// batch's λ. A fixed λ is fragile: once σ shrinks, D > λ everywhere and πe never acts again.
+    pub target_exploit_share: Option<f64>,
+    pub policy_data: PolicyData,
+    /// Algorithm 1's stop: end training once the exploit share has stayed at least this for
+    /// `stop_iterations` iterations in a row (off when absent).
+    pub stop_exploit_share: Option<f64>,
+    pub stop_iterations: u64,
+}
+
+impl Default for SelectorConfig {
+    fn default() -> Self {
+        SelectorConfig {
+            lambda: 0.01,
+            target_exploit_share: None,
+            policy_data: PolicyData::All,
+            stop_exploit_share: None,
+            stop_iterations: 10,
+        }
+    }
+}
+
+impl SelectorConfig {
+    pub fn validate(&self) -> Result<()> {
+        if !self.lambda.is_finite() || self.lambda < 0.0 {
+            bail!("selector.lambda must be a non-negative number");
+        }
+        if let Some(x) = self.target_exploit_share {
+            if !(x > 0.0 && x < 1.0) {
+                bail!("selector.target_exploit_share must lie strictly between 0 and 1, not {x}");
+            }
+        }
+        if let Some(x) = self.stop_exploit_share {
+            if !(0.0..=1.0).contains(&x) || self.stop_iterations == 0 {
+                bail!("selector.stop_exploit_share must lie in [0, 1] and selector.stop_iterations be at least 1");
+            }
+        }
+        Ok(())
+    }
+}
+
+/// πe's objective beyond the paper's (which is r_i alone, episodic): the defaults are the paper's.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ExploreConfig {
+    /// β in πe's advantage A_i + β·A_x, A_x being πi's extrinsic advantage (from Vi): πe keeps
+    /// a value head per stream and mixes advantages, not rewards (Burda et al. 2019, RND §2.3).
+    pub extrinsic_weight: f32,
+    /// false: πe's intrinsic returns run through episode ends (a termination bootstraps from
+    /// V_e(s') as a time limit does), so curiosity is not cut short by reaching the goal or by a
+    /// crash (RND's non-episodic intrinsic return). true: the paper's episodic returns.
+    pub episodic: bool,
+}
+
+impl Default for ExploreConfig {
+    fn default() -> Self {
+        ExploreConfig { extrinsic_weight: 0.0, episodic: true }
+    }
+}
+
+impl ExploreConfig {
+    pub fn validate(&self) -> Result<()> {
+        let b = self.extrinsic_weight;
+        if !(b.is_finite() && b >= 0.0) {
+            bail!("explore.extrinsic_weight must be a non-negative number, not {b}");
+        }
+        Ok(())
+    }
+}
+
+/// PPO hyperparameters; defaults are CleanRL `ppo_continuous_action.py`.
+///
+/// Minibatching follows CleanRL: `num_minibatches` (32) fixes how many minibatches an epoch
+/// has, and the minibatch size is `batch / num_minibatches` (64 for CleanRL's 1 env × 2048
+/// steps). The runner owns the rollout size and the LR schedule
+/// (`lr = (1 − (iteration − 1)/num_iterations) · learning_rate` when `anneal_lr`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PpoConfig {
+    pub learning_rate: f32,
+    pub anneal_lr: bool,
+    pub gamma: f32,
+    pub gae_lambda: f32,
+    pub update_epochs: usize,
+    pub num_minibatches: usize,
+    pub norm_adv: bool,
+    /// ε of the surrogate and of value clipping.
+    pub clip_coef: f32,
+    /// c of dual-clip (docs/design.md §2); `None` disables it.
+    pub dual_clip: Option<f32>,
+    pub clip_vloss: bool,
+    pub ent_coef: f32,
+    pub vf_coef: f32,
+    pub max_grad_norm: f32,
+    /// Stop the epochs early once the last minibatch's approx KL exceeds this.
+    pub target_kl: Option<f32>,
+    pub adam_eps: f32,
+    /// Hidden layer sizes of both the policy and the value MLP (tanh).
+    pub hidden: Vec<usize>,
+    /// log σ at initialisation, every action dimension (CleanRL: 0, σ = 1 on actions scaled to
+    /// [−1, 1] — wide for tasks that need fine control, such as steering).
+    pub init_log_std: f32,
+}
+
+impl Default for PpoConfig {
+    fn default() -> Self {
+        PpoConfig {
+            learning_rate: 3e-4,
+            anneal_lr: true,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            update_epochs: 10,
+            num_minibatches: 32,
+            norm_adv: true,
+            clip_coef: 0.2,
+            dual_clip: Some(3.0),
+            clip_vloss: true,
+            ent_coef: 0.0,
+            vf_coef: 0.5,
+            max_grad_norm: 0.5,
+            target_kl: None,
+            adam_eps: 1e-5,
+            hidden: vec![64, 64],
+            init_log_std: 0.0,
+        }
+    }
+}
+
+/// ICM hyperparameters (`[icm]` in the config).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct IcmConfig {
+    /// F, the size of the feature vector φ(s).
+    pub feature_dim: usize,
+    /// Hidden layers of the encoder.
+    pub encoder_hidden: Vec<usize>,
+    /// Hidden layers of the forward and inverse models.
+    pub model_hidden: Vec<usize>,
+    /// β: weight of the forward loss against the inverse loss (Pathak et al.: 0.2).
+    pub beta: f32,
+    /// η: scale of the intrinsic reward.
+    pub eta: f32,
+    pub learning_rate: f32,
+    /// Passes over each fresh batch.
+    pub epochs: usize,
+    pub minibatch_size: usize,
+    pub max_grad_norm: f32,
+    /// Let the forward loss train the encoder through its target φ(s') too.
+    pub forward_target_grad: bool,
+    /// Scale the intrinsic stream by the running std of its discounted return (clip ±10).
+    pub normalize_reward: bool,
+}
+
+impl Default for IcmConfig {
+    fn default() -> Self {
+        IcmConfig {
+            feature_dim: 32,
+            encoder_hidden: vec![64],
+            model_hidden: vec![64],
+            beta: 0.2,
+            eta: 1.0,
+            learning_rate: 1e-3,
+            epochs: 3,
+            minibatch_size: 256,
+            max_grad_norm: 1.0,
+            forward_target_grad: false,
+            normalize_reward: true,
+        }
+    }
+}
+
+/// GAIL hyperparameters (`[gail]` in the config); the reward weight is `reward.gail_weight`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GailConfig {
+    /// The demonstrations (`.npz` from `valex record-expert`); required for M3.
+    pub demos: Option<std::path::PathBuf>,
+    pub hidden: Vec<usize>,
+    pub learning_rate: f32,
+    /// Passes over each fresh batch.
+    pub epochs: usize,
+    /// Agent pairs per minibatch; as many expert pairs join them.
+    pub minibatch_size: usize,
+    pub max_grad_norm: f32,
+    /// Scale the GAIL stream by the running std of its discounted return (clip ±10) before
+    /// it is weighted into πi's reward.
+    pub normalize_reward: bool,
+    pub reward: RewardForm,
+}
+
+/// Which function of the discriminator's logit πi is paid (see the module docs).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RewardForm {
+    /// −log(1 − D) = softplus(z) ≥ 0.
+    Positive,
+    /// log D − log(1 − D) = z.
+    Logit,
+}
+
+impl Default for GailConfig {
+    fn default() -> Self {
+        GailConfig {
+            demos: None,
+            hidden: vec![64, 64],
+            learning_rate: 3e-4,
+            epochs: 1,
+            minibatch_size: 256,
+            max_grad_norm: 1.0,
+            normalize_reward: true,
+            reward: RewardForm::Positive,
+        }
+    }
+}
