@@ -116,6 +116,10 @@ def draw(sources: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(len(sources), 3, figsize=(15, 3.6 * len(sources)), squeeze=False)
+    # One frame for every source, so where each drives compares at a glance.
+    xs = [s["x"] for eps, _ in sources.values() for e in eps for s in e["steps"]]
+    ys = [s["y"] for eps, _ in sources.values() for e in eps for s in e["steps"]]
+    frame = (min(xs) - 5, max(xs) + 5, max(ys) + 5, min(ys) - 5)
     for row, (name, (eps, lam)) in zip(axes, sources.items()):
         ax = row[0]
         for e in eps:
@@ -126,7 +130,8 @@ def draw(sources: dict, path: Path) -> None:
                 ax.scatter(np.array(xs)[who], np.array(ys)[who], s=3, color="tab:orange")
                 ax.scatter(np.array(xs)[~who], np.array(ys)[~who], s=3, color="tab:blue")
         ax.set_aspect("equal")
-        ax.invert_yaxis()  # y points south in the env's frame
+        ax.set_xlim(frame[0], frame[1])
+        ax.set_ylim(frame[2], frame[3])  # y points south in the env's frame: north up
         ax.set_xlabel("ego x (m, east)")
         ax.set_ylabel(f"{name}\nego y (m, south)", fontsize=8)
         ax.set_title("trajectories (blue: πi acted, orange: πe)", fontsize=9)
