@@ -17,6 +17,7 @@ explore share, hand-overs per episode, ‖μe − μi‖ where each policy acted
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import sys
 from collections import Counter
@@ -24,6 +25,7 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+from PIL import Image
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import ROOT, write_result  # noqa: E402
@@ -153,8 +155,11 @@ def draw(sources: dict, path: Path) -> None:
         ax.set_title(f"outcomes of {len(eps)} episodes", fontsize=9)
         ax.tick_params(labelsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=90, format="png")
     plt.close(fig)
+    # 256 colours, as valex report's figures: nothing visible is lost and the file is committed.
+    Image.open(buf).convert("RGB").quantize(256, method=Image.Quantize.MEDIANCUT).save(path, optimize=True)
 
 
 def main():

@@ -7,7 +7,7 @@ use serde_json::{json, Value};
 
 use crate::config::VisitsConfig;
 
-/// Sums over the steps of the current window, one entry per cell (row-major, dims[0] first).
+/// Sums over the steps of the current window, one entry per cell (row-major, `dims[0]` first).
 pub struct Visits {
     cfg: VisitsConfig,
     counts: Vec<u64>,
