@@ -81,7 +81,10 @@ def rollout_seconds(venv, n_steps: int, rounds: int) -> list:
         "MlpPolicy", venv, n_steps=n_steps, batch_size=n_steps * venv.num_envs, n_epochs=1, seed=0, device="cpu"
     )
     clock = Clock()
-    model.learn(total_timesteps=n_steps * venv.num_envs * rounds, callback=clock)
+    try:
+        model.learn(total_timesteps=n_steps * venv.num_envs * rounds, callback=clock)
+    finally:
+        venv.close()  # a remote VecEnv left open keeps its zenoh session, and the interpreter, alive
     return clock.times
 
 
