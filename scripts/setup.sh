@@ -2,7 +2,7 @@
 # Idempotent set-up for a fresh machine (Rust toolchain, Python 3.11 + pip, gcc): release build
 # of the learner, the project's .venv with the valex package (editable), its test extras (pytest,
 # ruff, kubernetes-validate for the manifests) and the envpool extra (the envpool backend's tests
-# need it); systemd-analyze for the unit checks (tests/test_launchers.py), from Debian, if missing.
+# need it).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -18,10 +18,6 @@ if [ ! -f "$stamp" ] || [ actor-py/pyproject.toml -nt "$stamp" ]; then
   .venv/bin/pip install -q --upgrade pip
   .venv/bin/pip install -q -e "actor-py[test,envpool]"
   touch "$stamp"
-fi
-if ! command -v systemd-analyze >/dev/null && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
-  echo "==> apt-get install systemd (systemd-analyze, for the unit checks)"
-  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends systemd >/dev/null
 fi
 echo "==> cargo build --release (first build of zenoh takes several minutes)"
 cargo build --release --workspace --bins --examples

@@ -6,6 +6,12 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
+# The unit checks (tests/test_launchers.py) need systemd-analyze: only the tests do, so it is
+# installed here rather than by setup.sh, which the quick start's training also runs.
+if ! command -v systemd-analyze >/dev/null && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+  echo "==> apt-get install systemd (systemd-analyze, for the unit checks)"
+  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends systemd >/dev/null
+fi
 py_dirs=(actor-py bench deploy tests)
 echo "==> cargo fmt --all --check"
 cargo fmt --all --check

@@ -2,7 +2,7 @@
 against a staged root (deploy/systemd/check.py), the Kubernetes manifests validated against their
 Kubernetes version's schemas (deploy/kubernetes/validate.py), and the manifests' pod layout run
 as processes in network namespaces, driven by the manifests' own fields (deploy/kubernetes/pods.py).
-Where a tool cannot exist here they skip with the reason; under CI (root, scripts/setup.sh
+Where a tool cannot exist here they skip with the reason; under CI (root, scripts/test.sh
 installs the tools) a missing tool is a failure instead."""
 
 import copy
