@@ -252,7 +252,7 @@ def compare_to_reference(figures: dict, path: Path) -> None:
             continue
         r = ref["figures"][env_id]
         fig["m1_gymnasium_reference"] = {
-            "file": str(path.relative_to(ROOT) if path.is_absolute() else path),
+            "file": str(path.resolve().relative_to(ROOT) if path.resolve().is_relative_to(ROOT) else path),
             "commit": ref["commit"],
             "date": ref["date"],
             "machine": ref["machine"],

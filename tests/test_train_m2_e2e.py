@@ -81,9 +81,14 @@ def test_early_stop_once_the_exploit_share_holds(learner_bin, tmp_path):
         "selector.stop_exploit_share=0.0",
         "--set",
         "selector.stop_iterations=3",
+        "--set",
+        "visits.every_iterations=10",
     )
     assert "trained 3072 steps in 3 iterations" in r.stdout, r.stdout
     assert "stopping early" in r.stderr
+    # The visits window the early stop cut short is written, not lost.
+    (line,) = (tmp_path / "run" / "visits.jsonl").read_text().splitlines()
+    assert json.loads(line)["iteration"] == 3
     assert (tmp_path / "run" / "eval.json").exists() and (tmp_path / "run" / "policy" / "explore.safetensors").exists()
 
 

@@ -74,8 +74,15 @@ impl Report {
     }
 
     /// Adds the batch iteration `state.iteration` trained on to the visits window; at the
-    /// window's end appends it to `visits.jsonl`.
-    pub(super) fn visits(&mut self, lp: &Loop, algo: &Algo, batch: &Batch, state: &TrainState) -> Result<()> {
+    /// window's end, or the run's `last` iteration, appends it to `visits.jsonl`.
+    pub(super) fn visits(
+        &mut self,
+        lp: &Loop,
+        algo: &Algo,
+        batch: &Batch,
+        state: &TrainState,
+        last: bool,
+    ) -> Result<()> {
         let Some(v) = self.visits.as_mut() else { return Ok(()) };
         let steps = Steps {
             obs: &batch.obs,
@@ -86,7 +93,7 @@ impl Report {
         };
         v.add(&steps);
         let every = lp.cfg.visits.every_iterations;
-        if state.iteration % every != 0 && state.global_step < lp.cfg.run.total_steps {
+        if state.iteration % every != 0 && !last {
             return Ok(());
         }
         let stamp = json!({"iteration": state.iteration, "global_step": state.global_step});

@@ -74,14 +74,14 @@ async fn run_loop(lp: &mut Loop, restored: Option<(Algo, TrainState)>) -> Result
         algo = returned;
         let timing = Timing { collect_s, update_s: update_start.elapsed().as_secs_f64() };
         let stop_early = advance(lp, &algo, &mut state, &stats, &clock);
-        report.visits(lp, &algo, &batch, &state)?;
+        let last = state.global_step >= cfg.run.total_steps || stop_early;
+        report.visits(lp, &algo, &batch, &state, last)?;
         drop(batch);
         report.iteration(lp, &algo, &state, &stats, (v, trained), timing)?;
         clock.show_progress(lp, &state);
         if stop_early {
             log_early_stop(lp, &state);
         }
-        let last = state.global_step >= cfg.run.total_steps || stop_early;
         between_iterations(lp, &algo, &state, last).await?;
         if stop_early {
             break;
