@@ -359,7 +359,10 @@ impl Algo {
         self.obs_norm.normalize(&batch.obs, &mut obs)?;
         let mut d = selector::divergences(&self.exploit.ac, &pe.ac, &obs, n, &mut MlpWork::default())?;
         d.sort_by(f64::total_cmp);
-        Ok(Some(d[((n - 1) as f64 * (1.0 - share)).round() as usize] as f32))
+        let lambda = d[((n - 1) as f64 * (1.0 - share)).round() as usize] as f32;
+        // A non-finite λ would make every actor refuse the next weights.
+        anyhow::ensure!(lambda.is_finite(), "adaptive λ: D = KL(πi ‖ πe) is not finite on this batch");
+        Ok(Some(lambda))
     }
 
     /// Share of the steps made by version `version` (whose policies the learner still holds)
