@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import re
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -31,6 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import ROOT, free_port, write_result  # noqa: E402
 
 ENV = "Hopper-v5"
+PHASES: dict = {}  # contender -> median ms per iteration collecting and updating
 
 
 def valex_sps(steps: int, actors: int, envs: int, method: str = "m1", backend: str = "gymnasium") -> float:
@@ -60,6 +62,11 @@ def valex_sps(steps: int, actors: int, envs: int, method: str = "m1", backend: s
     subprocess.run(cmd, cwd=ROOT, check=True, capture_output=True)
     rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
     first, last = rows[0], rows[-1]
+    # Where an iteration's time goes (the same rows the SPS is timed over): in sync mode the
+    # actors collect, then wait while the learner updates.
+    PHASES[f"{method}-{backend}-{actors}x{envs}"] = {
+        k: round(1000 * statistics.median(r[f"time/{k}_s"] for r in rows[1:]), 1) for k in ("collect", "update")
+    }
     return (last["global_step"] - first["global_step"]) / (last["wall_s"] - first["wall_s"])
 
 
@@ -191,6 +198,7 @@ def main():
         "envpool_over_2x_raw_env": round(vpool / (2 * raw), 2),
         "steps": a.steps,
         "raw_steps": a.raw_steps,
+        "iteration_ms": PHASES,
     }
     write_result(
         "e2e-sps",
@@ -203,7 +211,8 @@ def main():
         "the gymnasium limit on 2 cores. *_envpool: env.backend = envpool, envpool_layout actors x K, one "
         "EnvPool thread per actor. raw_envpool_sps: one EnvPool of K envs on 2 threads, actions drawn "
         "before the timed loop, EnvPool's own autoreset (its reset steps counted). cleanrl_sps null "
-        "unless --cleanrl is given. All contenders: PPO batch 2048, 10 epochs x 32 minibatches, sync.",
+        "unless --cleanrl is given. iteration_ms: per valex contender (method-backend-layout), the median ms "
+        "an iteration spent collecting and updating. All contenders: PPO batch 2048, 10 epochs x 32 minibatches, sync.",
     )
 
 
