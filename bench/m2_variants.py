@@ -7,7 +7,9 @@ and 95 % bootstrap CI over seeds, and the task's own measures.
 The figure of a run:
 - roundabout_*: the final success rate (eval.json: deterministic trials of πi); beside it
   `success_rate` (mean over seeds), and per seed the best training success rate (share of the
-  last 100 training episodes, behaviour policy) and `steps_to_train_success_0.9`;
+  last 100 training episodes, behaviour policy), `steps_to_train_success_0.9` and
+  `steps_to_mean_episode_length_124` (the first step the mean training episode lasted 124 of the
+  125 allowed steps: the policy waits out the time limit);
 - mcc_*: the final evaluation's mean return; `solved` counts seeds whose final evaluation reached
   the flag in every episode (min return > 0), `median_steps_to_goal` is the median over seeds of
   the first periodic evaluation where every episode reached the flag (a seed that never did
@@ -53,6 +55,11 @@ def one_run(run: Path, task: str) -> dict | None:
         out["figure"] = out["success_rate"] = float(final["success_rate"])
         out["max_train_success_rate"] = max((x for _, x in train), default=None)
         out["steps_to_train_success_0.9"] = next((s for s, x in train if x >= 0.9), None)
+        # The roundabouts' time limit is 125 steps: a mean training episode this long means the ego
+        # waits out the clock (neither success nor failure ends the episodes any more).
+        out["steps_to_mean_episode_length_124"] = next(
+            (r["global_step"] for r in metrics if (r.get("charts/episodic_length") or 0) >= 124), None
+        )
     elif task.startswith("mcc"):
         out["figure"] = out["return"]
         out["final_min"] = min(final["returns"])
