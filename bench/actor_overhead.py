@@ -54,6 +54,7 @@ def m1_weights(d: int, a: int, low, high) -> p.Weights:
         1,
         p.Method.M1,
         0.0,
+        1,
         d,
         a,
         low,

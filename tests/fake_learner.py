@@ -63,6 +63,7 @@ def make_weights(
         version,
         method,
         lam,
+        1,
         d,
         a,
         np.asarray(low, np.float32),

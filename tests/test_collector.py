@@ -96,3 +96,55 @@ def test_collected_chunks_replay_exactly_on_a_sync_vector_env(env_id, k, method)
         assert got.episode_return == pytest.approx(ret, rel=1e-5) and got.exploit_share == pytest.approx(share)
     if method != p.Method.M1:
         assert 0 < selected.mean() < 1, "both policies act"
+
+
+@pytest.mark.parametrize("segment", [3, 0])
+def test_held_choices_run_from_episode_start_and_survive_weights_updates(segment):
+    """Weights.segment = N: a choice made at an episode's step 0, N, 2N... by D ≤ λ holds for N
+    steps (0: the whole episode), across chunk boundaries and a new Behaviour; the log-prob is
+    the held policy's; every episode end starts a fresh choice."""
+    seed, k, t = 5, 3, 23  # Hopper ends episodes at uneven times, and 23 is no multiple of 3
+    envs, obs0 = make_vector_env("Hopper-v5", k, seed)
+    spec = env_spec_summary(envs)
+    w = make_weights(np.random.default_rng(1), 1, spec.obs_dim, spec.act_dim, spec.act_low, spec.act_high)
+    # λ at the median D of the first observations: one env starts exploiting, one exploring.
+    x = Normalizer(w.obs_norm)(obs0)
+    w.lambda_ = float(
+        np.median(kl_divergence(Mlp(w.exploit)(x), w.exploit.log_std, Mlp(w.explore)(x), w.explore.log_std))
+    )
+    w.segment = segment
+    collector = Collector(envs, obs0, spec, "a", seed, lambda _: None)
+    chunks = []
+    for v in range(1, 7):
+        w.version = v  # a new Behaviour per chunk, as after every update
+        r = collector.collect(Behaviour(w), t)
+        chunks.append({f: np.copy(getattr(r, f)) for f in FIELDS})
+    sel, kl = (np.concatenate([c[f] for c in chunks]) for f in ("selected", "kl"))
+    ends = np.concatenate([c["terminated"] | c["truncated"] for c in chunks])
+    assert ends.any(), "the test needs episode ends"
+    lam, fresh_choices = np.float32(w.lambda_), 0
+    for j in range(k):
+        step_in_episode = 0
+        for i in range(len(sel)):
+            if step_in_episode == 0 or (segment and step_in_episode % segment == 0):
+                choice, fresh_choices = int(kl[i, j] <= lam), fresh_choices + 1
+            assert sel[i, j] == choice, (j, i, step_in_episode)
+            step_in_episode = 0 if ends[i, j] else step_in_episode + 1
+    assert 0 < sel.mean() < 1 and fresh_choices < sel.size
+    # Held steps' D is still their own, and the log-prob is the acting policy's.
+    for c in chunks:
+        d = spec.obs_dim
+        xs = Normalizer(w.obs_norm)(c["obs"][:-1].reshape(-1, d))
+        mu_i, mu_e = Mlp(w.exploit)(xs), Mlp(w.explore)(xs)
+        np.testing.assert_allclose(
+            c["kl"].ravel(), kl_divergence(mu_i, w.exploit.log_std, mu_e, w.explore.log_std), rtol=1e-5, atol=1e-5
+        )
+        explore = c["selected"].ravel() == 1
+        mu = np.where(explore[:, None], mu_e, mu_i)
+        log_std = np.where(explore[:, None], w.explore.log_std, w.exploit.log_std)
+        np.testing.assert_allclose(
+            c["behavior_logp"].ravel(),
+            log_prob(c["actions"].reshape(-1, spec.act_dim), mu, log_std),
+            rtol=1e-5,
+            atol=1e-4,
+        )

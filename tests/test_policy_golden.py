@@ -47,6 +47,7 @@ def test_actor_selector_makes_the_learners_choices():
         1,
         p.Method.M2,
         CASE["lambda"],
+        1,
         d,
         a,
         np.full(a, -1, np.float32),

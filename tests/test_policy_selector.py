@@ -183,6 +183,7 @@ def test_behaviour_reproduces_the_learners_golden_case():
         1,
         p.Method.M2,
         0.0,
+        1,
         d,
         a,
         -np.ones(a, np.float32),

@@ -14,10 +14,10 @@ def _rollout():
 
 def test_refusals_name_what_is_wrong():
     good = p.encode(golden.samples()[0][1])
-    v2 = bytearray(good)
-    v2[4] = 2
-    with pytest.raises(p.ProtocolError, match="version 2 is not supported.*version 1") as e:
-        p.decode_any(bytes(v2))
+    v1 = bytearray(good)  # a version-1 peer's, from before Weights gained `segment`
+    v1[4] = 1
+    with pytest.raises(p.ProtocolError, match="version 1 is not supported.*version 2") as e:
+        p.decode_any(bytes(v1))
     assert e.value.reason == "unsupported_version"
     with pytest.raises(p.ProtocolError, match="expected a Rollout message, got Hello"):
         p.decode(good, p.Rollout)
@@ -47,13 +47,13 @@ def test_each_refusal_is_its_named_error_with_the_rust_reason():
     r = _rollout()
     r.terminated = r.terminated.copy()
     r.terminated[0, 0] = 2
-    v2 = bytearray(good)
-    v2[4] = 2
+    v1 = bytearray(good)
+    v1[4] = 1
     cases = [
         (lambda: p.decode_any(good, limit=16), p.TooLarge, "too_large"),
         (lambda: p.decode_any(good[:5]), p.ShortHeader, "short_header"),
         (lambda: p.decode_any(b"XXXX" + good[4:]), p.BadMagic, "bad_magic"),
-        (lambda: p.decode_any(bytes(v2)), p.UnsupportedVersion, "unsupported_version"),
+        (lambda: p.decode_any(bytes(v1)), p.UnsupportedVersion, "unsupported_version"),
         (lambda: p.decode_any(good[:6] + b"\xff\x00" + good[8:]), p.UnknownKind, "unknown_kind"),
         (lambda: p.decode(good, p.Rollout), p.WrongKind, "wrong_kind"),
         (lambda: p.decode_any(good + b"\0"), p.Malformed, "malformed"),

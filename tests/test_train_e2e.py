@@ -320,9 +320,9 @@ def test_hostile_messages_during_training_are_dropped_and_counted(learner_bin, t
         pub(keys.rollout(name, "mallory"), b"\x00garbage")
         pub(keys.rollout(name, "mallory"), p.encode(bad))
         pub(keys.rollout(name, "mallory"), p.encode(spoof))  # actor-0's id on mallory's key
-        v2 = bytearray(p.encode(spoof))
-        v2[4] = 2
-        pub(keys.hello(name, "mallory"), bytes(v2))
+        stale = bytearray(p.encode(spoof))
+        stale[4] = p.PROTOCOL_VERSION + 1
+        pub(keys.hello(name, "mallory"), bytes(stale))
         # A round trip to the learner's queryable travels behind the puts: they have all arrived.
         assert get_one(session, keys.weights(name), 60) is not None
         session.close()
@@ -333,7 +333,12 @@ def test_hostile_messages_during_training_are_dropped_and_counted(learner_bin, t
     last = metrics(run_dir)[-1]
     assert last["ingest/invalid"] == 4, last
     # Logged once per sender per minute (the first reason), all counted.
-    reasons = ("bad magic", "is not finite", "published on the key of", "version 2 is not supported")
+    reasons = (
+        "bad magic",
+        "is not finite",
+        "published on the key of",
+        f"version {p.PROTOCOL_VERSION + 1} is not supported",
+    )
     assert "dropped a message on valex/" in err and any(r in err for r in reasons), err[-3000:]
     assert "further ones from mallory are counted" in err
     assert err.count("dropped a message") == 1

@@ -15,7 +15,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from .envs import EnvSpec
-from .policy import Behaviour
+from .policy import Behaviour, SelectorHold
 from .protocol import EpisodeStats, Rollout
 
 _F32, _U8 = np.float32, np.uint8
@@ -83,6 +83,8 @@ class Collector:
         self._raised = np.zeros((self.k, spec.act_dim), _F32)
         self._clipped = np.zeros((self.k, spec.act_dim), _F32)
         self._buf: Optional[_Buffers] = None
+        # Held selector choices (Weights.segment ≠ 1), kept across chunks and weights updates.
+        self.hold = SelectorHold(self.k)
 
     def collect(self, behaviour: Behaviour, t: int, poll: Optional[Callable[[], None]] = None) -> Rollout:
         """Steps ``t`` times; returns a Rollout whose arrays stay valid until the next call.
@@ -91,6 +93,12 @@ class Collector:
             self._buf = _Buffers(t, self.k, self.spec.obs_dim, self.spec.act_dim, behaviour.select)
         b = self._buf
         decide, step = behaviour.decide, self.envs.step
+        if behaviour.segment != 1:
+            hold, held = self.hold, behaviour.decide_held
+
+            def decide(obs, z, out):
+                held(obs, z, out, hold)
+
         low, high, raised, clipped = self._low, self._high, self._raised, self._clipped
         b.obs[0] = self.last_obs
         self.rng.standard_normal(dtype=_F32, out=b.noise)  # the same stream as a draw per step
@@ -157,6 +165,7 @@ class Collector:
             )
         )
         self.carry_return[k], self.carry_length[k], self.carry_explored[k] = 0.0, 0, 0
+        self.hold.end_episode(k)
         self.start[k] = i + 1
 
 

@@ -214,6 +214,22 @@ class _Plan:
     )
 
 
+_WHOLE_EPISODE = np.iinfo(np.int64).max
+
+
+class SelectorHold:
+    """Per env, the selector's current choice and the steps it still holds (``Weights.segment``
+    ≠ 1). It lives with the env's episode, not with one Behaviour, so a choice outlasts a weights
+    update; :meth:`end_episode` ends it."""
+
+    def __init__(self, k: int):
+        self.left = np.zeros(k, np.int64)
+        self.explore = np.zeros(k, np.bool_)
+
+    def end_episode(self, k: int) -> None:
+        self.left[k] = 0
+
+
 class Behaviour:
     """The behaviour policy one Weights message defines: πi alone (M1) or the Policy Selector
     between πi and πe (M2/M3): exploit when D = KL(πi ‖ πe) > λ, else explore.
@@ -229,6 +245,8 @@ class Behaviour:
     def __init__(self, w: Weights):
         self.version = w.version
         self.select = w.method != Method.M1
+        # 1: every step decides (:meth:`decide`); else choices hold (:meth:`decide_held`).
+        self.segment = w.segment if self.select else 1
         self.norm = Normalizer(w.obs_norm)
         log_std = [np.asarray(q.log_std, _F32) for q in (w.exploit, w.explore) if q is not None]
         self.act_dim = log_std[0].size
@@ -292,18 +310,25 @@ class Behaviour:
                 np.maximum(o, zero, out=o)
         return q
 
-    def decide(self, obs_raw: np.ndarray, z: np.ndarray, out) -> None:
-        """One step for the rows of ``obs_raw (K, D)`` given their noise ``z (K, A)``: writes
-        ``out = (actions (K, A), selected (K,) u8 with 0 = πi and 1 = πe, kl (K,))``, C-contiguous
-        (rows of a rollout's arrays). M1 leaves selected and kl to :meth:`finish`."""
+    def _heads(self, obs_raw: np.ndarray, z: np.ndarray, out) -> _Plan:
+        """Both policies' sampled actions and, for the selector, D into ``out``'s kl."""
         q = self._hidden(obs_raw)
-        a, sel, kl = out
+        a, _, kl = out
         for slot, mm, last_in, last, o in q.lasts:
             slot[...] = z
             mm(last_in, last, o if self.select else a)
         if self.select:
             np.subtract(q.kl_i, q.kl_e, q.dk)
             np.vecdot(q.d, q.d, kl)
+        return q
+
+    def decide(self, obs_raw: np.ndarray, z: np.ndarray, out) -> None:
+        """One step for the rows of ``obs_raw (K, D)`` given their noise ``z (K, A)``: writes
+        ``out = (actions (K, A), selected (K,) u8 with 0 = πi and 1 = πe, kl (K,))``, C-contiguous
+        (rows of a rollout's arrays). M1 leaves selected and kl to :meth:`finish`."""
+        q = self._heads(obs_raw, z, out)
+        a, sel, kl = out
+        if self.select:
             if q.cands is not None:  # K = 1: a Python branch instead of four masked numpy calls
                 sel[0] = explore = int(kl[0] <= self.lam)
                 a[...] = q.cands[explore]
@@ -312,6 +337,21 @@ class Behaviour:
                 a[...] = q.cand_i
                 np.copyto(a, q.cand_e, where=q.selc)
                 sel[...] = q.selb
+
+    def decide_held(self, obs_raw: np.ndarray, z: np.ndarray, out, hold: "SelectorHold") -> None:
+        """:meth:`decide` where a choice, once made, holds for ``segment`` steps (0: to the
+        episode's end): rows whose hold ran out choose by D ≤ λ, the others keep their choice.
+        ``kl`` is still each step's own D."""
+        q = self._heads(obs_raw, z, out)
+        a, sel, kl = out
+        fresh = hold.left == 0
+        if fresh.any():
+            hold.explore[fresh] = kl[fresh] <= self.lam
+            hold.left[fresh] = self.segment if self.segment > 0 else _WHOLE_EPISODE
+        hold.left -= 1
+        a[...] = q.cand_i
+        np.copyto(a, q.cand_e, where=hold.explore[:, None])
+        sel[...] = hold.explore
 
     def finish(self, z: np.ndarray, selected: np.ndarray, kl: np.ndarray, logp: np.ndarray) -> None:
         """Completes steps made by :meth:`decide` (any leading shape, e.g. a chunk's (T, K)):

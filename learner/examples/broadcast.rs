@@ -155,6 +155,7 @@ fn weights(shape: &Shape, version: u64) -> Result<Weights> {
         version,
         method,
         lambda: 0.03,
+        segment: 1,
         obs_dim: shape.obs_dim,
         act_dim: shape.act_dim,
         act_low: vec![-1.0; shape.act_dim as usize],

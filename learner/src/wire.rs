@@ -14,6 +14,7 @@ pub fn weights(algo: &Algo, version: u64, plan: RolloutPlan) -> Weights {
         version,
         method: algo.method(),
         lambda: algo.lambda(),
+        segment: algo.segment(),
         obs_dim: spaces.obs_dim as u32,
         act_dim: spaces.act_dim as u32,
         act_low: spaces.act_low.clone(),

@@ -33,6 +33,7 @@ fn weights(method: Method) -> Weights {
         version: 42,
         method,
         lambda: 0.5,
+        segment: 4,
         obs_dim: obs,
         act_dim: act,
         act_low: vec![-1.0, -2.0],

@@ -25,7 +25,7 @@ pub use validate::MAX_SPACE_SIZE;
 /// First four bytes of every payload.
 pub const MAGIC: [u8; 4] = *b"VALX";
 /// Version of the byte layout; bump on any change to a message and update both implementations.
-pub const PROTOCOL_VERSION: u16 = 1;
+pub const PROTOCOL_VERSION: u16 = 2;
 /// Size of the fixed header in bytes.
 pub const HEADER_LEN: usize = 8;
 /// Default maximum payload size, checked before decoding (64 MiB: a 2048 × 16 Rollout of a

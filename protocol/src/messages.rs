@@ -130,6 +130,9 @@ pub struct Weights {
     pub method: Method,
     /// Policy Selector threshold λ: exploit when KL(πi ‖ πe) > λ.
     pub lambda: f32,
+    /// Steps a selector choice holds once made: 1 decides at every step (the paper's rule), N
+    /// once per N steps of an episode, 0 once per episode. A choice also ends with its episode.
+    pub segment: u32,
     pub obs_dim: u32,
     pub act_dim: u32,
     pub act_low: Vec<f32>,

@@ -74,6 +74,7 @@ fn weights() -> impl Strategy<Value = Weights> {
                     version,
                     method,
                     lambda,
+                    segment: (version % 7) as u32,
                     obs_dim: d,
                     act_dim: a,
                     act_low: vec![-1.0; a as usize],
@@ -181,11 +182,12 @@ fn refusals_name_what_is_wrong() {
     let (_, hello) = &golden::samples()[0];
     let good = hello.encode();
 
-    let mut v2 = good.clone();
-    v2[4] = 2;
-    let e = decode_any(&v2).unwrap_err();
-    assert_eq!(e, ProtocolError::UnsupportedVersion { found: 2, supported: 1 });
-    assert!(e.to_string().contains("version 2") && e.to_string().contains("version 1"));
+    // A version-1 peer's message (before Weights gained `segment`) is refused, naming both.
+    let mut v1 = good.clone();
+    v1[4] = 1;
+    let e = decode_any(&v1).unwrap_err();
+    assert_eq!(e, ProtocolError::UnsupportedVersion { found: 1, supported: 2 });
+    assert!(e.to_string().contains("version 1") && e.to_string().contains("version 2"));
 
     assert!(matches!(decode::<Rollout>(&good), Err(ProtocolError::WrongKind { expected: "Rollout", found: "Hello" })));
     assert!(matches!(decode_with_limit::<Hello>(&good, 16), Err(ProtocolError::TooLarge { .. })));

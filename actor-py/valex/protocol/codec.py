@@ -298,6 +298,7 @@ def _w_weights(w: _Writer, m: Weights):
     w.u64(m.version)
     w.u32(int(m.method))
     w.f32(m.lambda_)
+    w.u32(m.segment)
     w.u32(m.obs_dim)
     w.u32(m.act_dim)
     w.array(m.act_low, F32)
@@ -316,7 +317,7 @@ def _w_weights(w: _Writer, m: Weights):
 def _r_weights(r: _Reader) -> Weights:
     version = r.u64()
     method = Method(r.variant(3))
-    lam = r.f32()
+    lam, segment = r.f32(), r.u32()
     obs_dim, act_dim = r.u32(), r.u32()
     low, high = r.array(F32), r.array(F32)
     norm = ObsNorm(mean=r.array(F32), var=r.array(F32), eps=r.f32(), clip=r.f32())
@@ -327,6 +328,7 @@ def _r_weights(r: _Reader) -> Weights:
         version=version,
         method=method,
         lambda_=lam,
+        segment=segment,
         obs_dim=obs_dim,
         act_dim=act_dim,
         act_low=low,

@@ -11,7 +11,7 @@ from typing import Optional, Union
 import numpy as np
 
 MAGIC = b"VALX"
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
 HEADER_LEN = 8
 DEFAULT_MAX_PAYLOAD = 64 << 20
 
@@ -142,6 +142,7 @@ class Weights:
     version: int
     method: Method
     lambda_: float  # `lambda` on the Rust side
+    segment: int  # steps a selector choice holds: 1 every step, N, 0 the episode
     obs_dim: int
     act_dim: int
     act_low: np.ndarray

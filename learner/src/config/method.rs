@@ -44,6 +44,12 @@ pub struct SelectorConfig {
     /// about this share of its steps whatever scale D has. `lambda` is then only the first
     /// batch's λ. A fixed λ is fragile: once σ shrinks, D > λ everywhere and πe never acts again.
     pub target_exploit_share: Option<f64>,
+    /// Steps a choice holds once made (0 = the rest of the episode). 1 is the paper's per-step
+    /// rule; there πe acts only on states where it agrees with πi within λ, so it can never
+    /// drive a route πi would not (docs/results/m2.md). Held for N steps, πe's choice runs its
+    /// own course, as an option does (temporally extended exploration: Dabney et al. 2021,
+    /// ε z-greedy).
+    pub segment: u32,
     pub policy_data: PolicyData,
     /// Algorithm 1's stop: end training once the exploit share has stayed at least this for
     /// `stop_iterations` iterations in a row (off when absent).
@@ -56,6 +62,7 @@ impl Default for SelectorConfig {
         SelectorConfig {
             lambda: 0.01,
             target_exploit_share: None,
+            segment: 1,
             policy_data: PolicyData::All,
             stop_exploit_share: None,
             stop_iterations: 10,

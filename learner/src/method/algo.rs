@@ -77,6 +77,8 @@ pub struct Algo {
     /// λ the next weights ship: fixed, or adapted after every update (`target_exploit_share`).
     pub(super) lambda: f32,
     pub(super) target_exploit_share: Option<f64>,
+    /// Steps a selector choice holds (`selector.segment`), shipped with the weights.
+    pub(super) segment: u32,
     pub(super) explore_cfg: ExploreConfig,
     pub(super) policy_data: PolicyData,
     /// r_i of the last update's steps, before scaling (for `[visits]`).
@@ -151,6 +153,7 @@ impl Algo {
             normalize_reward: cfg.reward.normalize,
             lambda: cfg.selector.lambda,
             target_exploit_share: cfg.selector.target_exploit_share,
+            segment: cfg.selector.segment,
             explore_cfg: cfg.explore.clone(),
             policy_data: cfg.selector.policy_data,
             last_intrinsic: None,
@@ -168,6 +171,11 @@ impl Algo {
     /// λ of the Policy Selector.
     pub fn lambda(&self) -> f32 {
         self.lambda
+    }
+
+    /// Steps a selector choice holds on the actors (1: every step decides).
+    pub fn segment(&self) -> u32 {
+        self.segment
     }
 
     /// r_i of the last update's steps, before scaling (M2, M3).
@@ -367,8 +375,13 @@ impl Algo {
 
     /// Share of the steps made by version `version` (whose policies the learner still holds)
     /// where the actor's recorded choice differs from the learner's own selector. Near-zero
-    /// in a healthy run: float rounding can flip a state whose D sits at λ.
+    /// in a healthy run: float rounding can flip a state whose D sits at λ. `None` when choices
+    /// are held (`segment` ≠ 1): a held step's choice was made at its segment's first step, which
+    /// may lie in an earlier chunk.
     fn selector_mismatch(&self, pe: &ActorCritic, batch: &Batch, obs: &[f32], version: u64) -> Result<Option<f64>> {
+        if self.segment != 1 {
+            return Ok(None);
+        }
         let d = self.spaces.obs_dim;
         let (mut checked, mut differ) = (0usize, 0usize);
         let mut work = MlpWork::default();

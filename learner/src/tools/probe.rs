@@ -40,6 +40,7 @@ pub fn derived_weights(hello: &Hello, rollout: &Rollout) -> Weights {
         version: rollout.chunk_seq + 1,
         method: Method::M1,
         lambda: 0.0,
+        segment: 1,
         obs_dim: hello.obs_dim,
         act_dim: hello.act_dim,
         act_low: hello.act_low.clone(),
