@@ -74,8 +74,8 @@ def one_run(run: Path, task: str) -> dict | None:
     return out
 
 
-def summarise(task: str, runs: dict) -> dict:
-    """`runs`: seed → figures of one run."""
+def summarise(task: str, runs: dict, source: Path) -> dict:
+    """`runs`: seed → figures of one run, from the suite folder `source`."""
     per_seed = {str(s): r["figure"] for s, r in sorted(runs.items())}
     values = list(per_seed.values())
     lo, hi = stratified_bootstrap_ci({task: values})
@@ -85,6 +85,7 @@ def summarise(task: str, runs: dict) -> dict:
         "ci95": [lo, hi],
         "steps": min(r["steps"] for r in runs.values()),
         "runs": {str(s): r for s, r in sorted(runs.items())},
+        "source": source.name,
     }
     if task.startswith("roundabout"):
         out["success_rate"] = statistics.mean(values)
@@ -118,13 +119,14 @@ def main():
     figures = {k: v for k, v in old.items() if k not in ("recommended", "unfinished")}
     for task, methods in found.items():
         for method, runs in methods.items():
-            figures.setdefault(task, {})[method] = summarise(task, runs)
+            figures.setdefault(task, {})[method] = summarise(task, runs, a.folder)
     figures["recommended"] = a.recommended or old.get("recommended")
     figures["unfinished"] = unfinished
     write_result(
         "m2-variants",
         figures,
-        f"From {a.folder}: experiments named <task>.<method> (configs/suites/m2-screen.toml). per_seed = final "
+        "Merged over suite folders (each method's `source`: the suite, configs/suites/<source>.toml), the last "
+        f"one {a.folder}: experiments named <task>.<method>. per_seed = final "
         "success rate (roundabouts, deterministic πi) or final mean eval return (others); iqm = interquartile mean "
         "over seeds; ci95 = 95 % percentile bootstrap over seeds (2000 replicates, seeded); mcc solved = seeds whose "
         "final evaluation reached the flag in every episode, median_steps_to_goal = median first periodic "

@@ -27,6 +27,9 @@ pub struct Config {
     /// What πe learns from besides the curiosity reward (M2, M3).
     #[serde(default)]
     pub explore: ExploreConfig,
+    /// Self-imitation learning for πi.
+    #[serde(default)]
+    pub sil: SilConfig,
     /// The curiosity module of M2/M3 (πe's reward).
     #[serde(default)]
     pub icm: IcmConfig,
@@ -263,6 +266,7 @@ impl Config {
         }
         self.selector.validate()?;
         self.explore.validate()?;
+        self.sil.validate()?;
         let (w_env, w_gail) = (self.reward.env_weight, self.reward.gail_weight);
         if !(w_env.is_finite() && w_gail.is_finite() && w_env >= 0.0 && w_gail >= 0.0) {
             bail!("reward.env_weight and reward.gail_weight must be non-negative numbers");

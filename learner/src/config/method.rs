@@ -118,6 +118,46 @@ impl ExploreConfig {
     }
 }
 
+/// Self-imitation of πi's own best steps (`[sil]`, any method; off by default): the equations
+/// and the buffer are in `method/sil.rs`. Defaults other than `weight` follow Oh et al. 2018
+/// (β = 0.01, 10⁵ steps), with PPO-sized minibatches.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SilConfig {
+    /// w: weight of the self-imitation loss; 0 turns it off.
+    pub weight: f32,
+    /// β: weight of its value term ½ max(R − V, 0)².
+    pub value_coef: f32,
+    /// Steps the replay buffer keeps (oldest out first).
+    pub capacity: usize,
+    /// Minibatches (Adam steps) of self-imitation after every PPO update of πi.
+    pub updates: usize,
+    pub minibatch_size: usize,
+}
+
+impl Default for SilConfig {
+    fn default() -> Self {
+        SilConfig { weight: 0.0, value_coef: 0.01, capacity: 100_000, updates: 32, minibatch_size: 256 }
+    }
+}
+
+impl SilConfig {
+    pub fn enabled(&self) -> bool {
+        self.weight > 0.0
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        let (w, b) = (self.weight, self.value_coef);
+        if !(w.is_finite() && w >= 0.0 && b.is_finite() && b >= 0.0) {
+            bail!("sil.weight and sil.value_coef must be non-negative numbers, not {w} and {b}");
+        }
+        if self.enabled() && (self.capacity == 0 || self.updates == 0 || self.minibatch_size == 0) {
+            bail!("sil.capacity, sil.updates and sil.minibatch_size must be at least 1 when sil.weight > 0");
+        }
+        Ok(())
+    }
+}
+
 /// PPO hyperparameters; defaults are CleanRL `ppo_continuous_action.py`.
 ///
 /// Minibatching follows CleanRL: `num_minibatches` (32) fixes how many minibatches an epoch

@@ -33,6 +33,7 @@ use crate::method::gail::{Gail, Pairs};
 use crate::method::icm::{Icm, IcmBatch};
 use crate::method::ppo::{ActorCritic, PpoBatch, PpoLearner};
 use crate::method::selector::{self, SelectorStats, EXPLOIT, EXPLORE};
+use crate::method::sil::Sil;
 use crate::method::{PolicyStats, UpdateStats};
 use crate::nn::MlpWork;
 use crate::rl::batch::Batch;
@@ -70,6 +71,8 @@ pub struct Algo {
     pub(super) icm: Option<Icm>,
     /// The discriminator and its demonstrations: present for M3.
     pub(super) gail: Option<Imitation>,
+    /// Self-imitation of πi's best steps: present when `sil.weight` > 0.
+    pub(super) sil: Option<Sil>,
     pub(super) obs_norm: ObsNormalizer,
     pub(super) extrinsic_scalers: Scalers,
     pub(super) intrinsic_scalers: Scalers,
@@ -137,6 +140,7 @@ impl Algo {
         } else {
             None
         };
+        let sil = cfg.sil.enabled().then(|| Sil::new(&cfg.sil, d, a, component_seed(seed, "sil")));
         Ok(Algo {
             method: cfg.run.method,
             obs_norm: ObsNormalizer::new(d),
@@ -145,6 +149,7 @@ impl Algo {
             explore,
             icm,
             gail,
+            sil,
             extrinsic_scalers: Scalers::new(),
             intrinsic_scalers: Scalers::new(),
             gail_scalers: Scalers::new(),
@@ -354,6 +359,11 @@ impl Algo {
                 stats.exploit = train_exploit()?;
                 stages.done("exploit");
             }
+        }
+        if let Some(sil) = self.sil.as_mut() {
+            sil.add(batch, s.extrinsic, self.exploit.cfg.gamma);
+            stats.sil = Some(sil.train(&mut self.exploit, &self.obs_norm).context("self-imitation of πi")?);
+            stages.done("sil");
         }
         Ok(())
     }

@@ -279,6 +279,22 @@ impl PpoLearner {
         step(&mut self.ac, &self.cfg, &mut self.opt, &mut self.work, &mut self.grads, mb)
     }
 
+    /// One step of this learner's Adam, with its gradient clip, on a loss other than PPO's (the
+    /// self-imitation term, `method/sil.rs`): `loss_and_grad` OVERWRITES the gradients.
+    pub fn step_on<T>(
+        &mut self,
+        loss_and_grad: impl FnOnce(&ActorCritic, &mut AcGrads) -> Result<T, PpoError>,
+    ) -> Result<(T, f32), PpoError> {
+        let terms = loss_and_grad(&self.ac, &mut self.grads)?;
+        let (ac, g) = (&mut self.ac, &mut self.grads);
+        let norm = self.opt.step(
+            &mut [ac.policy.params_mut(), &mut ac.log_std, ac.value.params_mut()],
+            &mut [&mut g.policy, &mut g.log_std, &mut g.value],
+            self.cfg.max_grad_norm,
+        );
+        Ok((terms, norm))
+    }
+
     /// A full PPO update: `update_epochs` passes over a seeded shuffle of the batch in
     /// `num_minibatches` minibatches (the last one may be smaller), early stop on `target_kl`.
     pub fn update(&mut self, batch: &PpoBatch<'_>) -> Result<PpoStats, PpoError> {

@@ -6,6 +6,7 @@ use crate::method::gail::GailStats;
 use crate::method::icm::IcmStats;
 use crate::method::ppo::PpoStats;
 use crate::method::selector::SelectorStats;
+use crate::method::sil::SilStats;
 
 /// Figures of one policy's update.
 #[derive(Debug, Clone, Copy, Default, Serialize)]
@@ -42,6 +43,8 @@ pub struct UpdateStats {
     pub selector_mismatch: Option<f64>,
     /// The adapted λ the next weights ship (`selector.target_exploit_share`).
     pub lambda_next: Option<f64>,
+    /// Self-imitation of πi (`[sil]`).
+    pub sil: Option<SilStats>,
     /// Seconds per stage, in order.
     pub timings: Vec<(&'static str, f64)>,
 }
@@ -99,6 +102,18 @@ impl UpdateStats {
                 ("reward_scaled_mean", self.gail_scaled_mean),
             ] {
                 out.push((format!("gail/{k}"), x));
+            }
+        }
+        if let Some(s) = &self.sil {
+            for (k, x) in [
+                ("buffered", s.buffered as f64),
+                ("positive", s.positive as f64),
+                ("policy_loss", s.policy_loss),
+                ("value_loss", s.value_loss),
+                ("advantage", s.advantage),
+                ("grad_norm", s.grad_norm),
+            ] {
+                out.push((format!("sil/{k}"), x));
             }
         }
         if let Some(l) = self.lambda_next {

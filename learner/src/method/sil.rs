@@ -1,0 +1,241 @@
+//! Self-imitation learning for πi (Oh et al. 2018, "Self-Imitation Learning"; `[sil]`): replay
+//! the agent's own past steps whose return beat the value estimate, and imitate them. Aimed at
+//! sparse rewards, where a rare success is seen once in one batch and PPO forgets it.
+//! ```text
+//! R_t   = r_t + γ R_{t+1}, from the episode's termination back (R = r at the terminal step)
+//! c_t   = max(R_t − V(s_t), 0)
+//! L_sil = w · [ −mean log π(a_t|s_t) · c_t  +  β · ½ mean c_t² ]
+//! ```
+//! r is the scaled extrinsic stream πi learns from, so R and V share units. Only episodes that
+//! terminate inside one chunk enter the buffer: a time limit or an unfinished episode has no
+//! Monte-Carlo return, and an episode's steps in an earlier chunk are gone by then.
+//!
+//! The buffer keeps the last `capacity` such steps (raw s, a as sampled, R). After every PPO
+//! update of πi, `updates` minibatches are drawn uniformly from the buffered steps with c > 0
+//! under the current V and normalisation (the support of the paper's c-prioritised replay):
+//! once V has learnt a step's return, it stops being imitated. Each minibatch is one step of
+//! πi's own Adam with its gradient clip. The buffer is not in checkpoints: a resumed run
+//! refills it.
+
+use anyhow::{Context, Result};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::config::SilConfig;
+use crate::method::ppo::{AcGrads, ActorCritic, PpoError, PpoLearner};
+use crate::nn::MlpWork;
+use crate::rl::batch::Batch;
+use crate::rl::dist;
+use crate::rl::normalize::ObsNormalizer;
+
+/// What one round of self-imitation did (means over its minibatches).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct SilStats {
+    /// Steps in the buffer, and of those with c > 0.
+    pub buffered: usize,
+    pub positive: usize,
+    pub policy_loss: f64,
+    pub value_loss: f64,
+    /// Mean c of the imitated steps.
+    pub advantage: f64,
+    pub grad_norm: f64,
+}
+
+/// The replay buffer and its sampling stream.
+#[derive(Clone, Debug)]
+pub struct Sil {
+    cfg: SilConfig,
+    obs_dim: usize,
+    act_dim: usize,
+    obs: Vec<f32>,
+    actions: Vec<f32>,
+    returns: Vec<f32>,
+    /// Next slot to overwrite once full.
+    next: usize,
+    rng: ChaCha8Rng,
+}
+
+impl Sil {
+    pub fn new(cfg: &SilConfig, obs_dim: usize, act_dim: usize, seed: u64) -> Sil {
+        Sil {
+            cfg: cfg.clone(),
+            obs_dim,
+            act_dim,
+            obs: Vec::new(),
+            actions: Vec::new(),
+            returns: Vec::new(),
+            next: 0,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.returns.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.returns.is_empty()
+    }
+
+    /// Buffers the steps of every episode that terminated within a chunk of `batch`, with R from
+    /// `rewards` (one per row). Returns how many steps entered.
+    pub fn add(&mut self, batch: &Batch, rewards: &[f32], gamma: f32) -> usize {
+        let (d, a) = (self.obs_dim, self.act_dim);
+        let mut added = 0;
+        for (row, ret) in terminated_returns(batch, rewards, gamma) {
+            let (o, x) = (&batch.obs[row * d..(row + 1) * d], &batch.actions[row * a..(row + 1) * a]);
+            if self.returns.len() < self.cfg.capacity {
+                self.obs.extend_from_slice(o);
+                self.actions.extend_from_slice(x);
+                self.returns.push(ret);
+            } else {
+                let i = self.next;
+                self.obs[i * d..(i + 1) * d].copy_from_slice(o);
+                self.actions[i * a..(i + 1) * a].copy_from_slice(x);
+                self.returns[i] = ret;
+                self.next = (i + 1) % self.cfg.capacity;
+            }
+            added += 1;
+        }
+        added
+    }
+
+    /// `updates` self-imitation steps on `learner` (πi) from the buffer, observations normalised
+    /// with `norm` (the statistics πi's PPO update just used).
+    pub fn train(&mut self, learner: &mut PpoLearner, norm: &ObsNormalizer) -> Result<SilStats> {
+        let (d, a, n) = (self.obs_dim, self.act_dim, self.len());
+        let mut stats = SilStats { buffered: n, ..SilStats::default() };
+        if n == 0 {
+            return Ok(stats);
+        }
+        let mut obs = vec![0f32; n * d];
+        norm.normalize(&self.obs, &mut obs).context("self-imitation: normalising the buffer")?;
+        let values = learner.values(&obs, n)?;
+        let positive: Vec<usize> = (0..n).filter(|&i| self.returns[i] > values[i]).collect();
+        stats.positive = positive.len();
+        if positive.is_empty() {
+            return Ok(stats);
+        }
+        let m = self.cfg.minibatch_size;
+        let (mut mb_obs, mut mb_act, mut mb_ret) = (vec![0f32; m * d], vec![0f32; m * a], vec![0f32; m]);
+        let mut work = SilWork::default();
+        for _ in 0..self.cfg.updates {
+            for j in 0..m {
+                let i = positive[self.rng.random_range(0..positive.len())];
+                mb_obs[j * d..(j + 1) * d].copy_from_slice(&obs[i * d..(i + 1) * d]);
+                mb_act[j * a..(j + 1) * a].copy_from_slice(&self.actions[i * a..(i + 1) * a]);
+                mb_ret[j] = self.returns[i];
+            }
+            let mb = SilBatch { obs: &mb_obs, actions: &mb_act, returns: &mb_ret };
+            let (w, beta) = (self.cfg.weight, self.cfg.value_coef);
+            let (t, norm) = learner.step_on(|ac, grads| loss_and_grad(ac, &mb, w, beta, &mut work, grads))?;
+            stats.policy_loss += t.policy_loss;
+            stats.value_loss += t.value_loss;
+            stats.advantage += t.advantage;
+            stats.grad_norm += norm as f64;
+        }
+        let u = self.cfg.updates as f64;
+        stats.policy_loss /= u;
+        stats.value_loss /= u;
+        stats.advantage /= u;
+        stats.grad_norm /= u;
+        Ok(stats)
+    }
+}
+
+/// `(row, R)` for every step of an episode that terminated inside its chunk, in row order (so
+/// the buffer's FIFO drops the earliest steps first); R runs back from each termination.
+pub fn terminated_returns(batch: &Batch, rewards: &[f32], gamma: f32) -> Vec<(usize, f32)> {
+    let mut out = Vec::new();
+    for s in &batch.segments {
+        for j in 0..s.k {
+            let mut ret: Option<f32> = None;
+            for t in (0..s.t).rev() {
+                let row = s.start + t * s.k + j;
+                ret = if batch.terminated[row] != 0 {
+                    Some(rewards[row])
+                } else if batch.truncated[row] != 0 {
+                    None
+                } else {
+                    ret.map(|r| rewards[row] + gamma * r)
+                };
+                if let Some(r) = ret {
+                    out.push((row, r));
+                }
+            }
+        }
+    }
+    out.sort_unstable_by_key(|&(row, _)| row);
+    out
+}
+
+/// One self-imitation minibatch: normalised s, a as sampled, R.
+pub struct SilBatch<'a> {
+    pub obs: &'a [f32],
+    pub actions: &'a [f32],
+    pub returns: &'a [f32],
+}
+
+#[derive(Clone, Debug, Default)]
+pub struct SilWork {
+    pw: MlpWork,
+    vw: MlpWork,
+    dmu: Vec<f32>,
+    dv: Vec<f32>,
+}
+
+/// Loss terms of one minibatch (already weighted by w).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct SilTerms {
+    pub policy_loss: f64,
+    pub value_loss: f64,
+    pub advantage: f64,
+}
+
+/// L_sil and ∂L_sil/∂θ; OVERWRITES `grads`.
+pub fn loss_and_grad(
+    ac: &ActorCritic,
+    mb: &SilBatch<'_>,
+    weight: f32,
+    value_coef: f32,
+    work: &mut SilWork,
+    grads: &mut AcGrads,
+) -> Result<SilTerms, PpoError> {
+    let (a, n) = (ac.act_dim(), mb.returns.len());
+    let v = ac.value.forward(mb.obs, n, &mut work.vw)?.to_vec();
+    let mu = ac.policy.forward(mb.obs, n, &mut work.pw)?.to_vec();
+    work.dmu.resize(n * a, 0.0);
+    work.dv.resize(n, 0.0);
+    grads.log_std.fill(0.0);
+    let inv_n = 1.0 / n as f32;
+    let mut t = SilTerms::default();
+    for i in 0..n {
+        let c = (mb.returns[i] - v[i]).max(0.0);
+        let (act, m) = (&mb.actions[i * a..(i + 1) * a], &mu[i * a..(i + 1) * a]);
+        t.policy_loss -= (dist::log_prob(act, m, &ac.log_std) * c) as f64;
+        t.value_loss += (0.5 * c * c) as f64;
+        t.advantage += c as f64;
+        dist::log_prob_backward(
+            act,
+            m,
+            &ac.log_std,
+            -weight * c * inv_n,
+            &mut work.dmu[i * a..(i + 1) * a],
+            &mut grads.log_std,
+        );
+        // ∂(½ c²)/∂V = −c where c > 0.
+        work.dv[i] = -weight * value_coef * c * inv_n;
+    }
+    ac.policy.backward(mb.obs, &work.dmu, &mut work.pw, &mut grads.policy, None)?;
+    ac.value.backward(mb.obs, &work.dv, &mut work.vw, &mut grads.value, None)?;
+    let nf = n as f64;
+    Ok(SilTerms {
+        policy_loss: weight as f64 * t.policy_loss / nf,
+        value_loss: (weight * value_coef) as f64 * t.value_loss / nf,
+        advantage: t.advantage / nf,
+    })
+}
+
+#[cfg(test)]
+mod tests;
