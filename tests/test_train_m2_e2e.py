@@ -132,3 +132,30 @@ def test_m2_variants_adapt_lambda_and_record_where_training_went(learner_bin, tm
         assert len(v["counts"]) == 18 * 14 and sum(v["counts"]) + v["outside"] == 4 * 1024
         seen = [i for i, n in enumerate(v["counts"]) if n > 0]
         assert all(v["intrinsic_mean"][i] is not None and 0 <= v["explore_share"][i] <= 1 for i in seen)
+
+
+def test_held_choices_and_self_imitation_train_end_to_end(learner_bin, tmp_path):
+    """selector.segment reaches the actors through Weights (the choices' hold itself is checked in
+    test_collector.py) and turns off the learner's per-step check; [sil] buffers the steps of
+    episodes that terminated (Hopper falls often at first) and imitates those whose return beat V."""
+    r = train(
+        learner_bin,
+        CONFIGS / "hopper-e2e.toml",
+        tmp_path / "run",
+        "--method",
+        "m2",
+        "--total-steps",
+        "6144",
+        "--set",
+        "selector.segment=16",
+        "--set",
+        "selector.target_exploit_share=0.5",
+        "--set",
+        "sil.weight=1.0",
+    )
+    assert "final evaluation" in r.stdout
+    rows = metrics(tmp_path / "run")
+    assert len(rows) == 3 and all("selector/mismatch" not in x for x in rows), "no per-step check on held choices"
+    assert 0.05 < float(np.mean([x["selector/exploit_share"] for x in rows[1:]])) < 0.95
+    assert all(x["sil/buffered"] > 0 and x["sil/positive"] > 0 and x["sil/grad_norm"] > 0 for x in rows), rows
+    assert rows[-1]["sil/buffered"] > rows[0]["sil/buffered"], "the buffer grows"
