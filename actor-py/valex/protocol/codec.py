@@ -5,6 +5,7 @@ bytes, then runs :mod:`.validation` on what it read."""
 from __future__ import annotations
 
 import functools
+import math
 import struct
 
 import numpy as np
@@ -537,11 +538,169 @@ _CODECS = {
 }
 
 
+# ----------------------------------------------------------------------------- the env server's steps
+# EnvAct and EnvActed cross the wire once each per step (docs/design.md §4): they get straight-line
+# codecs, a few struct calls instead of one reader or writer call per field. The bytes are the
+# generic codec's. A fast decoder returns None for anything it does not accept as valid, and the
+# generic path then decodes it again, so errors (and the fuzzer's outcomes) stay the generic ones.
+
+_U64 = struct.Struct("<Q")
+_ACT_HEAD = struct.Struct("<QQQ")  # session, seq, reset's length
+_BQ = struct.Struct("<BQ")  # a bool, then the next array's length
+_ACTED_HEAD = struct.Struct("<QIIQ")  # seq, num_envs, obs_size, obs's length
+_SMALL = 64  # up to this many values, Python's math beats numpy's per-call overhead
+
+
+def _header(kind: Kind, variant: int) -> bytes:
+    return MAGIC + struct.pack("<HHI", PROTOCOL_VERSION, int(kind), variant)
+
+
+_ACT_PREFIX = _header(Kind.ENV_REQUEST, EnvAct.VARIANT)
+_ACTED_PREFIX = _header(Kind.ENV_REPLY, EnvActed.VARIANT)
+
+
+def _finite(a: np.ndarray) -> bool:
+    if a.size <= _SMALL:
+        return all(map(math.isfinite, a.ravel().tolist()))
+    return bool(np.isfinite(a).all())
+
+
+def _flags(raw) -> bool:
+    """Every byte 0 or 1."""
+    return not raw or max(raw) <= 1
+
+
+def _e_act(m: EnvAct) -> bytes:
+    reset = np.ascontiguousarray(m.reset, dtype=U8)
+    actions = np.ascontiguousarray(m.actions, dtype=F64)
+    return b"".join(
+        (
+            _ACT_PREFIX,
+            _ACT_HEAD.pack(m.session, m.seq, reset.size),
+            reset.tobytes(),
+            _BQ.pack(1 if m.autoreset else 0, actions.size),
+            actions.tobytes(),
+        )
+    )
+
+
+def _d_act(buf: memoryview, n: int):
+    if n < 45:  # the header, the variant, three u64, the bool and the actions' length
+        return None
+    session, seq, nr = _ACT_HEAD.unpack_from(buf, 12)
+    pos = 36 + nr
+    if pos + 9 > n:
+        return None
+    autoreset, na = _BQ.unpack_from(buf, pos)
+    pos += 9
+    if autoreset > 1 or pos + 8 * na != n or not _flags(buf[36 : 36 + nr]):
+        return None
+    actions = np.frombuffer(buf, F64, na, pos)
+    if not _finite(actions):
+        return None
+    return EnvAct(session, seq, np.frombuffer(buf, U8, nr, 36), autoreset == 1, actions)
+
+
+def _e_acted(m: EnvActed) -> bytes:
+    obs = np.ascontiguousarray(m.obs, dtype=F64)
+    rewards = np.ascontiguousarray(m.rewards, dtype=F64)
+    term = np.ascontiguousarray(m.terminated, dtype=U8)
+    trunc = np.ascontiguousarray(m.truncated, dtype=U8)
+    final = np.ascontiguousarray(m.final_obs, dtype=F64)
+    parts = [
+        _ACTED_PREFIX,
+        _ACTED_HEAD.pack(m.seq, m.num_envs, m.obs_size, obs.size),
+        obs.tobytes(),
+        _U64.pack(rewards.size),
+        rewards.tobytes(),
+        _U64.pack(term.size),
+        term.tobytes(),
+        _U64.pack(trunc.size),
+        trunc.tobytes(),
+        _U64.pack(len(m.infos)),
+    ]
+    for info in m.infos:
+        b = info.encode("utf-8")
+        parts.append(_U64.pack(len(b)))
+        parts.append(b)
+    parts.append(_U64.pack(final.size))
+    parts.append(final.tobytes())
+    return b"".join(parts)
+
+
+def _d_acted(buf: memoryview, n: int):
+    if n < 36:
+        return None
+    seq, k, obs_size, n_obs = _ACTED_HEAD.unpack_from(buf, 12)
+    pos = 36
+    if k == 0 or n_obs != k * obs_size or pos + 8 * n_obs + 8 > n:
+        return None
+    obs = np.frombuffer(buf, F64, n_obs, pos)
+    pos += 8 * n_obs
+    arrays = []
+    for itemsize in (8, 1, 1):  # rewards, terminated, truncated: K each
+        if pos + 8 > n or _U64.unpack_from(buf, pos)[0] != k or pos + 8 + itemsize * k > n:
+            return None
+        arrays.append(pos + 8)
+        pos += 8 + itemsize * k
+    if pos + 8 > n or _U64.unpack_from(buf, pos)[0] != k:
+        return None
+    pos += 8
+    infos = []
+    for _ in range(k):
+        if pos + 8 > n:
+            return None
+        end = pos + 8 + _U64.unpack_from(buf, pos)[0]
+        if end > n:
+            return None
+        try:
+            infos.append(str(buf[pos + 8 : end], "utf-8"))
+        except UnicodeDecodeError:
+            return None
+        pos = end
+    if pos + 8 > n:
+        return None
+    n_final = _U64.unpack_from(buf, pos)[0]
+    pos += 8
+    if pos + 8 * n_final != n:
+        return None
+    r, t, u = arrays
+    term, trunc = buf[t : t + k], buf[u : u + k]
+    if not (_flags(term) and _flags(trunc)):
+        return None
+    final = np.frombuffer(buf, F64, n_final, pos)
+    if n_final and (not obs_size or n_final != obs_size * sum(a | b for a, b in zip(term, trunc))):
+        return None  # neither empty nor one row per ended env
+    rewards = np.frombuffer(buf, F64, k, r)
+    if not (_finite(obs) and _finite(rewards) and _finite(final)):
+        return None
+    return EnvActed(
+        seq,
+        k,
+        obs_size,
+        obs.reshape(k, obs_size),
+        rewards,
+        np.frombuffer(buf, U8, k, t),
+        np.frombuffer(buf, U8, k, u),
+        infos,
+        final.reshape(-1, obs_size) if obs_size else final.reshape(0, 0),
+    )
+
+
+_FAST_ENCODE = {EnvAct: _e_act, EnvActed: _e_acted}
+_FAST_DECODE = {_ACT_PREFIX: _d_act, _ACTED_PREFIX: _d_acted}  # by their first 12 bytes
+
+
 # ----------------------------------------------------------------------------- entry points
 
 
 def encode(msg: Message) -> bytes:
     """Header + body as one ``bytes``."""
+    fast = _FAST_ENCODE.get(type(msg))
+    return fast(msg) if fast is not None else _encode_generic(msg)
+
+
+def _encode_generic(msg: Message) -> bytes:
     kind = msg.KIND
     w = _Writer()
     w.parts.append(MAGIC + struct.pack("<HH", PROTOCOL_VERSION, int(kind)))
@@ -570,8 +729,18 @@ def peek_header(payload) -> Kind:
 def decode_any(payload, limit: int = DEFAULT_MAX_PAYLOAD) -> Message:
     """Decodes whichever message the header announces; raises only :class:`ProtocolError`."""
     buf = memoryview(payload).cast("B")
-    if len(buf) > limit:
-        raise TooLarge(f"payload of {len(buf)} bytes exceeds the limit of {limit} bytes")
+    n = len(buf)
+    if n > limit:
+        raise TooLarge(f"payload of {n} bytes exceeds the limit of {limit} bytes")
+    fast = _FAST_DECODE.get(buf[:12].tobytes())
+    if fast is not None:
+        msg = fast(buf, n)
+        if msg is not None:
+            return msg
+    return _decode_generic(buf)
+
+
+def _decode_generic(buf: memoryview) -> Message:
     kind = peek_header(buf)
     r = _Reader(buf[HEADER_LEN:], KIND_NAME[kind])
     msg = _CODECS[kind][1](r)
