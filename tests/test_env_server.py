@@ -19,7 +19,7 @@ from gymnasium.utils.env_checker import check_env
 import valex  # noqa: F401 (registers valex/Remote-v0 with gymnasium)
 from valex import protocol as p
 from valex.envserver import EnvClient, RemoteEnvError
-from valex.envserver import spaces
+from valex.envserver import batch, spaces
 from valex.envserver.server import EnvServer
 from valex.exported import load_policy
 
@@ -129,6 +129,22 @@ def test_spaces_travel_exactly_and_unsupported_ones_are_named():
         spaces.to_wire(gym.spaces.Dict({"a": gym.spaces.Discrete(2)}), "observation space")
     info = {"is_success": np.bool_(True), "x": np.float32(0.5), "arr": np.zeros(3), "bad": float("nan"), "s": "ok"}
     assert json.loads(spaces.info_json(info)) == {"is_success": True, "x": 0.5, "s": "ok"}
+
+
+def test_the_servers_info_json_is_the_filtering_one_byte_for_byte():
+    cases = [
+        {},
+        {"x": np.float64(0.1), "y": np.float32(-0.00084140984), "h": np.float16(0.1), "z": 1.0, "w": -0.0, "t": 5e-324},
+        {'é\t"': None, "n": -3, "b": True, "nb": np.bool_(False), "i": np.uint64(2**63), "j": np.int16(-7)},
+        {"s": np.str_("q\u00e9\n"), "u": "ü", "big": 10**30},
+        {"bad": np.float32(np.nan), "ok": 1},  # the rest take the filtering path
+        {"inf": float("inf")},
+        {1: 2},
+        {"x": 1.5, 2: "k"},
+        {"arr": np.zeros(3), "nested": {"a": 1}, "l": [1]},
+    ]
+    for info in cases:
+        assert batch.info_json(info) == spaces.info_json(info), info
 
 
 # ----------------------------------------------------------------------------- over zenoh

@@ -8,6 +8,7 @@ own ``step``/``reset`` calls, so the server can report its overhead beyond them.
 from __future__ import annotations
 
 import json
+import math
 import time
 from typing import Optional
 
@@ -15,9 +16,14 @@ import gymnasium as gym
 import numpy as np
 
 from .. import protocol as p
+from ..protocol.codec import all_finite
 from . import spaces
 
-_SCALARS = frozenset({bool, int, float, str, type(None), np.float64})  # json.dumps takes them as they are
+_INTS = frozenset({np.int8, np.int16, np.int32, np.int64, np.uint8, np.uint16, np.uint32, np.uint64})
+_KEYS: dict = {}  # an info key -> its JSON text and ": ", for the keys an env repeats every step
+_MAX_KEYS = 4096
+_quote = json.encoder.encode_basestring_ascii  # json.dumps's own, with ensure_ascii
+_float_repr = float.__repr__  # json.dumps's float text, for np.float64 too (a float subclass)
 
 
 class EnvFailure(Exception):
@@ -29,15 +35,36 @@ class EnvFailure(Exception):
 
 
 def info_json(info: dict) -> str:
-    """:func:`spaces.info_json`, without its per-entry filtering when every entry is a plain scalar."""
+    """:func:`spaces.info_json`'s JSON, written here in one pass when every entry is a finite
+    plain or numpy scalar under a str key (each step's case); anything else takes its filtering."""
     if not info:
         return "{}"
-    if all(type(v) in _SCALARS for v in info.values()) and all(type(k) is str for k in info):
-        try:
-            return json.dumps(info, allow_nan=False)
-        except ValueError:  # a non-finite float: the filtering path drops it
-            pass
-    return spaces.info_json(info)
+    parts = []
+    for key, v in info.items():
+        t = type(v)
+        if t is float or t is np.float64 or t is np.float32 or t is np.float16:
+            if not math.isfinite(v):
+                return spaces.info_json(info)
+            text = _float_repr(float(v))  # float(): item()'s value for float32
+        elif t is bool or t is np.bool_:
+            text = "true" if v else "false"
+        elif t is int or t in _INTS:
+            text = int.__repr__(int(v))
+        elif t is str or t is np.str_:
+            text = _quote(v)
+        elif v is None:
+            text = "null"
+        else:
+            return spaces.info_json(info)
+        if type(key) is not str:
+            return spaces.info_json(info)
+        k = _KEYS.get(key)
+        if k is None:
+            k = _quote(key) + ": "
+            if len(_KEYS) < _MAX_KEYS:
+                _KEYS[key] = k
+        parts.append(k + text)
+    return "{" + ", ".join(parts) + "}"
 
 
 class EnvBatch:
@@ -55,6 +82,8 @@ class EnvBatch:
         self.truncated = np.zeros(k, np.uint8)
         self.live = np.zeros(k, bool)  # reset since its episode last ended
         self.step_s = 0.0
+        self._all = np.arange(k)
+        self._no_final = self.obs[:0]
 
     def close(self) -> None:
         for env in self.envs:
@@ -130,21 +159,25 @@ class EnvBatch:
         self._check_finite(rows, rewards=False)
         return infos
 
-    def step(self, flat_actions: np.ndarray, reset: np.ndarray, autoreset: bool) -> tuple[list, np.ndarray]:
-        """Steps every env not in ``reset`` and resets those instead (reward 0, flags 0); with
-        ``autoreset``, also resets the envs that end now. Returns the K infos and the final
-        observations of the envs autoreset, ``(ended, obs size)`` (empty without ``autoreset``)."""
+    def step(self, flat_actions: np.ndarray, reset: Optional[np.ndarray], autoreset: bool) -> tuple[list, np.ndarray]:
+        """Steps every env not in ``reset`` ((K,) bool, or None for none) and resets those instead
+        (reward 0, flags 0); with ``autoreset``, also resets the envs that end now. Returns the K
+        infos and the final observations of the envs autoreset, ``(ended, obs size)`` (empty
+        without ``autoreset``)."""
         acts = self.actions(flat_actions)
-        waiting = np.flatnonzero(~self.live & ~reset)
-        if waiting.size:
-            raise EnvFailure(
-                p.EnvErrorCode.NOT_RESET, f"envs {waiting.tolist()} have no episode running: reset them first"
-            )
+        if reset is None:
+            if not self.live.all():
+                self._not_reset(~self.live)
+        else:
+            waiting = ~self.live & ~reset
+            if waiting.any():
+                self._not_reset(waiting)
         infos = ["{}"] * self.k
         rewards, term, trunc, rows = self.rewards, self.terminated, self.truncated, self._obs_rows
+        ended = []
         clock, step_s = time.perf_counter, 0.0
         for i, env in enumerate(self.envs):
-            if reset[i]:
+            if reset is not None and reset[i]:
                 continue
             t = clock()
             try:
@@ -158,19 +191,34 @@ class EnvBatch:
                 rows[i][...] = obs
             else:
                 self._put_obs(i, obs)
-            infos[i] = info_json(info)
+            if term[i] or trunc[i]:
+                ended.append(i)
+            if info:
+                infos[i] = info_json(info)
         self.step_s += step_s
-        self._check_finite(np.flatnonzero(~reset))
-        ended = (term | trunc).astype(bool) & ~reset
-        self.live[ended] = False
-        for i in np.flatnonzero(reset):
-            rewards[i], term[i], trunc[i] = 0.0, 0, 0
-            infos[i] = self._reset_one(int(i), None, None)
-        self._check_finite(np.flatnonzero(reset), rewards=False)
-        if not autoreset or not ended.any():
-            return infos, self.obs[:0]
-        final = self.obs[ended].copy()
-        for i in np.flatnonzero(ended):
-            self._reset_one(int(i), None, None)  # SB3 keeps the final step's info, not the reset's
-        self._check_finite(np.flatnonzero(ended), rewards=False)
+        if reset is None:
+            if not (all_finite(self.obs) and all_finite(rewards)):  # one check for the batch
+                self._check_finite(self._all)
+        else:
+            self._check_finite(np.flatnonzero(~reset))
+        if ended:
+            self.live[ended] = False
+        if reset is not None:
+            for i in np.flatnonzero(reset):
+                rewards[i], term[i], trunc[i] = 0.0, 0, 0
+                infos[i] = self._reset_one(int(i), None, None)
+            self._check_finite(np.flatnonzero(reset), rewards=False)
+        if not autoreset or not ended:
+            return infos, self._no_final
+        final = self.obs[ended]
+        for i in ended:
+            self._reset_one(i, None, None)  # SB3 keeps the final step's info, not the reset's
+        self._check_finite(np.asarray(ended), rewards=False)
         return infos, final
+
+    @staticmethod
+    def _not_reset(waiting: np.ndarray):
+        raise EnvFailure(
+            p.EnvErrorCode.NOT_RESET,
+            f"envs {np.flatnonzero(waiting).tolist()} have no episode running: reset them first",
+        )

@@ -246,7 +246,7 @@ class EnvServer:
     def _step(self, s: Session, req: p.EnvStep) -> p.EnvStepReply:
         b = s.batch
         self._actions(b, req.actions)
-        infos, _ = b.step(req.actions, np.zeros(b.k, bool), False)
+        infos, _ = b.step(req.actions, None, False)
         return p.EnvStepReply(b.k, self.obs_size, b.obs, b.rewards, b.terminated, b.truncated, infos)
 
     def _act(self, s: Session, req: p.EnvAct) -> p.EnvActed:
@@ -256,7 +256,7 @@ class EnvServer:
             raise RequestError(
                 p.EnvErrorCode.BAD_REQUEST, f"reset has {req.reset.size} entries, the session {b.k} envs"
             )
-        reset = np.zeros(b.k, bool) if req.reset.size == 0 else req.reset.astype(bool)
+        reset = req.reset.astype(bool) if req.reset.size and req.reset.any() else None  # None: step them all
         infos, final = b.step(req.actions, reset, req.autoreset)
         return p.EnvActed(req.seq, b.k, self.obs_size, b.obs, b.rewards, b.terminated, b.truncated, infos, final)
 

@@ -559,7 +559,7 @@ _ACT_PREFIX = _header(Kind.ENV_REQUEST, EnvAct.VARIANT)
 _ACTED_PREFIX = _header(Kind.ENV_REPLY, EnvActed.VARIANT)
 
 
-def _finite(a: np.ndarray) -> bool:
+def all_finite(a: np.ndarray) -> bool:
     if a.size <= _SMALL:
         return all(map(math.isfinite, a.ravel().tolist()))
     return bool(np.isfinite(a).all())
@@ -596,7 +596,7 @@ def _d_act(buf: memoryview, n: int):
     if autoreset > 1 or pos + 8 * na != n or not _flags(buf[36 : 36 + nr]):
         return None
     actions = np.frombuffer(buf, F64, na, pos)
-    if not _finite(actions):
+    if not all_finite(actions):
         return None
     return EnvAct(session, seq, np.frombuffer(buf, U8, nr, 36), autoreset == 1, actions)
 
@@ -672,7 +672,7 @@ def _d_acted(buf: memoryview, n: int):
     if n_final and (not obs_size or n_final != obs_size * sum(a | b for a, b in zip(term, trunc))):
         return None  # neither empty nor one row per ended env
     rewards = np.frombuffer(buf, F64, k, r)
-    if not (_finite(obs) and _finite(rewards) and _finite(final)):
+    if not (all_finite(obs) and all_finite(rewards) and all_finite(final)):
         return None
     return EnvActed(
         seq,
