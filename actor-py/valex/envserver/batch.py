@@ -84,6 +84,9 @@ class EnvBatch:
         self.step_s = 0.0
         self._all = np.arange(k)
         self._no_final = self.obs[:0]
+        # A float Box's actions need only the cast: the other kinds' values are checked first.
+        self._float_box = isinstance(action_space, gym.spaces.Box) and not np.issubdtype(action_space.dtype, np.integer)
+        self._act_shape = (k, *action_space.shape) if isinstance(action_space, gym.spaces.Box) else None
 
     def close(self) -> None:
         for env in self.envs:
@@ -94,16 +97,16 @@ class EnvBatch:
     def actions(self, flat: np.ndarray) -> np.ndarray:
         """The ``(K, …)`` actions in the space's own dtype, one cast for the batch; a bad request
         names the first env whose row a Discrete or integer Box cannot take."""
-        rows = flat.reshape(self.k, self.act_size)
         space = self.act_space
+        if self._float_box:
+            return flat.reshape(self._act_shape).astype(space.dtype)
+        rows = flat.reshape(self.k, self.act_size)
         if isinstance(space, gym.spaces.Discrete):
             col = rows[:, 0]
             bad = (col != np.floor(col)) | (col < space.start) | (col >= space.start + space.n)
-        elif np.issubdtype(space.dtype, np.integer):
+        else:
             info = np.iinfo(space.dtype)  # outside it, the cast would wrap around
             bad = ((rows != np.floor(rows)) | (rows < info.min) | (rows > info.max)).any(axis=1)
-        else:
-            return rows.reshape((self.k, *space.shape)).astype(space.dtype)
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
             try:
@@ -112,7 +115,7 @@ class EnvBatch:
                 raise EnvFailure(p.EnvErrorCode.BAD_REQUEST, str(e)) from None
         if isinstance(space, gym.spaces.Discrete):
             return rows[:, 0].astype(np.int64)
-        return rows.reshape((self.k, *space.shape)).astype(space.dtype)
+        return rows.reshape(self._act_shape).astype(space.dtype)
 
     def _put_obs(self, i: int, obs) -> None:
         if getattr(obs, "shape", None) == self.obs_shape:
@@ -166,7 +169,7 @@ class EnvBatch:
         without ``autoreset``)."""
         acts = self.actions(flat_actions)
         if reset is None:
-            if not self.live.all():
+            if b"\0" in self.live.tobytes():  # live.all(), without numpy's per-call overhead
                 self._not_reset(~self.live)
         else:
             waiting = ~self.live & ~reset
@@ -182,6 +185,7 @@ class EnvBatch:
             t = clock()
             try:
                 obs, rewards[i], term[i], trunc[i], info = env.step(acts[i])
+                done = term[i] or trunc[i]
             except Exception as e:
                 self.live[i] = False
                 raise EnvFailure(p.EnvErrorCode.ENV_FAILURE, f"env {i}: step raised {type(e).__name__}: {e}") from None
@@ -191,7 +195,7 @@ class EnvBatch:
                 rows[i][...] = obs
             else:
                 self._put_obs(i, obs)
-            if term[i] or trunc[i]:
+            if done:
                 ended.append(i)
             if info:
                 infos[i] = info_json(info)

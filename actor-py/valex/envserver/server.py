@@ -167,10 +167,10 @@ class EnvServer:
         s = self._session(req.session)
         s.last_used = time.monotonic()
         try:
-            if isinstance(req, p.EnvStep):
-                return self._step(s, req)
             if isinstance(req, p.EnvAct):
                 return self._act(s, req)
+            if isinstance(req, p.EnvStep):
+                return self._step(s, req)
             if isinstance(req, p.EnvReset):
                 return self._reset(s, req)
         except EnvFailure as e:
