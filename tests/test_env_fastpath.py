@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from valex import protocol as p
-from valex.envserver import EnvClient, ServerGone
+from valex.envserver import EnvClient, RemoteEnvError, ServerGone
 from valex.envserver.server import EnvServer
 
 from served_env import Server
@@ -149,3 +149,24 @@ def test_a_frozen_server_gives_a_timeout_naming_it():
         server.proc.send_signal(signal.SIGCONT)
     client.close()
     server.stop()
+
+
+def test_a_reaped_session_is_refused_by_name_on_the_fast_path_and_others_still_served():
+    server = Server("MountainCarContinuous-v0", "reaper", "--session-timeout", "1")
+    try:
+        idle = _stepping_client(server, timeout=30.0)  # its replies' publisher is declared now
+        busy = _stepping_client(server, timeout=30.0)
+        end = time.monotonic() + 2.5  # idle past the timeout; the reaper looks every 0.25 s
+        while time.monotonic() < end:
+            busy.step(np.zeros((1, 1)))
+            time.sleep(0.05)
+        start = time.monotonic()
+        with pytest.raises(RemoteEnvError, match="unknown_session"):
+            idle.step(np.zeros((1, 1)))
+        assert time.monotonic() - start < 5.0  # refused, not the 30 s timeout
+        busy.step(np.zeros((1, 1)))
+        idle.close()
+        busy.close()
+    finally:
+        log = server.stop()
+    assert log.count("timed out after 1 s idle (1 open)") == 1  # idle, not busy

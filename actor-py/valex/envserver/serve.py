@@ -82,6 +82,14 @@ def serve(session: zenoh.Session, server: EnvServer, run: str, stop: threading.E
     lock = threading.Lock()
     prefix = keys.env(run, server.name, "")
     act_prefix = keys.env(run, server.name, "act/")
+    routes: dict = {}  # an open session's act key -> (its id, the publisher of its replies)
+
+    def prune() -> None:
+        """Undeclares the publishers of sessions closed or reaped since (under ``lock``)."""
+        for key, (sid, publisher) in list(routes.items()):
+            if sid not in server.sessions:
+                publisher.undeclare()
+                del routes[key]
 
     def on_query(query) -> None:
         start = time.perf_counter()
@@ -96,19 +104,33 @@ def serve(session: zenoh.Session, server: EnvServer, run: str, stop: threading.E
                 query.reply_err(reply)
             query.drop()  # sends the final message now, not when the object is collected
             server.record(op, time.perf_counter() - start)
+            if routes:
+                prune()
 
     def on_act(sample) -> None:
         start = time.perf_counter()
-        chunk = str(sample.key_expr)[len(act_prefix) :]
-        if not FAST_SID.fullmatch(chunk):
-            log.warning("ignored a publication on %s: not a session's act key", sample.key_expr)
-            return
-        sid = int(chunk, 16)
+        key = str(sample.key_expr)
         with lock:
+            route = routes.get(key)
+            if route is None:
+                chunk = key[len(act_prefix) :]
+                if not FAST_SID.fullmatch(chunk):
+                    log.warning("ignored a publication on %s: not a session's act key", key)
+                    return
+                sid = int(chunk, 16)
+                reply_key = keys.env_session(run, server.name, "obs", sid)
+                if sid in server.sessions:  # declared once: no key to parse and route per reply
+                    route = routes[key] = (sid, fast_publisher(session, reply_key))
+                else:
+                    # A session this server does not know (closed, reaped, or opened on the server
+                    # before a restart): its client learns why instead of timing out.
+                    _, reply = server.handle("act", sample.payload.to_bytes(), key_session=sid)
+                    fast_put(session, reply_key, reply)
+                    server.record("act", time.perf_counter() - start)
+                    return
+            sid, publisher = route
             _, reply = server.handle("act", sample.payload.to_bytes(), key_session=sid)
-            # Also an error for a session this server does not know (closed, reaped, or opened on
-            # the server before a restart): its client learns why instead of timing out.
-            fast_put(session, keys.env_session(run, server.name, "obs", sid), reply)
+            publisher.put(reply)
             server.record("act", time.perf_counter() - start)
 
     # Direct callbacks, on zenoh's own thread: not handed to a Python thread first (one wake-up less).
@@ -128,12 +150,14 @@ def serve(session: zenoh.Session, server: EnvServer, run: str, stop: threading.E
         while not stop.wait(min(1.0, server.session_timeout / 4)):
             with lock:
                 server.reap()
+                prune()
     finally:
         token.undeclare()
         subscriber.undeclare()
         queryable.undeclare()
         with lock:
             server.close()
+            prune()
             handling = server.handling_us()
         if handling:
             log.info(
