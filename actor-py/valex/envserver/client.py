@@ -132,6 +132,8 @@ class EnvClient:
         self.observation_space = spaces.from_wire(spec.observation_space)
         self.action_space = spaces.from_wire(spec.action_space)
         self._act_size = p.space_flat_size(spec.action_space)
+        self._obs_size = p.space_flat_size(spec.observation_space)
+        self._obs_key = keys.env_session(run, name, "obs", spec.session)
 
     def _on_alive(self, sample) -> None:
         if sample.kind == zenoh.SampleKind.PUT:
@@ -186,7 +188,7 @@ class EnvClient:
         return msg
 
     def _check(self, msg) -> None:
-        if msg.num_envs != self.num_envs or msg.obs_size != p.space_flat_size(self.spec.observation_space):
+        if msg.num_envs != self.num_envs or msg.obs_size != self._obs_size:
             raise RemoteEnvError(
                 p.EnvErrorCode.BAD_REQUEST,
                 f"reply of {msg.num_envs} x {msg.obs_size} observations does not match the session's spec",
@@ -195,7 +197,7 @@ class EnvClient:
     def decode_infos(self, msg) -> list:
         """The replies' info dicts; anything else from a server is its fault, named."""
         try:
-            infos = [json.loads(i) for i in msg.infos]
+            infos = [{} if i == "{}" else json.loads(i) for i in msg.infos]  # most envs' infos are empty
         except json.JSONDecodeError as e:
             raise RemoteEnvError(
                 p.EnvErrorCode.BAD_REQUEST, f"env server {self.name!r} sent an info that is not JSON: {e}"
@@ -244,14 +246,11 @@ class EnvClient:
         mask = np.zeros(0, np.uint8) if reset is None else np.asarray(reset, np.uint8).reshape(-1)
         if mask.size not in (0, self.num_envs):
             raise ValueError(f"reset has {mask.size} entries, the session {self.num_envs} envs")
-        while True:  # anything already here answered an earlier request that timed out
-            try:
-                self._inbox.get_nowait()
-            except queue.Empty:
-                break
+        while not self._inbox.empty():  # anything here answered an earlier request that timed out
+            self._inbox.get_nowait()
         self._seq += 1
         self._act_pub.put(p.encode(p.EnvAct(self._sid(), self._seq, mask, autoreset, a)))
-        key = keys.env_session(self.run, self.name, "obs", self._sid())
+        key = self._obs_key
         deadline = time.monotonic() + self.timeout
         while True:
             try:
