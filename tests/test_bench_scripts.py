@@ -20,7 +20,9 @@ BROADCAST_BIN = ROOT / "target" / "release" / "examples" / "broadcast"
 RESULT = ROOT / "bench" / "results" / "broadcast-latency.json"
 
 
-@pytest.mark.parametrize("script", ["broadcast.py", "flood.py", "env_server_rtt.py", "env_server_vector.py"])
+@pytest.mark.parametrize(
+    "script", ["broadcast.py", "flood.py", "env_server_rtt.py", "env_server_vector.py", "env_server_ab.py"]
+)
 def test_help(script):
     r = subprocess.run(
         [sys.executable, str(ROOT / "bench" / script), "--help"], capture_output=True, text=True, timeout=60
