@@ -83,6 +83,7 @@ class EnvBatch:
         self.live = np.zeros(k, bool)  # reset since its episode last ended
         self.step_s = 0.0
         self._all = np.arange(k)
+        self._obs_flat = self.obs.reshape(-1)  # a view
         self._no_final = self.obs[:0]
         # A float Box's actions need only the cast: the other kinds' values are checked first.
         self._float_box = isinstance(action_space, gym.spaces.Box) and not np.issubdtype(action_space.dtype, np.integer)
@@ -185,7 +186,6 @@ class EnvBatch:
             t = clock()
             try:
                 obs, rewards[i], term[i], trunc[i], info = env.step(acts[i])
-                done = term[i] or trunc[i]
             except Exception as e:
                 self.live[i] = False
                 raise EnvFailure(p.EnvErrorCode.ENV_FAILURE, f"env {i}: step raised {type(e).__name__}: {e}") from None
@@ -195,13 +195,13 @@ class EnvBatch:
                 rows[i][...] = obs
             else:
                 self._put_obs(i, obs)
-            if done:
+            if term[i] or trunc[i]:  # as stored: what the reply says
                 ended.append(i)
             if info:
                 infos[i] = info_json(info)
         self.step_s += step_s
         if reset is None:
-            if not (all_finite(self.obs) and all_finite(rewards)):  # one check for the batch
+            if not (all_finite(self._obs_flat) and all_finite(rewards)):  # one check for the batch
                 self._check_finite(self._all)
         else:
             self._check_finite(np.flatnonzero(~reset))

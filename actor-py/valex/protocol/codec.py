@@ -561,13 +561,16 @@ _ACTED_PREFIX = _header(Kind.ENV_REPLY, EnvActed.VARIANT)
 
 def all_finite(a: np.ndarray) -> bool:
     if a.size <= _SMALL:
-        return all(map(math.isfinite, a.ravel().tolist()))
+        return all(map(math.isfinite, (a if a.ndim == 1 else a.ravel()).tolist()))
     return bool(np.isfinite(a).all())
 
 
 def _flags(raw) -> bool:
     """Every byte 0 or 1."""
     return not raw or max(raw) <= 1
+
+
+# Arrays go to b"".join as they are (C-contiguous buffers): one copy, into the message.
 
 
 def _e_act(m: EnvAct) -> bytes:
@@ -577,9 +580,9 @@ def _e_act(m: EnvAct) -> bytes:
         (
             _ACT_PREFIX,
             _ACT_HEAD.pack(m.session, m.seq, reset.size),
-            reset.tobytes(),
+            reset,
             _BQ.pack(1 if m.autoreset else 0, actions.size),
-            actions.tobytes(),
+            actions,
         )
     )
 
@@ -610,13 +613,13 @@ def _e_acted(m: EnvActed) -> bytes:
     parts = [
         _ACTED_PREFIX,
         _ACTED_HEAD.pack(m.seq, m.num_envs, m.obs_size, obs.size),
-        obs.tobytes(),
+        obs,
         _U64.pack(rewards.size),
-        rewards.tobytes(),
+        rewards,
         _U64.pack(term.size),
-        term.tobytes(),
+        term,
         _U64.pack(trunc.size),
-        trunc.tobytes(),
+        trunc,
         _U64.pack(len(m.infos)),
     ]
     for info in m.infos:
@@ -624,7 +627,7 @@ def _e_acted(m: EnvActed) -> bytes:
         parts.append(_U64.pack(len(b)))
         parts.append(b)
     parts.append(_U64.pack(final.size))
-    parts.append(final.tobytes())
+    parts.append(final)
     return b"".join(parts)
 
 
