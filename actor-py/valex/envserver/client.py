@@ -40,6 +40,8 @@ class ServerGone(ConnectionError):
 
 
 _GONE = object()  # the liveliness watch's word in a client's inbox
+_NO_RESET = np.zeros(0, np.uint8)  # an act's reset mask when no env is reset
+_NO_RESET.flags.writeable = False
 
 
 class _SharedSessions:
@@ -243,7 +245,7 @@ class EnvClient:
         if self._gone:
             self._raise_gone()
         a = self._flat_actions(actions)
-        mask = np.zeros(0, np.uint8) if reset is None else np.asarray(reset, np.uint8).reshape(-1)
+        mask = _NO_RESET if reset is None else np.asarray(reset, np.uint8).reshape(-1)
         if mask.size not in (0, self.num_envs):
             raise ValueError(f"reset has {mask.size} entries, the session {self.num_envs} envs")
         while not self._inbox.empty():  # anything here answered an earlier request that timed out
@@ -263,11 +265,13 @@ class EnvClient:
             if msg.seq == self._seq:
                 break
         self._check(msg)
-        ended = int(np.count_nonzero(msg.terminated | msg.truncated))
-        if autoreset and msg.final_obs.shape[0] != ended:
-            raise RemoteEnvError(
-                p.EnvErrorCode.BAD_REQUEST, f"{key}: {msg.final_obs.shape[0]} final observations for {ended} ended envs"
-            )
+        if autoreset:
+            ended = int(np.count_nonzero(msg.terminated | msg.truncated))
+            if msg.final_obs.shape[0] != ended:
+                raise RemoteEnvError(
+                    p.EnvErrorCode.BAD_REQUEST,
+                    f"{key}: {msg.final_obs.shape[0]} final observations for {ended} ended envs",
+                )
         return msg
 
     def _sid(self) -> int:
