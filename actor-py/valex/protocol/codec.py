@@ -671,11 +671,17 @@ def _d_acted(buf: memoryview, n: int):
     term, trunc = buf[t : t + k], buf[u : u + k]
     if not (_flags(term) and _flags(trunc)):
         return None
-    final = np.frombuffer(buf, F64, n_final, pos)
-    if n_final and (not obs_size or n_final != obs_size * sum(a | b for a, b in zip(term, trunc))):
+    if n_final == 0:  # the usual step: no env autoreset
+        final = _no_final(obs_size)
+    elif not obs_size or n_final != obs_size * sum(a | b for a, b in zip(term, trunc)):
         return None  # neither empty nor one row per ended env
+    else:
+        final = np.frombuffer(buf, F64, n_final, pos)
+        if not all_finite(final):
+            return None
+        final = final.reshape(-1, obs_size)
     rewards = np.frombuffer(buf, F64, k, r)
-    if not (all_finite(obs) and all_finite(rewards) and all_finite(final)):
+    if not (all_finite(obs) and all_finite(rewards)):
         return None
     return EnvActed(
         seq,
@@ -686,8 +692,16 @@ def _d_acted(buf: memoryview, n: int):
         np.frombuffer(buf, U8, k, t),
         np.frombuffer(buf, U8, k, u),
         infos,
-        final.reshape(-1, obs_size) if obs_size else final.reshape(0, 0),
+        final,
     )
+
+
+@functools.lru_cache(maxsize=64)
+def _no_final(obs_size: int) -> np.ndarray:
+    """An EnvActed's empty ``final_obs``, as the generic decoder shapes it; read-only and shared."""
+    a = np.zeros((0, obs_size) if obs_size else (0, 0), F64)
+    a.flags.writeable = False
+    return a
 
 
 _FAST_ENCODE = {EnvAct: _e_act, EnvActed: _e_acted}
