@@ -80,7 +80,7 @@ class EnvBatch:
         self.rewards = np.zeros(k)
         self.terminated = np.zeros(k, np.uint8)
         self.truncated = np.zeros(k, np.uint8)
-        self.live = np.zeros(k, bool)  # reset since its episode last ended
+        self.live = [False] * k  # reset since its episode last ended (a list: K is small, numpy's calls are not)
         self.step_s = 0.0
         self._all = np.arange(k)
         self._obs_flat = self.obs.reshape(-1)  # a view
@@ -136,7 +136,8 @@ class EnvBatch:
             bad |= ~np.isfinite(self.rewards[rows])
         if bad.any():
             i = int(rows[np.flatnonzero(bad)[0]])
-            self.live[rows[bad]] = False
+            for j in rows[bad].tolist():
+                self.live[j] = False
             raise EnvFailure(p.EnvErrorCode.ENV_FAILURE, f"env {i}: observation or reward not finite")
 
     # ------------------------------------------------------------------ reset and step
@@ -170,11 +171,11 @@ class EnvBatch:
         without ``autoreset``)."""
         acts = self.actions(flat_actions)
         if reset is None:
-            if b"\0" in self.live.tobytes():  # live.all(), without numpy's per-call overhead
-                self._not_reset(~self.live)
+            if not all(self.live):
+                self._not_reset([i for i, up in enumerate(self.live) if not up])
         else:
-            waiting = ~self.live & ~reset
-            if waiting.any():
+            waiting = [i for i, (up, r) in enumerate(zip(self.live, reset)) if not (up or r)]
+            if waiting:
                 self._not_reset(waiting)
         infos = ["{}"] * self.k
         rewards, term, trunc, rows = self.rewards, self.terminated, self.truncated, self._obs_rows
@@ -205,8 +206,8 @@ class EnvBatch:
                 self._check_finite(self._all)
         else:
             self._check_finite(np.flatnonzero(~reset))
-        if ended:
-            self.live[ended] = False
+        for i in ended:
+            self.live[i] = False
         if reset is not None:
             for i in np.flatnonzero(reset):
                 rewards[i], term[i], trunc[i] = 0.0, 0, 0
@@ -221,8 +222,5 @@ class EnvBatch:
         return infos, final
 
     @staticmethod
-    def _not_reset(waiting: np.ndarray):
-        raise EnvFailure(
-            p.EnvErrorCode.NOT_RESET,
-            f"envs {np.flatnonzero(waiting).tolist()} have no episode running: reset them first",
-        )
+    def _not_reset(waiting: list):
+        raise EnvFailure(p.EnvErrorCode.NOT_RESET, f"envs {waiting} have no episode running: reset them first")

@@ -551,6 +551,10 @@ _ACTED_HEAD = struct.Struct("<QIIQ")  # seq, num_envs, obs_size, obs's length
 _SMALL = 64  # up to this many values, Python's math beats numpy's per-call overhead
 
 
+_NO_RESET = np.zeros(0, U8)  # an EnvAct's usual reset mask (no env reset), shared
+_NO_RESET.flags.writeable = False
+
+
 def _header(kind: Kind, variant: int) -> bytes:
     return MAGIC + struct.pack("<HHI", PROTOCOL_VERSION, int(kind), variant)
 
@@ -601,7 +605,7 @@ def _d_act(buf: memoryview, n: int):
     actions = np.frombuffer(buf, F64, na, pos)
     if not all_finite(actions):
         return None
-    return EnvAct(session, seq, np.frombuffer(buf, U8, nr, 36), autoreset == 1, actions)
+    return EnvAct(session, seq, np.frombuffer(buf, U8, nr, 36) if nr else _NO_RESET, autoreset == 1, actions)
 
 
 def _e_acted(m: EnvActed) -> bytes:
