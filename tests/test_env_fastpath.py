@@ -170,3 +170,38 @@ def test_a_reaped_session_is_refused_by_name_on_the_fast_path_and_others_still_s
     finally:
         log = server.stop()
     assert log.count("timed out after 1 s idle (1 open)") == 1  # idle, not busy
+
+
+def test_the_usual_step_answers_byte_for_byte_as_the_general_path():
+    """EnvServer.handle steps a plain EnvAct without its message objects; the general path
+    (``_dispatch``, every other request) must give the same reply bytes."""
+    usual, general = (EnvServer("Hopper-v5", "twin", num_envs=3) for _ in range(2))
+    sids = []
+    for server in (usual, general):
+        _, raw = server.handle("spec", p.encode(p.EnvOpen("t", 3)))
+        sids.append(p.decode_any(raw).session)
+        server.handle("reset", p.encode(p.EnvReset(sids[-1], 7, NO_RESET, "")))
+    general_calls = []
+    dispatch = usual._dispatch
+    usual._dispatch = lambda op, *rest: (general_calls.append(op), dispatch(op, *rest))[1]
+    rng = np.random.default_rng(0)
+    ended, resets = 0, 0
+    for seq in range(400):
+        actions = rng.uniform(-1, 1, (3, 3))
+        requests = [p.encode(p.EnvAct(sid, seq, NO_RESET, seq % 2 == 0, actions)) for sid in sids]
+        ok, got = usual.handle("act", requests[0], key_session=sids[0])
+        want = p.encode(general._dispatch("act", requests[1], sids[1]))
+        assert ok and got == want, seq
+        assert usual.last_step_s > 0
+        reply = p.decode_any(got)
+        ended += int(np.count_nonzero(reply.terminated | reply.truncated))
+        if seq % 2 and (reply.terminated.any() or reply.truncated.any()):  # next-step resets: the general path
+            mask = (reply.terminated | reply.truncated).astype(np.uint8)
+            replies = [
+                server.handle("act", p.encode(p.EnvAct(sid, 10_000 + seq, mask, True, actions)), key_session=sid)
+                for server, sid in zip((usual, general), sids)
+            ]
+            assert replies[0] == replies[1] and replies[0][0]
+            resets += 1
+    assert ended > 5 and resets > 2
+    assert general_calls == ["act"] * resets  # the steps without resets took the usual path

@@ -57,4 +57,14 @@ def test_mutated_env_steps_decode_or_fail_as_with_the_generic_codec(corpus):
             continue
         checked += 1
         assert _outcome(p.decode_any, raw) == _outcome(_generic, raw), i
+        fields = codec.act_fields(raw)  # the server's usual step: an EnvAct's fields or None
+        try:
+            msg = _generic(raw)
+        except p.ProtocolError:
+            msg = None
+        if isinstance(msg, p.EnvAct):
+            assert fields is not None and fields[:2] == (msg.session, msg.seq), i
+            assert fields[2:4] == (msg.reset.size, msg.autoreset) and np.array_equal(fields[4], msg.actions), i
+        else:
+            assert fields is None, i
     assert checked > 2000

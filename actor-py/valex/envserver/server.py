@@ -25,6 +25,7 @@ import numpy as np
 
 from .. import protocol as p
 from .. import register_envs
+from ..protocol.codec import act_fields, encode_acted
 from . import spaces
 from .batch import EnvBatch, EnvFailure
 
@@ -110,10 +111,36 @@ class EnvServer:
         self.requests += 1
         self.last_step_s = 0.0
         try:
+            if op == "act":
+                reply = self._usual_act(payload, key_session)
+                if reply is not None:
+                    return True, reply
             return True, p.encode(self._dispatch(op, payload, key_session))
         except RequestError as e:
             self._refused(op, e)
             return False, p.encode(p.EnvError(e.code, str(e)))
+
+    def _usual_act(self, payload, sid: Optional[int]) -> Optional[bytes]:
+        """Each step's case — a valid EnvAct on its own session's key, within the size limit,
+        with the session's number of actions and no env reset — stepped without the message
+        objects and the checks it passes; None for anything else, which ``_dispatch`` then
+        answers or refuses (its errors, stepping, are ``_dispatch``'s too)."""
+        fields = act_fields(payload)
+        if fields is None or len(payload) > self.max_request_bytes:
+            return None
+        session, seq, n_reset, autoreset, actions = fields
+        s = self.sessions.get(session)
+        if n_reset or session != sid or s is None or actions.size != s.batch.k * self.act_size:
+            return None
+        s.last_used = time.monotonic()
+        b = s.batch
+        try:
+            infos, final = b.step(actions, None, autoreset)
+        except EnvFailure as e:
+            raise RequestError(e.code, str(e)) from None
+        finally:
+            self.last_step_s, b.step_s = b.step_s, 0.0
+        return encode_acted(seq, b.k, self.obs_size, b.obs, b.rewards, b.terminated, b.truncated, infos, final)
 
     def record(self, op: str, handling_s: float) -> None:
         """Books one served request: its handling time as the transport measured it (payload in

@@ -591,7 +591,8 @@ def _e_act(m: EnvAct) -> bytes:
     )
 
 
-def _d_act(buf: memoryview, n: int):
+def _act_fields(buf, n: int):
+    """``(session, seq, reset's length, autoreset, actions)`` of a valid EnvAct, else None."""
     if n < 45:  # the header, the variant, three u64, the bool and the actions' length
         return None
     session, seq, nr = _ACT_HEAD.unpack_from(buf, 12)
@@ -605,18 +606,42 @@ def _d_act(buf: memoryview, n: int):
     actions = np.frombuffer(buf, F64, na, pos)
     if not all_finite(actions):
         return None
-    return EnvAct(session, seq, np.frombuffer(buf, U8, nr, 36) if nr else _NO_RESET, autoreset == 1, actions)
+    return session, seq, nr, autoreset == 1, actions
+
+
+def act_fields(payload):
+    """For the env server's usual step, without the message object: the fields of an EnvAct that
+    :func:`decode_any` would accept (``(session, seq, reset's length, autoreset, actions)``), or
+    None for anything else (decode that, for its message or its refusal)."""
+    if type(payload) is bytes and payload.startswith(_ACT_PREFIX):
+        return _act_fields(payload, len(payload))
+    return None
+
+
+def _d_act(buf: memoryview, n: int):
+    fields = _act_fields(buf, n)
+    if fields is None:
+        return None
+    session, seq, nr, autoreset, actions = fields
+    return EnvAct(session, seq, np.frombuffer(buf, U8, nr, 36) if nr else _NO_RESET, autoreset, actions)
 
 
 def _e_acted(m: EnvActed) -> bytes:
-    obs = np.ascontiguousarray(m.obs, dtype=F64)
-    rewards = np.ascontiguousarray(m.rewards, dtype=F64)
-    term = np.ascontiguousarray(m.terminated, dtype=U8)
-    trunc = np.ascontiguousarray(m.truncated, dtype=U8)
-    final = np.ascontiguousarray(m.final_obs, dtype=F64)
+    return encode_acted(
+        m.seq, m.num_envs, m.obs_size, m.obs, m.rewards, m.terminated, m.truncated, m.infos, m.final_obs
+    )
+
+
+def encode_acted(seq, num_envs, obs_size, obs, rewards, terminated, truncated, infos, final_obs) -> bytes:
+    """``encode(EnvActed(…))`` of these fields, without the message object (the server's steps)."""
+    obs = np.ascontiguousarray(obs, dtype=F64)
+    rewards = np.ascontiguousarray(rewards, dtype=F64)
+    term = np.ascontiguousarray(terminated, dtype=U8)
+    trunc = np.ascontiguousarray(truncated, dtype=U8)
+    final = np.ascontiguousarray(final_obs, dtype=F64)
     parts = [
         _ACTED_PREFIX,
-        _ACTED_HEAD.pack(m.seq, m.num_envs, m.obs_size, obs.size),
+        _ACTED_HEAD.pack(seq, num_envs, obs_size, obs.size),
         obs,
         _U64.pack(rewards.size),
         rewards,
@@ -624,9 +649,9 @@ def _e_acted(m: EnvActed) -> bytes:
         term,
         _U64.pack(trunc.size),
         trunc,
-        _U64.pack(len(m.infos)),
+        _U64.pack(len(infos)),
     ]
-    for info in m.infos:
+    for info in infos:
         b = info.encode("utf-8")
         parts.append(_U64.pack(len(b)))
         parts.append(b)
