@@ -8,7 +8,9 @@ comparisons, each alternating A (baseline) and B (this checkout) block by block,
 
 - ``in_process``: the server's handler called in this process on fast-path step requests
   (``EnvServer.handle("act", …)``, as bench/env_server_rtt.py's ``handle_k*_us``), its time and
-  that beyond the envs' own step calls (``server.last_step_s``), per env and K;
+  that beyond the envs' own step calls (``server.last_step_s``), per env and K; beside them, K
+  local envs stepped one after the other in the same blocks (``local_k*_step_us``) and each
+  side's handling over that;
 - ``client_codec``: the Python client's share of a step (``client_encode``, ``client_decode``
   as in bench/env_server_rtt.py's breakdown: decoding the reply and its info dicts);
 - ``served``: a `valex serve-env` of each revision in its own process and a Python client of the
@@ -141,20 +143,51 @@ class Handler:
         return handled, beyond
 
 
+class Local:
+    """K envs of ``gymnasium.make`` stepped one after the other, as bench/env_server_rtt.py's
+    ``local_k16_step_us`` (ended envs reset outside the timing)."""
+
+    def __init__(self, env_id: str, k: int):
+        import gymnasium as gym
+
+        self.envs = [gym.make(env_id) for _ in range(k)]
+        self.obs = np.stack([env.reset(seed=i)[0] for i, env in enumerate(self.envs)]).astype(np.float64)
+        self.act_size = int(np.prod(self.envs[0].action_space.shape))
+
+    def block(self, n: int) -> list:
+        times = []
+        for _ in range(n):
+            actions = policy(self.obs, self.act_size).astype(self.envs[0].action_space.dtype)
+            done = np.zeros(len(self.envs), bool)
+            t = time.perf_counter_ns()
+            for i, env in enumerate(self.envs):
+                self.obs[i], _, term, trunc, _ = env.step(actions[i])
+                done[i] = term or trunc
+            times.append((time.perf_counter_ns() - t) / 1e3)
+            for i in np.flatnonzero(done):
+                self.obs[i] = self.envs[i].reset()[0]
+        return times
+
+
 def in_process(a_pkg, b_pkg, blocks: int, n: int) -> dict:
     out = {}
     for env_id, k in CONFIGS:
-        ha, hb = Handler(a_pkg, env_id, k), Handler(b_pkg, env_id, k)
+        ha, hb, local = Handler(a_pkg, env_id, k), Handler(b_pkg, env_id, k), Local(env_id, k)
         res = {"a": ([], []), "b": ([], [])}
+        local_us = []
+        steps = n if k == 1 else max(n // 10, 20)
         for i in range(blocks):
             for name, h in (("a", ha), ("b", hb)) if i % 2 == 0 else (("b", hb), ("a", ha)):
-                handled, beyond = h.block(n if k == 1 else max(n // 10, 20))
+                handled, beyond = h.block(steps)
                 res[name][0].extend(handled)
                 res[name][1].extend(beyond)
-        out[f"{env_id}_k{k}"] = {
+            local_us.extend(local.block(steps))
+        row = out[f"{env_id}_k{k}"] = {
             "handle_us": side(res["a"][0], res["b"][0]),
             "beyond_env_step_us": side(res["a"][1], res["b"][1]),
+            f"local_k{k}_step_us": median(local_us),
         }
+        row["handle_over_local"] = {x: round(row["handle_us"][x] / row[f"local_k{k}_step_us"], 3) for x in "ab"}
         print(env_id, k, json.dumps(out[f"{env_id}_k{k}"]), flush=True)
     return out
 
