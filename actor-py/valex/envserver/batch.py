@@ -17,6 +17,7 @@ import numpy as np
 
 from .. import protocol as p
 from ..protocol.codec import all_finite
+from ..protocol.types import F64, U8
 from . import spaces
 
 _INTS = frozenset({np.int8, np.int16, np.int32, np.int64, np.uint8, np.uint16, np.uint32, np.uint64})
@@ -75,11 +76,11 @@ class EnvBatch:
         self.obs_shape = () if isinstance(observation_space, gym.spaces.Discrete) else observation_space.shape
         self.obs_size = int(np.prod(self.obs_shape, dtype=np.int64))
         self.act_size = 1 if isinstance(action_space, gym.spaces.Discrete) else int(np.prod(action_space.shape))
-        self.obs = np.zeros((k, self.obs_size))
+        self.obs = np.zeros((k, self.obs_size), F64)  # wire dtypes: replies are encoded from these as they are
         self._obs_rows = [self.obs[i].reshape(self.obs_shape) for i in range(k)]  # views, written in place
-        self.rewards = np.zeros(k)
-        self.terminated = np.zeros(k, np.uint8)
-        self.truncated = np.zeros(k, np.uint8)
+        self.rewards = np.zeros(k, F64)
+        self.terminated = np.zeros(k, U8)
+        self.truncated = np.zeros(k, U8)
         self.live = [False] * k  # reset since its episode last ended (a list: K is small, numpy's calls are not)
         self.step_s = 0.0
         self._all = np.arange(k)

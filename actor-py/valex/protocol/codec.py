@@ -628,17 +628,21 @@ def _d_act(buf: memoryview, n: int):
 
 def _e_acted(m: EnvActed) -> bytes:
     return encode_acted(
-        m.seq, m.num_envs, m.obs_size, m.obs, m.rewards, m.terminated, m.truncated, m.infos, m.final_obs
+        m.seq,
+        m.num_envs,
+        m.obs_size,
+        np.ascontiguousarray(m.obs, dtype=F64),
+        np.ascontiguousarray(m.rewards, dtype=F64),
+        np.ascontiguousarray(m.terminated, dtype=U8),
+        np.ascontiguousarray(m.truncated, dtype=U8),
+        m.infos,
+        np.ascontiguousarray(m.final_obs, dtype=F64),
     )
 
 
-def encode_acted(seq, num_envs, obs_size, obs, rewards, terminated, truncated, infos, final_obs) -> bytes:
-    """``encode(EnvActed(…))`` of these fields, without the message object (the server's steps)."""
-    obs = np.ascontiguousarray(obs, dtype=F64)
-    rewards = np.ascontiguousarray(rewards, dtype=F64)
-    term = np.ascontiguousarray(terminated, dtype=U8)
-    trunc = np.ascontiguousarray(truncated, dtype=U8)
-    final = np.ascontiguousarray(final_obs, dtype=F64)
+def encode_acted(seq, num_envs, obs_size, obs, rewards, term, trunc, infos, final) -> bytes:
+    """``encode(EnvActed(…))`` of these fields without the message object, for the server's
+    steps: the arrays must be C-contiguous already, f64 but for the u8 flags."""
     parts = [
         _ACTED_PREFIX,
         _ACTED_HEAD.pack(seq, num_envs, obs_size, obs.size),
