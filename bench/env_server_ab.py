@@ -70,7 +70,7 @@ c.close()
 
 HANDLING = re.compile(
     r"handling time p50 ([0-9.]+) us, p99 ([0-9.]+) us; steps beyond the envs' own calls "
-    r"p50 ([0-9.na]+) us, p99 ([0-9.na]+) us"
+    r"p50 ([0-9.na]+) us, p99 ([0-9.na]+) us(?:, of which sending the reply p50 ([0-9.na]+) us)?"
 )
 
 
@@ -260,7 +260,9 @@ class Served:
         self.client.wait(30)
         self.server.terminate()
         found = HANDLING.search(self.server.communicate(timeout=30)[1])
-        return tuple(float(found[i]) for i in (1, 3)) if found else (None, None)
+        if not found:
+            return None, None, None
+        return float(found[1]), float(found[3]), float(found[5]) if found[5] else None
 
 
 def served(a_path: str, b_path: str, blocks: int, n: int) -> dict:
@@ -272,7 +274,7 @@ def served(a_path: str, b_path: str, blocks: int, n: int) -> dict:
         for i in range(blocks):
             for name, s in (("a", sa), ("b", sb)) if i % 2 == 0 else (("b", sb), ("a", sa)):
                 rtt[name].extend(s.block(steps))
-        (ha, oa), (hb, ob) = sa.stop(), sb.stop()
+        (ha, oa, _), (hb, ob, sending) = sa.stop(), sb.stop()
         row = {
             "rtt_p50_us": side(rtt["a"], rtt["b"]),
             "rtt_p99_us": {
@@ -281,6 +283,7 @@ def served(a_path: str, b_path: str, blocks: int, n: int) -> dict:
             },
             "server_handling_p50_us": {"a": ha, "b": hb, "a_over_b": round(ha / hb, 2) if ha and hb else None},
             "server_beyond_env_step_p50_us": {"a": oa, "b": ob, "a_over_b": round(oa / ob, 2) if oa and ob else None},
+            "b_server_sending_p50_us": sending,  # of the above, B's publisher.put (the baseline does not log it)
             "steps_each": len(rtt["a"]),
         }
         out[f"{env_id}_k{k}"] = row

@@ -97,13 +97,15 @@ def serve(session: zenoh.Session, server: EnvServer, run: str, stop: threading.E
         payload = query.payload.to_bytes() if query.payload is not None else b""
         with lock:
             ok, reply = server.handle(op, payload)
+            sending = time.perf_counter()
             # Errors go back as error replies, so a generic zenoh client also sees them as such.
             if ok:
                 query.reply(query.key_expr, reply)
             else:
                 query.reply_err(reply)
             query.drop()  # sends the final message now, not when the object is collected
-            server.record(op, time.perf_counter() - start)
+            end = time.perf_counter()
+            server.record(op, end - start, end - sending)
             if routes:
                 prune()
 
@@ -125,13 +127,17 @@ def serve(session: zenoh.Session, server: EnvServer, run: str, stop: threading.E
                     # A session this server does not know (closed, reaped, or opened on the server
                     # before a restart): its client learns why instead of timing out.
                     _, reply = server.handle("act", sample.payload.to_bytes(), key_session=sid)
+                    sending = time.perf_counter()
                     fast_put(session, reply_key, reply)
-                    server.record("act", time.perf_counter() - start)
+                    end = time.perf_counter()
+                    server.record("act", end - start, end - sending)
                     return
             sid, publisher = route
             _, reply = server.handle("act", sample.payload.to_bytes(), key_session=sid)
+            sending = time.perf_counter()
             publisher.put(reply)
-            server.record("act", time.perf_counter() - start)
+            end = time.perf_counter()
+            server.record("act", end - start, end - sending)
 
     # Direct callbacks, on zenoh's own thread: not handed to a Python thread first (one wake-up less).
     queryable = session.declare_queryable(prefix + "*", zenoh.handlers.Callback(on_query, indirect=False))
@@ -162,7 +168,7 @@ def serve(session: zenoh.Session, server: EnvServer, run: str, stop: threading.E
         if handling:
             log.info(
                 "served %d requests; handling time p50 %.1f us, p99 %.1f us; steps beyond the envs' own calls "
-                "p50 %.1f us, p99 %.1f us",
+                "p50 %.1f us, p99 %.1f us, of which sending the reply p50 %.1f us, p99 %.1f us",
                 server.requests,
                 *handling,
             )

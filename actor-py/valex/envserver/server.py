@@ -81,6 +81,7 @@ class EnvServer:
         self.requests = 0
         self._handle_s: deque = deque(maxlen=100_000)  # the latest requests' handling times
         self._overhead_s: deque = deque(maxlen=100_000)  # the latest steps' handling beyond the envs
+        self._send_s: deque = deque(maxlen=100_000)  # of which handing their replies to the transport
         self.last_step_s = 0.0
         self._warned: dict[p.EnvErrorCode, tuple[float, int]] = {}  # code -> (last logged, count then)
         self.server = f"{name} on {socket.gethostname()} (pid {os.getpid()})"
@@ -142,21 +143,24 @@ class EnvServer:
             self.last_step_s, b.step_s = b.step_s, 0.0
         return encode_acted(seq, b.k, self.obs_size, b.obs, b.rewards, b.terminated, b.truncated, infos, final)
 
-    def record(self, op: str, handling_s: float) -> None:
+    def record(self, op: str, handling_s: float, sending_s: float = 0.0) -> None:
         """Books one served request: its handling time as the transport measured it (payload in
-        to reply sent) and, for steps, that time beyond the envs' own calls."""
+        to reply sent) and, for steps, that time beyond the envs' own calls and the part of it
+        spent handing the reply to the transport (``sending_s``)."""
         self._handle_s.append(handling_s)
         if op in ("step", "act"):
             self._overhead_s.append(handling_s - self.last_step_s)
+            self._send_s.append(sending_s)
 
-    def handling_us(self) -> Optional[tuple[float, float, float, float]]:
-        """p50 and p99 of the latest requests' handling time, then of the steps' time beyond the
-        envs' own calls, in µs (NaN without steps)."""
+    def handling_us(self) -> Optional[tuple[float, ...]]:
+        """p50 and p99 of the latest requests' handling time, of the steps' time beyond the envs'
+        own calls, and of the steps' sending time, in µs (NaN without steps)."""
         if not self._handle_s:
             return None
         q = np.percentile(np.asarray(self._handle_s) * 1e6, [50, 99])
         o = np.percentile(np.asarray(self._overhead_s) * 1e6, [50, 99]) if self._overhead_s else (np.nan,) * 2
-        return float(q[0]), float(q[1]), float(o[0]), float(o[1])
+        t = np.percentile(np.asarray(self._send_s) * 1e6, [50, 99]) if self._send_s else (np.nan,) * 2
+        return tuple(float(x) for x in (*q, *o, *t))
 
     def _refused(self, op: str, e: RequestError) -> None:
         n = self.refused[e.code] = self.refused.get(e.code, 0) + 1
