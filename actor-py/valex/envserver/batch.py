@@ -8,6 +8,7 @@ own ``step``/``reset`` calls, so the server can report its overhead beyond them.
 from __future__ import annotations
 
 import json
+import math
 import time
 from typing import Optional
 
@@ -15,9 +16,15 @@ import gymnasium as gym
 import numpy as np
 
 from .. import protocol as p
+from ..protocol.codec import all_finite
+from ..protocol.types import F64, U8
 from . import spaces
 
-_SCALARS = frozenset({bool, int, float, str, type(None), np.float64})  # json.dumps takes them as they are
+_INTS = frozenset({np.int8, np.int16, np.int32, np.int64, np.uint8, np.uint16, np.uint32, np.uint64})
+_KEYS: dict = {}  # an info key -> its JSON text and ": ", for the keys an env repeats every step
+_MAX_KEYS = 4096
+_quote = json.encoder.encode_basestring_ascii  # json.dumps's own, with ensure_ascii
+_float_repr = float.__repr__  # json.dumps's float text, for np.float64 too (a float subclass)
 
 
 class EnvFailure(Exception):
@@ -29,15 +36,36 @@ class EnvFailure(Exception):
 
 
 def info_json(info: dict) -> str:
-    """:func:`spaces.info_json`, without its per-entry filtering when every entry is a plain scalar."""
+    """:func:`spaces.info_json`'s JSON, written here in one pass when every entry is a finite
+    plain or numpy scalar under a str key (each step's case); anything else takes its filtering."""
     if not info:
         return "{}"
-    if all(type(v) in _SCALARS for v in info.values()) and all(type(k) is str for k in info):
-        try:
-            return json.dumps(info, allow_nan=False)
-        except ValueError:  # a non-finite float: the filtering path drops it
-            pass
-    return spaces.info_json(info)
+    parts = []
+    for key, v in info.items():
+        t = type(v)
+        if t is float or t is np.float64 or t is np.float32 or t is np.float16:
+            if not math.isfinite(v):
+                return spaces.info_json(info)
+            text = _float_repr(float(v))  # float(): item()'s value for float32
+        elif t is bool or t is np.bool_:
+            text = "true" if v else "false"
+        elif t is int or t in _INTS:
+            text = int.__repr__(int(v))
+        elif t is str or t is np.str_:
+            text = _quote(v)
+        elif v is None:
+            text = "null"
+        else:
+            return spaces.info_json(info)
+        if type(key) is not str:
+            return spaces.info_json(info)
+        k = _KEYS.get(key)
+        if k is None:
+            k = _quote(key) + ": "
+            if len(_KEYS) < _MAX_KEYS:
+                _KEYS[key] = k
+        parts.append(k + text)
+    return "{" + ", ".join(parts) + "}"
 
 
 class EnvBatch:
@@ -48,13 +76,19 @@ class EnvBatch:
         self.obs_shape = () if isinstance(observation_space, gym.spaces.Discrete) else observation_space.shape
         self.obs_size = int(np.prod(self.obs_shape, dtype=np.int64))
         self.act_size = 1 if isinstance(action_space, gym.spaces.Discrete) else int(np.prod(action_space.shape))
-        self.obs = np.zeros((k, self.obs_size))
+        self.obs = np.zeros((k, self.obs_size), F64)  # wire dtypes: replies are encoded from these as they are
         self._obs_rows = [self.obs[i].reshape(self.obs_shape) for i in range(k)]  # views, written in place
-        self.rewards = np.zeros(k)
-        self.terminated = np.zeros(k, np.uint8)
-        self.truncated = np.zeros(k, np.uint8)
-        self.live = np.zeros(k, bool)  # reset since its episode last ended
+        self.rewards = np.zeros(k, F64)
+        self.terminated = np.zeros(k, U8)
+        self.truncated = np.zeros(k, U8)
+        self.live = [False] * k  # reset since its episode last ended (a list: K is small, numpy's calls are not)
         self.step_s = 0.0
+        self._all = np.arange(k)
+        self._obs_flat = self.obs.reshape(-1)  # a view
+        self._no_final = self.obs[:0]
+        # A float Box's actions need only the cast: the other kinds' values are checked first.
+        self._float_box = isinstance(action_space, gym.spaces.Box) and not np.issubdtype(action_space.dtype, np.integer)
+        self._act_shape = (k, *action_space.shape) if isinstance(action_space, gym.spaces.Box) else None
 
     def close(self) -> None:
         for env in self.envs:
@@ -65,16 +99,16 @@ class EnvBatch:
     def actions(self, flat: np.ndarray) -> np.ndarray:
         """The ``(K, …)`` actions in the space's own dtype, one cast for the batch; a bad request
         names the first env whose row a Discrete or integer Box cannot take."""
-        rows = flat.reshape(self.k, self.act_size)
         space = self.act_space
+        if self._float_box:
+            return flat.reshape(self._act_shape).astype(space.dtype)
+        rows = flat.reshape(self.k, self.act_size)
         if isinstance(space, gym.spaces.Discrete):
             col = rows[:, 0]
             bad = (col != np.floor(col)) | (col < space.start) | (col >= space.start + space.n)
-        elif np.issubdtype(space.dtype, np.integer):
+        else:
             info = np.iinfo(space.dtype)  # outside it, the cast would wrap around
             bad = ((rows != np.floor(rows)) | (rows < info.min) | (rows > info.max)).any(axis=1)
-        else:
-            return rows.reshape((self.k, *space.shape)).astype(space.dtype)
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
             try:
@@ -83,7 +117,7 @@ class EnvBatch:
                 raise EnvFailure(p.EnvErrorCode.BAD_REQUEST, str(e)) from None
         if isinstance(space, gym.spaces.Discrete):
             return rows[:, 0].astype(np.int64)
-        return rows.reshape((self.k, *space.shape)).astype(space.dtype)
+        return rows.reshape(self._act_shape).astype(space.dtype)
 
     def _put_obs(self, i: int, obs) -> None:
         if getattr(obs, "shape", None) == self.obs_shape:
@@ -103,7 +137,8 @@ class EnvBatch:
             bad |= ~np.isfinite(self.rewards[rows])
         if bad.any():
             i = int(rows[np.flatnonzero(bad)[0]])
-            self.live[rows[bad]] = False
+            for j in rows[bad].tolist():
+                self.live[j] = False
             raise EnvFailure(p.EnvErrorCode.ENV_FAILURE, f"env {i}: observation or reward not finite")
 
     # ------------------------------------------------------------------ reset and step
@@ -130,21 +165,25 @@ class EnvBatch:
         self._check_finite(rows, rewards=False)
         return infos
 
-    def step(self, flat_actions: np.ndarray, reset: np.ndarray, autoreset: bool) -> tuple[list, np.ndarray]:
-        """Steps every env not in ``reset`` and resets those instead (reward 0, flags 0); with
-        ``autoreset``, also resets the envs that end now. Returns the K infos and the final
-        observations of the envs autoreset, ``(ended, obs size)`` (empty without ``autoreset``)."""
+    def step(self, flat_actions: np.ndarray, reset: Optional[np.ndarray], autoreset: bool) -> tuple[list, np.ndarray]:
+        """Steps every env not in ``reset`` ((K,) bool, or None for none) and resets those instead
+        (reward 0, flags 0); with ``autoreset``, also resets the envs that end now. Returns the K
+        infos and the final observations of the envs autoreset, ``(ended, obs size)`` (empty
+        without ``autoreset``)."""
         acts = self.actions(flat_actions)
-        waiting = np.flatnonzero(~self.live & ~reset)
-        if waiting.size:
-            raise EnvFailure(
-                p.EnvErrorCode.NOT_RESET, f"envs {waiting.tolist()} have no episode running: reset them first"
-            )
+        if reset is None:
+            if not all(self.live):
+                self._not_reset([i for i, up in enumerate(self.live) if not up])
+        else:
+            waiting = [i for i, (up, r) in enumerate(zip(self.live, reset)) if not (up or r)]
+            if waiting:
+                self._not_reset(waiting)
         infos = ["{}"] * self.k
         rewards, term, trunc, rows = self.rewards, self.terminated, self.truncated, self._obs_rows
+        ended = []
         clock, step_s = time.perf_counter, 0.0
         for i, env in enumerate(self.envs):
-            if reset[i]:
+            if reset is not None and reset[i]:
                 continue
             t = clock()
             try:
@@ -158,19 +197,31 @@ class EnvBatch:
                 rows[i][...] = obs
             else:
                 self._put_obs(i, obs)
-            infos[i] = info_json(info)
+            if term[i] or trunc[i]:  # as stored: what the reply says
+                ended.append(i)
+            if info:
+                infos[i] = info_json(info)
         self.step_s += step_s
-        self._check_finite(np.flatnonzero(~reset))
-        ended = (term | trunc).astype(bool) & ~reset
-        self.live[ended] = False
-        for i in np.flatnonzero(reset):
-            rewards[i], term[i], trunc[i] = 0.0, 0, 0
-            infos[i] = self._reset_one(int(i), None, None)
-        self._check_finite(np.flatnonzero(reset), rewards=False)
-        if not autoreset or not ended.any():
-            return infos, self.obs[:0]
-        final = self.obs[ended].copy()
-        for i in np.flatnonzero(ended):
-            self._reset_one(int(i), None, None)  # SB3 keeps the final step's info, not the reset's
-        self._check_finite(np.flatnonzero(ended), rewards=False)
+        if reset is None:
+            if not (all_finite(self._obs_flat) and all_finite(rewards)):  # one check for the batch
+                self._check_finite(self._all)
+        else:
+            self._check_finite(np.flatnonzero(~reset))
+        for i in ended:
+            self.live[i] = False
+        if reset is not None:
+            for i in np.flatnonzero(reset):
+                rewards[i], term[i], trunc[i] = 0.0, 0, 0
+                infos[i] = self._reset_one(int(i), None, None)
+            self._check_finite(np.flatnonzero(reset), rewards=False)
+        if not autoreset or not ended:
+            return infos, self._no_final
+        final = self.obs[ended]
+        for i in ended:
+            self._reset_one(i, None, None)  # SB3 keeps the final step's info, not the reset's
+        self._check_finite(np.asarray(ended), rewards=False)
         return infos, final
+
+    @staticmethod
+    def _not_reset(waiting: list):
+        raise EnvFailure(p.EnvErrorCode.NOT_RESET, f"envs {waiting} have no episode running: reset them first")

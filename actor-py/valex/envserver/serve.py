@@ -82,6 +82,14 @@ def serve(session: zenoh.Session, server: EnvServer, run: str, stop: threading.E
     lock = threading.Lock()
     prefix = keys.env(run, server.name, "")
     act_prefix = keys.env(run, server.name, "act/")
+    routes: dict = {}  # an open session's act key -> (its id, the publisher of its replies)
+
+    def prune() -> None:
+        """Undeclares the publishers of sessions closed or reaped since (under ``lock``)."""
+        for key, (sid, publisher) in list(routes.items()):
+            if sid not in server.sessions:
+                publisher.undeclare()
+                del routes[key]
 
     def on_query(query) -> None:
         start = time.perf_counter()
@@ -89,27 +97,47 @@ def serve(session: zenoh.Session, server: EnvServer, run: str, stop: threading.E
         payload = query.payload.to_bytes() if query.payload is not None else b""
         with lock:
             ok, reply = server.handle(op, payload)
+            sending = time.perf_counter()
             # Errors go back as error replies, so a generic zenoh client also sees them as such.
             if ok:
                 query.reply(query.key_expr, reply)
             else:
                 query.reply_err(reply)
             query.drop()  # sends the final message now, not when the object is collected
-            server.record(op, time.perf_counter() - start)
+            end = time.perf_counter()
+            server.record(op, end - start, end - sending)
+            if routes:
+                prune()
 
     def on_act(sample) -> None:
         start = time.perf_counter()
-        chunk = str(sample.key_expr)[len(act_prefix) :]
-        if not FAST_SID.fullmatch(chunk):
-            log.warning("ignored a publication on %s: not a session's act key", sample.key_expr)
-            return
-        sid = int(chunk, 16)
+        key = str(sample.key_expr)
         with lock:
+            route = routes.get(key)
+            if route is None:
+                chunk = key[len(act_prefix) :]
+                if not FAST_SID.fullmatch(chunk):
+                    log.warning("ignored a publication on %s: not a session's act key", key)
+                    return
+                sid = int(chunk, 16)
+                reply_key = keys.env_session(run, server.name, "obs", sid)
+                if sid in server.sessions:  # declared once: no key to parse and route per reply
+                    route = routes[key] = (sid, fast_publisher(session, reply_key))
+                else:
+                    # A session this server does not know (closed, reaped, or opened on the server
+                    # before a restart): its client learns why instead of timing out.
+                    _, reply = server.handle("act", sample.payload.to_bytes(), key_session=sid)
+                    sending = time.perf_counter()
+                    fast_put(session, reply_key, reply)
+                    end = time.perf_counter()
+                    server.record("act", end - start, end - sending)
+                    return
+            sid, publisher = route
             _, reply = server.handle("act", sample.payload.to_bytes(), key_session=sid)
-            # Also an error for a session this server does not know (closed, reaped, or opened on
-            # the server before a restart): its client learns why instead of timing out.
-            fast_put(session, keys.env_session(run, server.name, "obs", sid), reply)
-            server.record("act", time.perf_counter() - start)
+            sending = time.perf_counter()
+            publisher.put(reply)
+            end = time.perf_counter()
+            server.record("act", end - start, end - sending)
 
     # Direct callbacks, on zenoh's own thread: not handed to a Python thread first (one wake-up less).
     queryable = session.declare_queryable(prefix + "*", zenoh.handlers.Callback(on_query, indirect=False))
@@ -128,17 +156,19 @@ def serve(session: zenoh.Session, server: EnvServer, run: str, stop: threading.E
         while not stop.wait(min(1.0, server.session_timeout / 4)):
             with lock:
                 server.reap()
+                prune()
     finally:
         token.undeclare()
         subscriber.undeclare()
         queryable.undeclare()
         with lock:
             server.close()
+            prune()
             handling = server.handling_us()
         if handling:
             log.info(
                 "served %d requests; handling time p50 %.1f us, p99 %.1f us; steps beyond the envs' own calls "
-                "p50 %.1f us, p99 %.1f us",
+                "p50 %.1f us, p99 %.1f us, of which sending the reply p50 %.1f us, p99 %.1f us",
                 server.requests,
                 *handling,
             )

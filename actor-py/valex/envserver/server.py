@@ -25,6 +25,7 @@ import numpy as np
 
 from .. import protocol as p
 from .. import register_envs
+from ..protocol.codec import act_fields, encode_acted
 from . import spaces
 from .batch import EnvBatch, EnvFailure
 
@@ -80,6 +81,7 @@ class EnvServer:
         self.requests = 0
         self._handle_s: deque = deque(maxlen=100_000)  # the latest requests' handling times
         self._overhead_s: deque = deque(maxlen=100_000)  # the latest steps' handling beyond the envs
+        self._send_s: deque = deque(maxlen=100_000)  # of which handing their replies to the transport
         self.last_step_s = 0.0
         self._warned: dict[p.EnvErrorCode, tuple[float, int]] = {}  # code -> (last logged, count then)
         self.server = f"{name} on {socket.gethostname()} (pid {os.getpid()})"
@@ -110,26 +112,55 @@ class EnvServer:
         self.requests += 1
         self.last_step_s = 0.0
         try:
+            if op == "act":
+                reply = self._usual_act(payload, key_session)
+                if reply is not None:
+                    return True, reply
             return True, p.encode(self._dispatch(op, payload, key_session))
         except RequestError as e:
             self._refused(op, e)
             return False, p.encode(p.EnvError(e.code, str(e)))
 
-    def record(self, op: str, handling_s: float) -> None:
+    def _usual_act(self, payload, sid: Optional[int]) -> Optional[bytes]:
+        """Each step's case — a valid EnvAct on its own session's key, within the size limit,
+        with the session's number of actions and no env reset — stepped without the message
+        objects and the checks it passes; None for anything else, which ``_dispatch`` then
+        answers or refuses (its errors, stepping, are ``_dispatch``'s too)."""
+        fields = act_fields(payload)
+        if fields is None or len(payload) > self.max_request_bytes:
+            return None
+        session, seq, n_reset, autoreset, actions = fields
+        s = self.sessions.get(session)
+        if n_reset or session != sid or s is None or actions.size != s.batch.k * self.act_size:
+            return None
+        s.last_used = time.monotonic()
+        b = s.batch
+        try:
+            infos, final = b.step(actions, None, autoreset)
+        except EnvFailure as e:
+            raise RequestError(e.code, str(e)) from None
+        finally:
+            self.last_step_s, b.step_s = b.step_s, 0.0
+        return encode_acted(seq, b.k, self.obs_size, b.obs, b.rewards, b.terminated, b.truncated, infos, final)
+
+    def record(self, op: str, handling_s: float, sending_s: float = 0.0) -> None:
         """Books one served request: its handling time as the transport measured it (payload in
-        to reply sent) and, for steps, that time beyond the envs' own calls."""
+        to reply sent) and, for steps, that time beyond the envs' own calls and the part of it
+        spent handing the reply to the transport (``sending_s``)."""
         self._handle_s.append(handling_s)
         if op in ("step", "act"):
             self._overhead_s.append(handling_s - self.last_step_s)
+            self._send_s.append(sending_s)
 
-    def handling_us(self) -> Optional[tuple[float, float, float, float]]:
-        """p50 and p99 of the latest requests' handling time, then of the steps' time beyond the
-        envs' own calls, in µs (NaN without steps)."""
+    def handling_us(self) -> Optional[tuple[float, ...]]:
+        """p50 and p99 of the latest requests' handling time, of the steps' time beyond the envs'
+        own calls, and of the steps' sending time, in µs (NaN without steps)."""
         if not self._handle_s:
             return None
         q = np.percentile(np.asarray(self._handle_s) * 1e6, [50, 99])
         o = np.percentile(np.asarray(self._overhead_s) * 1e6, [50, 99]) if self._overhead_s else (np.nan,) * 2
-        return float(q[0]), float(q[1]), float(o[0]), float(o[1])
+        t = np.percentile(np.asarray(self._send_s) * 1e6, [50, 99]) if self._send_s else (np.nan,) * 2
+        return tuple(float(x) for x in (*q, *o, *t))
 
     def _refused(self, op: str, e: RequestError) -> None:
         n = self.refused[e.code] = self.refused.get(e.code, 0) + 1
@@ -167,10 +198,10 @@ class EnvServer:
         s = self._session(req.session)
         s.last_used = time.monotonic()
         try:
-            if isinstance(req, p.EnvStep):
-                return self._step(s, req)
             if isinstance(req, p.EnvAct):
                 return self._act(s, req)
+            if isinstance(req, p.EnvStep):
+                return self._step(s, req)
             if isinstance(req, p.EnvReset):
                 return self._reset(s, req)
         except EnvFailure as e:
@@ -246,7 +277,7 @@ class EnvServer:
     def _step(self, s: Session, req: p.EnvStep) -> p.EnvStepReply:
         b = s.batch
         self._actions(b, req.actions)
-        infos, _ = b.step(req.actions, np.zeros(b.k, bool), False)
+        infos, _ = b.step(req.actions, None, False)
         return p.EnvStepReply(b.k, self.obs_size, b.obs, b.rewards, b.terminated, b.truncated, infos)
 
     def _act(self, s: Session, req: p.EnvAct) -> p.EnvActed:
@@ -256,7 +287,7 @@ class EnvServer:
             raise RequestError(
                 p.EnvErrorCode.BAD_REQUEST, f"reset has {req.reset.size} entries, the session {b.k} envs"
             )
-        reset = np.zeros(b.k, bool) if req.reset.size == 0 else req.reset.astype(bool)
+        reset = req.reset.astype(bool) if req.reset.size and req.reset.any() else None  # None: step them all
         infos, final = b.step(req.actions, reset, req.autoreset)
         return p.EnvActed(req.seq, b.k, self.obs_size, b.obs, b.rewards, b.terminated, b.truncated, infos, final)
 
