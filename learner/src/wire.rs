@@ -70,17 +70,19 @@ pub fn policy_params(ac: &ActorCritic) -> PolicyParams {
 
 #[cfg(test)]
 mod tests {
-    //! Golden inference case for the Python actor: πi and πe as the wire ships them
+    //! What Weights ship from an `Algo`, and the golden inference case for the Python actor: πi and πe as the wire ships them
     //! ([`policy_params`]), an observation normaliser, raw observations and actions, and what the
     //! learner computes from them — normalised observations, both means, both log-probs, the
     //! selector's KL and its choices at a λ inside the case's range of D. `tests/test_policy_golden.py` recomputes it with the actor's numpy code.
     use super::policy_params;
     use crate::method::ppo::ActorCritic;
+    use crate::method::{Algo, Spaces};
     use crate::nn::MlpWork;
     use crate::rl::{dist, normalize::ObsNormalizer};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
     use serde_json::{json, Value};
+    use valex_protocol::RolloutPlan;
 
     const N: usize = 16;
     const OBS: usize = 11;
@@ -142,6 +144,22 @@ mod tests {
             "obs_raw": obs_raw, "actions": actions, "lambda": lambda,
             "expected": { "obs": obs, "mean_i": mean_i, "mean_e": mean_e, "logp_i": logp_i, "logp_e": logp_e, "kl": kl, "selected": selected }
         })
+    }
+
+    #[test]
+    fn weights_ship_the_selectors_lambda_and_segment() {
+        let cfg = crate::config::Config::parse(
+            "[run]\nname = \"w\"\nmethod = \"m2\"\ntotal_steps = 4096\n[env]\nid = \"Test-v0\"\n\
+             [selector]\nlambda = 0.25\nsegment = 16\n",
+        )
+        .unwrap();
+        cfg.validate().unwrap();
+        let spaces =
+            Spaces { env_id: "Test-v0".into(), obs_dim: 3, act_dim: 2, act_low: vec![-1.0; 2], act_high: vec![1.0; 2] };
+        let algo = Algo::new(&cfg, spaces).unwrap();
+        let w = super::weights(&algo, 7, RolloutPlan { steps_per_chunk: 16, sync: true });
+        assert_eq!((w.version, w.lambda, w.segment), (7, 0.25, 16));
+        assert!(w.explore.is_some());
     }
 
     #[test]

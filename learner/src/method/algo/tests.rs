@@ -262,15 +262,14 @@ fn extrinsic_weight_moves_only_pi_e_and_zero_is_the_paper() {
 }
 
 #[test]
-fn held_choices_ship_with_the_weights_and_skip_the_per_step_check() {
-    let plan = valex_protocol::RolloutPlan { steps_per_chunk: 16, sync: true };
+fn held_choices_skip_the_per_step_check() {
     let mut cfg = config();
     cfg.selector.segment = 16;
     let mut held = Algo::new(&cfg, spaces()).unwrap();
-    assert_eq!(crate::wire::weights(&held, 1, plan.clone()).segment, 16);
+    assert_eq!(held.segment(), 16);
     // A held step's choice was made at its segment's start, so it is not compared per step.
     assert_eq!(held.update(&batch(0, 3), 0, 0.0).unwrap().selector_mismatch, None);
     let mut per_step = Algo::new(&config(), spaces()).unwrap();
-    assert_eq!(crate::wire::weights(&per_step, 1, plan).segment, 1, "the paper's rule by default");
+    assert_eq!(per_step.segment(), 1, "the paper's rule by default");
     assert!(per_step.update(&batch(0, 3), 0, 0.0).unwrap().selector_mismatch.is_some());
 }
