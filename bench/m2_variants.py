@@ -7,7 +7,8 @@ and 95 % bootstrap CI over seeds, and the task's own measures.
 The figure of a run:
 - roundabout_*: the final success rate (eval.json: deterministic trials of πi); beside it
   `success_rate` (mean over seeds), and per seed the best training success rate (share of the
-  last 100 training episodes, behaviour policy), `steps_to_train_success_0.9` and
+  last 100 training episodes, behaviour policy), `steps_to_train_success_0.9` (also over seeds:
+  per seed and the median, a seed that never got there counting as never) and
   `steps_to_mean_episode_length_124` (the first step the mean training episode lasted 124 of the
   125 allowed steps: the policy waits out the time limit);
 - mcc_*: the final evaluation's mean return; `solved` counts seeds whose final evaluation reached
@@ -89,12 +90,20 @@ def summarise(task: str, runs: dict, source: Path) -> dict:
     }
     if task.startswith("roundabout"):
         out["success_rate"] = statistics.mean(values)
+        # M3 against GAIL alone: how soon training success first reached 90 %, per seed and its
+        # median (a seed that never did counts as never).
+        firsts = {str(s): r["steps_to_train_success_0.9"] for s, r in sorted(runs.items())}
+        out["steps_to_train_success_0.9"] = {"per_seed": firsts, "median": median_or_never(firsts.values())}
     if task.startswith("mcc"):
         out["solved"] = sum(r["final_min"] > 0 for r in runs.values())
-        firsts = sorted(math.inf if r["steps_to_goal"] is None else r["steps_to_goal"] for r in runs.values())
-        med = statistics.median(firsts)
-        out["median_steps_to_goal"] = None if math.isinf(med) else med
+        out["median_steps_to_goal"] = median_or_never(r["steps_to_goal"] for r in runs.values())
     return out
+
+
+def median_or_never(steps) -> float | None:
+    """Median of first-reached steps, None (never) counted as later than any; None when half never did."""
+    med = statistics.median(sorted(math.inf if s is None else s for s in steps))
+    return None if math.isinf(med) else med
 
 
 def main():

@@ -89,3 +89,42 @@ def test_broadcast_receivers_only_tiny(tmp_path):
         assert row["lost"] == 0 and row["undecodable"] == 0 and row["samples"] == int(n) * 5
     old = json.loads(RESULT.read_text())["figures"]
     assert fig["p99_ms"] == old["p99_ms"] and fig["by_actors"] == old["by_actors"]  # carried over unchanged
+
+
+def _run_folder(path: Path, success: float, train: list, episode_lengths: list) -> None:
+    """A finished roundabout run as bench/m2_variants.py reads it: eval.json and metrics.jsonl."""
+    path.mkdir(parents=True)
+    (path / "eval.json").write_text(json.dumps({"global_step": 400_000, "mean": success, "success_rate": success}))
+    rows = [
+        {"global_step": s, "charts/success_rate": x, "charts/episodic_length": n}
+        for (s, x), n in zip(train, episode_lengths)
+    ]
+    (path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+
+
+def test_m2_variants_figures_for_m3_against_gail_alone(tmp_path):
+    """Per seed and over seeds: final success, steps to 90 % training success (never counts as
+    later than any), merged into an existing results file."""
+    runs = tmp_path / "m3-gail"
+    _run_folder(runs / "roundabout_one.m3-m3-s1", 1.0, [(8192, 0.5), (16384, 0.92), (24576, 0.95)], [60, 90, 95])
+    _run_folder(runs / "roundabout_one.m3-m3-s2", 1.0, [(8192, 0.9), (16384, 1.0)], [80, 90])
+    _run_folder(runs / "roundabout_one.m3-m3-s3", 0.0, [(8192, 0.1), (16384, 0.2)], [100, 124])
+    _run_folder(runs / "roundabout_one.gail_only-m3-s1", 1.0, [(8192, 0.3), (16384, 0.6)], [70, 80])
+    (runs / "roundabout_one.gail_only-m3-s2").mkdir()  # unfinished: no eval.json
+    out = tmp_path / "m2-variants.json"
+    out.write_text(json.dumps({"figures": {"mcc_standard": {"m1": {"iqm": 93.9}}, "recommended": "x"}}))
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "bench" / "m2_variants.py"), str(runs), "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 0, r.stderr
+    f = json.loads(out.read_text())["figures"]
+    m3, gail = f["roundabout_one"]["m3"], f["roundabout_one"]["gail_only"]
+    assert m3["per_seed"] == {"1": 1.0, "2": 1.0, "3": 0.0} and abs(m3["success_rate"] - 2 / 3) < 1e-9
+    assert m3["steps_to_train_success_0.9"] == {"per_seed": {"1": 16384, "2": 8192, "3": None}, "median": 16384}
+    assert m3["runs"]["3"]["steps_to_mean_episode_length_124"] == 16384
+    assert gail["steps_to_train_success_0.9"] == {"per_seed": {"1": None}, "median": None}
+    assert f["unfinished"] == ["roundabout_one.gail_only-m3-s2"]
+    assert f["mcc_standard"] == {"m1": {"iqm": 93.9}} and f["recommended"] == "x", "kept from the old file"
