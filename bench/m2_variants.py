@@ -8,7 +8,8 @@ The figure of a run:
 - roundabout_*: the final success rate (eval.json: deterministic trials of πi); beside it
   `success_rate` (mean over seeds), and per seed the best training success rate (share of the
   last 100 training episodes, behaviour policy), `steps_to_train_success_0.9` (also over seeds:
-  per seed and the median, a seed that never got there counting as never) and
+  per seed and the median, a seed that never got there counting as never; the IQM and its CI
+  when every seed got there) and
   `steps_to_mean_episode_length_124` (the first step the mean training episode lasted 124 of the
   125 allowed steps: the policy waits out the time limit);
 - mcc_*: the final evaluation's mean return; `solved` counts seeds whose final evaluation reached
@@ -93,7 +94,14 @@ def summarise(task: str, runs: dict, source: Path) -> dict:
         # M3 against GAIL alone: how soon training success first reached 90 %, per seed and its
         # median (a seed that never did counts as never).
         firsts = {str(s): r["steps_to_train_success_0.9"] for s, r in sorted(runs.items())}
-        out["steps_to_train_success_0.9"] = {"per_seed": firsts, "median": median_or_never(firsts.values())}
+        reached = [x for x in firsts.values() if x is not None]
+        every = len(reached) == len(firsts)  # an IQM and CI only when every seed got there
+        out["steps_to_train_success_0.9"] = {
+            "per_seed": firsts,
+            "median": median_or_never(firsts.values()),
+            "iqm": iqm(reached) if every else None,
+            "ci95": list(stratified_bootstrap_ci({task: reached})) if every else None,
+        }
     if task.startswith("mcc"):
         out["solved"] = sum(r["final_min"] > 0 for r in runs.values())
         out["median_steps_to_goal"] = median_or_never(r["steps_to_goal"] for r in runs.values())

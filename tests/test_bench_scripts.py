@@ -111,6 +111,8 @@ def test_m2_variants_figures_for_m3_against_gail_alone(tmp_path):
     _run_folder(runs / "roundabout_one.m3-m3-s3", 0.0, [(8192, 0.1), (16384, 0.2)], [100, 124])
     _run_folder(runs / "roundabout_one.gail_only-m3-s1", 1.0, [(8192, 0.3), (16384, 0.6)], [70, 80])
     (runs / "roundabout_one.gail_only-m3-s2").mkdir()  # unfinished: no eval.json
+    _run_folder(runs / "roundabout_two.m3-m3-s1", 1.0, [(8192, 0.5), (12288, 0.9)], [60, 90])
+    _run_folder(runs / "roundabout_two.m3-m3-s2", 1.0, [(12288, 0.95)], [60])
     out = tmp_path / "m2-variants.json"
     out.write_text(json.dumps({"figures": {"mcc_standard": {"m1": {"iqm": 93.9}}, "recommended": "x"}}))
     r = subprocess.run(
@@ -123,8 +125,13 @@ def test_m2_variants_figures_for_m3_against_gail_alone(tmp_path):
     f = json.loads(out.read_text())["figures"]
     m3, gail = f["roundabout_one"]["m3"], f["roundabout_one"]["gail_only"]
     assert m3["per_seed"] == {"1": 1.0, "2": 1.0, "3": 0.0} and abs(m3["success_rate"] - 2 / 3) < 1e-9
-    assert m3["steps_to_train_success_0.9"] == {"per_seed": {"1": 16384, "2": 8192, "3": None}, "median": 16384}
+    steps = m3["steps_to_train_success_0.9"]
+    assert steps["per_seed"] == {"1": 16384, "2": 8192, "3": None} and steps["median"] == 16384
+    assert steps["iqm"] is None and steps["ci95"] is None, "not every seed got there"
     assert m3["runs"]["3"]["steps_to_mean_episode_length_124"] == 16384
-    assert gail["steps_to_train_success_0.9"] == {"per_seed": {"1": None}, "median": None}
+    assert gail["steps_to_train_success_0.9"]["per_seed"] == {"1": None}
+    assert gail["steps_to_train_success_0.9"]["median"] is None
+    two = f["roundabout_two"]["m3"]["steps_to_train_success_0.9"]
+    assert two["median"] == 12288 and two["iqm"] == 12288 and two["ci95"][0] <= 12288 <= two["ci95"][1]
     assert f["unfinished"] == ["roundabout_one.gail_only-m3-s2"]
     assert f["mcc_standard"] == {"m1": {"iqm": 93.9}} and f["recommended"] == "x", "kept from the old file"
