@@ -11,7 +11,8 @@ The figure of a run:
   per seed and the median, a seed that never got there counting as never; the IQM and its CI
   when every seed got there) and
   `steps_to_mean_episode_length_124` (the first step the mean training episode lasted 124 of the
-  125 allowed steps: the policy waits out the time limit);
+  125 allowed steps: the policy waits out the time limit), `train_curve` (every 6th iteration:
+  step, training success rate, self-imitation positives) and `eval_curve` (periodic evaluations);
 - mcc_*: the final evaluation's mean return; `solved` counts seeds whose final evaluation reached
   the flag in every episode (min return > 0), `median_steps_to_goal` is the median over seeds of
   the first periodic evaluation where every episode reached the flag (a seed that never did
@@ -62,6 +63,13 @@ def one_run(run: Path, task: str) -> dict | None:
         out["steps_to_mean_episode_length_124"] = next(
             (r["global_step"] for r in metrics if (r.get("charts/episodic_length") or 0) >= 124), None
         )
+        # How training went, every 6th iteration: [step, success rate, self-imitation positives].
+        out["train_curve"] = [
+            [r["global_step"], r["charts/success_rate"], r.get("sil/positive")]
+            for r in metrics[::6]
+            if "charts/success_rate" in r
+        ]
+        out["eval_curve"] = [[r["global_step"], r["eval/success_rate"]] for r in metrics if "eval/success_rate" in r]
     elif task.startswith("mcc"):
         out["figure"] = out["return"]
         out["final_min"] = min(final["returns"])

@@ -129,6 +129,7 @@ def test_m2_variants_figures_for_m3_against_gail_alone(tmp_path):
     assert steps["per_seed"] == {"1": 16384, "2": 8192, "3": None} and steps["median"] == 16384
     assert steps["iqm"] is None and steps["ci95"] is None, "not every seed got there"
     assert m3["runs"]["3"]["steps_to_mean_episode_length_124"] == 16384
+    assert m3["runs"]["1"]["train_curve"] == [[8192, 0.5, None]], "every 6th iteration"
     assert gail["steps_to_train_success_0.9"]["per_seed"] == {"1": None}
     assert gail["steps_to_train_success_0.9"]["median"] is None
     two = f["roundabout_two"]["m3"]["steps_to_train_success_0.9"]

@@ -320,9 +320,9 @@ def test_hostile_messages_during_training_are_dropped_and_counted(learner_bin, t
         pub(keys.rollout(name, "mallory"), b"\x00garbage")
         pub(keys.rollout(name, "mallory"), p.encode(bad))
         pub(keys.rollout(name, "mallory"), p.encode(spoof))  # actor-0's id on mallory's key
-        stale = bytearray(p.encode(spoof))
-        stale[4] = p.PROTOCOL_VERSION + 1
-        pub(keys.hello(name, "mallory"), bytes(stale))
+        newer = bytearray(p.encode(spoof))
+        newer[4] = p.PROTOCOL_VERSION + 1
+        pub(keys.hello(name, "mallory"), bytes(newer))
         # A round trip to the learner's queryable travels behind the puts: they have all arrived.
         assert get_one(session, keys.weights(name), 60) is not None
         session.close()
