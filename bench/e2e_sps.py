@@ -35,7 +35,9 @@ ENV = "Hopper-v5"
 PHASES: dict = {}  # contender -> median ms per iteration collecting and updating
 
 
-def valex_sps(steps: int, actors: int, envs: int, method: str = "m1", backend: str = "gymnasium") -> float:
+def valex_sps(
+    steps: int, actors: int, envs: int, method: str = "m1", backend: str = "gymnasium", sets: tuple = (), tag: str = ""
+) -> float:
     run_dir = Path(tempfile.mkdtemp(prefix="valex-sps-"))
     cmd = [
         str(ROOT / "target/release/valex-learner"),
@@ -58,13 +60,14 @@ def valex_sps(steps: int, actors: int, envs: int, method: str = "m1", backend: s
         f"sps-{method}-{backend}-{actors}x{envs}",
         "--listen",
         f"tcp/127.0.0.1:{free_port()}",
+        *(arg for kv in sets for arg in ("--set", kv)),
     ]
     subprocess.run(cmd, cwd=ROOT, check=True, capture_output=True)
     rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
     first, last = rows[0], rows[-1]
     # Where an iteration's time goes (the same rows the SPS is timed over): in sync mode the
     # actors collect, then wait while the learner updates.
-    PHASES[f"{method}-{backend}-{actors}x{envs}"] = {
+    PHASES[f"{tag or method}-{backend}-{actors}x{envs}"] = {
         k: round(1000 * statistics.median(r[f"time/{k}_s"] for r in rows[1:]), 1) for k in ("collect", "update")
     }
     return (last["global_step"] - first["global_step"]) / (last["wall_s"] - first["wall_s"])
@@ -149,7 +152,22 @@ def main():
         help="local actors x envs per actor of the envpool contenders (default 2x8); the raw "
         "EnvPool loop steps K envs on 2 threads",
     )
+    ap.add_argument(
+        "--recommended",
+        metavar="NAME",
+        help="also time issue 16's recommended M2 variant (bench/results/m2-variants.json figures.recommended): "
+        "configs/hopper-m2.toml with the --recommended-set settings, 2 actors x 1 env, beside M1",
+    )
+    ap.add_argument(
+        "--recommended-set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="one of the variant's config settings (repeat), as in its suite's `set`",
+    )
     a = ap.parse_args()
+    if bool(a.recommended) != bool(a.recommended_set):
+        ap.error("--recommended and --recommended-set go together")
     if a.steps < 2 * 2048:
         ap.error("--steps must cover at least 2 batches of 2048 (valex's SPS is timed from the first iteration's end)")
     if a.cleanrl and not a.bench_python:
@@ -164,6 +182,7 @@ def main():
     m28 = valex_sps(a.steps, 2, 8, "m2")
     vpool = valex_sps(a.steps, pa, pk, "m1", "envpool")
     mpool = valex_sps(a.steps, pa, pk, "m2", "envpool")
+    rec = valex_sps(a.steps, 2, 1, "m2", sets=tuple(a.recommended_set), tag=a.recommended) if a.recommended else None
     sb3 = run_py(a.bench_python, SB3.format(env=ENV, steps=a.steps, threads=1)) if a.bench_python else None
     sb3_2 = run_py(a.bench_python, SB3.format(env=ENV, steps=a.steps, threads=2)) if a.bench_python else None
     clean = cleanrl_sps(a.bench_python, a.cleanrl, a.steps) if a.cleanrl else None
@@ -177,6 +196,10 @@ def main():
         "m2_sps_2x8": round(m28, 1),
         "m2_over_m1": round(m21 / v21, 3),
         "m2_over_m1_2x8": round(m28 / v28, 3),
+        "recommended": a.recommended,
+        "recommended_set": a.recommended_set or None,
+        "recommended_sps": r1(rec),
+        "recommended_over_m1": ratio(rec, v21, 3),
         "valex_sps_envpool": round(vpool, 1),
         "m2_sps_envpool": round(mpool, 1),
         "m2_over_m1_envpool": round(mpool / vpool, 3),
@@ -205,7 +228,9 @@ def main():
         figures,
         "valex_sps: the presets' layout, 2 local actors x 1 env (batch 2048 = 2 x 1024 steps); _2x8: 2 actors "
         "x 8 envs x 128 steps; _1x1: one actor, one env, as CleanRL/SB3. m2_*: the same layouts with "
-        "configs/hopper-m2.toml (πi and πe, ICM, selector), m2_over_m1 their ratio to M1's. sb3_sps is the faster of 1 and 2 "
+        "configs/hopper-m2.toml (πi and πe, ICM, selector), m2_over_m1 their ratio to M1's. recommended_*: issue 16's "
+        "recommended M2 variant (hopper-m2.toml with recommended_set), 2 actors x 1 env, recommended_over_m1 its SPS "
+        "over valex_sps (null without --recommended). sb3_sps is the faster of 1 and 2 "
         "torch threads (null without --bench-python). raw_env_sps: one process, one gymnasium env, actions "
         "drawn before the timed loop, env.step + reset only; fraction_of_2x_raw = valex_sps / (2 x raw_env_sps), "
         "the gymnasium limit on 2 cores. *_envpool: env.backend = envpool, envpool_layout actors x K, one "

@@ -19,7 +19,11 @@ The figure of a run:
   counts as never, so the median is null when half the seeds never did);
 - any other task (MuJoCo): the final evaluation's mean return.
 A folder without eval.json is an unfinished run: listed, left out of the figures. The results
-file is merged: tasks and methods it has that the folder lacks are kept.
+file is merged seed by seed: a run in the folder replaces the same task, method and seed, and the
+seeds, methods and tasks the folder lacks are kept (each run names its `source` suite), so seeds
+run in different suites make one figure. `--table1` adds the M1 and M2 roundabout runs of
+bench/results/roundabout-table1.json as `m1` and `m2_paper` (source "roundabout-table1") where the
+folder has no run of that seed.
 """
 
 from __future__ import annotations
@@ -84,8 +88,28 @@ def one_run(run: Path, task: str) -> dict | None:
     return out
 
 
-def summarise(task: str, runs: dict, source: Path) -> dict:
-    """`runs`: seed → figures of one run, from the suite folder `source`."""
+def table1_runs(path: Path) -> dict:
+    """{(task, method): {seed: run figures}} from roundabout-table1.json's M1 and M2 runs."""
+    found = {}
+    for which, task in (("one", "roundabout_one"), ("two", "roundabout_two")):
+        for method, name in (("m1", "m1"), ("m2", "m2_paper")):
+            for r in json.loads(path.read_text())["figures"].get(which, {}).get(method, {}).get("runs", []):
+                train = r.get("train_success_curve", [])
+                found.setdefault((task, name), {})[int(r["seed"])] = {
+                    "steps": int(r["steps"]),
+                    "return": float(r["final_return"]),
+                    "figure": float(r["success_rate"]),
+                    "success_rate": float(r["success_rate"]),
+                    "max_train_success_rate": max((x for _, x in train), default=None),
+                    "steps_to_train_success_0.9": next((s for s, x in train if x >= 0.9), None),
+                    "eval_curve": r.get("eval_curve", []),
+                    "source": "roundabout-table1",
+                }
+    return found
+
+
+def summarise(task: str, runs: dict) -> dict:
+    """`runs`: seed → figures of one run (each naming its `source`)."""
     per_seed = {str(s): r["figure"] for s, r in sorted(runs.items())}
     values = list(per_seed.values())
     lo, hi = stratified_bootstrap_ci({task: values})
@@ -95,13 +119,13 @@ def summarise(task: str, runs: dict, source: Path) -> dict:
         "ci95": [lo, hi],
         "steps": min(r["steps"] for r in runs.values()),
         "runs": {str(s): r for s, r in sorted(runs.items())},
-        "source": source.name,
+        "source": sorted({r["source"] for r in runs.values()}),
     }
     if task.startswith("roundabout"):
         out["success_rate"] = statistics.mean(values)
         # M3 against GAIL alone: how soon training success first reached 90 %, per seed and its
         # median (a seed that never did counts as never).
-        firsts = {str(s): r["steps_to_train_success_0.9"] for s, r in sorted(runs.items())}
+        firsts = {str(s): r.get("steps_to_train_success_0.9") for s, r in sorted(runs.items())}
         reached = [x for x in firsts.values() if x is not None]
         every = len(reached) == len(firsts)  # an IQM and CI only when every seed got there
         out["steps_to_train_success_0.9"] = {
@@ -126,6 +150,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("folder", type=Path, help="a suite's run folder, e.g. runs/experiments/m2-screen")
     ap.add_argument("--recommended", help="the variant the presets recommend (figures.recommended)")
+    ap.add_argument("--table1", type=Path, help="also roundabout-table1.json's M1 and M2 runs (seeds the folder lacks)")
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "m2-variants.json")
     a = ap.parse_args()
     if not a.folder.is_dir():
@@ -139,18 +164,30 @@ def main():
         if r is None:
             unfinished.append(run.name)
             continue
+        r["source"] = a.folder.name
         found.setdefault(m["task"], {}).setdefault(m["method"], {})[int(m["seed"])] = r
+    if a.table1:
+        for (task, method), runs in table1_runs(a.table1).items():
+            mine = found.setdefault(task, {}).setdefault(method, {})
+            mine.update({s: r for s, r in runs.items() if s not in mine})
     old = json.loads(a.out.read_text()).get("figures", {}) if a.out.exists() else {}
     figures = {k: v for k, v in old.items() if k not in ("recommended", "unfinished")}
     for task, methods in found.items():
         for method, runs in methods.items():
-            figures.setdefault(task, {})[method] = summarise(task, runs, a.folder)
+            before = figures.get(task, {}).get(method, {})
+            # Runs recorded before runs named their source carry their summary's (then one name).
+            src = before.get("source")
+            src = ",".join(src) if isinstance(src, list) else (src or "unrecorded")
+            kept = {int(s): {"source": src, **r} for s, r in before.get("runs", {}).items()}
+            kept.update(runs)
+            figures.setdefault(task, {})[method] = summarise(task, kept)
     figures["recommended"] = a.recommended or old.get("recommended")
     figures["unfinished"] = unfinished
     write_result(
         "m2-variants",
         figures,
-        "Merged over suite folders (each method's `source`: the suite, configs/suites/<source>.toml), the last "
+        "Merged seed by seed over suite folders (each run's `source`: the suite, configs/suites/<source>.toml, "
+        "or roundabout-table1.json), the last "
         f"one {a.folder}: experiments named <task>.<method>. per_seed = final "
         "success rate (roundabouts, deterministic πi) or final mean eval return (others); iqm = interquartile mean "
         "over seeds; ci95 = 95 % percentile bootstrap over seeds (2000 replicates, seeded); mcc solved = seeds whose "

@@ -136,3 +136,61 @@ def test_m2_variants_figures_for_m3_against_gail_alone(tmp_path):
     assert two["median"] == 12288 and two["iqm"] == 12288 and two["ci95"][0] <= 12288 <= two["ci95"][1]
     assert f["unfinished"] == ["roundabout_one.gail_only-m3-s2"]
     assert f["mcc_standard"] == {"m1": {"iqm": 93.9}} and f["recommended"] == "x", "kept from the old file"
+
+
+def test_m2_variants_merges_seed_by_seed_and_takes_table1s_seeds_the_folders_lack(tmp_path):
+    """Seeds 4-5 of a method from one suite and seeds 1-3 from another (or from
+    roundabout-table1.json) make one figure over five seeds; a folder's run replaces its seed."""
+    out = tmp_path / "m2-variants.json"
+
+    def run(folder, *extra):
+        r = subprocess.run(
+            [sys.executable, str(ROOT / "bench" / "m2_variants.py"), str(folder), "--out", str(out), *extra],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert r.returncode == 0, r.stderr
+        return json.loads(out.read_text())["figures"]
+
+    first = tmp_path / "first"
+    for seed in (1, 2, 3):
+        _run_folder(first / f"roundabout_one.m2_x-m2-s{seed}", 0.5, [(8192, 0.5)], [60])
+    run(first)
+    second = tmp_path / "second"
+    _run_folder(second / "roundabout_one.m2_x-m2-s3", 1.0, [(8192, 0.95)], [60])  # replaces seed 3
+    _run_folder(second / "roundabout_one.m2_x-m2-s4", 0.0, [(8192, 0.0)], [124])
+    table1 = tmp_path / "roundabout-table1.json"
+    table1.write_text(
+        json.dumps(
+            {
+                "figures": {
+                    "two": {
+                        "m1": {
+                            "runs": [
+                                {
+                                    "seed": s,
+                                    "success_rate": 0.0,
+                                    "final_return": 0.0,
+                                    "steps": 401408,
+                                    "train_success_curve": [[2048, 0.0]],
+                                    "eval_curve": [[40960, 0.0]],
+                                }
+                                for s in (1, 2, 3)
+                            ]
+                        }
+                    }
+                }
+            }
+        )
+    )
+    _run_folder(second / "roundabout_two.m1-m1-s3", 1.0, [(8192, 0.9)], [60])  # the folder wins over table1
+    f = run(second, "--table1", str(table1))
+    x = f["roundabout_one"]["m2_x"]
+    assert x["per_seed"] == {"1": 0.5, "2": 0.5, "3": 1.0, "4": 0.0}
+    assert x["source"] == ["first", "second"] and x["runs"]["1"]["source"] == "first"
+    assert x["steps_to_train_success_0.9"]["per_seed"] == {"1": None, "2": None, "3": 8192, "4": None}
+    m1 = f["roundabout_two"]["m1"]
+    assert m1["per_seed"] == {"1": 0.0, "2": 0.0, "3": 1.0}
+    assert m1["runs"]["1"]["source"] == "roundabout-table1" and m1["runs"]["3"]["source"] == "second"
+    assert m1["steps"] == 400_000 and m1["success_rate"] == 1 / 3
