@@ -13,8 +13,10 @@ to one session. ``gym_vector_*``: steps per second of ``valex.RemoteVectorEnv`` 
 collection (``collect_rollouts``, timed between its rollout-start and rollout-end callbacks, not
 its update) on ``valex.envserver.sb3.RemoteVecEnv`` and on a local ``DummyVecEnv`` of K envs
 (``sb3_remote_over_local``: local time over remote time, so > 1 means remote is faster). The two
-sides alternate, ``--rounds`` times each, and the medians are compared. Writes
-bench/results/env-server-vector.json.
+sides alternate, ``--rounds`` times each, and the medians are compared. ``*_workers_*``: the same
+against a second server that steps the session's envs in ``--workers`` worker processes
+(``serve-env --workers``), beside the local ``SyncVectorEnv`` and a local ``AsyncVectorEnv`` (one
+process per env: gymnasium's own parallel vector env). Writes bench/results/env-server-vector.json.
 """
 
 from __future__ import annotations
@@ -38,10 +40,11 @@ ENV = "Hopper-v5"
 RUN = "bench"
 
 
-def start_server(k: int) -> tuple[subprocess.Popen, str]:
+def start_server(k: int, workers: int = 0) -> tuple[subprocess.Popen, str]:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     cmd = [sys.executable, "-m", "valex.envserver", "--env", ENV, "--name", "vec", "--run", RUN]
-    server = subprocess.Popen([*cmd, "--num-envs", str(k), "--listen", endpoint], stderr=subprocess.PIPE, text=True)
+    cmd += ["--num-envs", str(k), "--workers", str(workers), "--listen", endpoint]
+    server = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
     while "serving" not in (line := server.stderr.readline()):
         if not line:
             sys.exit("the env server did not start")
@@ -94,6 +97,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=2000, help="vector steps per gym measurement")
     ap.add_argument("--n-steps", type=int, default=256, help="PPO n_steps: vector steps per rollout")
     ap.add_argument("--rounds", type=int, default=5, help="measurements per side, alternating")
+    ap.add_argument("--workers", type=int, default=2, help="worker processes of the second server (default 2)")
     ap.add_argument("--out", type=Path, help="write here instead of bench/results/ (a trial run)")
     args = ap.parse_args()
     from stable_baselines3.common.vec_env import DummyVecEnv
@@ -101,22 +105,32 @@ def main() -> None:
     from valex.envserver.sb3 import RemoteVecEnv
 
     load_at_start = os.getloadavg()[0]
-    k = args.envs
+    k, w = args.envs, args.workers
+    make = [lambda: gym.make(ENV) for _ in range(k)]
+    local_async = gym.vector.AsyncVectorEnv(make)  # forks: before this process runs zenoh's threads
     server, endpoint = start_server(k)
+    pooled, pooled_endpoint = start_server(k, w)
     try:
         remote = RemoteVectorEnv(k, name="vec", connect=endpoint, run=RUN)
-        local = gym.vector.SyncVectorEnv([lambda: gym.make(ENV) for _ in range(k)])
-        gym_remote, gym_local = [], []
+        remote_w = RemoteVectorEnv(k, name="vec", connect=pooled_endpoint, run=RUN)
+        local = gym.vector.SyncVectorEnv(make)
+        gym_remote, gym_local, gym_remote_w, gym_async = [], [], [], []
         for _ in range(args.rounds):
             gym_remote.append(vector_sps(remote, args.steps))
             gym_local.append(vector_sps(local, args.steps))
-        remote.close()
-        local.close()
-        sb3_remote = rollout_seconds(RemoteVecEnv("vec", k, endpoint, RUN), args.n_steps, args.rounds)
-        sb3_local = rollout_seconds(DummyVecEnv([lambda: gym.make(ENV) for _ in range(k)]), args.n_steps, args.rounds)
+            gym_remote_w.append(vector_sps(remote_w, args.steps))
+            gym_async.append(vector_sps(local_async, args.steps))
+        for venv in (remote, remote_w, local, local_async):
+            venv.close()
+        sb3_remote, sb3_local, sb3_remote_w = [], [], []
+        for _ in range(args.rounds):  # one rollout a model: the sides alternate
+            sb3_remote += rollout_seconds(RemoteVecEnv("vec", k, endpoint, RUN), args.n_steps, 1)
+            sb3_local += rollout_seconds(DummyVecEnv(make), args.n_steps, 1)
+            sb3_remote_w += rollout_seconds(RemoteVecEnv("vec", k, pooled_endpoint, RUN), args.n_steps, 1)
     finally:
-        server.terminate()
-        server.communicate(timeout=30)
+        for proc in (server, pooled):
+            proc.terminate()
+            proc.communicate(timeout=30)
     med = lambda xs: round(float(np.median(xs)), 4)  # noqa: E731
     figures = {
         "env": ENV,
@@ -127,6 +141,13 @@ def main() -> None:
         "sb3_rollout_remote_s": med(sb3_remote),
         "sb3_rollout_local_s": med(sb3_local),
         "sb3_remote_over_local": round(med(sb3_local) / med(sb3_remote), 3),
+        "workers": w,
+        "gym_vector_workers_remote_sps": med(gym_remote_w),
+        "gym_vector_async_local_sps": med(gym_async),
+        "gym_vector_workers_remote_over_local": round(med(gym_remote_w) / med(gym_local), 3),
+        "gym_vector_workers_remote_over_async": round(med(gym_remote_w) / med(gym_async), 3),
+        "sb3_rollout_workers_remote_s": med(sb3_remote_w),
+        "sb3_workers_remote_over_local": round(med(sb3_local) / med(sb3_remote_w), 3),
         "sb3_n_steps": args.n_steps,
         "gym_steps": args.steps,
         "rounds": args.rounds,
@@ -136,7 +157,10 @@ def main() -> None:
         "env-server-vector",
         figures,
         notes=f"One server process serving {k} {ENV} envs to one session over loopback TCP; the local side "
-        "steps the same envs in this process. Targets (issue 19): both ratios >= 0.8.",
+        "steps the same envs in this process (SyncVectorEnv, DummyVecEnv). *_workers_*: a second server stepping "
+        f"the session's envs in {w} worker processes (serve-env --workers {w}), against the same local envs and "
+        f"against a local AsyncVectorEnv ({k} processes). Targets (issue 19): gym_vector_remote_over_local and "
+        "sb3_remote_over_local >= 0.8, or against AsyncVectorEnv where the server uses workers.",
         path=args.out,
     )
 

@@ -1,5 +1,6 @@
 """Vector envs over one served session: ``valex.RemoteVectorEnv`` (``gymnasium.make_vec``)
-against a local ``SyncVectorEnv`` in each autoreset mode, and the Stable-Baselines3 adapter
+against a local ``SyncVectorEnv`` in each autoreset mode (the server stepping in its process and in
+worker processes), and the Stable-Baselines3 adapter
 against a local ``DummyVecEnv`` (skipped where SB3 is not installed)."""
 
 import gymnasium as gym
@@ -12,11 +13,12 @@ import valex
 from served_env import Server
 
 
-@pytest.fixture(scope="module")
-def cart():
-    s = Server("CartPole-v1", "cart", "--num-envs", "4")
+@pytest.fixture(scope="module", params=[0, 2], ids=["in-process", "2-workers"])
+def cart(request):
+    """Both ways a server steps a session's envs: in its own process, and in worker processes."""
+    s = Server("CartPole-v1", "cart", "--num-envs", "4", "--workers", str(request.param))
     yield s
-    s.stop()
+    assert ("worker processes" in s.stop()) == bool(request.param), "sessions opened the way asked"
 
 
 @pytest.fixture(scope="module")

@@ -30,9 +30,9 @@ _float_repr = float.__repr__  # json.dumps's float text, for np.float64 too (a f
 class EnvFailure(Exception):
     """An env raised or produced a value the wire cannot carry; ``code`` for the error reply."""
 
-    def __init__(self, code: p.EnvErrorCode, message: str):
+    def __init__(self, code: p.EnvErrorCode, message: str, env: Optional[int] = None):
         super().__init__(message)
-        self.code = code
+        self.code, self.env = code, env  # env: the batch's index of the env that failed, if one did
 
 
 def info_json(info: dict) -> str:
@@ -68,19 +68,43 @@ def info_json(info: dict) -> str:
     return "{" + ", ".join(parts) + "}"
 
 
+def batch_arrays(buffer, k: int, obs_size: int) -> tuple:
+    """A batch's observations ``(k, obs size)`` f64, rewards f64, terminated and truncated u8,
+    laid out one after the other in ``buffer`` (None: fresh zeros), in the wire's dtypes."""
+    if buffer is None:
+        return np.zeros((k, obs_size), F64), np.zeros(k, F64), np.zeros(k, U8), np.zeros(k, U8)
+    obs = np.ndarray((k, obs_size), F64, buffer)
+    rewards = np.ndarray(k, F64, buffer, offset=obs.nbytes)
+    term = np.ndarray(k, U8, buffer, offset=obs.nbytes + rewards.nbytes)
+    return obs, rewards, term, np.ndarray(k, U8, buffer, offset=obs.nbytes + rewards.nbytes + k)
+
+
+def batch_nbytes(k: int, obs_size: int) -> int:
+    return k * (8 * obs_size + 8 + 2)
+
+
 class EnvBatch:
-    def __init__(self, envs: list, observation_space: gym.Space, action_space: gym.Space):
-        self.envs = envs
+    """``envs`` stepped into ``arrays`` (:func:`batch_arrays`; None: its own); ``first``: the
+    index of ``envs[0]`` in the session, for messages (a worker's share of a batch)."""
+
+    def __init__(
+        self,
+        envs: list,
+        observation_space: gym.Space,
+        action_space: gym.Space,
+        *,
+        arrays: Optional[tuple] = None,
+        first: int = 0,
+    ):
+        self.envs, self.first = envs, first
         self.k = k = len(envs)
         self.obs_space, self.act_space = observation_space, action_space
         self.obs_shape = () if isinstance(observation_space, gym.spaces.Discrete) else observation_space.shape
         self.obs_size = int(np.prod(self.obs_shape, dtype=np.int64))
         self.act_size = 1 if isinstance(action_space, gym.spaces.Discrete) else int(np.prod(action_space.shape))
-        self.obs = np.zeros((k, self.obs_size), F64)  # wire dtypes: replies are encoded from these as they are
+        # Wire dtypes: replies are encoded from these as they are.
+        self.obs, self.rewards, self.terminated, self.truncated = arrays or batch_arrays(None, k, self.obs_size)
         self._obs_rows = [self.obs[i].reshape(self.obs_shape) for i in range(k)]  # views, written in place
-        self.rewards = np.zeros(k, F64)
-        self.terminated = np.zeros(k, U8)
-        self.truncated = np.zeros(k, U8)
         self.live = [False] * k  # reset since its episode last ended (a list: K is small, numpy's calls are not)
         self.step_s = 0.0
         self._all = np.arange(k)
@@ -125,9 +149,10 @@ class EnvBatch:
             return
         row = spaces.flat_value(obs)  # a list, a scalar, a wrong shape: checked the slow way
         if row.size != self.obs_size:
-            self.live[i] = False
             raise EnvFailure(
-                p.EnvErrorCode.ENV_FAILURE, f"env {i}: observation of {row.size} values (space: {self.obs_size})"
+                p.EnvErrorCode.ENV_FAILURE,
+                f"env {self.first + i}: observation of {row.size} values (space: {self.obs_size})",
+                env=i,
             )
         self.obs[i] = row
 
@@ -141,27 +166,80 @@ class EnvBatch:
                 self.live[j] = False
             raise EnvFailure(p.EnvErrorCode.ENV_FAILURE, f"env {i}: observation or reward not finite")
 
+    # ------------------------------------------------------------------ the envs' own calls
+    # The two methods a batch of worker processes (workers.py) replaces; everything else
+    # (checks, liveness, autoreset) is the same for both.
+
+    def _reset_rows(self, rows: list, seeds: Optional[list], options: Optional[dict]) -> list:
+        """Resets env ``rows[j]`` with ``seeds[j]`` (None: no seeds), writing their observations;
+        returns their infos' JSON. Raises :class:`EnvFailure` naming the env that failed."""
+        infos = []
+        clock = time.perf_counter
+        for j, i in enumerate(rows):
+            t = clock()
+            try:
+                obs, info = self.envs[i].reset(seed=None if seeds is None else seeds[j], options=options)
+            except Exception as e:
+                raise EnvFailure(
+                    p.EnvErrorCode.ENV_FAILURE, f"env {self.first + i}: reset raised {type(e).__name__}: {e}", env=i
+                ) from None
+            finally:
+                self.step_s += clock() - t
+            self._put_obs(i, obs)
+            infos.append(info_json(info))
+        return infos
+
+    def _step_rows(self, acts: np.ndarray, reset: Optional[np.ndarray]) -> tuple[list, list]:
+        """Steps every env not in ``reset``, writing observations, rewards and flags; returns the
+        K infos' JSON (``{}`` where the env gave none or was not stepped) and the envs that ended."""
+        infos = ["{}"] * self.k
+        rewards, term, trunc, rows = self.rewards, self.terminated, self.truncated, self._obs_rows
+        ended = []
+        clock, step_s = time.perf_counter, 0.0
+        for i, env in enumerate(self.envs):
+            if reset is not None and reset[i]:
+                continue
+            t = clock()
+            try:
+                obs, rewards[i], term[i], trunc[i], info = env.step(acts[i])
+            except Exception as e:
+                raise EnvFailure(
+                    p.EnvErrorCode.ENV_FAILURE, f"env {self.first + i}: step raised {type(e).__name__}: {e}", env=i
+                ) from None
+            finally:
+                step_s += clock() - t
+            if getattr(obs, "shape", None) == self.obs_shape:
+                rows[i][...] = obs
+            else:
+                self._put_obs(i, obs)
+            if term[i] or trunc[i]:  # as stored: what the reply says
+                ended.append(i)
+            if info:
+                infos[i] = info_json(info)
+        self.step_s += step_s
+        return infos, ended
+
     # ------------------------------------------------------------------ reset and step
 
-    def _reset_one(self, i: int, seed: Optional[int], options: Optional[dict]) -> str:
-        t = time.perf_counter()
+    def _reset_live(self, rows: list, seeds: Optional[list], options: Optional[dict]) -> list:
         try:
-            obs, info = self.envs[i].reset(seed=seed, options=options)
-        except Exception as e:
-            self.live[i] = False
-            raise EnvFailure(p.EnvErrorCode.ENV_FAILURE, f"env {i}: reset raised {type(e).__name__}: {e}") from None
-        finally:
-            self.step_s += time.perf_counter() - t
-        self._put_obs(i, obs)
-        self.live[i] = True
-        return info_json(info)
+            infos = self._reset_rows(rows, seeds, options)
+        except EnvFailure as e:
+            if e.env is not None:  # None: a whole worker (workers.py), which marked its envs
+                self.live[e.env] = False
+            raise
+        for i in rows:
+            self.live[i] = True
+        return infos
 
     def reset(self, mask: np.ndarray, seed: Optional[int], options: Optional[dict]) -> list:
         """Resets the masked envs (env i gets ``seed + i``); returns the K infos (``{}`` for the others)."""
         infos = ["{}"] * self.k
         rows = np.flatnonzero(mask)
-        for i in rows:
-            infos[i] = self._reset_one(int(i), None if seed is None else (seed + int(i)) % 2**64, options)
+        todo = rows.tolist()
+        seeds = None if seed is None else [(seed + i) % 2**64 for i in todo]
+        for i, info in zip(todo, self._reset_live(todo, seeds, options)):
+            infos[i] = info
         self._check_finite(rows, rewards=False)
         return infos
 
@@ -178,30 +256,13 @@ class EnvBatch:
             waiting = [i for i, (up, r) in enumerate(zip(self.live, reset)) if not (up or r)]
             if waiting:
                 self._not_reset(waiting)
-        infos = ["{}"] * self.k
-        rewards, term, trunc, rows = self.rewards, self.terminated, self.truncated, self._obs_rows
-        ended = []
-        clock, step_s = time.perf_counter, 0.0
-        for i, env in enumerate(self.envs):
-            if reset is not None and reset[i]:
-                continue
-            t = clock()
-            try:
-                obs, rewards[i], term[i], trunc[i], info = env.step(acts[i])
-            except Exception as e:
-                self.live[i] = False
-                raise EnvFailure(p.EnvErrorCode.ENV_FAILURE, f"env {i}: step raised {type(e).__name__}: {e}") from None
-            finally:
-                step_s += clock() - t
-            if getattr(obs, "shape", None) == self.obs_shape:
-                rows[i][...] = obs
-            else:
-                self._put_obs(i, obs)
-            if term[i] or trunc[i]:  # as stored: what the reply says
-                ended.append(i)
-            if info:
-                infos[i] = info_json(info)
-        self.step_s += step_s
+        try:
+            infos, ended = self._step_rows(acts, reset)
+        except EnvFailure as e:
+            if e.env is not None:  # None: a whole worker (workers.py), which marked its envs
+                self.live[e.env] = False
+            raise
+        rewards, term, trunc = self.rewards, self.terminated, self.truncated
         if reset is None:
             if not (all_finite(self._obs_flat) and all_finite(rewards)):  # one check for the batch
                 self._check_finite(self._all)
@@ -210,15 +271,16 @@ class EnvBatch:
         for i in ended:
             self.live[i] = False
         if reset is not None:
-            for i in np.flatnonzero(reset):
+            again = np.flatnonzero(reset)
+            for i in again:
                 rewards[i], term[i], trunc[i] = 0.0, 0, 0
-                infos[i] = self._reset_one(int(i), None, None)
-            self._check_finite(np.flatnonzero(reset), rewards=False)
+            for i, info in zip(again.tolist(), self._reset_live(again.tolist(), None, None)):
+                infos[i] = info
+            self._check_finite(again, rewards=False)
         if not autoreset or not ended:
             return infos, self._no_final
         final = self.obs[ended]
-        for i in ended:
-            self._reset_one(i, None, None)  # SB3 keeps the final step's info, not the reset's
+        self._reset_live(ended, None, None)  # SB3 keeps the final step's info, not the reset's
         self._check_finite(np.asarray(ended), rewards=False)
         return infos, final
 

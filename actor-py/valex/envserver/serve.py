@@ -72,6 +72,15 @@ def add_parser(sub) -> None:
     sp.add_argument(
         "--max-request-bytes", type=int, default=16 << 20, help="larger requests are refused (default 16 MiB)"
     )
+    sp.add_argument(
+        "--workers",
+        type=int,
+        default=0,
+        metavar="W",
+        help="step each session's envs in W worker processes, a share each, in parallel (default 0: in the "
+        "server's process); worth it when an env step costs more than a round trip between processes (~0.1 ms) "
+        "and the host has cores to spare. Opening a session then takes a few seconds",
+    )
     sp.add_argument("--env-kwargs", default="{}", metavar="JSON", help="keyword arguments for gymnasium.make, as JSON")
     sp.set_defaults(func=run)
 
@@ -196,7 +205,14 @@ def run(args) -> int:
     except json.JSONDecodeError as e:
         raise ValueError(f"--env-kwargs is not JSON: {e}") from None
     server = EnvServer(
-        args.env, args.name, args.num_envs, args.max_sessions, args.session_timeout, args.max_request_bytes, env_kwargs
+        args.env,
+        args.name,
+        args.num_envs,
+        args.max_sessions,
+        args.session_timeout,
+        args.max_request_bytes,
+        env_kwargs,
+        args.workers,
     )
     if args.connect:
         session = open_session(args.connect, mode="client", config_file=args.zenoh_config)

@@ -3,7 +3,8 @@
 :class:`EnvServer` turns request bytes into reply bytes and never touches the network: the zenoh
 side (:mod:`valex.envserver.serve`) calls :meth:`EnvServer.handle` for every query and fast-path
 publication, under one lock, so envs are stepped by one thread at a time. Each session owns its
-K env instances (an :class:`~valex.envserver.batch.EnvBatch`); a
+K env instances (an :class:`~valex.envserver.batch.EnvBatch`, or with ``workers`` a
+:class:`~valex.envserver.workers.WorkerBatch` stepping them in worker processes); a
 session idle for ``session_timeout`` seconds is closed, so a client that vanished does not keep
 its envs forever.
 """
@@ -28,6 +29,7 @@ from .. import register_envs
 from ..protocol.codec import act_fields, encode_acted
 from . import spaces
 from .batch import EnvBatch, EnvFailure
+from .workers import WorkerBatch
 
 log = logging.getLogger("valex.serve-env")
 WARN_EVERY_S = 60.0  # a refused request is logged once a minute per error code, then counted
@@ -62,6 +64,7 @@ class EnvServer:
         session_timeout: float = 300.0,
         max_request_bytes: int = 16 << 20,
         env_kwargs: Optional[dict] = None,
+        workers: int = 0,
     ):
         if num_envs < 1 or max_sessions < 1 or session_timeout <= 0 or max_request_bytes < p.HEADER_LEN:
             raise ValueError(
@@ -69,7 +72,9 @@ class EnvServer:
                 f"--session-timeout {session_timeout} / --max-request-bytes {max_request_bytes}: "
                 f"positive, the latter at least {p.HEADER_LEN}"
             )
-        self.env_id, self.name, self.num_envs = env_id, name, num_envs
+        if workers < 0:
+            raise ValueError(f"--workers {workers}: 0 (step in the server's process) or more worker processes")
+        self.env_id, self.name, self.num_envs, self.workers = env_id, name, num_envs, workers
         self.max_sessions, self.session_timeout, self.max_request_bytes = (
             max_sessions,
             session_timeout,
@@ -235,6 +240,27 @@ class EnvServer:
                 p.EnvErrorCode.BAD_REQUEST,
                 f"{k} envs asked for; this server opens at most {self.num_envs} per session (--num-envs)",
             )
+        sid = secrets.randbits(63) | 1
+        self.sessions[sid] = Session(sid, req.client, self._batch(k))
+        log.info(
+            "session %#x opened for %s: %d x %s%s (%d open)",
+            sid,
+            req.client or "?",
+            k,
+            self.env_id,
+            f" on {min(self.workers, k)} worker processes" if self.workers else "",
+            len(self.sessions),
+        )
+        return p.EnvSpec(sid, self.env_id, k, self.wire_obs, self.wire_act, self.max_episode_steps, self.server)
+
+    def _batch(self, k: int) -> EnvBatch:
+        if self.workers:
+            try:
+                return WorkerBatch(
+                    self.env_id, self.env_kwargs, k, self.workers, self.observation_space, self.action_space
+                )
+            except EnvFailure as e:
+                raise RequestError(e.code, str(e)) from None
         envs = []
         try:
             for _ in range(k):
@@ -243,12 +269,7 @@ class EnvServer:
             for env in envs:
                 env.close()
             raise RequestError(p.EnvErrorCode.ENV_FAILURE, f"making {self.env_id}: {e}") from None
-        sid = secrets.randbits(63) | 1
-        self.sessions[sid] = Session(sid, req.client, EnvBatch(envs, self.observation_space, self.action_space))
-        log.info(
-            "session %#x opened for %s: %d x %s (%d open)", sid, req.client or "?", k, self.env_id, len(self.sessions)
-        )
-        return p.EnvSpec(sid, self.env_id, k, self.wire_obs, self.wire_act, self.max_episode_steps, self.server)
+        return EnvBatch(envs, self.observation_space, self.action_space)
 
     def _reset(self, s: Session, req: p.EnvReset) -> p.EnvResetReply:
         b = s.batch

@@ -1,0 +1,105 @@
+"""``valex serve-env --workers W``: a session's envs stepped by worker processes
+(valex/envserver/workers.py) answer exactly as the same envs stepped in the server's process, and
+a failing env or a dead worker is a clear error, never a hang."""
+
+import os
+import signal
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from valex.envserver.batch import EnvBatch, EnvFailure
+from valex.envserver.server import EnvServer
+from valex.envserver.workers import WorkerBatch
+
+
+def _pair(env_id, k, workers, **kwargs):
+    probe = gym.make(env_id, **kwargs)
+    spaces = probe.observation_space, probe.action_space
+    probe.close()
+    return EnvBatch([gym.make(env_id, **kwargs) for _ in range(k)], *spaces), WorkerBatch(
+        env_id, kwargs, k, workers, *spaces
+    )
+
+
+def _same(a, b, got_a, got_b):
+    assert got_a[0] == got_b[0], "infos"
+    assert np.array_equal(got_a[1], got_b[1]), "final observations"
+    for x, y in ((a.obs, b.obs), (a.rewards, b.rewards), (a.terminated, b.terminated), (a.truncated, b.truncated)):
+        assert x.dtype == y.dtype and np.array_equal(x, y)
+    assert a.live == b.live
+
+
+def test_worker_processes_step_byte_for_byte_as_the_servers_own_process():
+    """Hopper, 5 envs on 2 workers (shares of 2 and 3): seeded resets, same-step autoresets,
+    next-step reset masks and partial resets, reply by reply."""
+    a, b = _pair("Hopper-v5", 5, 2)
+    try:
+        assert [hi - lo for lo, hi, _, _ in b._workers] == [2, 3]
+        assert a.reset(np.ones(5, bool), 7, None) == b.reset(np.ones(5, bool), 7, None)
+        assert np.array_equal(a.obs, b.obs)
+        rng = np.random.default_rng(0)
+        ended = 0
+        for step in range(300):
+            acts = rng.uniform(-1, 1, 5 * 3)
+            again = ~np.array(a.live)  # next-step resets (gymnasium's): the envs that ended last time
+            mask = again if again.any() else None
+            autoreset = step % 3 == 0  # same-step autoresets (SB3's) as well
+            got = a.step(acts, mask, autoreset), b.step(acts, mask, autoreset)
+            _same(a, b, *got)
+            ended += len(got[0][1])
+        part = np.array([False, True, False, True, True])
+        assert a.reset(part, 99, None) == b.reset(part, 99, None)
+        assert np.array_equal(a.obs, b.obs)
+        assert ended >= 5, "the autoreset was exercised"
+    finally:
+        a.close()
+        procs = b.processes
+        b.close()
+    assert not any(p.is_alive() for p in procs), "close ends the workers"
+
+
+def test_a_failing_env_is_named_by_its_index_in_the_session_and_the_others_step_on():
+    a, b = _pair("failing_env:FailOnSeed-v0", 4, 2, fail_seed=13)
+    try:
+        a.reset(np.ones(4, bool), 10, None)  # env 3 gets seed 13
+        b.reset(np.ones(4, bool), 10, None)
+        for batch in (a, b):
+            with pytest.raises(EnvFailure, match=r"env 3: step raised RuntimeError: seeded 13") as e:
+                batch.step(np.full(4, 0.5), None, False)
+            assert e.value.env == 3 and batch.live == [True, True, True, False]
+        b.reset(np.array([False, False, False, True]), 0, None)  # a new seed: env 3 steps again
+        b.step(np.full(4, 0.25), None, False)
+        assert np.array_equal(b.obs, np.full((4, 2), 0.25))
+    finally:
+        a.close()
+        b.close()
+
+
+def test_a_dead_worker_fails_the_request_at_once_and_the_session_stays_refused():
+    probe = gym.make("Pendulum-v1")
+    b = WorkerBatch("Pendulum-v1", {}, 4, 2, probe.observation_space, probe.action_space)
+    try:
+        b.reset(np.ones(4, bool), 0, None)
+        dead = b._workers[1][2]
+        os.kill(dead.pid, signal.SIGKILL)
+        dead.join(10)
+        with pytest.raises(EnvFailure, match=r"worker process of envs 2\.\.3 died \(exit code -9\)"):
+            b.step(np.zeros(4), None, False)
+        assert b.live[2:] == [False, False]
+        with pytest.raises(EnvFailure, match="open a new session"):
+            b.step(np.zeros(4), None, False)
+    finally:
+        b.close()
+
+
+def test_workers_that_cannot_make_their_envs_refuse_the_open():
+    probe = gym.make("Pendulum-v1")
+    with pytest.raises(EnvFailure, match=r"making Pendulum-v1 in the worker of envs 0\.\.0: .*no_such_kwarg"):
+        WorkerBatch("Pendulum-v1", {"no_such_kwarg": 1}, 2, 2, probe.observation_space, probe.action_space)
+
+
+def test_a_negative_worker_count_is_refused_by_name():
+    with pytest.raises(ValueError, match="--workers -1"):
+        EnvServer("Pendulum-v1", "p", workers=-1)
