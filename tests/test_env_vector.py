@@ -107,3 +107,39 @@ def test_the_sb3_adapter_steps_as_a_dummy_vec_env_and_trains_ppo(pendulum):
     assert dones == 6
     PPO("MlpPolicy", remote, n_steps=32, batch_size=32, n_epochs=1, seed=0, device="cpu").learn(96)
     remote.close()
+
+
+@pytest.mark.parametrize(
+    "infos",
+    [
+        [{"x": 1.5, "n": 2, "ok": True}, {"x": -0.25, "n": 7, "ok": False}, {"x": 3.0, "n": 0, "ok": True}],
+        [{"x": 1.5}, {"x": 2}, {"x": 3.0}],  # an int among floats: gymnasium's casts
+        [{"x": 1.5}, {}, {"x": 3.0}],
+        [{"x": 1.5}, {"y": 2.0}, {"x": 3.0}],
+        [{"x": {"y": 1.0}}, {"x": {"y": 2.0}}, {"x": {"y": 3.0}}],
+        [{"s": "a"}, {"s": "b"}, {"s": "c"}],
+        [{}, {}, {}],
+    ],
+)
+def test_vector_infos_are_gymnasiums_own(infos):
+    """The per-key fast path gives what gymnasium's `_add_info` over every env gives."""
+    from valex.envserver.vector import RemoteVectorEnv
+
+    venv = object.__new__(RemoteVectorEnv)  # _vector_infos needs only num_envs
+    venv.num_envs = 3
+    local = gym.vector.SyncVectorEnv([lambda: gym.make("CartPole-v1") for _ in range(3)])
+    want: dict = {}
+    for i, info in enumerate(infos):
+        want = local._add_info(want, info, i)
+    got = venv._vector_infos(infos)
+
+    def same(a, b):
+        assert list(a) == list(b)
+        for key in a:
+            if isinstance(a[key], dict):
+                same(a[key], b[key])
+            else:
+                assert a[key].dtype == b[key].dtype and np.array_equal(a[key], b[key]), key
+
+    same(got, want)
+

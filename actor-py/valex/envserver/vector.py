@@ -34,6 +34,30 @@ def seed_groups(seed, k: int) -> list[tuple[Optional[int], np.ndarray]]:
     return [(None if s is None else int(s) - i, np.arange(k) == i) for i, s in enumerate(seeds)]
 
 
+_SCALARS = (float, int, bool)
+
+
+def _same_scalar_infos(infos: list) -> Optional[dict]:
+    """Gymnasium's vector infos (``VectorEnv._add_info`` over every env) built a key at a time
+    for each step's usual case, every env's info holding the same keys, each a float, int or bool
+    of one type (MuJoCo's); None for anything else, which takes ``_add_info``."""
+    first = infos[0]
+    if not first:
+        return None
+    keys = first.keys()
+    if any(info.keys() != keys for info in infos):
+        return None
+    out: dict = {}
+    k = len(infos)
+    for key in keys:
+        column = [info[key] for info in infos]
+        kind = type(column[0])
+        if kind not in _SCALARS or any(type(v) is not kind for v in column):
+            return None
+        out[key], out[f"_{key}"] = np.array(column, dtype=kind), np.ones(k, np.bool_)
+    return out
+
+
 class RemoteVectorEnv(VectorEnv):
     """K envs of ``valex serve-env --name NAME --num-envs K'`` (K ≤ K') stepped as one batch,
     with gymnasium's autoreset modes: next-step (the default, as ``SyncVectorEnv``), same-step
@@ -63,6 +87,10 @@ class RemoteVectorEnv(VectorEnv):
         self._autoreset = np.zeros(self.num_envs, bool)
 
     def _vector_infos(self, infos: list, extra: Optional[dict] = None) -> dict:
+        if not extra:
+            same = _same_scalar_infos(infos)
+            if same is not None:
+                return same
         out: dict = {}
         for i, info in enumerate(infos):
             if info:
