@@ -298,7 +298,8 @@ def test_a_suite_runs_once_then_is_skipped(tmp_path, presets, capsys, monkeypatc
     assert "all 4 runs done" in capsys.readouterr().err
 
 
-def test_ctrl_c_stops_the_suite_and_the_next_call_resumes(tmp_path, presets, monkeypatch):
+@pytest.mark.parametrize("stop", ["SIGINT", "SIGTERM"])
+def test_ctrl_c_or_kill_stops_the_suite_and_its_learner_and_the_next_call_resumes(tmp_path, presets, stop):
     import signal
     import subprocess
     import time
@@ -334,7 +335,7 @@ def test_ctrl_c_stops_the_suite_and_the_next_call_resumes(tmp_path, presets, mon
         assert p.poll() is None and time.time() < deadline, p.communicate()
         time.sleep(0.05)
     time.sleep(0.3)
-    p.send_signal(signal.SIGINT)  # to the runner only: it passes the signal on to the learner
+    p.send_signal(getattr(signal, stop))  # to the runner only: it passes SIGINT on to the learner
     _, err = p.communicate(timeout=30)
     assert p.returncode == 130 and "run the same command again" in err, err
     assert "interrupted" in (ck.parents[2] / "learner.log").read_text()

@@ -355,6 +355,9 @@ def main(args) -> int:
         return 2
     # A shell starts background jobs with SIGINT ignored, and Python then never raises
     # KeyboardInterrupt: `kill -INT` would not stop the suite (nor reach the learner).
+    # SIGTERM (kill, a scheduler ending the job) stops it the same way: without this the runner
+    # would die and leave its learner training on alone.
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.signal(signal.SIGTERM, signal.default_int_handler)
     return execute(plans, suite, learner, root)
