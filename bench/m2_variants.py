@@ -9,7 +9,8 @@ The figure of a run:
   `success_rate` (mean over seeds), and per seed the best training success rate (share of the
   last 100 training episodes, behaviour policy), `steps_to_train_success_0.9` (also over seeds:
   per seed and the median, a seed that never got there counting as never; the IQM and its CI
-  when every seed got there) and
+  when every seed got there), `steps_to_first_train_success` (when a training episode first
+  succeeded; null: none ever did) and
   `steps_to_mean_episode_length_124` (the first step the mean training episode lasted 124 of the
   125 allowed steps: the policy waits out the time limit), `train_curve` (every 6th iteration:
   step, training success rate, self-imitation positives) and `eval_curve` (periodic evaluations);
@@ -62,6 +63,7 @@ def one_run(run: Path, task: str) -> dict | None:
         out["figure"] = out["success_rate"] = float(final["success_rate"])
         out["max_train_success_rate"] = max((x for _, x in train), default=None)
         out["steps_to_train_success_0.9"] = next((s for s, x in train if x >= 0.9), None)
+        out["steps_to_first_train_success"] = next((s for s, x in train if x > 0), None)  # None: never one
         # The roundabouts' time limit is 125 steps: a mean training episode this long means the ego
         # waits out the clock (neither success nor failure ends the episodes any more).
         out["steps_to_mean_episode_length_124"] = next(

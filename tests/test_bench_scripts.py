@@ -129,6 +129,8 @@ def test_m2_variants_figures_for_m3_against_gail_alone(tmp_path):
     assert steps["per_seed"] == {"1": 16384, "2": 8192, "3": None} and steps["median"] == 16384
     assert steps["iqm"] is None and steps["ci95"] is None, "not every seed got there"
     assert m3["runs"]["3"]["steps_to_mean_episode_length_124"] == 16384
+    assert m3["runs"]["1"]["steps_to_first_train_success"] == 8192
+    assert f["roundabout_one"]["gail_only"]["runs"]["1"]["steps_to_first_train_success"] == 8192
     assert m3["runs"]["1"]["train_curve"] == [[8192, 0.5, None]], "every 6th iteration"
     assert gail["steps_to_train_success_0.9"]["per_seed"] == {"1": None}
     assert gail["steps_to_train_success_0.9"]["median"] is None
@@ -190,6 +192,7 @@ def test_m2_variants_merges_seed_by_seed_and_takes_table1s_seeds_the_folders_lac
     assert x["per_seed"] == {"1": 0.5, "2": 0.5, "3": 1.0, "4": 0.0}
     assert x["source"] == ["first", "second"] and x["runs"]["1"]["source"] == "first"
     assert x["steps_to_train_success_0.9"]["per_seed"] == {"1": None, "2": None, "3": 8192, "4": None}
+    assert x["runs"]["4"]["steps_to_first_train_success"] is None, "never one success"
     m1 = f["roundabout_two"]["m1"]
     assert m1["per_seed"] == {"1": 0.0, "2": 0.0, "3": 1.0}
     assert m1["runs"]["1"]["source"] == "roundabout-table1" and m1["runs"]["3"]["source"] == "second"
