@@ -142,4 +142,3 @@ def test_vector_infos_are_gymnasiums_own(infos):
                 assert a[key].dtype == b[key].dtype and np.array_equal(a[key], b[key]), key
 
     same(got, want)
-

@@ -4,6 +4,8 @@ a failing env or a dead worker is a clear error, never a hang."""
 
 import os
 import signal
+import time
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -12,6 +14,8 @@ import pytest
 from valex.envserver.batch import EnvBatch, EnvFailure
 from valex.envserver.server import EnvServer
 from valex.envserver.workers import WorkerBatch
+
+from served_env import Server
 
 
 def _pair(env_id, k, workers, **kwargs):
@@ -103,3 +107,49 @@ def test_workers_that_cannot_make_their_envs_refuse_the_open():
 def test_a_negative_worker_count_is_refused_by_name():
     with pytest.raises(ValueError, match="--workers -1"):
         EnvServer("Pendulum-v1", "p", workers=-1)
+
+
+def _children(pid: int) -> set:
+    kids = set()
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue  # the process went meanwhile
+        if int(fields[1]) == pid:
+            kids.add(int(stat.parent.name))
+    return kids
+
+
+def _gone(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"  # a zombie is gone
+    except OSError:
+        return True
+
+
+def test_a_served_session_on_workers_steps_and_a_stopped_server_takes_its_workers_along():
+    import valex
+
+    server = Server("Pendulum-v1", "pend", "--num-envs", "4", "--workers", "2")
+    venv = None
+    try:
+        venv = valex.RemoteVectorEnv(4, name="pend", connect=server.endpoint)
+        local = gym.vector.SyncVectorEnv([lambda: gym.make("Pendulum-v1") for _ in range(4)])
+        obs, want = venv.reset(seed=3)[0], local.reset(seed=3)[0]
+        assert np.array_equal(obs, want)
+        for _ in range(20):
+            got, want = venv.step(np.clip(obs[:, :1], -2, 2)), local.step(np.clip(obs[:, :1], -2, 2))
+            assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+            obs = got[0]
+        workers = _children(server.proc.pid)
+        assert len(workers) >= 2, "two workers (and the shared-memory tracker)"
+    finally:
+        if venv is not None:
+            venv.close()
+        log = server.stop()  # returns once the server's stderr closed: every holder exited or is exiting
+    assert "on 2 worker processes" in log
+    deadline = time.monotonic() + 30
+    while not all(_gone(pid) for pid in workers):
+        assert time.monotonic() < deadline, "a worker outlived its server"
+        time.sleep(0.05)

@@ -179,7 +179,13 @@ class WorkerBatch(EnvBatch):
 
 def _serve(conn, env_id: str, env_kwargs: dict, lo: int, hi: int, k: int, obs_size: int, shm_name: str) -> None:
     """A worker: makes envs ``lo..hi-1`` of the session, then steps and resets them on request."""
+    import signal
+
     from .. import register_envs
+
+    # Ctrl-C reaches the whole process group: the server stops its workers itself (or they see its
+    # pipe close), so they ignore it rather than print a traceback each.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
     shm = shared_memory.SharedMemory(name=shm_name)
     envs = []
