@@ -10,8 +10,11 @@ The figure of a run:
   last 100 training episodes, behaviour policy), `steps_to_train_success_0.9` (also over seeds:
   per seed and the median, a seed that never got there counting as never; the IQM and its CI
   when every seed got there), `steps_to_first_train_success` (when a training episode first
-  succeeded; null: none ever did) and
-  `steps_to_mean_episode_length_124` (the first step the mean training episode lasted 124 of the
+  succeeded; null: none ever did),
+  `steps_to_eval_success_0.9` (the first periodic evaluation of πi at 90 % or more; as the
+  training figure, per seed and over seeds: training success counts the behaviour policy's
+  episodes, which πe's share holds down), `steps_to_mean_episode_length_124` (the first step the
+  mean training episode lasted 124 of the
   125 allowed steps: the policy waits out the time limit), `train_curve` (every 6th iteration:
   step, training success rate, self-imitation positives) and `eval_curve` (periodic evaluations);
 - mcc_*: the final evaluation's mean return; `solved` counts seeds whose final evaluation reached
@@ -76,6 +79,7 @@ def one_run(run: Path, task: str) -> dict | None:
             if "charts/success_rate" in r
         ]
         out["eval_curve"] = [[r["global_step"], r["eval/success_rate"]] for r in metrics if "eval/success_rate" in r]
+        out["steps_to_eval_success_0.9"] = next((s for s, x in out["eval_curve"] if x >= 0.9), None)
     elif task.startswith("mcc"):
         out["figure"] = out["return"]
         out["final_min"] = min(final["returns"])
@@ -105,6 +109,7 @@ def table1_runs(path: Path) -> dict:
                     "max_train_success_rate": max((x for _, x in train), default=None),
                     "steps_to_train_success_0.9": next((s for s, x in train if x >= 0.9), None),
                     "eval_curve": r.get("eval_curve", []),
+                    "steps_to_eval_success_0.9": next((s for s, x in r.get("eval_curve", []) if x >= 0.9), None),
                     "source": "roundabout-table1",
                 }
     return found
@@ -125,21 +130,27 @@ def summarise(task: str, runs: dict) -> dict:
     }
     if task.startswith("roundabout"):
         out["success_rate"] = statistics.mean(values)
-        # M3 against GAIL alone: how soon training success first reached 90 %, per seed and its
-        # median (a seed that never did counts as never).
-        firsts = {str(s): r.get("steps_to_train_success_0.9") for s, r in sorted(runs.items())}
-        reached = [x for x in firsts.values() if x is not None]
-        every = len(reached) == len(firsts)  # an IQM and CI only when every seed got there
-        out["steps_to_train_success_0.9"] = {
-            "per_seed": firsts,
-            "median": median_or_never(firsts.values()),
-            "iqm": iqm(reached) if every else None,
-            "ci95": list(stratified_bootstrap_ci({task: reached})) if every else None,
-        }
+        # M3 against GAIL alone: how soon training success (the behaviour policy's episodes)
+        # first reached 90 %, and how soon an evaluation of πi did, per seed and over seeds.
+        for key in ("steps_to_train_success_0.9", "steps_to_eval_success_0.9"):
+            out[key] = first_reached(task, {str(s): r.get(key) for s, r in sorted(runs.items())})
     if task.startswith("mcc"):
         out["solved"] = sum(r["final_min"] > 0 for r in runs.values())
         out["median_steps_to_goal"] = median_or_never(r["steps_to_goal"] for r in runs.values())
     return out
+
+
+def first_reached(task: str, firsts: dict) -> dict:
+    """Per seed, the median (a seed that never got there counting as never) and, when every seed
+    got there, the IQM and its CI."""
+    reached = [x for x in firsts.values() if x is not None]
+    every = len(reached) == len(firsts)
+    return {
+        "per_seed": firsts,
+        "median": median_or_never(firsts.values()),
+        "iqm": iqm(reached) if every else None,
+        "ci95": list(stratified_bootstrap_ci({task: reached})) if every else None,
+    }
 
 
 def median_or_never(steps) -> float | None:
@@ -181,6 +192,9 @@ def main():
             src = before.get("source")
             src = ",".join(src) if isinstance(src, list) else (src or "unrecorded")
             kept = {int(s): {"source": src, **r} for s, r in before.get("runs", {}).items()}
+            for r in kept.values():  # recorded before the figure was: from the recorded curve
+                if "eval_curve" in r and "steps_to_eval_success_0.9" not in r:
+                    r["steps_to_eval_success_0.9"] = next((s for s, x in r["eval_curve"] if x >= 0.9), None)
             kept.update(runs)
             figures.setdefault(task, {})[method] = summarise(task, kept)
     figures["recommended"] = a.recommended or old.get("recommended")

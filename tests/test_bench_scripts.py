@@ -91,7 +91,7 @@ def test_broadcast_receivers_only_tiny(tmp_path):
     assert fig["p99_ms"] == old["p99_ms"] and fig["by_actors"] == old["by_actors"]  # carried over unchanged
 
 
-def _run_folder(path: Path, success: float, train: list, episode_lengths: list) -> None:
+def _run_folder(path: Path, success: float, train: list, episode_lengths: list, evals: tuple = ()) -> None:
     """A finished roundabout run as bench/m2_variants.py reads it: eval.json and metrics.jsonl."""
     path.mkdir(parents=True)
     (path / "eval.json").write_text(json.dumps({"global_step": 400_000, "mean": success, "success_rate": success}))
@@ -99,6 +99,7 @@ def _run_folder(path: Path, success: float, train: list, episode_lengths: list) 
         {"global_step": s, "charts/success_rate": x, "charts/episodic_length": n}
         for (s, x), n in zip(train, episode_lengths)
     ]
+    rows += [{"global_step": s, "eval/success_rate": x} for s, x in evals]
     (path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
 
 
@@ -106,7 +107,13 @@ def test_m2_variants_figures_for_m3_against_gail_alone(tmp_path):
     """Per seed and over seeds: final success, steps to 90 % training success (never counts as
     later than any), merged into an existing results file."""
     runs = tmp_path / "m3-gail"
-    _run_folder(runs / "roundabout_one.m3-m3-s1", 1.0, [(8192, 0.5), (16384, 0.92), (24576, 0.95)], [60, 90, 95])
+    _run_folder(
+        runs / "roundabout_one.m3-m3-s1",
+        1.0,
+        [(8192, 0.5), (16384, 0.92), (24576, 0.95)],
+        [60, 90, 95],
+        evals=[(8192, 0.6), (16384, 0.9)],
+    )
     _run_folder(runs / "roundabout_one.m3-m3-s2", 1.0, [(8192, 0.9), (16384, 1.0)], [80, 90])
     _run_folder(runs / "roundabout_one.m3-m3-s3", 0.0, [(8192, 0.1), (16384, 0.2)], [100, 124])
     _run_folder(runs / "roundabout_one.gail_only-m3-s1", 1.0, [(8192, 0.3), (16384, 0.6)], [70, 80])
@@ -130,6 +137,8 @@ def test_m2_variants_figures_for_m3_against_gail_alone(tmp_path):
     assert steps["iqm"] is None and steps["ci95"] is None, "not every seed got there"
     assert m3["runs"]["3"]["steps_to_mean_episode_length_124"] == 16384
     assert m3["runs"]["1"]["steps_to_first_train_success"] == 8192
+    evals = m3["steps_to_eval_success_0.9"]
+    assert evals["per_seed"] == {"1": 16384, "2": None, "3": None} and evals["median"] is None
     assert f["roundabout_one"]["gail_only"]["runs"]["1"]["steps_to_first_train_success"] == 8192
     assert m3["runs"]["1"]["train_curve"] == [[8192, 0.5, None]], "every 6th iteration"
     assert gail["steps_to_train_success_0.9"]["per_seed"] == {"1": None}
