@@ -261,6 +261,8 @@ class EnvServer:
                 )
             except EnvFailure as e:
                 raise RequestError(e.code, str(e)) from None
+            except OSError as e:  # no process or shared memory to be had: this request fails, not the server
+                raise RequestError(p.EnvErrorCode.ENV_FAILURE, f"starting worker processes: {e}") from None
         envs = []
         try:
             for _ in range(k):
