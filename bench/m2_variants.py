@@ -185,9 +185,13 @@ def main():
             mine.update({s: r for s, r in runs.items() if s not in mine})
     old = json.loads(a.out.read_text()).get("figures", {}) if a.out.exists() else {}
     figures = {k: v for k, v in old.items() if k not in ("recommended", "unfinished")}
-    for task, methods in found.items():
-        for method, runs in methods.items():
+    # Every method with recorded runs is summarised again (the folder's runs replacing their seeds),
+    # so all figures follow this script's definitions.
+    for task in sorted(set(found) | set(figures)):
+        for method in sorted(set(found.get(task, {})) | set(figures.get(task, {}))):
             before = figures.get(task, {}).get(method, {})
+            if "runs" not in before and method not in found.get(task, {}):
+                continue  # a figure without its runs: kept as it is
             # Runs recorded before runs named their source carry their summary's (then one name).
             src = before.get("source")
             src = ",".join(src) if isinstance(src, list) else (src or "unrecorded")
@@ -195,7 +199,7 @@ def main():
             for r in kept.values():  # recorded before the figure was: from the recorded curve
                 if "eval_curve" in r and "steps_to_eval_success_0.9" not in r:
                     r["steps_to_eval_success_0.9"] = next((s for s, x in r["eval_curve"] if x >= 0.9), None)
-            kept.update(runs)
+            kept.update(found.get(task, {}).get(method, {}))
             figures.setdefault(task, {})[method] = summarise(task, kept)
     figures["recommended"] = a.recommended or old.get("recommended")
     figures["unfinished"] = unfinished

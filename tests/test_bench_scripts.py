@@ -168,6 +168,10 @@ def test_m2_variants_merges_seed_by_seed_and_takes_table1s_seeds_the_folders_lac
     for seed in (1, 2, 3):
         _run_folder(first / f"roundabout_one.m2_x-m2-s{seed}", 0.5, [(8192, 0.5)], [60])
     run(first)
+    recorded = json.loads(out.read_text())
+    old_run = {"steps": 4096, "return": 1.0, "figure": 1.0, "eval_curve": [[2048, 0.5], [4096, 0.95]]}
+    recorded["figures"]["roundabout_one"]["old"] = {"runs": {"1": old_run}, "source": "older"}
+    out.write_text(json.dumps(recorded))
     second = tmp_path / "second"
     _run_folder(second / "roundabout_one.m2_x-m2-s3", 1.0, [(8192, 0.95)], [60])  # replaces seed 3
     _run_folder(second / "roundabout_one.m2_x-m2-s4", 0.0, [(8192, 0.0)], [124])
@@ -202,6 +206,8 @@ def test_m2_variants_merges_seed_by_seed_and_takes_table1s_seeds_the_folders_lac
     assert x["source"] == ["first", "second"] and x["runs"]["1"]["source"] == "first"
     assert x["steps_to_train_success_0.9"]["per_seed"] == {"1": None, "2": None, "3": 8192, "4": None}
     assert x["runs"]["4"]["steps_to_first_train_success"] is None, "never one success"
+    old = f["roundabout_one"]["old"]  # not in the folder: summarised again from its recorded runs
+    assert old["steps_to_eval_success_0.9"]["per_seed"] == {"1": 4096} and old["runs"]["1"]["source"] == "older"
     m1 = f["roundabout_two"]["m1"]
     assert m1["per_seed"] == {"1": 0.0, "2": 0.0, "3": 1.0}
     assert m1["runs"]["1"]["source"] == "roundabout-table1" and m1["runs"]["3"]["source"] == "second"
