@@ -290,23 +290,23 @@ ROLES = pytest.mark.parametrize("learner_routes", [False, True], ids=["zenohd-ro
 FLAP_ITERATIONS = 16
 
 
-def flap_cluster(lab, tmp_path, learner_bin, learner_routes):
+def flap_cluster(lab, tmp_path, learner_bin, learner_routes, budget=FLAP_ITERATIONS, poll=0.1):
     c = make_cluster(lab, tmp_path, learner_bin, lease_ms=int(LEASE_S * 1000), learner_routes=learner_routes)
     run_dir = tmp_path / "run"
-    learner = train(c, run_dir, FLAP_ITERATIONS)
+    learner = train(c, run_dir, budget)
     actors = [c.start_actor(i, ENV_ID) for i in range(2)]
-    wait_for("3 iterations", lambda: iterations(run_dir) >= 3, 120, [learner])
+    wait_for("3 iterations", lambda: iterations(run_dir) >= 3, 120, [learner], poll=poll)
     return c, run_dir, learner, actors
 
 
-def assert_completed(c, run_dir, learner):
+def assert_completed(c, run_dir, learner, budget=FLAP_ITERATIONS):
     """Every step of the budget trained, the books balanced. An actor still reconnecting when the
     others have delivered is left out of that batch (partial after 5 s), so the budget may take
-    an iteration or two more than FLAP_ITERATIONS, never a step less."""
+    an iteration or two more than the budget's iterations, never a step less."""
     finish(c, learner)
     rows, batches = assert_books_balance(run_dir)
-    assert rows[-1]["global_step"] >= BATCH * FLAP_ITERATIONS, rows[-1]
-    assert rows[-2]["global_step"] < BATCH * FLAP_ITERATIONS, [r["global_step"] for r in rows]
+    assert rows[-1]["global_step"] >= BATCH * budget, rows[-1]
+    assert rows[-2]["global_step"] < BATCH * budget, [r["global_step"] for r in rows]
 
 
 @ROLES
@@ -346,16 +346,22 @@ def test_one_actors_link_cut_past_the_lease_is_resynced_and_the_run_completes(
 
 @ROLES
 def test_a_learner_paused_past_the_lease_resumes_with_the_same_actors(lab, tmp_path, learner_bin, learner_routes):
-    c, run_dir, learner, actors = flap_cluster(lab, tmp_path, learner_bin, learner_routes)
-    paused_at = iterations(run_dir)
+    # MountainCar iterations take ~20 ms on a fast CPU: a 16-iteration run could end between the
+    # poll that saw 3 and the pause, leaving no iteration to resume into. So this run is longer,
+    # the pause follows the third iteration closely, and where it landed is read while the
+    # learner is stopped (every finished iteration's row is flushed).
+    budget = 4 * FLAP_ITERATIONS
+    c, run_dir, learner, actors = flap_cluster(lab, tmp_path, learner_bin, learner_routes, budget, poll=0.005)
     learner.send_signal(signal.SIGSTOP)
+    paused_at = iterations(run_dir)
     try:
+        assert paused_at < budget - 1, f"the run ended before the pause ({paused_at} of {budget} iterations)"
         # The actors' side: with the learner silent, each one's session (or the router's copy of
         # the learner's) lapses after the lease; nothing here to wait on but the clock.
         time.sleep(2.5 * LEASE_S)
     finally:
         learner.send_signal(signal.SIGCONT)
-    assert_completed(c, run_dir, learner)
+    assert_completed(c, run_dir, learner, budget)
     _, batches = assert_books_balance(run_dir)
     for a in c.actor_ids:
         assert any(v > paused_at for v in versions_of(batches, a)), (a, paused_at, versions_of(batches, a))

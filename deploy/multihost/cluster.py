@@ -164,8 +164,9 @@ class Cluster:
         )
 
 
-def wait_for(what: str, cond, timeout: float, procs=()) -> None:
-    """Polls ``cond`` until true; fails after ``timeout`` s or as soon as one of ``procs`` exits."""
+def wait_for(what: str, cond, timeout: float, procs=(), poll: float = 0.1) -> None:
+    """Polls ``cond`` every ``poll`` s until true; fails after ``timeout`` s or as soon as one of
+    ``procs`` exits."""
     end = time.monotonic() + timeout
     while not cond():
         for p in procs:
@@ -173,7 +174,7 @@ def wait_for(what: str, cond, timeout: float, procs=()) -> None:
                 raise AssertionError(f"{what}: {p.args[4:6]} exited with {p.returncode} first")
         if time.monotonic() > end:
             raise AssertionError(f"{what}: not within {timeout:g} s")
-        time.sleep(0.1)
+        time.sleep(poll)
 
 
 def add_program_args(ap: argparse.ArgumentParser) -> None:
