@@ -104,7 +104,7 @@ class WorkerBatch(EnvBatch):
         except OSError:
             self._recv(worker)  # names the dead worker
 
-    def _gather(self, sent: list) -> tuple[list, float]:
+    def _gather(self, sent: list) -> list:
         """The replies of the workers ``sent`` to; the first env failure (by env) raised after all
         have answered, so no reply is left in a pipe."""
         replies, failure, step_s = [], None, 0.0
@@ -120,7 +120,7 @@ class WorkerBatch(EnvBatch):
         self.step_s += step_s
         if failure is not None:
             raise failure
-        return replies, step_s
+        return replies
 
     def _reset_rows(self, rows: list, seeds: Optional[list], options: Optional[dict]) -> list:
         sent = []
@@ -138,7 +138,7 @@ class WorkerBatch(EnvBatch):
                     ),
                 )
                 sent.append(w)
-        replies, _ = self._gather(sent)
+        replies = self._gather(sent)
         by_env = {}
         for (lo, _, _, _), infos, local_rows in replies:
             by_env.update({lo + i: info for i, info in zip(local_rows, infos)})
@@ -148,7 +148,7 @@ class WorkerBatch(EnvBatch):
         for w in self._workers:
             lo, hi = w[0], w[1]
             self._send(w, ("step", acts[lo:hi], None if reset is None else reset[lo:hi]))
-        replies, _ = self._gather(self._workers)
+        replies = self._gather(self._workers)
         infos, ended = ["{}"] * self.k, []
         for (lo, hi, _, _), winfos, wended in replies:
             infos[lo:hi] = winfos
