@@ -21,7 +21,8 @@ RESULT = ROOT / "bench" / "results" / "broadcast-latency.json"
 
 
 @pytest.mark.parametrize(
-    "script", ["broadcast.py", "flood.py", "env_server_rtt.py", "env_server_vector.py", "env_server_ab.py"]
+    "script",
+    ["broadcast.py", "flood.py", "env_server_rtt.py", "env_server_vector.py", "env_server_ab.py", "env_workers.py"],
 )
 def test_help(script):
     r = subprocess.run(
