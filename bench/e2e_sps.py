@@ -168,6 +168,8 @@ def main():
     a = ap.parse_args()
     if bool(a.recommended) != bool(a.recommended_set):
         ap.error("--recommended and --recommended-set go together")
+    if bad := [kv for kv in a.recommended_set if not kv.partition("=")[0] or "=" not in kv]:
+        ap.error(f"--recommended-set takes KEY=VALUE, got {bad}")
     if a.steps < 2 * 2048:
         ap.error("--steps must cover at least 2 batches of 2048 (valex's SPS is timed from the first iteration's end)")
     if a.cleanrl and not a.bench_python:

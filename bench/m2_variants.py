@@ -48,6 +48,11 @@ from valex.report.stats import iqm, stratified_bootstrap_ci  # noqa: E402
 RUN = re.compile(r"^(?P<task>[A-Za-z0-9_-]+)\.(?P<method>[A-Za-z0-9_]+)-m[123]-s(?P<seed>\d+)$")
 
 
+def first_at(curve, level: float):
+    """The first step of a [step, value] curve whose value reached ``level``; None: never."""
+    return next((s for s, x in curve if x >= level), None)
+
+
 def rows(run: Path) -> list:
     path = run / "metrics.jsonl"
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
@@ -65,7 +70,7 @@ def one_run(run: Path, task: str) -> dict | None:
         train = [(r["global_step"], r["charts/success_rate"]) for r in metrics if "charts/success_rate" in r]
         out["figure"] = out["success_rate"] = float(final["success_rate"])
         out["max_train_success_rate"] = max((x for _, x in train), default=None)
-        out["steps_to_train_success_0.9"] = next((s for s, x in train if x >= 0.9), None)
+        out["steps_to_train_success_0.9"] = first_at(train, 0.9)
         out["steps_to_first_train_success"] = next((s for s, x in train if x > 0), None)  # None: never one
         # The roundabouts' time limit is 125 steps: a mean training episode this long means the ego
         # waits out the clock (neither success nor failure ends the episodes any more).
@@ -79,7 +84,7 @@ def one_run(run: Path, task: str) -> dict | None:
             if "charts/success_rate" in r
         ]
         out["eval_curve"] = [[r["global_step"], r["eval/success_rate"]] for r in metrics if "eval/success_rate" in r]
-        out["steps_to_eval_success_0.9"] = next((s for s, x in out["eval_curve"] if x >= 0.9), None)
+        out["steps_to_eval_success_0.9"] = first_at(out["eval_curve"], 0.9)
     elif task.startswith("mcc"):
         out["figure"] = out["return"]
         out["final_min"] = min(final["returns"])
@@ -107,9 +112,9 @@ def table1_runs(path: Path) -> dict:
                     "figure": float(r["success_rate"]),
                     "success_rate": float(r["success_rate"]),
                     "max_train_success_rate": max((x for _, x in train), default=None),
-                    "steps_to_train_success_0.9": next((s for s, x in train if x >= 0.9), None),
+                    "steps_to_train_success_0.9": first_at(train, 0.9),
                     "eval_curve": r.get("eval_curve", []),
-                    "steps_to_eval_success_0.9": next((s for s, x in r.get("eval_curve", []) if x >= 0.9), None),
+                    "steps_to_eval_success_0.9": first_at(r.get("eval_curve", []), 0.9),
                     "source": "roundabout-table1",
                 }
     return found
@@ -198,7 +203,7 @@ def main():
             kept = {int(s): {"source": src, **r} for s, r in before.get("runs", {}).items()}
             for r in kept.values():  # recorded before the figure was: from the recorded curve
                 if "eval_curve" in r and "steps_to_eval_success_0.9" not in r:
-                    r["steps_to_eval_success_0.9"] = next((s for s, x in r["eval_curve"] if x >= 0.9), None)
+                    r["steps_to_eval_success_0.9"] = first_at(r["eval_curve"], 0.9)
             kept.update(found.get(task, {}).get(method, {}))
             figures.setdefault(task, {})[method] = summarise(task, kept)
     figures["recommended"] = a.recommended or old.get("recommended")

@@ -79,7 +79,7 @@ def add_parser(sub) -> None:
         metavar="W",
         help="step each session's envs in W worker processes, a share each, in parallel (default 0: in the "
         "server's process); worth it only when an env step costs well more than a round trip between processes "
-        "(0.2-0.6 ms on a 2-core VM) and the host has cores to spare. Opening a session then takes a second or so",
+        "(0.2-0.5 ms on a 2-core VM) and the host has cores to spare. Opening a session then takes a second or so",
     )
     sp.add_argument("--env-kwargs", default="{}", metavar="JSON", help="keyword arguments for gymnasium.make, as JSON")
     sp.set_defaults(func=run)

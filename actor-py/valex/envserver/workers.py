@@ -102,7 +102,8 @@ class WorkerBatch(EnvBatch):
         try:
             worker[3].send(message)
         except OSError:
-            self._recv(worker)  # names the dead worker
+            self._recv(worker)  # names the dead worker (raises)
+            raise EnvFailure(p.EnvErrorCode.ENV_FAILURE, f"could not reach the worker of envs {worker[0]}..")
 
     def _gather(self, sent: list) -> list:
         """The replies of the workers ``sent`` to; the first env failure (by env) raised after all
