@@ -1,8 +1,9 @@
 """Behaviour parity across a refactor: the same short sync runs, the same metrics.
 
-`record OUT` runs four short trainings (4 to 10 iterations each, seconds on 2 cores) with the current learner binary and keeps what they wrote
+`record OUT` runs five short trainings (4 to 10 iterations each, seconds on 2 cores) with the current learner binary and keeps what they wrote
 in OUT (outside the repo): M1 on Hopper-v5, M2 on MountainCarContinuous-v0, M3 on the one-car
-roundabout (on demonstrations it records first), and an M1 run that checkpoints, whose first
+roundabout (on demonstrations it records first), issue 16's recommended M2 variant on Hopper
+(self-imitation, held choices, adaptive λ), and an M1 run that checkpoints, whose first
 half is kept so that a later binary can resume the very same checkpoint. `check OUT` re-runs
 them with the binary built now (the resume from OUT's first half, written by the old binary) and
 compares metrics.jsonl, eval.json and snapshots.jsonl row by row, timing keys dropped: same seed
@@ -47,6 +48,11 @@ def runs(demos: Path) -> dict:
         "m3-roundabout": [
             "--config", "configs/roundabout-one-m3.toml", "--total-steps", "8192", "--local-actors", "2",
             "--set", f'gail.demos="{demos}"', *short_eval,
+        ],
+        "m2-variant-hopper": [
+            "--config", "configs/hopper-m2.toml", "--total-steps", "20480", "--local-actors", "1",
+            "--set", "sil.weight=1.0", "--set", "selector.segment=32", "--set", "selector.target_exploit_share=0.5",
+            *short_eval,
         ],
         "resume-first": [
             "--config", "configs/hopper-m1.toml", "--total-steps", "8192", "--local-actors", "1",

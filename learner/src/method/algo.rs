@@ -5,17 +5,22 @@
 //! (`time/update/<stage>`):
 //! 1. `normalise`: s and s' with the observation statistics shipped in v (so the first epoch's
 //!    ratio is exactly 1 for on-policy data);
-//! 2. `icm` (M2, M3): train the ICM on (s, a, s'), then r_i = η/2‖φ̂(s') − φ(s')‖² from the trained
-//!    model;
-//! 3. `gail` (M3): train the discriminator on the batch against as many demonstration pairs,
+//! 2. `gail` (M3): train the discriminator on the batch against as many demonstration pairs,
 //!    then r_gail from the trained model (−log(1 − D), or its logit: `gail.reward`);
-//! 4. `rewards`: r_x = w_env · r_env (+ w_gail · r_gail for M3) and r_i, each stream scaled by
-//!    its own per-actor return scaler before the weighted sum;
-//! 5. `selector` (M2, M3): D and the choices the actors recorded, checked against the learner's
+//! 3. `rewards`: r_x = w_env · r_env (+ w_gail · r_gail for M3), each stream scaled by its own
+//!    per-actor return scaler before the weighted sum;
+//! 4. `selector` (M2, M3): D and the choices the actors recorded, checked against the learner's
 //!    own D on chunks of version v;
-//! 6. `exploit` (M1) or `policies` (M2, M3): Vi, GAE, PPO on πi from r_x, and beside it on
-//!    a second thread Ve, GAE, PPO on πe from r_i;
-//! 7. `obs_stats`: fold the batch's raw observations into the statistics shipped with v + 1.
+//! 5. `exploit` (M1) or `policies` (M2, M3): Vi, GAE, PPO on πi from r_x, then self-imitation
+//!    (`sil`, when on); beside it on a second thread (M2, M3) the ICM trained on (s, a, s')
+//!    (`icm`), r_i = η/2‖φ̂(s') − φ(s')‖² from the trained model, scaled by its own return
+//!    scaler, then Ve, GAE, PPO on πe from r_i. `policies` is the wall time of both threads;
+//!    `icm` and `sil` are their time inside it;
+//! 6. `obs_stats`: fold the batch's raw observations into the statistics shipped with v + 1.
+//!
+//! The two threads touch disjoint state (πi, the extrinsic scalers and the SIL buffer; πe, the
+//! ICM and the intrinsic scalers), each with its own random stream, so the numbers do not depend
+//! on how they interleave.
 //!
 //! Both policies learn from every step with the behaviour log-prob in the PPO ratio
 //! (`policy_data = "all"`), or each from the steps it chose (`"own"`, an ablation); GAE always
@@ -30,10 +35,10 @@ use valex_protocol::Method;
 use crate::config::{Config, ExploreConfig, PolicyData};
 use crate::method::demos::Demos;
 use crate::method::gail::{Gail, Pairs};
-use crate::method::icm::{Icm, IcmBatch};
+use crate::method::icm::{Icm, IcmBatch, IcmStats};
 use crate::method::ppo::{ActorCritic, PpoBatch, PpoLearner};
 use crate::method::selector::{self, SelectorStats, EXPLOIT, EXPLORE};
-use crate::method::sil::Sil;
+use crate::method::sil::{Sil, SilStats};
 use crate::method::{PolicyStats, UpdateStats};
 use crate::nn::MlpWork;
 use crate::rl::batch::Batch;
@@ -99,22 +104,39 @@ pub struct Imitation {
     expert_actions: Vec<f32>,
 }
 
-/// The normalised observations and the scaled reward streams the policies learn from.
+/// What the policies learn from: normalised s and s', the actions in [−1, 1] (for the ICM) and
+/// πi's scaled reward stream.
 struct Streams<'a> {
     obs: &'a [f32],
     next_obs: &'a [f32],
+    unit_actions: &'a [f32],
     extrinsic: &'a [f32],
-    intrinsic: Option<&'a [f32]>,
+}
+
+/// What the πe thread did: the ICM's update and rewards, and πe's PPO update.
+struct ExploreSide {
+    icm: IcmStats,
+    intrinsic_raw: Vec<f32>,
+    icm_feature_rms: f64,
+    intrinsic_scaled_mean: f64,
+    icm_s: f64,
+    explore: PolicyStats,
 }
 
 /// Times the stages of one update.
 struct Stages(Vec<(&'static str, f64)>, Instant);
 
 impl Stages {
+    /// The time since the previous stage ended.
     fn done(&mut self, name: &'static str) {
         let now = Instant::now();
         self.0.push((name, now.duration_since(self.1).as_secs_f64()));
         self.1 = now;
+    }
+
+    /// A part timed on its own thread, inside the stage just done.
+    fn record(&mut self, name: &'static str, secs: f64) {
+        self.0.push((name, secs));
     }
 }
 
@@ -222,18 +244,15 @@ impl Algo {
             ..UpdateStats::default()
         };
         let actions = unit_actions(&batch.actions, &self.spaces);
-        let intrinsic = self.train_icm(&obs, &next_obs, &actions, &mut stats, &mut stages)?;
-        self.last_intrinsic.clone_from(&intrinsic);
         let imitation = self.train_gail(&obs, &actions, &mut stats, &mut stages)?;
-        let (extrinsic, intrinsic) = self.reward_streams(batch, imitation, intrinsic, &mut stats)?;
+        let extrinsic = self.extrinsic_stream(batch, imitation, &mut stats)?;
         stages.done("rewards");
 
         if let Some(pe) = &self.explore {
             stats.selector_mismatch = self.selector_mismatch(&pe.ac, batch, &obs, version)?;
             stages.done("selector");
         }
-        let streams =
-            Streams { obs: &obs, next_obs: &next_obs, extrinsic: &extrinsic, intrinsic: intrinsic.as_deref() };
+        let streams = Streams { obs: &obs, next_obs: &next_obs, unit_actions: &actions, extrinsic: &extrinsic };
         self.train_policies(batch, &streams, progress, &mut stats, &mut stages)?;
         self.obs_norm.update(&batch.obs)?;
         stages.done("obs_stats");
@@ -246,25 +265,6 @@ impl Algo {
         }
         stats.timings = stages.0;
         Ok(stats)
-    }
-
-    /// M2, M3: trains the ICM on (s, a, s'), then r_i from the trained model.
-    fn train_icm(
-        &mut self,
-        obs: &[f32],
-        next_obs: &[f32],
-        actions: &[f32],
-        stats: &mut UpdateStats,
-        stages: &mut Stages,
-    ) -> Result<Option<Vec<f32>>> {
-        let Some(icm) = self.icm.as_mut() else { return Ok(None) };
-        let b = IcmBatch { obs, next_obs, actions };
-        stats.icm = Some(icm.train(&b).context("ICM update")?);
-        let r = icm.rewards(&b).context("ICM rewards")?;
-        stats.intrinsic_raw_mean = mean(&r);
-        stats.icm_feature_rms = icm.feature_rms();
-        stages.done("icm");
-        Ok(Some(r))
     }
 
     /// M3: trains the discriminator on the batch against as many demonstration pairs, then
@@ -287,15 +287,14 @@ impl Algo {
         Ok(Some(r))
     }
 
-    /// r_x = w_env · r̃_env (+ w_gail · r̃_gail) for πi and r̃_i for πe, each stream scaled by its
-    /// own per-actor return scaler before the weighted sum.
-    fn reward_streams(
+    /// r_x = w_env · r̃_env (+ w_gail · r̃_gail) for πi, each stream scaled by its own per-actor
+    /// return scaler before the weighted sum.
+    fn extrinsic_stream(
         &mut self,
         batch: &Batch,
         imitation: Option<Vec<f32>>,
-        mut intrinsic: Option<Vec<f32>>,
         stats: &mut UpdateStats,
-    ) -> Result<(Vec<f32>, Option<Vec<f32>>)> {
+    ) -> Result<Vec<f32>> {
         let gamma = self.exploit.cfg.gamma as f64;
         let mut extrinsic: Vec<f32> = batch.rewards.iter().map(|r| r * self.env_weight).collect();
         if self.normalize_reward {
@@ -309,17 +308,12 @@ impl Algo {
             extrinsic.iter_mut().zip(&g).for_each(|(x, g)| *x += self.gail_weight * g);
         }
         stats.reward_scaled_mean = mean(&extrinsic);
-        if let (Some(r), Some(icm)) = (intrinsic.as_mut(), self.icm.as_ref()) {
-            if icm.cfg.normalize_reward {
-                returns::scale(&mut self.intrinsic_scalers, r, batch, gamma)?;
-            }
-            stats.intrinsic_scaled_mean = mean(r);
-        }
-        Ok((extrinsic, intrinsic))
+        Ok(extrinsic)
     }
 
-    /// PPO on πi from r_x and, for M2/M3, beside it on a second thread PPO on πe from r_i
-    /// (its advantage plus β times πi's extrinsic one when `explore.extrinsic_weight` = β > 0).
+    /// PPO on πi from r_x, then self-imitation; for M2/M3, beside it on a second thread the ICM,
+    /// r̃_i and PPO on πe from it (its advantage plus β times πi's extrinsic one when
+    /// `explore.extrinsic_weight` = β > 0).
     fn train_policies(
         &mut self,
         batch: &Batch,
@@ -330,40 +324,75 @@ impl Algo {
     ) -> Result<()> {
         let cfg = &self.exploit.cfg;
         let lr = if cfg.anneal_lr { ((1.0 - progress) * cfg.learning_rate as f64) as f32 } else { cfg.learning_rate };
+        let gamma = cfg.gamma;
         stats.learning_rate = lr;
         let own = self.policy_data == PolicyData::Own;
         let x = targets(&mut self.exploit, s.obs, s.next_obs, s.extrinsic, batch, true).context("GAE of πi")?;
-        let exploit = &mut self.exploit;
-        let mut train_exploit =
-            || train_policy(exploit, s.obs, &x, batch, own.then_some(EXPLOIT), lr).context("PPO update of πi");
-        match (self.explore.as_mut(), s.intrinsic) {
-            (Some(pe), Some(r)) => {
-                let mut e = targets(pe, s.obs, s.next_obs, r, batch, self.explore_cfg.episodic).context("GAE of πe")?;
-                let beta = self.explore_cfg.extrinsic_weight;
-                if beta > 0.0 {
-                    e.advantages.iter_mut().zip(&x.advantages).for_each(|(a, ax)| *a += beta * ax);
-                }
-                // πi and πe learn from the same read-only batch into disjoint models: one thread
-                // each. In sync mode the actors wait for the weights, so both cores are free.
-                let (pi, pe) = std::thread::scope(|scope| {
-                    let other = scope.spawn(|| {
-                        train_policy(pe, s.obs, &e, batch, own.then_some(EXPLORE), lr).context("PPO update of πe")
-                    });
-                    (train_exploit(), other.join())
+        let Algo { exploit, explore, icm, sil, obs_norm, intrinsic_scalers, explore_cfg, .. } = self;
+        let mut exploit_side = || -> Result<(PolicyStats, Option<(SilStats, f64)>)> {
+            let pi = train_policy(exploit, s.obs, &x, batch, own.then_some(EXPLOIT), lr).context("PPO update of πi")?;
+            let Some(sil) = sil.as_mut() else { return Ok((pi, None)) };
+            let start = Instant::now();
+            sil.add(batch, s.extrinsic, gamma);
+            let st = sil.train(exploit, obs_norm).context("self-imitation of πi")?;
+            Ok((pi, Some((st, start.elapsed().as_secs_f64()))))
+        };
+        let (pi, si) = match (explore.as_mut(), icm.as_mut()) {
+            (Some(pe), Some(icm)) => {
+                let explore_side = || -> Result<ExploreSide> {
+                    let start = Instant::now();
+                    let b = IcmBatch { obs: s.obs, next_obs: s.next_obs, actions: s.unit_actions };
+                    let icm_stats = icm.train(&b).context("ICM update")?;
+                    let intrinsic_raw = icm.rewards(&b).context("ICM rewards")?;
+                    let icm_s = start.elapsed().as_secs_f64();
+                    let mut r = intrinsic_raw.clone();
+                    if icm.cfg.normalize_reward {
+                        returns::scale(intrinsic_scalers, &mut r, batch, gamma as f64)?;
+                    }
+                    let mut e = targets(pe, s.obs, s.next_obs, &r, batch, explore_cfg.episodic).context("GAE of πe")?;
+                    let beta = explore_cfg.extrinsic_weight;
+                    if beta > 0.0 {
+                        e.advantages.iter_mut().zip(&x.advantages).for_each(|(a, ax)| *a += beta * ax);
+                    }
+                    let explore =
+                        train_policy(pe, s.obs, &e, batch, own.then_some(EXPLORE), lr).context("PPO update of πe")?;
+                    let (icm_feature_rms, intrinsic_scaled_mean) = (icm.feature_rms(), mean(&r));
+                    Ok(ExploreSide {
+                        icm: icm_stats,
+                        intrinsic_raw,
+                        icm_feature_rms,
+                        intrinsic_scaled_mean,
+                        icm_s,
+                        explore,
+                    })
+                };
+                // The two sides read the same batch and write disjoint state: one thread each. In
+                // sync mode the actors wait for the weights, so both cores are free.
+                let (exploit, explore) = std::thread::scope(|scope| {
+                    let other = scope.spawn(explore_side);
+                    (exploit_side(), other.join())
                 });
-                stats.exploit = pi?;
-                stats.explore = Some(pe.map_err(|_| anyhow::anyhow!("the πe update thread panicked"))??);
+                let e = explore.map_err(|_| anyhow::anyhow!("the πe update thread panicked"))??;
+                stats.icm = Some(e.icm);
+                stats.intrinsic_raw_mean = mean(&e.intrinsic_raw);
+                stats.icm_feature_rms = e.icm_feature_rms;
+                stats.intrinsic_scaled_mean = e.intrinsic_scaled_mean;
+                stats.explore = Some(e.explore);
+                self.last_intrinsic = Some(e.intrinsic_raw);
                 stages.done("policies");
+                stages.record("icm", e.icm_s);
+                exploit?
             }
             _ => {
-                stats.exploit = train_exploit()?;
+                let (pi, si) = exploit_side()?;
                 stages.done("exploit");
+                (pi, si)
             }
-        }
-        if let Some(sil) = self.sil.as_mut() {
-            sil.add(batch, s.extrinsic, self.exploit.cfg.gamma);
-            stats.sil = Some(sil.train(&mut self.exploit, &self.obs_norm).context("self-imitation of πi")?);
-            stages.done("sil");
+        };
+        stats.exploit = pi;
+        if let Some((st, secs)) = si {
+            stats.sil = Some(st);
+            stages.record("sil", secs);
         }
         Ok(())
     }

@@ -16,6 +16,12 @@
 //! once V has learnt a step's return, it stops being imitated. Each minibatch is one step of
 //! πi's own Adam with its gradient clip. The buffer is not in checkpoints: a resumed run
 //! refills it.
+//!
+//! The draws are by rejection: a step drawn uniformly from the whole buffer is kept when its
+//! R beats V(s) under the round's starting V, computed once for each distinct step drawn. The kept
+//! steps are uniform over the positive ones, as drawing from an explicit list of them would be,
+//! but V is evaluated on about `updates · minibatch_size / share of positives` steps instead of
+//! on all `capacity` (10⁵) every iteration, which took longer than πi's whole PPO update.
 
 use anyhow::{Context, Result};
 use rand::{Rng, SeedableRng};
@@ -32,9 +38,13 @@ use crate::rl::normalize::ObsNormalizer;
 /// What one round of self-imitation did (means over its minibatches).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct SilStats {
-    /// Steps in the buffer, and of those with c > 0.
+    /// Steps in the buffer.
     pub buffered: usize,
-    pub positive: usize,
+    /// Distinct steps whose V the draws computed.
+    pub evaluated: usize,
+    /// Buffered steps with c > 0: exact when every step was evaluated, else the evaluated
+    /// steps' share times `buffered` (they were drawn uniformly).
+    pub positive: f64,
     pub policy_loss: f64,
     pub value_loss: f64,
     /// Mean c of the imitated steps.
@@ -109,24 +119,23 @@ impl Sil {
         if n == 0 {
             return Ok(stats);
         }
-        let mut obs = vec![0f32; n * d];
-        norm.normalize(&self.obs, &mut obs).context("self-imitation: normalising the buffer")?;
-        let values = learner.values(&obs, n)?;
-        let positive: Vec<usize> = (0..n).filter(|&i| self.returns[i] > values[i]).collect();
-        stats.positive = positive.len();
-        if positive.is_empty() {
+        let m = self.cfg.minibatch_size;
+        let draw = self.draw_positive(learner, norm, self.cfg.updates * m)?;
+        stats.evaluated = draw.evaluated;
+        stats.positive = draw.positive_share * n as f64;
+        if draw.picks.is_empty() {
             return Ok(stats);
         }
-        let m = self.cfg.minibatch_size;
-        let (mut mb_obs, mut mb_act, mut mb_ret) = (vec![0f32; m * d], vec![0f32; m * a], vec![0f32; m]);
+        let (mut raw, mut mb_obs) = (vec![0f32; m * d], vec![0f32; m * d]);
+        let (mut mb_act, mut mb_ret) = (vec![0f32; m * a], vec![0f32; m]);
         let mut work = SilWork::default();
-        for _ in 0..self.cfg.updates {
-            for j in 0..m {
-                let i = positive[self.rng.random_range(0..positive.len())];
-                mb_obs[j * d..(j + 1) * d].copy_from_slice(&obs[i * d..(i + 1) * d]);
+        for picks in draw.picks.chunks_exact(m) {
+            for (j, &i) in picks.iter().enumerate() {
+                raw[j * d..(j + 1) * d].copy_from_slice(&self.obs[i * d..(i + 1) * d]);
                 mb_act[j * a..(j + 1) * a].copy_from_slice(&self.actions[i * a..(i + 1) * a]);
                 mb_ret[j] = self.returns[i];
             }
+            norm.normalize(&raw, &mut mb_obs).context("self-imitation: normalising a minibatch")?;
             let mb = SilBatch { obs: &mb_obs, actions: &mb_act, returns: &mb_ret };
             let (w, beta) = (self.cfg.weight, self.cfg.value_coef);
             let (t, norm) = learner.step_on(|ac, grads| loss_and_grad(ac, &mb, w, beta, &mut work, grads))?;
@@ -142,6 +151,70 @@ impl Sil {
         stats.grad_norm /= u;
         Ok(stats)
     }
+
+    /// `need` buffer indices drawn uniformly, with replacement, from the steps whose R beats V(s)
+    /// under `learner`'s current V; none when no step does. Rejection sampling: candidates are
+    /// drawn from the whole buffer in chunks sized by the acceptance so far, V is computed once
+    /// per distinct candidate, and once every step has been evaluated the rest are drawn straight
+    /// from the positive ones (the same distribution, and an end when there are none).
+    fn draw_positive(&mut self, learner: &mut PpoLearner, norm: &ObsNormalizer, need: usize) -> Result<Draw> {
+        let (d, n) = (self.obs_dim, self.len());
+        // V(s_i), once `known`.
+        let (mut value, mut known) = (vec![0f32; n], vec![false; n]);
+        let (mut evaluated, mut drawn, mut accepted) = (0usize, 0usize, 0usize);
+        let mut picks = Vec::with_capacity(need);
+        let (mut cand, mut fresh, mut raw, mut obs) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        while picks.len() < need && evaluated < n {
+            // Expected draws to fill what is missing at the acceptance seen so far.
+            let share = (accepted + 1) as f64 / (drawn + 1) as f64;
+            let size = (((need - picks.len()) as f64 / share).ceil() as usize).clamp(256, 4 * n.max(64));
+            cand.clear();
+            cand.extend((0..size).map(|_| self.rng.random_range(0..n)));
+            fresh.clear();
+            for &i in &cand {
+                if !known[i] {
+                    known[i] = true;
+                    fresh.push(i);
+                }
+            }
+            if !fresh.is_empty() {
+                raw.clear();
+                fresh.iter().for_each(|&i| raw.extend_from_slice(&self.obs[i * d..(i + 1) * d]));
+                obs.resize(raw.len(), 0.0);
+                norm.normalize(&raw, &mut obs).context("self-imitation: normalising the drawn steps")?;
+                let v = learner.values(&obs, fresh.len())?;
+                fresh.iter().zip(&v).for_each(|(&i, &v)| value[i] = v);
+                evaluated += fresh.len();
+            }
+            for &i in &cand {
+                drawn += 1;
+                if self.returns[i] > value[i] {
+                    accepted += 1;
+                    if picks.len() < need {
+                        picks.push(i);
+                    }
+                }
+            }
+        }
+        let positive: Vec<usize> = (0..n).filter(|&i| known[i] && self.returns[i] > value[i]).collect();
+        let positive_share = positive.len() as f64 / evaluated as f64;
+        if picks.len() < need {
+            // Every step evaluated (the loop's other exit).
+            if positive.is_empty() {
+                picks.clear();
+            } else {
+                picks.extend((picks.len()..need).map(|_| positive[self.rng.random_range(0..positive.len())]));
+            }
+        }
+        Ok(Draw { picks, evaluated, positive_share })
+    }
+}
+
+/// What [`Sil::draw_positive`] drew.
+struct Draw {
+    picks: Vec<usize>,
+    evaluated: usize,
+    positive_share: f64,
 }
 
 /// `(row, R)` for every step of an episode that terminated inside its chunk, in row order (so

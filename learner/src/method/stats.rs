@@ -107,7 +107,8 @@ impl UpdateStats {
         if let Some(s) = &self.sil {
             for (k, x) in [
                 ("buffered", s.buffered as f64),
-                ("positive", s.positive as f64),
+                ("evaluated", s.evaluated as f64),
+                ("positive", s.positive),
                 ("policy_loss", s.policy_loss),
                 ("value_loss", s.value_loss),
                 ("advantage", s.advantage),

@@ -1,5 +1,6 @@
 //! Self-imitation: which steps get a return, the gradient against central differences, the
-//! buffer's FIFO, and that training imitates the good steps and leaves the others.
+//! buffer's FIFO, that training imitates the good steps and leaves the others, and that the
+//! rejection draws are uniform over the good steps and evaluate few of a large buffer.
 use super::*;
 use crate::config::PpoConfig;
 use crate::rl::batch::Segment;
@@ -134,7 +135,7 @@ fn training_imitates_steps_that_beat_the_value_and_only_those() {
     };
     let (before_good, before_v) = (logp(&learner, &good), learner.values(&[0.0], 1).unwrap()[0]);
     let s = sil.train(&mut learner, &norm).unwrap();
-    assert_eq!((s.buffered, s.positive), (8, 4), "{s:?}");
+    assert_eq!((s.buffered, s.evaluated, s.positive), (8, 8, 4.0), "{s:?}");
     assert!(s.advantage > 0.0 && s.grad_norm > 0.0, "{s:?}");
     let after_good = logp(&learner, &good);
     assert!(after_good.iter().zip(&before_good).all(|(a, b)| a > b), "{before_good:?} → {after_good:?}");
@@ -143,5 +144,53 @@ fn training_imitates_steps_that_beat_the_value_and_only_those() {
     let mut none = Sil::new(&cfg, 1, 1, 1);
     none.add(&b, &[0.0, -5.0, 0.0, -5.0, 0.0, -5.0, -5.0, -5.0], 1.0);
     let s = none.train(&mut learner, &norm).unwrap();
-    assert_eq!(s.positive, 0);
+    assert_eq!(s.positive, 0.0);
+}
+
+/// A buffer of `n` steps filled directly: every `every`-th step's return far above any V of a
+/// fresh net, the others far below.
+fn filled(n: usize, every: usize, seed: u64) -> Sil {
+    let cfg = SilConfig { weight: 1.0, capacity: n, ..SilConfig::default() };
+    let mut sil = Sil::new(&cfg, 1, 1, seed);
+    sil.obs = (0..n).map(|i| (i % 17) as f32 / 17.0).collect();
+    sil.actions = vec![0.0; n];
+    sil.returns = (0..n).map(|i| if i % every == 0 { 100.0 } else { -100.0 }).collect();
+    sil
+}
+
+#[test]
+fn draws_are_uniform_over_the_positive_steps() {
+    let ppo = PpoConfig { hidden: vec![8], ..PpoConfig::default() };
+    let mut learner = PpoLearner::new(1, 1, ppo, 3).unwrap();
+    let norm = ObsNormalizer::new(1);
+    // 250 positive steps of 1,000; 50,000 draws: every step gets evaluated, then the rest come
+    // from the explicit list.
+    let mut sil = filled(1000, 4, 5);
+    let d = sil.draw_positive(&mut learner, &norm, 50_000).unwrap();
+    assert_eq!((d.picks.len(), d.evaluated), (50_000, 1000));
+    assert_eq!(d.positive_share, 0.25);
+    let mut counts = vec![0usize; 1000];
+    d.picks.iter().for_each(|&i| counts[i] += 1);
+    assert!(counts.iter().enumerate().all(|(i, &c)| (c > 0) == (i % 4 == 0)), "positives only, each of them");
+    // Uniform: χ² over the 250 positives (mean 200 each) below its 99.9 % quantile (≈ 330).
+    let chi2: f64 = counts.iter().step_by(4).map(|&c| (c as f64 - 200.0).powi(2) / 200.0).sum();
+    assert!(chi2 < 330.0, "χ² = {chi2}");
+}
+
+#[test]
+fn few_draws_evaluate_few_steps() {
+    let ppo = PpoConfig { hidden: vec![8], ..PpoConfig::default() };
+    let mut learner = PpoLearner::new(1, 1, ppo, 3).unwrap();
+    let norm = ObsNormalizer::new(1);
+    let mut sil = filled(100_000, 2, 6);
+    let d = sil.draw_positive(&mut learner, &norm, 512).unwrap();
+    assert_eq!(d.picks.len(), 512);
+    assert!(d.picks.iter().all(|&i| i % 2 == 0));
+    assert!(d.evaluated < 5_000, "evaluated {} of 100,000 for 512 draws at a half share", d.evaluated);
+    assert!((d.positive_share - 0.5).abs() < 0.1, "{}", d.positive_share);
+    // None positive: nothing drawn, every step evaluated once, no endless loop.
+    let mut none = filled(3000, usize::MAX, 7);
+    none.returns[0] = -100.0;
+    let d = none.draw_positive(&mut learner, &norm, 512).unwrap();
+    assert_eq!((d.picks.len(), d.evaluated, d.positive_share), (0, 3000, 0.0));
 }
