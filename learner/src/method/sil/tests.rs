@@ -158,11 +158,15 @@ fn filled(n: usize, every: usize, seed: u64) -> Sil {
     sil
 }
 
+/// A fresh πi on 1-d observations, with identity normalisation.
+fn small_learner() -> (PpoLearner, ObsNormalizer) {
+    let ppo = PpoConfig { hidden: vec![8], ..PpoConfig::default() };
+    (PpoLearner::new(1, 1, ppo, 3).unwrap(), ObsNormalizer::new(1))
+}
+
 #[test]
 fn draws_are_uniform_over_the_positive_steps() {
-    let ppo = PpoConfig { hidden: vec![8], ..PpoConfig::default() };
-    let mut learner = PpoLearner::new(1, 1, ppo, 3).unwrap();
-    let norm = ObsNormalizer::new(1);
+    let (mut learner, norm) = small_learner();
     // 250 positive steps of 1,000; 50,000 draws: every step gets evaluated, then the rest come
     // from the explicit list.
     let mut sil = filled(1000, 4, 5);
@@ -179,9 +183,7 @@ fn draws_are_uniform_over_the_positive_steps() {
 
 #[test]
 fn few_draws_evaluate_few_steps() {
-    let ppo = PpoConfig { hidden: vec![8], ..PpoConfig::default() };
-    let mut learner = PpoLearner::new(1, 1, ppo, 3).unwrap();
-    let norm = ObsNormalizer::new(1);
+    let (mut learner, norm) = small_learner();
     let mut sil = filled(100_000, 2, 6);
     let d = sil.draw_positive(&mut learner, &norm, 512).unwrap();
     assert_eq!(d.picks.len(), 512);
