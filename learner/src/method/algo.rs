@@ -123,6 +123,54 @@ struct ExploreSide {
     explore: PolicyStats,
 }
 
+/// What the πe thread updates: πe, the ICM and the intrinsic reward's scalers.
+struct Explorer<'a> {
+    pe: &'a mut PpoLearner,
+    icm: &'a mut Icm,
+    scalers: &'a mut Scalers,
+    cfg: &'a ExploreConfig,
+}
+
+impl Explorer<'_> {
+    /// The ICM on (s, a, s'), r_i from the trained model scaled by its own return scaler, then
+    /// Ve, GAE and PPO on πe from it (its advantage plus β times πi's `exploit_advantages` when
+    /// `explore.extrinsic_weight` = β > 0), on the rows `only` chose or all.
+    fn train(
+        self,
+        s: &Streams<'_>,
+        batch: &Batch,
+        exploit_advantages: &[f32],
+        only: Option<u8>,
+        lr: f32,
+        gamma: f32,
+    ) -> Result<ExploreSide> {
+        let Explorer { pe, icm, scalers, cfg } = self;
+        let start = Instant::now();
+        let b = IcmBatch { obs: s.obs, next_obs: s.next_obs, actions: s.unit_actions };
+        let icm_stats = icm.train(&b).context("ICM update")?;
+        let intrinsic_raw = icm.rewards(&b).context("ICM rewards")?;
+        let icm_s = start.elapsed().as_secs_f64();
+        let mut r = intrinsic_raw.clone();
+        if icm.cfg.normalize_reward {
+            returns::scale(scalers, &mut r, batch, gamma as f64)?;
+        }
+        let mut e = targets(pe, s.obs, s.next_obs, &r, batch, cfg.episodic).context("GAE of πe")?;
+        if cfg.extrinsic_weight > 0.0 {
+            let beta = cfg.extrinsic_weight;
+            e.advantages.iter_mut().zip(exploit_advantages).for_each(|(a, ax)| *a += beta * ax);
+        }
+        let explore = train_policy(pe, s.obs, &e, batch, only, lr).context("PPO update of πe")?;
+        Ok(ExploreSide {
+            icm: icm_stats,
+            intrinsic_raw,
+            icm_feature_rms: icm.feature_rms(),
+            intrinsic_scaled_mean: mean(&r),
+            icm_s,
+            explore,
+        })
+    }
+}
+
 /// Times the stages of one update.
 struct Stages(Vec<(&'static str, f64)>, Instant);
 
@@ -339,33 +387,8 @@ impl Algo {
         };
         let (pi, si) = match (explore.as_mut(), icm.as_mut()) {
             (Some(pe), Some(icm)) => {
-                let explore_side = || -> Result<ExploreSide> {
-                    let start = Instant::now();
-                    let b = IcmBatch { obs: s.obs, next_obs: s.next_obs, actions: s.unit_actions };
-                    let icm_stats = icm.train(&b).context("ICM update")?;
-                    let intrinsic_raw = icm.rewards(&b).context("ICM rewards")?;
-                    let icm_s = start.elapsed().as_secs_f64();
-                    let mut r = intrinsic_raw.clone();
-                    if icm.cfg.normalize_reward {
-                        returns::scale(intrinsic_scalers, &mut r, batch, gamma as f64)?;
-                    }
-                    let mut e = targets(pe, s.obs, s.next_obs, &r, batch, explore_cfg.episodic).context("GAE of πe")?;
-                    let beta = explore_cfg.extrinsic_weight;
-                    if beta > 0.0 {
-                        e.advantages.iter_mut().zip(&x.advantages).for_each(|(a, ax)| *a += beta * ax);
-                    }
-                    let explore =
-                        train_policy(pe, s.obs, &e, batch, own.then_some(EXPLORE), lr).context("PPO update of πe")?;
-                    let (icm_feature_rms, intrinsic_scaled_mean) = (icm.feature_rms(), mean(&r));
-                    Ok(ExploreSide {
-                        icm: icm_stats,
-                        intrinsic_raw,
-                        icm_feature_rms,
-                        intrinsic_scaled_mean,
-                        icm_s,
-                        explore,
-                    })
-                };
+                let explorer = Explorer { pe, icm, scalers: intrinsic_scalers, cfg: explore_cfg };
+                let explore_side = || explorer.train(s, batch, &x.advantages, own.then_some(EXPLORE), lr, gamma);
                 // The two sides read the same batch and write disjoint state: one thread each. In
                 // sync mode the actors wait for the weights, so both cores are free.
                 let (exploit, explore) = std::thread::scope(|scope| {
