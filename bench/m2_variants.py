@@ -22,6 +22,8 @@ The figure of a run:
   the first periodic evaluation where every episode reached the flag (a seed that never did
   counts as never, so the median is null when half the seeds never did);
 - any other task (MuJoCo): the final evaluation's mean return.
+Every run also records `exploit_std_final` (πi's σ in the last metrics row, mean over action
+dimensions) and, for M2 and M3, `exploit_share_mean`.
 A folder without eval.json is an unfinished run: listed, left out of the figures. The results
 file is merged seed by seed: a run in the folder replaces the same task, method and seed, and the
 seeds, methods and tasks the folder lacks are kept (each run names its `source` suite), so seeds
@@ -93,6 +95,9 @@ def one_run(run: Path, task: str) -> dict | None:
         )
     else:
         out["figure"] = out["return"]
+    # πi's σ at the end of training (mean over action dimensions): whether it still explores.
+    stds = [r["exploit/std"] for r in metrics if "exploit/std" in r]
+    out["exploit_std_final"] = round(stds[-1], 3) if stds else None
     shares = [r["selector/exploit_share"] for r in metrics if "selector/exploit_share" in r]
     if shares and any("icm/forward_loss" in r for r in metrics):
         out["exploit_share_mean"] = round(statistics.mean(shares), 3)

@@ -97,7 +97,7 @@ def _run_folder(path: Path, success: float, train: list, episode_lengths: list, 
     path.mkdir(parents=True)
     (path / "eval.json").write_text(json.dumps({"global_step": 400_000, "mean": success, "success_rate": success}))
     rows = [
-        {"global_step": s, "charts/success_rate": x, "charts/episodic_length": n}
+        {"global_step": s, "charts/success_rate": x, "charts/episodic_length": n, "exploit/std": 1.0 - s / 65536}
         for (s, x), n in zip(train, episode_lengths)
     ]
     rows += [{"global_step": s, "eval/success_rate": x} for s, x in evals]
@@ -138,6 +138,7 @@ def test_m2_variants_figures_for_m3_against_gail_alone(tmp_path):
     assert steps["iqm"] is None and steps["ci95"] is None, "not every seed got there"
     assert m3["runs"]["3"]["steps_to_mean_episode_length_124"] == 16384
     assert m3["runs"]["1"]["steps_to_first_train_success"] == 8192
+    assert m3["runs"]["1"]["exploit_std_final"] == 0.625, "σ of the last row (24,576 steps)"
     evals = m3["steps_to_eval_success_0.9"]
     assert evals["per_seed"] == {"1": 16384, "2": None, "3": None} and evals["median"] is None
     assert f["roundabout_one"]["gail_only"]["runs"]["1"]["steps_to_first_train_success"] == 8192
