@@ -458,12 +458,19 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("c.toml");
         std::fs::write(&path, MINIMAL).unwrap();
-        let sets =
-            ["reward.normalize=false", "icm.eta = 0.25", "selector.policy_data=own", "run.method=m2"].map(String::from);
+        let sets = [
+            "reward.normalize=false",
+            "icm.eta = 0.25",
+            "selector.policy_data=own",
+            "selector.off_policy=vtrace",
+            "run.method=m2",
+        ]
+        .map(String::from);
         let c = Config::load_with(&path, &sets, &[]).unwrap();
         assert!(!c.reward.normalize);
         assert_eq!(c.icm.eta, 0.25);
         assert_eq!(c.selector.policy_data, PolicyData::Own);
+        assert_eq!(c.selector.off_policy, OffPolicy::Vtrace);
         assert_eq!(c.run.method, Method::M2);
         let e = Config::load_with(&path, &["ppo.learning_rat=1".into()], &[]).unwrap_err();
         assert!(format!("{e:#}").contains("learning_rat"), "{e:#}");

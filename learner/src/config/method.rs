@@ -32,6 +32,18 @@ pub enum PolicyData {
     Own,
 }
 
+/// How each policy's advantages and value targets treat the steps the other one chose (M2, M3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OffPolicy {
+    /// GAE over the whole trajectory, whoever acted (the paper's): V learns the mixture's value.
+    Gae,
+    /// V-trace (Espeholt et al. 2018, ρ̄ = c̄ = 1): each step's TD error and the trace through it
+    /// weighted by min(1, π(a|s)/μ(a|s)) under the policy before its update, so V learns the
+    /// policy's own value and the other policy's stretches add little to its advantages.
+    Vtrace,
+}
+
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SelectorConfig {
@@ -51,6 +63,7 @@ pub struct SelectorConfig {
     /// ε z-greedy).
     pub segment: u32,
     pub policy_data: PolicyData,
+    pub off_policy: OffPolicy,
     /// Algorithm 1's stop: end training once the exploit share has stayed at least this for
     /// `stop_iterations` iterations in a row (off when absent).
     pub stop_exploit_share: Option<f64>,
@@ -64,6 +77,7 @@ impl Default for SelectorConfig {
             target_exploit_share: None,
             segment: 1,
             policy_data: PolicyData::All,
+            off_policy: OffPolicy::Gae,
             stop_exploit_share: None,
             stop_iterations: 10,
         }

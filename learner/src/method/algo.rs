@@ -23,8 +23,9 @@
 //! on how they interleave.
 //!
 //! Both policies learn from every step with the behaviour log-prob in the PPO ratio
-//! (`policy_data = "all"`), or each from the steps it chose (`"own"`, an ablation); GAE always
-//! runs over the whole trajectory, whoever acted.
+//! (`policy_data = "all"`), or each from the steps it chose (`"own"`, an ablation); GAE runs
+//! over the whole trajectory, whoever acted, with each step weighted by min(1, π/μ) under
+//! `off_policy = "vtrace"` (rl/gae.rs).
 
 use std::time::Instant;
 
@@ -32,7 +33,7 @@ use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 use valex_protocol::Method;
 
-use crate::config::{Config, ExploreConfig, PolicyData};
+use crate::config::{Config, ExploreConfig, OffPolicy, PolicyData};
 use crate::method::demos::Demos;
 use crate::method::gail::{Gail, Pairs};
 use crate::method::icm::{Icm, IcmBatch, IcmStats};
@@ -43,7 +44,7 @@ use crate::method::{PolicyStats, UpdateStats};
 use crate::nn::MlpWork;
 use crate::rl::batch::Batch;
 use crate::rl::dist;
-use crate::rl::gae::gae;
+use crate::rl::gae::{self, gae};
 use crate::rl::normalize::ObsNormalizer;
 use crate::rl::returns::{self, mean, Scalers};
 
@@ -89,6 +90,8 @@ pub struct Algo {
     pub(super) segment: u32,
     pub(super) explore_cfg: ExploreConfig,
     pub(super) policy_data: PolicyData,
+    /// V-trace targets for both policies (`selector.off_policy = "vtrace"`).
+    pub(super) vtrace: bool,
     /// r_i of the last update's steps, before scaling (for `[visits]`).
     pub(super) last_intrinsic: Option<Vec<f32>>,
     pub(super) env_weight: f32,
@@ -129,6 +132,7 @@ struct Explorer<'a> {
     icm: &'a mut Icm,
     scalers: &'a mut Scalers,
     cfg: &'a ExploreConfig,
+    vtrace: bool,
 }
 
 impl Explorer<'_> {
@@ -144,7 +148,7 @@ impl Explorer<'_> {
         lr: f32,
         gamma: f32,
     ) -> Result<ExploreSide> {
-        let Explorer { pe, icm, scalers, cfg } = self;
+        let Explorer { pe, icm, scalers, cfg, vtrace } = self;
         let start = Instant::now();
         let b = IcmBatch { obs: s.obs, next_obs: s.next_obs, actions: s.unit_actions };
         let icm_stats = icm.train(&b).context("ICM update")?;
@@ -154,7 +158,7 @@ impl Explorer<'_> {
         if icm.cfg.normalize_reward {
             returns::scale(scalers, &mut r, batch, gamma as f64)?;
         }
-        let mut e = targets(pe, s.obs, s.next_obs, &r, batch, cfg.episodic).context("GAE of πe")?;
+        let mut e = targets(pe, s, &r, batch, cfg.episodic, vtrace).context("GAE of πe")?;
         if cfg.extrinsic_weight > 0.0 {
             let beta = cfg.extrinsic_weight;
             e.advantages.iter_mut().zip(exploit_advantages).for_each(|(a, ax)| *a += beta * ax);
@@ -231,6 +235,7 @@ impl Algo {
             segment: cfg.selector.segment,
             explore_cfg: cfg.explore.clone(),
             policy_data: cfg.selector.policy_data,
+            vtrace: cfg.run.method != Method::M1 && cfg.selector.off_policy == OffPolicy::Vtrace,
             last_intrinsic: None,
         })
     }
@@ -375,8 +380,8 @@ impl Algo {
         let gamma = cfg.gamma;
         stats.learning_rate = lr;
         let own = self.policy_data == PolicyData::Own;
-        let x = targets(&mut self.exploit, s.obs, s.next_obs, s.extrinsic, batch, true).context("GAE of πi")?;
-        let Algo { exploit, explore, icm, sil, obs_norm, intrinsic_scalers, explore_cfg, .. } = self;
+        let x = targets(&mut self.exploit, s, s.extrinsic, batch, true, self.vtrace).context("GAE of πi")?;
+        let Algo { exploit, explore, icm, sil, obs_norm, intrinsic_scalers, explore_cfg, vtrace, .. } = self;
         let mut exploit_side = || -> Result<(PolicyStats, Option<(SilStats, f64)>)> {
             let pi = train_policy(exploit, s.obs, &x, batch, own.then_some(EXPLOIT), lr).context("PPO update of πi")?;
             let Some(sil) = sil.as_mut() else { return Ok((pi, None)) };
@@ -387,7 +392,7 @@ impl Algo {
         };
         let (pi, si) = match (explore.as_mut(), icm.as_mut()) {
             (Some(pe), Some(icm)) => {
-                let explorer = Explorer { pe, icm, scalers: intrinsic_scalers, cfg: explore_cfg };
+                let explorer = Explorer { pe, icm, scalers: intrinsic_scalers, cfg: explore_cfg, vtrace: *vtrace };
                 let explore_side = || explorer.train(s, batch, &x.advantages, own.then_some(EXPLORE), lr, gamma);
                 // The two sides read the same batch and write disjoint state: one thread each. In
                 // sync mode the actors wait for the weights, so both cores are free.
@@ -485,44 +490,54 @@ struct Targets {
     returns: Vec<f32>,
 }
 
-/// V(s), V(s'), GAE per chunk. `episodic = false` treats every termination as a time limit
-/// (bootstrap from V(s'), the trace still cut), for πe's non-episodic intrinsic returns.
+/// V(s), V(s'), GAE per chunk (V-trace with `vtrace`). `episodic = false` treats every
+/// termination as a time limit (bootstrap from V(s'), the trace still cut), for πe's
+/// non-episodic intrinsic returns.
 fn targets(
     learner: &mut PpoLearner,
-    obs: &[f32],
-    next_obs: &[f32],
+    s: &Streams<'_>,
     rewards: &[f32],
     batch: &Batch,
     episodic: bool,
+    vtrace: bool,
 ) -> Result<Targets> {
     let n = batch.len();
-    let values = learner.values(obs, n)?;
-    let next_values = learner.values(next_obs, n)?;
+    let values = learner.values(s.obs, n)?;
+    let next_values = learner.values(s.next_obs, n)?;
+    let rho = if vtrace { Some(clipped_ratios(&learner.ac, s.obs, batch)?) } else { None };
     let (gamma, lam) = (learner.cfg.gamma, learner.cfg.gae_lambda);
     let (mut advantages, mut returns) = (Vec::with_capacity(n), Vec::with_capacity(n));
-    for s in &batch.segments {
-        let r = s.start..s.start + s.t * s.k;
+    for seg in &batch.segments {
+        let r = seg.start..seg.start + seg.t * seg.k;
         let (terminated, truncated) = if episodic {
             (batch.terminated[r.clone()].to_vec(), batch.truncated[r.clone()].to_vec())
         } else {
             let ends = batch.terminated[r.clone()].iter().zip(&batch.truncated[r.clone()]).map(|(a, b)| a | b);
             (vec![0u8; r.len()], ends.collect())
         };
-        let (adv, ret) = gae(
-            &rewards[r.clone()],
-            &values[r.clone()],
-            &next_values[r],
-            &terminated,
-            &truncated,
-            s.t,
-            s.k,
-            gamma,
-            lam,
-        )?;
+        let (rw, v, nv) = (&rewards[r.clone()], &values[r.clone()], &next_values[r.clone()]);
+        let (adv, ret) = match &rho {
+            None => gae(rw, v, nv, &terminated, &truncated, seg.t, seg.k, gamma, lam)?,
+            Some(rho) => gae::vtrace(rw, v, nv, &terminated, &truncated, &rho[r], seg.t, seg.k, gamma, lam)?,
+        };
         advantages.extend(adv);
         returns.extend(ret);
     }
     Ok(Targets { values, advantages, returns })
+}
+
+/// ρ = min(1, π(a|s) / μ(a|s)) per step: π the policy before its update, μ whichever acted.
+fn clipped_ratios(ac: &ActorCritic, obs: &[f32], batch: &Batch) -> Result<Vec<f32>> {
+    let (n, a) = (batch.len(), batch.act_dim);
+    let mut work = MlpWork::default();
+    let mu = ac.policy_mean(obs, n, &mut work)?;
+    Ok((0..n)
+        .map(|i| {
+            let rows = i * a..(i + 1) * a;
+            let logp = dist::log_prob(&batch.actions[rows.clone()], &mu[rows], &ac.log_std);
+            (logp - batch.behavior_logp[i]).min(0.0).exp()
+        })
+        .collect())
 }
 
 /// PPO toward `t` on all rows or on the rows `only` chose.

@@ -10,6 +10,18 @@
 //! otherwise V(obs[t+1]); a terminated step's bootstrap is masked here whatever it holds. Any
 //! episode end (terminated or truncated) stops the advantage recursion, so advantages never
 //! leak across episodes; truncation still bootstraps δ with V(final_obs) (docs/design.md §2 Episodes).
+//!
+//! [`vtrace`] is the same recursion for steps another policy chose (V-trace, Espeholt et al.
+//! 2018, with ρ̄ = c̄ = 1), each step's TD error and the trace through it weighted by
+//! ρ_t = min(1, π(a_t|s_t) / μ(a_t|s_t)):
+//!
+//! ```text
+//! A_t  = ρ_t · δ_t + γλ · ρ_t · (1 − (terminated_t ∨ truncated_t)) · A_{t+1}
+//! R_t  = A_t + V(s_t)                                   (V-trace's target v_t)
+//! ```
+//!
+//! so V learns π's own value, not the value of whoever acted, and a stretch π would not have
+//! driven adds little to the advantages before it. With every ρ = 1 it is [`gae`], bit for bit.
 
 #[derive(Debug, thiserror::Error, PartialEq)]
 #[error("gae: {what} has length {got}, expected T·K = {expected}")]
@@ -32,6 +44,39 @@ pub fn gae(
     gamma: f32,
     lam: f32,
 ) -> Result<(Vec<f32>, Vec<f32>), GaeShapeError> {
+    traced(rewards, values, next_values, terminated, truncated, None, t, k, gamma, lam)
+}
+
+/// [`gae`] with each step weighted by `rho[t·K + k]` = min(1, π/μ) (the caller clips).
+#[allow(clippy::too_many_arguments)]
+pub fn vtrace(
+    rewards: &[f32],
+    values: &[f32],
+    next_values: &[f32],
+    terminated: &[u8],
+    truncated: &[u8],
+    rho: &[f32],
+    t: usize,
+    k: usize,
+    gamma: f32,
+    lam: f32,
+) -> Result<(Vec<f32>, Vec<f32>), GaeShapeError> {
+    traced(rewards, values, next_values, terminated, truncated, Some(rho), t, k, gamma, lam)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn traced(
+    rewards: &[f32],
+    values: &[f32],
+    next_values: &[f32],
+    terminated: &[u8],
+    truncated: &[u8],
+    rho: Option<&[f32]>,
+    t: usize,
+    k: usize,
+    gamma: f32,
+    lam: f32,
+) -> Result<(Vec<f32>, Vec<f32>), GaeShapeError> {
     let n = t * k;
     for (what, got) in [
         ("rewards", rewards.len()),
@@ -39,6 +84,7 @@ pub fn gae(
         ("next_values", next_values.len()),
         ("terminated", terminated.len()),
         ("truncated", truncated.len()),
+        ("rho", rho.map_or(n, <[f32]>::len)),
     ] {
         if got != n {
             return Err(GaeShapeError { what, got, expected: n });
@@ -54,7 +100,10 @@ pub fn gae(
             let boot = if term { 0.0 } else { gamma * next_values[i] };
             let delta = rewards[i] + boot - values[i];
             let carry = if done { 0.0 } else { gamma * lam * *carry_in };
-            adv[i] = delta + carry;
+            adv[i] = match rho {
+                None => delta + carry,
+                Some(rho) => rho[i] * delta + rho[i] * carry,
+            };
             *carry_in = adv[i];
         }
     }
@@ -111,8 +160,41 @@ mod tests {
     }
 
     #[test]
+    fn vtrace_with_unit_ratios_is_gae_bit_for_bit() {
+        let (t, k, g, l) = (4, 2, 0.9f32, 0.5f32);
+        let rewards = [1.0, 0.0, 2.0, 1.0, 0.0, 5.0, 1.0, 1.0];
+        let values = [0.5, 1.0, 1.5, 2.0, 1.0, 3.0, 2.0, 1.0];
+        let next_values = [1.5, 2.0, 10.0, 3.0, 2.0, 99.0, 4.0, 6.0];
+        let (terminated, truncated) = ([0, 0, 0, 0, 0, 1, 0, 0], [0, 0, 1, 0, 0, 0, 0, 0]);
+        let plain = gae(&rewards, &values, &next_values, &terminated, &truncated, t, k, g, l).unwrap();
+        let traced = vtrace(&rewards, &values, &next_values, &terminated, &truncated, &[1.0; 8], t, k, g, l).unwrap();
+        assert_eq!(plain, traced);
+    }
+
+    /// T = 3, K = 1, γ = 0.9, λ = 1, no episode end; the other policy chose step 1 (ρ = 0.25).
+    #[test]
+    fn vtrace_hand_worked_off_policy_step() {
+        let (r, v, nv, z) = ([1.0, 2.0, 3.0], [0.0, 1.0, 2.0], [1.0, 2.0, 4.0], [0u8; 3]);
+        let (adv, ret) = vtrace(&r, &v, &nv, &z, &z, &[1.0, 0.25, 1.0], 3, 1, 0.9, 1.0).unwrap();
+        //  t=2: δ = 3 + 0.9·4 − 2 = 4.6;          A = 4.6
+        //  t=1: δ = 2 + 0.9·2 − 1 = 2.8;          A = 0.25·2.8 + 0.25·0.9·4.6 = 1.735
+        //  t=0: δ = 1 + 0.9·1 − 0 = 1.9;          A = 1.9 + 0.9·1.735 = 3.4615
+        let expect = [3.4615, 1.735, 4.6];
+        for i in 0..3 {
+            assert!((adv[i] - expect[i]).abs() < 1e-5, "adv[{i}] = {} expected {}", adv[i], expect[i]);
+            assert!((ret[i] - (expect[i] + v[i])).abs() < 1e-5);
+        }
+        // ρ = 0 cuts the trace: the step before bootstraps from V alone.
+        let (cut, _) = vtrace(&r, &v, &nv, &z, &z, &[1.0, 0.0, 1.0], 3, 1, 0.9, 1.0).unwrap();
+        assert_eq!(cut[1], 0.0);
+        assert!((cut[0] - 1.9).abs() < 1e-6);
+    }
+
+    #[test]
     fn shape_mismatch_is_an_error() {
         let e = gae(&[0.0; 3], &[0.0; 4], &[0.0; 4], &[0; 4], &[0; 4], 2, 2, 0.99, 0.95).unwrap_err();
         assert_eq!(e.what, "rewards");
+        let e = vtrace(&[0.0; 4], &[0.0; 4], &[0.0; 4], &[0; 4], &[0; 4], &[1.0; 3], 2, 2, 0.99, 0.95).unwrap_err();
+        assert_eq!(e.what, "rho");
     }
 }

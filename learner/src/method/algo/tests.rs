@@ -235,11 +235,59 @@ fn non_episodic_targets_treat_terminations_as_time_limits() {
         as_limits.terminated[i] = 0;
     }
     let t = |a: &mut Algo, b: &Batch, episodic: bool| {
-        targets(&mut a.exploit, &b.obs, &b.next_obs, &b.rewards, b, episodic).unwrap().advantages
+        targets(&mut a.exploit, &streams(b), &b.rewards, b, episodic, false).unwrap().advantages
     };
     let non = t(&mut a, &b, false);
     assert_eq!(non, t(&mut a, &as_limits, true));
     assert_ne!(non, t(&mut a, &b, true), "the batch has a termination");
+}
+
+/// The batch's raw s, s' and rewards as the streams (the targets' tests need no normalisation).
+fn streams(b: &Batch) -> Streams<'_> {
+    Streams { obs: &b.obs, next_obs: &b.next_obs, unit_actions: &b.actions, extrinsic: &b.rewards }
+}
+
+#[test]
+fn vtrace_targets_are_gae_where_pi_would_act_and_stop_where_it_would_not() {
+    let mut a = Algo::new(&config(), spaces()).unwrap();
+    let b = batch(0, 3);
+    let t = |a: &mut Algo, b: &Batch, vtrace: bool| targets(&mut a.exploit, &streams(b), &b.rewards, b, true, vtrace);
+    let gae = t(&mut a, &b, false).unwrap();
+    // μ far below π on every action: every ρ clips to 1, GAE to the bit.
+    let mut likely = b.clone();
+    likely.behavior_logp.iter_mut().for_each(|l| *l = -1e3);
+    let v = t(&mut a, &likely, true).unwrap();
+    assert_eq!((v.advantages, v.returns), (gae.advantages.clone(), gae.returns.clone()));
+    // μ far above π: ρ = 0, no advantage, and the value target is V itself.
+    let mut unlikely = b.clone();
+    unlikely.behavior_logp.iter_mut().for_each(|l| *l = 1e3);
+    let v = t(&mut a, &unlikely, true).unwrap();
+    assert!(v.advantages.iter().all(|&x| x == 0.0));
+    assert_eq!(v.returns, gae.values);
+    // The random batch lies in between: weighted, not cut.
+    let v = t(&mut a, &b, true).unwrap();
+    assert_ne!(v.advantages, gae.advantages);
+    assert!(v.advantages.iter().any(|&x| x != 0.0));
+}
+
+#[test]
+fn vtrace_switch_moves_m2_and_not_m1() {
+    let b = batch(0, 3);
+    let updated = |cfg: &Config| {
+        let mut a = Algo::new(cfg, spaces()).unwrap();
+        a.update(&b, 0, 0.0).unwrap();
+        a
+    };
+    let mut traced = config();
+    traced.selector.off_policy = crate::config::OffPolicy::Vtrace;
+    let (plain, v) = (updated(&config()), updated(&traced));
+    assert_ne!(plain.exploit.ac, v.exploit.ac);
+    assert_ne!(plain.explore.as_ref().unwrap().ac, v.explore.as_ref().unwrap().ac);
+    let m1 = |mut c: Config| {
+        c.run.method = valex_protocol::Method::M1;
+        updated(&c).exploit.ac
+    };
+    assert_eq!(m1(config()), m1(traced), "M1 has no other policy to trace through");
 }
 
 #[test]
