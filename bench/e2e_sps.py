@@ -32,7 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import ROOT, free_port, write_result  # noqa: E402
 
 ENV = "Hopper-v5"
-PHASES: dict = {}  # contender -> median ms per iteration collecting and updating
+PHASES: dict = {}  # contender -> median ms per iteration collecting and updating, episodes ended per iteration
 
 
 def valex_sps(
@@ -67,9 +67,11 @@ def valex_sps(
     first, last = rows[0], rows[-1]
     # Where an iteration's time goes (the same rows the SPS is timed over): in sync mode the
     # actors collect, then wait while the learner updates.
-    PHASES[f"{tag or method}-{backend}-{actors}x{envs}"] = {
-        k: round(1000 * statistics.median(r[f"time/{k}_s"] for r in rows[1:]), 1) for k in ("collect", "update")
-    }
+    phases = {k: round(1000 * statistics.median(r[f"time/{k}_s"] for r in rows[1:]), 1) for k in ("collect", "update")}
+    # Episodes ended per iteration over the same rows: a reset costs more than a step, so a
+    # method whose episodes end sooner collects slower on the same envs.
+    phases["episodes"] = round((last["charts/episodes"] - first["charts/episodes"]) / max(1, len(rows) - 1), 1)
+    PHASES[f"{tag or method}-{backend}-{actors}x{envs}"] = phases
     return (last["global_step"] - first["global_step"]) / (last["wall_s"] - first["wall_s"])
 
 
@@ -239,7 +241,7 @@ def main():
         "EnvPool thread per actor. raw_envpool_sps: one EnvPool of K envs on 2 threads, actions drawn "
         "before the timed loop, EnvPool's own autoreset (its reset steps counted). cleanrl_sps null "
         "unless --cleanrl is given. iteration_ms: per valex contender (method-backend-layout), the median ms "
-        "an iteration spent collecting and updating. All contenders: PPO batch 2048, 10 epochs x 32 minibatches, sync.",
+        "an iteration spent collecting and updating, and the episodes ended per iteration (episodes). All contenders: PPO batch 2048, 10 epochs x 32 minibatches, sync.",
     )
 
 
