@@ -488,6 +488,8 @@ struct Targets {
     values: Vec<f32>,
     advantages: Vec<f32>,
     returns: Vec<f32>,
+    /// Mean V-trace weight, when traced.
+    trace_mean: Option<f64>,
 }
 
 /// V(s), V(s'), GAE per chunk (V-trace with `vtrace`). `episodic = false` treats every
@@ -523,7 +525,8 @@ fn targets(
         advantages.extend(adv);
         returns.extend(ret);
     }
-    Ok(Targets { values, advantages, returns })
+    let trace_mean = rho.as_deref().map(mean);
+    Ok(Targets { values, advantages, returns, trace_mean })
 }
 
 /// ρ = min(1, π(a|s) / μ(a|s)) per step: π the policy before its update, μ whichever acted.
@@ -563,7 +566,7 @@ fn train_policy(
     };
     let std_mean = learner.ac.log_std.iter().map(|l| (*l as f64).exp()).sum::<f64>() / a as f64;
     if rows.is_empty() {
-        return Ok(PolicyStats { ppo: None, kl_to_old: 0.0, std_mean, samples: 0 });
+        return Ok(PolicyStats { ppo: None, kl_to_old: 0.0, std_mean, samples: 0, trace_mean: t.trace_mean });
     }
     let sub_obs = pick(obs, d);
     let m = rows.len();
@@ -585,7 +588,7 @@ fn train_policy(
         .sum::<f64>()
         / m as f64;
     let std_mean = learner.ac.log_std.iter().map(|l| (*l as f64).exp()).sum::<f64>() / a as f64;
-    Ok(PolicyStats { ppo: Some(ppo), kl_to_old, std_mean, samples: m })
+    Ok(PolicyStats { ppo: Some(ppo), kl_to_old, std_mean, samples: m, trace_mean: t.trace_mean })
 }
 
 #[cfg(test)]

@@ -19,6 +19,9 @@ pub struct PolicyStats {
     pub kl_to_old: f64,
     pub std_mean: f64,
     pub samples: usize,
+    /// Mean V-trace weight min(1, π/μ) over the batch (`selector.off_policy = "vtrace"`): 1 when
+    /// every step is one the policy would take as likely as whoever took it.
+    pub trace_mean: Option<f64>,
 }
 
 /// Figures of one update, for metrics.
@@ -63,6 +66,9 @@ impl UpdateStats {
             let Some(p) = p else { continue };
             out.push((format!("{name}/kl_to_old"), p.kl_to_old));
             out.push((format!("{name}/std"), p.std_mean));
+            if let Some(rho) = p.trace_mean {
+                out.push((format!("{name}/vtrace_rho"), rho));
+            }
             out.push((format!("{name}/samples"), p.samples as f64));
             if let Some(s) = &p.ppo {
                 for (k, x) in [

@@ -266,6 +266,9 @@ fn vtrace_targets_are_gae_where_pi_would_act_and_stop_where_it_would_not() {
     assert_eq!(v.returns, gae.values);
     // The random batch lies in between: weighted, not cut.
     let v = t(&mut a, &b, true).unwrap();
+    let rho = v.trace_mean.unwrap();
+    assert!(rho > 0.0 && rho < 1.0, "mean ρ {rho}");
+    assert_eq!(gae.trace_mean, None);
     assert_ne!(v.advantages, gae.advantages);
     assert!(v.advantages.iter().any(|&x| x != 0.0));
 }
@@ -283,6 +286,13 @@ fn vtrace_switch_moves_m2_and_not_m1() {
     let (plain, v) = (updated(&config()), updated(&traced));
     assert_ne!(plain.exploit.ac, v.exploit.ac);
     assert_ne!(plain.explore.as_ref().unwrap().ac, v.explore.as_ref().unwrap().ac);
+    let names = |a: &mut Algo| a.update(&b, 1, 0.5).unwrap().scalars().into_iter().map(|(k, _)| k).collect::<Vec<_>>();
+    let (mut plain, mut v) = (plain, v);
+    assert!(
+        names(&mut v).iter().any(|k| k == "exploit/vtrace_rho")
+            && names(&mut v).iter().any(|k| k == "explore/vtrace_rho")
+    );
+    assert!(!names(&mut plain).iter().any(|k| k.ends_with("vtrace_rho")));
     let m1 = |mut c: Config| {
         c.run.method = valex_protocol::Method::M1;
         updated(&c).exploit.ac
