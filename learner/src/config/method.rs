@@ -147,11 +147,22 @@ pub struct SilConfig {
     /// Minibatches (Adam steps) of self-imitation after every PPO update of πi.
     pub updates: usize,
     pub minibatch_size: usize,
+    /// false: imitation moves πi's mean only, not its σ. The buffer holds πe's steps too, and
+    /// −log π(a|s) of an action far from πi's mean widens σ toward πe's spread (round 7: πi's σ
+    /// stayed at 1.0 on Hopper at a 0.5 exploit share where M1's fell to 0.3).
+    pub learn_std: bool,
 }
 
 impl Default for SilConfig {
     fn default() -> Self {
-        SilConfig { weight: 0.0, value_coef: 0.01, capacity: 100_000, updates: 32, minibatch_size: 256 }
+        SilConfig {
+            weight: 0.0,
+            value_coef: 0.01,
+            capacity: 100_000,
+            updates: 32,
+            minibatch_size: 256,
+            learn_std: true,
+        }
     }
 }
 

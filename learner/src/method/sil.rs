@@ -15,7 +15,8 @@
 //! under the current V and normalisation (the support of the paper's c-prioritised replay):
 //! once V has learnt a step's return, it stops being imitated. Each minibatch is one step of
 //! πi's own Adam with its gradient clip. The buffer is not in checkpoints: a resumed run
-//! refills it.
+//! refills it. With `learn_std = false` the imitation's gradient on log σ is dropped: it
+//! moves πi's mean toward the imitated actions and leaves σ to PPO.
 //!
 //! The draws are by rejection: a step drawn uniformly from the whole buffer is kept when its
 //! R beats V(s) under the round's starting V, computed once for each distinct step drawn. The kept
@@ -137,8 +138,14 @@ impl Sil {
             }
             norm.normalize(&raw, &mut mb_obs).context("self-imitation: normalising a minibatch")?;
             let mb = SilBatch { obs: &mb_obs, actions: &mb_act, returns: &mb_ret };
-            let (w, beta) = (self.cfg.weight, self.cfg.value_coef);
-            let (t, norm) = learner.step_on(|ac, grads| loss_and_grad(ac, &mb, w, beta, &mut work, grads))?;
+            let (w, beta, learn_std) = (self.cfg.weight, self.cfg.value_coef, self.cfg.learn_std);
+            let (t, norm) = learner.step_on(|ac, grads| {
+                let t = loss_and_grad(ac, &mb, w, beta, &mut work, grads)?;
+                if !learn_std {
+                    grads.log_std.fill(0.0); // Adam's momentum from PPO's steps still moves it
+                }
+                Ok(t)
+            })?;
             stats.policy_loss += t.policy_loss;
             stats.value_loss += t.value_loss;
             stats.advantage += t.advantage;

@@ -115,7 +115,8 @@ fn gradcheck_against_central_differences() {
 fn training_imitates_steps_that_beat_the_value_and_only_those() {
     let ppo = PpoConfig { hidden: vec![16], ..PpoConfig::default() };
     let mut learner = PpoLearner::new(1, 1, ppo, 3).unwrap();
-    let cfg = SilConfig { weight: 1.0, value_coef: 0.5, capacity: 100, updates: 50, minibatch_size: 8 };
+    let cfg =
+        SilConfig { weight: 1.0, value_coef: 0.5, capacity: 100, updates: 50, minibatch_size: 8, learn_std: true };
     let mut sil = Sil::new(&cfg, 1, 1, 1);
     // Env 0: an episode ending with +1 from states 0.0..0.3, actions −0.0..−0.3; env 1: one
     // ending with −1.
@@ -145,6 +146,28 @@ fn training_imitates_steps_that_beat_the_value_and_only_those() {
     none.add(&b, &[0.0, -5.0, 0.0, -5.0, 0.0, -5.0, -5.0, -5.0], 1.0);
     let s = none.train(&mut learner, &norm).unwrap();
     assert_eq!(s.positive, 0.0);
+}
+
+#[test]
+fn without_learn_std_imitation_moves_the_mean_and_not_sigma() {
+    // Steps far from a fresh πi's mean (μ ≈ 0, σ = 1): imitating them widens σ unless told not to.
+    let mut sil = filled(64, 1, 8);
+    sil.actions = vec![3.0; 64];
+    let train = |learn_std: bool| {
+        let (mut learner, norm) = small_learner();
+        let mut s = sil.clone();
+        s.cfg.learn_std = learn_std;
+        s.train(&mut learner, &norm).unwrap();
+        let mu = learner.ac.policy_mean(&[0.5], 1, &mut MlpWork::default()).unwrap()[0];
+        (mu, learner.ac.log_std[0])
+    };
+    let (fresh, _) = small_learner();
+    let mu0 = fresh.ac.policy_mean(&[0.5], 1, &mut MlpWork::default()).unwrap()[0];
+    let (mu_std, log_std) = train(true);
+    let (mu_mean_only, fixed) = train(false);
+    assert!(log_std > fresh.ac.log_std[0], "σ widens toward actions 3σ away: {log_std}");
+    assert_eq!(fixed, fresh.ac.log_std[0], "a fresh Adam has no momentum to move σ with");
+    assert!(mu_mean_only > mu0 && mu_std > mu0, "the mean moves toward 3 either way");
 }
 
 /// A buffer of `n` steps filled directly: every `every`-th step's return far above any V of a
