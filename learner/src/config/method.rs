@@ -42,6 +42,14 @@ pub enum OffPolicy {
     /// weighted by min(1, π(a|s)/μ(a|s)) under the policy before its update, so V learns the
     /// policy's own value and the other policy's stretches add little to its advantages.
     Vtrace,
+    /// V-trace targets, and PPO's ratio taken against the policy before its update instead of
+    /// against μ (the importance weight min(1, π_old/μ) is in the V-trace advantages already),
+    /// as APPO does (Espeholt et al. 2018; Queeney et al. 2021, GePPO). Against μ, a step the
+    /// other policy chose starts far below 1 − ε: the clip then drops the gradient of every
+    /// negative advantage and keeps that of positive ones, which pull π toward the other
+    /// policy's actions and widen σ. Against π_old the trust region is centred where π is.
+    #[serde(rename = "vtrace_clip_old")]
+    VtraceClipOld,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]

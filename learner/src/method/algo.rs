@@ -25,7 +25,8 @@
 //! Both policies learn from every step with the behaviour log-prob in the PPO ratio
 //! (`policy_data = "all"`), or each from the steps it chose (`"own"`, an ablation); GAE runs
 //! over the whole trajectory, whoever acted, with each step weighted by min(1, π/μ) under
-//! `off_policy = "vtrace"` (rl/gae.rs).
+//! `off_policy = "vtrace"` (rl/gae.rs), and with `"vtrace_clip_old"` PPO's ratio taken against
+//! the policy before its update instead of against the one that acted.
 
 use std::time::Instant;
 
@@ -90,8 +91,8 @@ pub struct Algo {
     pub(super) segment: u32,
     pub(super) explore_cfg: ExploreConfig,
     pub(super) policy_data: PolicyData,
-    /// V-trace targets for both policies (`selector.off_policy = "vtrace"`).
-    pub(super) vtrace: bool,
+    /// GAE, or V-trace targets for both policies (`selector.off_policy`; GAE for M1).
+    pub(super) off_policy: OffPolicy,
     /// r_i of the last update's steps, before scaling (for `[visits]`).
     pub(super) last_intrinsic: Option<Vec<f32>>,
     pub(super) env_weight: f32,
@@ -132,7 +133,7 @@ struct Explorer<'a> {
     icm: &'a mut Icm,
     scalers: &'a mut Scalers,
     cfg: &'a ExploreConfig,
-    vtrace: bool,
+    off_policy: OffPolicy,
 }
 
 impl Explorer<'_> {
@@ -148,7 +149,7 @@ impl Explorer<'_> {
         lr: f32,
         gamma: f32,
     ) -> Result<ExploreSide> {
-        let Explorer { pe, icm, scalers, cfg, vtrace } = self;
+        let Explorer { pe, icm, scalers, cfg, off_policy } = self;
         let start = Instant::now();
         let b = IcmBatch { obs: s.obs, next_obs: s.next_obs, actions: s.unit_actions };
         let icm_stats = icm.train(&b).context("ICM update")?;
@@ -158,7 +159,7 @@ impl Explorer<'_> {
         if icm.cfg.normalize_reward {
             returns::scale(scalers, &mut r, batch, gamma as f64)?;
         }
-        let mut e = targets(pe, s, &r, batch, cfg.episodic, vtrace).context("GAE of πe")?;
+        let mut e = targets(pe, s, &r, batch, cfg.episodic, off_policy).context("GAE of πe")?;
         if cfg.extrinsic_weight > 0.0 {
             let beta = cfg.extrinsic_weight;
             e.advantages.iter_mut().zip(exploit_advantages).for_each(|(a, ax)| *a += beta * ax);
@@ -235,7 +236,7 @@ impl Algo {
             segment: cfg.selector.segment,
             explore_cfg: cfg.explore.clone(),
             policy_data: cfg.selector.policy_data,
-            vtrace: cfg.run.method != Method::M1 && cfg.selector.off_policy == OffPolicy::Vtrace,
+            off_policy: if cfg.run.method == Method::M1 { OffPolicy::Gae } else { cfg.selector.off_policy },
             last_intrinsic: None,
         })
     }
@@ -380,8 +381,8 @@ impl Algo {
         let gamma = cfg.gamma;
         stats.learning_rate = lr;
         let own = self.policy_data == PolicyData::Own;
-        let x = targets(&mut self.exploit, s, s.extrinsic, batch, true, self.vtrace).context("GAE of πi")?;
-        let Algo { exploit, explore, icm, sil, obs_norm, intrinsic_scalers, explore_cfg, vtrace, .. } = self;
+        let x = targets(&mut self.exploit, s, s.extrinsic, batch, true, self.off_policy).context("GAE of πi")?;
+        let Algo { exploit, explore, icm, sil, obs_norm, intrinsic_scalers, explore_cfg, off_policy, .. } = self;
         let mut exploit_side = || -> Result<(PolicyStats, Option<(SilStats, f64)>)> {
             let pi = train_policy(exploit, s.obs, &x, batch, own.then_some(EXPLOIT), lr).context("PPO update of πi")?;
             let Some(sil) = sil.as_mut() else { return Ok((pi, None)) };
@@ -392,7 +393,8 @@ impl Algo {
         };
         let (pi, si) = match (explore.as_mut(), icm.as_mut()) {
             (Some(pe), Some(icm)) => {
-                let explorer = Explorer { pe, icm, scalers: intrinsic_scalers, cfg: explore_cfg, vtrace: *vtrace };
+                let explorer =
+                    Explorer { pe, icm, scalers: intrinsic_scalers, cfg: explore_cfg, off_policy: *off_policy };
                 let explore_side = || explorer.train(s, batch, &x.advantages, own.then_some(EXPLORE), lr, gamma);
                 // The two sides read the same batch and write disjoint state: one thread each. In
                 // sync mode the actors wait for the weights, so both cores are free.
@@ -490,9 +492,12 @@ struct Targets {
     returns: Vec<f32>,
     /// Mean V-trace weight, when traced.
     trace_mean: Option<f64>,
+    /// log π_old(a|s) of every step, for PPO's ratio instead of the behaviour's
+    /// (`"vtrace_clip_old"`).
+    old_logp: Option<Vec<f32>>,
 }
 
-/// V(s), V(s'), GAE per chunk (V-trace with `vtrace`). `episodic = false` treats every
+/// V(s), V(s'), GAE or V-trace per chunk (`off_policy`). `episodic = false` treats every
 /// termination as a time limit (bootstrap from V(s'), the trace still cut), for πe's
 /// non-episodic intrinsic returns.
 fn targets(
@@ -501,12 +506,18 @@ fn targets(
     rewards: &[f32],
     batch: &Batch,
     episodic: bool,
-    vtrace: bool,
+    off_policy: OffPolicy,
 ) -> Result<Targets> {
     let n = batch.len();
     let values = learner.values(s.obs, n)?;
     let next_values = learner.values(s.next_obs, n)?;
-    let rho = if vtrace { Some(clipped_ratios(&learner.ac, s.obs, batch)?) } else { None };
+    let logp = match off_policy {
+        OffPolicy::Gae => None,
+        OffPolicy::Vtrace | OffPolicy::VtraceClipOld => Some(log_probs(&learner.ac, s.obs, batch)?),
+    };
+    // ρ = min(1, π(a|s) / μ(a|s)): π the policy before its update, μ whichever acted.
+    let rho: Option<Vec<f32>> =
+        logp.as_ref().map(|l| l.iter().zip(&batch.behavior_logp).map(|(l, b)| (l - b).min(0.0).exp()).collect());
     let (gamma, lam) = (learner.cfg.gamma, learner.cfg.gae_lambda);
     let (mut advantages, mut returns) = (Vec::with_capacity(n), Vec::with_capacity(n));
     for seg in &batch.segments {
@@ -526,19 +537,19 @@ fn targets(
         returns.extend(ret);
     }
     let trace_mean = rho.as_deref().map(mean);
-    Ok(Targets { values, advantages, returns, trace_mean })
+    let old_logp = logp.filter(|_| off_policy == OffPolicy::VtraceClipOld);
+    Ok(Targets { values, advantages, returns, trace_mean, old_logp })
 }
 
-/// ρ = min(1, π(a|s) / μ(a|s)) per step: π the policy before its update, μ whichever acted.
-fn clipped_ratios(ac: &ActorCritic, obs: &[f32], batch: &Batch) -> Result<Vec<f32>> {
+/// log π(a|s) of every step of the batch.
+fn log_probs(ac: &ActorCritic, obs: &[f32], batch: &Batch) -> Result<Vec<f32>> {
     let (n, a) = (batch.len(), batch.act_dim);
     let mut work = MlpWork::default();
     let mu = ac.policy_mean(obs, n, &mut work)?;
     Ok((0..n)
         .map(|i| {
             let rows = i * a..(i + 1) * a;
-            let logp = dist::log_prob(&batch.actions[rows.clone()], &mu[rows], &ac.log_std);
-            (logp - batch.behavior_logp[i]).min(0.0).exp()
+            dist::log_prob(&batch.actions[rows.clone()], &mu[rows], &ac.log_std)
         })
         .collect())
 }
@@ -577,7 +588,7 @@ fn train_policy(
     let ppo = learner.update(&PpoBatch {
         obs: &sub_obs,
         actions: &pick(&batch.actions, a),
-        behavior_logp: &pick(&batch.behavior_logp, 1),
+        behavior_logp: &pick(t.old_logp.as_deref().unwrap_or(&batch.behavior_logp), 1),
         advantages: &pick(&t.advantages, 1),
         returns: &pick(&t.returns, 1),
         old_values: &pick(&t.values, 1),

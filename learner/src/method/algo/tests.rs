@@ -235,7 +235,7 @@ fn non_episodic_targets_treat_terminations_as_time_limits() {
         as_limits.terminated[i] = 0;
     }
     let t = |a: &mut Algo, b: &Batch, episodic: bool| {
-        targets(&mut a.exploit, &streams(b), &b.rewards, b, episodic, false).unwrap().advantages
+        targets(&mut a.exploit, &streams(b), &b.rewards, b, episodic, OffPolicy::Gae).unwrap().advantages
     };
     let non = t(&mut a, &b, false);
     assert_eq!(non, t(&mut a, &as_limits, true));
@@ -251,7 +251,10 @@ fn streams(b: &Batch) -> Streams<'_> {
 fn vtrace_targets_are_gae_where_pi_would_act_and_stop_where_it_would_not() {
     let mut a = Algo::new(&config(), spaces()).unwrap();
     let b = batch(0, 3);
-    let t = |a: &mut Algo, b: &Batch, vtrace: bool| targets(&mut a.exploit, &streams(b), &b.rewards, b, true, vtrace);
+    let t = |a: &mut Algo, b: &Batch, vtrace: bool| {
+        let off = if vtrace { OffPolicy::Vtrace } else { OffPolicy::Gae };
+        targets(&mut a.exploit, &streams(b), &b.rewards, b, true, off)
+    };
     let gae = t(&mut a, &b, false).unwrap();
     // μ far below π on every action: every ρ clips to 1, GAE to the bit.
     let mut likely = b.clone();
@@ -274,6 +277,32 @@ fn vtrace_targets_are_gae_where_pi_would_act_and_stop_where_it_would_not() {
 }
 
 #[test]
+fn clip_old_takes_ppo_ratio_against_the_policy_before_its_update() {
+    let mut a = Algo::new(&config(), spaces()).unwrap();
+    let b = batch(0, 3);
+    let traced = |a: &mut Algo, off| targets(&mut a.exploit, &streams(&b), &b.rewards, &b, true, off).unwrap();
+    let (v, old) = (traced(&mut a, OffPolicy::Vtrace), traced(&mut a, OffPolicy::VtraceClipOld));
+    assert_eq!((&v.advantages, &v.returns, v.old_logp.as_ref()), (&old.advantages, &old.returns, None));
+    let logp = old.old_logp.expect("log π_old for the ratio");
+    let mu = a.exploit.ac.policy_mean(&b.obs, b.len(), &mut MlpWork::default()).unwrap().to_vec();
+    for i in [0, 7, b.len() - 1] {
+        let want = dist::log_prob(&b.actions[i * A..(i + 1) * A], &mu[i * A..(i + 1) * A], &a.exploit.ac.log_std);
+        assert_eq!(logp[i], want);
+    }
+    // With μ = π_old the two clips are one: the same update to the bit.
+    let mut on_policy = b.clone();
+    on_policy.behavior_logp = logp;
+    let updated = |off| {
+        let mut c = config();
+        c.selector.off_policy = off;
+        let mut a = Algo::new(&c, spaces()).unwrap();
+        a.update(&on_policy, 0, 0.0).unwrap();
+        a.exploit.ac
+    };
+    assert_eq!(updated(OffPolicy::Vtrace), updated(OffPolicy::VtraceClipOld));
+}
+
+#[test]
 fn vtrace_switch_moves_m2_and_not_m1() {
     let b = batch(0, 3);
     let updated = |cfg: &Config| {
@@ -282,7 +311,7 @@ fn vtrace_switch_moves_m2_and_not_m1() {
         a
     };
     let mut traced = config();
-    traced.selector.off_policy = crate::config::OffPolicy::Vtrace;
+    traced.selector.off_policy = OffPolicy::Vtrace;
     let (plain, v) = (updated(&config()), updated(&traced));
     assert_ne!(plain.exploit.ac, v.exploit.ac);
     assert_ne!(plain.explore.as_ref().unwrap().ac, v.explore.as_ref().unwrap().ac);
