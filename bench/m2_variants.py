@@ -43,7 +43,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import ROOT, write_result  # noqa: E402
+from common import ROOT, machine, write_result  # noqa: E402
 
 from valex.report.stats import iqm, stratified_bootstrap_ci  # noqa: E402
 
@@ -179,6 +179,8 @@ def main():
     if not a.folder.is_dir():
         sys.exit(f"error: {a.folder} is not a folder of runs")
     found, unfinished = {}, []
+    cpu = machine()
+    here = f"{cpu['cpu']} (family {cpu['cpu_family']} model {cpu['cpu_model']})"
     for run in sorted(p for p in a.folder.iterdir() if p.is_dir()):
         m = RUN.match(run.name)
         if not m:
@@ -188,6 +190,7 @@ def main():
             unfinished.append(run.name)
             continue
         r["source"] = a.folder.name
+        r["machine"] = here  # recorded where the suite ran: the runs of one suite share a machine
         found.setdefault(m["task"], {}).setdefault(m["method"], {})[int(m["seed"])] = r
     if a.table1:
         for (task, method), runs in table1_runs(a.table1).items():
@@ -217,7 +220,7 @@ def main():
         "m2-variants",
         figures,
         "Merged seed by seed over suite folders (each run's `source`: the suite, configs/suites/<source>.toml, "
-        "or roundabout-table1.json), the last "
+        "or roundabout-table1.json; `machine`, where recorded: the CPU the suite ran on), the last "
         f"one {a.folder}: experiments named <task>.<method>. per_seed = final "
         "success rate (roundabouts, deterministic πi) or final mean eval return (others); iqm = interquartile mean "
         "over seeds; ci95 = 95 % percentile bootstrap over seeds (2000 replicates, seeded); mcc solved = seeds whose "

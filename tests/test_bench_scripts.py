@@ -206,6 +206,8 @@ def test_m2_variants_merges_seed_by_seed_and_takes_table1s_seeds_the_folders_lac
     x = f["roundabout_one"]["m2_x"]
     assert x["per_seed"] == {"1": 0.5, "2": 0.5, "3": 1.0, "4": 0.0}
     assert x["source"] == ["first", "second"] and x["runs"]["1"]["source"] == "first"
+    assert "family" in x["runs"]["4"]["machine"], "a run recorded here names this CPU"
+    assert "machine" not in f["roundabout_one"]["old"]["runs"]["1"], "a run recorded elsewhere is not relabelled"
     assert x["steps_to_train_success_0.9"]["per_seed"] == {"1": None, "2": None, "3": 8192, "4": None}
     assert x["runs"]["4"]["steps_to_first_train_success"] is None, "never one success"
     old = f["roundabout_one"]["old"]  # not in the folder: summarised again from its recorded runs
