@@ -28,7 +28,7 @@ impl Default for RewardConfig {
 pub enum PolicyData {
     /// Every step, weighted by π_new(a|s) / exp(behaviour log-prob), dual-clipped.
     All,
-    /// Only the steps the policy itself chose (ablation).
+    /// Only the steps the policy itself chose: no PPO gradient from the other policy's actions.
     Own,
 }
 
