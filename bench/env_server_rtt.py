@@ -17,7 +17,8 @@ zenoh callback, from the request's payload to its reply sent, and ``server_k*_ov
 time beyond the envs' own step calls: ``server_overhead_k1_us`` is MountainCar's p50.
 ``zenoh_floor_p50_us`` is a query answered at once by a bare Python queryable,
 ``zenoh_pubsub_floor_p50_us`` a publication answered at once by a bare Python subscriber the way
-the fast path answers: the parts of a round trip no env server can save. ``breakdown_k1_us``
+the fast path answers (``zenoh_pubsub_fifo_floor_p50_us``: the answer taken by a blocking
+FifoChannel receive instead of a callback and a queue): the parts of a round trip no env server can save. ``breakdown_k1_us``
 splits MountainCar's K = 1 Python round trip into those parts. Each round trip is measured twice:
 with zenoh's default unicast transport and, prefixed ``lowlatency_``, with its low-latency one on
 both ends (bench/zenoh-lowlatency.json5). The top-level figures are MountainCarContinuous-v0's
@@ -150,7 +151,8 @@ def rust_rtt(endpoint: str, name: str, k: int, steps: int, config) -> list:
 
 
 def zenoh_floors(steps: int, config) -> tuple[float, float]:
-    """p50 of a bare query round trip and of a bare publication answered by a publication."""
+    """p50 of a bare query round trip, of a bare publication answered by a publication (the reply
+    taken by a callback, as EnvClient does) and of the same with a blocking FifoChannel receive."""
     import zenoh
 
     from valex.envserver.serve import fast_publisher
@@ -183,8 +185,21 @@ def zenoh_floors(steps: int, config) -> tuple[float, float]:
             if i >= WARMUP:
                 pubsub.append((time.perf_counter() - t) * 1e6)
         sub.undeclare()
+        # The same with the reply taken by a blocking FifoChannel receive on this thread instead
+        # of a callback handing it over through a queue (one thread wake-up less; the channel's
+        # recv has no timeout, so the client cannot use it as is).
+        fifo_sub = s.declare_subscriber("bench/pong", zenoh.handlers.FifoChannel(16))
+        s.get("bench/floor", payload=b"y", timeout=5.0).recv()
+        fifo = []
+        for i in range(steps + WARMUP):
+            t = time.perf_counter()
+            pub.put(b"y" * 64)
+            fifo_sub.recv()
+            if i >= WARMUP:
+                fifo.append((time.perf_counter() - t) * 1e6)
+        fifo_sub.undeclare()
         s.close()
-        return pct(query, 50), pct(pubsub, 50)
+        return pct(query, 50), pct(pubsub, 50), pct(fifo, 50)
     finally:
         proc.kill()
         proc.wait()
@@ -286,9 +301,11 @@ def main() -> None:
     }
     floors = {}
     for prefix, config in TRANSPORTS.items():
-        floors[f"{prefix}zenoh_floor_p50_us"], floors[f"{prefix}zenoh_pubsub_floor_p50_us"] = zenoh_floors(
-            args.steps, config
-        )
+        (
+            floors[f"{prefix}zenoh_floor_p50_us"],
+            floors[f"{prefix}zenoh_pubsub_floor_p50_us"],
+            floors[f"{prefix}zenoh_pubsub_fifo_floor_p50_us"],
+        ) = zenoh_floors(args.steps, config)
         for env_id in ENVS:
             row = per_env[env_id]
             for k in (1, 16):
