@@ -156,8 +156,9 @@ pub struct SilConfig {
     pub updates: usize,
     pub minibatch_size: usize,
     /// false: imitation moves πi's mean only, not its σ. The buffer holds πe's steps too, and
-    /// −log π(a|s) of an action far from πi's mean widens σ toward πe's spread (round 7: πi's σ
-    /// stayed at 1.0 on Hopper at a 0.5 exploit share where M1's fell to 0.3).
+    /// −log π(a|s) of an action far from πi's mean widens σ toward πe's spread. Alone it did
+    /// not narrow σ (PPO's clip on πe's steps widens it too: `selector.off_policy`); with both
+    /// closed σ fell from ~1 to ~0.5 on Hopper (docs/results/m2.md, round 7).
     pub learn_std: bool,
 }
 
