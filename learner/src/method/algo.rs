@@ -45,7 +45,6 @@ use crate::method::{PolicyStats, UpdateStats};
 use crate::nn::MlpWork;
 use crate::rl::batch::Batch;
 use crate::rl::dist;
-use crate::rl::gae::{self, gae};
 use crate::rl::normalize::ObsNormalizer;
 use crate::rl::returns::{self, mean, Scalers};
 
@@ -484,76 +483,6 @@ fn unit_actions(actions: &[f32], spaces: &Spaces) -> Vec<f32> {
         .collect()
 }
 
-/// What one policy's PPO step learns toward: V(s) and, from GAE per chunk, advantages and
-/// value targets.
-struct Targets {
-    values: Vec<f32>,
-    advantages: Vec<f32>,
-    returns: Vec<f32>,
-    /// Mean V-trace weight, when traced.
-    trace_mean: Option<f64>,
-    /// log π_old(a|s) of every step, for PPO's ratio instead of the behaviour's
-    /// (`"vtrace_clip_old"`).
-    old_logp: Option<Vec<f32>>,
-}
-
-/// V(s), V(s'), GAE or V-trace per chunk (`off_policy`). `episodic = false` treats every
-/// termination as a time limit (bootstrap from V(s'), the trace still cut), for πe's
-/// non-episodic intrinsic returns.
-fn targets(
-    learner: &mut PpoLearner,
-    s: &Streams<'_>,
-    rewards: &[f32],
-    batch: &Batch,
-    episodic: bool,
-    off_policy: OffPolicy,
-) -> Result<Targets> {
-    let n = batch.len();
-    let values = learner.values(s.obs, n)?;
-    let next_values = learner.values(s.next_obs, n)?;
-    let logp = match off_policy {
-        OffPolicy::Gae => None,
-        OffPolicy::Vtrace | OffPolicy::VtraceClipOld => Some(log_probs(&learner.ac, s.obs, batch)?),
-    };
-    // ρ = min(1, π(a|s) / μ(a|s)): π the policy before its update, μ whichever acted.
-    let rho: Option<Vec<f32>> =
-        logp.as_ref().map(|l| l.iter().zip(&batch.behavior_logp).map(|(l, b)| (l - b).min(0.0).exp()).collect());
-    let (gamma, lam) = (learner.cfg.gamma, learner.cfg.gae_lambda);
-    let (mut advantages, mut returns) = (Vec::with_capacity(n), Vec::with_capacity(n));
-    for seg in &batch.segments {
-        let r = seg.start..seg.start + seg.t * seg.k;
-        let (terminated, truncated) = if episodic {
-            (batch.terminated[r.clone()].to_vec(), batch.truncated[r.clone()].to_vec())
-        } else {
-            let ends = batch.terminated[r.clone()].iter().zip(&batch.truncated[r.clone()]).map(|(a, b)| a | b);
-            (vec![0u8; r.len()], ends.collect())
-        };
-        let (rw, v, nv) = (&rewards[r.clone()], &values[r.clone()], &next_values[r.clone()]);
-        let (adv, ret) = match &rho {
-            None => gae(rw, v, nv, &terminated, &truncated, seg.t, seg.k, gamma, lam)?,
-            Some(rho) => gae::vtrace(rw, v, nv, &terminated, &truncated, &rho[r], seg.t, seg.k, gamma, lam)?,
-        };
-        advantages.extend(adv);
-        returns.extend(ret);
-    }
-    let trace_mean = rho.as_deref().map(mean);
-    let old_logp = logp.filter(|_| off_policy == OffPolicy::VtraceClipOld);
-    Ok(Targets { values, advantages, returns, trace_mean, old_logp })
-}
-
-/// log π(a|s) of every step of the batch.
-fn log_probs(ac: &ActorCritic, obs: &[f32], batch: &Batch) -> Result<Vec<f32>> {
-    let (n, a) = (batch.len(), batch.act_dim);
-    let mut work = MlpWork::default();
-    let mu = ac.policy_mean(obs, n, &mut work)?;
-    Ok((0..n)
-        .map(|i| {
-            let rows = i * a..(i + 1) * a;
-            dist::log_prob(&batch.actions[rows.clone()], &mu[rows], &ac.log_std)
-        })
-        .collect())
-}
-
 /// PPO toward `t` on all rows or on the rows `only` chose.
 fn train_policy(
     learner: &mut PpoLearner,
@@ -601,6 +530,9 @@ fn train_policy(
     let std_mean = learner.ac.log_std.iter().map(|l| (*l as f64).exp()).sum::<f64>() / a as f64;
     Ok(PolicyStats { ppo: Some(ppo), kl_to_old, std_mean, samples: m, trace_mean: t.trace_mean })
 }
+
+mod targets;
+use targets::{targets, Targets};
 
 #[cfg(test)]
 mod tests;
