@@ -18,10 +18,10 @@ time beyond the envs' own step calls: ``server_overhead_k1_us`` is MountainCar's
 ``zenoh_floor_p50_us`` is a query answered at once by a bare Python queryable,
 ``zenoh_pubsub_floor_p50_us`` a publication answered at once by a bare Python subscriber the way
 the fast path answers (``zenoh_pubsub_fifo_floor_p50_us``: the answer taken by a blocking
-FifoChannel receive instead of a callback and a queue): the parts of a round trip no env server can save. ``breakdown_k1_us``
-splits MountainCar's K = 1 Python round trip into those parts. Each round trip is measured twice:
-with zenoh's default unicast transport and, prefixed ``lowlatency_``, with its low-latency one on
-both ends (bench/zenoh-lowlatency.json5). The top-level figures are MountainCarContinuous-v0's
+FifoChannel receive instead of a callback and a queue): the parts of a round trip no env server
+can save. ``breakdown_k1_us`` splits MountainCar's K = 1 Python round trip into those parts.
+Each round trip is measured twice: with zenoh's default unicast transport and, prefixed
+``lowlatency_``, with its low-latency one on both ends (bench/zenoh-lowlatency.json5). The top-level figures are MountainCarContinuous-v0's
 with the Python client and the default transport. Writes bench/results/env-server-rtt.json.
 """
 
@@ -150,7 +150,7 @@ def rust_rtt(endpoint: str, name: str, k: int, steps: int, config) -> list:
     return json.loads(out.stdout)["rtt_us"]
 
 
-def zenoh_floors(steps: int, config) -> tuple[float, float]:
+def zenoh_floors(steps: int, config) -> tuple[float, float, float]:
     """p50 of a bare query round trip, of a bare publication answered by a publication (the reply
     taken by a callback, as EnvClient does) and of the same with a blocking FifoChannel receive."""
     import zenoh

@@ -115,7 +115,7 @@ fn traced(
 mod tests {
     use super::*;
 
-    /// T = 4, K = 2, γ = 0.9, λ = 0.5, worked by hand.
+    /// T = 4, K = 2, γ = 0.9, λ = 0.5, worked by hand; V-trace with unit ratios gives the same.
     /// env 0: steps 0,1 then TRUNCATED at t=1 (bootstrap V(final_obs) = 10), new episode t=2,3.
     /// env 1: TERMINATED at t=2 (next value 99 must be ignored), new episode at t=3.
     #[test]
@@ -142,6 +142,9 @@ mod tests {
             assert!((adv[i] - expect[i]).abs() < 1e-5, "adv[{i}] = {} expected {}", adv[i], expect[i]);
             assert!((ret[i] - (expect[i] + values[i])).abs() < 1e-5);
         }
+        // V-trace with every ρ = 1 is the same recursion, to the bit.
+        let traced = vtrace(&rewards, &values, &next_values, &terminated, &truncated, &[1.0; 8], t, k, g, l).unwrap();
+        assert_eq!((adv, ret), traced);
     }
 
     #[test]
@@ -157,18 +160,6 @@ mod tests {
             acc = r[i] + g * acc;
             assert!((adv[i] - acc).abs() < 1e-5);
         }
-    }
-
-    #[test]
-    fn vtrace_with_unit_ratios_is_gae_bit_for_bit() {
-        let (t, k, g, l) = (4, 2, 0.9f32, 0.5f32);
-        let rewards = [1.0, 0.0, 2.0, 1.0, 0.0, 5.0, 1.0, 1.0];
-        let values = [0.5, 1.0, 1.5, 2.0, 1.0, 3.0, 2.0, 1.0];
-        let next_values = [1.5, 2.0, 10.0, 3.0, 2.0, 99.0, 4.0, 6.0];
-        let (terminated, truncated) = ([0, 0, 0, 0, 0, 1, 0, 0], [0, 0, 1, 0, 0, 0, 0, 0]);
-        let plain = gae(&rewards, &values, &next_values, &terminated, &truncated, t, k, g, l).unwrap();
-        let traced = vtrace(&rewards, &values, &next_values, &terminated, &truncated, &[1.0; 8], t, k, g, l).unwrap();
-        assert_eq!(plain, traced);
     }
 
     /// T = 3, K = 1, γ = 0.9, λ = 1, no episode end; the other policy chose step 1 (ρ = 0.25).

@@ -13,7 +13,7 @@ use crate::rl::dist;
 use crate::rl::gae::{self, gae};
 use crate::rl::returns::mean;
 
-/// What one policy's PPO step learns toward: V(s) and, from GAE per chunk, advantages and
+/// What one policy's PPO step learns toward: V(s) and, from GAE or V-trace per chunk, advantages and
 /// value targets.
 pub(super) struct Targets {
     pub(super) values: Vec<f32>,
