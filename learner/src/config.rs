@@ -500,6 +500,9 @@ mod tests {
         for (extra, key) in [
             ("[selector]\ntarget_exploit_share = 1.0\n", "target_exploit_share"),
             ("[selector]\ntarget_exploit_share = 0.0\n", "target_exploit_share"),
+            ("[selector]\nstuck_share = 0.5\n", "needs selector.target_exploit_share"),
+            ("[selector]\ntarget_exploit_share = 0.9\nstuck_share = 1.5\n", "stuck_share must lie"),
+            ("[selector]\ntarget_exploit_share = 0.9\nstuck_share = 0.5\npatience = 0\n", "patience be at least 1"),
             ("[explore]\nextrinsic_weight = -1.0\n", "extrinsic_weight"),
             ("[explore]\nextrinsic_weight = nan\n", "extrinsic_weight"),
         ] {

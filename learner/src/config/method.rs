@@ -64,6 +64,12 @@ pub struct SelectorConfig {
     /// about this share of its steps whatever scale D has. `lambda` is then only the first
     /// batch's λ. A fixed λ is fragile: once σ shrinks, D > λ everywhere and πe never acts again.
     pub target_exploit_share: Option<f64>,
+    /// Explore when stuck (off when absent; needs `target_exploit_share`): the share λ aims at
+    /// drops to this once πi's own-step reward has set no new best for `patience` iterations,
+    /// and returns to `target_exploit_share` when it does (`method/share.rs`).
+    pub stuck_share: Option<f64>,
+    /// Iterations of the stuck test's window and of its wait for a new best.
+    pub patience: u64,
     /// Steps a choice holds once made (0 = the rest of the episode). 1 is the paper's per-step
     /// rule; there πe acts only on states where it agrees with πi within λ, so it can never
     /// drive a route πi would not (docs/results/m2.md). Held for N steps, πe's choice runs its
@@ -83,6 +89,8 @@ impl Default for SelectorConfig {
         SelectorConfig {
             lambda: 0.01,
             target_exploit_share: None,
+            stuck_share: None,
+            patience: 10,
             segment: 1,
             policy_data: PolicyData::All,
             off_policy: OffPolicy::Gae,
@@ -100,6 +108,14 @@ impl SelectorConfig {
         if let Some(x) = self.target_exploit_share {
             if !(x > 0.0 && x < 1.0) {
                 bail!("selector.target_exploit_share must lie strictly between 0 and 1, not {x}");
+            }
+        }
+        if let Some(x) = self.stuck_share {
+            if self.target_exploit_share.is_none() {
+                bail!("selector.stuck_share needs selector.target_exploit_share (the share while πi improves)");
+            }
+            if !(x > 0.0 && x < 1.0) || self.patience == 0 {
+                bail!("selector.stuck_share must lie strictly between 0 and 1 and selector.patience be at least 1");
             }
         }
         if let Some(x) = self.stop_exploit_share {

@@ -40,6 +40,7 @@ use crate::method::gail::{Gail, Pairs};
 use crate::method::icm::{Icm, IcmBatch, IcmStats};
 use crate::method::ppo::{ActorCritic, PpoBatch, PpoLearner};
 use crate::method::selector::{self, SelectorStats, EXPLOIT, EXPLORE};
+use crate::method::share::ShareSchedule;
 use crate::method::sil::{Sil, SilStats};
 use crate::method::{PolicyStats, UpdateStats};
 use crate::nn::MlpWork;
@@ -86,6 +87,8 @@ pub struct Algo {
     /// λ the next weights ship: fixed, or adapted after every update (`target_exploit_share`).
     pub(super) lambda: f32,
     pub(super) target_exploit_share: Option<f64>,
+    /// The share that target follows when `selector.stuck_share` is set (M2, M3).
+    pub(super) share_schedule: Option<ShareSchedule>,
     /// Steps a selector choice holds (`selector.segment`), shipped with the weights.
     pub(super) segment: u32,
     pub(super) explore_cfg: ExploreConfig,
@@ -232,6 +235,12 @@ impl Algo {
             normalize_reward: cfg.reward.normalize,
             lambda: cfg.selector.lambda,
             target_exploit_share: cfg.selector.target_exploit_share,
+            share_schedule: match (cfg.run.method, cfg.selector.target_exploit_share, cfg.selector.stuck_share) {
+                (Method::M2 | Method::M3, Some(improving), Some(stuck)) => {
+                    Some(ShareSchedule::new(improving, stuck, cfg.selector.patience))
+                }
+                _ => None,
+            },
             segment: cfg.selector.segment,
             explore_cfg: cfg.explore.clone(),
             policy_data: cfg.selector.policy_data,
@@ -309,6 +318,11 @@ impl Algo {
         self.train_policies(batch, &streams, progress, &mut stats, &mut stages)?;
         self.obs_norm.update(&batch.obs)?;
         stages.done("obs_stats");
+        if let Some(schedule) = self.share_schedule.as_mut() {
+            stats.own_reward = schedule.observe(batch);
+            self.target_exploit_share = Some(schedule.share());
+            stats.target_share = self.target_exploit_share;
+        }
         if let Some(share) = self.target_exploit_share {
             if let Some(lambda) = self.adapt_lambda(batch, share)? {
                 self.lambda = lambda;

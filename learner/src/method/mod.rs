@@ -12,6 +12,7 @@ pub(crate) mod golden;
 pub mod icm;
 pub mod ppo;
 pub mod selector;
+mod share;
 pub mod sil;
 pub mod snapshot;
 mod state;

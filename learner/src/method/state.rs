@@ -11,6 +11,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::Algo;
+use crate::method::share::ShareState;
 use crate::rl::normalize::{ObsNormalizer, RewardScaler};
 
 /// A ChaCha8 generator's exact position.
@@ -61,6 +62,9 @@ pub struct AlgoState {
     /// λ the next weights ship, when adapted (`selector.target_exploit_share`).
     #[serde(default)]
     pub lambda: Option<f32>,
+    /// Where the explore-when-stuck schedule stands (`selector.stuck_share`).
+    #[serde(default)]
+    pub share_schedule: Option<ShareState>,
 }
 
 /// An [`Algo`] as files: `(file name, bytes)` per component, and its non-tensor state.
@@ -99,6 +103,7 @@ impl Algo {
             icm_shuffle: self.icm.as_ref().map(|icm| RngState::of(icm.shuffle_rng())),
             gail_shuffle: self.gail.as_ref().map(|im| RngState::of(im.gail.rng())),
             lambda: self.target_exploit_share.map(|_| self.lambda),
+            share_schedule: self.share_schedule.as_ref().map(|s| s.state.clone()),
         };
         Ok(Saved { files, state })
     }
@@ -135,6 +140,10 @@ impl Algo {
         self.gail_scalers = state.gail_scalers.clone();
         if let (Some(lambda), Some(_)) = (state.lambda, self.target_exploit_share) {
             self.lambda = lambda;
+        }
+        if let (Some(saved), Some(schedule)) = (&state.share_schedule, self.share_schedule.as_mut()) {
+            schedule.state = saved.clone();
+            self.target_exploit_share = Some(schedule.share());
         }
         Ok(())
     }

@@ -46,6 +46,10 @@ pub struct UpdateStats {
     pub selector_mismatch: Option<f64>,
     /// The adapted λ the next weights ship (`selector.target_exploit_share`).
     pub lambda_next: Option<f64>,
+    /// Explore when stuck (`selector.stuck_share`): the share the next λ aims at, and πi's
+    /// own-step reward over the schedule's window.
+    pub target_share: Option<f64>,
+    pub own_reward: Option<f64>,
     /// Self-imitation of πi (`[sil]`).
     pub sil: Option<SilStats>,
     /// Seconds per stage, in order.
@@ -125,6 +129,12 @@ impl UpdateStats {
         }
         if let Some(l) = self.lambda_next {
             out.push(("selector/lambda".into(), l));
+        }
+        if let Some(x) = self.target_share {
+            out.push(("selector/target_share".into(), x));
+        }
+        if let Some(x) = self.own_reward {
+            out.push(("selector/own_reward".into(), x));
         }
         if let Some(m) = self.selector_mismatch {
             out.push(("selector/mismatch".into(), m));

@@ -226,6 +226,32 @@ fn adaptive_lambda_targets_the_exploit_share_and_survives_a_checkpoint() {
 }
 
 #[test]
+fn stuck_schedule_sets_the_share_lambda_aims_at_and_survives_a_checkpoint() {
+    let mut cfg = config();
+    cfg.selector.target_exploit_share = Some(0.9);
+    cfg.selector.stuck_share = Some(0.2);
+    cfg.selector.patience = 1;
+    cfg.validate().unwrap();
+    let mut a = Algo::new(&cfg, spaces()).unwrap();
+    let b = batch(0, 3);
+    let s = a.update(&b, 0, 0.0).unwrap();
+    assert_eq!(s.target_share, Some(0.9), "the first figure is a new best");
+    // The same batch again: no new best in one iteration (patience 1), so stuck.
+    let s = a.update(&b, 1, 0.1).unwrap();
+    assert_eq!(s.target_share, Some(0.2));
+    let names: Vec<String> = s.scalars().into_iter().map(|(k, _)| k).collect();
+    assert!(names.iter().any(|n| n == "selector/target_share") && names.iter().any(|n| n == "selector/own_reward"));
+    let mut r = round_trip(&a, &cfg).unwrap();
+    let next = batch(2, 4);
+    assert_eq!(untimed(a.update(&next, 2, 0.2).unwrap()), untimed(r.update(&next, 2, 0.2).unwrap()));
+    assert_eq!(a.lambda(), r.lambda());
+    // M1 has no πe to share steps with: the switch is inert there.
+    cfg.run.method = valex_protocol::Method::M1;
+    let mut m1 = Algo::new(&cfg, spaces()).unwrap();
+    assert_eq!(m1.update(&b, 0, 0.0).unwrap().target_share, None);
+}
+
+#[test]
 fn non_episodic_targets_treat_terminations_as_time_limits() {
     let mut a = Algo::new(&config(), spaces()).unwrap();
     let b = batch(0, 3);
