@@ -3,6 +3,7 @@ next-step and same-step resets in one request, and what a client sees when its s
 killed, stopped, frozen or restarted — an error naming it, within its timeout, never a hang."""
 
 import signal
+import threading
 import time
 
 import gymnasium as gym
@@ -13,6 +14,7 @@ from valex import protocol as p
 from valex.envserver import EnvClient, RemoteEnvError, ServerGone
 from valex.envserver.server import EnvServer
 
+from conftest import sigstop
 from served_env import Server
 
 Code = p.EnvErrorCode
@@ -120,6 +122,23 @@ def test_a_server_that_goes_away_fails_the_client_at_once_not_after_its_timeout(
     server.stop()
 
 
+def test_a_server_that_dies_during_a_step_wakes_the_waiting_client():
+    """The reply is received by a blocking call with no timeout of its own: the watchdog must
+    end it when the server's liveliness token goes, well before the client's timeout."""
+    server = Server("MountainCarContinuous-v0", "midstep")
+    client = _stepping_client(server, timeout=60.0)
+    sigstop(server.proc)  # the step below waits for a reply that never comes
+    killer = threading.Timer(0.5, server.proc.kill)
+    killer.start()
+    try:
+        assert _fails_fast(client, ServerGone, 60.0)
+    finally:
+        killer.join()
+        server.proc.wait()
+    client.close()
+    server.stop()
+
+
 def test_a_restarted_server_fails_the_old_session_and_serves_a_new_one():
     server = Server("MountainCarContinuous-v0", "phoenix")
     client = _stepping_client(server, timeout=60.0)
@@ -139,7 +158,7 @@ def test_a_frozen_server_gives_a_timeout_naming_it():
     server = Server("MountainCarContinuous-v0", "frozen")
     client = _stepping_client(server, timeout=60.0)  # generous while the server still answers
     client.timeout = 1.0
-    server.proc.send_signal(signal.SIGSTOP)  # alive to the network, answering nothing
+    sigstop(server.proc)  # alive to the network, answering nothing
     try:
         start = time.monotonic()
         with pytest.raises(TimeoutError, match="'frozen'"):

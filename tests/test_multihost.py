@@ -12,7 +12,7 @@ import time
 
 import pytest
 
-from conftest import ROOT, run_name
+from conftest import ROOT, run_name, sigstop
 
 sys.path.insert(0, str(ROOT / "deploy" / "multihost"))
 import books  # noqa: E402
@@ -81,7 +81,7 @@ def paused(procs):
     """SIGSTOPs the actors, so the sync learner waits for their chunks while a test's client talks
     to it, whatever the machine's speed (their cluster has LONG_LEASE_MS, so nobody is dropped)."""
     for p in procs:
-        p.send_signal(signal.SIGSTOP)
+        sigstop(p)
     try:
         yield
     finally:
@@ -313,7 +313,7 @@ def assert_completed(c, run_dir, learner, budget=FLAP_ITERATIONS):
 def test_actors_paused_past_the_lease_are_resynced_and_the_run_completes(lab, tmp_path, learner_bin, learner_routes):
     c, run_dir, learner, actors = flap_cluster(lab, tmp_path, learner_bin, learner_routes)
     for a in actors:
-        a.send_signal(signal.SIGSTOP)
+        sigstop(a)
     try:
         for a in c.actor_ids:  # dropped: the learner saw their tokens go
             wait_for(f"{a} dropped", left(c, a), 120, [learner])
@@ -352,7 +352,7 @@ def test_a_learner_paused_past_the_lease_resumes_with_the_same_actors(lab, tmp_p
     # learner is stopped (every finished iteration's row is flushed).
     budget = 4 * FLAP_ITERATIONS
     c, run_dir, learner, actors = flap_cluster(lab, tmp_path, learner_bin, learner_routes, budget, poll=0.005)
-    learner.send_signal(signal.SIGSTOP)
+    sigstop(learner)
     paused_at = iterations(run_dir)
     try:
         assert paused_at < budget - 1, f"the run ended before the pause ({paused_at} of {budget} iterations)"

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import os
-import queue
 import socket
 import threading
 import time
@@ -39,7 +38,7 @@ class ServerGone(ConnectionError):
     envs went with it."""
 
 
-_GONE = object()  # the liveliness watch's word in a client's inbox
+_WAKE = b""  # the watchdog's word to a blocked receive; no reply is empty
 _NO_RESET = np.zeros(0, np.uint8)  # an act's reset mask when no env is reset
 _NO_RESET.flags.writeable = False
 
@@ -78,7 +77,8 @@ class EnvClient:
     """One session on a served env: ``reset`` and ``step`` take and return ``(K, …)`` arrays.
 
     Open, reset and close are queries; with ``fast`` (the default) steps take the fast path, a
-    publication each way on the session's own keys (:meth:`act`). Every call waits at most
+    publication each way on the session's own keys (:meth:`act`), the reply taken by a blocking
+    receive on the caller's thread. Every call waits at most
     ``timeout`` seconds for the reply and then raises ``TimeoutError`` naming the server; a server
     that goes away (its liveliness token vanishes) fails the waiting call and every later one at
     once with :class:`ServerGone`; a refused request raises :class:`RemoteEnvError`."""
@@ -96,11 +96,11 @@ class EnvClient:
     ):
         keys.check_name("run", run)
         keys.check_name("name", name)
-        self.name, self.run, self.timeout = name, run, float(timeout)
+        self._alarm = threading.Event()  # wakes the watchdog: the server went, a new timeout, or close
+        self.name, self.run, self.timeout = name, run, timeout
         self._connect, self._config = (connect,) if isinstance(connect, str) else tuple(connect), zenoh_config
         self._zenoh = _SESSIONS.acquire(self._connect, zenoh_config)
         self._session_id: Optional[int] = None
-        self._inbox: queue.SimpleQueue = queue.SimpleQueue()  # fast-path replies, and _GONE
         self._gone = False
         self._seen = threading.Event()  # the server's liveliness token is here
         self._declared: list = []  # undeclared on close
@@ -121,15 +121,25 @@ class EnvClient:
         self._session_id = spec.session
         self._seq = 0
         self._act_pub = None
+        self._obs_sub = None
+        # The pending fast-path request's deadline (None: none pending), read by the watchdog.
+        self._deadline: Optional[float] = None
+        self._watchdog: Optional[threading.Thread] = None
         if fast:  # declared before the first step: reset's round trip carries the declaration
-            self._declared.append(
-                self._zenoh.declare_subscriber(  # direct: on zenoh's thread, no hand-over to a Python one
-                    keys.env_session(run, name, "obs", spec.session),
-                    zenoh.handlers.Callback(lambda s: self._inbox.put(s.payload.to_bytes()), indirect=False),
-                )
-            )
+            obs_key = keys.env_session(run, name, "obs", spec.session)
+            # A FIFO received on the caller's thread, not a callback handing each reply to a
+            # queue: that hand-over is a thread wake-up per step (~40 µs,
+            # `zenoh_pubsub_fifo_floor_p50_us` in bench/results/env-server-rtt.json).
+            self._obs_sub = self._zenoh.declare_subscriber(obs_key, zenoh.handlers.FifoChannel(64))
+            self._declared.append(self._obs_sub)
+            # The receive has no timeout: the watchdog ends a wait past its deadline, or on a
+            # server gone, with an empty sample on the same key that never leaves this session.
+            self._wake = self._zenoh.declare_publisher(obs_key, allowed_destination=zenoh.Locality.SESSION_LOCAL)
+            self._declared.append(self._wake)
             self._act_pub = fast_publisher(self._zenoh, keys.env_session(run, name, "act", spec.session))
             self._declared.append(self._act_pub)
+            self._watchdog = threading.Thread(target=self._watch, name=f"valex-env-{name}-watchdog", daemon=True)
+            self._watchdog.start()
         self.num_envs = spec.num_envs
         self.observation_space = spaces.from_wire(spec.observation_space)
         self.action_space = spaces.from_wire(spec.action_space)
@@ -137,14 +147,37 @@ class EnvClient:
         self._obs_size = p.space_flat_size(spec.observation_space)
         self._obs_key = keys.env_session(run, name, "obs", spec.session)
 
+    @property
+    def timeout(self) -> float:
+        """Seconds any call waits for its reply."""
+        return self._timeout
+
+    @timeout.setter
+    def timeout(self, seconds: float) -> None:
+        self._timeout = float(seconds)
+        self._alarm.set()  # the watchdog's idle wait is one (old) timeout long
+
     def _on_alive(self, sample) -> None:
         if sample.kind == zenoh.SampleKind.PUT:
             self._seen.set()
         elif self._session_id is not None:  # the server of this session went
             self._gone = True
-            self._inbox.put(_GONE)
+            self._alarm.set()
         else:
             self._seen.clear()
+
+    def _watch(self) -> None:
+        """Wakes a fast-path receive that has waited past its deadline, or whose server went.
+        Idle, it sleeps a whole timeout: a request only writes its deadline, never signals."""
+        fired = None  # the deadline already woken for
+        while self._session_id is not None:
+            d = self._deadline
+            if d is not None and d != fired and (self._gone or time.monotonic() >= d):
+                fired = d
+                self._wake.put(_WAKE)
+            pending = d is not None and d != fired
+            self._alarm.wait(max(0.0, d - time.monotonic()) if pending else self.timeout)
+            self._alarm.clear()
 
     def _no_reply(self, key: str, state: str) -> TimeoutError:
         return TimeoutError(
@@ -242,28 +275,34 @@ class EnvClient:
         end now are reset at once, their final observations in ``final_obs`` (SB3's same-step)."""
         if self._act_pub is None:
             raise RuntimeError("this EnvClient was opened with fast=False: act needs the fast path")
-        if self._gone:
-            self._raise_gone()
         a = self._flat_actions(actions)
         mask = _NO_RESET if reset is None else np.asarray(reset, np.uint8).reshape(-1)
         if mask.size not in (0, self.num_envs):
             raise ValueError(f"reset has {mask.size} entries, the session {self.num_envs} envs")
-        while not self._inbox.empty():  # anything here answered an earlier request that timed out
-            self._inbox.get_nowait()
-        self._seq += 1
-        self._act_pub.put(p.encode(p.EnvAct(self._sid(), self._seq, mask, autoreset, a)))
+        sub = self._obs_sub
+        while sub.try_recv() is not None:  # anything here answered an earlier request that timed out
+            pass
         key = self._obs_key
         deadline = time.monotonic() + self.timeout
-        while True:
-            try:
-                raw = self._inbox.get(timeout=max(0.0, deadline - time.monotonic()))
-            except queue.Empty:
-                raise self._no_reply(key, "still running and reachable") from None
-            if raw is _GONE:
+        self._deadline = deadline  # before the check: a server gone after it still wakes the receive
+        try:
+            if self._gone:
                 self._raise_gone()
-            msg = self._reply(raw, key, p.EnvActed)
-            if msg.seq == self._seq:
-                break
+            self._seq += 1
+            self._act_pub.put(p.encode(p.EnvAct(self._sid(), self._seq, mask, autoreset, a)))
+            while True:
+                raw = sub.recv().payload.to_bytes()
+                if raw == _WAKE:
+                    if self._gone:
+                        self._raise_gone()
+                    if time.monotonic() >= deadline:
+                        raise self._no_reply(key, "still running and reachable")
+                    continue  # an earlier request's wake-up
+                msg = self._reply(raw, key, p.EnvActed)
+                if msg.seq == self._seq:
+                    break
+        finally:
+            self._deadline = None
         self._check(msg)
         if autoreset:
             ended = int(np.count_nonzero(msg.terminated | msg.truncated))
@@ -290,6 +329,9 @@ class EnvClient:
             pass
         finally:
             self._session_id = None
+            self._alarm.set()
+            if self._watchdog is not None:
+                self._watchdog.join()
             self._undeclare()
             _SESSIONS.release(self._connect, self._config)
 
