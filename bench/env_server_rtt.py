@@ -16,10 +16,10 @@ fast path). ``server_k{1,16}_handling_{p50,p99}_us`` is what the server measures
 zenoh callback, from the request's payload to its reply sent, and ``server_k*_overhead_*_us`` that
 time beyond the envs' own step calls: ``server_overhead_k1_us`` is MountainCar's p50.
 ``zenoh_floor_p50_us`` is a query answered at once by a bare Python queryable,
-``zenoh_pubsub_floor_p50_us`` a publication answered at once by a bare Python subscriber the way
-the fast path answers (``zenoh_pubsub_fifo_floor_p50_us``: the answer taken by a blocking
-FifoChannel receive instead of a callback and a queue): the parts of a round trip no env server
-can save. ``breakdown_k1_us`` splits MountainCar's K = 1 Python round trip into those parts.
+``zenoh_pubsub_fifo_floor_p50_us`` a publication answered at once by a bare Python subscriber,
+the answer taken by a blocking FifoChannel receive as EnvClient takes it
+(``zenoh_pubsub_floor_p50_us``: by a callback and a queue, as EnvClient did before): the parts
+of a round trip no env server can save. ``breakdown_k1_us`` splits MountainCar's K = 1 Python round trip into those parts.
 Each round trip is measured twice: with zenoh's default unicast transport and, prefixed
 ``lowlatency_``, with its low-latency one on both ends (bench/zenoh-lowlatency.json5). The top-level figures are MountainCarContinuous-v0's
 with the Python client and the default transport. Writes bench/results/env-server-rtt.json.
@@ -152,7 +152,8 @@ def rust_rtt(endpoint: str, name: str, k: int, steps: int, config) -> list:
 
 def zenoh_floors(steps: int, config) -> tuple[float, float, float]:
     """p50 of a bare query round trip, of a bare publication answered by a publication (the reply
-    taken by a callback, as EnvClient does) and of the same with a blocking FifoChannel receive."""
+    taken by a callback and a queue) and of the same with a blocking FifoChannel receive (as
+    EnvClient takes it)."""
     import zenoh
 
     from valex.envserver.serve import fast_publisher
@@ -186,8 +187,7 @@ def zenoh_floors(steps: int, config) -> tuple[float, float, float]:
                 pubsub.append((time.perf_counter() - t) * 1e6)
         sub.undeclare()
         # The same with the reply taken by a blocking FifoChannel receive on this thread instead
-        # of a callback handing it over through a queue (one thread wake-up less; the channel's
-        # recv has no timeout, so the client cannot use it as is).
+        # of a callback handing it over through a queue (one thread wake-up less), as EnvClient.
         fifo_sub = s.declare_subscriber("bench/pong", zenoh.handlers.FifoChannel(16))
         s.get("bench/floor", payload=b"y", timeout=5.0).recv()
         fifo = []
@@ -326,7 +326,7 @@ def main() -> None:
     codec = codec_us(ENVS[0], 1)
     breakdown = {
         **codec,
-        "zenoh_pubsub_floor": floors["zenoh_pubsub_floor_p50_us"],
+        "zenoh_pubsub_fifo_floor": floors["zenoh_pubsub_fifo_floor_p50_us"],
         "server_handling": head["server_k1_handling_p50_us"],
         "of_which_env_step": round(head["server_k1_handling_p50_us"] - head["server_k1_overhead_p50_us"], 1),
     }
@@ -334,7 +334,7 @@ def main() -> None:
         head["python_k1_p50_us"]
         - breakdown["client_encode"]
         - breakdown["client_decode"]
-        - breakdown["zenoh_pubsub_floor"]
+        - breakdown["zenoh_pubsub_fifo_floor"]
         - breakdown["server_handling"],
         1,
     )

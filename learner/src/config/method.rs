@@ -65,10 +65,10 @@ pub struct SelectorConfig {
     /// batch's λ. A fixed λ is fragile: once σ shrinks, D > λ everywhere and πe never acts again.
     pub target_exploit_share: Option<f64>,
     /// Explore when stuck (off when absent; needs `target_exploit_share`): the share λ aims at
-    /// drops to this once πi's own-step reward has set no new best for `patience` iterations,
-    /// and returns to `target_exploit_share` when it does (`method/share.rs`).
+    /// is this while πi's reward per own step over the last `patience` iterations is no higher
+    /// than over the `patience` before, and `target_exploit_share` otherwise (`method/share.rs`).
     pub stuck_share: Option<f64>,
-    /// Iterations of the stuck test's window and of its wait for a new best.
+    /// Iterations in each of the stuck test's two windows.
     pub patience: u64,
     /// Steps a choice holds once made (0 = the rest of the episode). 1 is the paper's per-step
     /// rule; there πe acts only on states where it agrees with πi within λ, so it can never

@@ -2,21 +2,28 @@
 //! adaptive λ aims at follows πi's progress instead of staying fixed.
 //!
 //! ```text
-//! r̄_k   = Σ r_env / #steps over the steps πi chose in iterations k−P+1 … k    (P = patience)
-//! best  = max_j≤k r̄_j,   since = iterations since best last rose
-//! share = selector.target_exploit_share   while since < P      (improving: exploit)
-//!         selector.stuck_share            once since ≥ P       (stuck: explore)
+//! r̄_now    = Σ r_env / #steps over the steps πi chose in the last P iterations   (P = patience)
+//! r̄_before = the same over the P iterations before those
+//! share    = selector.stuck_share            if r̄_now ≤ r̄_before   (stuck: explore)
+//!            selector.target_exploit_share   otherwise, and for the first 2P iterations
 //! ```
 //!
 //! No fixed share serves every task (docs/results/m2.md, round 7): a dense reward that πi keeps
-//! improving on wants πe rarely (0.9), a sparse one where πi has settled on waiting wants πe
-//! often (0.5–0.75). The signal is the task's own reward on πi's steps, so a plateau at "never
-//! succeed" reads as stuck and a rising MuJoCo return as progress. Only πi's steps count: the
-//! mixture's return would fall whenever πe acts more, which would keep a run stuck by its own
-//! exploration. The idea is Agent57's meta-controller choosing how much to explore from the
-//! returns it sees (Badia et al. 2020) and the switching between explore and exploit modes of
-//! Pîslar et al. 2022 ("When should agents explore?"), here driven by a plateau test; the
-//! share itself is then met by the adaptive λ (homeostasis, as there).
+//! improving on wants πe rarely, a sparse one where πi has settled on waiting wants πe often
+//! (0.5–0.75). The signal is the task's own reward on πi's steps, so a plateau at "never
+//! succeed" reads as stuck and a rising MuJoCo return as progress.
+//!
+//! The test compares two adjacent windows, not the window with its best so far. Even on πi's
+//! steps alone the reward depends on the share (πe's stretches leave πi in worse states), so
+//! against a best set at the higher share a run that once turned to exploring can never read
+//! as improving again: Walker2d stayed at the stuck share from 300k steps to the end
+//! (docs/results/m2.md, round 8). Adjacent windows judge each share by its own trend once P
+//! iterations have passed since a switch, which also makes every switch hold for about P.
+//!
+//! The idea is Agent57's meta-controller choosing how much to explore from the returns it sees
+//! (Badia et al. 2020) and the switching between explore and exploit modes of Pîslar et al.
+//! 2022 ("When should agents explore?"), here driven by a plateau test; the share itself is
+//! then met by the adaptive λ (homeostasis, as there).
 
 use std::collections::VecDeque;
 
@@ -28,52 +35,54 @@ use crate::rl::batch::Batch;
 /// The schedule's position: what a checkpoint keeps so a resumed run picks the same shares.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct ShareState {
-    /// (Σ r_env, steps) of πi's steps, one entry per recent iteration, newest last.
+    /// (Σ r_env, steps) of πi's steps, one entry per iteration, the last 2P, newest last.
     pub window: VecDeque<(f64, u64)>,
-    pub best: Option<f64>,
-    pub since_best: u64,
+    pub stuck: bool,
 }
 
 #[derive(Debug, Clone)]
 pub struct ShareSchedule {
     improving: f64,
     stuck: f64,
-    patience: u64,
+    patience: usize,
     pub(super) state: ShareState,
 }
 
 impl ShareSchedule {
     pub fn new(improving: f64, stuck: f64, patience: u64) -> ShareSchedule {
-        ShareSchedule { improving, stuck, patience, state: ShareState::default() }
+        ShareSchedule { improving, stuck, patience: patience as usize, state: ShareState::default() }
     }
 
-    /// Folds one batch in; returns r̄ (`None` while πi has not acted in the window).
+    /// Folds one batch in; returns r̄_now (`None` while πi has not acted in the window).
     pub fn observe(&mut self, batch: &Batch) -> Option<f64> {
         let own = batch.selected.iter().zip(&batch.rewards).filter(|(&c, _)| c == EXPLOIT);
         let (sum, steps) = own.fold((0.0, 0u64), |(s, n), (_, &r)| (s + r as f64, n + 1));
-        let s = &mut self.state;
+        let (p, s) = (self.patience, &mut self.state);
         s.window.push_back((sum, steps));
-        while s.window.len() as u64 > self.patience {
+        while s.window.len() > 2 * p {
             s.window.pop_front();
         }
-        let (sum, steps) = s.window.iter().fold((0.0, 0u64), |(a, n), (x, m)| (a + x, n + m));
-        let mean = (steps > 0).then(|| sum / steps as f64);
-        match (mean, s.best) {
-            (Some(m), b) if b.is_none_or(|b| m > b) => {
-                s.best = Some(m);
-                s.since_best = 0;
+        let mean = |w: &mut dyn Iterator<Item = &(f64, u64)>| {
+            let (sum, steps) = w.fold((0.0, 0u64), |(a, n), (x, m)| (a + x, n + m));
+            (steps > 0).then(|| sum / steps as f64)
+        };
+        let now = mean(&mut s.window.iter().rev().take(p));
+        if s.window.len() == 2 * p {
+            let before = mean(&mut s.window.iter().take(p));
+            // A window where πi never acted tells nothing: the choice stands.
+            if let (Some(now), Some(before)) = (now, before) {
+                s.stuck = now <= before;
             }
-            _ => s.since_best += 1,
         }
-        mean
+        now
     }
 
     /// The exploit share the next λ aims at.
     pub fn share(&self) -> f64 {
-        if self.state.since_best < self.patience {
-            self.improving
-        } else {
+        if self.state.stuck {
             self.stuck
+        } else {
+            self.improving
         }
     }
 }
@@ -93,35 +102,41 @@ mod tests {
 
     #[test]
     fn a_plateau_switches_to_the_stuck_share_and_progress_back() {
-        let mut s = ShareSchedule::new(0.9, 0.5, 3);
-        // Rising, then flat until the window holds only the plateau: every mean a new best.
-        for r in [0.0, 0.1, 0.2, 0.2, 0.2] {
-            s.observe(&batch(8, 6, r, -5.0));
-            assert_eq!(s.share(), 0.9, "rising: improving");
-        }
-        for k in 0..3 {
-            assert_eq!(s.share(), 0.9, "not yet stuck after {k} flat iterations");
+        let mut s = ShareSchedule::new(0.9, 0.5, 2);
+        // Until 2P iterations have been seen there is no earlier window: improving, even flat.
+        for _ in 0..3 {
             s.observe(&batch(8, 6, 0.2, -5.0));
+            assert_eq!(s.share(), 0.9);
         }
-        assert_eq!(s.share(), 0.5, "three iterations without a new best: stuck");
-        assert_eq!(s.state.since_best, 3);
-        // πe now acts more and earns far less: only πi's own steps count.
+        assert!(!s.state.stuck);
+        // The fourth at the same reward: the last two equal the two before, so stuck.
+        s.observe(&batch(8, 6, 0.2, -5.0));
+        assert_eq!(s.share(), 0.5, "flat: stuck");
+        // πe now acts more and earns far less: only πi's own steps count, and they earn less.
         s.observe(&batch(8, 2, 0.1, -50.0));
         assert_eq!(s.share(), 0.5);
-        // πi's own reward rises above its best: back to exploiting.
-        s.observe(&batch(8, 4, 1.0, -50.0));
-        assert_eq!(s.share(), 0.9);
+        // πi's own reward rises above the window before: back to exploiting, although it is
+        // below the best the earlier windows saw (0.2).
+        s.observe(&batch(8, 4, 0.125, -50.0));
+        s.observe(&batch(8, 4, 0.125, -50.0));
+        assert_eq!(s.observe(&batch(8, 4, 0.125, -50.0)), Some(0.125));
+        assert_eq!(s.share(), 0.9, "0.125 over the last two against (0.1·2 + 0.125·4) / 6 before");
     }
 
     #[test]
-    fn the_window_pools_steps_and_forgets_after_patience() {
+    fn the_windows_pool_steps() {
         let mut s = ShareSchedule::new(0.9, 0.5, 2);
         assert_eq!(s.observe(&batch(4, 0, 0.0, 1.0)), None, "πi did not act: no figure");
-        assert_eq!(s.share(), 0.9);
         assert_eq!(s.observe(&batch(4, 1, 4.0, 0.0)), Some(4.0));
-        // (4·1 + 1·3) / 4 pooled by step, not by iteration.
+        // (4·1 + 1·3) / 4 pooled by step, not by iteration; the first has left the newer window.
         assert_eq!(s.observe(&batch(4, 3, 1.0, 0.0)), Some(7.0 / 4.0));
-        // The first iteration has left the window of two.
-        assert_eq!(s.observe(&batch(4, 1, 3.0, 0.0)), Some(6.0 / 4.0));
+        assert_eq!(s.share(), 0.9);
+        // Now (1·3 + 1·3) / 6 = 1 against the window before, (0 + 4) / 1 = 4.
+        assert_eq!(s.observe(&batch(4, 3, 1.0, 0.0)), Some(1.0));
+        assert_eq!(s.share(), 0.5);
+        // A newer window where πi never acted leaves the choice as it was.
+        s.observe(&batch(4, 0, 0.0, 9.0));
+        assert_eq!(s.observe(&batch(4, 0, 0.0, 9.0)), None);
+        assert_eq!(s.share(), 0.5);
     }
 }

@@ -235,8 +235,8 @@ fn stuck_schedule_sets_the_share_lambda_aims_at_and_survives_a_checkpoint() {
     let mut a = Algo::new(&cfg, spaces()).unwrap();
     let b = batch(0, 3);
     let s = a.update(&b, 0, 0.0).unwrap();
-    assert_eq!(s.target_share, Some(0.9), "the first figure is a new best");
-    // The same batch again: no new best in one iteration (patience 1), so stuck.
+    assert_eq!(s.target_share, Some(0.9), "no earlier window yet: improving");
+    // The same batch again: the last iteration (patience 1) earned no more than the one before.
     let s = a.update(&b, 1, 0.1).unwrap();
     assert_eq!(s.target_share, Some(0.2));
     let names: Vec<String> = s.scalars().into_iter().map(|(k, _)| k).collect();
