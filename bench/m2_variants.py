@@ -23,7 +23,8 @@ The figure of a run:
   counts as never, so the median is null when half the seeds never did);
 - any other task (MuJoCo): the final evaluation's mean return.
 Every run also records `exploit_std_final` (πi's σ in the last metrics row, mean over action
-dimensions) and, for M2 and M3, `exploit_share_mean`.
+dimensions) and, for M2 and M3, `exploit_share_mean`; with `selector.stuck_share`,
+`stuck_fraction` (the share of iterations the schedule aimed at the lower share).
 A folder without eval.json is an unfinished run: listed, left out of the figures. The results
 file is merged seed by seed: a run in the folder replaces the same task, method and seed, and the
 seeds, methods and tasks the folder lacks are kept (each run names its `source` suite), so seeds
@@ -38,6 +39,7 @@ import argparse
 import json
 import math
 import re
+import tomllib
 import statistics
 import sys
 from pathlib import Path
@@ -101,6 +103,11 @@ def one_run(run: Path, task: str) -> dict | None:
     shares = [r["selector/exploit_share"] for r in metrics if "selector/exploit_share" in r]
     if shares and any("icm/forward_loss" in r for r in metrics):
         out["exploit_share_mean"] = round(statistics.mean(shares), 3)
+    # Explore when stuck (selector.stuck_share): the share of iterations the schedule read as stuck.
+    targets = [r["selector/target_share"] for r in metrics if "selector/target_share" in r]
+    if targets:
+        stuck = tomllib.loads((run / "config.toml").read_text())["selector"]["stuck_share"]
+        out["stuck_fraction"] = round(sum(t == stuck for t in targets) / len(targets), 3)
     return out
 
 

@@ -128,8 +128,8 @@ class EnvClient:
         if fast:  # declared before the first step: reset's round trip carries the declaration
             obs_key = keys.env_session(run, name, "obs", spec.session)
             # A FIFO received on the caller's thread, not a callback handing each reply to a
-            # queue: that hand-over is a thread wake-up per step (~40 µs,
-            # `zenoh_pubsub_fifo_floor_p50_us` in bench/results/env-server-rtt.json).
+            # queue: that hand-over is a thread wake-up per step (MountainCar's round trip
+            # 339 → 298 µs, bench/results/env-server-ab-fifo.json).
             self._obs_sub = self._zenoh.declare_subscriber(obs_key, zenoh.handlers.FifoChannel(64))
             self._declared.append(self._obs_sub)
             # The receive has no timeout: the watchdog ends a wait past its deadline, or on a
@@ -275,6 +275,7 @@ class EnvClient:
         end now are reset at once, their final observations in ``final_obs`` (SB3's same-step)."""
         if self._act_pub is None:
             raise RuntimeError("this EnvClient was opened with fast=False: act needs the fast path")
+        sid = self._sid()  # a closed client's subscriber is gone too
         a = self._flat_actions(actions)
         mask = _NO_RESET if reset is None else np.asarray(reset, np.uint8).reshape(-1)
         if mask.size not in (0, self.num_envs):
@@ -289,7 +290,7 @@ class EnvClient:
             if self._gone:
                 self._raise_gone()
             self._seq += 1
-            self._act_pub.put(p.encode(p.EnvAct(self._sid(), self._seq, mask, autoreset, a)))
+            self._act_pub.put(p.encode(p.EnvAct(sid, self._seq, mask, autoreset, a)))
             while True:
                 raw = sub.recv().payload.to_bytes()
                 if raw == _WAKE:

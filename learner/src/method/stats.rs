@@ -57,6 +57,19 @@ pub struct UpdateStats {
 }
 
 impl UpdateStats {
+    /// The selector's figures that only some configurations have: the adapted λ, the share the
+    /// explore-when-stuck schedule aims at and its signal, and the per-step choices' check.
+    fn selector_extras(&self) -> impl Iterator<Item = (String, f64)> {
+        [
+            ("lambda", self.lambda_next),
+            ("target_share", self.target_share),
+            ("own_reward", self.own_reward),
+            ("mismatch", self.selector_mismatch),
+        ]
+        .into_iter()
+        .filter_map(|(k, x)| Some((format!("selector/{k}"), x?)))
+    }
+
     /// Named scalars for metrics.jsonl and TensorBoard (component prefixes as CleanRL's).
     pub fn scalars(&self) -> Vec<(String, f64)> {
         let mut out: Vec<(String, f64)> = vec![
@@ -127,18 +140,7 @@ impl UpdateStats {
                 out.push((format!("sil/{k}"), x));
             }
         }
-        if let Some(l) = self.lambda_next {
-            out.push(("selector/lambda".into(), l));
-        }
-        if let Some(x) = self.target_share {
-            out.push(("selector/target_share".into(), x));
-        }
-        if let Some(x) = self.own_reward {
-            out.push(("selector/own_reward".into(), x));
-        }
-        if let Some(m) = self.selector_mismatch {
-            out.push(("selector/mismatch".into(), m));
-        }
+        out.extend(self.selector_extras());
         out.extend(self.timings.iter().map(|(k, t)| (format!("time/update/{k}"), *t)));
         out
     }
