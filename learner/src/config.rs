@@ -502,7 +502,12 @@ mod tests {
             ("[selector]\ntarget_exploit_share = 0.0\n", "target_exploit_share"),
             ("[selector]\nstuck_share = 0.5\n", "needs selector.target_exploit_share"),
             ("[selector]\ntarget_exploit_share = 0.9\nstuck_share = 1.5\n", "stuck_share must lie"),
-            ("[selector]\ntarget_exploit_share = 0.9\nstuck_share = 0.5\npatience = 0\n", "patience be at least 1"),
+            ("[selector]\ntarget_exploit_share = 0.5\nstuck_share = 0.9\n", "below selector.target_exploit_share"),
+            ("[selector]\ntarget_exploit_share = 0.9\nstuck_share = 0.5\npatience = 0\n", "selector.patience must lie"),
+            (
+                "[selector]\ntarget_exploit_share = 0.9\nstuck_share = 0.5\npatience = 9223372036854775807\n",
+                "selector.patience must lie",
+            ),
             ("[explore]\nextrinsic_weight = -1.0\n", "extrinsic_weight"),
             ("[explore]\nextrinsic_weight = nan\n", "extrinsic_weight"),
         ] {

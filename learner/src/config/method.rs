@@ -100,6 +100,9 @@ impl Default for SelectorConfig {
     }
 }
 
+/// More iterations than any run has: the stuck test's windows would never fill.
+const MAX_PATIENCE: u64 = 100_000;
+
 impl SelectorConfig {
     pub fn validate(&self) -> Result<()> {
         if !self.lambda.is_finite() || self.lambda < 0.0 {
@@ -111,11 +114,14 @@ impl SelectorConfig {
             }
         }
         if let Some(x) = self.stuck_share {
-            if self.target_exploit_share.is_none() {
+            let Some(improving) = self.target_exploit_share else {
                 bail!("selector.stuck_share needs selector.target_exploit_share (the share while πi improves)");
+            };
+            if !(x > 0.0 && x < improving) {
+                bail!("selector.stuck_share must lie above 0 and below selector.target_exploit_share ({improving}), not {x}");
             }
-            if !(x > 0.0 && x < 1.0) || self.patience == 0 {
-                bail!("selector.stuck_share must lie strictly between 0 and 1 and selector.patience be at least 1");
+            if !(1..=MAX_PATIENCE).contains(&self.patience) {
+                bail!("selector.patience must lie in 1..={MAX_PATIENCE} iterations, not {}", self.patience);
             }
         }
         if let Some(x) = self.stop_exploit_share {
