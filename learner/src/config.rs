@@ -463,6 +463,7 @@ mod tests {
             "icm.eta = 0.25",
             "selector.policy_data=own",
             "selector.off_policy=vtrace",
+            "selector.stuck_signal=extrinsic",
             "run.method=m2",
         ]
         .map(String::from);
@@ -471,6 +472,7 @@ mod tests {
         assert_eq!(c.icm.eta, 0.25);
         assert_eq!(c.selector.policy_data, PolicyData::Own);
         assert_eq!(c.selector.off_policy, OffPolicy::Vtrace);
+        assert_eq!(c.selector.stuck_signal, StuckSignal::Extrinsic);
         assert_eq!(c.run.method, Method::M2);
         let e = Config::load_with(&path, &["ppo.learning_rat=1".into()], &[]).unwrap_err();
         assert!(format!("{e:#}").contains("learning_rat"), "{e:#}");

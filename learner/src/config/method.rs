@@ -52,6 +52,18 @@ pub enum OffPolicy {
     VtraceClipOld,
 }
 
+/// What the explore-when-stuck test reads on πi's steps (`selector.stuck_share`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum StuckSignal {
+    /// The environment's reward.
+    Env,
+    /// πi's whole extrinsic reward before scaling, w_env·r_env + w_gail·r_gail: on M3 the
+    /// discriminator's reward, which rises while πi learns to imitate, long before the sparse
+    /// env reward first does. Without GAIL the same test as `env`.
+    Extrinsic,
+}
+
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SelectorConfig {
@@ -70,6 +82,7 @@ pub struct SelectorConfig {
     pub stuck_share: Option<f64>,
     /// Iterations in each of the stuck test's two windows.
     pub patience: u64,
+    pub stuck_signal: StuckSignal,
     /// Steps a choice holds once made (0 = the rest of the episode). 1 is the paper's per-step
     /// rule; there πe acts only on states where it agrees with πi within λ, so it can never
     /// drive a route πi would not (docs/results/m2.md). Held for N steps, πe's choice runs its
@@ -91,6 +104,7 @@ impl Default for SelectorConfig {
             target_exploit_share: None,
             stuck_share: None,
             patience: 10,
+            stuck_signal: StuckSignal::Env,
             segment: 1,
             policy_data: PolicyData::All,
             off_policy: OffPolicy::Gae,

@@ -34,7 +34,7 @@ use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 use valex_protocol::Method;
 
-use crate::config::{Config, ExploreConfig, OffPolicy, PolicyData};
+use crate::config::{Config, ExploreConfig, OffPolicy, PolicyData, StuckSignal};
 use crate::method::demos::Demos;
 use crate::method::gail::{Gail, Pairs};
 use crate::method::icm::{Icm, IcmBatch, IcmStats};
@@ -89,6 +89,8 @@ pub struct Algo {
     pub(super) target_exploit_share: Option<f64>,
     /// The share that target follows when `selector.stuck_share` is set (M2, M3).
     pub(super) share_schedule: Option<ShareSchedule>,
+    /// What that schedule reads on πi's steps (`selector.stuck_signal`).
+    stuck_signal: StuckSignal,
     /// Steps a selector choice holds (`selector.segment`), shipped with the weights.
     pub(super) segment: u32,
     pub(super) explore_cfg: ExploreConfig,
@@ -241,6 +243,7 @@ impl Algo {
                 }
                 _ => None,
             },
+            stuck_signal: cfg.selector.stuck_signal,
             segment: cfg.selector.segment,
             explore_cfg: cfg.explore.clone(),
             policy_data: cfg.selector.policy_data,
@@ -307,6 +310,7 @@ impl Algo {
         };
         let actions = unit_actions(&batch.actions, &self.spaces);
         let imitation = self.train_gail(&obs, &actions, &mut stats, &mut stages)?;
+        let stuck_rewards = self.stuck_rewards(batch, imitation.as_deref());
         let extrinsic = self.extrinsic_stream(batch, imitation, &mut stats)?;
         stages.done("rewards");
 
@@ -319,7 +323,7 @@ impl Algo {
         self.obs_norm.update(&batch.obs)?;
         stages.done("obs_stats");
         if let Some(schedule) = self.share_schedule.as_mut() {
-            stats.own_reward = schedule.observe(batch);
+            stats.own_reward = schedule.observe(&batch.selected, stuck_rewards.as_deref().unwrap_or(&batch.rewards));
             self.target_exploit_share = Some(schedule.share());
             stats.target_share = self.target_exploit_share;
         }
@@ -352,6 +356,15 @@ impl Algo {
         stats.gail_raw_mean = mean(&r);
         stages.done("gail");
         Ok(Some(r))
+    }
+
+    /// The explore-when-stuck test's reward per step when it is not the env's (`None`):
+    /// w_env·r_env + w_gail·r_gail before either is scaled, since the scalers move over time.
+    fn stuck_rewards(&self, batch: &Batch, gail: Option<&[f32]>) -> Option<Vec<f32>> {
+        let (Some(_), StuckSignal::Extrinsic, Some(g)) = (&self.share_schedule, self.stuck_signal, gail) else {
+            return None;
+        };
+        Some(batch.rewards.iter().zip(g).map(|(r, g)| self.env_weight * r + self.gail_weight * g).collect())
     }
 
     /// r_x = w_env · r̃_env (+ w_gail · r̃_gail) for πi, each stream scaled by its own per-actor

@@ -11,7 +11,10 @@
 //! No fixed share serves every task (docs/results/m2.md, round 7): a dense reward that πi keeps
 //! improving on wants πe rarely, a sparse one where πi has settled on waiting wants πe often
 //! (0.5–0.75). The signal is the task's own reward on πi's steps, so a plateau at "never
-//! succeed" reads as stuck and a rising MuJoCo return as progress.
+//! succeed" reads as stuck and a rising MuJoCo return as progress. With
+//! `selector.stuck_signal = "extrinsic"` it is πi's whole extrinsic reward before scaling
+//! (w_env·r_env + w_gail·r_gail): on M3, πi earns no env reward before its first success, so
+//! on the env reward alone it reads as stuck from the start while it is learning to imitate.
 //!
 //! The test compares two adjacent windows, not the window with its best so far. Even on πi's
 //! steps alone the reward depends on the share (πe's stretches leave πi in worse states), so
@@ -30,7 +33,6 @@ use std::collections::VecDeque;
 use serde::{Deserialize, Serialize};
 
 use crate::method::selector::EXPLOIT;
-use crate::rl::batch::Batch;
 
 /// The schedule's position: what a checkpoint keeps so a resumed run picks the same shares.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -53,9 +55,10 @@ impl ShareSchedule {
         ShareSchedule { improving, stuck, patience: patience as usize, state: ShareState::default() }
     }
 
-    /// Folds one batch in; returns r̄_now (`None` while πi has not acted in the window).
-    pub fn observe(&mut self, batch: &Batch) -> Option<f64> {
-        let own = batch.selected.iter().zip(&batch.rewards).filter(|(&c, _)| c == EXPLOIT);
+    /// Folds one batch in, `rewards` being the signal per step (`selector.stuck_signal`);
+    /// returns r̄_now (`None` while πi has not acted in the window).
+    pub fn observe(&mut self, selected: &[u8], rewards: &[f32]) -> Option<f64> {
+        let own = selected.iter().zip(rewards).filter(|(&c, _)| c == EXPLOIT);
         let (sum, steps) = own.fold((0.0, 0u64), |(s, n), (_, &r)| (s + r as f64, n + 1));
         let (p, s) = (self.patience, &mut self.state);
         s.window.push_back((sum, steps));
@@ -91,6 +94,7 @@ impl ShareSchedule {
 mod tests {
     use super::*;
     use crate::method::selector::EXPLORE;
+    use crate::rl::batch::Batch;
 
     /// A batch of `n` steps, πi choosing the first `own` of them; πi's steps earn `r_own`, πe's
     /// `r_other`.
@@ -100,43 +104,49 @@ mod tests {
         Batch { rewards, selected, ..Batch::default() }
     }
 
+    impl ShareSchedule {
+        fn observe_batch(&mut self, b: &Batch) -> Option<f64> {
+            self.observe(&b.selected, &b.rewards)
+        }
+    }
+
     #[test]
     fn a_plateau_switches_to_the_stuck_share_and_progress_back() {
         let mut s = ShareSchedule::new(0.9, 0.5, 2);
         // Until 2P iterations have been seen there is no earlier window: improving, even flat.
         for _ in 0..3 {
-            s.observe(&batch(8, 6, 0.2, -5.0));
+            s.observe_batch(&batch(8, 6, 0.2, -5.0));
             assert_eq!(s.share(), 0.9);
         }
         assert!(!s.state.stuck);
         // The fourth at the same reward: the last two equal the two before, so stuck.
-        s.observe(&batch(8, 6, 0.2, -5.0));
+        s.observe_batch(&batch(8, 6, 0.2, -5.0));
         assert_eq!(s.share(), 0.5, "flat: stuck");
         // πe now acts more and earns far less: only πi's own steps count, and they earn less.
-        s.observe(&batch(8, 2, 0.1, -50.0));
+        s.observe_batch(&batch(8, 2, 0.1, -50.0));
         assert_eq!(s.share(), 0.5);
         // πi's own reward rises above the window before: back to exploiting, although it is
         // below the best the earlier windows saw (0.2).
-        s.observe(&batch(8, 4, 0.125, -50.0));
-        s.observe(&batch(8, 4, 0.125, -50.0));
-        assert_eq!(s.observe(&batch(8, 4, 0.125, -50.0)), Some(0.125));
+        s.observe_batch(&batch(8, 4, 0.125, -50.0));
+        s.observe_batch(&batch(8, 4, 0.125, -50.0));
+        assert_eq!(s.observe_batch(&batch(8, 4, 0.125, -50.0)), Some(0.125));
         assert_eq!(s.share(), 0.9, "0.125 over the last two against (0.1·2 + 0.125·4) / 6 before");
     }
 
     #[test]
     fn the_windows_pool_steps() {
         let mut s = ShareSchedule::new(0.9, 0.5, 2);
-        assert_eq!(s.observe(&batch(4, 0, 0.0, 1.0)), None, "πi did not act: no figure");
-        assert_eq!(s.observe(&batch(4, 1, 4.0, 0.0)), Some(4.0));
+        assert_eq!(s.observe_batch(&batch(4, 0, 0.0, 1.0)), None, "πi did not act: no figure");
+        assert_eq!(s.observe_batch(&batch(4, 1, 4.0, 0.0)), Some(4.0));
         // (4·1 + 1·3) / 4 pooled by step, not by iteration; the first has left the newer window.
-        assert_eq!(s.observe(&batch(4, 3, 1.0, 0.0)), Some(7.0 / 4.0));
+        assert_eq!(s.observe_batch(&batch(4, 3, 1.0, 0.0)), Some(7.0 / 4.0));
         assert_eq!(s.share(), 0.9);
         // Now (1·3 + 1·3) / 6 = 1 against the window before, (0 + 4) / 1 = 4.
-        assert_eq!(s.observe(&batch(4, 3, 1.0, 0.0)), Some(1.0));
+        assert_eq!(s.observe_batch(&batch(4, 3, 1.0, 0.0)), Some(1.0));
         assert_eq!(s.share(), 0.5);
         // A newer window where πi never acted leaves the choice as it was.
-        s.observe(&batch(4, 0, 0.0, 9.0));
-        assert_eq!(s.observe(&batch(4, 0, 0.0, 9.0)), None);
+        s.observe_batch(&batch(4, 0, 0.0, 9.0));
+        assert_eq!(s.observe_batch(&batch(4, 0, 0.0, 9.0)), None);
         assert_eq!(s.share(), 0.5);
     }
 }

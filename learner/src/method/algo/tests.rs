@@ -252,6 +252,36 @@ fn stuck_schedule_sets_the_share_lambda_aims_at_and_survives_a_checkpoint() {
 }
 
 #[test]
+fn the_stuck_test_reads_the_gail_reward_with_the_extrinsic_signal() {
+    use crate::config::StuckSignal;
+    let dir = std::env::temp_dir().join(format!("valex-stuck3-{}", std::process::id()));
+    let mut cfg = m3_config(&dir);
+    cfg.selector.target_exploit_share = Some(0.9);
+    cfg.selector.stuck_share = Some(0.5);
+    cfg.reward.gail_weight = 0.5;
+    // Before πi's first success: no env reward, every step πi's.
+    let mut b = batch(0, 3);
+    b.rewards.iter_mut().for_each(|r| *r = 0.0);
+    b.selected.iter_mut().for_each(|c| *c = EXPLOIT);
+    let own = |cfg: &Config| {
+        let s = Algo::new(cfg, spaces()).unwrap().update(&b, 0, 0.0).unwrap();
+        (s.own_reward.unwrap(), s.gail_raw_mean)
+    };
+    assert_eq!(own(&cfg).0, 0.0, "the env signal sees nothing to improve on");
+    cfg.selector.stuck_signal = StuckSignal::Extrinsic;
+    let (signal, gail) = own(&cfg);
+    assert!(gail > 0.0 && (signal - 0.5 * gail).abs() < 1e-6 * gail, "{signal} against w_gail · {gail}");
+    // Without a discriminator the extrinsic signal is the env reward.
+    let mut m2 = config();
+    m2.selector.target_exploit_share = Some(0.9);
+    m2.selector.stuck_share = Some(0.5);
+    let env = Algo::new(&m2, spaces()).unwrap().update(&batch(0, 3), 0, 0.0).unwrap().own_reward;
+    m2.selector.stuck_signal = StuckSignal::Extrinsic;
+    assert_eq!(Algo::new(&m2, spaces()).unwrap().update(&batch(0, 3), 0, 0.0).unwrap().own_reward, env);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
 fn non_episodic_targets_treat_terminations_as_time_limits() {
     let mut a = Algo::new(&config(), spaces()).unwrap();
     let b = batch(0, 3);
