@@ -15,6 +15,7 @@
 //! `selector.stuck_signal = "extrinsic"` it is πi's whole extrinsic reward before scaling
 //! (w_env·r_env + w_gail·r_gail): on M3, πi earns no env reward before its first success, so
 //! on the env reward alone it reads as stuck from the start while it is learning to imitate.
+//! The discriminator's reward drifts down as it learns, though (docs/results/m2.md, round 9).
 //!
 //! The test compares two adjacent windows, not the window with its best so far. Even on πi's
 //! steps alone the reward depends on the share (πe's stretches leave πi in worse states), so
