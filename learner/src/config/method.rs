@@ -61,8 +61,8 @@ pub enum StuckSignal {
     /// πi's whole extrinsic reward before scaling, w_env·r_env + w_gail·r_gail, so that M3's πi,
     /// which earns no env reward before its first success, is not stuck from the start. The
     /// GAIL logit's mean falls as the discriminator learns, whatever πi does, so on the one-car
-    /// roundabout this read stuck from 51k steps on (docs/results/m2.md, round 9). Without GAIL
-    /// the same test as `env`.
+    /// roundabout this read stuck on 72 % of the iterations (docs/results/m2.md, round 9).
+    /// Without GAIL the same test as `env`.
     Extrinsic,
 }
 
