@@ -4,7 +4,7 @@ ppo_continuous_action, and the raw loops: one gymnasium env in one process, and 
 envs on 2 threads — one script, one run, same machine.
 
     .venv/bin/python bench/e2e_sps.py --bench-python /work/bench-venv/bin/python [--cleanrl PATH]
-        [--envpool-layout 2x8]
+        [--envpool-layout 2x8] [--rounds 3] [--recommended NAME --recommended-set KEY=VALUE ...]
 
 SB3 (and torch) are not project dependencies: install them into a separate venv,
 `python3 -m venv /work/bench-venv && /work/bench-venv/bin/pip install stable-baselines3 "gymnasium[mujoco]"`,
@@ -155,6 +155,15 @@ def main():
         "EnvPool loop steps K envs on 2 threads",
     )
     ap.add_argument(
+        "--rounds",
+        type=int,
+        default=1,
+        metavar="N",
+        help="time the 2 actors x 1 env contenders (M1, M2, the recommended variant) N times each, "
+        "interleaved with the order rotated every round; the ratios to M1 are medians of each round's "
+        "ratio, so a machine whose speed drifts between runs moves both sides of a ratio alike (default 1)",
+    )
+    ap.add_argument(
         "--recommended",
         metavar="NAME",
         help="also time issue 16's recommended M2 variant (bench/results/m2-variants.json figures.recommended): "
@@ -174,19 +183,31 @@ def main():
         ap.error(f"--recommended-set takes KEY=VALUE, got {bad}")
     if a.steps < 2 * 2048:
         ap.error("--steps must cover at least 2 batches of 2048 (valex's SPS is timed from the first iteration's end)")
+    if a.rounds < 1:
+        ap.error("--rounds must be at least 1")
     if a.cleanrl and not a.bench_python:
         ap.error("--cleanrl needs --bench-python")
     pa, pk = a.envpool_layout
     raw = run_py(sys.executable, RAW.format(env=ENV, steps=a.raw_steps))
     raw_pool = run_py(sys.executable, RAW_ENVPOOL.format(env=ENV, steps=a.raw_steps, k=pk, threads=2))
-    v21 = valex_sps(a.steps, 2, 1)
+    # The 2x1 contenders, round by round: each round's ratios come from runs minutes apart at most.
+    contenders = {"m1": lambda: valex_sps(a.steps, 2, 1), "m2": lambda: valex_sps(a.steps, 2, 1, "m2")}
+    if a.recommended:
+        contenders["rec"] = lambda: valex_sps(a.steps, 2, 1, "m2", sets=tuple(a.recommended_set), tag=a.recommended)
+    names = list(contenders)
+    rounds = []
+    for i in range(a.rounds):
+        order = names[i % len(names) :] + names[: i % len(names)]
+        rounds.append({n: contenders[n]() for n in order})
+    v21 = statistics.median(r["m1"] for r in rounds)
+    m21 = statistics.median(r["m2"] for r in rounds)
+    rec = statistics.median(r["rec"] for r in rounds) if a.recommended else None
+    per_round = lambda n: [round(r[n] / r["m1"], 3) for r in rounds]  # noqa: E731
     v28 = valex_sps(a.steps, 2, 8)
     v11 = valex_sps(a.steps, 1, 1)
-    m21 = valex_sps(a.steps, 2, 1, "m2")
     m28 = valex_sps(a.steps, 2, 8, "m2")
     vpool = valex_sps(a.steps, pa, pk, "m1", "envpool")
     mpool = valex_sps(a.steps, pa, pk, "m2", "envpool")
-    rec = valex_sps(a.steps, 2, 1, "m2", sets=tuple(a.recommended_set), tag=a.recommended) if a.recommended else None
     sb3 = run_py(a.bench_python, SB3.format(env=ENV, steps=a.steps, threads=1)) if a.bench_python else None
     sb3_2 = run_py(a.bench_python, SB3.format(env=ENV, steps=a.steps, threads=2)) if a.bench_python else None
     clean = cleanrl_sps(a.bench_python, a.cleanrl, a.steps) if a.cleanrl else None
@@ -198,12 +219,15 @@ def main():
         "valex_sps_1x1": round(v11, 1),
         "m2_sps": round(m21, 1),
         "m2_sps_2x8": round(m28, 1),
-        "m2_over_m1": round(m21 / v21, 3),
+        "m2_over_m1": round(statistics.median(per_round("m2")), 3),
+        "m2_over_m1_per_round": per_round("m2"),
         "m2_over_m1_2x8": round(m28 / v28, 3),
         "recommended": a.recommended,
         "recommended_set": a.recommended_set or None,
         "recommended_sps": r1(rec),
-        "recommended_over_m1": ratio(rec, v21, 3),
+        "recommended_over_m1": round(statistics.median(per_round("rec")), 3) if a.recommended else None,
+        "recommended_over_m1_per_round": per_round("rec") if a.recommended else None,
+        "rounds": a.rounds,
         "valex_sps_envpool": round(vpool, 1),
         "m2_sps_envpool": round(mpool, 1),
         "m2_over_m1_envpool": round(mpool / vpool, 3),
@@ -232,7 +256,9 @@ def main():
         figures,
         "valex_sps: the presets' layout, 2 local actors x 1 env (batch 2048 = 2 x 1024 steps); _2x8: 2 actors "
         "x 8 envs x 128 steps; _1x1: one actor, one env, as CleanRL/SB3. m2_*: the same layouts with "
-        "configs/hopper-m2.toml (πi and πe, ICM, selector), m2_over_m1 their ratio to M1's. recommended_*: issue 16's "
+        "configs/hopper-m2.toml (πi and πe, ICM, selector), m2_over_m1 their ratio to M1's. The 2x1 contenders "
+        "(M1, M2, recommended) ran `rounds` times interleaved, order rotated each round: their SPS are medians over "
+        "the rounds, m2_over_m1 and recommended_over_m1 the medians of each round's ratio (*_per_round). recommended_*: issue 16's "
         "recommended M2 variant (hopper-m2.toml with recommended_set), 2 actors x 1 env, recommended_over_m1 its SPS "
         "over valex_sps (null without --recommended). sb3_sps is the faster of 1 and 2 "
         "torch threads (null without --bench-python). raw_env_sps: one process, one gymnasium env, actions "
@@ -240,7 +266,7 @@ def main():
         "the gymnasium limit on 2 cores. *_envpool: env.backend = envpool, envpool_layout actors x K, one "
         "EnvPool thread per actor. raw_envpool_sps: one EnvPool of K envs on 2 threads, actions drawn "
         "before the timed loop, EnvPool's own autoreset (its reset steps counted). cleanrl_sps null "
-        "unless --cleanrl is given. iteration_ms: per valex contender (method-backend-layout), the median ms "
+        "unless --cleanrl is given. iteration_ms: per valex contender (method-backend-layout; the 2x1 ones from their last round), the median ms "
         "an iteration spent collecting and updating, and the episodes ended per iteration (episodes). All contenders: PPO batch 2048, 10 epochs x 32 minibatches, sync.",
     )
 

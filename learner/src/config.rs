@@ -30,6 +30,9 @@ pub struct Config {
     /// Self-imitation learning for πi.
     #[serde(default)]
     pub sil: SilConfig,
+    /// Replacements for the above when the extrinsic reward turns out dense.
+    #[serde(default)]
+    pub dense_reward: DenseRewardConfig,
     /// The curiosity module of M2/M3 (πe's reward).
     #[serde(default)]
     pub icm: IcmConfig,
@@ -267,6 +270,7 @@ impl Config {
         self.selector.validate()?;
         self.explore.validate()?;
         self.sil.validate()?;
+        self.dense_reward.validate(&self.selector, &self.explore, &self.sil)?;
         let (w_env, w_gail) = (self.reward.env_weight, self.reward.gail_weight);
         if !(w_env.is_finite() && w_gail.is_finite() && w_env >= 0.0 && w_gail >= 0.0) {
             bail!("reward.env_weight and reward.gail_weight must be non-negative numbers");
@@ -499,6 +503,8 @@ mod tests {
     fn m2_variant_knobs_are_checked() {
         let with = |extra: &str| Config::parse(&format!("{MINIMAL}{extra}")).unwrap().validate();
         with("[selector]\ntarget_exploit_share = 0.5\n[explore]\nextrinsic_weight = 0.3\nepisodic = false\n").unwrap();
+        with("[sil]\nweight = 1.0\n[dense_reward]\nmin_nonzero = 0.5\nextrinsic_weight = 1.0\nepisodic = false\nsil_weight = 0.0\n")
+            .unwrap();
         for (extra, key) in [
             ("[selector]\ntarget_exploit_share = 1.0\n", "target_exploit_share"),
             ("[selector]\ntarget_exploit_share = 0.0\n", "target_exploit_share"),
@@ -512,6 +518,15 @@ mod tests {
             ),
             ("[explore]\nextrinsic_weight = -1.0\n", "extrinsic_weight"),
             ("[explore]\nextrinsic_weight = nan\n", "extrinsic_weight"),
+            ("[dense_reward]\nsil_weight = 0.0\n", "need dense_reward.min_nonzero"),
+            ("[dense_reward]\nmin_nonzero = 0.0\n", "min_nonzero must lie"),
+            ("[dense_reward]\nmin_nonzero = 0.5\nextrinsic_weight = -1.0\n", "extrinsic_weight must be"),
+            ("[dense_reward]\nmin_nonzero = 0.5\nsil_weight = nan\n", "sil.weight"),
+            ("[dense_reward]\nmin_nonzero = 0.5\ntarget_exploit_share = 1.0\n", "dense_reward.target_exploit_share"),
+            (
+                "[selector]\ntarget_exploit_share = 0.9\nstuck_share = 0.5\n[dense_reward]\nmin_nonzero = 0.5\ntarget_exploit_share = 0.8\n",
+                "choose one",
+            ),
         ] {
             let e = with(extra).unwrap_err();
             assert!(format!("{e:#}").contains(key), "{extra}: {e:#}");

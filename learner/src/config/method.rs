@@ -1,8 +1,10 @@
 //! The algorithm's hyperparameters: PPO, the reward streams, the selector, πe's objective, the
-//! ICM and the discriminator (`[ppo]`, `[reward]`, `[selector]`, `[explore]`, `[icm]`, `[gail]`).
-//! The selector's and πe's range checks are here, the others in [`super::Config::validate`].
+//! ICM and the discriminator (`[ppo]`, `[reward]`, `[selector]`, `[explore]`, `[sil]`,
+//! `[dense_reward]`, `[icm]`, `[gail]`). The range checks of the selector, πe's objective,
+//! self-imitation and the dense-reward replacements are here, the others in
+//! [`super::Config::validate`].
 
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -226,6 +228,64 @@ impl SilConfig {
         if self.enabled() && (self.capacity == 0 || self.updates == 0 || self.minibatch_size == 0) {
             bail!("sil.capacity, sil.updates and sil.minibatch_size must be at least 1 when sil.weight > 0");
         }
+        Ok(())
+    }
+}
+
+/// Settings for a dense extrinsic reward (`[dense_reward]`; off by default). On a run's first
+/// update, when at least `min_nonzero` of the batch's steps carry a non-zero extrinsic reward
+/// (w_env·r_env + w_gail·r_gail before scaling), each setting given here replaces its base value
+/// for the rest of the run. Why: on the sparse roundabouts M2 needs self-imitation and πe on
+/// curiosity alone, while M3, whose GAIL reward is dense, reached 90 % soonest with πe on the
+/// extrinsic advantage and no self-imitation (docs/results/m2.md, rounds 10–12); reading the
+/// reward lets one preset serve both without naming the task.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DenseRewardConfig {
+    /// The share of non-zero rewards from which the first batch counts as dense; absent: off.
+    pub min_nonzero: Option<f64>,
+    /// Replaces `explore.extrinsic_weight`.
+    pub extrinsic_weight: Option<f32>,
+    /// Replaces `explore.episodic`.
+    pub episodic: Option<bool>,
+    /// Replaces `sil.weight`.
+    pub sil_weight: Option<f32>,
+    /// Replaces `selector.target_exploit_share`.
+    pub target_exploit_share: Option<f64>,
+}
+
+impl DenseRewardConfig {
+    /// `explore` and `sil` with this section's replacements.
+    pub fn applied(&self, explore: &ExploreConfig, sil: &SilConfig) -> (ExploreConfig, SilConfig) {
+        let mut e = explore.clone();
+        let mut s = sil.clone();
+        e.extrinsic_weight = self.extrinsic_weight.unwrap_or(e.extrinsic_weight);
+        e.episodic = self.episodic.unwrap_or(e.episodic);
+        s.weight = self.sil_weight.unwrap_or(s.weight);
+        (e, s)
+    }
+
+    pub fn validate(&self, selector: &SelectorConfig, explore: &ExploreConfig, sil: &SilConfig) -> Result<()> {
+        let Some(m) = self.min_nonzero else {
+            if *self != DenseRewardConfig::default() {
+                bail!("the [dense_reward] settings need dense_reward.min_nonzero (the share of non-zero rewards that counts as dense)");
+            }
+            return Ok(());
+        };
+        if !(m > 0.0 && m <= 1.0) {
+            bail!("dense_reward.min_nonzero must lie in (0, 1], not {m}");
+        }
+        if let Some(x) = self.target_exploit_share {
+            if !(x > 0.0 && x < 1.0) {
+                bail!("dense_reward.target_exploit_share must lie strictly between 0 and 1, not {x}");
+            }
+            if selector.stuck_share.is_some() {
+                bail!("dense_reward.target_exploit_share and selector.stuck_share both set the share λ aims at: choose one");
+            }
+        }
+        let (e, s) = self.applied(explore, sil);
+        e.validate().context("with the [dense_reward] settings")?;
+        s.validate().context("with the [dense_reward] settings")?;
         Ok(())
     }
 }

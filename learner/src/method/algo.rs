@@ -34,7 +34,7 @@ use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 use valex_protocol::Method;
 
-use crate::config::{Config, ExploreConfig, OffPolicy, PolicyData, StuckSignal};
+use crate::config::{Config, DenseRewardConfig, ExploreConfig, OffPolicy, PolicyData, SilConfig, StuckSignal};
 use crate::method::demos::Demos;
 use crate::method::gail::{Gail, Pairs};
 use crate::method::icm::{Icm, IcmBatch, IcmStats};
@@ -80,6 +80,12 @@ pub struct Algo {
     pub(super) gail: Option<Imitation>,
     /// Self-imitation of πi's best steps: present when `sil.weight` > 0.
     pub(super) sil: Option<Sil>,
+    /// `[dense_reward]` with the base `[sil]` it may replace, and what the first update found:
+    /// `None` until then (or when the section is off), then whether the reward is dense.
+    dense: DenseRewardConfig,
+    sil_cfg: SilConfig,
+    pub(super) dense_reward: Option<bool>,
+    run_seed: u64,
     pub(super) obs_norm: ObsNormalizer,
     pub(super) extrinsic_scalers: Scalers,
     pub(super) intrinsic_scalers: Scalers,
@@ -229,6 +235,10 @@ impl Algo {
             icm,
             gail,
             sil,
+            dense: cfg.dense_reward.clone(),
+            sil_cfg: cfg.sil.clone(),
+            dense_reward: None,
+            run_seed: seed,
             extrinsic_scalers: Scalers::new(),
             intrinsic_scalers: Scalers::new(),
             gail_scalers: Scalers::new(),
@@ -311,6 +321,7 @@ impl Algo {
         let actions = unit_actions(&batch.actions, &self.spaces);
         let imitation = self.train_gail(&obs, &actions, &mut stats, &mut stages)?;
         let stuck_rewards = self.stuck_rewards(batch, imitation.as_deref());
+        self.classify_reward(batch, imitation.as_deref(), &mut stats);
         let extrinsic = self.extrinsic_stream(batch, imitation, &mut stats)?;
         stages.done("rewards");
 
@@ -356,6 +367,38 @@ impl Algo {
         stats.gail_raw_mean = mean(&r);
         stages.done("gail");
         Ok(Some(r))
+    }
+
+    /// `[dense_reward]`: on the first update, whether the extrinsic reward is dense, and if so the
+    /// section's replacements from now on (before any of them has acted: the actors' choices do
+    /// not depend on them, so the first batch is the same either way).
+    fn classify_reward(&mut self, batch: &Batch, gail: Option<&[f32]>, stats: &mut UpdateStats) {
+        let Some(min_nonzero) = self.dense.min_nonzero else { return };
+        if self.dense_reward.is_none() {
+            let nonzero = (0..batch.len())
+                .filter(|&i| self.env_weight * batch.rewards[i] + gail.map_or(0.0, |g| self.gail_weight * g[i]) != 0.0)
+                .count();
+            let dense = nonzero as f64 >= min_nonzero * batch.len() as f64;
+            if dense {
+                self.apply_dense();
+            }
+            self.dense_reward = Some(dense);
+            stats.reward_nonzero = Some(nonzero as f64 / batch.len() as f64);
+        }
+        stats.dense_reward = self.dense_reward;
+    }
+
+    /// The `[dense_reward]` replacements (also on restoring a run that found its reward dense).
+    pub(super) fn apply_dense(&mut self) {
+        let (explore, sil) = self.dense.applied(&self.explore_cfg, &self.sil_cfg);
+        if sil.weight != self.sil_cfg.weight {
+            let (d, a) = (self.spaces.obs_dim, self.spaces.act_dim);
+            self.sil = sil.enabled().then(|| Sil::new(&sil, d, a, component_seed(self.run_seed, "sil")));
+        }
+        self.explore_cfg = explore;
+        if let Some(share) = self.dense.target_exploit_share {
+            self.target_exploit_share = Some(share);
+        }
     }
 
     /// The explore-when-stuck test's reward per step when it is not the env's (`None`):

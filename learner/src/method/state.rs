@@ -65,6 +65,9 @@ pub struct AlgoState {
     /// Where the explore-when-stuck schedule stands (`selector.stuck_share`).
     #[serde(default)]
     pub share_schedule: Option<ShareState>,
+    /// What `[dense_reward]` found on the first update (absent: not decided yet, or off).
+    #[serde(default)]
+    pub dense_reward: Option<bool>,
 }
 
 /// An [`Algo`] as files: `(file name, bytes)` per component, and its non-tensor state.
@@ -104,6 +107,7 @@ impl Algo {
             gail_shuffle: self.gail.as_ref().map(|im| RngState::of(im.gail.rng())),
             lambda: self.target_exploit_share.map(|_| self.lambda),
             share_schedule: self.share_schedule.as_ref().map(|s| s.state.clone()),
+            dense_reward: self.dense_reward,
         };
         Ok(Saved { files, state })
     }
@@ -138,6 +142,11 @@ impl Algo {
         self.extrinsic_scalers = state.reward_scalers.clone();
         self.intrinsic_scalers = state.intrinsic_scalers.clone();
         self.gail_scalers = state.gail_scalers.clone();
+        // Before λ: the replacements may turn the adaptive λ on.
+        if self.dense_reward.is_none() && state.dense_reward == Some(true) {
+            self.apply_dense();
+        }
+        self.dense_reward = state.dense_reward;
         if let (Some(lambda), Some(_)) = (state.lambda, self.target_exploit_share) {
             self.lambda = lambda;
         }

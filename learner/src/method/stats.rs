@@ -52,6 +52,10 @@ pub struct UpdateStats {
     pub own_reward: Option<f64>,
     /// Self-imitation of πi (`[sil]`).
     pub sil: Option<SilStats>,
+    /// `[dense_reward]`: whether the run's reward counts as dense (every update once decided),
+    /// and the share of non-zero rewards it was decided on (the first update only).
+    pub dense_reward: Option<bool>,
+    pub reward_nonzero: Option<f64>,
     /// Seconds per stage, in order.
     pub timings: Vec<(&'static str, f64)>,
 }
@@ -79,6 +83,12 @@ impl UpdateStats {
             ("charts/reward_scaled_mean".into(), self.reward_scaled_mean),
             ("selector/exploit_share".into(), self.selector.exploit_share),
         ];
+        if let Some(dense) = self.dense_reward {
+            out.push(("charts/reward_dense".into(), dense as u8 as f64));
+        }
+        if let Some(x) = self.reward_nonzero {
+            out.push(("charts/reward_nonzero_share".into(), x));
+        }
         for (name, p) in [("exploit", Some(&self.exploit)), ("explore", self.explore.as_ref())] {
             let Some(p) = p else { continue };
             out.push((format!("{name}/kl_to_old"), p.kl_to_old));

@@ -416,3 +416,82 @@ fn held_choices_skip_the_per_step_check() {
     assert_eq!(per_step.segment(), 1, "the paper's rule by default");
     assert!(per_step.update(&batch(0, 3), 0, 0.0).unwrap().selector_mismatch.is_some());
 }
+
+/// The base of a `[dense_reward]` preset: self-imitation on, πe on curiosity alone; dense, πe
+/// on the extrinsic advantage with non-episodic returns, no self-imitation, a 0.9 share.
+fn gated() -> Config {
+    let mut c = config();
+    c.sil.weight = 1.0;
+    c.sil.minibatch_size = 8;
+    c.selector.target_exploit_share = Some(0.5);
+    c.dense_reward = DenseRewardConfig {
+        min_nonzero: Some(0.5),
+        extrinsic_weight: Some(1.0),
+        episodic: Some(false),
+        sil_weight: Some(0.0),
+        target_exploit_share: Some(0.9),
+    };
+    c.validate().unwrap();
+    c
+}
+
+/// `batch` with a reward on the termination and the truncation steps only.
+fn sparse_batch(v: u64, seed: u64) -> Batch {
+    let mut b = batch(v, seed);
+    for i in 0..b.len() {
+        if b.terminated[i] == 0 && b.truncated[i] == 0 {
+            b.rewards[i] = 0.0;
+        }
+    }
+    b
+}
+
+#[test]
+fn a_dense_first_batch_takes_the_dense_reward_settings_as_if_set_from_the_start() {
+    let run = |cfg: &Config, b: &dyn Fn(u64) -> Batch| {
+        let mut a = Algo::new(cfg, spaces()).unwrap();
+        let stats: Vec<UpdateStats> = (0..2).map(|v| a.update(&b(v), v, 0.0).unwrap()).collect();
+        (a, stats)
+    };
+    let (dense, s) = run(&gated(), &|v| batch(v, 3 + v));
+    assert_eq!((s[0].dense_reward, s[1].dense_reward), (Some(true), Some(true)));
+    assert_eq!(s[0].reward_nonzero, Some(1.0));
+    assert_eq!(s[1].reward_nonzero, None, "decided once");
+    assert!(dense.sil.is_none() && s[0].sil.is_none());
+    let mut explicit = config();
+    explicit.selector.target_exploit_share = Some(0.9);
+    explicit.explore.extrinsic_weight = 1.0;
+    explicit.explore.episodic = false;
+    let (same, _) = run(&explicit, &|v| batch(v, 3 + v));
+    assert_eq!(dense.exploit.ac, same.exploit.ac);
+    assert_eq!(dense.explore.as_ref().unwrap().ac, same.explore.as_ref().unwrap().ac);
+    assert_eq!(dense.lambda, same.lambda);
+
+    let (sparse, s) = run(&gated(), &|v| sparse_batch(v, 3 + v));
+    assert_eq!(s[0].dense_reward, Some(false));
+    assert!(sparse.sil.is_some() && s[1].sil.is_some(), "the base settings stay");
+    let mut base = gated();
+    base.dense_reward = DenseRewardConfig::default();
+    let (same, _) = run(&base, &|v| sparse_batch(v, 3 + v));
+    assert_eq!(sparse.exploit.ac, same.exploit.ac);
+    assert_eq!(sparse.explore.as_ref().unwrap().ac, same.explore.as_ref().unwrap().ac);
+    assert_eq!(sparse.lambda, same.lambda);
+}
+
+#[test]
+fn the_dense_reward_decision_survives_a_checkpoint() {
+    let cfg = gated();
+    for (b, dense) in [(batch(0, 4), true), (sparse_batch(0, 4), false)] {
+        let mut a = Algo::new(&cfg, spaces()).unwrap();
+        a.update(&b, 0, 0.0).unwrap();
+        let mut r = round_trip(&a, &cfg).unwrap();
+        assert_eq!(r.dense_reward, Some(dense));
+        assert_eq!(
+            (r.sil.is_some(), r.explore_cfg.episodic, r.target_exploit_share),
+            (!dense, !dense, a.target_exploit_share)
+        );
+        // Decided once: a later batch of the other kind changes nothing.
+        let next = if dense { sparse_batch(1, 5) } else { batch(1, 5) };
+        assert_eq!(r.update(&next, 1, 0.0).unwrap().dense_reward, Some(dense));
+    }
+}
