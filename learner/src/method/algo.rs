@@ -8,7 +8,8 @@
 //! 2. `gail` (M3): train the discriminator on the batch against as many demonstration pairs,
 //!    then r_gail from the trained model (−log(1 − D), or its logit: `gail.reward`);
 //! 3. `rewards`: r_x = w_env · r_env (+ w_gail · r_gail for M3), each stream scaled by its own
-//!    per-actor return scaler before the weighted sum;
+//!    per-actor return scaler before the weighted sum; on the first update `[dense_reward]`
+//!    decides whether that reward is dense and applies its replacements (`algo/dense.rs`);
 //! 4. `selector` (M2, M3): D and the choices the actors recorded, checked against the learner's
 //!    own D on chunks of version v;
 //! 5. `exploit` (M1) or `policies` (M2, M3): Vi, GAE, PPO on πi from r_x, then self-imitation
@@ -369,38 +370,6 @@ impl Algo {
         Ok(Some(r))
     }
 
-    /// `[dense_reward]`: on the first update, whether the extrinsic reward is dense, and if so the
-    /// section's replacements from now on (before any of them has acted: the actors' choices do
-    /// not depend on them, so the first batch is the same either way).
-    fn classify_reward(&mut self, batch: &Batch, gail: Option<&[f32]>, stats: &mut UpdateStats) {
-        let Some(min_nonzero) = self.dense.min_nonzero else { return };
-        if self.dense_reward.is_none() {
-            let nonzero = (0..batch.len())
-                .filter(|&i| self.env_weight * batch.rewards[i] + gail.map_or(0.0, |g| self.gail_weight * g[i]) != 0.0)
-                .count();
-            let dense = nonzero as f64 >= min_nonzero * batch.len() as f64;
-            if dense {
-                self.apply_dense();
-            }
-            self.dense_reward = Some(dense);
-            stats.reward_nonzero = Some(nonzero as f64 / batch.len() as f64);
-        }
-        stats.dense_reward = self.dense_reward;
-    }
-
-    /// The `[dense_reward]` replacements (also on restoring a run that found its reward dense).
-    pub(super) fn apply_dense(&mut self) {
-        let (explore, sil) = self.dense.applied(&self.explore_cfg, &self.sil_cfg);
-        if sil.weight != self.sil_cfg.weight {
-            let (d, a) = (self.spaces.obs_dim, self.spaces.act_dim);
-            self.sil = sil.enabled().then(|| Sil::new(&sil, d, a, component_seed(self.run_seed, "sil")));
-        }
-        self.explore_cfg = explore;
-        if let Some(share) = self.dense.target_exploit_share {
-            self.target_exploit_share = Some(share);
-        }
-    }
-
     /// The explore-when-stuck test's reward per step when it is not the env's (`None`):
     /// w_env·r_env + w_gail·r_gail before either is scaled, since the scalers move over time.
     fn stuck_rewards(&self, batch: &Batch, gail: Option<&[f32]>) -> Option<Vec<f32>> {
@@ -601,6 +570,7 @@ fn train_policy(
     Ok(PolicyStats { ppo: Some(ppo), kl_to_old, std_mean, samples: m, trace_mean: t.trace_mean })
 }
 
+mod dense;
 mod targets;
 use targets::{targets, Targets};
 
