@@ -24,7 +24,8 @@ The figure of a run:
 - any other task (MuJoCo): the final evaluation's mean return.
 Every run also records `exploit_std_final` (πi's σ in the last metrics row, mean over action
 dimensions) and, for M2 and M3, `exploit_share_mean`; with `selector.stuck_share`,
-`stuck_fraction` (the share of iterations the schedule aimed at the lower share).
+`stuck_fraction` (the share of iterations the schedule aimed at the lower share); with
+`[dense_reward]`, `reward_dense` and `reward_nonzero_share` (the first update's decision).
 A folder without eval.json is an unfinished run: listed, left out of the figures. The results
 file is merged seed by seed: a run in the folder replaces the same task, method and seed, and the
 seeds, methods and tasks the folder lacks are kept (each run names its `source` suite), so seeds
@@ -103,6 +104,11 @@ def one_run(run: Path, task: str) -> dict | None:
     shares = [r["selector/exploit_share"] for r in metrics if "selector/exploit_share" in r]
     if shares and any("icm/forward_loss" in r for r in metrics):
         out["exploit_share_mean"] = round(statistics.mean(shares), 3)
+    # [dense_reward]: what the first update decided, and on what share of non-zero rewards.
+    decided = next((r for r in metrics if "charts/reward_nonzero_share" in r), None)
+    if decided is not None:
+        out["reward_dense"] = bool(decided["charts/reward_dense"])
+        out["reward_nonzero_share"] = round(decided["charts/reward_nonzero_share"], 4)
     # Explore when stuck (selector.stuck_share): the share of iterations the schedule read as stuck.
     targets = [r["selector/target_share"] for r in metrics if "selector/target_share" in r]
     if targets:
