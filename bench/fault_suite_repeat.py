@@ -8,7 +8,7 @@ Records every run (passed or not, its duration and pytest's closing line) in
 bench/results/fault-suite-repeat.json after each one. Root (the multi-host tests need
 network namespaces).
 
-  python3 bench/fault_suite_repeat.py [--runs 10] [--busy 2] [--load-note "chaos.py beside"]
+  python3 bench/fault_suite_repeat.py [--runs 10] [--busy 2] [--load-note "chaos.py beside"] [--out F]
 """
 
 from __future__ import annotations
@@ -45,6 +45,7 @@ def main(argv=None) -> int:
     ap.add_argument("--load-note", default="", help="what else loads the machine, for the record")
     ap.add_argument("--keep-going", action="store_true", help="run all --runs even after a failure")
     ap.add_argument("--python", type=Path, default=ROOT / ".venv" / "bin" / "python")
+    ap.add_argument("--out", type=Path, help="write here instead of bench/results/fault-suite-repeat.json")
     a = ap.parse_args(argv)
     busy = [multiprocessing.Process(target=spin, daemon=True) for _ in range(a.busy)]
     for p in busy:
@@ -103,6 +104,7 @@ def record(a, runs: list) -> None:
         },
         notes="Each run is one pytest invocation over the suites listed; busy_processes CPU spinners ran beside it "
         "the whole time. A failing run's pytest output is kept beside this file as fault-suite-repeat-run<N>.log.",
+        path=a.out,
     )
 
 

@@ -106,13 +106,30 @@ def left(c, actor, times=1):
     return lambda: c.log("learner").read_text().count(f"actor {actor} left") >= times
 
 
+@contextlib.contextmanager
+def frozen(run_dir, actors, budget):
+    """SIGSTOPs the actors, so the sync learner can finish at most the batch whose chunks are
+    already in and a fault can be set up without the run racing past it; yields the iterations
+    done by then."""
+    for a in actors:
+        sigstop(a)
+    try:
+        at = iterations(run_dir)
+        assert at < budget - 2, f"the run was almost over before the fault ({at} of {budget} iterations)"
+        yield at
+    finally:
+        for a in actors:
+            a.send_signal(signal.SIGCONT)
+
+
 def test_a_killed_actor_is_logged_and_a_restarted_one_rejoins_with_current_weights(lab, tmp_path, learner_bin):
     c = make_cluster(lab, tmp_path, learner_bin)
     run_dir = tmp_path / "run"
     learner = train(c, run_dir, 40)
     actors = [c.start_actor(i, ENV_ID) for i in range(2)]
     wait_for("4 iterations", lambda: len(jsonl(run_dir / "metrics.jsonl")) >= 4, 60, [learner])
-    actors[1].send_signal(signal.SIGKILL)
+    with frozen(run_dir, actors, 40):
+        actors[1].send_signal(signal.SIGKILL)
     wait_for("the learner logs the loss", lambda: "actor actor-1 left" in c.log("learner").read_text(), 30, [learner])
     killed_at = len(jsonl(run_dir / "metrics.jsonl"))
     wait_for(
@@ -137,11 +154,11 @@ def test_actors_reconnect_after_their_links_are_down_for_5_s(lab, tmp_path, lear
     c = make_cluster(lab, tmp_path, learner_bin, lease_ms=2000)
     run_dir = tmp_path / "run"
     learner = train(c, run_dir, 30)
-    for i in range(2):
-        c.start_actor(i, ENV_ID)
+    actors = [c.start_actor(i, ENV_ID) for i in range(2)]
     wait_for("4 iterations", lambda: len(jsonl(run_dir / "metrics.jsonl")) >= 4, 60, [learner])
-    lab.link("actor0", False)
-    lab.link("actor1", False)
+    with frozen(run_dir, actors, 30):
+        lab.link("actor0", False)
+        lab.link("actor1", False)
     before = jsonl(run_dir / "metrics.jsonl")[-1]["policy_version"]
     time.sleep(5)
     lab.link("actor0", True)
@@ -287,10 +304,14 @@ def test_bad_messages_are_dropped_and_counted_by_reason(lab, tmp_path, learner_b
 ROLES = pytest.mark.parametrize("learner_routes", [False, True], ids=["zenohd-role", "learner-as-router"])
 
 
-FLAP_ITERATIONS = 16
+# MountainCar iterations take ~20 ms on a fast CPU, so a run of a few dozen of them ends within
+# a second or two. The faults are set up with the actors frozen (see
+# `frozen`) soon after the third iteration, and a long budget leaves most of the run to resume
+# into, whatever the machine's speed.
+FLAP_ITERATIONS = 64
 
 
-def flap_cluster(lab, tmp_path, learner_bin, learner_routes, budget=FLAP_ITERATIONS, poll=0.1):
+def flap_cluster(lab, tmp_path, learner_bin, learner_routes, budget=FLAP_ITERATIONS, poll=0.005):
     c = make_cluster(lab, tmp_path, learner_bin, lease_ms=int(LEASE_S * 1000), learner_routes=learner_routes)
     run_dir = tmp_path / "run"
     learner = train(c, run_dir, budget)
@@ -312,15 +333,10 @@ def assert_completed(c, run_dir, learner, budget=FLAP_ITERATIONS):
 @ROLES
 def test_actors_paused_past_the_lease_are_resynced_and_the_run_completes(lab, tmp_path, learner_bin, learner_routes):
     c, run_dir, learner, actors = flap_cluster(lab, tmp_path, learner_bin, learner_routes)
-    for a in actors:
-        sigstop(a)
-    try:
+    with frozen(run_dir, actors, FLAP_ITERATIONS):
         for a in c.actor_ids:  # dropped: the learner saw their tokens go
             wait_for(f"{a} dropped", left(c, a), 120, [learner])
         time.sleep(LEASE_S)  # paused for at least 2 × the lease in all
-    finally:
-        for a in actors:
-            a.send_signal(signal.SIGCONT)
     assert_completed(c, run_dir, learner)
     log = c.log("learner").read_text()
     assert all(f"actor {a} is back" in log for a in c.actor_ids), log[-3000:]
@@ -331,7 +347,8 @@ def test_one_actors_link_cut_past_the_lease_is_resynced_and_the_run_completes(
     lab, tmp_path, learner_bin, learner_routes
 ):
     c, run_dir, learner, actors = flap_cluster(lab, tmp_path, learner_bin, learner_routes)
-    lab.link("actor0", False)
+    with frozen(run_dir, actors, FLAP_ITERATIONS):  # cut while nothing moves: the run cannot end meanwhile
+        lab.link("actor0", False)
     try:
         wait_for("actor-0 dropped", left(c, "actor-0"), 120, [learner])
         time.sleep(LEASE_S)
@@ -346,12 +363,10 @@ def test_one_actors_link_cut_past_the_lease_is_resynced_and_the_run_completes(
 
 @ROLES
 def test_a_learner_paused_past_the_lease_resumes_with_the_same_actors(lab, tmp_path, learner_bin, learner_routes):
-    # MountainCar iterations take ~20 ms on a fast CPU: a 16-iteration run could end between the
-    # poll that saw 3 and the pause, leaving no iteration to resume into. So this run is longer,
-    # the pause follows the third iteration closely, and where it landed is read while the
-    # learner is stopped (every finished iteration's row is flushed).
-    budget = 4 * FLAP_ITERATIONS
-    c, run_dir, learner, actors = flap_cluster(lab, tmp_path, learner_bin, learner_routes, budget, poll=0.005)
+    # Where the pause landed is read while the learner is stopped (every finished iteration's
+    # row is flushed).
+    budget = FLAP_ITERATIONS
+    c, run_dir, learner, actors = flap_cluster(lab, tmp_path, learner_bin, learner_routes, budget)
     sigstop(learner)
     paused_at = iterations(run_dir)
     try:
