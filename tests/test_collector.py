@@ -98,12 +98,13 @@ def test_collected_chunks_replay_exactly_on_a_sync_vector_env(env_id, k, method)
         assert 0 < selected.mean() < 1, "both policies act"
 
 
+@pytest.mark.parametrize("k", [1, 3])  # K = 1 has a scalar path of its own
 @pytest.mark.parametrize("segment", [3, 0])
-def test_held_choices_run_from_episode_start_and_survive_weights_updates(segment):
+def test_held_choices_run_from_episode_start_and_survive_weights_updates(segment, k):
     """Weights.segment = N: a choice made at an episode's step 0, N, 2N... by D ≤ λ holds for N
     steps (0: the whole episode), across chunk boundaries and a new Behaviour; the log-prob is
     the held policy's; every episode end starts a fresh choice."""
-    seed, k, t = 5, 3, 23  # Hopper ends episodes at uneven times, and 23 is no multiple of 3
+    seed, t = 5, 23  # Hopper ends episodes at uneven times, and 23 is no multiple of 3
     envs, obs0 = make_vector_env("Hopper-v5", k, seed)
     spec = env_spec_summary(envs)
     w = make_weights(np.random.default_rng(1), 1, spec.obs_dim, spec.act_dim, spec.act_low, spec.act_high)

@@ -344,6 +344,15 @@ class Behaviour:
         ``kl`` is still each step's own D."""
         q = self._heads(obs_raw, z, out)
         a, sel, kl = out
+        if q.cands is not None:  # K = 1: scalar reads and writes instead of seven numpy calls
+            left = hold.left
+            if left[0] == 0:
+                hold.explore[0] = kl[0] <= self.lam
+                left[0] = self.segment if self.segment > 0 else _WHOLE_EPISODE
+            left[0] -= 1
+            sel[0] = explore = int(hold.explore[0])
+            a[...] = q.cands[explore]
+            return
         fresh = hold.left == 0
         if fresh.any():
             hold.explore[fresh] = kl[fresh] <= self.lam
