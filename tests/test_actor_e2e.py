@@ -226,7 +226,7 @@ def test_async_actor_fetches_the_weights_a_resync_names(learner):
     port, fake = learner
     rng = np.random.default_rng(4)
     fake.serve(weights(rng, 1, sync=False))
-    actor = start_actor(port, fake.run, "--env", ENV, "--num-envs", str(K), "--max-chunks", "400")
+    actor = start_actor(port, fake.run, "--env", ENV, "--num-envs", str(K), "--max-chunks", "100000")
     try:
         assert fake.next(fake.rollout, p.Rollout, 20).policy_version == 1
         fake.serve(weights(rng, 3, sync=False), publish=False)  # a publication it never got

@@ -69,24 +69,11 @@ def assert_books_balance(run_dir, actors=("actor-0", "actor-1")):
     return rows, batches
 
 
-# The lease of the clusters whose actors a test pauses while its client talks to the learner: far
+# The lease of the clusters whose actors a test freezes while its client talks to the learner: far
 # longer than any client takes, so nobody is dropped there (the flap tests below drop them).
 LONG_LEASE_MS = 600_000
 # A short lease for the flap tests: a pause or an outage of 2 × LEASE_S drops the sessions.
 LEASE_S = 2.0
-
-
-@contextlib.contextmanager
-def paused(procs):
-    """SIGSTOPs the actors, so the sync learner waits for their chunks while a test's client talks
-    to it, whatever the machine's speed (their cluster has LONG_LEASE_MS, so nobody is dropped)."""
-    for p in procs:
-        sigstop(p)
-    try:
-        yield
-    finally:
-        for p in procs:
-            p.send_signal(signal.SIGCONT)
 
 
 def versions_of(batches, actor):
@@ -106,11 +93,17 @@ def left(c, actor, times=1):
     return lambda: c.log("learner").read_text().count(f"actor {actor} left") >= times
 
 
+# MountainCar iterations take ~20 ms on a fast CPU, so a run of a few dozen of them ends within a
+# second or two: a poll that sees the third iteration may come late. So each fault is set up
+# with the actors frozen, and the run is long enough to leave most of it after the fault.
+RUN_ITERATIONS = 64
+
+
 @contextlib.contextmanager
-def frozen(run_dir, actors, budget):
+def frozen(run_dir, actors, budget=RUN_ITERATIONS):
     """SIGSTOPs the actors, so the sync learner can finish at most the batch whose chunks are
-    already in and a fault can be set up without the run racing past it; yields the iterations
-    done by then."""
+    already in, and what the block does (a fault, a client talking to the learner) lands before
+    the run's end whatever the machine's speed; yields the iterations done by then."""
     for a in actors:
         sigstop(a)
     try:
@@ -127,7 +120,7 @@ def test_a_killed_actor_is_logged_and_a_restarted_one_rejoins_with_current_weigh
     run_dir = tmp_path / "run"
     learner = train(c, run_dir, 40)
     actors = [c.start_actor(i, ENV_ID) for i in range(2)]
-    wait_for("4 iterations", lambda: len(jsonl(run_dir / "metrics.jsonl")) >= 4, 60, [learner])
+    wait_for("4 iterations", lambda: iterations(run_dir) >= 4, 60, [learner], poll=0.005)
     with frozen(run_dir, actors, 40):
         actors[1].send_signal(signal.SIGKILL)
     wait_for("the learner logs the loss", lambda: "actor actor-1 left" in c.log("learner").read_text(), 30, [learner])
@@ -155,7 +148,7 @@ def test_actors_reconnect_after_their_links_are_down_for_5_s(lab, tmp_path, lear
     run_dir = tmp_path / "run"
     learner = train(c, run_dir, 30)
     actors = [c.start_actor(i, ENV_ID) for i in range(2)]
-    wait_for("4 iterations", lambda: len(jsonl(run_dir / "metrics.jsonl")) >= 4, 60, [learner])
+    wait_for("4 iterations", lambda: iterations(run_dir) >= 4, 60, [learner], poll=0.005)
     with frozen(run_dir, actors, 30):
         lab.link("actor0", False)
         lab.link("actor1", False)
@@ -260,10 +253,10 @@ def test_the_router_refuses_an_actor_on_another_actors_key_or_the_weights_key(
         lab, tmp_path, learner_bin, extra=("actor-2", "actor-3"), learner_routes=learner_routes, lease_ms=LONG_LEASE_MS
     )
     run_dir = tmp_path / "run"
-    learner = train(c, run_dir, 20)
+    learner = train(c, run_dir, RUN_ITERATIONS)
     actors = [c.start_actor(i, ENV_ID) for i in range(2)]
-    wait_for("2 iterations", lambda: len(jsonl(run_dir / "metrics.jsonl")) >= 2, 60, [learner])
-    with paused(actors):
+    wait_for("2 iterations", lambda: iterations(run_dir) >= 2, 60, [learner], poll=0.005)
+    with frozen(run_dir, actors):
         seen = client(c, "actor2", "intrude", c.config("actor-2"), c.endpoint, c.run, "actor-2", c.config("actor-3"))
     assert seen == {"weights_reply": True, "marker": 0, "forged_stop": 0}, seen
     finish(c, learner)
@@ -273,16 +266,16 @@ def test_the_router_refuses_an_actor_on_another_actors_key_or_the_weights_key(
     assert last["ingest/invalid"] == 1 and last.get("ingest/invalid_bad_magic") == 1, last
     assert last["ingest/stale"] == 0 and last["ingest/refused"] == 0, last
     assert all(ch["seq"] < 10**9 for b in batches for ch in b["chunks"])
-    assert rows[-1]["global_step"] == BATCH * 20
+    assert rows[-1]["global_step"] == BATCH * RUN_ITERATIONS
 
 
 def test_bad_messages_are_dropped_and_counted_by_reason(lab, tmp_path, learner_bin):
     c = make_cluster(lab, tmp_path, learner_bin, extra=("actor-2",), lease_ms=LONG_LEASE_MS)
     run_dir = tmp_path / "run"
-    learner = train(c, run_dir, 20)
+    learner = train(c, run_dir, RUN_ITERATIONS)
     actors = [c.start_actor(i, ENV_ID) for i in range(2)]
-    wait_for("2 iterations", lambda: len(jsonl(run_dir / "metrics.jsonl")) >= 2, 60, [learner])
-    with paused(actors):
+    wait_for("2 iterations", lambda: iterations(run_dir) >= 2, 60, [learner], poll=0.005)
+    with frozen(run_dir, actors):
         sent = client(c, "actor2", "inject", c.config("actor-2"), c.endpoint, c.run, "actor-2")["sent"]
     finish(c, learner)
     rows, _ = assert_books_balance(run_dir)
@@ -295,7 +288,7 @@ def test_bad_messages_are_dropped_and_counted_by_reason(lab, tmp_path, learner_b
     # The chunk of another env's spaces, and a well-formed chunk from a client that never sent a
     # Hello (the books audit above checks it was not trained).
     assert last["ingest/refused"] == 2
-    assert last["global_step"] == BATCH * 20
+    assert last["global_step"] == BATCH * RUN_ITERATIONS
 
 
 # Flaps: a session dropped for longer than the lease, then back. Whatever crossed the link
@@ -304,14 +297,7 @@ def test_bad_messages_are_dropped_and_counted_by_reason(lab, tmp_path, learner_b
 ROLES = pytest.mark.parametrize("learner_routes", [False, True], ids=["zenohd-role", "learner-as-router"])
 
 
-# MountainCar iterations take ~20 ms on a fast CPU, so a run of a few dozen of them ends within
-# a second or two. The faults are set up with the actors frozen (see
-# `frozen`) soon after the third iteration, and a long budget leaves most of the run to resume
-# into, whatever the machine's speed.
-FLAP_ITERATIONS = 64
-
-
-def flap_cluster(lab, tmp_path, learner_bin, learner_routes, budget=FLAP_ITERATIONS, poll=0.005):
+def flap_cluster(lab, tmp_path, learner_bin, learner_routes, budget=RUN_ITERATIONS, poll=0.005):
     c = make_cluster(lab, tmp_path, learner_bin, lease_ms=int(LEASE_S * 1000), learner_routes=learner_routes)
     run_dir = tmp_path / "run"
     learner = train(c, run_dir, budget)
@@ -320,7 +306,7 @@ def flap_cluster(lab, tmp_path, learner_bin, learner_routes, budget=FLAP_ITERATI
     return c, run_dir, learner, actors
 
 
-def assert_completed(c, run_dir, learner, budget=FLAP_ITERATIONS):
+def assert_completed(c, run_dir, learner, budget=RUN_ITERATIONS):
     """Every step of the budget trained, the books balanced. An actor still reconnecting when the
     others have delivered is left out of that batch (partial after 5 s), so the budget may take
     an iteration or two more than the budget's iterations, never a step less."""
@@ -333,7 +319,7 @@ def assert_completed(c, run_dir, learner, budget=FLAP_ITERATIONS):
 @ROLES
 def test_actors_paused_past_the_lease_are_resynced_and_the_run_completes(lab, tmp_path, learner_bin, learner_routes):
     c, run_dir, learner, actors = flap_cluster(lab, tmp_path, learner_bin, learner_routes)
-    with frozen(run_dir, actors, FLAP_ITERATIONS):
+    with frozen(run_dir, actors, RUN_ITERATIONS):
         for a in c.actor_ids:  # dropped: the learner saw their tokens go
             wait_for(f"{a} dropped", left(c, a), 120, [learner])
         time.sleep(LEASE_S)  # paused for at least 2 × the lease in all
@@ -347,7 +333,7 @@ def test_one_actors_link_cut_past_the_lease_is_resynced_and_the_run_completes(
     lab, tmp_path, learner_bin, learner_routes
 ):
     c, run_dir, learner, actors = flap_cluster(lab, tmp_path, learner_bin, learner_routes)
-    with frozen(run_dir, actors, FLAP_ITERATIONS):  # cut while nothing moves: the run cannot end meanwhile
+    with frozen(run_dir, actors, RUN_ITERATIONS):  # cut while nothing moves: the run cannot end meanwhile
         lab.link("actor0", False)
     try:
         wait_for("actor-0 dropped", left(c, "actor-0"), 120, [learner])
@@ -365,7 +351,7 @@ def test_one_actors_link_cut_past_the_lease_is_resynced_and_the_run_completes(
 def test_a_learner_paused_past_the_lease_resumes_with_the_same_actors(lab, tmp_path, learner_bin, learner_routes):
     # Where the pause landed is read while the learner is stopped (every finished iteration's
     # row is flushed).
-    budget = FLAP_ITERATIONS
+    budget = RUN_ITERATIONS
     c, run_dir, learner, actors = flap_cluster(lab, tmp_path, learner_bin, learner_routes, budget)
     sigstop(learner)
     paused_at = iterations(run_dir)
@@ -389,8 +375,8 @@ def test_a_stalled_run_names_the_links_it_has_and_when_each_actor_was_last_seen(
     run_dir = tmp_path / "run"
     learner = train(c, run_dir, 40, "--set", "actors.stall_timeout_s=3")
     actors = [c.start_actor(i, ENV_ID) for i in range(2)]
-    wait_for("2 iterations", lambda: iterations(run_dir) >= 2, 120, [learner])
-    with paused(actors):  # connected but silent: the learner gives up after 3 s
+    wait_for("2 iterations", lambda: iterations(run_dir) >= 2, 120, [learner], poll=0.005)
+    with frozen(run_dir, actors, 40):  # connected but silent: the learner gives up after 3 s
         code = learner.wait(timeout=120)
     log = c.log("learner").read_text()
     assert code == 1 and "no message from any actor for 3 s" in log, log[-3000:]

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from valex.exported import load_policy
 
-from conftest import ROOT, free_port, run_name
+from conftest import ROOT, free_port, run_name, sigstop
 
 CONFIGS = ROOT / "tests" / "configs"
 TIMING = ("wall_s", "time/", "ingest/mb", "ingest/queue_peak_mb")  # timing-dependent
@@ -163,13 +163,20 @@ def test_training_carries_on_when_an_actor_is_killed(learner_bin, tmp_path):
         deadline = time.time() + 180
         while not (run_dir / "metrics.jsonl").exists() or len(metrics(run_dir)) < 2:
             assert p.poll() is None and time.time() < deadline
-            time.sleep(0.2)
-        pids = subprocess.run(
-            ["pgrep", "-f", "--", f"--run {name} --actor-id actor-1"], capture_output=True, text=True
-        ).stdout.split()
-        assert pids, "actor-1 not found"
-        for pid in pids:
-            os.kill(int(pid), signal.SIGKILL)
+            time.sleep(0.02)
+        # Pendulum iterations take ~10 ms on a fast CPU: the kill lands with the learner stopped,
+        # so the run cannot end before it.
+        sigstop(p)
+        try:
+            assert len(metrics(run_dir)) < 38, "the run was almost over before the kill"
+            pids = subprocess.run(
+                ["pgrep", "-f", "--", f"--run {name} --actor-id actor-1"], capture_output=True, text=True
+            ).stdout.split()
+            assert pids, "actor-1 not found"
+            for pid in pids:
+                os.kill(int(pid), signal.SIGKILL)
+        finally:
+            p.send_signal(signal.SIGCONT)
         out, err = p.communicate(timeout=300)
     finally:
         p.kill()
