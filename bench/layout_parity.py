@@ -1,9 +1,10 @@
 """Behaviour parity across a refactor: the same short sync runs, the same metrics.
 
-`record OUT` runs five short trainings (4 to 10 iterations each, seconds on 2 cores) with the current learner binary and keeps what they wrote
+`record OUT` runs six short trainings (4 to 10 iterations each, seconds on 2 cores) with the current learner binary and keeps what they wrote
 in OUT (outside the repo): M1 on Hopper-v5, M2 on MountainCarContinuous-v0, M3 on the one-car
 roundabout (on demonstrations it records first), issue 16's recommended M2 variant on Hopper
-(self-imitation, held choices, adaptive λ), and an M1 run that checkpoints, whose first
+without and with its `[dense_reward]` side (self-imitation, held choices, adaptive λ; πe on
+r_i + A_x, non-episodic), and an M1 run that checkpoints, whose first
 half is kept so that a later binary can resume the very same checkpoint. `check OUT` re-runs
 them with the binary built now (the resume from OUT's first half, written by the old binary) and
 compares metrics.jsonl, eval.json and snapshots.jsonl row by row, timing keys dropped: same seed
@@ -53,6 +54,14 @@ def runs(demos: Path) -> dict:
             "--config", "configs/hopper-m2.toml", "--total-steps", "20480", "--local-actors", "1",
             "--set", "sil.weight=1.0", "--set", "selector.segment=32", "--set", "selector.target_exploit_share=0.5",
             *short_eval,
+        ],
+        # The same with its [dense_reward] side, which Hopper takes: πe on r_i + A_x, non-episodic.
+        "m2-dense-hopper": [
+            "--config", "configs/hopper-m2.toml", "--total-steps", "20480", "--local-actors", "1",
+            "--set", "sil.weight=1.0", "--set", "selector.segment=32", "--set", "selector.target_exploit_share=0.5",
+            "--set", "dense_reward.min_nonzero=0.5", "--set", "dense_reward.extrinsic_weight=1.0",
+            "--set", "dense_reward.episodic=false", "--set", "dense_reward.sil_weight=0.0",
+            "--set", "dense_reward.target_exploit_share=0.9", *short_eval,
         ],
         "resume-first": [
             "--config", "configs/hopper-m1.toml", "--total-steps", "8192", "--local-actors", "1",
