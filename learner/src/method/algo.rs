@@ -29,7 +29,6 @@
 //! `off_policy = "vtrace"` (rl/gae.rs), and with `"vtrace_clip_old"` PPO's ratio taken against
 //! the policy before its update instead of against the one that acted.
 
-use std::sync::mpsc::Receiver;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
@@ -139,13 +138,6 @@ struct ExploreSide {
     explore: PolicyStats,
 }
 
-/// What the πi thread did: PPO on πi, self-imitation (with its time) and λ's πi half.
-struct ExploitSide {
-    pi: PolicyStats,
-    sil: Option<(SilStats, f64)>,
-    next: Option<NextStates>,
-}
-
 /// What the πe thread updates: πe, the ICM and the intrinsic reward's scalers.
 struct Explorer<'a> {
     pe: &'a mut PpoLearner,
@@ -163,7 +155,7 @@ impl Explorer<'_> {
         self,
         s: &Streams<'_>,
         batch: &Batch,
-        exploit_advantages: Receiver<Vec<f32>>,
+        exploit_advantages: &[f32],
         only: Option<u8>,
         lr: f32,
         gamma: f32,
@@ -181,8 +173,7 @@ impl Explorer<'_> {
         let mut e = targets(pe, s, &r, batch, cfg.episodic, off_policy).context("GAE of πe")?;
         if cfg.extrinsic_weight > 0.0 {
             let beta = cfg.extrinsic_weight;
-            let ax = exploit_advantages.recv().context("πi's advantages never came (its side failed)")?;
-            e.advantages.iter_mut().zip(&ax).for_each(|(a, ax)| *a += beta * ax);
+            e.advantages.iter_mut().zip(exploit_advantages).for_each(|(a, ax)| *a += beta * ax);
         }
         let explore = train_policy(pe, s.obs, &e, batch, only, lr).context("PPO update of πe")?;
         Ok(ExploreSide {
@@ -340,7 +331,7 @@ impl Algo {
             stages.done("selector");
         }
         let streams = Streams { obs: &obs, next_obs: &next_obs, unit_actions: &actions, extrinsic: &extrinsic };
-        let next = self.train_policies(batch, &streams, progress, &mut stats, &mut stages)?;
+        self.train_policies(batch, &streams, progress, &mut stats, &mut stages)?;
         self.obs_norm.update(&batch.obs)?;
         stages.done("obs_stats");
         if let Some(schedule) = self.share_schedule.as_mut() {
@@ -348,8 +339,8 @@ impl Algo {
             self.target_exploit_share = Some(schedule.share());
             stats.target_share = self.target_exploit_share;
         }
-        if let (Some(share), Some(next)) = (self.target_exploit_share, next) {
-            if let Some(lambda) = self.adapt_lambda(&next, share)? {
+        if let Some(share) = self.target_exploit_share {
+            if let Some(lambda) = self.adapt_lambda(batch, share)? {
                 self.lambda = lambda;
                 stats.lambda_next = Some(lambda as f64);
             }
@@ -414,8 +405,7 @@ impl Algo {
 
     /// PPO on πi from r_x, then self-imitation; for M2/M3, beside it on a second thread the ICM,
     /// r̃_i and PPO on πe from it (its advantage plus β times πi's extrinsic one when
-    /// `explore.extrinsic_weight` = β > 0). With adaptive λ, the πi thread then computes λ's πi
-    /// half ([`NextStates`]) while the πe thread, the longer of the two, finishes.
+    /// `explore.extrinsic_weight` = β > 0).
     fn train_policies(
         &mut self,
         batch: &Batch,
@@ -423,50 +413,33 @@ impl Algo {
         progress: f64,
         stats: &mut UpdateStats,
         stages: &mut Stages,
-    ) -> Result<Option<NextStates>> {
+    ) -> Result<()> {
         let cfg = &self.exploit.cfg;
         let lr = if cfg.anneal_lr { ((1.0 - progress) * cfg.learning_rate as f64) as f32 } else { cfg.learning_rate };
         let gamma = cfg.gamma;
         stats.learning_rate = lr;
         let own = self.policy_data == PolicyData::Own;
-        let adaptive = self.explore.is_some() && (self.target_exploit_share.is_some() || self.share_schedule.is_some());
+        let x = targets(&mut self.exploit, s, s.extrinsic, batch, true, self.off_policy).context("GAE of πi")?;
         let Algo { exploit, explore, icm, sil, obs_norm, intrinsic_scalers, explore_cfg, off_policy, .. } = self;
-        // πi's advantages go to the πe thread as soon as they exist (only β > 0 needs them), so
-        // the ICM update there starts at once rather than after πi's GAE.
-        let (to_explore, advantages) = std::sync::mpsc::sync_channel::<Vec<f32>>(1);
-        let (beta, off_policy) = (explore_cfg.extrinsic_weight > 0.0, *off_policy);
-        let exploit_side = move || -> Result<ExploitSide> {
-            let to_explore = to_explore; // dropped on any early return: the πe side then stops waiting
-            let x = targets(exploit, s, s.extrinsic, batch, true, off_policy).context("GAE of πi")?;
-            if beta {
-                let _ = to_explore.send(x.advantages.clone()); // M1 has no receiver
-            }
-            drop(to_explore);
+        let mut exploit_side = || -> Result<(PolicyStats, Option<(SilStats, f64)>)> {
             let pi = train_policy(exploit, s.obs, &x, batch, own.then_some(EXPLOIT), lr).context("PPO update of πi")?;
-            let sil = match sil.as_mut() {
-                None => None,
-                Some(sil) => {
-                    let start = Instant::now();
-                    sil.add(batch, s.extrinsic, gamma);
-                    let st = sil.train(exploit, obs_norm).context("self-imitation of πi")?;
-                    Some((st, start.elapsed().as_secs_f64()))
-                }
-            };
-            let next = adaptive.then(|| NextStates::of(&exploit.ac, obs_norm, batch)).transpose()?;
-            Ok(ExploitSide { pi, sil, next })
+            let Some(sil) = sil.as_mut() else { return Ok((pi, None)) };
+            let start = Instant::now();
+            sil.add(batch, s.extrinsic, gamma);
+            let st = sil.train(exploit, obs_norm).context("self-imitation of πi")?;
+            Ok((pi, Some((st, start.elapsed().as_secs_f64()))))
         };
-        let side = match (explore.as_mut(), icm.as_mut()) {
+        let (pi, si) = match (explore.as_mut(), icm.as_mut()) {
             (Some(pe), Some(icm)) => {
-                let explorer = Explorer { pe, icm, scalers: intrinsic_scalers, cfg: explore_cfg, off_policy };
-                let explore_side = || explorer.train(s, batch, advantages, own.then_some(EXPLORE), lr, gamma);
+                let explorer =
+                    Explorer { pe, icm, scalers: intrinsic_scalers, cfg: explore_cfg, off_policy: *off_policy };
+                let explore_side = || explorer.train(s, batch, &x.advantages, own.then_some(EXPLORE), lr, gamma);
                 // The two sides read the same batch and write disjoint state: one thread each. In
                 // sync mode the actors wait for the weights, so both cores are free.
                 let (exploit, explore) = std::thread::scope(|scope| {
                     let other = scope.spawn(explore_side);
                     (exploit_side(), other.join())
                 });
-                // πi's error first: the πe side may have failed only for want of its advantages.
-                let side = exploit?;
                 let e = explore.map_err(|_| anyhow::anyhow!("the πe update thread panicked"))??;
                 stats.icm = Some(e.icm);
                 stats.intrinsic_raw_mean = mean(&e.intrinsic_raw);
@@ -476,20 +449,35 @@ impl Algo {
                 self.last_intrinsic = Some(e.intrinsic_raw);
                 stages.done("policies");
                 stages.record("icm", e.icm_s);
-                side
+                exploit?
             }
             _ => {
-                let side = exploit_side()?;
+                let (pi, si) = exploit_side()?;
                 stages.done("exploit");
-                side
+                (pi, si)
             }
         };
-        stats.exploit = side.pi;
-        if let Some((st, secs)) = side.sil {
+        stats.exploit = pi;
+        if let Some((st, secs)) = si {
             stats.sil = Some(st);
             stages.record("sil", secs);
         }
-        Ok(side.next)
+        Ok(())
+    }
+
+    /// Adaptive λ: the (1 − share)-quantile of D over the batch's states, normalised with the
+    /// statistics the next weights ship, under the updated policies.
+    fn adapt_lambda(&self, batch: &Batch, share: f64) -> Result<Option<f32>> {
+        let Some(pe) = &self.explore else { return Ok(None) };
+        let n = batch.len();
+        let mut obs = vec![0f32; n * self.spaces.obs_dim];
+        self.obs_norm.normalize(&batch.obs, &mut obs)?;
+        let mut d = selector::divergences(&self.exploit.ac, &pe.ac, &obs, n, &mut MlpWork::default())?;
+        d.sort_by(f64::total_cmp);
+        let lambda = d[((n - 1) as f64 * (1.0 - share)).round() as usize] as f32;
+        // A non-finite λ would make every actor refuse the next weights.
+        anyhow::ensure!(lambda.is_finite(), "adaptive λ: D = KL(πi ‖ πe) is not finite on this batch");
+        Ok(Some(lambda))
     }
 
     /// Share of the steps made by version `version` (whose policies the learner still holds)
@@ -583,9 +571,7 @@ fn train_policy(
 }
 
 mod dense;
-mod lambda;
 mod targets;
-use lambda::NextStates;
 use targets::{targets, Targets};
 
 #[cfg(test)]

@@ -35,20 +35,8 @@ pub fn divergences(
     n: usize,
     work: &mut MlpWork,
 ) -> Result<Vec<f64>, MlpError> {
-    let mu_i = pi.policy_mean(obs, n, work)?.to_vec();
-    divergences_from(&mu_i, pi, pe, obs, n, work)
-}
-
-/// [`divergences`] given πi's means `mu_i` on `obs`, computed beforehand (on another thread).
-pub fn divergences_from(
-    mu_i: &[f32],
-    pi: &ActorCritic,
-    pe: &ActorCritic,
-    obs: &[f32],
-    n: usize,
-    work: &mut MlpWork,
-) -> Result<Vec<f64>, MlpError> {
     let a = pi.act_dim();
+    let mu_i = pi.policy_mean(obs, n, work)?.to_vec();
     let mu_e = pe.policy_mean(obs, n, work)?;
     Ok((0..n)
         .map(|r| dist::kl(&mu_i[r * a..(r + 1) * a], &pi.log_std, &mu_e[r * a..(r + 1) * a], &pe.log_std))
