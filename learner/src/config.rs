@@ -503,7 +503,7 @@ mod tests {
     fn m2_variant_knobs_are_checked() {
         let with = |extra: &str| Config::parse(&format!("{MINIMAL}{extra}")).unwrap().validate();
         with("[selector]\ntarget_exploit_share = 0.5\n[explore]\nextrinsic_weight = 0.3\nepisodic = false\n").unwrap();
-        with("[sil]\nweight = 1.0\n[dense_reward]\nmin_nonzero = 0.5\nextrinsic_weight = 1.0\nepisodic = false\nsil_weight = 0.0\n")
+        with("[sil]\nweight = 1.0\n[dense_reward]\nmin_nonzero = 0.5\nextrinsic_weight = 1.0\nepisodic = false\nsil_weight = 0.0\nsegment = 1\n")
             .unwrap();
         for (extra, key) in [
             ("[selector]\ntarget_exploit_share = 1.0\n", "target_exploit_share"),
@@ -519,6 +519,7 @@ mod tests {
             ("[explore]\nextrinsic_weight = -1.0\n", "extrinsic_weight"),
             ("[explore]\nextrinsic_weight = nan\n", "extrinsic_weight"),
             ("[dense_reward]\nsil_weight = 0.0\n", "need dense_reward.min_nonzero"),
+            ("[dense_reward]\nsegment = 1\n", "need dense_reward.min_nonzero"),
             ("[dense_reward]\nmin_nonzero = 0.0\n", "min_nonzero must lie"),
             ("[dense_reward]\nmin_nonzero = 0.5\nextrinsic_weight = -1.0\n", "extrinsic_weight must be"),
             ("[dense_reward]\nmin_nonzero = 0.5\nsil_weight = nan\n", "sil.weight"),

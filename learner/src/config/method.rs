@@ -252,6 +252,9 @@ pub struct DenseRewardConfig {
     pub sil_weight: Option<f32>,
     /// Replaces `selector.target_exploit_share`.
     pub target_exploit_share: Option<f64>,
+    /// Replaces `selector.segment`, from the second batch on (the first was collected with the
+    /// base segment before the reward was read).
+    pub segment: Option<u32>,
 }
 
 impl DenseRewardConfig {

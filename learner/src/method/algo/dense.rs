@@ -8,8 +8,8 @@ use crate::rl::batch::Batch;
 
 impl Algo {
     /// `[dense_reward]`: on the first update, whether the extrinsic reward is dense, and if so the
-    /// section's replacements from now on (before any of them has acted: the actors' choices do
-    /// not depend on them, so the first batch is the same either way).
+    /// section's replacements from now on (before any of them has acted: but for `segment`, the
+    /// actors' choices do not depend on them, so the first batch is the same either way).
     pub(super) fn classify_reward(&mut self, batch: &Batch, gail: Option<&[f32]>, stats: &mut UpdateStats) {
         let Some(min_nonzero) = self.dense.min_nonzero else { return };
         if self.dense_reward.is_none() {
@@ -36,6 +36,9 @@ impl Algo {
         self.explore_cfg = explore;
         if let Some(share) = self.dense.target_exploit_share {
             self.target_exploit_share = Some(share);
+        }
+        if let Some(segment) = self.dense.segment {
+            self.segment = segment;
         }
     }
 }

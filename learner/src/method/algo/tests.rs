@@ -417,19 +417,22 @@ fn held_choices_skip_the_per_step_check() {
     assert!(per_step.update(&batch(0, 3), 0, 0.0).unwrap().selector_mismatch.is_some());
 }
 
-/// The base of a `[dense_reward]` preset: self-imitation on, πe on curiosity alone; dense, πe
-/// on the extrinsic advantage with non-episodic returns, no self-imitation, a 0.9 share.
+/// The base of a `[dense_reward]` preset: self-imitation on, πe on curiosity alone, choices held
+/// 32 steps; dense, πe on the extrinsic advantage with non-episodic returns, no self-imitation, a
+/// 0.9 share, per-step choices.
 fn gated() -> Config {
     let mut c = config();
     c.sil.weight = 1.0;
     c.sil.minibatch_size = 8;
     c.selector.target_exploit_share = Some(0.5);
+    c.selector.segment = 32;
     c.dense_reward = DenseRewardConfig {
         min_nonzero: Some(0.5),
         extrinsic_weight: Some(1.0),
         episodic: Some(false),
         sil_weight: Some(0.0),
         target_exploit_share: Some(0.9),
+        segment: Some(1),
     };
     c.validate().unwrap();
     c
@@ -458,6 +461,7 @@ fn a_dense_first_batch_takes_the_dense_reward_settings_as_if_set_from_the_start(
     assert_eq!(s[0].reward_nonzero, Some(1.0));
     assert_eq!(s[1].reward_nonzero, None, "decided once");
     assert!(dense.sil.is_none() && s[0].sil.is_none());
+    assert_eq!(dense.segment(), 1);
     let mut explicit = config();
     explicit.selector.target_exploit_share = Some(0.9);
     explicit.explore.extrinsic_weight = 1.0;
@@ -470,6 +474,7 @@ fn a_dense_first_batch_takes_the_dense_reward_settings_as_if_set_from_the_start(
     let (sparse, s) = run(&gated(), &|v| sparse_batch(v, 3 + v));
     assert_eq!(s[0].dense_reward, Some(false));
     assert!(sparse.sil.is_some() && s[1].sil.is_some(), "the base settings stay");
+    assert_eq!(sparse.segment(), 32);
     let mut base = gated();
     base.dense_reward = DenseRewardConfig::default();
     let (same, _) = run(&base, &|v| sparse_batch(v, 3 + v));
@@ -487,8 +492,8 @@ fn the_dense_reward_decision_survives_a_checkpoint() {
         let mut r = round_trip(&a, &cfg).unwrap();
         assert_eq!(r.dense_reward, Some(dense));
         assert_eq!(
-            (r.sil.is_some(), r.explore_cfg.episodic, r.target_exploit_share),
-            (!dense, !dense, a.target_exploit_share)
+            (r.sil.is_some(), r.explore_cfg.episodic, r.target_exploit_share, r.segment()),
+            (!dense, !dense, a.target_exploit_share, if dense { 1 } else { 32 })
         );
         // Decided once: a later batch of the other kind changes nothing.
         let next = if dense { sparse_batch(1, 5) } else { batch(1, 5) };
