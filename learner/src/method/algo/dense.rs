@@ -8,8 +8,8 @@ use crate::rl::batch::Batch;
 
 impl Algo {
     /// `[dense_reward]`: on the first update, whether the extrinsic reward is dense, and if so the
-    /// section's replacements from now on (before any of them has acted: but for `segment`, the
-    /// actors' choices do not depend on them, so the first batch is the same either way).
+    /// section's replacements from now on (before any of them has acted: the first batch's
+    /// choices depend on none of them, `segment` reaching the actors with the next weights).
     pub(super) fn classify_reward(&mut self, batch: &Batch, gail: Option<&[f32]>, stats: &mut UpdateStats) {
         let Some(min_nonzero) = self.dense.min_nonzero else { return };
         if self.dense_reward.is_none() {
