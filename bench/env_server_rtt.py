@@ -15,6 +15,9 @@ the observation the step before returned. Steps take the fast path (a publicatio
 fast path). ``server_k{1,16}_handling_{p50,p99}_us`` is what the server measures inside its
 zenoh callback, from the request's payload to its reply sent, and ``server_k*_overhead_*_us`` that
 time beyond the envs' own step calls: ``server_overhead_k1_us`` is MountainCar's p50.
+``k16_interleaved``: the K = 16 targets' ratios (``server_k16_handling_over_local``,
+``python_k16_over_local``) from one more server, whose Python round trips alternate with local
+16-env steps in blocks of 50, since the VM's speed drifts between measurements minutes apart.
 ``zenoh_floor_p50_us`` is a query answered at once by a bare Python queryable,
 ``zenoh_pubsub_fifo_floor_p50_us`` a publication answered at once by a bare Python subscriber,
 the answer taken by a blocking FifoChannel receive as EnvClient takes it
@@ -137,6 +140,45 @@ def python_rtt(endpoint: str, name: str, k: int, steps: int, config, fast: bool 
             obs, _ = client.reset(mask=done)
     client.close()
     return times
+
+
+def interleaved_k16(endpoint: str, name: str, env_id: str, steps: int, config, block: int = 50) -> dict:
+    """Served and local K = 16 steps in alternating blocks of ``block`` steps, the same policy on
+    both sides, resets outside the timed calls: the VM's speed drifts by half over minutes (Zen 4,
+    2026-12-24: the same local loop took 2.4 ms in one 300-step window and 4.1 ms in another), so
+    a ratio of two figures measured minutes apart says more about the drift than the server."""
+    k = 16
+    client = EnvClient(name, [endpoint], RUN, num_envs=k, zenoh_config=config)
+    envs = [gym.make(env_id) for _ in range(k)]
+    act_size = int(np.prod(envs[0].action_space.shape))
+    dtype = envs[0].action_space.dtype
+    served_obs, _ = client.reset(seed=0)
+    local_obs = np.stack([env.reset(seed=i)[0] for i, env in enumerate(envs)]).astype(np.float64)
+    served, local = [], []
+    for n in range(steps + WARMUP):
+        t = time.perf_counter()
+        served_obs, _, term, trunc, _ = client.step(policy(served_obs, act_size))
+        if n >= WARMUP:
+            served.append((time.perf_counter() - t) * 1e6)
+        done = term | trunc
+        if done.any():
+            served_obs, _ = client.reset(mask=done)
+        if (n + 1) % block == 0:  # then as many local steps
+            for _ in range(block):
+                actions = policy(local_obs, act_size).astype(dtype)
+                ended = np.zeros(k, bool)
+                t = time.perf_counter()
+                for i, env in enumerate(envs):
+                    local_obs[i], _, term_i, trunc_i, _ = env.step(actions[i])
+                    ended[i] = term_i or trunc_i
+                if n >= WARMUP:
+                    local.append((time.perf_counter() - t) * 1e6)
+                for i in np.flatnonzero(ended):
+                    local_obs[i] = envs[i].reset()[0]
+    client.close()
+    for env in envs:
+        env.close()
+    return {"python_k16_p50_us": pct(served, 50), "local_k16_step_us": pct(local, 50), "steps": steps}
 
 
 def rust_rtt(endpoint: str, name: str, k: int, steps: int, config) -> list:
@@ -317,11 +359,17 @@ def main() -> None:
                 )
                 for name, value in zip(("handling_p50", "handling_p99", "overhead_p50", "overhead_p99"), handling):
                     row[f"{prefix}server_k{k}_{name}_us"] = value
-    for row in per_env.values():  # the K = 16 targets, as ratios to stepping 16 local envs
+    for env_id, row in per_env.items():  # the K = 16 targets, as ratios to stepping 16 local envs
         local = row["local_k16_step_us"]
-        row["server_k16_handling_over_local"] = round(row["server_k16_handling_p50_us"] / local, 3)
-        for client in ("python", "rust"):
-            row[f"{client}_k16_over_local"] = round(row[f"{client}_k16_p50_us"] / local, 3)
+        row["rust_k16_over_local"] = round(row["rust_k16_p50_us"] / local, 3)
+        # The two targets' ratios from one server's requests interleaved with the local steps.
+        found = {}
+        handling = serve(env_id, 16, None, lambda e: found.update(interleaved_k16(e, "bench", env_id, args.steps, None)))
+        found["server_k16_handling_p50_us"] = handling[0]
+        row["k16_interleaved"] = found
+        row["server_k16_handling_over_local"] = round(handling[0] / found["local_k16_step_us"], 3)
+        row["python_k16_over_local"] = round(found["python_k16_p50_us"] / found["local_k16_step_us"], 3)
+        print(env_id, "interleaved", found, flush=True)
     head = per_env[ENVS[0]]
     codec = codec_us(ENVS[0], 1)
     breakdown = {
@@ -357,7 +405,10 @@ def main() -> None:
         notes="Server and client on one host over loopback TCP, neither pinned; steps on the fast path "
         "(a publication each way). Targets (issue 19): MountainCar K = 1 p50 <= 250 us from Python, <= 150 us "
         "from Rust, p99 <= 2 x p50, server_overhead_k1_us <= 30; Hopper K = 16 server handling <= 1.15 x and "
-        "round trip <= 1.3 x local_k16_step_us.",
+        "round trip <= 1.3 x the local 16-env step: server_k16_handling_over_local and python_k16_over_local come "
+        "from k16_interleaved, a separate server whose K = 16 round trips alternate with local 16-env steps in "
+        "blocks of 50 (the VM's speed drifts over minutes); rust_k16_over_local is over the sequential "
+        "local_k16_step_us.",
         path=args.out,
     )
 
