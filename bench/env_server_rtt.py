@@ -17,7 +17,8 @@ zenoh callback, from the request's payload to its reply sent, and ``server_k*_ov
 time beyond the envs' own step calls: ``server_overhead_k1_us`` is MountainCar's p50.
 ``k16_interleaved``: the K = 16 targets' ratios (``server_k16_handling_over_local``,
 ``python_k16_over_local``) from one more server, whose Python round trips alternate with local
-16-env steps in blocks of 50, since the VM's speed drifts between measurements minutes apart.
+16-env steps in blocks of 50, since the VM's speed drifts between measurements minutes apart;
+``k16_threads2_interleaved`` and ``threads2_*_over_local``: the same with ``serve-env --threads 2``.
 ``zenoh_floor_p50_us`` is a query answered at once by a bare Python queryable,
 ``zenoh_pubsub_fifo_floor_p50_us`` a publication answered at once by a bare Python subscriber,
 the answer taken by a blocking FifoChannel receive as EnvClient takes it
@@ -278,7 +279,7 @@ HANDLING = re.compile(
 )
 
 
-def serve(env_id: str, k: int, config, work) -> tuple:
+def serve(env_id: str, k: int, config, work, extra: tuple = ()) -> tuple:
     """Runs ``work(endpoint)`` against `valex serve-env --num-envs K`; returns the server's own
     p50 / p99 handling time per request and p50 / p99 beyond the envs' step calls, as it logs
     them when stopped."""
@@ -298,6 +299,7 @@ def serve(env_id: str, k: int, config, work) -> tuple:
             "--listen",
             endpoint,
             *(["--zenoh-config", config] if config else []),
+            *extra,
         ],
         stderr=subprocess.PIPE,
         text=True,
@@ -364,12 +366,28 @@ def main() -> None:
         row["rust_k16_over_local"] = round(row["rust_k16_p50_us"] / local, 3)
         # The two targets' ratios from one server's requests interleaved with the local steps.
         found = {}
-        handling = serve(env_id, 16, None, lambda e: found.update(interleaved_k16(e, "bench", env_id, args.steps, None)))
+        handling = serve(
+            env_id, 16, None, lambda e: found.update(interleaved_k16(e, "bench", env_id, args.steps, None))
+        )
         found["server_k16_handling_p50_us"] = handling[0]
         row["k16_interleaved"] = found
         row["server_k16_handling_over_local"] = round(handling[0] / found["local_k16_step_us"], 3)
         row["python_k16_over_local"] = round(found["python_k16_p50_us"] / found["local_k16_step_us"], 3)
         print(env_id, "interleaved", found, flush=True)
+        # The same against a server stepping the envs on 2 threads (serve-env --threads 2).
+        threaded = {}
+        handling = serve(
+            env_id,
+            16,
+            None,
+            lambda e: threaded.update(interleaved_k16(e, "bench", env_id, args.steps, None)),
+            ("--threads", "2"),
+        )
+        threaded["server_k16_handling_p50_us"] = handling[0]
+        row["k16_threads2_interleaved"] = threaded
+        row["threads2_server_k16_handling_over_local"] = round(handling[0] / threaded["local_k16_step_us"], 3)
+        row["threads2_python_k16_over_local"] = round(threaded["python_k16_p50_us"] / threaded["local_k16_step_us"], 3)
+        print(env_id, "threads 2, interleaved", threaded, flush=True)
     head = per_env[ENVS[0]]
     codec = codec_us(ENVS[0], 1)
     breakdown = {
@@ -407,7 +425,7 @@ def main() -> None:
         "from Rust, p99 <= 2 x p50, server_overhead_k1_us <= 30; Hopper K = 16 server handling <= 1.15 x and "
         "round trip <= 1.3 x the local 16-env step: server_k16_handling_over_local and python_k16_over_local come "
         "from k16_interleaved, a separate server whose K = 16 round trips alternate with local 16-env steps in "
-        "blocks of 50 (the VM's speed drifts over minutes); rust_k16_over_local is over the sequential "
+        "blocks of 50 (the VM's speed drifts over minutes), threads2_*: the same server with --threads 2; rust_k16_over_local is over the sequential "
         "local_k16_step_us.",
         path=args.out,
     )

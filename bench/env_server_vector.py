@@ -16,7 +16,9 @@ its update) on ``valex.envserver.sb3.RemoteVecEnv`` and on a local ``DummyVecEnv
 sides alternate, ``--rounds`` times each, and the medians are compared. ``*_workers_*``: the same
 against a second server that steps the session's envs in ``--workers`` worker processes
 (``serve-env --workers``), beside the local ``SyncVectorEnv`` and a local ``AsyncVectorEnv`` (one
-process per env: gymnasium's own parallel vector env). Writes bench/results/env-server-vector.json.
+process per env: gymnasium's own parallel vector env). ``*_threads_*``: the same against a third
+server that steps the session's envs on ``--threads`` threads of its process (``serve-env
+--threads``; MuJoCo releases the GIL in its step). Writes bench/results/env-server-vector.json.
 """
 
 from __future__ import annotations
@@ -40,10 +42,10 @@ ENV = "Hopper-v5"
 RUN = "bench"
 
 
-def start_server(k: int, workers: int = 0) -> tuple[subprocess.Popen, str]:
+def start_server(k: int, workers: int = 0, threads: int = 1) -> tuple[subprocess.Popen, str]:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     cmd = [sys.executable, "-m", "valex.envserver", "--env", ENV, "--name", "vec", "--run", RUN]
-    cmd += ["--num-envs", str(k), "--workers", str(workers), "--listen", endpoint]
+    cmd += ["--num-envs", str(k), "--workers", str(workers), "--threads", str(threads), "--listen", endpoint]
     server = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
     while "serving" not in (line := server.stderr.readline()):
         if not line:
@@ -98,6 +100,7 @@ def main() -> None:
     ap.add_argument("--n-steps", type=int, default=256, help="PPO n_steps: vector steps per rollout")
     ap.add_argument("--rounds", type=int, default=5, help="measurements per side, alternating")
     ap.add_argument("--workers", type=int, default=2, help="worker processes of the second server (default 2)")
+    ap.add_argument("--threads", type=int, default=2, help="threads of the third server (default 2)")
     ap.add_argument("--out", type=Path, help="write here instead of bench/results/ (a trial run)")
     args = ap.parse_args()
     from stable_baselines3.common.vec_env import DummyVecEnv
@@ -105,30 +108,34 @@ def main() -> None:
     from valex.envserver.sb3 import RemoteVecEnv
 
     load_at_start = os.getloadavg()[0]
-    k, w = args.envs, args.workers
+    k, w, t = args.envs, args.workers, args.threads
     make = [lambda: gym.make(ENV) for _ in range(k)]
     local_async = gym.vector.AsyncVectorEnv(make)  # forks: before this process runs zenoh's threads
     server, endpoint = start_server(k)
     pooled, pooled_endpoint = start_server(k, w)
+    threaded, threaded_endpoint = start_server(k, threads=t)
     try:
         remote = RemoteVectorEnv(k, name="vec", connect=endpoint, run=RUN)
         remote_w = RemoteVectorEnv(k, name="vec", connect=pooled_endpoint, run=RUN)
+        remote_t = RemoteVectorEnv(k, name="vec", connect=threaded_endpoint, run=RUN)
         local = gym.vector.SyncVectorEnv(make)
-        gym_remote, gym_local, gym_remote_w, gym_async = [], [], [], []
+        gym_remote, gym_local, gym_remote_w, gym_async, gym_remote_t = [], [], [], [], []
         for _ in range(args.rounds):
             gym_remote.append(vector_sps(remote, args.steps))
             gym_local.append(vector_sps(local, args.steps))
             gym_remote_w.append(vector_sps(remote_w, args.steps))
             gym_async.append(vector_sps(local_async, args.steps))
-        for venv in (remote, remote_w, local, local_async):
+            gym_remote_t.append(vector_sps(remote_t, args.steps))
+        for venv in (remote, remote_w, remote_t, local, local_async):
             venv.close()
-        sb3_remote, sb3_local, sb3_remote_w = [], [], []
+        sb3_remote, sb3_local, sb3_remote_w, sb3_remote_t = [], [], [], []
         for _ in range(args.rounds):  # one rollout a model: the sides alternate
             sb3_remote += rollout_seconds(RemoteVecEnv("vec", k, endpoint, RUN), args.n_steps, 1)
             sb3_local += rollout_seconds(DummyVecEnv(make), args.n_steps, 1)
             sb3_remote_w += rollout_seconds(RemoteVecEnv("vec", k, pooled_endpoint, RUN), args.n_steps, 1)
+            sb3_remote_t += rollout_seconds(RemoteVecEnv("vec", k, threaded_endpoint, RUN), args.n_steps, 1)
     finally:
-        for proc in (server, pooled):
+        for proc in (server, pooled, threaded):
             proc.terminate()
             proc.communicate(timeout=30)
     med = lambda xs: round(float(np.median(xs)), 4)  # noqa: E731
@@ -148,6 +155,11 @@ def main() -> None:
         "gym_vector_workers_remote_over_async": round(med(gym_remote_w) / med(gym_async), 3),
         "sb3_rollout_workers_remote_s": med(sb3_remote_w),
         "sb3_workers_remote_over_local": round(med(sb3_local) / med(sb3_remote_w), 3),
+        "threads": t,
+        "gym_vector_threads_remote_sps": med(gym_remote_t),
+        "gym_vector_threads_remote_over_local": round(med(gym_remote_t) / med(gym_local), 3),
+        "sb3_rollout_threads_remote_s": med(sb3_remote_t),
+        "sb3_threads_remote_over_local": round(med(sb3_local) / med(sb3_remote_t), 3),
         "sb3_n_steps": args.n_steps,
         "gym_steps": args.steps,
         "rounds": args.rounds,
@@ -159,7 +171,8 @@ def main() -> None:
         notes=f"One server process serving {k} {ENV} envs to one session over loopback TCP; the local side "
         "steps the same envs in this process (SyncVectorEnv, DummyVecEnv). *_workers_*: a second server stepping "
         f"the session's envs in {w} worker processes (serve-env --workers {w}), against the same local envs and "
-        f"against a local AsyncVectorEnv ({k} processes). Targets (issue 19): gym_vector_remote_over_local and "
+        f"against a local AsyncVectorEnv ({k} processes). *_threads_*: a third server stepping the session's envs on "
+        f"{t} threads of its process (serve-env --threads {t}), against the same local envs. Targets (issue 19): gym_vector_remote_over_local and "
         "sb3_remote_over_local >= 0.8, or against AsyncVectorEnv where the server uses workers.",
         path=args.out,
     )

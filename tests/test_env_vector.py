@@ -1,6 +1,6 @@
 """Vector envs over one served session: ``valex.RemoteVectorEnv`` (``gymnasium.make_vec``)
-against a local ``SyncVectorEnv`` in each autoreset mode (the server stepping in its process and in
-worker processes), and the Stable-Baselines3 adapter
+against a local ``SyncVectorEnv`` in each autoreset mode (the server stepping in its serving
+thread, on threads and in worker processes), and the Stable-Baselines3 adapter
 against a local ``DummyVecEnv`` (skipped where SB3 is not installed)."""
 
 import gymnasium as gym
@@ -13,12 +13,19 @@ import valex
 from served_env import Server
 
 
-@pytest.fixture(scope="module", params=[0, 2], ids=["in-process", "2-workers"])
+@pytest.fixture(
+    scope="module",
+    params=[(), ("--threads", "2"), ("--workers", "2")],
+    ids=["in-process", "2-threads", "2-workers"],
+)
 def cart(request):
-    """Both ways a server steps a session's envs: in its own process, and in worker processes."""
-    s = Server("CartPole-v1", "cart", "--num-envs", "4", "--workers", str(request.param))
+    """Every way a server steps a session's envs: on its serving thread, on threads of its
+    process, and in worker processes."""
+    s = Server("CartPole-v1", "cart", "--num-envs", "4", *request.param)
     yield s
-    assert ("worker processes" in s.stop()) == bool(request.param), "sessions opened the way asked"
+    log = s.stop()
+    for flag, words in (("--threads", "on 2 threads"), ("--workers", "worker processes")):
+        assert (words in log) == (flag in request.param), "sessions opened the way asked"
 
 
 @pytest.fixture(scope="module")

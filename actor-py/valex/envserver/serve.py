@@ -81,6 +81,15 @@ def add_parser(sub) -> None:
         "server's process); worth it only when an env step costs well more than a round trip between processes "
         "(0.2-0.5 ms on a 2-core VM) and the host has cores to spare. Opening a session then takes a second or so",
     )
+    sp.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        metavar="T",
+        help="step each session's envs on T threads of the server's process, a share each (default 1: the "
+        "serving thread). Pays for envs whose step releases the GIL, as MuJoCo's does (Hopper: 1.9x the steps "
+        "on 2 cores); envs written in Python gain nothing. Not with --workers",
+    )
     sp.add_argument("--env-kwargs", default="{}", metavar="JSON", help="keyword arguments for gymnasium.make, as JSON")
     sp.set_defaults(func=run)
 
@@ -213,6 +222,7 @@ def run(args) -> int:
         args.max_request_bytes,
         env_kwargs,
         args.workers,
+        args.threads,
     )
     if args.connect:
         session = open_session(args.connect, mode="client", config_file=args.zenoh_config)

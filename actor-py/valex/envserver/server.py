@@ -3,8 +3,9 @@
 :class:`EnvServer` turns request bytes into reply bytes and never touches the network: the zenoh
 side (:mod:`valex.envserver.serve`) calls :meth:`EnvServer.handle` for every query and fast-path
 publication, under one lock, so envs are stepped by one thread at a time. Each session owns its
-K env instances (an :class:`~valex.envserver.batch.EnvBatch`, or with ``workers`` a
-:class:`~valex.envserver.workers.WorkerBatch` stepping them in worker processes); a
+K env instances (an :class:`~valex.envserver.batch.EnvBatch`; with ``threads`` a
+:class:`~valex.envserver.threads.ThreadBatch` stepping shares of them on threads, with ``workers``
+a :class:`~valex.envserver.workers.WorkerBatch` in worker processes); a
 session idle for ``session_timeout`` seconds is closed, so a client that vanished does not keep
 its envs forever.
 """
@@ -29,6 +30,7 @@ from .. import register_envs
 from ..protocol.codec import act_fields, encode_acted
 from . import spaces
 from .batch import EnvBatch, EnvFailure
+from .threads import ThreadBatch
 from .workers import WorkerBatch
 
 log = logging.getLogger("valex.serve-env")
@@ -65,6 +67,7 @@ class EnvServer:
         max_request_bytes: int = 16 << 20,
         env_kwargs: Optional[dict] = None,
         workers: int = 0,
+        threads: int = 1,
     ):
         if num_envs < 1 or max_sessions < 1 or session_timeout <= 0 or max_request_bytes < p.HEADER_LEN:
             raise ValueError(
@@ -74,7 +77,12 @@ class EnvServer:
             )
         if workers < 0:
             raise ValueError(f"--workers {workers}: 0 (step in the server's process) or more worker processes")
-        self.env_id, self.name, self.num_envs, self.workers = env_id, name, num_envs, workers
+        if threads < 1 or (threads > 1 and workers):
+            raise ValueError(
+                f"--threads {threads}: 1 (the serving thread) or more threads of the server's process, "
+                f"and not with --workers ({workers})"
+            )
+        self.env_id, self.name, self.num_envs, self.workers, self.threads = env_id, name, num_envs, workers, threads
         self.max_sessions, self.session_timeout, self.max_request_bytes = (
             max_sessions,
             session_timeout,
@@ -248,7 +256,11 @@ class EnvServer:
             req.client or "?",
             k,
             self.env_id,
-            f" on {min(self.workers, k)} worker processes" if self.workers else "",
+            f" on {min(self.workers, k)} worker processes"
+            if self.workers
+            else f" on {min(self.threads, k)} threads"
+            if self.threads > 1
+            else "",
             len(self.sessions),
         )
         return p.EnvSpec(sid, self.env_id, k, self.wire_obs, self.wire_act, self.max_episode_steps, self.server)
@@ -271,6 +283,8 @@ class EnvServer:
             for env in envs:
                 env.close()
             raise RequestError(p.EnvErrorCode.ENV_FAILURE, f"making {self.env_id}: {e}") from None
+        if self.threads > 1:
+            return ThreadBatch(envs, self.observation_space, self.action_space, self.threads)
         return EnvBatch(envs, self.observation_space, self.action_space)
 
     def _reset(self, s: Session, req: p.EnvReset) -> p.EnvResetReply:
