@@ -505,6 +505,7 @@ mod tests {
         with("[selector]\ntarget_exploit_share = 0.5\n[explore]\nextrinsic_weight = 0.3\nepisodic = false\n").unwrap();
         with("[sil]\nweight = 1.0\n[dense_reward]\nmin_nonzero = 0.5\nextrinsic_weight = 1.0\nepisodic = false\nsil_weight = 0.0\nsegment = 1\n")
             .unwrap();
+        with("[explore]\nupdate_epochs = 4\n[dense_reward]\nmin_nonzero = 0.5\nexplore_update_epochs = 2\n").unwrap();
         for (extra, key) in [
             ("[selector]\ntarget_exploit_share = 1.0\n", "target_exploit_share"),
             ("[selector]\ntarget_exploit_share = 0.0\n", "target_exploit_share"),
@@ -518,6 +519,9 @@ mod tests {
             ),
             ("[explore]\nextrinsic_weight = -1.0\n", "extrinsic_weight"),
             ("[explore]\nextrinsic_weight = nan\n", "extrinsic_weight"),
+            ("[explore]\nupdate_epochs = 0\n", "explore.update_epochs must be at least 1"),
+            ("[dense_reward]\nexplore_update_epochs = 2\n", "need dense_reward.min_nonzero"),
+            ("[dense_reward]\nmin_nonzero = 0.5\nexplore_update_epochs = 0\n", "explore.update_epochs must be at least 1"),
             ("[dense_reward]\nsil_weight = 0.0\n", "need dense_reward.min_nonzero"),
             ("[dense_reward]\nsegment = 1\n", "need dense_reward.min_nonzero"),
             ("[dense_reward]\nmin_nonzero = 0.0\n", "min_nonzero must lie"),

@@ -162,11 +162,15 @@ pub struct ExploreConfig {
     /// V_e(s') as a time limit does), so curiosity is not cut short by reaching the goal or by a
     /// crash (RND's non-episodic intrinsic return). true: the paper's episodic returns.
     pub episodic: bool,
+    /// πe's PPO epochs per update; absent: `ppo.update_epochs`, as πi's. The ICM trains first and
+    /// πe's PPO after it on one thread, beside πi's PPO on the other, so πe's epochs set how long
+    /// an M2 update takes on two cores.
+    pub update_epochs: Option<usize>,
 }
 
 impl Default for ExploreConfig {
     fn default() -> Self {
-        ExploreConfig { extrinsic_weight: 0.0, episodic: true }
+        ExploreConfig { extrinsic_weight: 0.0, episodic: true, update_epochs: None }
     }
 }
 
@@ -175,6 +179,9 @@ impl ExploreConfig {
         let b = self.extrinsic_weight;
         if !(b.is_finite() && b >= 0.0) {
             bail!("explore.extrinsic_weight must be a non-negative number, not {b}");
+        }
+        if self.update_epochs == Some(0) {
+            bail!("explore.update_epochs must be at least 1 (or absent: ppo.update_epochs)");
         }
         Ok(())
     }
@@ -255,6 +262,8 @@ pub struct DenseRewardConfig {
     /// Replaces `selector.segment`, from the second batch on (the first was collected with the
     /// base segment before the reward was read).
     pub segment: Option<u32>,
+    /// Replaces `explore.update_epochs`.
+    pub explore_update_epochs: Option<usize>,
 }
 
 impl DenseRewardConfig {
@@ -264,6 +273,7 @@ impl DenseRewardConfig {
         let mut s = sil.clone();
         e.extrinsic_weight = self.extrinsic_weight.unwrap_or(e.extrinsic_weight);
         e.episodic = self.episodic.unwrap_or(e.episodic);
+        e.update_epochs = self.explore_update_epochs.or(e.update_epochs);
         s.weight = self.sil_weight.unwrap_or(s.weight);
         (e, s)
     }

@@ -35,7 +35,9 @@ use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 use valex_protocol::Method;
 
-use crate::config::{Config, DenseRewardConfig, ExploreConfig, OffPolicy, PolicyData, SilConfig, StuckSignal};
+use crate::config::{
+    Config, DenseRewardConfig, ExploreConfig, OffPolicy, PolicyData, PpoConfig, SilConfig, StuckSignal,
+};
 use crate::method::demos::Demos;
 use crate::method::gail::{Gail, Pairs};
 use crate::method::icm::{Icm, IcmBatch, IcmStats};
@@ -211,7 +213,9 @@ impl Algo {
         let (explore, icm) = if cfg.run.method == Method::M1 {
             (None, None)
         } else {
-            let pe = PpoLearner::new(d, a, cfg.ppo.clone(), component_seed(seed, "explore")).context("building πe")?;
+            let epochs = cfg.explore.update_epochs.unwrap_or(cfg.ppo.update_epochs);
+            let pe_cfg = PpoConfig { update_epochs: epochs, ..cfg.ppo.clone() };
+            let pe = PpoLearner::new(d, a, pe_cfg, component_seed(seed, "explore")).context("building πe")?;
             let icm = Icm::new(d, a, cfg.icm.clone(), component_seed(seed, "icm")).context("building the ICM")?;
             (Some(pe), Some(icm))
         };

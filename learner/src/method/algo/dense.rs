@@ -33,6 +33,9 @@ impl Algo {
             let (d, a) = (self.spaces.obs_dim, self.spaces.act_dim);
             self.sil = sil.enabled().then(|| Sil::new(&sil, d, a, component_seed(self.run_seed, "sil")));
         }
+        if let (Some(epochs), Some(pe)) = (explore.update_epochs, self.explore.as_mut()) {
+            pe.cfg.update_epochs = epochs;
+        }
         self.explore_cfg = explore;
         if let Some(share) = self.dense.target_exploit_share {
             self.target_exploit_share = Some(share);

@@ -433,6 +433,7 @@ fn gated() -> Config {
         sil_weight: Some(0.0),
         target_exploit_share: Some(0.9),
         segment: Some(1),
+        explore_update_epochs: Some(1),
     };
     c.validate().unwrap();
     c
@@ -466,7 +467,10 @@ fn a_dense_first_batch_takes_the_dense_reward_settings_as_if_set_from_the_start(
     explicit.selector.target_exploit_share = Some(0.9);
     explicit.explore.extrinsic_weight = 1.0;
     explicit.explore.episodic = false;
+    explicit.explore.update_epochs = Some(1);
     let (same, _) = run(&explicit, &|v| batch(v, 3 + v));
+    assert_eq!(dense.explore.as_ref().unwrap().cfg.update_epochs, 1);
+    assert_eq!(dense.exploit.cfg.update_epochs, 2, "πi keeps ppo.update_epochs");
     assert_eq!(dense.exploit.ac, same.exploit.ac);
     assert_eq!(dense.explore.as_ref().unwrap().ac, same.explore.as_ref().unwrap().ac);
     assert_eq!(dense.lambda, same.lambda);
@@ -475,6 +479,7 @@ fn a_dense_first_batch_takes_the_dense_reward_settings_as_if_set_from_the_start(
     assert_eq!(s[0].dense_reward, Some(false));
     assert!(sparse.sil.is_some() && s[1].sil.is_some(), "the base settings stay");
     assert_eq!(sparse.segment(), 32);
+    assert_eq!(sparse.explore.as_ref().unwrap().cfg.update_epochs, 2);
     let mut base = gated();
     base.dense_reward = DenseRewardConfig::default();
     let (same, _) = run(&base, &|v| sparse_batch(v, 3 + v));
@@ -495,6 +500,7 @@ fn the_dense_reward_decision_survives_a_checkpoint() {
             (r.sil.is_some(), r.explore_cfg.episodic, r.target_exploit_share, r.segment()),
             (!dense, !dense, a.target_exploit_share, if dense { 1 } else { 32 })
         );
+        assert_eq!(r.explore.as_ref().unwrap().cfg.update_epochs, if dense { 1 } else { 2 });
         // Decided once: a later batch of the other kind changes nothing.
         let next = if dense { sparse_batch(1, 5) } else { batch(1, 5) };
         assert_eq!(r.update(&next, 1, 0.0).unwrap().dense_reward, Some(dense));
