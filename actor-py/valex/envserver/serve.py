@@ -87,8 +87,9 @@ def add_parser(sub) -> None:
         default=1,
         metavar="T",
         help="step each session's envs on T threads of the server's process, a share each (default 1: the "
-        "serving thread). Pays for envs whose step releases the GIL, as MuJoCo's does (Hopper: 1.9x the steps "
-        "on 2 cores); envs written in Python gain nothing. Not with --workers",
+        "serving thread). Pays for envs whose step releases the GIL, as MuJoCo's does (16 Hopper envs: 0.85x the "
+        "time of 16 local steps on 2 threads, 1.20x on one, on a 2-core VM); envs written in Python gain nothing. "
+        "Not with --workers",
     )
     sp.add_argument("--env-kwargs", default="{}", metavar="JSON", help="keyword arguments for gymnasium.make, as JSON")
     sp.set_defaults(func=run)

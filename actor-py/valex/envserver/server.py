@@ -2,7 +2,7 @@
 
 :class:`EnvServer` turns request bytes into reply bytes and never touches the network: the zenoh
 side (:mod:`valex.envserver.serve`) calls :meth:`EnvServer.handle` for every query and fast-path
-publication, under one lock, so envs are stepped by one thread at a time. Each session owns its
+publication, under one lock, so requests are handled one at a time. Each session owns its
 K env instances (an :class:`~valex.envserver.batch.EnvBatch`; with ``threads`` a
 :class:`~valex.envserver.threads.ThreadBatch` stepping shares of them on threads, with ``workers``
 a :class:`~valex.envserver.workers.WorkerBatch` in worker processes); a

@@ -1,8 +1,9 @@
 """A session's K envs stepped on T threads of the server's process (``valex serve-env --threads T``).
 
 MuJoCo's ``mj_step`` releases the GIL, so T threads stepping T shares of a batch of MuJoCo envs
-run in parallel: on the 2-core Zen 4 VM two threads stepping Hopper-v5 envs did 1.88× the steps
-of one. Threads cost a hand-off through a queue each way, where worker processes
+run in parallel: on the 2-core Zen 4 VM the server handled 16 Hopper-v5 envs in 0.85 × the time
+of 16 local steps on 2 threads, against 1.20 × on one (bench/results/env-server-rtt.json,
+``k16_threads2_interleaved``). Threads cost a hand-off through a queue each way, where worker processes
 (:mod:`~valex.envserver.workers`) cost a round trip between processes (200–450 µs a step on the
 same kind of VM, bench/results/env-workers.json). Envs written in Python hold the GIL throughout
 and gain nothing.
