@@ -163,6 +163,7 @@ def main():
         "interleaved with the order rotated every round; the ratios to M1 are medians of each round's "
         "ratio, so a machine whose speed drifts between runs moves both sides of a ratio alike (default 1)",
     )
+    ap.add_argument("--out", type=Path, help="write here instead of bench/results/ (a trial run)")
     ap.add_argument(
         "--recommended",
         metavar="NAME",
@@ -267,7 +268,8 @@ def main():
         "EnvPool thread per actor. raw_envpool_sps: one EnvPool of K envs on 2 threads, actions drawn "
         "before the timed loop, EnvPool's own autoreset (its reset steps counted). cleanrl_sps null "
         "unless --cleanrl is given. iteration_ms: per valex contender (method-backend-layout; the 2x1 ones from their last round), the median ms "
-        "an iteration spent collecting and updating, and the episodes ended per iteration (episodes). All contenders: PPO batch 2048, 10 epochs x 32 minibatches, sync.",
+        "an iteration spent collecting and updating, and the episodes ended per iteration (episodes). All contenders: PPO batch 2048, 10 epochs x 32 minibatches (πe's as recommended_set says), sync.",
+        path=a.out,
     )
 
 
