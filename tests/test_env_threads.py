@@ -12,6 +12,8 @@ from valex.envserver.batch import EnvBatch, EnvFailure
 from valex.envserver.server import EnvServer
 from valex.envserver.threads import ThreadBatch
 
+from batch_compare import step_alike
+
 
 def _pair(env_id, k, threads, **kwargs):
     probe = gym.make(env_id, **kwargs)
@@ -21,43 +23,23 @@ def _pair(env_id, k, threads, **kwargs):
     return one, ThreadBatch([gym.make(env_id, **kwargs) for _ in range(k)], *spaces, threads)
 
 
-def _same(a, b, got_a, got_b):
-    assert got_a[0] == got_b[0], "infos"
-    assert np.array_equal(got_a[1], got_b[1]), "final observations"
-    for x, y in ((a.obs, b.obs), (a.rewards, b.rewards), (a.terminated, b.terminated), (a.truncated, b.truncated)):
-        assert x.dtype == y.dtype and np.array_equal(x, y)
-    assert a.live == b.live
-
-
 def _share_threads() -> list:
     return [t for t in threading.enumerate() if t.name.startswith("valex-env-share-")]
 
 
 def test_threads_step_byte_for_byte_as_the_serving_thread():
     """Hopper, 5 envs on 3 threads (shares of 2, 1 and 2): seeded resets, same-step autoresets,
-    next-step reset masks and partial resets, reply by reply; the envs' time is counted once."""
+    next-step reset masks and partial resets, reply by reply; every step counts time in the envs."""
     a, b = _pair("Hopper-v5", 5, 3)
     try:
         assert [hi - lo for lo, hi in b.shares] == [2, 1, 2]
         assert len(_share_threads()) == 2, "the first share is the serving thread's"
-        assert a.reset(np.ones(5, bool), 7, None) == b.reset(np.ones(5, bool), 7, None)
-        assert np.array_equal(a.obs, b.obs)
-        rng = np.random.default_rng(0)
-        ended = 0
-        for step in range(300):
-            acts = rng.uniform(-1, 1, 5 * 3)
-            again = ~np.array(a.live)  # next-step resets (gymnasium's): the envs that ended last time
-            mask = again if again.any() else None
-            autoreset = step % 3 == 0  # same-step autoresets (SB3's) as well
-            b.step_s = 0.0
-            got = a.step(acts, mask, autoreset), b.step(acts, mask, autoreset)
-            _same(a, b, *got)
+
+        def envs_timed():
             assert b.step_s > 0.0
-            ended += len(got[0][1])
-        part = np.array([False, True, False, True, True])
-        assert a.reset(part, 99, None) == b.reset(part, 99, None)
-        assert np.array_equal(a.obs, b.obs)
-        assert ended >= 5, "the autoreset was exercised"
+            b.step_s = 0.0
+
+        step_alike(a, b, 3, after_step=envs_timed)
     finally:
         a.close()
         b.close()

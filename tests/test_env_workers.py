@@ -15,6 +15,7 @@ from valex.envserver.batch import EnvBatch, EnvFailure
 from valex.envserver.server import EnvServer
 from valex.envserver.workers import WorkerBatch
 
+from batch_compare import step_alike
 from served_env import Server
 
 
@@ -27,36 +28,13 @@ def _pair(env_id, k, workers, **kwargs):
     )
 
 
-def _same(a, b, got_a, got_b):
-    assert got_a[0] == got_b[0], "infos"
-    assert np.array_equal(got_a[1], got_b[1]), "final observations"
-    for x, y in ((a.obs, b.obs), (a.rewards, b.rewards), (a.terminated, b.terminated), (a.truncated, b.truncated)):
-        assert x.dtype == y.dtype and np.array_equal(x, y)
-    assert a.live == b.live
-
-
 def test_worker_processes_step_byte_for_byte_as_the_servers_own_process():
     """Hopper, 5 envs on 2 workers (shares of 2 and 3): seeded resets, same-step autoresets,
     next-step reset masks and partial resets, reply by reply."""
     a, b = _pair("Hopper-v5", 5, 2)
     try:
         assert [hi - lo for lo, hi, _, _ in b._workers] == [2, 3]
-        assert a.reset(np.ones(5, bool), 7, None) == b.reset(np.ones(5, bool), 7, None)
-        assert np.array_equal(a.obs, b.obs)
-        rng = np.random.default_rng(0)
-        ended = 0
-        for step in range(300):
-            acts = rng.uniform(-1, 1, 5 * 3)
-            again = ~np.array(a.live)  # next-step resets (gymnasium's): the envs that ended last time
-            mask = again if again.any() else None
-            autoreset = step % 3 == 0  # same-step autoresets (SB3's) as well
-            got = a.step(acts, mask, autoreset), b.step(acts, mask, autoreset)
-            _same(a, b, *got)
-            ended += len(got[0][1])
-        part = np.array([False, True, False, True, True])
-        assert a.reset(part, 99, None) == b.reset(part, 99, None)
-        assert np.array_equal(a.obs, b.obs)
-        assert ended >= 5, "the autoreset was exercised"
+        step_alike(a, b, 3)
     finally:
         a.close()
         procs = b.processes
