@@ -23,7 +23,12 @@ time beyond the envs' own step calls: ``server_overhead_k1_us`` is MountainCar's
 ``zenoh_pubsub_fifo_floor_p50_us`` a publication answered at once by a bare Python subscriber,
 the answer taken by a blocking FifoChannel receive as EnvClient takes it
 (``zenoh_pubsub_floor_p50_us``: by a callback and a queue, as EnvClient did before): the parts
-of a round trip no env server can save. ``breakdown_k1_us`` splits MountainCar's K = 1 Python round trip into those parts.
+of a round trip no env server can save. ``rust_zenoh_pubsub_floor_p50_us`` is the same
+publication round trip with Rust at both ends (``learner/examples/zenoh_floor.rs``): what a
+server without Python would pay; ``tcp_floor_p50_us`` 64 bytes to an echo over a bare loopback
+TCP socket: the host's own cost, under any transport. ``shm_floors.{plain,shm}_{64,8k}_p50_us``:
+the publication round trip of 64 bytes and of 8 KiB each way, as plain payloads and in zenoh's
+shared memory (the shared-memory option for a client on the server's host, measured bare). ``breakdown_k1_us`` splits MountainCar's K = 1 Python round trip into those parts.
 Each round trip is measured twice: with zenoh's default unicast transport and, prefixed
 ``lowlatency_``, with its low-latency one on both ends (bench/zenoh-lowlatency.json5). The top-level figures are MountainCarContinuous-v0's
 with the Python client and the default transport. Writes bench/results/env-server-rtt.json.
@@ -54,6 +59,7 @@ from valex.envserver.server import EnvServer  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 VALEX = Path(sys.executable).parent / "valex"
 RUST_CLIENT = ROOT / "target" / "release" / "examples" / "env_rtt"
+RUST_FLOOR = ROOT / "target" / "release" / "examples" / "zenoh_floor"
 ENVS = ["MountainCarContinuous-v0", "Hopper-v5"]
 RUN = "bench"
 LOWLATENCY = str(Path(__file__).resolve().parent / "zenoh-lowlatency.json5")
@@ -248,6 +254,130 @@ def zenoh_floors(steps: int, config) -> tuple[float, float, float]:
         proc.wait()
 
 
+TCP_ECHO = """
+import socket, sys
+s = socket.create_connection(("127.0.0.1", int(sys.argv[1])))
+s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+while data := s.recv(64):
+    s.sendall(data)
+"""
+
+
+SHM_FLOOR_SERVER = """
+import sys, time, zenoh
+from valex.transport import open_session
+from valex.envserver.serve import fast_publisher
+s = open_session((), mode="router", listen=[sys.argv[1]])
+provider = zenoh.shm.ShmProvider.default_backend(1 << 22)
+policy = zenoh.shm.BlockOn(zenoh.shm.GarbageCollect())
+q = s.declare_queryable("bench/floor", lambda q: (q.reply(q.key_expr, b"x"), q.drop()))
+pub = fast_publisher(s, "bench/pong")
+def answer(sample):  # as many bytes as the request, in shared memory if it came in shared memory
+    n = len(sample.payload)
+    if sample.payload.as_shm() is None:
+        pub.put(b"x" * n)
+        return
+    buf = provider.alloc(n, policy)
+    buf[0:n] = b"x" * n
+    pub.put(zenoh.ZBytes(buf))
+sub = s.declare_subscriber("bench/ping", zenoh.handlers.Callback(answer, indirect=False))
+print("ready", flush=True)
+time.sleep(3600)
+"""
+
+
+def shm_floors(steps: int) -> dict:
+    """p50 of a bare publication round trip (answered by a publication, taken by a blocking
+    FifoChannel receive) of 64 bytes and of 8 KiB (about a 16-env Hopper reply with its infos),
+    each as plain payloads and in zenoh's shared memory (both ends on this host, Python's zenoh):
+    whether shared memory would make the fast path cheaper."""
+    import zenoh
+
+    from valex.envserver.serve import fast_publisher
+    from valex.transport import open_session
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    proc = subprocess.Popen([sys.executable, "-c", SHM_FLOOR_SERVER, endpoint], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+        s = open_session([endpoint])
+        provider = zenoh.shm.ShmProvider.default_backend(1 << 22)
+        policy = zenoh.shm.BlockOn(zenoh.shm.GarbageCollect())
+        sub = s.declare_subscriber("bench/pong", zenoh.handlers.FifoChannel(16))
+        pub = fast_publisher(s, "bench/ping")
+        s.get("bench/floor", payload=b"y", timeout=5.0).recv()  # the declarations have arrived
+        out = {}
+        for size, label in ((64, "64"), (8192, "8k")):
+            data = b"y" * size
+            for shm in (False, True):
+                rtt = []
+                for i in range(steps + WARMUP):
+                    t = time.perf_counter()
+                    if shm:
+                        buf = provider.alloc(size, policy)
+                        buf[0:size] = data
+                        pub.put(zenoh.ZBytes(buf))
+                    else:
+                        pub.put(data)
+                    reply = sub.recv()
+                    if shm and reply.payload.as_shm() is None:
+                        raise RuntimeError("the shared-memory floor's answer came as a plain payload")
+                    bytes(reply.payload)  # as a client reads its reply
+                    if i >= WARMUP:
+                        rtt.append((time.perf_counter() - t) * 1e6)
+                out[f"{'shm' if shm else 'plain'}_{label}_p50_us"] = pct(rtt, 50)
+        s.close()
+        return out
+    finally:
+        proc.kill()
+        proc.wait()
+
+
+def rust_zenoh_floor(steps: int) -> list:
+    """Round trips of a bare publication answered by a publication with Rust at both ends
+    (learner/examples/zenoh_floor.rs): zenoh's own cost, no Python anywhere."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    echo = subprocess.Popen([str(RUST_FLOOR), "echo", endpoint], stdout=subprocess.PIPE, text=True)
+    try:
+        assert echo.stdout.readline().strip() == "ready"
+        out = subprocess.run(
+            [str(RUST_FLOOR), "ping", endpoint, str(steps)], capture_output=True, text=True, check=True, timeout=600
+        )
+        return json.loads(out.stdout)["rtt_us"]
+    finally:
+        echo.kill()
+        echo.wait()
+
+
+def tcp_floor(steps: int) -> list:
+    """Round trips of 64 bytes over a bare loopback TCP socket to an echo in another Python
+    process: what this host's kernel and scheduler cost a round trip, under any transport."""
+    import socket
+
+    with socket.create_server(("127.0.0.1", 0)) as listener:
+        echo = subprocess.Popen([sys.executable, "-c", TCP_ECHO, str(listener.getsockname()[1])])
+        listener.settimeout(30)
+        try:
+            conn, _ = listener.accept()
+            with conn:
+                conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                rtt = []
+                for i in range(steps + WARMUP):
+                    t = time.perf_counter()
+                    conn.sendall(b"y" * 64)
+                    got = 0
+                    while got < 64:
+                        chunk = conn.recv(64 - got)
+                        if not chunk:
+                            raise RuntimeError("the TCP echo closed its socket")
+                        got += len(chunk)
+                    if i >= WARMUP:
+                        rtt.append((time.perf_counter() - t) * 1e6)
+        finally:
+            echo.wait(timeout=30)
+    return rtt
+
+
 def codec_us(env_id: str, k: int, reps: int = 5000) -> dict:
     """The Python client's own share of a step, in process: encoding the request, decoding and
     checking the reply (with its K info dicts)."""
@@ -332,8 +462,9 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=5000, help="timed step round trips per client and K")
     ap.add_argument("--out", type=Path, help="write here instead of bench/results/ (a trial run)")
     args = ap.parse_args()
-    if not RUST_CLIENT.exists():
-        sys.exit(f"{RUST_CLIENT} is missing: cargo build --release --example env_rtt")
+    for example in (RUST_CLIENT, RUST_FLOOR):
+        if not example.exists():
+            sys.exit(f"{example} is missing: cargo build --release -p valex-learner --examples")
     load_at_start = os.getloadavg()[0]
     per_env = {
         env_id: {
@@ -344,6 +475,9 @@ def main() -> None:
         for env_id in ENVS
     }
     floors = {}
+    floors["rust_zenoh_pubsub_floor_p50_us"] = pct(rust_zenoh_floor(args.steps), 50)
+    floors["tcp_floor_p50_us"] = pct(tcp_floor(args.steps), 50)
+    floors["shm_floors"] = shm_floors(args.steps)
     for prefix, config in TRANSPORTS.items():
         (
             floors[f"{prefix}zenoh_floor_p50_us"],

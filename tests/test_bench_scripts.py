@@ -22,7 +22,15 @@ RESULT = ROOT / "bench" / "results" / "broadcast-latency.json"
 
 @pytest.mark.parametrize(
     "script",
-    ["broadcast.py", "flood.py", "env_server_rtt.py", "env_server_vector.py", "env_server_ab.py", "env_workers.py"],
+    [
+        "broadcast.py",
+        "flood.py",
+        "env_server_rtt.py",
+        "env_server_vector.py",
+        "env_server_ab.py",
+        "env_workers.py",
+        "zenoh_runtime_ab.py",
+    ],
 )
 def test_help(script):
     r = subprocess.run(
@@ -30,6 +38,19 @@ def test_help(script):
     )
     assert r.returncode == 0, r.stderr
     assert "--out" in r.stdout
+
+
+def test_env_server_rtt_floors_measure_round_trips():
+    import env_server_rtt
+
+    if not env_server_rtt.RUST_FLOOR.exists():
+        pytest.fail(f"{env_server_rtt.RUST_FLOOR} is missing: scripts/setup.sh builds the examples")
+    for floor in (env_server_rtt.rust_zenoh_floor, env_server_rtt.tcp_floor):
+        rtt = floor(20)
+        assert len(rtt) == 20 and all(0 < t < 5e6 for t in rtt), (floor.__name__, rtt)
+    shm = env_server_rtt.shm_floors(20)  # raises if the shared-memory answer came as a plain payload
+    assert sorted(shm) == sorted(f"{m}_{size}_p50_us" for m in ("plain", "shm") for size in ("64", "8k"))
+    assert all(v > 0 for v in shm.values()), shm
 
 
 def test_flood_counts_sent_against_counted():
