@@ -7,9 +7,10 @@ zenoh runs its work on tokio runtimes of its own (rx with 2 threads, tx, acc, ne
 one each); a round trip crosses threads of them at both ends. ``ZENOH_RUNTIME`` (read once per
 process) can hand every runtime over to one single-thread ``app`` runtime (``SINGLE`` below).
 Each round starts a ``valex serve-env`` of MountainCarContinuous-v0 and a Python ``EnvClient``
-process stepping it at K = 1 (each action from the last observation), once with the default
-runtimes and once with ``SINGLE`` on both ends, the order alternating; per side the medians of
-the rounds' p50 and p99, and ``single_over_default``, the median of the rounds' p50 ratios.
+process stepping it at K = 1 (each action from the last observation) three times: with the
+default runtimes at both ends (``default``), with ``SINGLE`` on the server only (``server``) and
+on both ends (``both``), the order rotating; per arm the medians of the rounds' p50 and p99, and
+``<arm>_over_default``, the median of the rounds' p50 ratios to the default.
 Writes bench/results/zenoh-runtime-ab.json.
 """
 
@@ -27,12 +28,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import free_port, write_result  # noqa: E402
 
+from valex.transport import SINGLE_RUNTIME as SINGLE  # noqa: E402
+
 ROOT = Path(__file__).resolve().parent.parent
 VALEX = Path(sys.executable).parent / "valex"
 ENV = "MountainCarContinuous-v0"
-SINGLE = (
-    "(rx: (handover: app), tx: (handover: app), acc: (handover: app), net: (handover: app), app: (worker_threads: 1))"
-)
 CLIENT = """
 import json, sys, time
 import numpy as np
@@ -54,14 +54,18 @@ print(json.dumps([float(np.percentile(rtt, 50)), float(np.percentile(rtt, 99))])
 """
 
 
-def round_trip(single: bool, steps: int) -> list:
+ARMS = ("default", "server", "both")
+
+
+def round_trip(arm: str, steps: int) -> list:
+    """p50 and p99 of one client's round trips, ``arm`` saying which ends run ``SINGLE``."""
     env = dict(os.environ)
     env.pop("ZENOH_RUNTIME", None)
-    if single:
-        env["ZENOH_RUNTIME"] = SINGLE
+    single = dict(env, ZENOH_RUNTIME=SINGLE)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     server = subprocess.Popen(
-        [str(VALEX), "serve-env", "--env", ENV, "--name", "ab", "--run", "bench", "--listen", endpoint],
+        [str(VALEX), "serve-env", "--env", ENV, "--name", "ab", "--run", "bench", "--listen", endpoint]
+        + ["--zenoh-runtime", "single" if arm != "default" else "default"],
         stderr=subprocess.PIPE,
         text=True,
         env=env,
@@ -74,7 +78,7 @@ def round_trip(single: bool, steps: int) -> list:
             [sys.executable, "-c", CLIENT, endpoint, str(steps)],
             capture_output=True,
             text=True,
-            env=env,
+            env=single if arm == "both" else env,
             timeout=600,
         )
         if out.returncode:
@@ -87,25 +91,26 @@ def round_trip(single: bool, steps: int) -> list:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--rounds", type=int, default=5, help="rounds, each side once per round (default 5)")
-    ap.add_argument("--steps", type=int, default=2000, help="timed round trips per side and round")
+    ap.add_argument("--rounds", type=int, default=5, help="rounds, each arm once per round (default 5)")
+    ap.add_argument("--steps", type=int, default=2000, help="timed round trips per arm and round")
     ap.add_argument("--out", type=Path, help="write here instead of bench/results/ (a trial run)")
     args = ap.parse_args()
     load_at_start = os.getloadavg()[0]
-    default, single = [], []
+    got: dict = {arm: [] for arm in ARMS}
     for r in range(args.rounds):
-        for side in (False, True) if r % 2 == 0 else (True, False):
-            (single if side else default).append(round_trip(side, args.steps))
-            print("single" if side else "default", (single if side else default)[-1], flush=True)
+        for arm in ARMS[r % 3 :] + ARMS[: r % 3]:
+            got[arm].append(round_trip(arm, args.steps))
+            print(arm, got[arm][-1], flush=True)
     med = lambda xs: round(float(np.median(xs)), 1)  # noqa: E731
-    figures = {
-        "env": ENV,
-        "default_k1_p50_us": med([d[0] for d in default]),
-        "default_k1_p99_us": med([d[1] for d in default]),
-        "single_k1_p50_us": med([s[0] for s in single]),
-        "single_k1_p99_us": med([s[1] for s in single]),
-        "single_over_default": round(float(np.median([s[0] / d[0] for s, d in zip(single, default)])), 3),
-        "per_round_p50_us": {"default": [round(d[0], 1) for d in default], "single": [round(s[0], 1) for s in single]},
+    figures = {"env": ENV}
+    for arm, rows in got.items():
+        figures[f"{arm}_k1_p50_us"] = med([p50 for p50, _ in rows])
+        figures[f"{arm}_k1_p99_us"] = med([p99 for _, p99 in rows])
+    for arm in ARMS[1:]:
+        ratios = [a[0] / d[0] for a, d in zip(got[arm], got["default"])]
+        figures[f"{arm}_over_default"] = round(float(np.median(ratios)), 3)
+    figures |= {
+        "per_round_p50_us": {arm: [round(p50, 1) for p50, _ in rows] for arm, rows in got.items()},
         "zenoh_runtime_single": SINGLE,
         "rounds": args.rounds,
         "steps": args.steps,
@@ -114,9 +119,10 @@ def main() -> None:
     write_result(
         "zenoh-runtime-ab",
         figures,
-        notes="MountainCar K = 1 fast-path round trips from a Python EnvClient to valex serve-env over loopback TCP, "
-        "with zenoh's default runtimes and with ZENOH_RUNTIME=zenoh_runtime_single on both ends, the order alternating "
-        "round by round; figures are medians over rounds.",
+        notes="MountainCar K = 1 fast-path round trips from a Python EnvClient to valex serve-env over loopback TCP: "
+        "default = zenoh's default runtimes at both ends (serve-env --zenoh-runtime default), server = the server on "
+        "one single-thread runtime (--zenoh-runtime single), both = the client too (ZENOH_RUNTIME=zenoh_runtime_single "
+        "in its environment); the order rotating round by round; figures are medians over rounds.",
         path=args.out,
     )
 

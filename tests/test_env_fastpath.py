@@ -2,9 +2,11 @@
 next-step and same-step resets in one request, and what a client sees when its server is
 killed, stopped, frozen or restarted — an error naming it, within its timeout, never a hang."""
 
+import os
 import signal
 import threading
 import time
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -224,3 +226,43 @@ def test_the_usual_step_answers_byte_for_byte_as_the_general_path():
             resets += 1
     assert ended > 5 and resets > 2
     assert general_calls == ["act"] * resets  # the steps without resets took the usual path
+
+
+def _zenoh_threads(pid: int) -> list:
+    """The names of a process's zenoh runtime threads (``rx-0``, ``app-0``, …)."""
+    names = [(t / "comm").read_text().strip() for t in Path(f"/proc/{pid}/task").iterdir()]
+    return sorted(n for n in names if n.split("-")[0] in ("rx", "tx", "acc", "net", "app"))
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs /proc")
+@pytest.mark.parametrize("runtime", ["single", "default"])
+def test_serve_env_runs_zenoh_on_the_runtime_asked_for(runtime):
+    server = Server("MountainCarContinuous-v0", f"rt-{runtime}", "--zenoh-runtime", runtime)
+    try:
+        env = server.env()
+        env.reset(seed=0)
+        env.step(env.action_space.sample())  # a link: its rx and tx tasks exist now
+        threads = _zenoh_threads(server.proc.pid)
+        env.close()
+    finally:
+        log = server.stop()
+    if runtime == "single":
+        assert threads and all(t.startswith("app-") for t in threads), threads  # app-1…: its blocking pool
+        assert "zenoh on one runtime thread" in log
+    else:
+        assert "app-0" in threads and any(t.startswith("rx-") for t in threads), threads
+        assert "zenoh's default runtimes" in log
+
+
+def test_a_zenoh_runtime_in_the_environment_is_kept(monkeypatch):
+    from valex.transport import SINGLE_RUNTIME, use_zenoh_runtime
+
+    monkeypatch.delenv("ZENOH_RUNTIME", raising=False)
+    assert use_zenoh_runtime("default") == "zenoh's default runtimes" and "ZENOH_RUNTIME" not in os.environ
+    assert use_zenoh_runtime("single") == "zenoh on one runtime thread"
+    assert os.environ["ZENOH_RUNTIME"] == SINGLE_RUNTIME
+    monkeypatch.setenv("ZENOH_RUNTIME", "(rx: (worker_threads: 1))")
+    assert "from the environment" in use_zenoh_runtime("single")
+    assert os.environ["ZENOH_RUNTIME"] == "(rx: (worker_threads: 1))"
+    with pytest.raises(ValueError, match="single or default"):
+        use_zenoh_runtime("fast")

@@ -10,6 +10,29 @@ from typing import Optional, Sequence
 import zenoh
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+# zenoh runs its work on tokio runtimes of its own (rx on 2 threads; tx, acc, net and app on one
+# each), read from ZENOH_RUNTIME when the process first opens a session. Handing all of them over
+# to one app thread saves thread wake-ups on each message: a request-reply server's round trip is
+# shorter (bench/results/zenoh-runtime-ab.json), at the price of one thread for all its I/O.
+SINGLE_RUNTIME = (
+    "(rx: (handover: app), tx: (handover: app), acc: (handover: app), net: (handover: app), app: (worker_threads: 1))"
+)
+
+
+def use_zenoh_runtime(choice: str) -> str:
+    """Sets ZENOH_RUNTIME for this process's zenoh, before its first session: ``single``
+    (:data:`SINGLE_RUNTIME`) or ``default`` (zenoh's own); one already in the environment stays.
+    Returns what is in effect, for the log."""
+    if choice not in ("single", "default"):
+        raise ValueError(f"zenoh runtime {choice!r}: use single or default")
+    if "ZENOH_RUNTIME" in os.environ:
+        return f"ZENOH_RUNTIME={os.environ['ZENOH_RUNTIME']!r} from the environment"
+    if choice == "single":
+        os.environ["ZENOH_RUNTIME"] = SINGLE_RUNTIME
+        return "zenoh on one runtime thread"
+    return "zenoh's default runtimes"
+
+
 # The TLS settings that hold a file path, as the learner's net/tls_files.rs.
 TLS_FILE_KEYS = (
     "root_ca_certificate",

@@ -17,7 +17,7 @@ import time
 import zenoh
 
 from ..protocol import keys
-from ..transport import open_session
+from ..transport import open_session, use_zenoh_runtime
 from .server import EnvServer
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7450"
@@ -90,6 +90,14 @@ def add_parser(sub) -> None:
         "serving thread). Pays for envs whose step releases the GIL, as MuJoCo's does (16 Hopper envs: 0.85x the "
         "time of 16 local steps on 2 threads, 1.20x on one, on a 2-core VM); envs written in Python gain nothing. "
         "Not with --workers",
+    )
+    sp.add_argument(
+        "--zenoh-runtime",
+        choices=("single", "default"),
+        default="single",
+        help="zenoh's own threads: 'single' hands all its runtimes to one thread, fewer wake-ups a step (0.8x the "
+        "MountainCar round trip on a 2-core VM); 'default' is zenoh's (rx on 2 threads, tx, acc, net, app). "
+        "A ZENOH_RUNTIME in the environment is used as it is (default: single)",
     )
     sp.add_argument("--env-kwargs", default="{}", metavar="JSON", help="keyword arguments for gymnasium.make, as JSON")
     sp.set_defaults(func=run)
@@ -225,6 +233,7 @@ def run(args) -> int:
         args.workers,
         args.threads,
     )
+    runtime = use_zenoh_runtime(args.zenoh_runtime)
     if args.connect:
         session = open_session(args.connect, mode="client", config_file=args.zenoh_config)
         where = f"connected to {args.connect}"
@@ -232,6 +241,7 @@ def run(args) -> int:
         listen = args.listen or [DEFAULT_LISTEN]
         session = open_session((), mode="router", config_file=args.zenoh_config, listen=listen)
         where = f"listening on {listen}"
+    where += f", {runtime}"
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
