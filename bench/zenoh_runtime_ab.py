@@ -1,7 +1,8 @@
 """zenoh's default runtimes against one single-thread runtime, on the env server's fast path
 (docs/design.md §4 "Environment server"):
 
-    PYTHONPATH=actor-py .venv/bin/python bench/zenoh_runtime_ab.py [--rounds 5] [--steps 2000] [--out FILE]
+    PYTHONPATH=actor-py .venv/bin/python bench/zenoh_runtime_ab.py [--rounds 5] [--steps 2000]
+        [--zenoh-config FILE] [--out FILE]
 
 zenoh runs its work on tokio runtimes of its own (rx with 2 threads, tx, acc, net and app with
 one each); a round trip crosses threads of them at both ends. ``ZENOH_RUNTIME`` (read once per
@@ -10,7 +11,9 @@ Each round starts a ``valex serve-env`` of MountainCarContinuous-v0 and a Python
 process stepping it at K = 1 (each action from the last observation) three times: with the
 default runtimes at both ends (``default``), with ``SINGLE`` on the server only (``server``) and
 on both ends (``both``), the order rotating; per arm the medians of the rounds' p50 and p99, and
-``<arm>_over_default``, the median of the rounds' p50 ratios to the default.
+``<arm>_over_default``, the median of the rounds' p50 ratios to the default. ``--zenoh-config``
+gives both ends a zenoh config file, e.g. bench/zenoh-lowlatency.json5 (its low-latency
+transport, which both ends of a link must use).
 Writes bench/results/zenoh-runtime-ab.json.
 """
 
@@ -22,6 +25,7 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
@@ -37,8 +41,8 @@ CLIENT = """
 import json, sys, time
 import numpy as np
 from valex.envserver import EnvClient
-endpoint, steps = sys.argv[1], int(sys.argv[2])
-client = EnvClient("ab", [endpoint], "bench", num_envs=1)
+endpoint, steps, config = sys.argv[1], int(sys.argv[2]), sys.argv[3] or None
+client = EnvClient("ab", [endpoint], "bench", num_envs=1, zenoh_config=config)
 obs, _ = client.reset(0)
 rtt = []
 for i in range(steps + 200):
@@ -57,7 +61,7 @@ print(json.dumps([float(np.percentile(rtt, 50)), float(np.percentile(rtt, 99))])
 ARMS = ("default", "server", "both")
 
 
-def round_trip(arm: str, steps: int) -> list:
+def round_trip(arm: str, steps: int, config: Optional[Path]) -> list:
     """p50 and p99 of one client's round trips, ``arm`` saying which ends run ``SINGLE``."""
     env = dict(os.environ)
     env.pop("ZENOH_RUNTIME", None)
@@ -65,7 +69,8 @@ def round_trip(arm: str, steps: int) -> list:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     server = subprocess.Popen(
         [str(VALEX), "serve-env", "--env", ENV, "--name", "ab", "--run", "bench", "--listen", endpoint]
-        + ["--zenoh-runtime", "single" if arm != "default" else "default"],
+        + ["--zenoh-runtime", "single" if arm != "default" else "default"]
+        + (["--zenoh-config", str(config)] if config else []),
         stderr=subprocess.PIPE,
         text=True,
         env=env,
@@ -75,7 +80,7 @@ def round_trip(arm: str, steps: int) -> list:
             if not line:
                 sys.exit("serve-env did not start")
         out = subprocess.run(
-            [sys.executable, "-c", CLIENT, endpoint, str(steps)],
+            [sys.executable, "-c", CLIENT, endpoint, str(steps), str(config or "")],
             capture_output=True,
             text=True,
             env=single if arm == "both" else env,
@@ -93,13 +98,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--rounds", type=int, default=5, help="rounds, each arm once per round (default 5)")
     ap.add_argument("--steps", type=int, default=2000, help="timed round trips per arm and round")
+    ap.add_argument("--zenoh-config", type=Path, help="a zenoh config file for both ends (default: none)")
     ap.add_argument("--out", type=Path, help="write here instead of bench/results/ (a trial run)")
     args = ap.parse_args()
     load_at_start = os.getloadavg()[0]
     got: dict = {arm: [] for arm in ARMS}
     for r in range(args.rounds):
         for arm in ARMS[r % 3 :] + ARMS[: r % 3]:
-            got[arm].append(round_trip(arm, args.steps))
+            got[arm].append(round_trip(arm, args.steps, args.zenoh_config))
             print(arm, got[arm][-1], flush=True)
     med = lambda xs: round(float(np.median(xs)), 1)  # noqa: E731
     figures = {"env": ENV}
@@ -112,6 +118,7 @@ def main() -> None:
     figures |= {
         "per_round_p50_us": {arm: [round(p50, 1) for p50, _ in rows] for arm, rows in got.items()},
         "zenoh_runtime_single": SINGLE,
+        "zenoh_config": str(args.zenoh_config) if args.zenoh_config else None,
         "rounds": args.rounds,
         "steps": args.steps,
         "loadavg_1m_at_start": load_at_start,
