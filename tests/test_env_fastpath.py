@@ -266,3 +266,24 @@ def test_a_zenoh_runtime_in_the_environment_is_kept(monkeypatch):
     assert os.environ["ZENOH_RUNTIME"] == "(rx: (worker_threads: 1))"
     with pytest.raises(ValueError, match="single or default"):
         use_zenoh_runtime("fast")
+
+
+@pytest.mark.parametrize("flag", ["--lowlatency", "--no-lowlatency"])
+def test_a_client_steps_whether_or_not_the_server_offers_low_latency(flag):
+    # Each link negotiates zenoh's low-latency transport: a server without it serves the clients
+    # that ask (and the Rust client, which does not ask, is test_env_server.py's).
+    server = Server("MountainCarContinuous-v0", f"ll{flag.count('no')}", flag)
+    try:
+        env = server.env()
+        local = gym.make("MountainCarContinuous-v0")
+        obs, _ = env.reset(seed=3)
+        want, _ = local.reset(seed=3)
+        for _ in range(20):
+            a = np.tanh(obs[:1]).astype(np.float32)
+            obs, *_ = env.step(a)
+            want, *_ = local.step(a)
+            np.testing.assert_array_equal(obs, want)
+        env.close()
+    finally:
+        log = server.stop()
+    assert ("low-latency transport offered" in log) == (flag == "--lowlatency")

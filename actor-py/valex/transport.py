@@ -74,10 +74,13 @@ def open_session(
     mode: str = "client",
     config_file: Optional[str] = None,
     listen: Sequence[str] = (),
+    lowlatency: bool = False,
 ) -> zenoh.Session:
     """Opens a client session to the learner (or a zenohd router), or with ``mode="router"`` and
     ``listen`` one that others connect to. Multicast scouting is off: explicit endpoints only, so
-    runs and tests on one host never find each other."""
+    runs and tests on one host never find each other. ``lowlatency`` asks for zenoh's low-latency
+    unicast transport (each message written on the sender's thread, no batching, no QoS lanes):
+    each link negotiates it, and gets zenoh's usual transport when the other end does not ask."""
     global _runtime_pid
     if _runtime_pid is not None and _runtime_pid != os.getpid():
         raise RuntimeError(
@@ -94,6 +97,9 @@ def open_session(
         conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    if lowlatency:
+        conf.insert_json5("transport/unicast/lowlatency", "true")
+        conf.insert_json5("transport/unicast/qos/enabled", "false")  # zenoh refuses lowlatency with QoS lanes
     check_tls_files(conf)
     try:
         return zenoh.open(conf)

@@ -56,7 +56,8 @@ class _SharedSessions:
         with self._lock:
             session, users = self._open.get(key, (None, 0))
             if session is None:
-                session = open_session(connect, mode="client", config_file=config_file)
+                # Low latency where the server offers it (serve-env does unless --no-lowlatency).
+                session = open_session(connect, mode="client", config_file=config_file, lowlatency=True)
             self._open[key] = (session, users + 1)
             return session
 

@@ -6,6 +6,7 @@ on ``…/alive`` lets clients see the server go. The transport side only: bytes 
 
 from __future__ import annotations
 
+import argparse
 import json
 import logging
 import re
@@ -98,6 +99,14 @@ def add_parser(sub) -> None:
         help="zenoh's own threads: 'single' hands all its runtimes to one thread, fewer wake-ups a step (0.8x the "
         "MountainCar round trip on a 2-core VM); 'default' is zenoh's (rx on 2 threads, tx, acc, net, app). "
         "A ZENOH_RUNTIME in the environment is used as it is (default: single)",
+    )
+    sp.add_argument(
+        "--lowlatency",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="offer zenoh's low-latency transport on this server's links (each message written at once, no "
+        "batching, no QoS lanes); a client or router that does not ask for it gets zenoh's usual one "
+        "(default: on; valex's env clients ask for it)",
     )
     sp.add_argument("--env-kwargs", default="{}", metavar="JSON", help="keyword arguments for gymnasium.make, as JSON")
     sp.set_defaults(func=run)
@@ -235,13 +244,15 @@ def run(args) -> int:
     )
     runtime = use_zenoh_runtime(args.zenoh_runtime)
     if args.connect:
-        session = open_session(args.connect, mode="client", config_file=args.zenoh_config)
+        session = open_session(args.connect, mode="client", config_file=args.zenoh_config, lowlatency=args.lowlatency)
         where = f"connected to {args.connect}"
     else:
         listen = args.listen or [DEFAULT_LISTEN]
-        session = open_session((), mode="router", config_file=args.zenoh_config, listen=listen)
+        session = open_session(
+            (), mode="router", config_file=args.zenoh_config, listen=listen, lowlatency=args.lowlatency
+        )
         where = f"listening on {listen}"
-    where += f", {runtime}"
+    where += f", {runtime}" + (", low-latency transport offered" if args.lowlatency else "")
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
