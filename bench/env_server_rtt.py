@@ -19,7 +19,8 @@ time beyond the envs' own step calls: ``server_overhead_k1_us`` is MountainCar's
 ``python_k16_over_local``) from one more server, whose Python round trips alternate with local
 16-env steps in blocks of 50, since the VM's speed drifts between measurements minutes apart;
 ``k16_threads2_interleaved`` and ``threads2_*_over_local``: the same with ``serve-env --threads 2``.
-``zenoh_floor_p50_us`` is a query answered at once by a bare Python queryable,
+``zenoh_floor_p50_us`` is a query answered at once by a bare Python queryable (these three on the
+low-latency transport, which serve-env offers and EnvClient asks for),
 ``zenoh_pubsub_fifo_floor_p50_us`` a publication answered at once by a bare Python subscriber,
 the answer taken by a blocking FifoChannel receive as EnvClient takes it
 (``zenoh_pubsub_floor_p50_us``: by a callback and a queue, as EnvClient did before): the parts
@@ -29,9 +30,12 @@ server without Python would pay; ``tcp_floor_p50_us`` 64 bytes to an echo over a
 TCP socket: the host's own cost, under any transport. ``shm_floors.{plain,shm}_{64,8k}_p50_us``:
 the publication round trip of 64 bytes and of 8 KiB each way, as plain payloads and in zenoh's
 shared memory (the shared-memory option for a client on the server's host, measured bare). ``breakdown_k1_us`` splits MountainCar's K = 1 Python round trip into those parts.
-Each round trip is measured twice: with zenoh's default unicast transport and, prefixed
-``lowlatency_``, with its low-latency one on both ends (bench/zenoh-lowlatency.json5). The top-level figures are MountainCarContinuous-v0's
-with the Python client and the default transport. Writes bench/results/env-server-rtt.json.
+Each round trip is measured twice: with the defaults and, prefixed ``lowlatency_``, with
+bench/zenoh-lowlatency.json5 on both ends (zenoh's low-latency transport, for the Rust client
+too). The top-level figures are MountainCarContinuous-v0's
+with the Python client and the defaults (low latency where both ends ask: the Python client
+always, the Rust client only with the ``lowlatency_`` config). ``rust_zenoh_pubsub_floor_p50_us``
+and ``shm_floors`` are on zenoh's usual transport. Writes bench/results/env-server-rtt.json.
 """
 
 from __future__ import annotations
@@ -70,7 +74,7 @@ FLOOR_SERVER = """
 import sys, time, zenoh
 from valex.transport import open_session
 from valex.envserver.serve import fast_publisher
-s = open_session((), mode="router", listen=[sys.argv[1]], config_file=sys.argv[2] or None)
+s = open_session((), mode="router", listen=[sys.argv[1]], config_file=sys.argv[2] or None, lowlatency=True)
 def reply(q):
     q.reply(q.key_expr, b"x" * 64)
     q.drop()
@@ -214,7 +218,7 @@ def zenoh_floors(steps: int, config) -> tuple[float, float, float]:
     )
     try:
         assert proc.stdout.readline().strip() == "ready"
-        s = open_session([endpoint], config_file=config)
+        s = open_session([endpoint], config_file=config, lowlatency=True)  # as serve-env and EnvClient
         query = []
         for i in range(steps + WARMUP):
             t = time.perf_counter()
