@@ -257,7 +257,10 @@ def test_serve_env_runs_zenoh_on_the_runtime_asked_for(runtime):
 def test_a_zenoh_runtime_in_the_environment_is_kept(monkeypatch):
     from valex.transport import SINGLE_RUNTIME, use_zenoh_runtime
 
-    monkeypatch.delenv("ZENOH_RUNTIME", raising=False)
+    # setenv first: monkeypatch then restores the variable's absence too, so the single runtime
+    # set below does not leak into the processes later tests start.
+    monkeypatch.setenv("ZENOH_RUNTIME", "")
+    monkeypatch.delenv("ZENOH_RUNTIME")
     assert use_zenoh_runtime("default") == "zenoh's default runtimes" and "ZENOH_RUNTIME" not in os.environ
     assert use_zenoh_runtime("single") == "zenoh on one runtime thread"
     assert os.environ["ZENOH_RUNTIME"] == SINGLE_RUNTIME
