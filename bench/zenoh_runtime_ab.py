@@ -11,9 +11,9 @@ Each round starts a ``valex serve-env`` of MountainCarContinuous-v0 and a Python
 process stepping it at K = 1 (each action from the last observation) three times: with the
 default runtimes at both ends (``default``), with ``SINGLE`` on the server only (``server``) and
 on both ends (``both``), the order rotating; per arm the medians of the rounds' p50 and p99, and
-``<arm>_over_default``, the median of the rounds' p50 ratios to the default. ``--zenoh-config``
-gives both ends a zenoh config file, e.g. bench/zenoh-lowlatency.json5 (its low-latency
-transport, which both ends of a link must use).
+``<arm>_over_default``, the median of the rounds' p50 ratios to the default. The link is
+otherwise valex's default, zenoh's low-latency transport (serve-env offers it, EnvClient asks);
+``--zenoh-config`` gives both ends a zenoh config file as well, e.g. bench/zenoh-lowlatency.json5.
 Writes bench/results/zenoh-runtime-ab.json.
 """
 

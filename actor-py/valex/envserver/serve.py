@@ -88,15 +88,15 @@ def add_parser(sub) -> None:
         default=1,
         metavar="T",
         help="step each session's envs on T threads of the server's process, a share each (default 1: the "
-        "serving thread). Pays for envs whose step releases the GIL, as MuJoCo's does (16 Hopper envs: 0.85x the "
-        "time of 16 local steps on 2 threads, 1.20x on one, on a 2-core VM); envs written in Python gain nothing. "
+        "serving thread). Pays for envs whose step releases the GIL, as MuJoCo's does (16 Hopper envs: 0.80x the "
+        "time of 16 local steps on 2 threads, 1.17x on one, on a 2-core VM); envs written in Python gain nothing. "
         "Not with --workers",
     )
     sp.add_argument(
         "--zenoh-runtime",
         choices=("single", "default"),
         default="single",
-        help="zenoh's own threads: 'single' hands all its runtimes to one thread, fewer wake-ups a step (0.8x the "
+        help="zenoh's own threads: 'single' hands all its runtimes to one thread, fewer wake-ups a step (0.92x the "
         "MountainCar round trip on a 2-core VM); 'default' is zenoh's (rx on 2 threads, tx, acc, net, app). "
         "A ZENOH_RUNTIME in the environment is used as it is (default: single)",
     )
