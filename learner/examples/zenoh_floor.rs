@@ -48,8 +48,7 @@ async fn main() -> Result<()> {
             .await
             .map_err(|e| anyhow!("subscribing to {inbox}: {e}"))?;
         println!("ready");
-        std::future::pending::<()>().await;
-        unreachable!();
+        return std::future::pending().await; // answers until killed
     }
     let sub = session.declare_subscriber(inbox).await.map_err(|e| anyhow!("subscribing to {inbox}: {e}"))?;
     let mut rtt_us = Vec::with_capacity(steps);
