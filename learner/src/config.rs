@@ -8,7 +8,9 @@ use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use valex_protocol::Method;
 
+mod curiosity;
 mod method;
+pub use curiosity::*;
 pub use method::*;
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -33,9 +35,15 @@ pub struct Config {
     /// Replacements for the above when the extrinsic reward turns out dense.
     #[serde(default)]
     pub dense_reward: DenseRewardConfig,
-    /// The curiosity module of M2/M3 (πe's reward).
+    /// A curiosity bonus on πi's own objective (M1: PPO + ICM, PPO + RND).
+    #[serde(default)]
+    pub bonus: BonusConfig,
+    /// The curiosity module of M2/M3 (πe's reward) and of `bonus.kind = "icm"`.
     #[serde(default)]
     pub icm: IcmConfig,
+    /// Random network distillation, for `bonus.kind = "rnd"` and `explore.intrinsic = "rnd"`.
+    #[serde(default)]
+    pub rnd: RndConfig,
     /// The discriminator of M3 (an imitation term in πi's reward).
     #[serde(default)]
     pub gail: GailConfig,
@@ -269,6 +277,8 @@ impl Config {
         }
         self.selector.validate()?;
         self.explore.validate()?;
+        self.bonus.validate(self.run.method == Method::M1)?;
+        self.rnd.validate()?;
         self.sil.validate()?;
         self.dense_reward.validate(&self.selector, &self.explore, &self.sil)?;
         let (w_env, w_gail) = (self.reward.env_weight, self.reward.gail_weight);

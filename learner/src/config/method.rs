@@ -7,6 +7,8 @@
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 
+use super::Intrinsic;
+
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RewardConfig {
@@ -166,11 +168,13 @@ pub struct ExploreConfig {
     /// πe's PPO after it on one thread, beside πi's PPO on the other, so πe's epochs set how long
     /// an M2 update takes on two cores.
     pub update_epochs: Option<usize>,
+    /// The model πe's reward r_i comes from: the paper's ICM (`[icm]`) or RND (`[rnd]`).
+    pub intrinsic: Intrinsic,
 }
 
 impl Default for ExploreConfig {
     fn default() -> Self {
-        ExploreConfig { extrinsic_weight: 0.0, episodic: true, update_epochs: None }
+        ExploreConfig { extrinsic_weight: 0.0, episodic: true, update_epochs: None, intrinsic: Intrinsic::Icm }
     }
 }
 

@@ -38,9 +38,10 @@ use valex_protocol::Method;
 use crate::config::{
     Config, DenseRewardConfig, ExploreConfig, OffPolicy, PolicyData, PpoConfig, SilConfig, StuckSignal,
 };
+use crate::method::curiosity::{Curiosity, CuriosityStats};
 use crate::method::demos::Demos;
 use crate::method::gail::{Gail, Pairs};
-use crate::method::icm::{Icm, IcmBatch, IcmStats};
+use crate::method::icm::IcmBatch;
 use crate::method::ppo::{ActorCritic, PpoBatch, PpoLearner};
 use crate::method::selector::{self, SelectorStats, EXPLOIT, EXPLORE};
 use crate::method::share::ShareSchedule;
@@ -76,9 +77,12 @@ pub struct Algo {
     pub(super) method: Method,
     pub(super) spaces: Spaces,
     pub(super) exploit: PpoLearner,
-    /// πe and the ICM: present for M2 and M3.
+    /// πe: present for M2 and M3.
     pub(super) explore: Option<PpoLearner>,
-    pub(super) icm: Option<Icm>,
+    /// The intrinsic reward's model: πe's (M2, M3, `explore.intrinsic`) or πi's bonus (`[bonus]`).
+    pub(super) curiosity: Option<Curiosity>,
+    /// PPO + a curiosity bonus (`[bonus]`, M1 only).
+    pub(super) bonus: Option<Bonus>,
     /// The discriminator and its demonstrations: present for M3.
     pub(super) gail: Option<Imitation>,
     /// Self-imitation of πi's best steps: present when `sil.weight` > 0.
@@ -130,29 +134,70 @@ struct Streams<'a> {
     extrinsic: &'a [f32],
 }
 
-/// What the πe thread did: the ICM's update and rewards, and πe's PPO update.
-struct ExploreSide {
-    icm: IcmStats,
-    intrinsic_raw: Vec<f32>,
-    icm_feature_rms: f64,
-    intrinsic_scaled_mean: f64,
-    icm_s: f64,
-    explore: PolicyStats,
+/// The intrinsic stream of one batch: the model's update, r_i before and after scaling, and the
+/// model's training time.
+struct IntrinsicSide {
+    stats: CuriosityStats,
+    raw: Vec<f32>,
+    scaled: Vec<f32>,
+    feature_rms: Option<f64>,
+    secs: f64,
 }
 
-/// What the πe thread updates: πe, the ICM and the intrinsic reward's scalers.
+/// Trains the model on (s, a, s'), then r_i from the trained model, scaled by its own return
+/// scaler when the model's `normalize_reward` is on.
+fn intrinsic_stream(
+    curiosity: &mut Curiosity,
+    scalers: &mut Scalers,
+    s: &Streams<'_>,
+    batch: &Batch,
+    gamma: f32,
+) -> Result<IntrinsicSide> {
+    let start = Instant::now();
+    let b = IcmBatch { obs: s.obs, next_obs: s.next_obs, actions: s.unit_actions };
+    let (stats, raw) = curiosity.train_and_reward(&b)?;
+    let secs = start.elapsed().as_secs_f64();
+    let mut scaled = raw.clone();
+    if curiosity.normalize_reward() {
+        returns::scale(scalers, &mut scaled, batch, gamma as f64)?;
+    }
+    Ok(IntrinsicSide { stats, feature_rms: curiosity.feature_rms(), raw, scaled, secs })
+}
+
+impl IntrinsicSide {
+    /// Into the update's figures (and r_i into `last`, for `[visits]`).
+    fn record(self, stats: &mut UpdateStats, stages: &mut Stages, last: &mut Option<Vec<f32>>) {
+        match self.stats {
+            CuriosityStats::Icm(i) => {
+                stats.icm = Some(i);
+                stages.record("icm", self.secs);
+            }
+            CuriosityStats::Rnd(r) => {
+                stats.rnd = Some(r);
+                stages.record("rnd", self.secs);
+            }
+        }
+        stats.intrinsic_raw_mean = mean(&self.raw);
+        stats.intrinsic_scaled_mean = mean(&self.scaled);
+        stats.icm_feature_rms = self.feature_rms.unwrap_or(0.0);
+        *last = Some(self.raw);
+    }
+}
+
+/// What the πe thread updates: πe, the intrinsic reward's model and its scalers.
 struct Explorer<'a> {
     pe: &'a mut PpoLearner,
-    icm: &'a mut Icm,
+    curiosity: &'a mut Curiosity,
     scalers: &'a mut Scalers,
     cfg: &'a ExploreConfig,
     off_policy: OffPolicy,
 }
 
 impl Explorer<'_> {
-    /// The ICM on (s, a, s'), r_i from the trained model scaled by its own return scaler, then
-    /// Ve, GAE and PPO on πe from it (its advantage plus β times πi's `exploit_advantages` when
-    /// `explore.extrinsic_weight` = β > 0), on the rows `only` chose or all.
+    /// The intrinsic model on (s, a, s'), r_i from the trained model scaled by its own return
+    /// scaler, then Ve, GAE and PPO on πe from it (its advantage plus β times πi's
+    /// `exploit_advantages` when `explore.extrinsic_weight` = β > 0), on the rows `only` chose
+    /// or all.
     fn train(
         self,
         s: &Streams<'_>,
@@ -161,31 +206,16 @@ impl Explorer<'_> {
         only: Option<u8>,
         lr: f32,
         gamma: f32,
-    ) -> Result<ExploreSide> {
-        let Explorer { pe, icm, scalers, cfg, off_policy } = self;
-        let start = Instant::now();
-        let b = IcmBatch { obs: s.obs, next_obs: s.next_obs, actions: s.unit_actions };
-        let icm_stats = icm.train(&b).context("ICM update")?;
-        let intrinsic_raw = icm.rewards(&b).context("ICM rewards")?;
-        let icm_s = start.elapsed().as_secs_f64();
-        let mut r = intrinsic_raw.clone();
-        if icm.cfg.normalize_reward {
-            returns::scale(scalers, &mut r, batch, gamma as f64)?;
-        }
-        let mut e = targets(pe, s, &r, batch, cfg.episodic, off_policy).context("GAE of πe")?;
+    ) -> Result<(IntrinsicSide, PolicyStats)> {
+        let Explorer { pe, curiosity, scalers, cfg, off_policy } = self;
+        let side = intrinsic_stream(curiosity, scalers, s, batch, gamma)?;
+        let mut e = targets(pe, s, &side.scaled, batch, cfg.episodic, off_policy).context("GAE of πe")?;
         if cfg.extrinsic_weight > 0.0 {
             let beta = cfg.extrinsic_weight;
             e.advantages.iter_mut().zip(exploit_advantages).for_each(|(a, ax)| *a += beta * ax);
         }
         let explore = train_policy(pe, s.obs, &e, batch, only, lr).context("PPO update of πe")?;
-        Ok(ExploreSide {
-            icm: icm_stats,
-            intrinsic_raw,
-            icm_feature_rms: icm.feature_rms(),
-            intrinsic_scaled_mean: mean(&r),
-            icm_s,
-            explore,
-        })
+        Ok((side, explore))
     }
 }
 
@@ -210,15 +240,18 @@ impl Algo {
     pub fn new(cfg: &Config, spaces: Spaces) -> Result<Algo> {
         let (d, a, seed) = (spaces.obs_dim, spaces.act_dim, cfg.run.seed);
         let exploit = PpoLearner::new(d, a, cfg.ppo.clone(), seed).context("building πi")?;
-        let (explore, icm) = if cfg.run.method == Method::M1 {
-            (None, None)
+        let (explore, intrinsic) = if cfg.run.method == Method::M1 {
+            (None, cfg.bonus.intrinsic())
         } else {
             let epochs = cfg.explore.update_epochs.unwrap_or(cfg.ppo.update_epochs);
             let pe_cfg = PpoConfig { update_epochs: epochs, ..cfg.ppo.clone() };
             let pe = PpoLearner::new(d, a, pe_cfg, component_seed(seed, "explore")).context("building πe")?;
-            let icm = Icm::new(d, a, cfg.icm.clone(), component_seed(seed, "icm")).context("building the ICM")?;
-            (Some(pe), Some(icm))
+            (Some(pe), Some(cfg.explore.intrinsic))
         };
+        // One seed tag whichever model it is: M2's ICM keeps the stream it always had.
+        let curiosity =
+            intrinsic.map(|kind| Curiosity::new(kind, cfg, d, a, component_seed(seed, "icm"))).transpose()?;
+        let bonus = Bonus::new(&cfg.bonus, &cfg.ppo, d, component_seed(seed, "intrinsic_value"))?;
         let gail = if cfg.run.method == Method::M3 {
             let path = cfg.gail.demos.as_deref().context("method M3 needs gail.demos")?;
             let demos = Demos::load(path, Some(&spaces.env_id))?;
@@ -237,7 +270,8 @@ impl Algo {
             spaces,
             exploit,
             explore,
-            icm,
+            curiosity,
+            bonus,
             gail,
             sil,
             dense: cfg.dense_reward.clone(),
@@ -423,8 +457,29 @@ impl Algo {
         let gamma = cfg.gamma;
         stats.learning_rate = lr;
         let own = self.policy_data == PolicyData::Own;
-        let x = targets(&mut self.exploit, s, s.extrinsic, batch, true, self.off_policy).context("GAE of πi")?;
-        let Algo { exploit, explore, icm, sil, obs_norm, intrinsic_scalers, explore_cfg, off_policy, .. } = self;
+        let (mut bonus_side, mut intrinsic_targets) = (None, None);
+        let x = match (self.bonus.as_mut(), self.curiosity.as_mut()) {
+            (Some(bonus), Some(curiosity)) => {
+                let side = intrinsic_stream(curiosity, &mut self.intrinsic_scalers, s, batch, gamma)?;
+                let (x, t) = bonus.targets(&mut self.exploit, s, &side.scaled, batch)?;
+                (bonus_side, intrinsic_targets) = (Some(side), t);
+                x
+            }
+            _ => targets(&mut self.exploit, s, s.extrinsic, batch, true, self.off_policy).context("GAE of πi")?,
+        };
+        let Algo {
+            exploit,
+            explore,
+            curiosity,
+            bonus,
+            sil,
+            obs_norm,
+            intrinsic_scalers,
+            explore_cfg,
+            off_policy,
+            last_intrinsic,
+            ..
+        } = self;
         let mut exploit_side = || -> Result<(PolicyStats, Option<(SilStats, f64)>)> {
             let pi = train_policy(exploit, s.obs, &x, batch, own.then_some(EXPLOIT), lr).context("PPO update of πi")?;
             let Some(sil) = sil.as_mut() else { return Ok((pi, None)) };
@@ -433,10 +488,10 @@ impl Algo {
             let st = sil.train(exploit, obs_norm).context("self-imitation of πi")?;
             Ok((pi, Some((st, start.elapsed().as_secs_f64()))))
         };
-        let (pi, si) = match (explore.as_mut(), icm.as_mut()) {
-            (Some(pe), Some(icm)) => {
+        let (pi, si) = match (explore.as_mut(), curiosity.as_mut()) {
+            (Some(pe), Some(curiosity)) => {
                 let explorer =
-                    Explorer { pe, icm, scalers: intrinsic_scalers, cfg: explore_cfg, off_policy: *off_policy };
+                    Explorer { pe, curiosity, scalers: intrinsic_scalers, cfg: explore_cfg, off_policy: *off_policy };
                 let explore_side = || explorer.train(s, batch, &x.advantages, own.then_some(EXPLORE), lr, gamma);
                 // The two sides read the same batch and write disjoint state: one thread each. In
                 // sync mode the actors wait for the weights, so both cores are free.
@@ -444,21 +499,28 @@ impl Algo {
                     let other = scope.spawn(explore_side);
                     (exploit_side(), other.join())
                 });
-                let e = explore.map_err(|_| anyhow::anyhow!("the πe update thread panicked"))??;
-                stats.icm = Some(e.icm);
-                stats.intrinsic_raw_mean = mean(&e.intrinsic_raw);
-                stats.icm_feature_rms = e.icm_feature_rms;
-                stats.intrinsic_scaled_mean = e.intrinsic_scaled_mean;
-                stats.explore = Some(e.explore);
-                self.last_intrinsic = Some(e.intrinsic_raw);
+                let (side, e) = explore.map_err(|_| anyhow::anyhow!("the πe update thread panicked"))??;
+                stats.explore = Some(e);
                 stages.done("policies");
-                stages.record("icm", e.icm_s);
+                side.record(stats, stages, last_intrinsic);
                 exploit?
             }
             _ => {
-                let (pi, si) = exploit_side()?;
+                // PPO + RND: V_i learns beside πi's PPO, on the other core.
+                let (exploit, critic) = match bonus.as_mut() {
+                    Some(b) => std::thread::scope(|scope| {
+                        let other = scope.spawn(|| b.train_critic(s.obs, intrinsic_targets, lr));
+                        (exploit_side(), other.join())
+                    }),
+                    None => (exploit_side(), Ok(Ok(None))),
+                };
+                stats.intrinsic_value_loss =
+                    critic.map_err(|_| anyhow::anyhow!("the intrinsic value thread panicked"))??;
                 stages.done("exploit");
-                (pi, si)
+                if let Some(side) = bonus_side {
+                    side.record(stats, stages, last_intrinsic);
+                }
+                exploit?
             }
         };
         stats.exploit = pi;
@@ -574,8 +636,10 @@ fn train_policy(
     Ok(PolicyStats { ppo: Some(ppo), kl_to_old, std_mean, samples: m, trace_mean: t.trace_mean })
 }
 
+mod bonus;
 mod dense;
 mod targets;
+use bonus::Bonus;
 use targets::{targets, Targets};
 
 #[cfg(test)]

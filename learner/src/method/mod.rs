@@ -4,6 +4,8 @@
 
 mod actor_critic;
 mod algo;
+mod critic;
+pub mod curiosity;
 pub mod demos;
 pub mod exported;
 pub mod gail;
@@ -11,6 +13,7 @@ pub mod gail;
 pub(crate) mod golden;
 pub mod icm;
 pub mod ppo;
+pub mod rnd;
 pub mod selector;
 mod share;
 pub mod sil;

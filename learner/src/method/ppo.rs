@@ -25,7 +25,7 @@ use serde::Serialize;
 pub use super::actor_critic::{AcGrads, ActorCritic, PpoError};
 use crate::config::PpoConfig;
 use crate::nn::{
-    self, io, load_tensors, save_tensors, AdamConfig, Flow, Minibatches, MlpWork, Optimizer, TensorIoError,
+    self, io, load_tensors, save_tensors, AdamConfig, Flow, Minibatches, Mlp, MlpWork, Optimizer, TensorIoError,
 };
 use crate::rl::dist;
 
@@ -120,7 +120,7 @@ pub fn loss_and_grad(
     let entropy = dist::entropy(&ac.log_std) as f64;
     grads.log_std.iter_mut().for_each(|g| *g -= cfg.ent_coef);
     ac.policy.backward(mb.obs, &work.dmu, &mut work.pw, &mut grads.policy, None)?;
-    let vl = value_loss_and_grad(ac, mb, cfg, work, n)?;
+    let vl = value_loss_and_grad(&ac.value, mb.obs, mb.returns, mb.old_values, cfg, &mut work.vw, &mut work.dv)?;
     ac.value.backward(mb.obs, &work.dv, &mut work.vw, &mut grads.value, None)?;
 
     let policy_loss = pg / n as f64;
@@ -190,20 +190,23 @@ fn policy_loss_and_grad(
     Ok((pg, kl, clipped))
 }
 
-/// Σ of the (clipped) squared value errors; vf_coef · ½ · ∂/∂V / n into `work.dv`.
-fn value_loss_and_grad(
-    ac: &ActorCritic,
-    mb: &PpoBatch<'_>,
+/// Σ of the (clipped) squared value errors of `value` on `obs (n, ·)`; vf_coef · ½ · ∂/∂V / n
+/// into `dv`. Shared with the second value head of PPO + RND (`method/critic.rs`).
+pub(crate) fn value_loss_and_grad(
+    value: &Mlp,
+    obs: &[f32],
+    returns: &[f32],
+    old_values: &[f32],
     cfg: &PpoConfig,
-    work: &mut PpoWork,
-    n: usize,
+    vw: &mut MlpWork,
+    dv: &mut Vec<f32>,
 ) -> Result<f64, PpoError> {
-    let eps = cfg.clip_coef;
-    let v = ac.value.forward(mb.obs, n, &mut work.vw)?;
-    work.dv.resize(n, 0.0);
+    let (eps, n) = (cfg.clip_coef, returns.len());
+    let v = value.forward(obs, n, vw)?;
+    dv.resize(n, 0.0);
     let mut vl = 0.0f64;
     let scale = cfg.vf_coef * 0.5 * (1.0 / n as f32);
-    for (((&vi, &ret), &old), dv) in v.iter().zip(mb.returns).zip(mb.old_values).zip(work.dv.iter_mut()) {
+    for (((&vi, &ret), &old), dv) in v.iter().zip(returns).zip(old_values).zip(dv.iter_mut()) {
         let unclipped = (vi - ret) * (vi - ret);
         let (li, dli) = if cfg.clip_vloss {
             let dvo = vi - old;

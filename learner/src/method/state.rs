@@ -55,8 +55,12 @@ pub struct AlgoState {
     pub exploit_shuffle: Option<RngState>,
     #[serde(default)]
     pub explore_shuffle: Option<RngState>,
+    /// The intrinsic reward model's (ICM or RND; the name is the first format's).
     #[serde(default)]
     pub icm_shuffle: Option<RngState>,
+    /// PPO + RND's second value head.
+    #[serde(default)]
+    pub intrinsic_value_shuffle: Option<RngState>,
     #[serde(default)]
     pub gail_shuffle: Option<RngState>,
     /// λ the next weights ship, when adapted (`selector.target_exploit_share`).
@@ -78,20 +82,24 @@ pub struct Saved {
 
 const EXPLOIT: &str = "exploit.safetensors";
 const EXPLORE: &str = "explore.safetensors";
-const ICM: &str = "icm.safetensors";
+const INTRINSIC_VALUE: &str = "intrinsic_value.safetensors";
 const GAIL: &str = "gail.safetensors";
 
 impl Algo {
     /// Everything a resumed run needs: `exploit.safetensors` (πi, Vi and their Adam state), for
-    /// M2/M3 also `explore.safetensors` (πe, Ve) and `icm.safetensors`, for M3
-    /// `gail.safetensors` (the discriminator), and the [`AlgoState`].
+    /// M2/M3 also `explore.safetensors` (πe, Ve), with an intrinsic reward (M2, M3, `[bonus]`)
+    /// `icm.safetensors` or `rnd.safetensors`, with PPO + RND `intrinsic_value.safetensors`
+    /// (V_i), for M3 `gail.safetensors` (the discriminator), and the [`AlgoState`].
     pub fn state(&self) -> Result<Saved> {
         let mut files = vec![(EXPLOIT, self.exploit.to_safetensors().context("serialising πi")?)];
         if let Some(pe) = &self.explore {
             files.push((EXPLORE, pe.to_safetensors().context("serialising πe")?));
         }
-        if let Some(icm) = &self.icm {
-            files.push((ICM, icm.to_safetensors().context("serialising the ICM")?));
+        if let Some(c) = &self.curiosity {
+            files.push((c.file_name(), c.to_safetensors().context("serialising the intrinsic reward's model")?));
+        }
+        if let Some(v) = self.bonus.as_ref().and_then(|b| b.critic()) {
+            files.push((INTRINSIC_VALUE, v.to_safetensors().context("serialising the intrinsic value head")?));
         }
         if let Some(im) = &self.gail {
             files.push((GAIL, im.gail.to_safetensors().context("serialising the discriminator")?));
@@ -103,7 +111,12 @@ impl Algo {
             gail_scalers: self.gail_scalers.clone(),
             exploit_shuffle: Some(RngState::of(self.exploit.shuffle_rng())),
             explore_shuffle: self.explore.as_ref().map(|pe| RngState::of(pe.shuffle_rng())),
-            icm_shuffle: self.icm.as_ref().map(|icm| RngState::of(icm.shuffle_rng())),
+            icm_shuffle: self.curiosity.as_ref().map(|c| RngState::of(c.shuffle_rng())),
+            intrinsic_value_shuffle: self
+                .bonus
+                .as_ref()
+                .and_then(|b| b.critic())
+                .map(|v| RngState::of(v.shuffle_rng())),
             gail_shuffle: self.gail.as_ref().map(|im| RngState::of(im.gail.rng())),
             lambda: self.target_exploit_share.map(|_| self.lambda),
             share_schedule: self.share_schedule.as_ref().map(|s| s.state.clone()),
@@ -126,10 +139,17 @@ impl Algo {
                 pe.set_shuffle_rng(rng.restore()?);
             }
         }
-        if let Some(icm) = self.icm.as_mut() {
-            icm.load_safetensors(&read(ICM)?).with_context(|| format!("loading {ICM}"))?;
+        if let Some(c) = self.curiosity.as_mut() {
+            let file = c.file_name();
+            c.load_safetensors(&read(file)?).with_context(|| format!("loading {file}"))?;
             if let Some(rng) = &state.icm_shuffle {
-                icm.set_shuffle_rng(rng.restore()?);
+                c.set_shuffle_rng(rng.restore()?);
+            }
+        }
+        if let Some(v) = self.bonus.as_mut().and_then(|b| b.critic_mut()) {
+            v.load_safetensors(&read(INTRINSIC_VALUE)?).with_context(|| format!("loading {INTRINSIC_VALUE}"))?;
+            if let Some(rng) = &state.intrinsic_value_shuffle {
+                v.set_shuffle_rng(rng.restore()?);
             }
         }
         if let Some(im) = self.gail.as_mut() {

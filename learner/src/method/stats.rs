@@ -5,6 +5,7 @@ use serde::Serialize;
 use crate::method::gail::GailStats;
 use crate::method::icm::IcmStats;
 use crate::method::ppo::PpoStats;
+use crate::method::rnd::RndStats;
 use crate::method::selector::SelectorStats;
 use crate::method::sil::SilStats;
 
@@ -35,6 +36,9 @@ pub struct UpdateStats {
     pub exploit: PolicyStats,
     pub explore: Option<PolicyStats>,
     pub icm: Option<IcmStats>,
+    pub rnd: Option<RndStats>,
+    /// PPO + RND's second value head V_i: its value loss (`bonus.kind = "rnd"`).
+    pub intrinsic_value_loss: Option<f64>,
     pub intrinsic_raw_mean: f64,
     pub intrinsic_scaled_mean: f64,
     pub icm_feature_rms: f64,
@@ -118,6 +122,22 @@ impl UpdateStats {
             out.push(("icm/feature_rms".into(), self.icm_feature_rms));
             out.push(("icm/reward_raw_mean".into(), self.intrinsic_raw_mean));
             out.push(("icm/reward_scaled_mean".into(), self.intrinsic_scaled_mean));
+        }
+        if let Some(r) = &self.rnd {
+            for (k, x) in [
+                ("loss", r.loss),
+                ("grad_norm", r.grad_norm),
+                ("trained_share", r.trained_share),
+                ("reward_raw_mean", self.intrinsic_raw_mean),
+                ("reward_scaled_mean", self.intrinsic_scaled_mean),
+            ] {
+                out.push((format!("rnd/{k}"), x));
+            }
+        }
+        if let Some(v) = self.intrinsic_value_loss {
+            out.push(("exploit/intrinsic_value_loss".into(), v));
+        }
+        if self.explore.is_some() {
             let s = &self.selector;
             for (k, x) in [("kl_mean", s.kl_mean), ("kl_p10", s.kl_p10), ("kl_p50", s.kl_p50), ("kl_p90", s.kl_p90)] {
                 out.push((format!("selector/{k}"), x));

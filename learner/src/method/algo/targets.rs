@@ -48,6 +48,26 @@ pub(super) fn targets(
     let rho: Option<Vec<f32>> =
         logp.as_ref().map(|l| l.iter().zip(&batch.behavior_logp).map(|(l, b)| (l - b).min(0.0).exp()).collect());
     let (gamma, lam) = (learner.cfg.gamma, learner.cfg.gae_lambda);
+    let (advantages, returns) = per_chunk(rewards, &values, &next_values, rho.as_deref(), batch, episodic, gamma, lam)?;
+    let trace_mean = rho.as_deref().map(mean);
+    let old_logp = logp.filter(|_| off_policy == OffPolicy::VtraceClipOld);
+    Ok(Targets { values, advantages, returns, trace_mean, old_logp })
+}
+
+/// GAE (or, with `rho`, V-trace) advantages and value targets chunk by chunk. `episodic = false`
+/// treats every termination as a time limit.
+#[allow(clippy::too_many_arguments)] // the recursion's inputs, each a plain slice or scalar
+pub(super) fn per_chunk(
+    rewards: &[f32],
+    values: &[f32],
+    next_values: &[f32],
+    rho: Option<&[f32]>,
+    batch: &Batch,
+    episodic: bool,
+    gamma: f32,
+    lam: f32,
+) -> Result<(Vec<f32>, Vec<f32>)> {
+    let n = batch.len();
     let (mut advantages, mut returns) = (Vec::with_capacity(n), Vec::with_capacity(n));
     for seg in &batch.segments {
         let r = seg.start..seg.start + seg.t * seg.k;
@@ -58,16 +78,14 @@ pub(super) fn targets(
             (vec![0u8; r.len()], ends.collect())
         };
         let (rw, v, nv) = (&rewards[r.clone()], &values[r.clone()], &next_values[r.clone()]);
-        let (adv, ret) = match &rho {
+        let (adv, ret) = match rho {
             None => gae(rw, v, nv, &terminated, &truncated, seg.t, seg.k, gamma, lam)?,
             Some(rho) => gae::vtrace(rw, v, nv, &terminated, &truncated, &rho[r], seg.t, seg.k, gamma, lam)?,
         };
         advantages.extend(adv);
         returns.extend(ret);
     }
-    let trace_mean = rho.as_deref().map(mean);
-    let old_logp = logp.filter(|_| off_policy == OffPolicy::VtraceClipOld);
-    Ok(Targets { values, advantages, returns, trace_mean, old_logp })
+    Ok((advantages, returns))
 }
 
 /// log π(a|s) of every step of the batch.

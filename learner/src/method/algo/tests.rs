@@ -10,7 +10,7 @@ use std::path::Path;
 use valex_protocol::Rollout;
 
 /// Through `state()` and `restore()`, the state through JSON as a checkpoint keeps it.
-fn round_trip(a: &Algo, cfg: &Config) -> Result<Algo> {
+pub(super) fn round_trip(a: &Algo, cfg: &Config) -> Result<Algo> {
     let saved = a.state()?;
     let state: AlgoState = serde_json::from_str(&serde_json::to_string(&saved.state)?)?;
     let mut b = Algo::new(cfg, a.spaces.clone())?;
@@ -21,10 +21,18 @@ fn round_trip(a: &Algo, cfg: &Config) -> Result<Algo> {
     Ok(b)
 }
 
+/// M2's ICM.
+fn icm(a: &Algo) -> &crate::method::icm::Icm {
+    match a.curiosity.as_ref() {
+        Some(Curiosity::Icm(icm)) => icm,
+        _ => panic!("no ICM"),
+    }
+}
+
 const D: usize = 3;
 const A: usize = 2;
 
-fn config() -> Config {
+pub(super) fn config() -> Config {
     let c = Config::parse(
         "[run]\nname = \"ck\"\nmethod = \"m2\"\nseed = 5\ntotal_steps = 4096\n[env]\nid = \"Test-v0\"\n\
          [ppo]\nnum_minibatches = 4\nupdate_epochs = 2\nhidden = [8]\n[icm]\nminibatch_size = 16\nepochs = 2\n",
@@ -34,12 +42,12 @@ fn config() -> Config {
     c
 }
 
-fn spaces() -> Spaces {
+pub(super) fn spaces() -> Spaces {
     Spaces { env_id: "Test-v0".into(), obs_dim: D, act_dim: A, act_low: vec![-1.0; A], act_high: vec![1.0; A] }
 }
 
 /// A chunk of version `v` with random content, a termination and a truncation in it.
-fn batch(v: u64, seed: u64) -> Batch {
+pub(super) fn batch(v: u64, seed: u64) -> Batch {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let (t, k) = (16usize, 2usize);
     let mut f = |n: usize, s: f32| -> Vec<f32> { (0..n).map(|_| rng.random_range(-s..s)).collect() };
@@ -68,7 +76,7 @@ fn batch(v: u64, seed: u64) -> Batch {
     Batch::assemble(std::slice::from_ref(&r), v)
 }
 
-fn untimed(mut s: UpdateStats) -> String {
+pub(super) fn untimed(mut s: UpdateStats) -> String {
     s.timings.clear();
     serde_json::to_string(&s).unwrap()
 }
@@ -132,7 +140,7 @@ fn m3_refuses_demonstrations_of_another_env_or_shape() {
 fn checkpoint_round_trip_restores_every_m2_component() {
     let cfg = config();
     let mut a = Algo::new(&cfg, spaces()).unwrap();
-    assert!(a.explore.is_some() && a.icm.is_some());
+    assert!(a.explore.is_some() && a.curiosity.is_some());
     a.update(&batch(0, 1), 0, 0.0).unwrap();
     let files: Vec<&str> = a.state().unwrap().files.iter().map(|(n, _)| *n).collect();
     assert_eq!(files, ["exploit.safetensors", "explore.safetensors", "icm.safetensors"]);
@@ -143,7 +151,7 @@ fn checkpoint_round_trip_restores_every_m2_component() {
     assert_eq!(untimed(sa), untimed(sb));
     assert_eq!(a.exploit.ac, b.exploit.ac);
     assert_eq!(a.explore.as_ref().unwrap().ac, b.explore.as_ref().unwrap().ac);
-    assert_eq!(a.icm.as_ref().unwrap().model, b.icm.as_ref().unwrap().model);
+    assert_eq!(icm(&a).model, icm(&b).model);
     assert_eq!(a.obs_norm, b.obs_norm);
     assert_eq!(a.extrinsic_scalers, b.extrinsic_scalers);
     assert_eq!(a.intrinsic_scalers, b.intrinsic_scalers);
@@ -151,13 +159,12 @@ fn checkpoint_round_trip_restores_every_m2_component() {
     let mut c = round_trip(&a, &cfg).unwrap();
     let fresh = Algo::new(&cfg, spaces()).unwrap();
     c.exploit = crate::method::ppo::PpoLearner::from_model(c.exploit.ac.clone(), cfg.ppo.clone(), 77);
-    c.icm = fresh.icm.map(|mut i| {
-        i.model = c.icm.as_ref().unwrap().model.clone();
-        i
-    });
+    let mut fresh_icm = icm(&fresh).clone();
+    fresh_icm.model = icm(&c).model.clone();
+    c.curiosity = Some(Curiosity::Icm(Box::new(fresh_icm)));
     c.update(&next, 1, 0.5).unwrap();
     assert_ne!(c.exploit.ac, a.exploit.ac);
-    assert_ne!(c.icm.as_ref().unwrap().model, a.icm.as_ref().unwrap().model);
+    assert_ne!(icm(&c).model, icm(&a).model);
     // An M1 state cannot be restored as M2: the error names the missing file.
     let m1 = Config {
         run: crate::config::RunConfig { method: valex_protocol::Method::M1, ..cfg.run.clone() },
