@@ -7,13 +7,17 @@ use crate::ProtocolError;
 pub fn check_name(what: &'static str, name: &str) -> Result<(), ProtocolError> {
     let ok = !name.is_empty()
         && name.len() <= 128
-        && name.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-' || b == b'.');
+        && name.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-' || b == b'.')
+        // A run's name is also its folder under runs/: `.` and `..` would be runs/ or the
+        // working directory itself.
+        && name != "."
+        && name != "..";
     if ok {
         Ok(())
     } else {
         Err(ProtocolError::Invalid {
             field: what,
-            reason: format!("{name:?} must be 1-128 characters of A-Z a-z 0-9 _ - ."),
+            reason: format!("{name:?} must be 1-128 characters of A-Z a-z 0-9 _ - ., and not . or .."),
         })
     }
 }
@@ -67,10 +71,10 @@ mod tests {
 
     #[test]
     fn names_cannot_inject_wildcards() {
-        for bad in ["", "a/b", "*", "**", "$*", "a b", "é", &"x".repeat(129)] {
+        for bad in ["", "a/b", "*", "**", "$*", "a b", "é", ".", "..", &"x".repeat(129)] {
             assert!(check_name("run", bad).is_err(), "{bad:?} accepted");
         }
-        for good in ["run-1", "hopper_m1.s0", "A"] {
+        for good in ["run-1", "hopper_m1.s0", "A", "...", ".a"] {
             assert!(check_name("run", good).is_ok());
         }
     }

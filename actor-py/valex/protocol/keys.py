@@ -9,8 +9,9 @@ _NAME = re.compile(r"[A-Za-z0-9_.\-]{1,128}")
 
 def check_name(what: str, name: str) -> str:
     """Run and actor names are one key chunk: no wildcard or '/' can be injected."""
-    if not _NAME.fullmatch(name):
-        raise ProtocolError("invalid", f"{what}: {name!r} must be 1-128 characters of A-Z a-z 0-9 _ - .")
+    # A run's name is also its folder under runs/: "." and ".." would be runs/ or its parent.
+    if not _NAME.fullmatch(name) or name in (".", ".."):
+        raise ProtocolError("invalid", f"{what}: {name!r} must be 1-128 characters of A-Z a-z 0-9 _ - ., and not . or ..")
     return name
 
 

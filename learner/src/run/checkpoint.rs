@@ -59,6 +59,11 @@ fn write_atomically(final_dir: &Path, files: &[(&str, &[u8])]) -> Result<()> {
         std::fs::remove_dir_all(final_dir).with_context(|| format!("replacing {}", final_dir.display()))?;
     }
     std::fs::rename(&tmp, final_dir).with_context(|| format!("renaming into {}", final_dir.display()))?;
+    // The rename is durable only once the folder holding it is: without this a power cut can
+    // lose the newest checkpoint although every file in it was synced.
+    std::fs::File::open(parent)
+        .and_then(|d| d.sync_all())
+        .with_context(|| format!("syncing {}", parent.display()))?;
     Ok(())
 }
 
@@ -120,9 +125,30 @@ pub fn remove_leftovers(run_dir: &Path) -> Result<usize> {
     Ok(removed)
 }
 
-/// The newest complete checkpoint of a run, if any.
-pub fn latest(run_dir: &Path) -> Result<Option<PathBuf>> {
-    Ok(list(run_dir)?.pop().map(|(_, p)| p))
+/// Restores from the newest checkpoint that loads; a newer one that does not (a damaged file, a
+/// disk that filled mid-write before the rename was durable) is passed over with a warning naming
+/// it and why. `Ok(None)`: the run has no complete checkpoint. Errs only when every one fails.
+pub fn load_newest(run_dir: &Path, cfg: &Config) -> Result<Option<(PathBuf, Algo, TrainState)>> {
+    let all = list(run_dir)?;
+    let Some((_, oldest)) = all.first().cloned() else { return Ok(None) };
+    let mut failures = Vec::new();
+    for (_, dir) in all.into_iter().rev() {
+        match load(&dir, cfg) {
+            Ok((algo, state)) => {
+                for (skipped, why) in &failures {
+                    tracing::warn!(
+                        "checkpoint {} is unreadable ({why}): resuming from the older {} instead",
+                        Path::new(skipped).display(),
+                        dir.display()
+                    );
+                }
+                return Ok(Some((dir, algo, state)));
+            }
+            Err(e) => failures.push((dir.display().to_string(), format!("{e:#}"))),
+        }
+    }
+    let (_, why) = failures.pop().expect("one failure per checkpoint");
+    bail!("no checkpoint of {} loads (the oldest, {}: {why})", run_dir.display(), oldest.display())
 }
 
 /// Restores the algorithm and counters from a checkpoint folder.
@@ -235,6 +261,30 @@ mod tests {
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
+    /// Before: the newest checkpoint was the only one tried, so one damaged file ended the run's
+    /// history although older checkpoints were intact.
+    #[test]
+    fn a_damaged_newest_checkpoint_falls_back_to_the_one_before() {
+        let cfg = config();
+        let mut a = Algo::new(&cfg, spaces()).unwrap();
+        let run = std::env::temp_dir().join(format!("valex-fallback-{}", std::process::id()));
+        let mut saved = Vec::new();
+        for it in 1..=2u64 {
+            a.update(&batch(it - 1), it - 1, 0.0).unwrap();
+            let state = TrainState { iteration: it, version: it, global_step: 32 * it, ..TrainState::new(spaces()) };
+            saved.push(save(&run, &a, &state, 3).unwrap());
+        }
+        std::fs::write(saved[1].join("exploit.safetensors"), b"not a tensor file").unwrap();
+        let (dir, _, state) = load_newest(&run, &cfg).unwrap().expect("the older checkpoint loads");
+        assert_eq!((dir, state.iteration), (saved[0].clone(), 1));
+        std::fs::remove_file(saved[0].join("state.json")).unwrap();
+        std::fs::write(saved[0].join("state.json"), b"{").unwrap();
+        let e = format!("{:#}", load_newest(&run, &cfg).err().expect("no checkpoint loads"));
+        assert!(e.contains("no checkpoint of") && e.contains("00000001"), "{e}");
+        std::fs::remove_dir_all(&run).unwrap();
+        assert!(load_newest(&run, &cfg).unwrap().is_none(), "no checkpoints at all: None");
+    }
+
     #[test]
     fn an_unfinished_write_is_never_resumed_from_and_is_removed() {
         let run = std::env::temp_dir().join(format!("valex-leftover-{}", std::process::id()));
@@ -247,7 +297,7 @@ mod tests {
         }
         // A killed write leaves the temporary folder (even with its state.json) and maybe a
         // numbered folder without state.json: neither counts.
-        assert_eq!(latest(&run).unwrap(), Some(root.join("00000004")));
+        assert_eq!(list(&run).unwrap(), [(4, root.join("00000004"))]);
         assert_eq!(remove_leftovers(&run).unwrap(), 1);
         assert!(!root.join(".tmp-00000006-4242").exists() && root.join("00000004").exists());
         assert_eq!(remove_leftovers(&run).unwrap(), 0);

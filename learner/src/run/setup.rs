@@ -42,12 +42,16 @@ pub(super) fn prepare(cfg: &Config, resume: bool, overwrite: bool) -> Result<(Pa
         std::fs::remove_dir_all(&run_dir).with_context(|| format!("clearing {}", run_dir.display()))?;
     }
     std::fs::create_dir_all(&run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
+    let restored = if resume { restore(cfg, &run_dir)? } else { None };
+    // Only now: a resume that fails leaves the run's own config.toml as it was.
     std::fs::write(run_dir.join("config.toml"), toml::to_string_pretty(cfg)?)?;
-    let restored = if resume { Some(restore(cfg, &run_dir)?) } else { None };
     Ok((run_dir, restored))
 }
 
-fn restore(cfg: &Config, run_dir: &Path) -> Result<(Algo, TrainState)> {
+/// The newest checkpoint that loads (older ones when newer are unreadable); `None` when the run
+/// has none, so that it starts afresh: a learner killed before its first checkpoint was complete
+/// (only `.tmp-*` left) is then restarted, not refused for ever by a supervisor that resumes.
+fn restore(cfg: &Config, run_dir: &Path) -> Result<Option<(Algo, TrainState)>> {
     let leftovers = checkpoint::remove_leftovers(run_dir)?;
     if leftovers > 0 {
         tracing::warn!(
@@ -55,15 +59,31 @@ fn restore(cfg: &Config, run_dir: &Path) -> Result<(Algo, TrainState)> {
             run_dir.join("checkpoints").display()
         );
     }
-    let dir = checkpoint::latest(run_dir)?
-        .with_context(|| format!("--resume: no checkpoint in {}", run_dir.join("checkpoints").display()))?;
-    let (algo, state) = checkpoint::load(&dir, cfg)?;
+    let Some((dir, algo, state)) = checkpoint::load_newest(run_dir, cfg)? else {
+        tracing::warn!("--resume: no complete checkpoint in {}: starting afresh", run_dir.join("checkpoints").display());
+        for file in ["metrics.jsonl", "batches.jsonl", "snapshots.jsonl", "visits.jsonl"] {
+            metrics::truncate_after(run_dir, file, 0)?;
+        }
+        return Ok(None);
+    };
     if state.global_step >= cfg.run.total_steps {
-        bail!(
-            "{} has already trained {} of run.total_steps = {}: raise --total-steps to continue it",
+        // A run killed between its last checkpoint and eval.json keeps what it trained: the
+        // loop has nothing left to do, and finish() evaluates the checkpoint's policy.
+        if run_dir.join("eval.json").exists() {
+            bail!(
+                "{} has already trained {} of run.total_steps = {} and has its final evaluation: raise \
+                 --total-steps to continue it",
+                run_dir.display(),
+                state.global_step,
+                cfg.run.total_steps
+            );
+        }
+        tracing::info!(
+            "{} has trained {} of run.total_steps = {} but lacks its final evaluation: evaluating {}",
             run_dir.display(),
             state.global_step,
-            cfg.run.total_steps
+            cfg.run.total_steps,
+            dir.display()
         );
     }
     for file in ["metrics.jsonl", "batches.jsonl", "snapshots.jsonl", "visits.jsonl"] {
@@ -76,7 +96,7 @@ fn restore(cfg: &Config, run_dir: &Path) -> Result<(Algo, TrainState)> {
         state.version,
         state.global_step
     );
-    Ok((algo, state))
+    Ok(Some((algo, state)))
 }
 
 /// What runs beside the loop and is stopped after it.
@@ -173,4 +193,108 @@ pub(super) async fn stop(lp: Loop, services: Services) {
     }
     services.serve_task.abort();
     let _ = services.session.close().await;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::method::Spaces;
+    use crate::rl::batch::Batch;
+    use valex_protocol::Rollout;
+
+    fn config(dir: &Path, total_steps: u64) -> Config {
+        let mut c = Config::parse(&format!(
+            "[run]\nname = \"resume\"\nmethod = \"m1\"\nseed = 3\ntotal_steps = {total_steps}\n[env]\nid = \"Test-v0\"\n\
+             [ppo]\nnum_minibatches = 2\nupdate_epochs = 1\nhidden = [4]\n"
+        ))
+        .unwrap();
+        c.run.dir = Some(dir.to_path_buf());
+        c
+    }
+
+    fn spaces() -> Spaces {
+        Spaces { env_id: "Test-v0".into(), obs_dim: 2, act_dim: 1, act_low: vec![-1.0], act_high: vec![1.0] }
+    }
+
+    /// A run folder with one checkpoint at step 32 (iteration 1) and a metrics row for it.
+    fn trained_run(dir: &Path) -> Config {
+        let cfg = config(dir, 32);
+        let (t, k) = (16usize, 2usize);
+        let r = Rollout {
+            actor_id: "a0".into(),
+            policy_version: 0,
+            chunk_seq: 0,
+            t: t as u32,
+            k: k as u32,
+            obs_dim: 2,
+            act_dim: 1,
+            obs: (0..(t + 1) * k * 2).map(|i| (i % 7) as f32 / 7.0).collect(),
+            actions: (0..t * k).map(|i| (i % 5) as f32 / 5.0 - 0.5).collect(),
+            behavior_logp: vec![-1.0; t * k],
+            selected: vec![0; t * k],
+            kl: vec![0.0; t * k],
+            rewards: (0..t * k).map(|i| (i % 3) as f32).collect(),
+            terminated: vec![0; t * k],
+            truncated: vec![0; t * k],
+            final_obs: vec![0.0; 2],
+        };
+        let mut algo = Algo::new(&cfg, spaces()).unwrap();
+        algo.update(&Batch::assemble(std::slice::from_ref(&r), 0), 0, 0.0).unwrap();
+        let state = TrainState { iteration: 1, version: 1, global_step: 32, ..TrainState::new(spaces()) };
+        prepare(&cfg, false, true).unwrap();
+        checkpoint::save(dir, &algo, &state, 3).unwrap();
+        std::fs::write(dir.join("metrics.jsonl"), "{\"iteration\":1}\n").unwrap();
+        cfg
+    }
+
+    fn tmp(tag: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("valex-setup-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        dir
+    }
+
+    /// Before: `--resume` at the step budget was refused although eval.json was missing, and
+    /// `valex experiment` then deleted the run and trained it again from nothing.
+    #[test]
+    fn a_run_that_lacks_only_its_final_evaluation_resumes_to_evaluate() {
+        let dir = tmp("final");
+        let cfg = trained_run(&dir);
+        let (_, restored) = prepare(&cfg, true, false).unwrap();
+        assert_eq!(restored.expect("restored").1.global_step, 32);
+        std::fs::write(dir.join("eval.json"), "{}").unwrap();
+        let e = format!("{:#}", prepare(&cfg, true, false).err().expect("a finished run resumed"));
+        assert!(e.contains("has its final evaluation") && e.contains("--total-steps"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// Before: config.toml was rewritten before the restore, so a `--config X --resume DIR` that
+    /// failed (here: another env) left DIR describing a run it does not hold.
+    #[test]
+    fn a_failed_resume_leaves_config_toml_as_it_was() {
+        let dir = tmp("config");
+        trained_run(&dir);
+        let before = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+        let mut other = config(&dir, 64);
+        other.env.id = "Other-v0".into();
+        let e = format!("{:#}", prepare(&other, true, false).err().expect("a checkpoint of another env loaded"));
+        assert!(e.contains("Test-v0") && e.contains("Other-v0"), "{e}");
+        assert_eq!(std::fs::read_to_string(dir.join("config.toml")).unwrap(), before);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// Before: with only `.tmp-*` in checkpoints/ the restore removed them and then failed with
+    /// "no checkpoint", so a supervisor that always passes --resume restarted it for ever.
+    #[test]
+    fn a_resume_with_only_unfinished_writes_starts_afresh() {
+        let dir = tmp("fresh");
+        let cfg = config(&dir, 64);
+        std::fs::create_dir_all(dir.join("checkpoints/.tmp-00000002-99")).unwrap();
+        std::fs::write(dir.join("metrics.jsonl"), "{\"iteration\":1}\n{\"iteration\":2}\n").unwrap();
+        let (_, restored) = prepare(&cfg, true, false).unwrap();
+        assert!(restored.is_none(), "nothing to restore: a fresh start");
+        assert!(!dir.join("checkpoints/.tmp-00000002-99").exists());
+        assert_eq!(std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap(), "", "the old rows would repeat");
+        assert!(dir.join("config.toml").exists());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }
