@@ -161,7 +161,7 @@ def main(argv) -> dict:
         s = session(config, endpoint)
         wait_for_route(s, keys.rollout(run, me))
         hello = p.Hello(
-            victim, "Evil-v0", 1, 2, 1, np.array([-1], np.float32), np.array([1], np.float32), 0, "x", 1, "x"
+            victim, "Evil-v0", 1, 2, "", 1, np.array([-1], np.float32), np.array([1], np.float32), 0, "x", 1, "x"
         )
         forged = [(keys.rollout(run, victim), p.encode(rollout(victim, version=v))) for v in range(64)]
         put_all(

@@ -14,10 +14,10 @@ def _rollout():
 
 def test_refusals_name_what_is_wrong():
     good = p.encode(golden.samples()[0][1])
-    v1 = bytearray(good)  # a version-1 peer's, from before Weights gained `segment`
-    v1[4] = 1
-    with pytest.raises(p.ProtocolError, match="version 1 is not supported.*version 2") as e:
-        p.decode_any(bytes(v1))
+    v2 = bytearray(good)  # a version-2 peer's, from before Hello gained `obs_layout`
+    v2[4] = 2
+    with pytest.raises(p.ProtocolError, match="version 2 is not supported.*version 3") as e:
+        p.decode_any(bytes(v2))
     assert e.value.reason == "unsupported_version"
     with pytest.raises(p.ProtocolError, match="expected a Rollout message, got Hello"):
         p.decode(good, p.Rollout)

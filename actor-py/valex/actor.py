@@ -173,6 +173,7 @@ class Actor:
             self.args.env,
             self.args.num_envs,
             self.spec.obs_dim,
+            self.spec.obs_layout,
             self.spec.act_dim,
             self.spec.act_low,
             self.spec.act_high,

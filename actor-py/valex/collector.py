@@ -14,7 +14,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from .envs import EnvSpec
+from .envs import SUCCESS_KEYS, EnvSpec
 from .policy import Behaviour, SelectorHold
 from .protocol import EpisodeStats, Rollout
 
@@ -170,10 +170,12 @@ class Collector:
 
 
 def final_success(info: dict, k: int) -> Optional[bool]:
-    """``info["is_success"]`` of env k's last step (SAME_STEP keeps it under ``final_info``), or
-    None when the env does not report success."""
+    """``info["is_success"]`` (or the mazes' ``info["success"]``, :data:`~valex.envs.SUCCESS_KEYS`)
+    of env k's last step (SAME_STEP keeps it under ``final_info``), or None when the env does not
+    report success."""
     final = info.get("final_info", {})
-    mask = final.get("_is_success")
-    if "is_success" in final and (mask is None or mask[k]):
-        return bool(final["is_success"][k])
+    for key in SUCCESS_KEYS:
+        mask = final.get(f"_{key}")
+        if key in final and (mask is None or mask[k]):
+            return bool(final[key][k])
     return None

@@ -3,8 +3,12 @@
 ``SAME_STEP`` autoreset: the observation returned by the step that ends an episode is already the
 next episode's reset observation, and the true final observation is in ``infos["final_obs"]``
 (masked by ``infos["_final_obs"]``). Gymnasium's default ``NEXT_STEP`` mode would instead return
-one extra reset step that must never be trained on. Only Box observations (flattened when not
-1-D) and bounded Box actions are accepted: that is what the learner's Gaussian policies handle.
+one extra reset step that must never be trained on. Box observations (flattened when not 1-D),
+Dict / Tuple observations that Gymnasium flattens to a Box (``FlattenObservation``; where each
+leaf lies in the flat vector is :func:`obs_layout`) and bounded Box actions are accepted: that is
+what the learner's Gaussian policies handle. Ids of the optional extras (``dm_control/…`` through
+Shimmy: ``valex[dmc]``; Gymnasium-Robotics' mazes: ``valex[robotics]``) are registered when one is
+first asked for.
 The vector env is valex's own :class:`SameStepVectorEnv`, which steps like Gymnasium's
 SyncVectorEnv in that mode without its per-step overhead, or with ``backend="envpool"``
 :class:`EnvPoolVectorEnv`: the K envs as one EnvPool batch (C++ MuJoCo, ``pip install
@@ -13,13 +17,17 @@ valex[envpool]``), with the same autoreset, final-observation and info semantics
 
 from __future__ import annotations
 
+import importlib
+import re
 from dataclasses import dataclass
+from typing import Optional
 
 import gymnasium as gym
 import numpy as np
 from gymnasium.wrappers import FlattenObservation
 
 from . import register_envs
+from .protocol.layout import parse as parse_layout
 
 
 @dataclass
@@ -28,11 +36,111 @@ class EnvSpec:
     act_dim: int
     act_low: np.ndarray  # (act_dim,) float32
     act_high: np.ndarray  # (act_dim,) float32
+    obs_layout: str = ""  # obs_layout() of the env's observation space before flattening
+
+
+# Ids that optional extras provide: (id prefix, modules whose import registers them, extra).
+# Imported when such an id is first asked for, never before (dm_control and Gymnasium-Robotics
+# take a second or more to import and register hundreds of ids).
+EXTRA_IDS = (
+    ("dm_control/", ("dm_control", "shimmy"), "dmc"),
+    ("PointMaze_", ("gymnasium_robotics",), "robotics"),
+    ("AntMaze_", ("gymnasium_robotics",), "robotics"),
+)
+# Where an env reports an episode's success: Gymnasium's convention, then Gymnasium-Robotics'
+# mazes' ``info["success"]``.
+SUCCESS_KEYS = ("is_success", "success")
+
+
+def register_extra(env_id: str) -> None:
+    """Registers the ids of the optional extra that provides ``env_id``, if one does: Shimmy
+    registers ``dm_control/<domain>-<task>-v0`` on import, Gymnasium-Robotics its envs (with
+    ``gym.register_envs``). ``ValueError`` naming the extra to install when it is missing."""
+    for prefix, modules, extra in EXTRA_IDS:
+        if env_id.startswith(prefix):
+            try:
+                loaded = [importlib.import_module(m) for m in modules]
+            except ImportError as e:
+                raise ValueError(
+                    f"{env_id} needs the optional extra valex[{extra}] ({e}): pip install 'valex[{extra}]'"
+                ) from None
+            for module in loaded:
+                gym.register_envs(module)
+            return
+
+
+def gym_make(env_id: str, **kwargs) -> gym.Env:
+    """``gym.make`` after registering valex's own ids and those of the extra ``env_id`` needs;
+    ``ValueError`` for an id or kwargs Gymnasium refuses."""
+    register_envs()
+    register_extra(env_id)
+    try:
+        return gym.make(env_id, **kwargs)
+    except gym.error.Error as e:
+        raise ValueError(f"cannot make environment {env_id!r}: {e}") from None
+
+
+def success(info: dict) -> Optional[bool]:
+    """An episode's success from its last step's info, where the env reports it (``SUCCESS_KEYS``)."""
+    for key in SUCCESS_KEYS:
+        if key in info:
+            return bool(info[key])
+    return None
+
+
+def _escape(name) -> str:
+    return re.sub(r"[^A-Za-z0-9_-]", lambda m: "".join(f"%{b:02X}" for b in m.group().encode()), str(name))
+
+
+def _leaves(space: gym.Space, path: tuple):
+    if isinstance(space, gym.spaces.Dict):
+        for key, sub in space.spaces.items():
+            yield from _leaves(sub, (*path, _escape(key)))
+    elif isinstance(space, gym.spaces.Tuple):
+        for i, sub in enumerate(space.spaces):
+            yield from _leaves(sub, (*path, str(i)))
+    else:
+        shape = space.shape if isinstance(space, gym.spaces.Box) else (gym.spaces.flatdim(space),)
+        yield ".".join(path), shape
+
+
+def obs_layout(space: gym.Space) -> str:
+    """Where ``gymnasium.spaces.flatten`` puts each leaf of a Dict / Tuple space, as Hello's
+    ``obs_layout`` carries it (protocol/src/layout.rs has the format): ``path:shape`` per leaf in
+    flatten order, joined by ``,``, e.g. ``achieved_goal:2,desired_goal:2,observation:4``; a path
+    joins Dict keys (bytes outside ``A-Z a-z 0-9 _ -`` as ``%XX``) and Tuple indices with ``.``, a
+    shape joins dims with ``x`` (a Box's shape, empty when 0-d; ``n`` for a Discrete's one-hot).
+    Empty for a Box."""
+    if isinstance(space, gym.spaces.Box):
+        return ""
+    return ",".join(f"{path}:{'x'.join(str(int(d)) for d in shape)}" for path, shape in _leaves(space, ()))
+
+
+def obs_slices(layout: str) -> dict:
+    """``{path: (slice, shape)}``: where each leaf of ``layout`` lies in the flat observation
+    (``obs[..., s].reshape(*obs.shape[:-1], *shape)`` is the leaf's value); empty for a Box.
+    ``ValueError`` for a string that is not a layout."""
+    out, start = {}, 0
+    for path, shape in parse_layout(layout):
+        size = int(np.prod(shape, dtype=np.int64))
+        out[path] = (slice(start, start + size), shape)
+        start += size
+    return out
 
 
 def _check_spaces(env_id: str, obs_space, act_space) -> None:
-    if not isinstance(obs_space, gym.spaces.Box):
-        raise ValueError(f"{env_id}: observation space {obs_space} is not a Box; valex handles Box observations only")
+    if isinstance(obs_space, (gym.spaces.Dict, gym.spaces.Tuple)):
+        if not obs_space.is_np_flattenable:
+            raise ValueError(
+                f"{env_id}: observation space {obs_space} does not flatten to a Box "
+                "(gymnasium.spaces.flatten_space); valex flattens Dict / Tuple spaces of Box, Discrete, "
+                "MultiBinary and MultiDiscrete leaves"
+            )
+    elif not isinstance(obs_space, gym.spaces.Box):
+        raise ValueError(
+            f"{env_id}: observation space {obs_space} is not a Box, Dict or Tuple; valex handles Box "
+            "observations and Dict / Tuple spaces that flatten to one"
+        )
     if not isinstance(act_space, gym.spaces.Box):
         raise ValueError(
             f"{env_id}: action space {act_space} is not a Box; valex handles continuous (Box) actions only"
@@ -43,19 +151,30 @@ def _check_spaces(env_id: str, obs_space, act_space) -> None:
         raise ValueError(f"{env_id}: action space {act_space} is unbounded; the actor clips actions to finite bounds")
 
 
+def flatten_structured(env: gym.Env) -> gym.Env:
+    """``env`` with a Dict / Tuple observation flattened by Gymnasium's ``FlattenObservation``
+    (others as they are); :func:`layout_of` tells where each leaf went."""
+    if isinstance(env.observation_space, (gym.spaces.Dict, gym.spaces.Tuple)):
+        return FlattenObservation(env)
+    return env
+
+
+def layout_of(env: gym.Env) -> str:
+    """:func:`obs_layout` of the space a :func:`make_env` env flattened ("" for a Box)."""
+    return obs_layout(env.env.observation_space) if isinstance(env, FlattenObservation) else ""
+
+
 def make_env(env_id: str, **kwargs) -> gym.Env:
-    """One environment, its Box observation flattened to 1-D when it is not already. valex's own
-    ids (``valex/Roundabout…``) are registered by the package; registering again is a no-op."""
-    register_envs()
-    try:
-        env = gym.make(env_id, **kwargs)
-    except gym.error.Error as e:
-        raise ValueError(f"cannot make environment {env_id!r}: {e}") from None
+    """One environment, its observation flattened to 1-D when it is not already (a Dict, a Tuple, a
+    Box of other rank). valex's own ids (``valex/Roundabout…``) are registered by the package,
+    the extras' ids (:data:`EXTRA_IDS`) when one is asked for; registering again is a no-op."""
+    env = gym_make(env_id, **kwargs)
     try:
         _check_spaces(env_id, env.observation_space, env.action_space)
     except ValueError:
         env.close()
         raise
+    env = flatten_structured(env)
     if len(env.observation_space.shape) != 1:
         env = FlattenObservation(env)
     return env
@@ -72,12 +191,13 @@ class SameStepVectorEnv:
     none of which the collector sees: all returned arrays are reused by the next call (SyncVectorEnv
     with ``copy=False`` reuses only obs), and ``infos`` holds only the episode-end keys
     (``final_obs``, ``final_info["is_success"]``, each with its ``_key`` mask), and only when an
-    episode ended."""
+    episode ended; ``is_success`` holds whichever of :data:`SUCCESS_KEYS` the env reports."""
 
     def __init__(self, envs: list):
         self.envs = envs
         self.num_envs = k = len(envs)
         self.single_observation_space, self.single_action_space = envs[0].observation_space, envs[0].action_space
+        self.obs_layout = layout_of(envs[0])
         space = self.single_observation_space
         self._obs = np.zeros((k, *space.shape), space.dtype)
         self._reward = np.zeros(k, np.float64)
@@ -100,8 +220,9 @@ class SameStepVectorEnv:
                 if not infos:
                     infos = self._episode_end_infos()
                 infos["final_obs"][i], infos["_final_obs"][i], infos["_final_info"][i] = obs, True, True
-                if "is_success" in info:
-                    infos["final_info"]["is_success"][i] = info["is_success"]
+                ok = success(info)
+                if ok is not None:
+                    infos["final_info"]["is_success"][i] = ok
                     infos["final_info"]["_is_success"][i] = True
                 obs, _ = env.reset()
             obs_out[i] = obs
@@ -152,6 +273,7 @@ class EnvPoolVectorEnv:
         self.single_observation_space = self.pool.observation_space
         self.single_action_space = self.pool.action_space
         _check_spaces(env_id, self.single_observation_space, self.single_action_space)
+        self.obs_layout = ""  # EnvPool's MuJoCo tasks have Box observations
         space = self.single_observation_space
         self._obs = np.zeros((k, *space.shape), space.dtype)
         self._reward = np.zeros(k, np.float64)
@@ -248,4 +370,5 @@ def env_spec_summary(envs) -> EnvSpec:
         act_dim=int(np.prod(act.shape)),
         act_low=np.asarray(act.low, np.float32).ravel().copy(),
         act_high=np.asarray(act.high, np.float32).ravel().copy(),
+        obs_layout=envs.obs_layout,
     )

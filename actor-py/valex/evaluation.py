@@ -8,7 +8,7 @@ from typing import Optional
 import gymnasium as gym
 import numpy as np
 
-from .envs import EnvSpec, make_env
+from .envs import EnvSpec, make_env, success
 from .policy import Behaviour
 
 
@@ -25,7 +25,8 @@ class Evaluator:
         self.env: Optional[gym.Env] = None
 
     def run(self, behaviour: Behaviour, episodes: int, seed: int):
-        """Yields ``(return, length, success or None)`` per episode; the first reset uses ``seed``."""
+        """Yields ``(return, length, success or None)`` per episode (``valex.envs.success``); the
+        first reset uses ``seed``."""
         if self.env is None:
             self.env = make_env(self.env_id)
         obs, _ = self.env.reset(seed=seed)
@@ -39,7 +40,7 @@ class Evaluator:
                 ret += float(r)
                 length += 1
                 done = term or trunc
-            yield ret, length, (bool(info["is_success"]) if "is_success" in info else None)
+            yield ret, length, success(info)
             obs, _ = self.env.reset()
 
     def close(self) -> None:

@@ -3,9 +3,9 @@
 Two kinds of expert, both emitting the action the agent would (inside the action bounds): the
 roundabout autopilot, which reads the simulator's state, and a policy exported by the learner
 (its deterministic mean action), which is how a MuJoCo expert is made — a trained M1 run.
-Where the env reports ``info["is_success"]`` only successful episodes are kept by default (GAIL
-should imitate what works); MuJoCo has no success, so every episode is kept and the returns say
-how good the expert was.
+Where the env reports ``info["is_success"]`` (or the mazes' ``info["success"]``) only successful
+episodes are kept by default (GAIL should imitate what works); MuJoCo has no success, so every
+episode is kept and the returns say how good the expert was.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import numpy as np
 
 from . import ROUNDABOUT_IDS
 from .demos import DemoWriter
-from .envs import make_env
+from .envs import make_env, success
 
 
 @dataclass
@@ -104,12 +104,14 @@ def record(
                 if term or trunc:
                     break
             if reports_success is None:
-                reports_success = "is_success" in info
+                reports_success = success(info) is not None
                 if keep is None:
                     keep = "success" if reports_success else "all"
                 elif keep == "success" and not reports_success:
-                    raise ValueError(f"{env_id} does not report info['is_success']: use --keep all")
-            ok = bool(info.get("is_success", False))
+                    raise ValueError(
+                        f"{env_id} does not report info['is_success'] (nor info['success']): use --keep all"
+                    )
+            ok = bool(success(info))
             successes += ok
             returns.append(ret)
             if keep == "all" or ok:

@@ -79,6 +79,7 @@ class ExportedPolicy:
             meta["act_dim"],
             np.asarray(meta["act_low"], np.float32),
             np.asarray(meta["act_high"], np.float32),
+            meta.get("obs_layout", ""),  # policy.json omits it for a Box
         )
         if layers[0].in_dim != self.spec.obs_dim or layers[-1].out_dim != self.spec.act_dim:
             raise ValueError(f"{d}: tensors do not match obs_dim {self.spec.obs_dim} / act_dim {self.spec.act_dim}")

@@ -28,6 +28,7 @@ def sample_messages(actor: str, seed: int = 0, t: int = 8, k: int = 2, d: int = 
         "probe",
         k,
         d,
+        "",
         a,
         np.full(a, -1, np.float32),
         np.full(a, 1, np.float32),

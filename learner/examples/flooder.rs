@@ -29,7 +29,7 @@ use anyhow::{anyhow, Context, Result};
 use clap::Parser;
 use serde_json::json;
 use tokio::signal::unix::{signal, SignalKind};
-use valex_protocol::{decode, encode, keys, Rollout, DEFAULT_MAX_PAYLOAD, HEADER_LEN};
+use valex_protocol::{decode, encode, keys, Rollout, DEFAULT_MAX_PAYLOAD, HEADER_LEN, PROTOCOL_VERSION};
 use zenoh::{bytes::ZBytes, qos::CongestionControl};
 
 #[derive(Parser)]
@@ -79,7 +79,7 @@ fn kinds(a: &Args) -> Vec<(&'static str, Vec<u8>)> {
     let mut garbage = vec![0u8; 1024];
     garbage.iter_mut().enumerate().for_each(|(i, b)| *b = (i as u32).wrapping_mul(2_654_435_761).to_le_bytes()[3]);
     let mut version = good.clone();
-    version[4] = 2;
+    version[4] = PROTOCOL_VERSION as u8 + 1;
     let mut kind = good.clone();
     kind[6] = 99;
     let hello = chunks::hello(me, "Hopper-v5", "flooder", a.k, a.obs_dim, a.act_dim);

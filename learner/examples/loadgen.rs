@@ -17,7 +17,7 @@ use clap::Parser;
 use serde_json::json;
 use valex_learner::config::TransportConfig;
 use valex_learner::net::transport;
-use valex_protocol::{encode, keys, Hello, Rollout, DEFAULT_MAX_PAYLOAD, HEADER_LEN};
+use valex_protocol::{encode, keys, Hello, Rollout, DEFAULT_MAX_PAYLOAD, HEADER_LEN, PROTOCOL_VERSION};
 use zenoh::bytes::ZBytes;
 
 #[derive(Parser)]
@@ -65,7 +65,7 @@ fn invalid(a: &Args) -> Vec<(&'static str, String, Vec<u8>)> {
     let mut garbage = vec![0u8; 1024];
     garbage.iter_mut().enumerate().for_each(|(i, b)| *b = (i as u32).wrapping_mul(2_654_435_761).to_le_bytes()[3]);
     let mut version = good.clone();
-    version[4] = 2;
+    version[4] = PROTOCOL_VERSION as u8 + 1;
     let mut nan = chunk(&bad, a);
     nan.rewards[7] = f32::NAN;
     let mut shape = chunk(&bad, a);

@@ -76,11 +76,16 @@ fn default_method() -> Method {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EnvConfig {
-    /// Gymnasium id (any Box-observation, Box-action env), e.g. `Hopper-v5`.
+    /// Gymnasium id (Box, Dict or Tuple observations that flatten to a Box; Box actions), e.g.
+    /// `Hopper-v5`, `dm_control/cartpole-swingup_sparse-v0`, `PointMaze_Medium-v3`.
     pub id: String,
     /// What steps the actors' envs: gymnasium (default) or envpool (the ids in [`ENVPOOL_IDS`]).
     #[serde(default)]
     pub backend: EnvBackend,
+    /// The observation layout every actor's Hello must state (`valex_protocol::layout`; `""`
+    /// for a Box). Unset: the first accepted actor's, which the run's `config.toml` then records.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub obs_layout: Option<String>,
 }
 
 /// The environment engine of the actors (`valex-actor --backend`).
@@ -242,6 +247,9 @@ impl Config {
                 "env.backend = \"envpool\" has no {:?}: it steps {} only (use env.backend = \"gymnasium\" for other ids)",
                 self.env.id, ENVPOOL_IDS.join(", ")
             );
+        }
+        if let Some(layout) = &self.env.obs_layout {
+            valex_protocol::layout::parse(layout).map_err(|e| anyhow::anyhow!("env.obs_layout: {e}"))?;
         }
         self.rollout.steps_per_chunk()?;
         let p = &self.ppo;
@@ -573,6 +581,9 @@ mod tests {
         let mut c = Config::parse(MINIMAL).unwrap();
         c.run.name = "a/b".into();
         assert!(c.validate().is_err());
+        let mut c = Config::parse(MINIMAL).unwrap();
+        c.env.obs_layout = Some("observation:4x".into());
+        assert!(format!("{:#}", c.validate().unwrap_err()).contains("env.obs_layout"));
     }
 
     #[test]

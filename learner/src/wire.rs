@@ -36,6 +36,7 @@ pub fn spaces(hello: &Hello) -> Spaces {
     Spaces {
         env_id: hello.env_id.clone(),
         obs_dim: hello.obs_dim as usize,
+        obs_layout: hello.obs_layout.clone(),
         act_dim: hello.act_dim as usize,
         act_low: hello.act_low.clone(),
         act_high: hello.act_high.clone(),
@@ -154,8 +155,14 @@ mod tests {
         )
         .unwrap();
         cfg.validate().unwrap();
-        let spaces =
-            Spaces { env_id: "Test-v0".into(), obs_dim: 3, act_dim: 2, act_low: vec![-1.0; 2], act_high: vec![1.0; 2] };
+        let spaces = Spaces {
+            env_id: "Test-v0".into(),
+            obs_dim: 3,
+            obs_layout: String::new(),
+            act_dim: 2,
+            act_low: vec![-1.0; 2],
+            act_high: vec![1.0; 2],
+        };
         let algo = Algo::new(&cfg, spaces).unwrap();
         let w = super::weights(&algo, 7, RolloutPlan { steps_per_chunk: 16, sync: true });
         assert_eq!((w.version, w.lambda, w.segment), (7, 0.25, 16));

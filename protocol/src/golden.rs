@@ -60,6 +60,7 @@ pub fn samples() -> Vec<(&'static str, AnyMessage)> {
                 env_id: "Hopper-v5".into(),
                 num_envs: 2,
                 obs_dim: 11,
+                obs_layout: String::new(),
                 act_dim: 3,
                 act_low: vec![-1.0; 3],
                 act_high: vec![1.0; 3],

@@ -14,18 +14,19 @@ mod error;
 pub mod fuzz;
 pub mod golden;
 pub mod keys;
+pub mod layout;
 mod messages;
 mod validate;
 
 pub use codec::{decode, decode_any, decode_with_limit, encode, peek_header, AnyMessage, Header, Kind};
 pub use error::ProtocolError;
 pub use messages::*;
-pub use validate::MAX_SPACE_SIZE;
+pub use validate::{MAX_LAYOUT_LEN, MAX_SPACE_SIZE};
 
 /// First four bytes of every payload.
 pub const MAGIC: [u8; 4] = *b"VALX";
 /// Version of the byte layout; bump on any change to a message and update both implementations.
-pub const PROTOCOL_VERSION: u16 = 2;
+pub const PROTOCOL_VERSION: u16 = 3;
 /// Size of the fixed header in bytes.
 pub const HEADER_LEN: usize = 8;
 /// Default maximum payload size, checked before decoding (64 MiB: a 2048 × 16 Rollout of a

@@ -16,6 +16,10 @@ pub struct Hello {
     pub num_envs: u32,
     /// Flattened observation size.
     pub obs_dim: u32,
+    /// Which part of the flat observation each leaf of a Dict / Tuple observation space fills,
+    /// in Gymnasium's flatten order: `key:shape` entries joined by `,` (e.g.
+    /// `achieved_goal:2,desired_goal:2,observation:4`; see [`crate::layout`]). Empty for a Box.
+    pub obs_layout: String,
     pub act_dim: u32,
     /// Action-space bounds (finite, `low <= high`), `act_dim` each.
     pub act_low: Vec<f32>,

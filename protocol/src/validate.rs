@@ -74,8 +74,32 @@ impl Message for Hello {
     fn validate(&self) -> Result<(), ProtocolError> {
         positive("num_envs", self.num_envs)?;
         positive("obs_dim", self.obs_dim)?;
+        obs_layout(&self.obs_layout, self.obs_dim)?;
         positive("act_dim", self.act_dim)?;
         bounds(self.act_dim, &self.act_low, &self.act_high)
+    }
+}
+
+/// Longest Hello `obs_layout` in bytes: a Dict of thousands of leaves fits, and a peer cannot
+/// make the learner parse (and keep, in every checkpoint) megabytes of it.
+pub const MAX_LAYOUT_LEN: usize = 1 << 16;
+
+/// A layout is well formed (`crate::layout`), bounded, and fills exactly the `obs_dim` values it
+/// describes; the empty one (a Box) fits any `obs_dim`.
+fn obs_layout(layout: &str, obs_dim: u32) -> Result<(), ProtocolError> {
+    let field = "obs_layout";
+    if layout.len() > MAX_LAYOUT_LEN {
+        return Err(ProtocolError::Invalid {
+            field,
+            reason: format!("{} bytes exceed {MAX_LAYOUT_LEN}", layout.len()),
+        });
+    }
+    match crate::layout::size(layout) {
+        Err(reason) => Err(ProtocolError::Invalid { field, reason }),
+        Ok(Some(n)) if n != obs_dim as u64 => {
+            Err(ProtocolError::Invalid { field, reason: format!("its leaves fill {n} values, obs_dim is {obs_dim}") })
+        }
+        Ok(_) => Ok(()),
     }
 }
 

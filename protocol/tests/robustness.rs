@@ -182,12 +182,12 @@ fn refusals_name_what_is_wrong() {
     let (_, hello) = &golden::samples()[0];
     let good = hello.encode();
 
-    // A version-1 peer's message (before Weights gained `segment`) is refused, naming both.
-    let mut v1 = good.clone();
-    v1[4] = 1;
-    let e = decode_any(&v1).unwrap_err();
-    assert_eq!(e, ProtocolError::UnsupportedVersion { found: 1, supported: 2 });
-    assert!(e.to_string().contains("version 1") && e.to_string().contains("version 2"));
+    // A version-2 peer's message (before Hello gained `obs_layout`) is refused, naming both.
+    let mut v2 = good.clone();
+    v2[4] = 2;
+    let e = decode_any(&v2).unwrap_err();
+    assert_eq!(e, ProtocolError::UnsupportedVersion { found: 2, supported: 3 });
+    assert!(e.to_string().contains("version 2") && e.to_string().contains("version 3"));
 
     assert!(matches!(decode::<Rollout>(&good), Err(ProtocolError::WrongKind { expected: "Rollout", found: "Hello" })));
     assert!(matches!(decode_with_limit::<Hello>(&good, 16), Err(ProtocolError::TooLarge { .. })));
@@ -207,4 +207,22 @@ fn refusals_name_what_is_wrong() {
     r.final_obs.push(0.0);
     r.terminated[0] = 2;
     assert!(matches!(decode::<Rollout>(&encode(&r)), Err(ProtocolError::Invalid { field: "terminated", .. })));
+}
+
+#[test]
+fn a_hello_layout_must_parse_fill_obs_dim_and_stay_bounded() {
+    let AnyMessage::Hello(mut h) = golden::samples()[0].1.clone() else { unreachable!() };
+    h.obs_dim = 8;
+    h.obs_layout = "achieved_goal:2,desired_goal:2,observation:4".into();
+    assert_eq!(decode::<Hello>(&encode(&h)), Ok(h.clone()));
+    let invalid = |h: &Hello| match decode::<Hello>(&encode(h)) {
+        Err(ProtocolError::Invalid { field: "obs_layout", reason }) => reason,
+        other => panic!("{:?}: {other:?}", h.obs_layout),
+    };
+    h.obs_dim = 9;
+    assert!(invalid(&h).contains("fill 8 values, obs_dim is 9"));
+    h.obs_layout = "observation:9x".into();
+    assert!(invalid(&h).contains("not dims joined by 'x'"));
+    h.obs_layout = format!("a:{}", "1x".repeat(MAX_LAYOUT_LEN / 2)) + "9";
+    assert!(invalid(&h).contains("exceed"));
 }

@@ -26,7 +26,7 @@ import gymnasium as gym
 import numpy as np
 
 from .. import protocol as p
-from .. import register_envs
+from ..envs import flatten_structured, gym_make
 from ..protocol.codec import act_fields, encode_acted
 from . import spaces
 from .batch import EnvBatch, EnvFailure
@@ -110,11 +110,7 @@ class EnvServer:
         self.act_size = p.space_flat_size(self.wire_act)
 
     def _make(self) -> gym.Env:
-        register_envs()
-        try:
-            return gym.make(self.env_id, **self.env_kwargs)
-        except gym.error.Error as e:
-            raise ValueError(f"cannot make environment {self.env_id!r}: {e}") from None
+        return flatten_structured(gym_make(self.env_id, **self.env_kwargs))
 
     # ------------------------------------------------------------------ requests
 

@@ -182,7 +182,7 @@ def _serve(conn, env_id: str, env_kwargs: dict, lo: int, hi: int, k: int, obs_si
     """A worker: makes envs ``lo..hi-1`` of the session, then steps and resets them on request."""
     import signal
 
-    from .. import register_envs
+    from ..envs import flatten_structured, gym_make
 
     # Ctrl-C reaches the whole process group: the server stops its workers itself (or they see its
     # pipe close), so they ignore it rather than print a traceback each.
@@ -192,8 +192,7 @@ def _serve(conn, env_id: str, env_kwargs: dict, lo: int, hi: int, k: int, obs_si
     envs = []
     try:
         try:
-            register_envs()
-            envs = [gym.make(env_id, **env_kwargs) for _ in range(lo, hi)]
+            envs = [flatten_structured(gym_make(env_id, **env_kwargs)) for _ in range(lo, hi)]
         except Exception as e:
             conn.send(("error", f"making {env_id} in the worker of envs {lo}..{hi - 1}: {e}"))
             return

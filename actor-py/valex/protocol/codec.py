@@ -221,6 +221,7 @@ def _w_hello(w: _Writer, m: Hello):
     w.str(m.env_id)
     w.u32(m.num_envs)
     w.u32(m.obs_dim)
+    w.str(m.obs_layout)
     w.u32(m.act_dim)
     w.array(m.act_low, F32)
     w.array(m.act_high, F32)
@@ -236,6 +237,7 @@ def _r_hello(r: _Reader) -> Hello:
         env_id=r.str(),
         num_envs=r.u32(),
         obs_dim=r.u32(),
+        obs_layout=r.str(),
         act_dim=r.u32(),
         act_low=r.array(F32),
         act_high=r.array(F32),

@@ -11,7 +11,7 @@ from typing import Optional, Union
 import numpy as np
 
 MAGIC = b"VALX"
-PROTOCOL_VERSION = 2
+PROTOCOL_VERSION = 3
 HEADER_LEN = 8
 DEFAULT_MAX_PAYLOAD = 64 << 20
 
@@ -63,6 +63,7 @@ class Hello:
     env_id: str
     num_envs: int
     obs_dim: int
+    obs_layout: str  # where each Dict / Tuple leaf lies in the flat obs (valex.envs.obs_layout); "" for a Box
     act_dim: int
     act_low: np.ndarray  # (act_dim,)
     act_high: np.ndarray  # (act_dim,)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import layout
 from .errors import Invalid, NonFinite, ShapeMismatch
 from .types import (
     BoxSpace,
@@ -65,9 +66,25 @@ def _bounds(act_dim, low, high):
         raise Invalid(f"act_low: act_low[{i}] = {low[i]} exceeds act_high[{i}] = {high[i]}")
 
 
+MAX_LAYOUT_LEN = 1 << 16  # as protocol/src/validate.rs
+
+
+def _obs_layout(s: str, obs_dim: int):
+    n = len(s.encode())
+    if n > MAX_LAYOUT_LEN:
+        raise Invalid(f"obs_layout: {n} bytes exceed {MAX_LAYOUT_LEN}")
+    try:
+        size = layout.size(s)
+    except ValueError as e:
+        raise Invalid(f"obs_layout: {e}") from None
+    if size is not None and size != obs_dim:
+        raise Invalid(f"obs_layout: its leaves fill {size} values, obs_dim is {obs_dim}")
+
+
 def _v_hello(m: Hello):
     _positive("num_envs", m.num_envs)
     _positive("obs_dim", m.obs_dim)
+    _obs_layout(m.obs_layout, m.obs_dim)
     _positive("act_dim", m.act_dim)
     _bounds(m.act_dim, m.act_low, m.act_high)
 

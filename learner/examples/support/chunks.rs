@@ -39,6 +39,7 @@ pub fn hello(actor: &str, env_id: &str, who: &str, k: u32, obs_dim: u32, act_dim
         env_id: env_id.into(),
         num_envs: k,
         obs_dim,
+        obs_layout: String::new(),
         act_dim,
         act_low: vec![-1.0; act_dim as usize],
         act_high: vec![1.0; act_dim as usize],

@@ -57,6 +57,10 @@ use crate::rl::returns::{self, mean, Scalers};
 pub struct Spaces {
     pub env_id: String,
     pub obs_dim: usize,
+    /// Hello's `obs_layout`: where each leaf of a Dict / Tuple observation lies in the flat
+    /// vector (`valex_protocol::layout`); empty for a Box, and in checkpoints from before it.
+    #[serde(default)]
+    pub obs_layout: String,
     pub act_dim: usize,
     pub act_low: Vec<f32>,
     pub act_high: Vec<f32>,

@@ -26,6 +26,10 @@ pub struct ExportMeta {
     pub version: u64,
     pub global_step: u64,
     pub obs_dim: usize,
+    /// Where each leaf of a Dict / Tuple observation lies in the flat one (Hello's
+    /// `obs_layout`); absent for a Box.
+    #[serde(default, skip_serializing_if = "String::is_empty")]
+    pub obs_layout: String,
     pub act_dim: usize,
     pub act_low: Vec<f32>,
     pub act_high: Vec<f32>,
@@ -60,6 +64,7 @@ impl Algo {
             version,
             global_step,
             obs_dim: self.spaces.obs_dim,
+            obs_layout: self.spaces.obs_layout.clone(),
             act_dim: self.spaces.act_dim,
             act_low: self.spaces.act_low.clone(),
             act_high: self.spaces.act_high.clone(),

@@ -136,6 +136,13 @@ pub fn load(dir: &Path, cfg: &Config) -> Result<(Algo, TrainState)> {
     if state.spaces.env_id != cfg.env.id {
         bail!("checkpoint {} is for {}, the config trains {}", dir.display(), state.spaces.env_id, cfg.env.id);
     }
+    if let Some(want) = cfg.env.obs_layout.as_ref().filter(|w| **w != state.spaces.obs_layout) {
+        bail!(
+            "checkpoint {} has observation layout {:?}, the config's env.obs_layout is {want:?}",
+            dir.display(),
+            state.spaces.obs_layout
+        );
+    }
     let mut algo = Algo::new(cfg, state.spaces.clone())?;
     let read = |name: &str| -> Result<Vec<u8>> {
         let path = dir.join(name);
@@ -173,7 +180,14 @@ mod tests {
     }
 
     fn spaces() -> Spaces {
-        Spaces { env_id: "Test-v0".into(), obs_dim: 3, act_dim: 2, act_low: vec![-1.0; 2], act_high: vec![1.0; 2] }
+        Spaces {
+            env_id: "Test-v0".into(),
+            obs_dim: 3,
+            obs_layout: String::new(),
+            act_dim: 2,
+            act_low: vec![-1.0; 2],
+            act_high: vec![1.0; 2],
+        }
     }
 
     fn batch(v: u64) -> Batch {
@@ -223,6 +237,11 @@ mod tests {
         }
         let (mut b, st) = load(&saved, &cfg).unwrap();
         assert_eq!((st.iteration, st.version, st.global_step), (1, 1, 32));
+        // A config that names another observation layout than the checkpoint's is refused, naming both.
+        let mut other = cfg.clone();
+        other.env.obs_layout = Some("pos:1,vel:2".into());
+        let e = format!("{:#}", load(&saved, &other).err().expect("a checkpoint of another layout loaded"));
+        assert!(e.contains("layout \"\"") && e.contains("\"pos:1,vel:2\""), "{e}");
         let untimed = |mut s: crate::method::UpdateStats| {
             s.timings.clear();
             serde_json::to_string(&s).unwrap()

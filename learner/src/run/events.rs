@@ -118,6 +118,14 @@ pub(super) fn check_hello(cfg: &Config, spaces: Option<&Spaces>, h: &Hello) -> s
     if h.env_id != cfg.env.id {
         return Err(format!("env {} differs from the run's {}", h.env_id, cfg.env.id));
     }
+    // Decoding already checked that the layout parses and fills obs_dim; here it must be the run's.
+    let want = spaces.map(|s| &s.obs_layout).or(cfg.env.obs_layout.as_ref());
+    if let Some(want) = want.filter(|w| **w != h.obs_layout) {
+        return Err(format!(
+            "observation layout {:?} differs from the run's {want:?} (env.obs_layout; \"\" is a Box)",
+            h.obs_layout
+        ));
+    }
     if let Some(s) = spaces {
         if h.obs_dim as usize != s.obs_dim || h.act_dim as usize != s.act_dim {
             return Err(format!(
@@ -434,5 +442,56 @@ pub(super) async fn final_eval(lp: &mut Loop, state: &TrainState) -> Result<Opti
         if let Some(e) = lp.next_event(Duration::from_millis(200)).await? {
             lp.handle(e, None).await?;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MAZE: &str = "achieved_goal:2,desired_goal:2,observation:4";
+
+    fn config(layout: Option<&str>) -> Config {
+        let mut cfg =
+            Config::parse("[run]\nname = \"t\"\ntotal_steps = 4096\n[env]\nid = \"PointMaze_Medium-v3\"\n").unwrap();
+        cfg.env.obs_layout = layout.map(str::to_string);
+        cfg.validate().unwrap();
+        cfg
+    }
+
+    fn hello(layout: &str) -> Hello {
+        Hello {
+            actor_id: "a".into(),
+            env_id: "PointMaze_Medium-v3".into(),
+            num_envs: 1,
+            obs_dim: 8,
+            obs_layout: layout.into(),
+            act_dim: 2,
+            act_low: vec![-1.0; 2],
+            act_high: vec![1.0; 2],
+            seed: 0,
+            host: "h".into(),
+            pid: 1,
+            software: "t".into(),
+        }
+    }
+
+    fn spaces(layout: &str) -> Spaces {
+        let h = hello(layout);
+        crate::wire::spaces(&h)
+    }
+
+    #[test]
+    fn a_hello_of_another_layout_is_refused_naming_both() {
+        let shuffled = "desired_goal:2,achieved_goal:2,observation:4";
+        // Against the config's env.obs_layout, before any actor was accepted.
+        let e = check_hello(&config(Some(MAZE)), None, &hello(shuffled)).unwrap_err();
+        assert!(e.contains(shuffled) && e.contains(MAZE), "{e}");
+        // Against the first accepted actor's when the config leaves it unset; a Box's "" too.
+        let e = check_hello(&config(None), Some(&spaces(MAZE)), &hello("")).unwrap_err();
+        assert!(e.contains("\"\"") && e.contains(MAZE), "{e}");
+        assert!(check_hello(&config(None), None, &hello(shuffled)).is_ok());
+        assert!(check_hello(&config(None), Some(&spaces(MAZE)), &hello(MAZE)).is_ok());
+        assert!(check_hello(&config(Some(MAZE)), Some(&spaces(MAZE)), &hello(MAZE)).is_ok());
     }
 }

@@ -42,9 +42,25 @@ pub(super) fn prepare(cfg: &Config, resume: bool, overwrite: bool) -> Result<(Pa
         std::fs::remove_dir_all(&run_dir).with_context(|| format!("clearing {}", run_dir.display()))?;
     }
     std::fs::create_dir_all(&run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
-    std::fs::write(run_dir.join("config.toml"), toml::to_string_pretty(cfg)?)?;
+    write_config(&run_dir, cfg)?;
     let restored = if resume { Some(restore(cfg, &run_dir)?) } else { None };
     Ok((run_dir, restored))
+}
+
+/// Writes the run's resolved `config.toml`.
+pub(super) fn write_config(run_dir: &Path, cfg: &Config) -> Result<()> {
+    let path = run_dir.join("config.toml");
+    std::fs::write(&path, toml::to_string_pretty(cfg)?).with_context(|| format!("writing {}", path.display()))
+}
+
+/// Once the run's spaces are known: the resolved `config.toml` records their observation
+/// layout as `[env] obs_layout` (the one a resumed run then requires), if the config left it unset.
+pub(super) fn record_layout(lp: &mut Loop, layout: &str) -> Result<()> {
+    if lp.cfg.env.obs_layout.is_none() {
+        lp.cfg.env.obs_layout = Some(layout.to_string());
+        write_config(&lp.run_dir, &lp.cfg)?;
+    }
+    Ok(())
 }
 
 fn restore(cfg: &Config, run_dir: &Path) -> Result<(Algo, TrainState)> {

@@ -53,6 +53,7 @@ async fn run_loop(lp: &mut Loop, restored: Option<(Algo, TrainState)>) -> Result
             (Algo::new(&cfg, spaces.clone())?, TrainState::new(spaces))
         }
     };
+    setup::record_layout(lp, &algo.spaces().obs_layout)?;
     let clock = Clock::new(&state);
     lp.progress.set_position(state.global_step);
     let mut report = Report::open(lp, &algo)?;

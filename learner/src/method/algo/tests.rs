@@ -35,7 +35,14 @@ fn config() -> Config {
 }
 
 fn spaces() -> Spaces {
-    Spaces { env_id: "Test-v0".into(), obs_dim: D, act_dim: A, act_low: vec![-1.0; A], act_high: vec![1.0; A] }
+    Spaces {
+        env_id: "Test-v0".into(),
+        obs_dim: D,
+        obs_layout: String::new(),
+        act_dim: A,
+        act_low: vec![-1.0; A],
+        act_high: vec![1.0; A],
+    }
 }
 
 /// A chunk of version `v` with random content, a termination and a truncation in it.
