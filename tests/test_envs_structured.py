@@ -2,6 +2,7 @@
 written and read back; the optional extras' ids (dm_control through Shimmy, Gymnasium-Robotics'
 mazes) made through valex's own path, and a clear error when an extra is missing."""
 
+import copy
 import importlib
 import importlib.util
 
@@ -29,11 +30,14 @@ class _DictEnv(gym.Env):
     """A Dict observation of every leaf kind; episodes end after 2 steps with ``info["success"]``
     as Gymnasium-Robotics' mazes report it."""
 
-    observation_space = _SPACE
-    action_space = gym.spaces.Box(-1, 1, (2,), np.float32)
+    def __init__(self):
+        self.observation_space = copy.deepcopy(_SPACE)  # sampled from: each env its own generator
+        self.action_space = gym.spaces.Box(-1, 1, (2,), np.float32)
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
+        if seed is not None:
+            self.observation_space.seed(seed)
         self.n = 0
         return self.observation_space.sample(), {}
 
@@ -149,3 +153,16 @@ def test_point_maze_steps_through_valex_and_reports_success():
     env.unwrapped.point_env.set_state(goal, np.zeros(2))
     *_, info = env.step(np.zeros(2, np.float32))
     assert info["success"] and np.allclose(env.unwrapped.point_env.data.qpos, goal, atol=0.05)
+
+
+def test_the_env_server_serves_a_dict_observation_flattened():
+    from valex.envserver import spaces
+    from valex.envserver.server import EnvServer
+
+    server = EnvServer("ValexDictToy-v0", "dict", num_envs=1)
+    ok, raw = server.handle("spec", p.encode(p.EnvOpen("test", 0)))
+    spec = p.decode_any(raw)
+    assert ok and spaces.from_wire(spec.observation_space) == gym.spaces.flatten_space(_SPACE)
+    ok, raw = server.handle("reset", p.encode(p.EnvReset(spec.session, 4, np.zeros(0, np.uint8), "")))
+    local = make_env("ValexDictToy-v0")
+    assert ok and np.array_equal(p.decode_any(raw).obs[0], local.reset(seed=4)[0])
