@@ -86,7 +86,7 @@ def test_a_hello_carries_the_layout_and_refuses_one_that_does_not_fill_obs_dim()
         hello.obs_layout = bad
         with pytest.raises(p.Invalid, match=f"obs_layout: .*{match}"):
             p.decode(p.encode(hello), p.Hello)
-    for bad in ["x", "a:2,", ":2", "a b:2", "a..b:2", "a:2x", "a:-1", "a:2,b"]:  # as layout.rs refuses
+    for bad in ["x", "a:2,", ":2", "a b:2", "a..b:2", "a:2x", "a:-1", "a:+1", "a:2,b"]:  # as layout.rs refuses
         with pytest.raises(ValueError):
             layout.parse(bad)
 

@@ -47,8 +47,12 @@ pub fn parse(layout: &str) -> Result<Vec<Leaf>, String> {
             } else {
                 shape
                     .split('x')
+                    // Digits only: `u64::from_str` would also take a leading '+', which Python's parse refuses.
                     .map(|d| {
-                        d.parse::<u64>().map_err(|_| format!("{entry:?}: shape {shape:?} is not dims joined by 'x'"))
+                        d.parse::<u64>()
+                            .ok()
+                            .filter(|_| d.bytes().all(|b| b.is_ascii_digit()))
+                            .ok_or_else(|| format!("{entry:?}: shape {shape:?} is not dims joined by 'x'"))
                     })
                     .collect::<Result<Vec<u64>, String>>()?
             };
@@ -81,7 +85,7 @@ mod tests {
 
     #[test]
     fn refuses_malformed_layouts() {
-        for bad in ["x", "a:2,", ":2", "a b:2", "a..b:2", "a:2x", "a:-1", "a:2,b"] {
+        for bad in ["x", "a:2,", ":2", "a b:2", "a..b:2", "a:2x", "a:-1", "a:+1", "a:2,b"] {
             assert!(parse(bad).is_err(), "{bad:?} parsed");
         }
     }
