@@ -9,6 +9,7 @@ import importlib.util
 import gymnasium as gym
 import numpy as np
 import pytest
+from gymnasium.utils.env_checker import check_env
 
 from valex import protocol as p
 from valex.collector import final_success
@@ -112,6 +113,7 @@ def _needs(module):
 
 
 def _steps(env_id, k=2, n=5):
+    check_env(make_env(env_id), skip_render_check=True)  # the flattened env keeps Gymnasium's API
     envs, obs = make_vector_env(env_id, k, 0)
     spec = env_spec_summary(envs)
     assert obs.shape == (k, spec.obs_dim) and np.isfinite(obs).all()
