@@ -165,6 +165,7 @@ def test_the_env_server_serves_a_dict_observation_flattened():
     ok, raw = server.handle("spec", p.encode(p.EnvOpen("test", 0)))
     spec = p.decode_any(raw)
     assert ok and spaces.from_wire(spec.observation_space) == gym.spaces.flatten_space(_SPACE)
+    assert spec.obs_layout == _LAYOUT  # a client finds each leaf as an actor's Hello tells the learner
     ok, raw = server.handle("reset", p.encode(p.EnvReset(spec.session, 4, np.zeros(0, np.uint8), "")))
     local = make_env("ValexDictToy-v0")
     assert ok and np.array_equal(p.decode_any(raw).obs[0], local.reset(seed=4)[0])

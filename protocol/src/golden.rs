@@ -186,6 +186,7 @@ pub fn samples() -> Vec<(&'static str, AnyMessage)> {
                 },
                 max_episode_steps: Some(1000),
                 server: "hopper on host-a (pid 4242)".into(),
+                obs_layout: "a:3,b:".into(),
             })),
         ),
         (
@@ -198,6 +199,7 @@ pub fn samples() -> Vec<(&'static str, AnyMessage)> {
                 action_space: Space::Discrete { n: 2, start: 0 },
                 max_episode_steps: None,
                 server: "cart on host-b (pid 1)".into(),
+                obs_layout: String::new(),
             })),
         ),
         (

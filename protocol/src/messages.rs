@@ -240,6 +240,9 @@ pub struct EnvSpec {
     pub max_episode_steps: Option<u32>,
     /// Who serves it, for error messages: `<name> on <host> (pid <pid>)`.
     pub server: String,
+    /// Where each leaf of the env's Dict / Tuple observation lies in the flat Box the server
+    /// serves (the format of Hello's `obs_layout`, [`crate::layout`]); empty when it is a Box.
+    pub obs_layout: String,
 }
 
 /// A client's request; each goes to the key of its kind (`Open` to `spec`).

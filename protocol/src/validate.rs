@@ -285,7 +285,9 @@ fn space(field: &'static str, s: &Space) -> Result<(), ProtocolError> {
 fn env_spec(s: &EnvSpec) -> Result<(), ProtocolError> {
     positive("num_envs", s.num_envs)?;
     space("observation_space", &s.observation_space)?;
-    space("action_space", &s.action_space)
+    space("action_space", &s.action_space)?;
+    // `space` bounded the flat size by MAX_SPACE_SIZE, far below u32::MAX.
+    obs_layout(&s.obs_layout, s.observation_space.flat_size() as u32)
 }
 
 impl Message for EnvRequest {

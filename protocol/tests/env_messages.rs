@@ -11,6 +11,7 @@ fn spec(observation_space: Space) -> EnvReply {
         action_space: Space::Box { shape: vec![3], dtype: Dtype::Float32, low: vec![-1.0; 3], high: vec![1.0; 3] },
         max_episode_steps: Some(1000),
         server: "s".into(),
+        obs_layout: String::new(),
     })
 }
 
@@ -110,4 +111,17 @@ fn acted_replies_hold_no_final_rows_or_one_per_ended_env() {
     );
     let act = EnvRequest::Act { session: 3, seq: 1, reset: vec![2, 0], autoreset: false, actions: vec![0.0; 2] };
     assert!(matches!(decode::<EnvRequest>(&encode(&act)).unwrap_err(), ProtocolError::Invalid { field: "reset", .. }));
+}
+
+#[test]
+fn a_spec_layout_must_fill_the_observation_space() {
+    let obs = Space::Box { shape: vec![2, 2], dtype: Dtype::Float32, low: vec![0.0; 4], high: vec![1.0; 4] };
+    let EnvReply::Spec(mut s) = spec(obs) else { unreachable!() };
+    s.obs_layout = "pos:2,vel:2".into();
+    assert_eq!(roundtrip(&EnvReply::Spec(s.clone())).unwrap(), EnvReply::Spec(s.clone()));
+    s.obs_layout = "pos:2,vel:3".into();
+    assert!(matches!(
+        roundtrip(&EnvReply::Spec(s)),
+        Err(ProtocolError::Invalid { field: "obs_layout", reason }) if reason.contains("fill 5 values, obs_dim is 4")
+    ));
 }

@@ -356,6 +356,8 @@ class RemoteEnv(gym.Env):
         self.observation_space = self._client.observation_space
         self.action_space = self._client.action_space
         self.remote_env_id = self._client.spec.env_id
+        # A Dict / Tuple observation arrives flattened: where each leaf is (valex.envs.obs_slices).
+        self.obs_layout = self._client.spec.obs_layout
 
     def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
         super().reset(seed=seed)

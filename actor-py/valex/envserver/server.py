@@ -26,7 +26,7 @@ import gymnasium as gym
 import numpy as np
 
 from .. import protocol as p
-from ..envs import flatten_structured, gym_make
+from ..envs import flatten_structured, gym_make, layout_of
 from ..protocol.codec import act_fields, encode_acted
 from . import spaces
 from .batch import EnvBatch, EnvFailure
@@ -104,6 +104,7 @@ class EnvServer:
             self.wire_obs = spaces.to_wire(self.observation_space, f"{env_id}: observation space")
             self.wire_act = spaces.to_wire(self.action_space, f"{env_id}: action space")
             self.max_episode_steps = probe.spec.max_episode_steps if probe.spec is not None else None
+            self.obs_layout = layout_of(probe)
         finally:
             probe.close()
         self.obs_size = p.space_flat_size(self.wire_obs)
@@ -259,7 +260,9 @@ class EnvServer:
             else "",
             len(self.sessions),
         )
-        return p.EnvSpec(sid, self.env_id, k, self.wire_obs, self.wire_act, self.max_episode_steps, self.server)
+        return p.EnvSpec(
+            sid, self.env_id, k, self.wire_obs, self.wire_act, self.max_episode_steps, self.server, self.obs_layout
+        )
 
     def _batch(self, k: int) -> EnvBatch:
         if self.workers:

@@ -491,6 +491,7 @@ def _w_env_reply(w: _Writer, m):
         _w_space(w, m.action_space)
         w.option(m.max_episode_steps, w.u32)
         w.str(m.server)
+        w.str(m.obs_layout)
     elif isinstance(m, EnvResetReply):
         w.u32(m.num_envs)
         w.u32(m.obs_size)
@@ -518,6 +519,7 @@ def _r_env_reply(r: _Reader):
             action_space=_r_space(r),
             max_episode_steps=r.option(r.u32),
             server=r.str(),
+            obs_layout=r.str(),
         )
     if v == 1:
         return EnvResetReply(num_envs=r.u32(), obs_size=r.u32(), obs=r.array(F64), infos=r.strs())

@@ -98,6 +98,7 @@ def _env_json(msg):
             "action_space": _space_json(msg.action_space),
             "max_episode_steps": msg.max_episode_steps,
             "server": msg.server,
+            "obs_layout": msg.obs_layout,
         }
     elif isinstance(msg, m.EnvError):
         fields = {"code": _CODE[msg.code], "message": msg.message}
@@ -381,6 +382,7 @@ def samples() -> list:
                 m.BoxSpace((2,), m.Dtype.FLOAT32, _f64([-1, -1]), _f64([1, 1])),
                 125,
                 "round on host-b (pid 31337)",
+                "ego:4,others:4x4",
             ),
         ),
         (

@@ -299,6 +299,8 @@ class EnvSpec:
     action_space: Space
     max_episode_steps: Optional[int]
     server: str
+    # Where each Dict / Tuple leaf lies in the flat observation served (as Hello's obs_layout); "" for a Box
+    obs_layout: str = ""
     KIND = Kind.ENV_REPLY
     VARIANT = 0
 

@@ -28,6 +28,7 @@ from .types import (
     Rollout,
     Space,
     Weights,
+    space_flat_size,
 )
 
 
@@ -212,6 +213,7 @@ def _v_env_reply(m):
         _positive("num_envs", m.num_envs)
         _v_space("observation_space", m.observation_space)
         _v_space("action_space", m.action_space)
+        _obs_layout(m.obs_layout, space_flat_size(m.observation_space))
     elif isinstance(m, EnvResetReply):
         _v_observed(m)
     elif isinstance(m, (EnvStepReply, EnvActed)):
