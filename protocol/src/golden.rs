@@ -60,6 +60,7 @@ pub fn samples() -> Vec<(&'static str, AnyMessage)> {
                 env_id: "Hopper-v5".into(),
                 num_envs: 2,
                 obs_dim: 11,
+                obs_layout: String::new(),
                 act_dim: 3,
                 act_low: vec![-1.0; 3],
                 act_high: vec![1.0; 3],
@@ -185,6 +186,7 @@ pub fn samples() -> Vec<(&'static str, AnyMessage)> {
                 },
                 max_episode_steps: Some(1000),
                 server: "hopper on host-a (pid 4242)".into(),
+                obs_layout: "a:3,b:".into(),
             })),
         ),
         (
@@ -197,6 +199,7 @@ pub fn samples() -> Vec<(&'static str, AnyMessage)> {
                 action_space: Space::Discrete { n: 2, start: 0 },
                 max_episode_steps: None,
                 server: "cart on host-b (pid 1)".into(),
+                obs_layout: String::new(),
             })),
         ),
         (

@@ -16,6 +16,10 @@ pub struct Hello {
     pub num_envs: u32,
     /// Flattened observation size.
     pub obs_dim: u32,
+    /// Which part of the flat observation each leaf of a Dict / Tuple observation space fills,
+    /// in Gymnasium's flatten order: `key:shape` entries joined by `,` (e.g.
+    /// `achieved_goal:2,desired_goal:2,observation:4`; see [`crate::layout`]). Empty for a Box.
+    pub obs_layout: String,
     pub act_dim: u32,
     /// Action-space bounds (finite, `low <= high`), `act_dim` each.
     pub act_low: Vec<f32>,
@@ -236,6 +240,9 @@ pub struct EnvSpec {
     pub max_episode_steps: Option<u32>,
     /// Who serves it, for error messages: `<name> on <host> (pid <pid>)`.
     pub server: String,
+    /// Where each leaf of the env's Dict / Tuple observation lies in the flat Box the server
+    /// serves (the format of Hello's `obs_layout`, [`crate::layout`]); empty when it is a Box.
+    pub obs_layout: String,
 }
 
 /// A client's request; each goes to the key of its kind (`Open` to `spec`).

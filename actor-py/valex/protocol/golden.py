@@ -98,6 +98,7 @@ def _env_json(msg):
             "action_space": _space_json(msg.action_space),
             "max_episode_steps": msg.max_episode_steps,
             "server": msg.server,
+            "obs_layout": msg.obs_layout,
         }
     elif isinstance(msg, m.EnvError):
         fields = {"code": _CODE[msg.code], "message": msg.message}
@@ -142,6 +143,7 @@ def to_json(msg) -> dict:
             "env_id": msg.env_id,
             "num_envs": msg.num_envs,
             "obs_dim": msg.obs_dim,
+            "obs_layout": msg.obs_layout,
             "act_dim": msg.act_dim,
             "act_low": _list(msg.act_low),
             "act_high": _list(msg.act_high),
@@ -322,12 +324,13 @@ def samples() -> list:
             "hello",
             m.Hello(
                 "py-actor",
-                "MountainCarContinuous-v0",
+                "PointMaze_Medium-v3",
                 3,
+                8,
+                "achieved_goal:2,desired_goal:2,observation:4",
                 2,
-                1,
-                _f32([-1]),
-                _f32([1]),
+                _f32([-1, -1]),
+                _f32([1, 1]),
                 7,
                 "host-b",
                 31337,
@@ -379,6 +382,7 @@ def samples() -> list:
                 m.BoxSpace((2,), m.Dtype.FLOAT32, _f64([-1, -1]), _f64([1, 1])),
                 125,
                 "round on host-b (pid 31337)",
+                "ego:4,others:4x4",
             ),
         ),
         (

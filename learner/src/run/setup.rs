@@ -44,8 +44,24 @@ pub(super) fn prepare(cfg: &Config, resume: bool, overwrite: bool) -> Result<(Pa
     std::fs::create_dir_all(&run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
     let restored = if resume { restore(cfg, &run_dir)? } else { None };
     // Only now: a resume that fails leaves the run's own config.toml as it was.
-    std::fs::write(run_dir.join("config.toml"), toml::to_string_pretty(cfg)?)?;
+    write_config(&run_dir, cfg)?;
     Ok((run_dir, restored))
+}
+
+/// Writes the run's resolved `config.toml`.
+pub(super) fn write_config(run_dir: &Path, cfg: &Config) -> Result<()> {
+    let path = run_dir.join("config.toml");
+    std::fs::write(&path, toml::to_string_pretty(cfg)?).with_context(|| format!("writing {}", path.display()))
+}
+
+/// Once the run's spaces are known: the resolved `config.toml` records their observation
+/// layout as `[env] obs_layout` (the one a resumed run then requires), if the config left it unset.
+pub(super) fn record_layout(lp: &mut Loop, layout: &str) -> Result<()> {
+    if lp.cfg.env.obs_layout.is_none() {
+        lp.cfg.env.obs_layout = Some(layout.to_string());
+        write_config(&lp.run_dir, &lp.cfg)?;
+    }
+    Ok(())
 }
 
 /// The newest checkpoint that loads (older ones when newer are unreadable); `None` when the run
@@ -213,7 +229,14 @@ mod tests {
     }
 
     fn spaces() -> Spaces {
-        Spaces { env_id: "Test-v0".into(), obs_dim: 2, act_dim: 1, act_low: vec![-1.0], act_high: vec![1.0] }
+        Spaces {
+            env_id: "Test-v0".into(),
+            obs_dim: 2,
+            obs_layout: String::new(),
+            act_dim: 1,
+            act_low: vec![-1.0],
+            act_high: vec![1.0],
+        }
     }
 
     /// A run folder with one checkpoint at step 32 (iteration 1) and a metrics row for it.
