@@ -8,7 +8,9 @@ use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use valex_protocol::Method;
 
+mod guard;
 mod method;
+pub use guard::{GuardConfig, MAX_BOUND};
 pub use method::*;
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -51,6 +53,9 @@ pub struct Config {
     pub transport: TransportConfig,
     #[serde(default)]
     pub actors: ActorsConfig,
+    /// Bounds on what actors send and when bad numbers stop the run.
+    #[serde(default)]
+    pub guard: GuardConfig,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -296,6 +301,7 @@ impl Config {
             bail!("icm.learning_rate must be positive and icm.epochs, icm.minibatch_size at least 1");
         }
         self.snapshots.validate()?;
+        self.guard.validate()?;
         if self.eval.episodes == 0 {
             bail!("eval.episodes must be at least 1");
         }

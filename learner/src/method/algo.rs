@@ -170,7 +170,7 @@ impl Explorer<'_> {
         let icm_s = start.elapsed().as_secs_f64();
         let mut r = intrinsic_raw.clone();
         if icm.cfg.normalize_reward {
-            returns::scale(scalers, &mut r, batch, gamma as f64)?;
+            returns::scale(scalers, &mut r, batch, gamma as f64).context("scaling the intrinsic reward")?;
         }
         let mut e = targets(pe, s, &r, batch, cfg.episodic, off_policy).context("GAE of πe")?;
         if cfg.extrinsic_weight > 0.0 {
@@ -394,11 +394,12 @@ impl Algo {
         let gamma = self.exploit.cfg.gamma as f64;
         let mut extrinsic: Vec<f32> = batch.rewards.iter().map(|r| r * self.env_weight).collect();
         if self.normalize_reward {
-            returns::scale(&mut self.extrinsic_scalers, &mut extrinsic, batch, gamma)?;
+            returns::scale(&mut self.extrinsic_scalers, &mut extrinsic, batch, gamma)
+                .context("scaling the env reward")?;
         }
         if let (Some(mut g), Some(im)) = (imitation, self.gail.as_ref()) {
             if im.gail.cfg.normalize_reward {
-                returns::scale(&mut self.gail_scalers, &mut g, batch, gamma)?;
+                returns::scale(&mut self.gail_scalers, &mut g, batch, gamma).context("scaling the GAIL reward")?;
             }
             stats.gail_scaled_mean = mean(&g);
             extrinsic.iter_mut().zip(&g).for_each(|(x, g)| *x += self.gail_weight * g);

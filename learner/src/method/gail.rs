@@ -279,6 +279,11 @@ impl Gail {
         Ok(total)
     }
 
+    /// The optimiser steps refused for non-finite gradients.
+    pub fn skipped(&self) -> crate::nn::Skipped {
+        self.opt.skipped()
+    }
+
     pub fn rewards(&mut self, pairs: &Pairs<'_>) -> Result<Vec<f32>, GailError> {
         self.disc.rewards(pairs, self.cfg.reward, &mut self.work)
     }

@@ -318,6 +318,11 @@ impl Icm {
     }
 
     /// Intrinsic rewards of a batch (η from the config).
+    /// The optimiser steps refused for non-finite gradients.
+    pub fn skipped(&self) -> nn::Skipped {
+        self.opt.skipped()
+    }
+
     pub fn rewards(&mut self, b: &IcmBatch<'_>) -> Result<Vec<f32>, IcmError> {
         self.model.rewards(b, self.cfg.eta, &mut self.work)
     }

@@ -9,6 +9,7 @@ pub mod exported;
 pub mod gail;
 #[cfg(test)]
 pub(crate) mod golden;
+mod health;
 pub mod icm;
 pub mod ppo;
 pub mod selector;

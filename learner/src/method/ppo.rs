@@ -148,6 +148,11 @@ fn normalized_advantages(advantages: &[f32], norm_adv: bool, out: &mut Vec<f32>)
     }
 }
 
+/// Bound on |log r| in the surrogate: r = e^20 ≈ 5e8 is far outside any clip range, so only
+/// samples no honest behaviour policy makes reach it, and e^20 keeps r, r·Â and the approx-KL
+/// term finite in f32.
+pub const LOG_RATIO_MAX: f32 = 20.0;
+
 /// The clipped (and dual-clipped) surrogate: Σℓ_i, Σ approx-KL terms and the clipped count;
 /// ∂L_pg/∂μ into `work.dmu`, ∂L_pg/∂log σ into `grads.log_std` (overwritten).
 fn policy_loss_and_grad(
@@ -166,7 +171,11 @@ fn policy_loss_and_grad(
     let (mut pg, mut kl, mut clipped) = (0.0f64, 0.0f64, 0usize);
     for i in 0..n {
         let (act, m) = (&mb.actions[i * a..(i + 1) * a], &mu[i * a..(i + 1) * a]);
-        let logratio = dist::log_prob(act, m, &ac.log_std) - mb.behavior_logp[i];
+        let raw = dist::log_prob(act, m, &ac.log_std) - mb.behavior_logp[i];
+        // Clamped, so a behaviour log-prob of −1e30 (or ±∞ from an action far off π) gives a
+        // finite r and approx-KL term; beyond the clamp the sample carries no gradient
+        // (docs/design.md §2 "Bad numbers").
+        let logratio = raw.clamp(-LOG_RATIO_MAX, LOG_RATIO_MAX);
         let ratio = logratio.exp();
         kl += ((ratio - 1.0) - logratio) as f64;
         clipped += ((ratio - 1.0).abs() > eps) as usize;
@@ -183,8 +192,8 @@ fn policy_loss_and_grad(
             }
         }
         pg += li as f64;
-        // d r / d logπ = r.
-        let g = dl_dr * ratio * inv_n;
+        // d r / d logπ = r inside the clamp, 0 beyond it.
+        let g = if logratio == raw { dl_dr * ratio * inv_n } else { 0.0 };
         dist::log_prob_backward(act, m, &ac.log_std, g, &mut work.dmu[i * a..(i + 1) * a], &mut grads.log_std);
     }
     Ok((pg, kl, clipped))
@@ -293,6 +302,11 @@ impl PpoLearner {
             self.cfg.max_grad_norm,
         );
         Ok((terms, norm))
+    }
+
+    /// The optimiser steps refused for non-finite gradients.
+    pub fn skipped(&self) -> nn::Skipped {
+        self.opt.skipped()
     }
 
     /// A full PPO update: `update_epochs` passes over a seeded shuffle of the batch in

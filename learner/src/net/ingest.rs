@@ -23,7 +23,18 @@ pub enum Event {
     Hello(Hello),
     Rollout(Rollout),
     Episode(EpisodeStats),
-    Alive { actor: String, alive: bool },
+    Alive {
+        actor: String,
+        alive: bool,
+    },
+    /// A chunk published on `actor`'s key that the decoder refused: `field` at fault (or the
+    /// refusal's reason when no field is) and the error, for the run's per-actor count of refused
+    /// chunks (docs/design.md §2 "Bad numbers").
+    Refused {
+        actor: String,
+        field: &'static str,
+        what: String,
+    },
 }
 
 /// Budget of the ingest queue, in bytes of accepted payload plus [`ENTRY_COST`] per message.
@@ -75,28 +86,42 @@ pub async fn start(session: &Session, run: &str, counters: Arc<Counters>, budget
     };
     let subscribers = vec![
         alive,
-        stream(session, keys::all(run, "hello"), &shared, |m: &Hello| &m.actor_id, Event::Hello).await?,
-        stream(session, keys::all(run, "episode"), &shared, |m: &EpisodeStats| &m.actor_id, Event::Episode).await?,
-        stream(session, keys::all(run, "rollout"), &shared, |m: &Rollout| &m.actor_id, Event::Rollout).await?,
+        stream(session, keys::all(run, "hello"), &shared, |m: &Hello| &m.actor_id, Event::Hello, false).await?,
+        stream(session, keys::all(run, "episode"), &shared, |m: &EpisodeStats| &m.actor_id, Event::Episode, false)
+            .await?,
+        stream(session, keys::all(run, "rollout"), &shared, |m: &Rollout| &m.actor_id, Event::Rollout, true).await?,
     ];
     Ok(Ingest { queue, _subscribers: subscribers })
 }
 
 /// One actor stream: every sample through [`accept`]; what passes goes into its actor's lane,
-/// costing its payload bytes.
+/// costing its payload bytes. With `report_refused` (rollouts), a refusal goes into the lane too,
+/// as an [`Event::Refused`] costing [`ENTRY_COST`]: a flood of them evicts only its sender's.
 async fn stream<M: valex_protocol::Message + 'static>(
     session: &Session,
     key: String,
     shared: &Arc<Shared>,
     actor: fn(&M) -> &String,
     event: fn(M) -> Event,
+    report_refused: bool,
 ) -> Result<Subscriber<()>> {
     let shared = shared.clone();
     transport::subscribe_with(session, key, move |s: Sample| {
         let size = s.payload().len() as u64;
-        if let Ok(e) = accept(&s, &shared.counters, &shared.refusals, actor, event) {
-            let lane = keys::actor_of(s.key_expr().as_str()).unwrap_or_default();
-            shared.queue.push(lane, size + ENTRY_COST, e);
+        let lane = keys::actor_of(s.key_expr().as_str()).unwrap_or_default();
+        match accept(&s, &shared.counters, &shared.refusals, actor, event) {
+            Ok(e) => shared.queue.push(lane, size + ENTRY_COST, e),
+            Err(e) if report_refused && !lane.is_empty() => {
+                let field = match &e {
+                    ProtocolError::NonFinite { field, .. }
+                    | ProtocolError::Shape { field, .. }
+                    | ProtocolError::Invalid { field, .. } => field,
+                    e => e.reason(),
+                };
+                let what = format!("{e} (refused by the decoder)");
+                shared.queue.push(lane, ENTRY_COST, Event::Refused { actor: lane.to_string(), field, what });
+            }
+            Err(_) => {}
         }
     })
     .await
@@ -111,7 +136,7 @@ fn accept<M: valex_protocol::Message>(
     refusals: &Mutex<RefusalLog>,
     actor: fn(&M) -> &String,
     event: fn(M) -> Event,
-) -> std::result::Result<Event, ()> {
+) -> std::result::Result<Event, ProtocolError> {
     let key = s.key_expr().as_str();
     let size = s.payload().len();
     Counters::bump(&counters.bytes_in, size as u64);
@@ -119,12 +144,12 @@ fn accept<M: valex_protocol::Message>(
         // Refused before `payload` would copy a fragmented oversized sample into one buffer.
         let e = ProtocolError::TooLarge { size, limit: DEFAULT_MAX_PAYLOAD };
         refusals.lock().expect("refusal log lock").note(counters, key, &e);
-        return Err(());
+        return Err(e);
     }
     let bytes = transport::payload(s);
-    decode::<M>(&bytes)
-        .and_then(|m| same_actor(key, actor(&m)).map(|_| event(m)))
-        .map_err(|e| refusals.lock().expect("refusal log lock").note(counters, key, &e))
+    decode::<M>(&bytes).and_then(|m| same_actor(key, actor(&m)).map(|_| event(m))).inspect_err(|e| {
+        refusals.lock().expect("refusal log lock").note(counters, key, e);
+    })
 }
 
 /// Logs a refused message at most once per sender per minute; counts all of them.

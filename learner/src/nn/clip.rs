@@ -1,6 +1,8 @@
 //! Global gradient-norm clipping as `torch.nn.utils.clip_grad_norm_`: the L2 norm is taken over
 //! ALL parameter tensors together, and every gradient is scaled by
-//! `min(1, max_norm / (norm + 1e-6))`.
+//! `min(1, max_norm / (norm + 1e-6))`. A non-finite norm (a NaN or infinite gradient, or squares
+//! beyond f32) leaves the gradients as they are and is returned as it is: torch would scale by
+//! NaN or by 0 (∞·0 = NaN), and the caller ([`crate::nn::Optimizer::step`]) skips that step.
 
 /// Σ x² of one tensor: 8 f32 lanes per block of 1024 (so the loop vectorises), blocks summed
 /// in f64 (so long tensors lose no precision).
@@ -26,12 +28,12 @@ pub fn global_norm(grads: &[&[f32]]) -> f32 {
 }
 
 /// Scale all gradients in place so their global norm is at most `max_norm`; returns the norm
-/// BEFORE clipping (what CleanRL-style logs report).
+/// BEFORE clipping (what CleanRL-style logs report). A non-finite norm changes nothing.
 pub fn clip_grad_norm(grads: &mut [&mut [f32]], max_norm: f32) -> f32 {
     // Summed here rather than through `global_norm` so the hot path builds no slice list.
     let norm = grads.iter().map(|g| sum_sq(g)).sum::<f64>().sqrt() as f32;
     let coef = max_norm / (norm + 1e-6);
-    if coef < 1.0 {
+    if norm.is_finite() && coef < 1.0 {
         for g in grads.iter_mut() {
             g.iter_mut().for_each(|x| *x *= coef);
         }
@@ -59,6 +61,18 @@ mod tests {
         let g: Vec<f32> = (0..10_007).map(|i| ((i as f32) * 0.013).sin()).collect();
         let exact = g.iter().map(|&x| (x as f64).powi(2)).sum::<f64>().sqrt();
         assert!((global_norm(&[&g]) as f64 - exact).abs() < 1e-5 * exact);
+    }
+
+    #[test]
+    fn a_nan_or_infinite_gradient_is_reported_and_left_unscaled() {
+        // Before: NaN < 1 is false, so a NaN norm skipped the clip and Adam took the step; an
+        // infinite one scaled by 0 and wrote ∞·0 = NaN into the gradients.
+        let mut a = vec![3.0f32, f32::NAN];
+        assert!(clip_grad_norm(&mut [&mut a], 0.5).is_nan());
+        assert_eq!(a[0], 3.0);
+        let mut b = vec![3.0f32, f32::INFINITY];
+        assert_eq!(clip_grad_norm(&mut [&mut b], 0.5), f32::INFINITY);
+        assert_eq!(b, vec![3.0, f32::INFINITY], "no ∞·0 = NaN written");
     }
 
     #[test]

@@ -23,4 +23,4 @@ pub use gemm::{set_zeroupper, zeroupper_enabled};
 pub use init::orthogonal;
 pub use io::{load_tensors, save_tensors, NamedTensor, TensorIoError};
 pub use mlp::{LayerView, Mlp, MlpError, MlpWork};
-pub use trainer::{gather, Flow, Minibatches, Optimizer, Tensor};
+pub use trainer::{gather, Flow, Minibatches, Optimizer, Skipped, Tensor};

@@ -1,6 +1,7 @@
 //! The one training loop of every learned model (PPO's actor-critic, the ICM, the GAIL
 //! discriminator): epochs over a seeded shuffle of the batch in minibatches, each step a global
-//! gradient-norm clip and one Adam step over the model's parameter groups; and the optimiser
+//! gradient-norm clip and one Adam step over the model's parameter groups (skipped, and counted,
+//! when the gradients are not finite: docs/design.md §2 "Bad numbers"); and the optimiser
 //! state's safetensors I/O (`adam.m.<name>`, `adam.v.<name>`, metadata `adam_t`).
 //!
 //! Each model keeps its own loss and gradients; what is here is what they share, so that a change
@@ -92,19 +93,43 @@ pub fn gather<const N: usize>(bufs: &mut [Vec<f32>; N], sources: [(&[f32], usize
 pub struct Optimizer {
     pub adam: Adam,
     pub moments: Vec<AdamMoments>,
+    /// Steps skipped for non-finite gradients: in all, and in a row up to the last step.
+    skipped: Skipped,
+}
+
+/// Optimiser steps refused for a non-finite gradient norm (docs/design.md §2 "Bad numbers").
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Skipped {
+    pub total: u64,
+    pub in_a_row: u32,
 }
 
 impl Optimizer {
     /// Fresh state for groups of `sizes` parameters.
     pub fn new(cfg: AdamConfig, sizes: &[usize]) -> Optimizer {
-        Optimizer { adam: Adam::new(cfg), moments: sizes.iter().map(|&n| AdamMoments::zeros(n)).collect() }
+        let moments = sizes.iter().map(|&n| AdamMoments::zeros(n)).collect();
+        Optimizer { adam: Adam::new(cfg), moments, skipped: Skipped::default() }
+    }
+
+    /// The steps [`Optimizer::step`] refused.
+    pub fn skipped(&self) -> Skipped {
+        self.skipped
     }
 
     /// Clips the gradients' global norm to `max_norm`, then one Adam step on every group
-    /// (`params[i]` with `grads[i]`, in order); returns the norm before clipping.
+    /// (`params[i]` with `grads[i]`, in order); returns the norm before clipping. A non-finite
+    /// norm (some gradient NaN or infinite) skips the step: parameters, moments and Adam's step
+    /// count stay as they were, and [`Optimizer::skipped`] counts it; the caller decides when
+    /// too many in a row end the run.
     pub fn step(&mut self, params: &mut [&mut [f32]], grads: &mut [&mut [f32]], max_norm: f32) -> f32 {
         debug_assert!(params.len() == self.moments.len() && grads.len() == self.moments.len());
         let norm = clip_grad_norm(grads, max_norm);
+        if !norm.is_finite() {
+            self.skipped.total += 1;
+            self.skipped.in_a_row = self.skipped.in_a_row.saturating_add(1);
+            return norm;
+        }
+        self.skipped.in_a_row = 0;
         self.adam.begin_step();
         for ((p, g), m) in params.iter_mut().zip(grads.iter()).zip(self.moments.iter_mut()) {
             self.adam.update(p, g, m);
@@ -148,7 +173,7 @@ impl Optimizer {
             .ok_or_else(|| TensorIoError::Metadata("adam_t".into(), "missing".into()))?
             .parse()
             .map_err(|e: std::num::ParseIntError| TensorIoError::Metadata("adam_t".into(), e.to_string()))?;
-        Ok(Optimizer { adam: Adam { t, ..self.adam.clone() }, moments })
+        Ok(Optimizer { adam: Adam { t, ..self.adam.clone() }, moments, skipped: self.skipped })
     }
 }
 
@@ -178,6 +203,25 @@ mod tests {
             Ok(if calls % 3 == 2 || calls == 6 { Flow::StopAfterEpoch } else { Flow::Continue })
         });
         assert_eq!((done, calls), (Ok(2), 6));
+    }
+
+    #[test]
+    fn a_non_finite_gradient_skips_the_step_and_is_counted() {
+        let mut opt = Optimizer::new(AdamConfig::default(), &[2]);
+        let mut p = vec![1.0f32, 2.0];
+        opt.step(&mut [&mut p], &mut [&mut [0.5f32, -0.5][..]], 1.0);
+        let (before, state) = (p.clone(), opt.clone());
+        for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+            let norm = opt.step(&mut [&mut p], &mut [&mut [0.5f32, bad][..]], 1.0);
+            assert!(!norm.is_finite());
+            // Before: Adam wrote NaN into the parameters and both moments.
+            assert_eq!(p, before, "no parameter changed");
+            assert_eq!((&opt.moments, opt.adam.t), (&state.moments, state.adam.t), "nor the moments or step count");
+        }
+        assert_eq!(opt.skipped(), Skipped { total: 3, in_a_row: 3 });
+        opt.step(&mut [&mut p], &mut [&mut [0.5f32, -0.5][..]], 1.0);
+        assert_eq!(opt.skipped(), Skipped { total: 3, in_a_row: 0 }, "a finite step ends the streak");
+        assert!(p.iter().all(|x| x.is_finite()) && p != before);
     }
 
     #[test]

@@ -14,8 +14,16 @@
 //! Rewards ([`RewardScaler`], Gymnasium NormalizeReward + CleanRL's clip): per env a running
 //! discounted return `G ← γ·G + r`, the std of G over all envs and steps, and
 //! `r̃ = clip(r / sqrt(var_G + 1e-8), −10, 10)`; G restarts at 0 after an episode end.
+//!
+//! Both refuse, whole and before any state changes, a batch holding a value that is not finite or
+//! beyond [`MAX_BOUND`] (1e18): one such value would wreck the statistics for the rest of the
+//! run (an observation of 1e25 gives a variance of 1e50, which is ∞ in the f32 every Weights
+//! message ships). Admission refuses such chunks first, at the run's `[guard]` bounds
+//! (docs/design.md §2 "Bad numbers"); reaching this check is a bug upstream.
 
 use serde::{Deserialize, Serialize};
+
+use crate::config::MAX_BOUND;
 
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum NormalizeError {
@@ -23,6 +31,19 @@ pub enum NormalizeError {
     Shape { what: &'static str, got: usize, dim: usize },
     #[error("non-finite value in {0}")]
     NonFinite(&'static str),
+    #[error("{what}[{index}] = {value:e} is beyond ±{MAX_BOUND:e}: refused, statistics unchanged")]
+    Beyond { what: &'static str, index: usize, value: f32 },
+}
+
+/// Refuses a batch with a value that is not finite or beyond ±[`MAX_BOUND`].
+fn check_values(what: &'static str, batch: &[f32]) -> Result<(), NormalizeError> {
+    if batch.iter().any(|x| !x.is_finite()) {
+        return Err(NormalizeError::NonFinite(what));
+    }
+    match batch.iter().position(|x| x.abs() as f64 > MAX_BOUND) {
+        Some(index) => Err(NormalizeError::Beyond { what, index, value: batch[index] }),
+        None => Ok(()),
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -37,20 +58,24 @@ impl RunningMeanStd {
         RunningMeanStd { mean: vec![0.0; dim], var: vec![1.0; dim], count: 1e-4 }
     }
 
+    /// The first statistic that is not finite: `(field, index, value)`.
+    pub fn first_bad(&self) -> Option<(&'static str, usize, f64)> {
+        let fields = [("mean", &self.mean[..]), ("var", &self.var[..]), ("count", std::slice::from_ref(&self.count))];
+        fields.into_iter().find_map(|(f, v)| v.iter().position(|x| !x.is_finite()).map(|i| (f, i, v[i])))
+    }
+
     pub fn dim(&self) -> usize {
         self.mean.len()
     }
 
-    /// Fold in a batch `(n, dim)` row-major. Non-finite input is rejected whole (statistics
-    /// poisoned by one NaN would never recover).
+    /// Fold in a batch `(n, dim)` row-major. Non-finite input, or input beyond ±[`MAX_BOUND`],
+    /// is rejected whole (statistics poisoned by one such value would never recover).
     pub fn update(&mut self, batch: &[f32]) -> Result<(), NormalizeError> {
         let d = self.dim();
         if d == 0 || batch.len() % d != 0 {
             return Err(NormalizeError::Shape { what: "batch", got: batch.len(), dim: d });
         }
-        if batch.iter().any(|x| !x.is_finite()) {
-            return Err(NormalizeError::NonFinite("batch"));
-        }
+        check_values("batch", batch)?;
         let n = batch.len() / d;
         if n == 0 {
             return Ok(());
@@ -138,6 +163,14 @@ impl RewardScaler {
         RewardScaler { gamma, eps: 1e-8, clip: 10.0, returns: vec![0.0; num_envs], rms: RunningMeanStd::new(1) }
     }
 
+    /// The first non-finite accumulator or statistic: `(field, index, value)`.
+    pub fn first_bad(&self) -> Option<(&'static str, usize, f64)> {
+        match self.returns.iter().position(|g| !g.is_finite()) {
+            Some(i) => Some(("returns", i, self.returns[i])),
+            None => self.rms.first_bad(),
+        }
+    }
+
     /// Restart env `k`'s discounted return (episode end seen out of band).
     pub fn reset(&mut self, k: usize) {
         if let Some(g) = self.returns.get_mut(k) {
@@ -153,9 +186,7 @@ impl RewardScaler {
         if rewards.len() != k || ended.len() != k || out.len() != k {
             return Err(NormalizeError::Shape { what: "rewards", got: rewards.len(), dim: k });
         }
-        if rewards.iter().any(|r| !r.is_finite()) {
-            return Err(NormalizeError::NonFinite("rewards"));
-        }
+        check_values("rewards", rewards)?;
         for (g, &r) in self.returns.iter_mut().zip(rewards) {
             *g = *g * self.gamma + r as f64;
         }
@@ -177,6 +208,7 @@ impl RewardScaler {
         if k == 0 || rewards.len() % k != 0 || ended.len() != rewards.len() || out.len() != rewards.len() {
             return Err(NormalizeError::Shape { what: "rewards", got: rewards.len(), dim: k });
         }
+        check_values("rewards", rewards)?; // the whole chunk first: a refusal changes nothing
         for ((r, e), o) in rewards.chunks_exact(k).zip(ended.chunks_exact(k)).zip(out.chunks_exact_mut(k)) {
             self.scale_step(r, e, o)?;
         }
@@ -230,6 +262,37 @@ mod tests {
         assert!(out[1].is_finite() && out[1].abs() < 0.05, "{}", out[1]);
         assert_eq!(out[2], 10.0, "clipped");
         assert!(n.normalize(&[0.0; 3], &mut [0.0; 3]).is_err());
+    }
+
+    /// Before: an observation of 1e25 went in, the variance became 1e50 (∞ as the f32 Weights
+    /// ship it) and every actor refused every later Weights message.
+    #[test]
+    fn an_observation_of_1e25_or_nan_leaves_the_statistics_unchanged() {
+        let mut n = ObsNormalizer::new(2);
+        n.update(&[0.0, 1.0, 2.0, 3.0]).unwrap();
+        let before = n.clone();
+        for bad in [1e25f32, -1e25, f32::NAN, f32::INFINITY] {
+            let err = n.update(&[0.5, 1.5, bad, 0.0]).unwrap_err();
+            assert!(matches!(err, NormalizeError::Beyond { index: 2, .. } | NormalizeError::NonFinite(_)), "{err}");
+            assert_eq!(n, before, "{bad}: statistics unchanged");
+        }
+        assert!(n.update(&[1e18, 0.0]).is_ok(), "the largest bound a run may set still folds in");
+        assert!(n.rms.var.iter().all(|&v| (v as f32).is_finite()), "and ships as a finite f32");
+    }
+
+    /// Before: a reward of 1e30 went into the return statistics (var_G ≈ 1e60) and every later
+    /// reward of the stream scaled to ≈ 0: a silent end of learning.
+    #[test]
+    fn a_reward_of_1e30_or_nan_is_refused_and_changes_nothing() {
+        let mut s = RewardScaler::new(2, 0.99);
+        let mut out = [0.0f32; 4];
+        s.scale_chunk(&[1.0, 2.0, 0.5, 1.0], &[0, 0, 0, 0], &mut out).unwrap();
+        let before = s.clone();
+        for bad in [1e30f32, f32::NAN] {
+            // The bad reward is the chunk's last: the steps before it must not have been folded in.
+            assert!(s.scale_chunk(&[1.0, 2.0, 0.5, bad], &[0, 0, 0, 0], &mut out).is_err());
+            assert_eq!(s, before, "{bad}: scaler unchanged");
+        }
     }
 
     #[test]

@@ -6,7 +6,7 @@
 
 use std::collections::BTreeMap;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 
 use crate::rl::batch::Batch;
 use crate::rl::normalize::RewardScaler;
@@ -26,7 +26,7 @@ pub fn scale(scalers: &mut Scalers, raw: &mut [f32], batch: &Batch, gamma: f64) 
             *scaler = RewardScaler::new(s.k, gamma);
         }
         let unscaled = raw[r.clone()].to_vec();
-        scaler.scale_chunk(&unscaled, &ended, &mut raw[r])?;
+        scaler.scale_chunk(&unscaled, &ended, &mut raw[r]).with_context(|| format!("chunk of actor {}", s.actor))?;
     }
     Ok(())
 }

@@ -8,7 +8,8 @@ use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 
 use crate::config::Config;
-use crate::method::{Algo, AlgoState, Spaces};
+use crate::method::{Algo, AlgoState, Saved, Spaces};
+use crate::nn::load_tensors;
 
 /// The run's counters a resumed run continues from (the algorithm's own state is
 /// [`AlgoState`]; `state.json` holds both, side by side).
@@ -62,11 +63,35 @@ fn write_atomically(final_dir: &Path, files: &[(&str, &[u8])]) -> Result<()> {
     Ok(())
 }
 
+/// Refuses state that is not finite, naming where: a checkpoint holding it would make every
+/// resume of the run as poisoned as the run (docs/design.md §2 "Bad numbers").
+fn check_finite(saved: &Saved) -> Result<()> {
+    for (file, bytes) in &saved.files {
+        for (name, t) in load_tensors(bytes)?.0 {
+            if let Some(i) = t.data.iter().position(|x| !x.is_finite()) {
+                bail!("{file}: {name}[{i}] = {} is not finite", t.data[i]);
+            }
+        }
+    }
+    let s = &saved.state;
+    let norm = [("obs_norm", s.obs_norm.rms.first_bad())].into_iter();
+    let scalers = [("reward_scalers", &s.reward_scalers), ("intrinsic_scalers", &s.intrinsic_scalers)]
+        .into_iter()
+        .chain([("gail_scalers", &s.gail_scalers)])
+        .flat_map(|(what, by_actor)| by_actor.values().map(move |sc| (what, sc.first_bad())));
+    if let Some((what, Some((field, i, x)))) = norm.chain(scalers).find(|(_, bad)| bad.is_some()) {
+        bail!("state.json: {what}.{field}[{i}] = {x} is not finite");
+    }
+    Ok(())
+}
+
 /// Writes `checkpoints/<iteration>/`: the algorithm's files ([`Algo::state`]) and
-/// `state.json`, then keeps the newest `keep`.
+/// `state.json`, then keeps the newest `keep`. State that is not finite is refused, and nothing
+/// is written.
 pub fn save(run_dir: &Path, algo: &Algo, state: &TrainState, keep: usize) -> Result<PathBuf> {
     let dir = run_dir.join("checkpoints").join(format!("{:08}", state.iteration));
     let saved = algo.state()?;
+    check_finite(&saved).with_context(|| format!("refusing to write checkpoint {}", dir.display()))?;
     let json = serde_json::to_vec_pretty(&StateFile { run: state.clone(), algo: saved.state })?;
     let mut files: Vec<(&str, &[u8])> = saved.files.iter().map(|(n, b)| (*n, b.as_slice())).collect();
     files.push(("state.json", &json));
@@ -252,5 +277,26 @@ mod tests {
         assert!(!root.join(".tmp-00000006-4242").exists() && root.join("00000004").exists());
         assert_eq!(remove_leftovers(&run).unwrap(), 0);
         std::fs::remove_dir_all(&run).unwrap();
+    }
+
+    #[test]
+    fn non_finite_state_is_never_written() {
+        let a = Algo::new(&config(), spaces()).unwrap();
+        let dir = std::env::temp_dir().join(format!("valex-ck-nan-{}", std::process::id()));
+        let state = TrainState::new(spaces());
+        let mut saved = a.state().unwrap();
+        assert!(check_finite(&saved).is_ok());
+        // Before: an observation of 1e25 made var ∞ and every later checkpoint carried it.
+        saved.state.obs_norm.rms.var[1] = f64::INFINITY;
+        let e = check_finite(&saved).unwrap_err().to_string();
+        assert!(e.contains("obs_norm.var[1] = inf"), "{e}");
+        let mut saved = a.state().unwrap();
+        let nan = [f32::NAN];
+        saved.files[0].1 = crate::nn::save_tensors(&[("w".into(), vec![1], &nan[..])], Default::default()).unwrap();
+        let e = check_finite(&saved).unwrap_err().to_string();
+        assert!(e.contains("w[0] = NaN"), "{e}");
+        // A good state is written as before.
+        assert!(save(&dir, &a, &state, 1).is_ok());
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

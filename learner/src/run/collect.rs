@@ -8,6 +8,7 @@ use anyhow::Result;
 use valex_protocol::{Rollout, RolloutPlan};
 
 use super::events::{check_hello, Loop};
+use super::guard;
 use super::report::Clock;
 use crate::method::Spaces;
 use crate::net::admission::admit_chunk;
@@ -77,6 +78,11 @@ pub(super) async fn batch(
         if !admitted {
             continue;
         }
+        if let Err(refusal) = guard::check_chunk(&r, &cfg.guard) {
+            lp.refuse_chunk(&r.actor_id, &refusal)?;
+            continue;
+        }
+        lp.guard.admitted(&r.actor_id);
         let entry = chunks.entry(r.actor_id.clone()).or_default();
         if plan.sync && !entry.is_empty() {
             Counters::bump(&lp.counters.stale, 1); // a second chunk of one version in sync mode

@@ -19,6 +19,7 @@ use crate::net::counters::Counters;
 use crate::net::ingest::{Event, Ingest};
 use crate::rl::episodes::EpisodeSummary;
 use crate::run::checkpoint::TrainState;
+use crate::run::guard::{Guard, Refusal};
 
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct EvalResult {
@@ -162,6 +163,8 @@ pub(super) struct Loop {
     /// update is kept until the loop next waits.
     pub(super) interrupt: Signal,
     pub(super) terminate: Signal,
+    /// Chunks refused for bad numbers, per actor.
+    pub(super) guard: Guard,
 }
 
 const RECENT: usize = 100;
@@ -258,6 +261,16 @@ impl Loop {
         }
     }
 
+    /// A chunk of `actor` refused for `refusal`: counted, asked for again at once, and the run's
+    /// end once too many of its chunks in a row were.
+    pub(super) fn refuse_chunk(&mut self, actor: &str, refusal: &Refusal) -> Result<()> {
+        let Some(a) = self.actors.get_mut(actor) else { return Ok(()) };
+        a.needs_resync = true;
+        a.last_resync = None;
+        self.progress.suspend(|| tracing::warn!("actor {actor}: chunk refused, {}", refusal.what));
+        self.guard.refuse(actor, refusal, self.cfg.guard.max_refused_chunks)
+    }
+
     /// Handles what is not a rollout; returns the rollout, if it was one.
     pub(super) async fn handle(&mut self, e: Event, spaces: Option<&Spaces>) -> Result<Option<Rollout>> {
         let sender = match &e {
@@ -265,6 +278,7 @@ impl Loop {
             Event::Rollout(r) => &r.actor_id,
             Event::Episode(ep) => &ep.actor_id,
             Event::Alive { actor, .. } => actor,
+            Event::Refused { actor, .. } => actor,
         };
         if let Some(a) = self.actors.get_mut(sender) {
             a.last_seen = Instant::now();
@@ -330,6 +344,10 @@ impl Loop {
                 Ok(None)
             }
             Event::Rollout(r) => Ok(Some(r)),
+            Event::Refused { actor, field, what } => {
+                self.refuse_chunk(&actor, &Refusal { field, what })?;
+                Ok(None)
+            }
         }
     }
 

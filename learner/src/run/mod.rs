@@ -1,11 +1,12 @@
 //! A training run: start-up and stop (`setup`), the loop of Algorithm 1 (`train`), the actors
 //! as the learner sees them (`events`), collection of a batch (`collect`), what each iteration
-//! reports (`report`, `metrics`), checkpoints and the exported policy, local actor processes
+//! reports (`report`, `metrics`), chunks refused for bad numbers (`guard`), checkpoints and the exported policy, local actor processes
 //! (`supervisor`).
 
 pub mod checkpoint;
 mod collect;
 mod events;
+mod guard;
 pub mod metrics;
 mod report;
 mod setup;

@@ -125,6 +125,10 @@ impl Report {
             row.insert(k, if x.is_finite() { json!(x) } else { Value::Null });
         }
         ingest::metrics(&lp.counters, &lp.ingest.queue, &mut row);
+        lp.guard.metrics(&mut row);
+        for (model, s) in algo.skipped_steps() {
+            row.insert(format!("guard/skipped_steps/{model}"), json!(s.total));
+        }
         eval_figures(lp, &mut row);
         self.metrics.record(&row)?;
         self.metrics.record_batch(state.iteration, v, trained)?;

@@ -132,6 +132,7 @@ pub(super) async fn start(cfg: &Config, run_dir: &Path) -> Result<(Loop, Service
         last_event: Instant::now(),
         progress,
         selector: None,
+        guard: Default::default(),
         interrupt,
         terminate,
     };

@@ -10,7 +10,7 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use valex_protocol::{encode, RolloutPlan};
+use valex_protocol::{encode, Message, RolloutPlan};
 
 use super::checkpoint::{self, TrainState};
 use super::events::{final_eval, EvalResult, Loop};
@@ -59,7 +59,7 @@ async fn run_loop(lp: &mut Loop, restored: Option<(Algo, TrainState)>) -> Result
     while state.global_step < cfg.run.total_steps {
         let v = state.version;
         // The actors act with πi and πe of version v, choosing between them by KL(πi ‖ πe) > λ.
-        lp.out.publish_weights(v, encode(&wire::weights(&algo, v, plan.clone()))).await?;
+        lp.out.publish_weights(v, weights_message(&algo, v, plan.clone())?).await?;
         let collect_start = Instant::now();
         let chunks = collect::batch(lp, algo.spaces(), v, &plan, &state, &clock).await?;
         let collect_s = collect_start.elapsed().as_secs_f64();
@@ -72,6 +72,8 @@ async fn run_loop(lp: &mut Loop, restored: Option<(Algo, TrainState)>) -> Result
         let update_start = Instant::now();
         let (returned, batch, stats) = update(algo, batch, v, progress, state.iteration + 1).await?;
         algo = returned;
+        algo.check_skipped_steps(cfg.guard.max_skipped_steps)
+            .with_context(|| format!("update of iteration {}", state.iteration + 1))?;
         let timing = Timing { collect_s, update_s: update_start.elapsed().as_secs_f64() };
         let stop_early = advance(lp, &algo, &mut state, &stats, &clock);
         let last = state.global_step >= cfg.run.total_steps || stop_early;
@@ -88,6 +90,15 @@ async fn run_loop(lp: &mut Loop, restored: Option<(Algo, TrainState)>) -> Result
         }
     }
     finish(lp, &algo, &state, plan, &clock).await
+}
+
+/// Weights `v` of `algo`, encoded, once they pass the checks every actor's decoder makes: an
+/// actor drops a message with a non-finite value, so publishing one would only make every actor
+/// wait (docs/design.md §2 "Bad numbers").
+fn weights_message(algo: &Algo, v: u64, plan: RolloutPlan) -> Result<Vec<u8>> {
+    let w = wire::weights(algo, v, plan);
+    w.validate().with_context(|| format!("weights v{v} would be refused by every actor: not published"))?;
+    Ok(encode(&w))
 }
 
 /// The update on a blocking thread (it takes the cores while the async side keeps serving).
@@ -151,7 +162,7 @@ async fn between_iterations(lp: &mut Loop, algo: &Algo, state: &TrainState, last
 
 /// Final weights, checkpoint, export and evaluation.
 async fn finish(lp: &mut Loop, algo: &Algo, state: &TrainState, plan: RolloutPlan, clock: &Clock) -> Result<Summary> {
-    let final_weights = encode(&wire::weights(algo, state.version, plan));
+    let final_weights = weights_message(algo, state.version, plan)?;
     lp.out.publish_weights(state.version, final_weights).await?;
     checkpoint::save(&lp.run_dir, algo, state, lp.cfg.checkpoint.keep)?;
     checkpoint::export_policy(&lp.run_dir, algo, state.version, state.global_step)?;

@@ -54,7 +54,7 @@ pub async fn run(cfg: &TransportConfig, run: &str, args: SinkArgs) -> Result<()>
                     spaces.get_or_insert((h.obs_dim as usize, h.act_dim as usize));
                 }
                 Event::Episode(_) => tally.episodes += 1,
-                Event::Alive { .. } => {}
+                Event::Alive { .. } | Event::Refused { .. } => {}
                 Event::Rollout(r) => match spaces {
                     Some(s) if admit_chunk(&counters, s, 0, &r, Mode::Sync, 0) => {
                         tally.chunks += 1;

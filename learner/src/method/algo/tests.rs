@@ -506,3 +506,22 @@ fn the_dense_reward_decision_survives_a_checkpoint() {
         assert_eq!(r.update(&next, 1, 0.0).unwrap().dense_reward, Some(dense));
     }
 }
+
+/// A model whose gradients stay non-finite no longer learns: its steps are skipped, counted, and
+/// `guard.max_skipped_steps` of them in a row end the run. Before, Adam wrote the NaN into every
+/// parameter and the run went on with a dead policy.
+#[test]
+fn non_finite_gradients_skip_steps_and_too_many_in_a_row_stop() {
+    let mut a = Algo::new(&config(), spaces()).unwrap();
+    a.update(&batch(0, 1), 0, 0.0).unwrap();
+    assert!(a.skipped_steps().iter().all(|(_, s)| s.total == 0));
+    a.check_skipped_steps(1).unwrap();
+    a.exploit.ac.log_std[0] = f32::NAN;
+    let _ = a.update(&batch(1, 2), 1, 0.5);
+    let (_, s) = a.skipped_steps()[0];
+    assert_eq!(s.in_a_row, 8, "every step of πi (2 epochs × 4 minibatches) skipped");
+    assert!(a.exploit.ac.policy.params().iter().all(|x| x.is_finite()), "no NaN written");
+    a.check_skipped_steps(9).unwrap();
+    let e = a.check_skipped_steps(8).unwrap_err().to_string();
+    assert!(e.starts_with("exploit: the last 8 optimiser steps"), "{e}");
+}

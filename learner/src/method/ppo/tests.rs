@@ -443,3 +443,28 @@ fn ppo_learns_target_reaching() {
     assert!(untrained < -10.0, "untrained baseline {untrained}");
     assert!(trained > -4.0, "PPO did not learn: {untrained} → {trained}");
 }
+
+/// A behaviour log-prob of ∓1e30 passes the decoder (it is finite) and made r = exp(logπ ± 1e30)
+/// = ∞ or 0. Before, the clipped branch's d ℓ/d r = 0 times r gave NaN gradients (0·∞), Adam then
+/// wrote NaN into every parameter, and approx-KL was ∞. Now log r is clamped to ±LOG_RATIO_MAX:
+/// the sample carries no gradient and every figure is finite.
+#[test]
+fn a_behaviour_log_prob_of_minus_1e30_gives_finite_gradients() {
+    let mut work = PpoWork::default();
+    let mut grads = make_case().ac.zero_grads();
+    for (i, adv, blogp) in [(0usize, 1.0f32, -1e30f32), (1, -1.0, -1e30), (0, 1.0, 1e30), (1, -1.0, 1e30)] {
+        // Â > 0: the clip's flat branch; Â < 0: the dual clip's.
+        let mut bad = make_case();
+        bad.adv[i] = adv * 100.0;
+        bad.blogp[i] = blogp;
+        let t = loss_and_grad(&bad.ac, &bad.batch(), &bad.cfg, &mut work, &mut grads).unwrap();
+        for g in [&grads.policy, &grads.log_std, &grads.value] {
+            assert!(g.iter().all(|x| x.is_finite()), "Â = {adv}: non-finite gradient");
+        }
+        assert!(t.policy_loss.is_finite() && t.approx_kl.is_finite(), "the loss and approx-KL are finite");
+        let mut learner = PpoLearner::from_model(bad.ac.clone(), bad.cfg.clone(), 3);
+        learner.update(&bad.batch()).unwrap();
+        let params = [learner.ac.policy.params(), &learner.ac.log_std[..], learner.ac.value.params()];
+        assert!(params.iter().all(|p| p.iter().all(|x| x.is_finite())), "Â = {adv}: Adam wrote a NaN");
+    }
+}
