@@ -30,7 +30,7 @@ pub fn check_chunk(r: &Rollout, g: &GuardConfig) -> std::result::Result<(), Refu
         ("rewards", &r.rewards, g.max_abs_reward, "guard.max_abs_reward"),
     ];
     for (field, values, bound, key) in fields {
-        if let Some(i) = values.iter().position(|x| !(x.abs() as f64 <= bound)) {
+        if let Some(i) = values.iter().position(|x| !x.is_finite() || x.abs() as f64 > bound) {
             let what = format!("{field}[{i}] = {:e} is beyond {key} = {bound:e}", values[i]);
             return Err(Refusal { field, what });
         }
