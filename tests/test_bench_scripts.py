@@ -30,6 +30,7 @@ RESULT = ROOT / "bench" / "results" / "broadcast-latency.json"
         "env_server_ab.py",
         "env_workers.py",
         "zenoh_runtime_ab.py",
+        "poison.py",
     ],
 )
 def test_help(script):

@@ -18,8 +18,9 @@
 //! Both refuse, whole and before any state changes, a batch holding a value that is not finite or
 //! beyond [`MAX_BOUND`] (1e18): one such value would wreck the statistics for the rest of the
 //! run (an observation of 1e25 gives a variance of 1e50, which is ∞ in the f32 every Weights
-//! message ships). Admission refuses such chunks first, at the run's `[guard]` bounds
-//! (docs/design.md §2 "Bad numbers"); reaching this check is a bug upstream.
+//! message ships). Observations and env rewards meet the run's `[guard]` bounds at admission
+//! first; for the learner-made intrinsic and GAIL rewards this refusal is the rule, and fails the
+//! update naming the stream (docs/design.md §2 "Bad numbers").
 
 use serde::{Deserialize, Serialize};
 
