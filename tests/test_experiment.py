@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from valex.cli import main as valex
-from valex.experiment import command, plan
+from valex.experiment import command, inspect, plan
 from valex.suite import SuiteError, load_suite
 
 PRESET = """\
@@ -231,6 +231,10 @@ def test_plan_skips_finished_runs_and_resumes_interrupted_ones(tmp_path, presets
         and new[new.index("--run-dir") + 1] == str(runs / "mcc-m2-s2")
         and ["--set", "eval.episodes=2"] == new[new.index("--set") : new.index("--set") + 2]
     )
+    # Killed after its final checkpoint but before eval.json: resumed to be evaluated, not retrained.
+    _finish(runs / "mcc-m2-s2", 2048)
+    late = inspect(next(r for r in s.runs if r.name == "mcc-m2-s2"), runs / "mcc-m2-s2", tmp_path)
+    assert (late.status, late.steps_done) == ("resume", 2048) and "lacks its evaluation" in late.note
     # A larger budget turns a finished run into one to resume.
     s2 = load(tmp_path, presets, GRID.replace("2048", "4096"))
     assert plan(s2, tmp_path / "runs", tmp_path)[0].status == "resume"

@@ -64,3 +64,21 @@ def test_valex_eval_runs_an_onnx_file_like_the_policy_folder(tmp_path, capsys):
     via_numpy = json.loads(capsys.readouterr().out)
     assert via_onnx["env_id"] == "Pendulum-v1" and via_onnx["episodes"] == 1
     assert via_onnx["returns"] == pytest.approx(via_numpy["returns"], rel=1e-3)
+
+
+def test_a_policy_naming_module_env_is_refused_before_anything_is_imported(tmp_path, capsys, monkeypatch):
+    # gymnasium's "module:Env" imports module on gym.make: a handed-over policy folder must not
+    # run code unless asked. The module would leave a marker when imported.
+    (tmp_path / "evil_env_mod.py").write_text(f"open({str(tmp_path / 'imported')!r}, 'w').close()\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    d = write_policy(tmp_path / "policy", env_id="evil_env_mod:Pendulum-v1", obs_dim=3, act_dim=1)
+    for argv in (
+        ["eval", str(d), "--episodes", "1"],
+        ["record-expert", "--policy", str(d), "--out", str(tmp_path / "x.npz")],
+    ):
+        assert valex(argv) == 1
+        err = capsys.readouterr().err
+        assert "evil_env_mod" in err and "--allow-import" in err, err
+    assert not (tmp_path / "imported").exists()
+    # Naming the env yourself is not an import of the policy's choosing.
+    assert valex(["eval", str(d), "--env", "Pendulum-v1", "--episodes", "1"]) == 0

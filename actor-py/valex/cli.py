@@ -30,6 +30,7 @@ def main(argv=None) -> int:
     )
     ev.add_argument("--seed", type=int, default=0)
     ev.add_argument("--env", help="environment id (default: the one the policy was trained on)")
+    ev.add_argument("--allow-import", action="store_true", help=_ALLOW_IMPORT_HELP)
     ev.add_argument(
         "--which",
         choices=["exploit", "explore"],
@@ -51,6 +52,7 @@ def main(argv=None) -> int:
         help="exported learner policy (runs/<run>/policy) as the expert, with its mean "
         "action; without it the roundabout autopilot drives",
     )
+    rec.add_argument("--allow-import", action="store_true", help=_ALLOW_IMPORT_HELP)
     rec.add_argument("--no-yield", action="store_true", help="autopilot without its yield rule (a weaker baseline)")
     args = ap.parse_args(argv)
     try:
@@ -70,6 +72,24 @@ def main(argv=None) -> int:
     return 0
 
 
+_ALLOW_IMPORT_HELP = (
+    "let a policy file's env id of the form module:Env import its module (gymnasium does, "
+    "running that module's code); without it such an id is refused unless --env names it"
+)
+
+
+def _policy_env_id(env_id: str, allow_import: bool) -> str:
+    """The env id a policy file names, refused when gymnasium would import code for it: a policy
+    folder is data someone handed over, and ``module:Env`` runs ``module`` on ``gym.make``."""
+    if ":" in env_id and not allow_import:
+        module = env_id.split(":", 1)[0]
+        raise ValueError(
+            f"the policy's env id {env_id!r} makes gymnasium import the module {module!r}: "
+            "pass --env to name the environment yourself, or --allow-import if you trust the policy"
+        )
+    return env_id
+
+
 def _eval(args) -> None:
     import json
 
@@ -84,7 +104,7 @@ def _eval(args) -> None:
         pol = OnnxPolicy(args.policy)
     else:
         pol = load_policy(args.policy, args.which)
-    env_id = args.env or pol.env_id
+    env_id = args.env or _policy_env_id(pol.env_id, args.allow_import)
     returns = [r for r, _, _ in Evaluator(env_id, pol.spec).run(pol, args.episodes, args.seed)]
     print(
         json.dumps(
@@ -113,7 +133,7 @@ def _record_expert(args) -> None:
             raise ValueError("--env is required without --policy")
         from .exported import load_policy
 
-        env_id = load_policy(args.policy).env_id
+        env_id = _policy_env_id(load_policy(args.policy).env_id, args.allow_import)
     s = record(
         env_id,
         args.episodes,

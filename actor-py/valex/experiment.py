@@ -7,8 +7,9 @@ starts, every run folder is inspected (docs/design.md §5 for the files):
 
 - **done**: ``eval.json`` is there and its ``global_step`` reached the budget (or the run may
   stop early and its config has the same budget): skipped;
-- **resume**: a complete checkpoint (``checkpoints/<8 digits>/state.json``) short of the budget:
-  ``--resume``, which reloads it and keeps the run's own ``config.toml``;
+- **resume**: a complete checkpoint (``checkpoints/<8 digits>/state.json``) short of the budget,
+  or at it without ``eval.json`` (the learner then only evaluates it): ``--resume``, which reloads
+  it and keeps the run's own ``config.toml``;
 - **restart**: a folder without a usable checkpoint: cleared and started again;
 - **new**: no folder yet;
 - **blocked**: an M3 run whose demonstrations file is missing (record them first).
@@ -98,9 +99,12 @@ def inspect(run: RunSpec, run_dir: Path, root: Path) -> Planned:
     ck = latest_checkpoint(run_dir)
     if ck is not None and ck[1] < run.total_steps:
         return Planned(run, run_dir, "resume", ck[1], f"from {ck[0].name} at step {ck[1]}")
+    if ck is not None:
+        # Killed between its final checkpoint and eval.json: the learner evaluates that checkpoint
+        # instead of the run being trained again.
+        return Planned(run, run_dir, "resume", ck[1], f"{ck[0].name} at step {ck[1]} lacks its evaluation")
     if run_dir.exists():
-        why = "final checkpoint without evaluation" if ck is not None else "no checkpoint"
-        return Planned(run, run_dir, "restart", 0, why)
+        return Planned(run, run_dir, "restart", 0, "no checkpoint")
     return Planned(run, run_dir, "new", 0)
 
 

@@ -9,7 +9,12 @@ from typing import Optional, Sequence
 
 import zenoh
 
+from .protocol import DEFAULT_MAX_PAYLOAD
+
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+# zenoh's rx limit: the largest valid payload plus headroom for zenoh's own framing (the learner's
+# MAX_MESSAGE_SIZE, learner/src/net/transport.rs).
+MAX_MESSAGE_SIZE = DEFAULT_MAX_PAYLOAD + (64 << 10)
 # zenoh runs its work on tokio runtimes of its own (rx on 2 threads; tx, acc, net and app on one
 # each), read from ZENOH_RUNTIME when the process first opens a session. Handing all of them over
 # to one app thread saves thread wake-ups on each message: a request-reply server's round trip is
@@ -93,6 +98,8 @@ def open_session(
     conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
+    # As the learner's: a peer cannot make this process hold a message larger than any valid one.
+    conf.insert_json5("transport/link/rx/max_message_size", str(MAX_MESSAGE_SIZE))
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
     if listen:

@@ -9,8 +9,10 @@ use serde::{Deserialize, Serialize};
 use valex_protocol::Method;
 
 mod curiosity;
+mod guard;
 mod method;
 pub use curiosity::*;
+pub use guard::{GuardConfig, MAX_BOUND};
 pub use method::*;
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -59,6 +61,9 @@ pub struct Config {
     pub transport: TransportConfig,
     #[serde(default)]
     pub actors: ActorsConfig,
+    /// Bounds on what actors send and when bad numbers stop the run.
+    #[serde(default)]
+    pub guard: GuardConfig,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -314,6 +319,7 @@ impl Config {
             bail!("icm.learning_rate must be positive and icm.epochs, icm.minibatch_size at least 1");
         }
         self.snapshots.validate()?;
+        self.guard.validate()?;
         if self.eval.episodes == 0 {
             bail!("eval.episodes must be at least 1");
         }

@@ -163,7 +163,7 @@ fn intrinsic_stream(
     let secs = start.elapsed().as_secs_f64();
     let mut scaled = raw.clone();
     if curiosity.normalize_reward() {
-        returns::scale(scalers, &mut scaled, batch, gamma as f64)?;
+        returns::scale(scalers, &mut scaled, batch, gamma as f64).context("scaling the intrinsic reward")?;
     }
     Ok(IntrinsicSide { stats, feature_rms: curiosity.feature_rms(), raw, scaled, secs })
 }
@@ -432,11 +432,12 @@ impl Algo {
         let gamma = self.exploit.cfg.gamma as f64;
         let mut extrinsic: Vec<f32> = batch.rewards.iter().map(|r| r * self.env_weight).collect();
         if self.normalize_reward {
-            returns::scale(&mut self.extrinsic_scalers, &mut extrinsic, batch, gamma)?;
+            returns::scale(&mut self.extrinsic_scalers, &mut extrinsic, batch, gamma)
+                .context("scaling the env reward")?;
         }
         if let (Some(mut g), Some(im)) = (imitation, self.gail.as_ref()) {
             if im.gail.cfg.normalize_reward {
-                returns::scale(&mut self.gail_scalers, &mut g, batch, gamma)?;
+                returns::scale(&mut self.gail_scalers, &mut g, batch, gamma).context("scaling the GAIL reward")?;
             }
             stats.gail_scaled_mean = mean(&g);
             extrinsic.iter_mut().zip(&g).for_each(|(x, g)| *x += self.gail_weight * g);

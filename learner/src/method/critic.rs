@@ -92,6 +92,11 @@ impl Critic {
     }
 
     /// Parameters (`value.{i}.weight|bias`) and Adam state.
+    /// The optimiser steps refused for non-finite gradients.
+    pub fn skipped(&self) -> crate::nn::Skipped {
+        self.opt.skipped()
+    }
+
     pub fn to_safetensors(&self) -> Result<Vec<u8>, TensorIoError> {
         let mut t = self.value.named("value", self.value.params());
         t.extend(self.opt.moment_tensors(|g| self.value.named("value", g[0])));

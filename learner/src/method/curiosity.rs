@@ -66,6 +66,22 @@ impl Curiosity {
         }
     }
 
+    /// The optimiser steps refused for non-finite gradients.
+    pub fn skipped(&self) -> crate::nn::Skipped {
+        match self {
+            Curiosity::Icm(icm) => icm.skipped(),
+            Curiosity::Rnd(rnd) => rnd.skipped(),
+        }
+    }
+
+    /// The model's name in metrics and errors.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Curiosity::Icm(_) => "icm",
+            Curiosity::Rnd(_) => "rnd",
+        }
+    }
+
     /// The checkpoint file the model's tensors go to.
     pub fn file_name(&self) -> &'static str {
         match self {

@@ -317,6 +317,11 @@ impl Icm {
         Ok(stats)
     }
 
+    /// The optimiser steps refused for non-finite gradients.
+    pub fn skipped(&self) -> nn::Skipped {
+        self.opt.skipped()
+    }
+
     /// Intrinsic rewards of a batch (η from the config).
     pub fn rewards(&mut self, b: &IcmBatch<'_>) -> Result<Vec<f32>, IcmError> {
         self.model.rewards(b, self.cfg.eta, &mut self.work)

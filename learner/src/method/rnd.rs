@@ -219,6 +219,11 @@ impl Rnd {
     /// Both networks and the predictor's Adam state (`adam.m.predictor…`, metadata `adam_t`).
     /// The target is saved although it never trains: a resumed run must not depend on
     /// re-drawing it from the seed.
+    /// The optimiser steps refused for non-finite gradients.
+    pub fn skipped(&self) -> crate::nn::Skipped {
+        self.opt.skipped()
+    }
+
     pub fn to_safetensors(&self) -> Result<Vec<u8>, TensorIoError> {
         let m = &self.model;
         let mut t = m.target.named("target", m.target.params());

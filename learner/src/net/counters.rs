@@ -15,6 +15,8 @@ pub struct Counters {
     pub stale: AtomicU64,
     /// Chunks claiming a version never published, or with spaces other than the run's.
     pub refused: AtomicU64,
+    /// Episodes not of their evaluation's actor or version, or of a version never published.
+    pub refused_episodes: AtomicU64,
     pub bytes_in: AtomicU64,
 }
 

@@ -8,6 +8,7 @@ use anyhow::Result;
 use valex_protocol::{Rollout, RolloutPlan};
 
 use super::events::{check_hello, Loop};
+use super::guard;
 use super::report::Clock;
 use crate::method::Spaces;
 use crate::net::admission::admit_chunk;
@@ -65,10 +66,24 @@ pub(super) async fn batch(
             continue;
         };
         let Some(r) = lp.handle(event, Some(spaces)).await? else { continue };
-        if !lp.actors.contains_key(&r.actor_id) {
+        let Some(num_envs) = lp.actors.get(&r.actor_id).map(|a| a.num_envs) else {
             // Only an actor whose Hello was accepted may fill a share of the batch: a valid
             // certificate alone must not let a client train the policy on its data.
             Counters::bump(&lp.counters.refused, 1);
+            continue;
+        };
+        if (r.t, r.k) != (plan.steps_per_chunk, num_envs) {
+            // T·K beyond the plan and its Hello would let one actor fill the batch alone.
+            Counters::bump(&lp.counters.refused, 1);
+            lp.progress.suspend(|| {
+                tracing::warn!(
+                    "refused a chunk of {} of T = {}, K = {}: the plan's T is {}, its Hello's K {num_envs}",
+                    r.actor_id,
+                    r.t,
+                    r.k,
+                    plan.steps_per_chunk
+                )
+            });
             continue;
         }
         let dims = (spaces.obs_dim, spaces.act_dim);
@@ -77,6 +92,11 @@ pub(super) async fn batch(
         if !admitted {
             continue;
         }
+        if let Err(refusal) = guard::check_chunk(&r, &cfg.guard) {
+            lp.refuse_chunk(&r.actor_id, &refusal)?;
+            continue;
+        }
+        lp.guard.admitted(&r.actor_id);
         let entry = chunks.entry(r.actor_id.clone()).or_default();
         if plan.sync && !entry.is_empty() {
             Counters::bump(&lp.counters.stale, 1); // a second chunk of one version in sync mode

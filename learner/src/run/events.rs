@@ -19,6 +19,7 @@ use crate::net::counters::Counters;
 use crate::net::ingest::{Event, Ingest};
 use crate::rl::episodes::EpisodeSummary;
 use crate::run::checkpoint::TrainState;
+use crate::run::guard::{Guard, Refusal};
 
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct EvalResult {
@@ -47,11 +48,13 @@ pub(super) struct ActorInfo {
     /// been lost on the way: it is sent [`Command::Resync`] until it delivers a chunk.
     pub(super) needs_resync: bool,
     pub(super) last_resync: Option<Instant>,
+    /// K of its Hello: each of its chunks holds T·K steps, no more.
+    pub(super) num_envs: u32,
 }
 
 impl ActorInfo {
-    pub(super) fn new() -> ActorInfo {
-        ActorInfo { alive: true, last_seen: Instant::now(), needs_resync: false, last_resync: None }
+    pub(super) fn new(num_envs: u32) -> ActorInfo {
+        ActorInfo { alive: true, last_seen: Instant::now(), needs_resync: false, last_resync: None, num_envs }
     }
 }
 
@@ -140,6 +143,33 @@ pub(super) fn check_hello(cfg: &Config, spaces: Option<&Spaces>, h: &Hello) -> s
     Ok(())
 }
 
+/// Where an arriving episode goes.
+#[derive(Debug, PartialEq, Eq)]
+pub(super) enum EpisodeFate {
+    /// Joins evaluation `id`.
+    Eval(u64),
+    /// Counted with the training episodes of its version.
+    Training,
+    /// From an actor the evaluation was not asked of, of a version other than the asked one or
+    /// newer, of a version never published (it would wait for ever to be counted), or for an
+    /// evaluation that is not pending: counted in `ingest/refused_episodes`, never stored.
+    Refused,
+}
+
+/// The fate of `ep`, given the pending evaluations and the newest version published.
+pub(super) fn episode_fate(ep: &EpisodeStats, evals: &BTreeMap<u64, PendingEval>, published: u64) -> EpisodeFate {
+    if ep.policy_version > published {
+        return EpisodeFate::Refused;
+    }
+    match ep.eval_request {
+        None => EpisodeFate::Training,
+        Some(id) => match evals.get(&id) {
+            Some(e) if e.target == ep.actor_id && ep.policy_version >= e.version => EpisodeFate::Eval(id),
+            _ => EpisodeFate::Refused,
+        },
+    }
+}
+
 /// Training episodes by the version that played them, then actor: (return, length, success).
 pub(super) type PendingEpisodes = BTreeMap<u64, BTreeMap<String, Vec<(f64, u32, Option<bool>)>>>;
 
@@ -161,6 +191,11 @@ pub(super) struct Loop {
     pub(super) recent_lengths: VecDeque<u32>,
     pub(super) episodes_total: u64,
     pub(super) evals: BTreeMap<u64, PendingEval>,
+    /// The newest policy version published: no actor can have played a later one.
+    pub(super) published: u64,
+    /// Evaluations whose episodes are all in, oldest first, not yet in `metrics.jsonl`: one goes
+    /// into each iteration's row, so two finishing together both reach it.
+    pub(super) evaluated: VecDeque<EvalResult>,
     pub(super) next_eval_id: u64,
     pub(super) last_event: Instant,
     pub(super) progress: ProgressBar,
@@ -170,6 +205,8 @@ pub(super) struct Loop {
     /// update is kept until the loop next waits.
     pub(super) interrupt: Signal,
     pub(super) terminate: Signal,
+    /// Chunks refused for bad numbers, per actor.
+    pub(super) guard: Guard,
 }
 
 const RECENT: usize = 100;
@@ -266,6 +303,16 @@ impl Loop {
         }
     }
 
+    /// A chunk of `actor` refused for `refusal`: counted, asked for again at once, and the run's
+    /// end once too many of its chunks in a row were.
+    pub(super) fn refuse_chunk(&mut self, actor: &str, refusal: &Refusal) -> Result<()> {
+        let Some(a) = self.actors.get_mut(actor) else { return Ok(()) };
+        a.needs_resync = true;
+        a.last_resync = None;
+        self.progress.suspend(|| tracing::warn!("actor {actor}: chunk refused, {}", refusal.what));
+        self.guard.refuse(actor, refusal, self.cfg.guard.max_refused_chunks)
+    }
+
     /// Handles what is not a rollout; returns the rollout, if it was one.
     pub(super) async fn handle(&mut self, e: Event, spaces: Option<&Spaces>) -> Result<Option<Rollout>> {
         let sender = match &e {
@@ -273,6 +320,7 @@ impl Loop {
             Event::Rollout(r) => &r.actor_id,
             Event::Episode(ep) => &ep.actor_id,
             Event::Alive { actor, .. } => actor,
+            Event::Refused { actor, .. } => actor,
         };
         if let Some(a) = self.actors.get_mut(sender) {
             a.last_seen = Instant::now();
@@ -292,7 +340,9 @@ impl Loop {
                                 )
                             });
                         }
-                        self.actors.entry(h.actor_id.clone()).or_insert_with(ActorInfo::new).alive = true;
+                        let a = self.actors.entry(h.actor_id.clone()).or_insert_with(|| ActorInfo::new(h.num_envs));
+                        a.alive = true;
+                        a.num_envs = h.num_envs;
                     }
                     Err(reason) => {
                         Counters::bump(&self.counters.refused, 1);
@@ -321,13 +371,14 @@ impl Loop {
                 Ok(None)
             }
             Event::Episode(ep) => {
-                match ep.eval_request {
-                    Some(id) => {
+                match episode_fate(&ep, &self.evals, self.published) {
+                    EpisodeFate::Eval(id) => {
                         if let Some(e) = self.evals.get_mut(&id) {
                             e.episodes.push(ep);
                         }
                     }
-                    None => self
+                    EpisodeFate::Refused => Counters::bump(&self.counters.refused_episodes, 1),
+                    EpisodeFate::Training => self
                         .pending_episodes
                         .entry(ep.policy_version)
                         .or_default()
@@ -338,6 +389,10 @@ impl Loop {
                 Ok(None)
             }
             Event::Rollout(r) => Ok(Some(r)),
+            Event::Refused { actor, field, what } => {
+                self.refuse_chunk(&actor, &Refusal { field, what })?;
+                Ok(None)
+            }
         }
     }
 
@@ -399,17 +454,16 @@ impl Loop {
         Ok(())
     }
 
-    /// Evaluations whose episodes are all in.
-    pub(super) fn finished_evals(&mut self) -> Vec<EvalResult> {
+    /// Moves the evaluations whose episodes are all in to `evaluated`.
+    pub(super) fn collect_finished_evals(&mut self) {
         let need = self.cfg.eval.episodes as usize;
         let done: Vec<u64> = self.evals.iter().filter(|(_, e)| e.episodes.len() >= need).map(|(id, _)| *id).collect();
-        done.into_iter()
-            .filter_map(|id| self.evals.remove(&id))
-            .map(|mut e| {
+        for id in done {
+            if let Some(mut e) = self.evals.remove(&id) {
                 e.episodes.truncate(need);
-                EvalResult::from_episodes(e.version, e.global_step, &e.episodes)
-            })
-            .collect()
+                self.evaluated.push_back(EvalResult::from_episodes(e.version, e.global_step, &e.episodes));
+            }
+        }
     }
 }
 
@@ -427,8 +481,10 @@ pub(super) async fn final_eval(lp: &mut Loop, state: &TrainState) -> Result<Opti
     lp.progress.set_message(format!("evaluating πi v{} ({} episodes)", state.version, lp.cfg.eval.episodes));
     let deadline = Instant::now() + Duration::from_secs(lp.cfg.eval.timeout_s);
     loop {
-        let done: Vec<EvalResult> = lp.finished_evals();
-        if let Some(ev) = done.into_iter().find(|e| e.policy_version == state.version) {
+        lp.collect_finished_evals();
+        // The others stay in `evaluated` for the caller to report.
+        if let Some(i) = lp.evaluated.iter().position(|e| e.policy_version == state.version) {
+            let ev = lp.evaluated.remove(i).expect("position is in range");
             std::fs::write(lp.run_dir.join("eval.json"), serde_json::to_vec_pretty(&ev)?)?;
             return Ok(Some(ev));
         }
@@ -493,5 +549,33 @@ mod tests {
         assert!(check_hello(&config(None), None, &hello(shuffled)).is_ok());
         assert!(check_hello(&config(None), Some(&spaces(MAZE)), &hello(MAZE)).is_ok());
         assert!(check_hello(&config(Some(MAZE)), Some(&spaces(MAZE)), &hello(MAZE)).is_ok());
+    }
+    fn episode(actor: &str, version: u64, eval_request: Option<u64>) -> EpisodeStats {
+        EpisodeStats {
+            actor_id: actor.into(),
+            policy_version: version,
+            env_index: 0,
+            episode_return: 1.0,
+            length: 10,
+            success: None,
+            exploit_share: 1.0,
+            eval_request,
+        }
+    }
+
+    #[test]
+    fn evaluation_episodes_count_only_from_the_asked_actor_at_the_asked_version() {
+        let mut evals = BTreeMap::new();
+        evals.insert(7, PendingEval { version: 4, global_step: 0, target: "a".into(), episodes: Vec::new() });
+        assert_eq!(episode_fate(&episode("a", 4, Some(7)), &evals, 5), EpisodeFate::Eval(7));
+        assert_eq!(episode_fate(&episode("a", 5, Some(7)), &evals, 5), EpisodeFate::Eval(7)); // or newer
+                                                                                              // Before: any sender's episodes joined any id.
+        assert_eq!(episode_fate(&episode("b", 4, Some(7)), &evals, 5), EpisodeFate::Refused);
+        assert_eq!(episode_fate(&episode("a", 3, Some(7)), &evals, 5), EpisodeFate::Refused);
+        assert_eq!(episode_fate(&episode("a", 4, Some(8)), &evals, 5), EpisodeFate::Refused);
+        // A version never published: before, stored for ever in pending_episodes.
+        assert_eq!(episode_fate(&episode("a", 6, None), &evals, 5), EpisodeFate::Refused);
+        assert_eq!(episode_fate(&episode("a", 6, Some(7)), &evals, 5), EpisodeFate::Refused);
+        assert_eq!(episode_fate(&episode("b", 5, None), &evals, 5), EpisodeFate::Training);
     }
 }

@@ -2,6 +2,7 @@
 //! trained on (`batches.jsonl`), a policy snapshot every `snapshots.every_iterations`, where
 //! training went every `visits.every_iterations` (`visits.jsonl`), and the progress line.
 
+use std::collections::VecDeque;
 use std::io::Write;
 use std::path::Path;
 use std::time::Instant;
@@ -10,7 +11,7 @@ use anyhow::{Context, Result};
 use serde_json::{json, Map, Value};
 
 use super::checkpoint::TrainState;
-use super::events::Loop;
+use super::events::{EvalResult, Loop};
 use super::metrics::MetricsWriter;
 use crate::method::{Algo, UpdateStats};
 use crate::net::ingest;
@@ -125,7 +126,12 @@ impl Report {
             row.insert(k, if x.is_finite() { json!(x) } else { Value::Null });
         }
         ingest::metrics(&lp.counters, &lp.ingest.queue, &mut row);
-        eval_figures(lp, &mut row);
+        lp.guard.metrics(&mut row);
+        for (model, s) in algo.skipped_steps() {
+            row.insert(format!("guard/skipped_steps/{model}"), json!(s.total));
+        }
+        lp.collect_finished_evals();
+        eval_figures(&mut lp.evaluated, &mut row);
         self.metrics.record(&row)?;
         self.metrics.record_batch(state.iteration, v, trained)?;
         if let Some(states) = &self.snapshot_states {
@@ -152,17 +158,38 @@ fn episode_figures(lp: &Loop, row: &mut Map<String, Value>) {
     }
 }
 
-/// The evaluations (of πi, deterministic) whose episodes are all in.
-fn eval_figures(lp: &mut Loop, row: &mut Map<String, Value>) {
-    for ev in lp.finished_evals() {
-        row.insert("eval/return_mean".into(), json!(ev.summary.mean));
-        row.insert("eval/return_min".into(), json!(ev.summary.returns.iter().copied().fold(f64::INFINITY, f64::min)));
-        row.insert("eval/global_step".into(), json!(ev.global_step));
-        row.insert("eval/return_std".into(), json!(ev.summary.std));
-        row.insert("eval/policy_version".into(), json!(ev.policy_version));
-        if let Some(s) = ev.summary.success_rate {
-            row.insert("eval/success_rate".into(), json!(s));
+/// The oldest evaluation (of πi, deterministic) whose episodes are all in and that no row has
+/// reported yet.
+fn eval_figures(evaluated: &mut VecDeque<EvalResult>, row: &mut Map<String, Value>) {
+    if let Some(ev) = evaluated.pop_front() {
+        eval_row(&ev, row);
+    }
+}
+
+fn eval_row(ev: &EvalResult, row: &mut Map<String, Value>) {
+    row.insert("eval/return_mean".into(), json!(ev.summary.mean));
+    row.insert("eval/return_min".into(), json!(ev.summary.returns.iter().copied().fold(f64::INFINITY, f64::min)));
+    row.insert("eval/global_step".into(), json!(ev.global_step));
+    row.insert("eval/return_std".into(), json!(ev.summary.std));
+    row.insert("eval/policy_version".into(), json!(ev.policy_version));
+    if let Some(s) = ev.summary.success_rate {
+        row.insert("eval/success_rate".into(), json!(s));
+    }
+}
+
+impl Report {
+    /// After the final evaluation: the evaluations no iteration row took (they finished in the
+    /// last iterations or during the final one), each as a row of its own at the last step.
+    pub(super) fn leftover_evals(&mut self, lp: &mut Loop, state: &TrainState) -> Result<()> {
+        lp.collect_finished_evals();
+        while let Some(ev) = lp.evaluated.pop_front() {
+            let mut row = Map::new();
+            row.insert("iteration".into(), json!(state.iteration));
+            row.insert("global_step".into(), json!(state.global_step));
+            eval_row(&ev, &mut row);
+            self.metrics.record(&row)?;
         }
+        Ok(())
     }
 }
 
@@ -183,4 +210,36 @@ fn append_line(path: &Path, v: &Value) -> Result<()> {
         .open(path)
         .with_context(|| format!("opening {}", path.display()))?;
     writeln!(f, "{v}").with_context(|| format!("writing {}", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use valex_protocol::EpisodeStats;
+
+    fn evaluated(version: u64, ret: f64) -> EvalResult {
+        let ep = EpisodeStats {
+            actor_id: "a".into(),
+            policy_version: version,
+            env_index: 0,
+            episode_return: ret,
+            length: 1,
+            success: None,
+            exploit_share: 1.0,
+            eval_request: Some(version),
+        };
+        EvalResult::from_episodes(version, 100 * version, &[ep])
+    }
+
+    #[test]
+    fn two_evaluations_finished_together_reach_two_rows() {
+        // Before: both went into one row and the second overwrote the first.
+        let mut q: VecDeque<EvalResult> = [evaluated(2, 5.0), evaluated(4, 9.0)].into();
+        let (mut first, mut second) = (Map::new(), Map::new());
+        eval_figures(&mut q, &mut first);
+        eval_figures(&mut q, &mut second);
+        assert_eq!((first["eval/policy_version"].as_u64(), first["eval/return_mean"].as_f64()), (Some(2), Some(5.0)));
+        assert_eq!((second["eval/policy_version"].as_u64(), second["eval/global_step"].as_u64()), (Some(4), Some(400)));
+        assert!(q.is_empty());
+    }
 }

@@ -76,7 +76,10 @@ fn restore(cfg: &Config, run_dir: &Path) -> Result<Option<(Algo, TrainState)>> {
         );
     }
     let Some((dir, algo, state)) = checkpoint::load_newest(run_dir, cfg)? else {
-        tracing::warn!("--resume: no complete checkpoint in {}: starting afresh", run_dir.join("checkpoints").display());
+        tracing::warn!(
+            "--resume: no complete checkpoint in {}: starting afresh",
+            run_dir.join("checkpoints").display()
+        );
         for file in ["metrics.jsonl", "batches.jsonl", "snapshots.jsonl", "visits.jsonl"] {
             metrics::truncate_after(run_dir, file, 0)?;
         }
@@ -164,10 +167,13 @@ pub(super) async fn start(cfg: &Config, run_dir: &Path) -> Result<(Loop, Service
         recent_lengths: VecDeque::new(),
         episodes_total: 0,
         evals: BTreeMap::new(),
+        published: 0,
+        evaluated: VecDeque::new(),
         next_eval_id: 0,
         last_event: Instant::now(),
         progress,
         selector: None,
+        guard: Default::default(),
         interrupt,
         terminate,
     };
