@@ -76,8 +76,9 @@ async fn a_flood_is_bounded_counted_and_spares_a_quiet_actor() {
         }
     }
 
-    // Wait until every message is accounted for: 2 Hellos, 201 chunks, 50 refused.
-    let queued = 2 + floods + 1;
+    // Wait until every message is accounted for: 2 Hellos, 201 chunks, and for each of the 50
+    // refused ones an Event::Refused in its sender's lane (the run counts them per actor).
+    let queued = 2 + floods + 1 + garbage;
     let deadline = Instant::now() + Duration::from_secs(30);
     loop {
         let s = ingest.queue.stats();

@@ -38,10 +38,9 @@ use valex_protocol::Method;
 use crate::config::{
     Config, DenseRewardConfig, ExploreConfig, OffPolicy, PolicyData, PpoConfig, SilConfig, StuckSignal,
 };
-use crate::method::curiosity::{Curiosity, CuriosityStats};
+use crate::method::curiosity::Curiosity;
 use crate::method::demos::Demos;
 use crate::method::gail::{Gail, Pairs};
-use crate::method::icm::IcmBatch;
 use crate::method::ppo::{ActorCritic, PpoBatch, PpoLearner};
 use crate::method::selector::{self, SelectorStats, EXPLOIT, EXPLORE};
 use crate::method::share::ShareSchedule;
@@ -136,91 +135,6 @@ struct Streams<'a> {
     next_obs: &'a [f32],
     unit_actions: &'a [f32],
     extrinsic: &'a [f32],
-}
-
-/// The intrinsic stream of one batch: the model's update, r_i before and after scaling, and the
-/// model's training time.
-struct IntrinsicSide {
-    stats: CuriosityStats,
-    raw: Vec<f32>,
-    scaled: Vec<f32>,
-    feature_rms: Option<f64>,
-    secs: f64,
-}
-
-/// Trains the model on (s, a, s'), then r_i from the trained model, scaled by its own return
-/// scaler when the model's `normalize_reward` is on.
-fn intrinsic_stream(
-    curiosity: &mut Curiosity,
-    scalers: &mut Scalers,
-    s: &Streams<'_>,
-    batch: &Batch,
-    gamma: f32,
-) -> Result<IntrinsicSide> {
-    let start = Instant::now();
-    let b = IcmBatch { obs: s.obs, next_obs: s.next_obs, actions: s.unit_actions };
-    let (stats, raw) = curiosity.train_and_reward(&b)?;
-    let secs = start.elapsed().as_secs_f64();
-    let mut scaled = raw.clone();
-    if curiosity.normalize_reward() {
-        returns::scale(scalers, &mut scaled, batch, gamma as f64).context("scaling the intrinsic reward")?;
-    }
-    Ok(IntrinsicSide { stats, feature_rms: curiosity.feature_rms(), raw, scaled, secs })
-}
-
-impl IntrinsicSide {
-    /// Into the update's figures (and r_i into `last`, for `[visits]`).
-    fn record(self, stats: &mut UpdateStats, stages: &mut Stages, last: &mut Option<Vec<f32>>) {
-        match self.stats {
-            CuriosityStats::Icm(i) => {
-                stats.icm = Some(i);
-                stages.record("icm", self.secs);
-            }
-            CuriosityStats::Rnd(r) => {
-                stats.rnd = Some(r);
-                stages.record("rnd", self.secs);
-            }
-        }
-        stats.intrinsic_raw_mean = mean(&self.raw);
-        stats.intrinsic_scaled_mean = mean(&self.scaled);
-        stats.icm_feature_rms = self.feature_rms.unwrap_or(0.0);
-        *last = Some(self.raw);
-    }
-}
-
-/// What the πe thread updates: πe, the intrinsic reward's model and its scalers.
-struct Explorer<'a> {
-    pe: &'a mut PpoLearner,
-    curiosity: &'a mut Curiosity,
-    scalers: &'a mut Scalers,
-    cfg: &'a ExploreConfig,
-    off_policy: OffPolicy,
-}
-
-impl Explorer<'_> {
-    /// The intrinsic model on (s, a, s'), r_i from the trained model scaled by its own return
-    /// scaler, then Ve, GAE and PPO on πe from it (its advantage plus β times πi's
-    /// `exploit_advantages` when `explore.extrinsic_weight` = β > 0), on the rows `only` chose
-    /// or all.
-    fn train(
-        self,
-        s: &Streams<'_>,
-        batch: &Batch,
-        exploit_advantages: &[f32],
-        only: Option<u8>,
-        lr: f32,
-        gamma: f32,
-    ) -> Result<(IntrinsicSide, PolicyStats)> {
-        let Explorer { pe, curiosity, scalers, cfg, off_policy } = self;
-        let side = intrinsic_stream(curiosity, scalers, s, batch, gamma)?;
-        let mut e = targets(pe, s, &side.scaled, batch, cfg.episodic, off_policy).context("GAE of πe")?;
-        if cfg.extrinsic_weight > 0.0 {
-            let beta = cfg.extrinsic_weight;
-            e.advantages.iter_mut().zip(exploit_advantages).for_each(|(a, ax)| *a += beta * ax);
-        }
-        let explore = train_policy(pe, s.obs, &e, batch, only, lr).context("PPO update of πe")?;
-        Ok((side, explore))
-    }
 }
 
 /// Times the stages of one update.
@@ -462,16 +376,7 @@ impl Algo {
         let gamma = cfg.gamma;
         stats.learning_rate = lr;
         let own = self.policy_data == PolicyData::Own;
-        let (mut bonus_side, mut intrinsic_targets) = (None, None);
-        let x = match (self.bonus.as_mut(), self.curiosity.as_mut()) {
-            (Some(bonus), Some(curiosity)) => {
-                let side = intrinsic_stream(curiosity, &mut self.intrinsic_scalers, s, batch, gamma)?;
-                let (x, t) = bonus.targets(&mut self.exploit, s, &side.scaled, batch)?;
-                (bonus_side, intrinsic_targets) = (Some(side), t);
-                x
-            }
-            _ => targets(&mut self.exploit, s, s.extrinsic, batch, true, self.off_policy).context("GAE of πi")?,
-        };
+        let (x, bonus_side, intrinsic_targets) = self.exploit_targets(s, batch, gamma)?;
         let Algo {
             exploit,
             explore,
@@ -534,6 +439,28 @@ impl Algo {
             stages.record("sil", secs);
         }
         Ok(())
+    }
+
+    /// πi's targets: from r_x alone, or under `[bonus]` with the curiosity model trained and its
+    /// r_i folded in (and V_i's targets for PPO + RND).
+    fn exploit_targets(
+        &mut self,
+        s: &Streams<'_>,
+        batch: &Batch,
+        gamma: f32,
+    ) -> Result<(Targets, Option<IntrinsicSide>, Option<IntrinsicTargets>)> {
+        match (self.bonus.as_mut(), self.curiosity.as_mut()) {
+            (Some(bonus), Some(curiosity)) => {
+                let side = intrinsic_stream(curiosity, &mut self.intrinsic_scalers, s, batch, gamma)?;
+                let (x, t) = bonus.targets(&mut self.exploit, s, &side.scaled, batch)?;
+                Ok((x, Some(side), t))
+            }
+            _ => {
+                let x =
+                    targets(&mut self.exploit, s, s.extrinsic, batch, true, self.off_policy).context("GAE of πi")?;
+                Ok((x, None, None))
+            }
+        }
     }
 
     /// Adaptive λ: the (1 − share)-quantile of D over the batch's states, normalised with the
@@ -643,8 +570,10 @@ fn train_policy(
 
 mod bonus;
 mod dense;
+mod intrinsic;
 mod targets;
-use bonus::Bonus;
+use bonus::{Bonus, IntrinsicTargets};
+use intrinsic::{intrinsic_stream, Explorer, IntrinsicSide};
 use targets::{targets, Targets};
 
 #[cfg(test)]

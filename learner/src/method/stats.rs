@@ -93,47 +93,8 @@ impl UpdateStats {
         if let Some(x) = self.reward_nonzero {
             out.push(("charts/reward_nonzero_share".into(), x));
         }
-        for (name, p) in [("exploit", Some(&self.exploit)), ("explore", self.explore.as_ref())] {
-            let Some(p) = p else { continue };
-            out.push((format!("{name}/kl_to_old"), p.kl_to_old));
-            out.push((format!("{name}/std"), p.std_mean));
-            if let Some(rho) = p.trace_mean {
-                out.push((format!("{name}/vtrace_rho"), rho));
-            }
-            out.push((format!("{name}/samples"), p.samples as f64));
-            if let Some(s) = &p.ppo {
-                for (k, x) in [
-                    ("policy_loss", s.policy_loss),
-                    ("value_loss", s.value_loss),
-                    ("entropy", s.entropy),
-                    ("approx_kl", s.approx_kl),
-                    ("clipfrac", s.clip_frac),
-                    ("explained_variance", s.explained_variance),
-                    ("grad_norm", s.grad_norm),
-                ] {
-                    out.push((format!("{name}/{k}"), x));
-                }
-            }
-        }
-        if let Some(i) = &self.icm {
-            out.push(("icm/forward_loss".into(), i.forward_loss));
-            out.push(("icm/inverse_loss".into(), i.inverse_loss));
-            out.push(("icm/grad_norm".into(), i.grad_norm));
-            out.push(("icm/feature_rms".into(), self.icm_feature_rms));
-            out.push(("icm/reward_raw_mean".into(), self.intrinsic_raw_mean));
-            out.push(("icm/reward_scaled_mean".into(), self.intrinsic_scaled_mean));
-        }
-        if let Some(r) = &self.rnd {
-            for (k, x) in [
-                ("loss", r.loss),
-                ("grad_norm", r.grad_norm),
-                ("trained_share", r.trained_share),
-                ("reward_raw_mean", self.intrinsic_raw_mean),
-                ("reward_scaled_mean", self.intrinsic_scaled_mean),
-            ] {
-                out.push((format!("rnd/{k}"), x));
-            }
-        }
+        self.policy_scalars(&mut out);
+        self.curiosity_scalars(&mut out);
         if let Some(v) = self.intrinsic_value_loss {
             out.push(("exploit/intrinsic_value_loss".into(), v));
         }
@@ -173,5 +134,54 @@ impl UpdateStats {
         out.extend(self.selector_extras());
         out.extend(self.timings.iter().map(|(k, t)| (format!("time/update/{k}"), *t)));
         out
+    }
+
+    /// πi's and πe's: PPO's losses and diagnostics, σ, the KL to the policy before the update.
+    fn policy_scalars(&self, out: &mut Vec<(String, f64)>) {
+        for (name, p) in [("exploit", Some(&self.exploit)), ("explore", self.explore.as_ref())] {
+            let Some(p) = p else { continue };
+            out.push((format!("{name}/kl_to_old"), p.kl_to_old));
+            out.push((format!("{name}/std"), p.std_mean));
+            if let Some(rho) = p.trace_mean {
+                out.push((format!("{name}/vtrace_rho"), rho));
+            }
+            out.push((format!("{name}/samples"), p.samples as f64));
+            if let Some(s) = &p.ppo {
+                for (k, x) in [
+                    ("policy_loss", s.policy_loss),
+                    ("value_loss", s.value_loss),
+                    ("entropy", s.entropy),
+                    ("approx_kl", s.approx_kl),
+                    ("clipfrac", s.clip_frac),
+                    ("explained_variance", s.explained_variance),
+                    ("grad_norm", s.grad_norm),
+                ] {
+                    out.push((format!("{name}/{k}"), x));
+                }
+            }
+        }
+    }
+
+    /// The intrinsic reward's model, ICM or RND, and its reward before and after scaling.
+    fn curiosity_scalars(&self, out: &mut Vec<(String, f64)>) {
+        if let Some(i) = &self.icm {
+            out.push(("icm/forward_loss".into(), i.forward_loss));
+            out.push(("icm/inverse_loss".into(), i.inverse_loss));
+            out.push(("icm/grad_norm".into(), i.grad_norm));
+            out.push(("icm/feature_rms".into(), self.icm_feature_rms));
+            out.push(("icm/reward_raw_mean".into(), self.intrinsic_raw_mean));
+            out.push(("icm/reward_scaled_mean".into(), self.intrinsic_scaled_mean));
+        }
+        if let Some(r) = &self.rnd {
+            for (k, x) in [
+                ("loss", r.loss),
+                ("grad_norm", r.grad_norm),
+                ("trained_share", r.trained_share),
+                ("reward_raw_mean", self.intrinsic_raw_mean),
+                ("reward_scaled_mean", self.intrinsic_scaled_mean),
+            ] {
+                out.push((format!("rnd/{k}"), x));
+            }
+        }
     }
 }
