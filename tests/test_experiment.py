@@ -193,6 +193,23 @@ def _finish(d: Path, step: int, eval_step=None):
         (d / "eval.json").write_text(json.dumps({"global_step": eval_step, "mean": 1.0}))
 
 
+def test_variants_ride_between_the_preset_and_the_sets(tmp_path, presets):
+    (presets / "variants").mkdir()
+    (presets / "variants" / "short.toml").write_text(
+        "[run]\ntotal_steps = 3072\n[selector]\nstop_exploit_share = 0.9\n"
+    )
+    (presets / "variants" / "other.toml").write_text('[env]\nid = "Pendulum-v1"\n')
+    body = '[[experiment]]\nenv = "mcc"\nmethods = ["m2"]\nvariant = "other"\n'
+    s = load(tmp_path, presets, body, head='variant = ["short"]')
+    (r,) = s.runs
+    # The runner reads what the variants set as the learner will (budget, env id, early stop).
+    assert r.variants == ("short", "other") and r.total_steps == 3072 and r.env_id == "Pendulum-v1" and r.stop_early
+    cmd = command(plan(s, tmp_path / "runs", tmp_path)[0], s, Path("/bin/valex-learner"), 7447)
+    assert cmd[cmd.index("--variant") : cmd.index("--variant") + 4] == ["--variant", "short", "--variant", "other"]
+    with pytest.raises(SuiteError, match="no variant 'nope'.*there: other, short"):
+        load(tmp_path, presets, body.replace('"other"', '["nope"]'))
+
+
 def test_plan_skips_finished_runs_and_resumes_interrupted_ones(tmp_path, presets):
     s = load(tmp_path, presets, GRID + '\n[[experiment]]\nenv = "mcc"\nmethods = ["m3"]\n')
     runs = tmp_path / "runs" / "t"

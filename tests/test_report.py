@@ -256,3 +256,14 @@ def test_curves_across_seeds_and_median_with_never():
     assert median_with_never([10, None, 30]) == 30
     assert median_with_never([None, None, 5]) is None
     assert not math.isnan(np.float64(median_with_never([1, 2])))
+
+
+def test_a_variant_file_labels_its_runs_by_name(tmp_path):
+    for seed in (1, 2):
+        write_run(tmp_path, f"plain-s{seed}", "Hopper-v5", "m2", seed, 10.0, lam=0.03)
+        d = write_run(tmp_path, f"rec-s{seed}", "Hopper-v5", "m2", seed, 12.0, lam=0.03)
+        # What `--variant recommended` leaves in the resolved config.toml: the name and its keys.
+        text = (d / "config.toml").read_text().replace("[run]\n", '[run]\nvariants = ["recommended"]\n')
+        (d / "config.toml").write_text(text + "\n[sil]\nweight = 1.0\n")
+    _, groups = load([tmp_path])
+    assert [(g.variant, g.seeds) for g in groups] == [("", [1, 2]), ("recommended", [1, 2])]

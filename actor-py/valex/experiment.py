@@ -142,6 +142,8 @@ def command(p: Planned, suite: Suite, learner: Path, port: int) -> list:
     ]
     if r.budget_from_suite:
         cmd += ["--total-steps", str(r.total_steps)]
+    for v in r.variants:
+        cmd += ["--variant", v]
     for kv in r.sets:
         cmd += ["--set", kv]
     if p.status == "restart":

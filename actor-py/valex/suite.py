@@ -14,6 +14,7 @@ suite into learner runs.
     local_actors = 1                # default --local-actors (the CLI's --local-actors wins)
     total_steps = 20480             # optional default budget (else each preset's run.total_steps)
     set = { "eval.every_iterations" = 5 }   # --set overrides for every run (or ["K=V", ...])
+    variant = ["recommended"]       # --variant overlays of every run (configs/variants/<name>.toml)
     configs_dir = "configs"         # where presets live, relative to the repository root
 
     [[experiment]]
@@ -24,6 +25,7 @@ suite into learner runs.
     total_steps = 20480             # optional
     local_actors = 1                # optional
     set = { "eval.episodes" = 3 }   # optional, merged over suite.set
+    variant = ["rnd_bonus"]         # optional, applied after suite.variant, before the sets
 """
 
 from __future__ import annotations
@@ -42,8 +44,8 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 METHODS = ("m1", "m2", "m3")
-SUITE_KEYS = {"name", "description", "seeds", "local_actors", "total_steps", "set", "configs_dir"}
-EXPERIMENT_KEYS = {"name", "env", "methods", "seeds", "total_steps", "set", "local_actors"}
+SUITE_KEYS = {"name", "description", "seeds", "local_actors", "total_steps", "set", "variant", "configs_dir"}
+EXPERIMENT_KEYS = {"name", "env", "methods", "seeds", "total_steps", "set", "variant", "local_actors"}
 _SAFE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
 
@@ -65,6 +67,7 @@ class RunSpec:
     total_steps: int  # the budget the run must reach
     budget_from_suite: bool  # True: pass --total-steps (else the preset's own budget)
     sets: tuple = ()  # "KEY=VALUE" strings for --set
+    variants: tuple = ()  # names for --variant, in order
     local_actors: int = 1
     demos: Optional[str] = None  # M3: gail.demos, relative to the repository root unless absolute
     stop_early: bool = False  # selector.stop_exploit_share is set: the run may end before total_steps
@@ -165,6 +168,26 @@ def _positive(v, what: str) -> int:
     return v
 
 
+def _variants(raw, configs: Path, where: str) -> list:
+    """``variant`` as a name or a list of names, each a file ``<configs>/variants/<name>.toml``."""
+    names = [raw] if isinstance(raw, str) else raw
+    if not (isinstance(names, list) and all(isinstance(n, str) and _SAFE.match(n) for n in names)):
+        raise SuiteError(f"{where}: variant must be a name or a list of names, not {raw!r}")
+    for n in names:
+        if not (configs / "variants" / f"{n}.toml").is_file():
+            have = sorted(p.stem for p in (configs / "variants").glob("*.toml"))
+            raise SuiteError(f"{where}: no variant {n!r} in {configs / 'variants'}; there: {', '.join(have) or 'none'}")
+    return names
+
+
+def _merge(base: dict, over: dict) -> dict:
+    """A variant over a preset as the learner merges it: tables key by key, other values replaced."""
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
 def _apply_sets(preset: dict, sets: dict) -> dict:
     """The preset's values with ``--set`` overrides applied, flattened, for the keys the runner
     reads itself (env id, budget, demos, early stop); the learner checks every key again."""
@@ -197,6 +220,7 @@ def load_suite(path: Path, root: Path, local_actors: Optional[int] = None) -> Su
     configs = Path(head.get("configs_dir", "configs"))
     configs = configs if configs.is_absolute() else root / configs
     base_sets = _sets(head.get("set"), "suite")
+    base_variants = _variants(head.get("variant", []), configs, "suite")
     suite = Suite(name, Path(path), head.get("description", ""))
     seen = set()
     for i, ex in enumerate(experiments):
@@ -222,6 +246,7 @@ def load_suite(path: Path, root: Path, local_actors: Optional[int] = None) -> Su
         actors = local_actors or ex.get("local_actors", head.get("local_actors", 1))
         _positive(actors, f"{where}: local_actors")
         sets = {**base_sets, **_sets(ex.get("set"), where)}
+        variants = base_variants + _variants(ex.get("variant", []), configs, where)
         for method in methods:
             preset = configs / f"{env}-{method}.toml"
             if not preset.is_file():
@@ -231,9 +256,12 @@ def load_suite(path: Path, root: Path, local_actors: Optional[int] = None) -> Su
                     f"{env!r}: {', '.join(have) or 'none'}; all presets are in {configs}"
                 )
             try:
-                flat = _apply_sets(tomllib.loads(preset.read_text()), sets)
+                doc = tomllib.loads(preset.read_text())
+                for v in variants:
+                    doc = _merge(doc, tomllib.loads((configs / "variants" / f"{v}.toml").read_text()))
+                flat = _apply_sets(doc, sets)
             except tomllib.TOMLDecodeError as e:
-                raise SuiteError(f"{preset}: not valid TOML: {e}") from None
+                raise SuiteError(f"{preset} or its variants {variants}: not valid TOML: {e}") from None
             env_id = flat.get("env.id")
             if not isinstance(env_id, str):
                 raise SuiteError(f"{preset}: no [env] id")
@@ -258,6 +286,7 @@ def load_suite(path: Path, root: Path, local_actors: Optional[int] = None) -> Su
                         total_steps=target,
                         budget_from_suite=budget is not None,
                         sets=tuple(f"{k}={v}" for k, v in sets.items()),
+                        variants=tuple(variants),
                         local_actors=actors,
                         demos=flat.get("gail.demos") if method == "m3" else None,
                         stop_early=flat.get("selector.stop_exploit_share") is not None and method != "m1",

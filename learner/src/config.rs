@@ -11,6 +11,7 @@ use valex_protocol::Method;
 mod curiosity;
 mod guard;
 mod method;
+pub mod variant;
 pub use curiosity::*;
 pub use guard::{GuardConfig, MAX_BOUND};
 pub use method::*;
@@ -80,6 +81,10 @@ pub struct RunConfig {
     /// Defaults to `runs/<name>`.
     #[serde(default)]
     pub dir: Option<PathBuf>,
+    /// The variants (`--variant`, [`variant`]) merged over the preset, in order: the run's label
+    /// in `valex report`. Written by the learner; empty for a preset as it is.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub variants: Vec<String>,
 }
 
 fn default_method() -> Method {
@@ -233,20 +238,30 @@ impl Config {
         Ok(cfg)
     }
 
-    /// [`Config::load`] with `key.path=value` overrides (values in TOML syntax) applied first, so
-    /// they pass the same checks as the file's own keys.
-    /// The file with `--set KEY=VALUE` overrides, then typed ones (`(key, value)`: the
-    /// command line's flags), each replacing one key before the schema is checked.
-    pub fn load_with(path: &Path, sets: &[String], typed: &[(&str, toml::Value)]) -> Result<Config> {
+    /// The file with its variants merged over it (`--variant NAME`, [`variant`]), then the
+    /// `--set KEY=VALUE` overrides (values in TOML syntax), then typed ones (`(key, value)`: the
+    /// command line's flags), each replacing one key before the schema checks them all as one.
+    pub fn load_with(
+        path: &Path,
+        variants: &[String],
+        sets: &[String],
+        typed: &[(&str, toml::Value)],
+    ) -> Result<Config> {
         let text = std::fs::read_to_string(path).with_context(|| format!("reading config {}", path.display()))?;
         let mut doc: toml::Table = toml::from_str(&text).with_context(|| format!("in config {}", path.display()))?;
+        for name in variants {
+            let file = variant::find(name, path)?;
+            variant::apply(&mut doc, name, &file).with_context(|| format!("--variant {name}"))?;
+        }
         for set in sets {
             apply_set(&mut doc, set).with_context(|| format!("--set {set}"))?;
         }
         for (key, value) in typed {
             set_key(&mut doc, key, value.clone()).with_context(|| format!("setting {key}"))?;
         }
-        toml::Value::Table(doc).try_into().with_context(|| format!("in config {} with --set overrides", path.display()))
+        toml::Value::Table(doc)
+            .try_into()
+            .with_context(|| format!("in config {} with its --variant and --set overrides", path.display()))
     }
 
     /// Checks what serde cannot: names usable as keys, values in range, the batch split.
@@ -495,18 +510,66 @@ mod tests {
             "run.method=m2",
         ]
         .map(String::from);
-        let c = Config::load_with(&path, &sets, &[]).unwrap();
+        let c = Config::load_with(&path, &[], &sets, &[]).unwrap();
         assert!(!c.reward.normalize);
         assert_eq!(c.icm.eta, 0.25);
         assert_eq!(c.selector.policy_data, PolicyData::Own);
         assert_eq!(c.selector.off_policy, OffPolicy::Vtrace);
         assert_eq!(c.selector.stuck_signal, StuckSignal::Extrinsic);
         assert_eq!(c.run.method, Method::M2);
-        let e = Config::load_with(&path, &["ppo.learning_rat=1".into()], &[]).unwrap_err();
+        let e = Config::load_with(&path, &[], &["ppo.learning_rat=1".into()], &[]).unwrap_err();
         assert!(format!("{e:#}").contains("learning_rat"), "{e:#}");
-        assert!(Config::load_with(&path, &["novalue".into()], &[]).is_err());
-        assert!(Config::load_with(&path, &["run.name.x=1".into()], &[]).is_err());
+        assert!(Config::load_with(&path, &[], &["novalue".into()], &[]).is_err());
+        assert!(Config::load_with(&path, &[], &["run.name.x=1".into()], &[]).is_err());
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    fn configs() -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs")
+    }
+
+    #[test]
+    fn the_recommended_variant_is_the_documented_row_of_sets() {
+        let preset = configs().join("mountaincar-m2.toml");
+        let sets = [
+            "sil.weight=1.0",
+            "selector.segment=32",
+            "selector.target_exploit_share=0.5",
+            "dense_reward.min_nonzero=0.5",
+            "dense_reward.extrinsic_weight=1.0",
+            "dense_reward.episodic=false",
+            "dense_reward.sil_weight=0.0",
+            "dense_reward.target_exploit_share=0.9",
+            "dense_reward.segment=1",
+            "dense_reward.explore_update_epochs=4",
+        ]
+        .map(String::from);
+        let by_sets = Config::load_with(&preset, &[], &sets, &[]).unwrap();
+        let by_variant = Config::load_with(&preset, &["recommended".into()], &[], &[]).unwrap();
+        assert_eq!(by_variant.run.variants, ["recommended"]);
+        let mut unlabelled = by_variant.clone();
+        unlabelled.run.variants.clear();
+        assert_eq!(toml::to_string(&unlabelled).unwrap(), toml::to_string(&by_sets).unwrap());
+        // --set still has the last word.
+        let c = Config::load_with(&preset, &["recommended".into()], &["sil.weight=0.5".into()], &[]).unwrap();
+        assert_eq!(c.sil.weight, 0.5);
+    }
+
+    #[test]
+    fn every_variant_loads_and_validates_over_every_preset_of_its_methods() {
+        for v in std::fs::read_dir(configs().join("variants")).unwrap() {
+            let name = v.unwrap().path().file_stem().unwrap().to_str().unwrap().to_string();
+            // The bonus baselines run on the M1 path; valex's variants on M2 and M3.
+            let methods: &[&str] = if name.ends_with("_bonus") { &["m1"] } else { &["m2", "m3"] };
+            for p in std::fs::read_dir(configs()).unwrap().map(|e| e.unwrap().path()) {
+                let stem = p.file_stem().unwrap().to_str().unwrap().to_string();
+                if p.extension().is_some_and(|e| e == "toml") && methods.iter().any(|m| stem.ends_with(m)) {
+                    let c = Config::load_with(&p, std::slice::from_ref(&name), &[], &[])
+                        .unwrap_or_else(|e| panic!("{name} over {}: {e:#}", p.display()));
+                    c.validate().unwrap_or_else(|e| panic!("{name} over {}: {e:#}", p.display()));
+                }
+            }
+        }
     }
 
     const MINIMAL: &str = "[run]\nname = \"t\"\ntotal_steps = 4096\n[env]\nid = \"Hopper-v5\"\n";

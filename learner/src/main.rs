@@ -94,6 +94,10 @@ struct TrainArgs {
     /// async: actors never wait, chunks up to rollout.max_policy_lag versions old are used.
     #[arg(long, value_enum)]
     rollout_mode: Option<Mode>,
+    /// Merge a variant over the preset (repeatable, in order, before --set): configs/variants/NAME.toml
+    /// (or variants/ beside the preset, or a .toml path), e.g. --variant recommended, --variant rnd_bonus.
+    #[arg(long, value_name = "NAME")]
+    variant: Vec<String>,
     /// Set any config key (repeatable), e.g. --set reward.normalize=false --set icm.eta=0.5;
     /// the value is TOML (quote strings: --set 'selector.policy_data="own"').
     #[arg(long = "set", value_name = "KEY=VALUE")]
@@ -249,7 +253,7 @@ fn resolve(a: TrainArgs) -> Result<(Config, bool, bool)> {
         (None, Some(dir)) => dir.join("config.toml"),
         (None, None) => unreachable!("clap requires one"),
     };
-    let mut cfg = Config::load_with(&path, &a.set, &a.overrides()?)?;
+    let mut cfg = Config::load_with(&path, &a.variant, &a.set, &a.overrides()?)?;
     if cfg.actors.local > 0 {
         cfg.rollout.actors = cfg.actors.local;
     }

@@ -243,16 +243,24 @@ def group_runs(runs: list) -> list:
         sigs: dict = {}
         for r in rs:
             sigs.setdefault(_signature(r), []).append(r)
-        if len(sigs) == 1:
-            labels = {next(iter(sigs)): ""}
-        else:
-            dicts = {s: dict(s) for s in sigs}
-            keys = sorted({k for d in dicts.values() for k in d})
-            differ = [k for k in keys if len({d.get(k) for d in dicts.values()}) > 1]
-            labels = {}
-            for s, d in dicts.items():
-                parts = [f"{SHORT.get(k, k)}={_fmt(json.loads(d[k])) if k in d else '-'}" for k in differ[:3]]
-                labels[s] = ", ".join(parts) + (", …" if len(differ) > 3 else "")
+        dicts = {s: dict(s) for s in sigs}
+        keys = sorted({k for d in dicts.values() for k in d})
+        # A variant file's name (run.variants, `--variant`) says what it is and explains the keys
+        # it sets; keys that differ between runs of the same variants are shown by value.
+        by_variants: dict = {}
+        for d in dicts.values():
+            by_variants.setdefault(d.get("run.variants"), []).append(d)
+        differ = [
+            k
+            for k in keys
+            if k != "run.variants" and any(len({d.get(k) for d in ds}) > 1 for ds in by_variants.values())
+        ]
+        labels = {}
+        for s, d in dicts.items():
+            named = "+".join(json.loads(d["run.variants"])) if "run.variants" in d else ""
+            parts = [f"{SHORT.get(k, k)}={_fmt(json.loads(d[k])) if k in d else '-'}" for k in differ[:3]]
+            by_value = ", ".join(parts) + (", …" if len(differ) > 3 else "")
+            labels[s] = ", ".join(x for x in (named, by_value) if x)
         for s, members in sigs.items():
             for r in members:
                 r.variant = labels[s]
