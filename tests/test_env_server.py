@@ -100,6 +100,21 @@ def test_bad_requests_get_error_replies_and_the_server_carries_on():
     assert server.refused == dict(expected)
 
 
+def test_float_actions_beyond_the_space_and_deep_options_are_refused_and_the_server_carries_on():
+    server = EnvServer("MountainCarContinuous-v0", "mcc", num_envs=2)
+    sid = open_session(server).session
+    call(server, "reset", p.EnvReset(sid, 1, np.zeros(0, np.uint8), ""))
+    # Before: cast and stepped (1e300 became inf in float32, 7.0 went to the env as it was).
+    for action, text in (([0.0, 7.0], "env 1: action[0] = 7.0"), ([1e300, 0.0], "env 0: action[0] = inf")):
+        reply = call(server, "step", p.EnvStep(sid, np.array(action)))
+        assert isinstance(reply, p.EnvError) and reply.code == Code.BAD_REQUEST, reply
+        assert text in reply.message and "[-1.0, 1.0]" in reply.message, reply.message
+    deep = "[" * 100_000 + "]" * 100_000
+    reply = call(server, "reset", p.EnvReset(sid, None, np.zeros(0, np.uint8), '{"a": ' + deep + "}"))
+    assert reply.code == Code.BAD_REQUEST and "nested too deeply" in reply.message, reply
+    assert isinstance(call(server, "step", p.EnvStep(sid, np.array([1.0, -1.0]))), p.EnvStepReply)
+
+
 def test_the_session_limit_refuses_clearly_and_idle_sessions_time_out():
     server = EnvServer("MountainCarContinuous-v0", "mcc", max_sessions=2, session_timeout=30.0)
     first, _ = open_session(server), open_session(server)

@@ -113,6 +113,9 @@ class EnvBatch:
         # A float Box's actions need only the cast: the other kinds' values are checked first.
         self._float_box = isinstance(action_space, gym.spaces.Box) and not np.issubdtype(action_space.dtype, np.integer)
         self._act_shape = (k, *action_space.shape) if isinstance(action_space, gym.spaces.Box) else None
+        if self._float_box:
+            self._act_low = np.broadcast_to(action_space.low, self._act_shape)
+            self._act_high = np.broadcast_to(action_space.high, self._act_shape)
 
     def close(self) -> None:
         for env in self.envs:
@@ -125,7 +128,20 @@ class EnvBatch:
         names the first env whose row a Discrete or integer Box cannot take."""
         space = self.act_space
         if self._float_box:
-            return flat.reshape(self._act_shape).astype(space.dtype)
+            acts = flat.reshape(self._act_shape).astype(space.dtype)
+            # An env may index with or integrate any action it is given: one beyond the space (or
+            # beyond float32, inf after the cast) is a client's bug, refused before any env steps.
+            if not (np.isfinite(acts).all() and (acts >= self._act_low).all() and (acts <= self._act_high).all()):
+                rows = acts.reshape(self.k, -1)
+                low, high = self._act_low.reshape(self.k, -1), self._act_high.reshape(self.k, -1)
+                bad = ~(np.isfinite(rows) & (rows >= low) & (rows <= high))
+                i, j = (int(x[0]) for x in np.nonzero(bad))
+                raise EnvFailure(
+                    p.EnvErrorCode.BAD_REQUEST,
+                    f"env {self.first + i}: action[{j}] = {rows[i, j]} after the cast to {space.dtype} is outside "
+                    f"the action space [{low[i, j]}, {high[i, j]}]: clip actions to the space before sending them",
+                )
+            return acts
         rows = flat.reshape(self.k, self.act_size)
         if isinstance(space, gym.spaces.Discrete):
             col = rows[:, 0]

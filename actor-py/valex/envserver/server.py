@@ -295,6 +295,8 @@ class EnvServer:
             options = json.loads(req.options) if req.options else None
         except json.JSONDecodeError as e:
             raise RequestError(p.EnvErrorCode.BAD_REQUEST, f"options are not JSON: {e}") from None
+        except RecursionError:
+            raise RequestError(p.EnvErrorCode.BAD_REQUEST, "options are nested too deeply to read") from None
         if options is not None and not isinstance(options, dict):
             raise RequestError(
                 p.EnvErrorCode.BAD_REQUEST, f"options must be a JSON object, not {type(options).__name__}"
