@@ -434,3 +434,15 @@ def test_behind_a_secured_router_a_client_reaches_only_the_envs_it_is_allowed(tm
         for proc in filter(None, (server, router)):
             proc.terminate()
             proc.wait(10)
+
+
+def test_plain_endpoints_beyond_loopback_are_the_ones_serve_env_warns_about():
+    from valex.envserver.serve import unprotected
+
+    endpoints = ["tcp/127.0.0.1:7450", "tcp/localhost:7450", "tcp/[::1]:7450", "tls/0.0.0.0:7450", "quic/10.0.0.2:1"]
+    assert unprotected(endpoints) == []
+    assert unprotected(["tcp/0.0.0.0:7450", "udp/10.1.2.3:9", "tcp/[::]:7450"]) == [
+        "tcp/0.0.0.0:7450",
+        "udp/10.1.2.3:9",
+        "tcp/[::]:7450",
+    ]

@@ -223,6 +223,20 @@ def fast_put(session: zenoh.Session, key: str, payload: bytes) -> None:
     session.put(key, payload, **FAST)
 
 
+_LOOPBACK = re.compile(r"^(127\.\d+\.\d+\.\d+|localhost|\[::1\])(:\d+)?$")
+
+
+def unprotected(endpoints) -> list:
+    """The endpoints among ``endpoints`` that take plain connections from beyond this host: not
+    ``tls/`` (or ``quic/``, TLS too), and not on a loopback address."""
+    out = []
+    for e in endpoints:
+        scheme, _, rest = e.partition("/")
+        if scheme not in ("tls", "quic") and not _LOOPBACK.match(rest.split("#", 1)[0]):
+            out.append(e)
+    return out
+
+
 def run(args) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s serve-env: %(message)s", stream=sys.stderr)
     keys.check_name("run", args.run)
@@ -248,6 +262,13 @@ def run(args) -> int:
         where = f"connected to {args.connect}"
     else:
         listen = args.listen or [DEFAULT_LISTEN]
+        for e in unprotected(listen):
+            log.warning(
+                "listening on %s without TLS: whoever reaches it can open sessions, step the envs and read "
+                "what they return; use a tls/ endpoint with a --zenoh-config from deploy/zenoh/make-config.py, "
+                "or a loopback address (docs/usage.md, Serving environments)",
+                e,
+            )
         session = open_session(
             (), mode="router", config_file=args.zenoh_config, listen=listen, lowlatency=args.lowlatency
         )
