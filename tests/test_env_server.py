@@ -100,6 +100,21 @@ def test_bad_requests_get_error_replies_and_the_server_carries_on():
     assert server.refused == dict(expected)
 
 
+def test_float_actions_beyond_the_space_and_deep_options_are_refused_and_the_server_carries_on():
+    server = EnvServer("MountainCarContinuous-v0", "mcc", num_envs=2)
+    sid = open_session(server).session
+    call(server, "reset", p.EnvReset(sid, 1, np.zeros(0, np.uint8), ""))
+    # Before: cast and stepped (1e300 became inf in float32, 7.0 went to the env as it was).
+    for action, text in (([0.0, 7.0], "env 1: action[0] = 7.0"), ([1e300, 0.0], "env 0: action[0] = inf")):
+        reply = call(server, "step", p.EnvStep(sid, np.array(action)))
+        assert isinstance(reply, p.EnvError) and reply.code == Code.BAD_REQUEST, reply
+        assert text in reply.message and "[-1.0, 1.0]" in reply.message, reply.message
+    deep = "[" * 100_000 + "]" * 100_000
+    reply = call(server, "reset", p.EnvReset(sid, None, np.zeros(0, np.uint8), '{"a": ' + deep + "}"))
+    assert reply.code == Code.BAD_REQUEST and "nested too deeply" in reply.message, reply
+    assert isinstance(call(server, "step", p.EnvStep(sid, np.array([1.0, -1.0]))), p.EnvStepReply)
+
+
 def test_the_session_limit_refuses_clearly_and_idle_sessions_time_out():
     server = EnvServer("MountainCarContinuous-v0", "mcc", max_sessions=2, session_timeout=30.0)
     first, _ = open_session(server), open_session(server)
@@ -419,3 +434,15 @@ def test_behind_a_secured_router_a_client_reaches_only_the_envs_it_is_allowed(tm
         for proc in filter(None, (server, router)):
             proc.terminate()
             proc.wait(10)
+
+
+def test_plain_endpoints_beyond_loopback_are_the_ones_serve_env_warns_about():
+    from valex.envserver.serve import unprotected
+
+    endpoints = ["tcp/127.0.0.1:7450", "tcp/localhost:7450", "tcp/[::1]:7450", "tls/0.0.0.0:7450", "quic/10.0.0.2:1"]
+    assert unprotected(endpoints) == []
+    assert unprotected(["tcp/0.0.0.0:7450", "udp/10.1.2.3:9", "tcp/[::]:7450"]) == [
+        "tcp/0.0.0.0:7450",
+        "udp/10.1.2.3:9",
+        "tcp/[::]:7450",
+    ]
