@@ -572,6 +572,36 @@ mod tests {
         }
     }
 
+    /// What a preset resolves to, as the run's config.toml would hold it; `None` if it does not.
+    fn resolved(doc: &toml::Table) -> Option<String> {
+        let c: Config = toml::Value::Table(doc.clone()).try_into().ok()?;
+        Some(toml::to_string(&c).unwrap())
+    }
+
+    #[test]
+    fn no_preset_sets_a_key_to_the_value_it_has_in_code() {
+        // A preset says what differs from the defaults, so a reader sees what the task needs.
+        let mut same = Vec::new();
+        for p in std::fs::read_dir(configs()).unwrap().map(|e| e.unwrap().path()) {
+            if p.extension().is_none_or(|e| e != "toml") {
+                continue;
+            }
+            let doc: toml::Table = toml::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
+            let full = resolved(&doc).unwrap_or_else(|| panic!("{} does not load", p.display()));
+            for (section, table) in &doc {
+                let Some(t) = table.as_table() else { continue };
+                for key in t.keys() {
+                    let mut less = doc.clone();
+                    less[section].as_table_mut().unwrap().remove(key);
+                    if resolved(&less).as_ref() == Some(&full) {
+                        same.push(format!("{}: {section}.{key}", p.file_name().unwrap().to_string_lossy()));
+                    }
+                }
+            }
+        }
+        assert!(same.is_empty(), "keys set to their defaults: {same:?}");
+    }
+
     const MINIMAL: &str = "[run]\nname = \"t\"\ntotal_steps = 4096\n[env]\nid = \"Hopper-v5\"\n";
 
     #[test]

@@ -105,6 +105,10 @@ struct TrainArgs {
     /// Replace an existing run in the run folder instead of refusing to start.
     #[arg(long, conflicts_with = "resume")]
     overwrite: bool,
+    /// Print the resolved config (the preset with its variants, --set and flags, checked) as the
+    /// run's config.toml would hold it, and exit without training.
+    #[arg(long)]
+    print_config: bool,
 }
 
 #[derive(Subcommand)]
@@ -262,7 +266,12 @@ fn resolve(a: TrainArgs) -> Result<(Config, bool, bool)> {
 }
 
 async fn train(args: TrainArgs) -> Result<()> {
+    let print_config = args.print_config;
     let (cfg, resume, overwrite) = resolve(args)?;
+    if print_config {
+        print!("{}", toml::to_string_pretty(&cfg)?);
+        return Ok(());
+    }
     eprintln!(
         "valex: training {:?} on {} ({}) for {} steps (run {}, seed {}, {} actors x {} envs, {:?} mode), {}",
         cfg.run.method,

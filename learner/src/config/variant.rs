@@ -15,8 +15,10 @@ pub fn find(name: &str, preset: &Path) -> Result<PathBuf> {
         let p = PathBuf::from(name);
         return if p.is_file() { Ok(p) } else { bail!("variant file {name} does not exist") };
     }
-    let dirs: Vec<PathBuf> =
-        [preset.parent().map(|d| d.join("variants")), Some(PathBuf::from("configs/variants"))].into_iter().flatten().collect();
+    let dirs: Vec<PathBuf> = [preset.parent().map(|d| d.join("variants")), Some(PathBuf::from("configs/variants"))]
+        .into_iter()
+        .flatten()
+        .collect();
     if let Some(p) = dirs.iter().map(|d| d.join(format!("{name}.toml"))).find(|p| p.is_file()) {
         return Ok(p);
     }
