@@ -34,7 +34,12 @@ def unavailable(reason):
 def test_every_unit_verifies_without_a_word_and_rates_ok(learner_bin):
     unavailable(units.why_not())
     result = units.check(learner_bin, ACTOR_BIN)
-    assert set(result) == {"valex-actor@0.service", "valex-learner.service", "valex-router.service"}
+    assert set(result) == {
+        "valex-actor@0.service",
+        "valex-learner.service",
+        "valex-router.service",
+        "valex-serve-env@0.service",
+    }
     assert units.failures(result) == [], result
 
 
@@ -49,7 +54,7 @@ def test_a_unit_whose_program_is_not_installed_fails_verification(tmp_path, lear
 def test_every_manifest_passes_strict_schema_validation():
     unavailable(None if validate.tool() else "kubernetes-validate is not installed (scripts/setup.sh)")
     result = validate.validate()
-    assert set(result) == {"actors.yaml", "learner.yaml", "router.yaml"}
+    assert set(result) == {"actors.yaml", "learner.yaml", "network-policy.yaml", "router.yaml"}
     assert all(r["valid"] for r in result.values()), result
 
 
@@ -60,6 +65,43 @@ def test_a_misspelt_manifest_field_fails_strict_validation(tmp_path):
     bad.write_text((ROOT / "deploy/kubernetes/router.yaml").read_text().replace("readOnly:", "readonly:"))
     (r,) = validate.validate(paths=[bad]).values()
     assert not r["valid"] and "'readonly' was unexpected" in r["output"], r
+
+
+def test_every_pod_runs_unprivileged_with_limits_behind_a_network_policy():
+    pods = pods_module()
+    docs = pods.load()
+    workloads = [d for d in docs if d["kind"] in ("Deployment", "StatefulSet")]
+    policies = [d for d in docs if d["kind"] == "NetworkPolicy"]
+    assert {w["metadata"]["name"] for w in workloads} == {"valex-router", "valex-learner", "valex-actor"}
+    for w in workloads:
+        name, spec = w["metadata"]["name"], w["spec"]["template"]["spec"]
+        for c in spec["containers"]:
+            sc = c["securityContext"]
+            assert sc["runAsNonRoot"] and sc["runAsUser"] != 0 and not sc["allowPrivilegeEscalation"], name
+            assert sc["readOnlyRootFilesystem"] and sc["capabilities"]["drop"] == ["ALL"], name
+            assert sc["seccompProfile"]["type"] == "RuntimeDefault", name
+            assert {"cpu", "memory"} <= set(c["resources"]["limits"]), name
+            assert not c["image"].endswith(":latest") and ":" in c["image"], c["image"]
+        # Some policy selects the pod, so what it does not allow is denied.
+        labels = w["spec"]["template"]["metadata"]["labels"]
+        selected = [
+            p
+            for p in policies
+            if all(labels.get(k) == v for k, v in p["spec"]["podSelector"].get("matchLabels", {}).items())
+            and all(
+                labels.get(e["key"]) in e["values"] for e in p["spec"]["podSelector"].get("matchExpressions", [])
+            )
+        ]
+        assert selected and all({"Ingress", "Egress"} <= set(p["spec"]["policyTypes"]) for p in selected), name
+    dockerfile = (ROOT / "deploy/kubernetes/Dockerfile").read_text()
+    (user,) = [line.split()[1] for line in dockerfile.splitlines() if line.startswith("USER ")]
+    assert user.split(":")[0] not in ("0", "root"), user
+
+
+def test_every_unit_has_memory_and_task_limits():
+    for unit in sorted((ROOT / "deploy/systemd").glob("valex-*.service")):
+        text = unit.read_text()
+        assert "\nMemoryMax=" in text and "\nTasksMax=" in text, unit.name
 
 
 # A short run of the manifests' preset (configs/hopper-m1.toml): two iterations of 2048 steps.

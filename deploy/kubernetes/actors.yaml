@@ -24,10 +24,23 @@ spec:
     spec:
       containers:
         - name: actor
-          image: valex:latest
+          image: valex:0.1.0
+          securityContext:
+            runAsNonRoot: true
+            runAsUser: 10001
+            runAsGroup: 10001
+            allowPrivilegeEscalation: false
+            readOnlyRootFilesystem: true
+            capabilities: { drop: [ALL] }
+            seccompProfile: { type: RuntimeDefault }
+          # Two cores and their envs' memory: a runaway env is stopped by its own limit.
+          resources:
+            requests: { cpu: "1", memory: 1Gi }
+            limits: { cpu: "2", memory: 4Gi }
           env:
             - { name: RUN, value: hopper-m1 }
             - { name: ENV, value: Hopper-v5 }
+            - { name: HOME, value: /tmp }  # the root file system is read-only
             - name: ID
               valueFrom: { fieldRef: { fieldPath: metadata.name } }
           command: ["sh", "-c"]
@@ -38,7 +51,10 @@ spec:
           volumeMounts:
             - { name: certs, mountPath: /etc/valex/certs, readOnly: true }
             - { name: zenoh, mountPath: /etc/valex/zenoh, readOnly: true }
+            - { name: tmp, mountPath: /tmp }
       volumes:
+        - name: tmp
+          emptyDir: { sizeLimit: 1Gi }
         - name: certs
           secret: { secretName: valex-certs }
         - name: zenoh

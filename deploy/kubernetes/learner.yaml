@@ -21,14 +21,28 @@ spec:
   template:
     metadata: { labels: { app: valex-learner } }
     spec:
+      securityContext: { fsGroup: 10001 }  # the run folder's volume, writable by the container's group
       containers:
         - name: learner
-          image: valex:latest
+          image: valex:0.1.0
+          securityContext:
+            runAsNonRoot: true
+            runAsUser: 10001
+            runAsGroup: 10001
+            allowPrivilegeEscalation: false
+            readOnlyRootFilesystem: true
+            capabilities: { drop: [ALL] }
+            seccompProfile: { type: RuntimeDefault }
+          # Both policies, a batch and the ingest queue (256 MiB at most); updates use two cores.
+          resources:
+            requests: { cpu: "2", memory: 2Gi }
+            limits: { cpu: "2", memory: 16Gi }
           env:
             - { name: RUN, value: hopper-m1 }
             - { name: CONFIG, value: /opt/valex/configs/hopper-m1.toml }
             - { name: ACTORS, value: "2" }
             - { name: TRAIN_ARGS, value: "" }
+            - { name: HOME, value: /tmp }  # the root file system is read-only
           command: ["sh", "-c"]
           args:
             - >-
@@ -40,7 +54,10 @@ spec:
             - { name: runs, mountPath: /runs }
             - { name: certs, mountPath: /etc/valex/certs, readOnly: true }
             - { name: zenoh, mountPath: /etc/valex/zenoh, readOnly: true }
+            - { name: tmp, mountPath: /tmp }
       volumes:
+        - name: tmp
+          emptyDir: { sizeLimit: 1Gi }
         - name: runs
           persistentVolumeClaim: { claimName: valex-runs }
         - name: certs

@@ -8,7 +8,9 @@ What stands in for the cluster: the image is this checkout (valex-learner and va
 PATH, configs/ at /opt/valex/configs, as the Dockerfile lays them out); the Secret and ConfigMap
 hold what `make-secrets.sh --files-only` writes; a volume is bind-mounted at its mountPath in the
 pod's own mount namespace (a missing mount point is made, and removed afterwards); Services map
-to pod addresses with no port translation, so a Service must use its pod's containerPort.
+to pod addresses with no port translation, so a Service must use its pod's containerPort; an
+emptyDir at /tmp is the host's /tmp; securityContext, resources and NetworkPolicies are checked
+statically (tests/test_launchers.py), not enforced here (processes run as root).
 Pods start in dependency order (the router listening first), where a cluster would restart a
 learner that found no router yet. Root only.
 """
@@ -134,10 +136,14 @@ def services(docs: list, all_pods: list) -> dict:
 
 def volume_source(pod: Pod, name: str, secrets: Path, claims: Path, stage: Path) -> Path:
     """The folder a volume shows: a Secret's keys (only ``items`` when listed), a ConfigMap's
-    files, or a claim's folder (shared by every pod that mounts it)."""
+    files, a claim's folder (shared by every pod that mounts it), or an empty folder."""
     v = pod.volumes.get(name)
     if v is None:
         raise ValueError(f"pod {pod.name}: volumeMount {name!r} names no volume")
+    if "emptyDir" in v:
+        d = stage / pod.name / name
+        d.mkdir(parents=True)
+        return d
     if "persistentVolumeClaim" in v:
         d = claims / v["persistentVolumeClaim"]["claimName"]
         d.mkdir(parents=True, exist_ok=True)
@@ -201,6 +207,8 @@ class Layout:
         env = {**pod.env(), **self.overrides.get(workload, {})}
         binds = [(src, dst, True) for dst, src in IMAGE_DIRS.items()]
         for m in pod.container.get("volumeMounts", []):
+            if "emptyDir" in pod.volumes.get(m["name"], {}) and m["mountPath"] == "/tmp":
+                continue  # the host's /tmp stands in: the harness's own files (the image's PATH) live there
             src = volume_source(pod, m["name"], self.secrets, self.work / "claims", self.work / "volumes")
             binds.append((src, m["mountPath"], m.get("readOnly", False)))
         prelude = [f"hostname {shlex.quote(pod.name)}"]  # in the pod's own UTS namespace (unshare below)

@@ -22,7 +22,18 @@ spec:
     spec:
       containers:
         - name: router
-          image: valex:latest
+          image: valex:0.1.0
+          securityContext:
+            runAsNonRoot: true
+            runAsUser: 10001
+            runAsGroup: 10001
+            allowPrivilegeEscalation: false
+            readOnlyRootFilesystem: true
+            capabilities: { drop: [ALL] }
+            seccompProfile: { type: RuntimeDefault }
+          resources:
+            requests: { cpu: 500m, memory: 256Mi }
+            limits: { cpu: "1", memory: 2Gi }
           command: ["valex-learner", "router", "--zenoh-config", "/etc/valex/zenoh/router.json5", "--listen", "tls/0.0.0.0:7447"]
           ports: [{ containerPort: 7447 }]
           volumeMounts:

@@ -55,6 +55,7 @@ def stage(root: Path, learner_bin: Path, actor_bin: Path) -> None:
     shutil.copytree(DISTRO_UNITS, root / "usr/lib/systemd/system", symlinks=True)
     place(learner_bin, root / "opt/valex/target/release/valex-learner")
     place(actor_bin, root / "opt/valex/.venv/bin/valex-actor")
+    place(actor_bin.with_name("valex"), root / "opt/valex/.venv/bin/valex")  # serve-env
 
 
 def analyze(root: Path, *args: str) -> subprocess.CompletedProcess:

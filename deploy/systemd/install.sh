@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# Installs the units here: the three services, the hardening drop-in every valex-*.service shares
-# (valex-.service.d/), and example /etc/default/valex-{learner,actor} where none exist. On the
+# Installs the units here: the four services, the hardening drop-in every valex-*.service shares
+# (valex-.service.d/), and example /etc/default/valex-{learner,actor,serve-env} where none exist. On the
 # host itself (no --root) it also adds the system user valex the services run as and gives its
 # group read access to the keys in /etc/valex.
 #   deploy/systemd/install.sh [--root DIR]
@@ -15,7 +15,7 @@ units=$root/etc/systemd/system
 install -d "$units/valex-.service.d" "$root/etc/default"
 install -m 0644 "$here"/valex-*.service "$units/"
 install -m 0644 "$here/valex-.service.d/hardening.conf" "$units/valex-.service.d/"
-for name in learner actor; do
+for name in learner actor serve-env; do
   [ -e "$root/etc/default/valex-$name" ] || install -m 0644 "$here/valex-$name.default" "$root/etc/default/valex-$name"
 done
 if [ -z "$root" ]; then
