@@ -1,5 +1,5 @@
 """Issue 16's figures from the run folders of a suite whose experiments are named <task>.<method>
-(configs/suites/m2-screen.toml): per task and method the per-seed figure, its interquartile mean
+(lab/suites/m2-screen.toml): per task and method the per-seed figure, its interquartile mean
 and 95 % bootstrap CI over seeds, and the task's own measures.
 
     .venv/bin/python bench/m2_variants.py runs/experiments/m2-screen [--recommended NAME]

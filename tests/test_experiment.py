@@ -178,6 +178,9 @@ def test_unknown_suite_name_lists_the_suites(capsys):
 def test_the_shipped_suites_load():
     root = Path(__file__).resolve().parent.parent
     names = {p.stem: load_suite(p, root) for p in (root / "configs" / "suites").glob("*.toml")}
+    # The lab's suites (the rounds that chose today's variants) still load over today's presets.
+    lab = sorted((root / "lab" / "suites").glob("*.toml"))
+    assert len(lab) >= 19 and all(load_suite(p, root).runs for p in lab)
     assert {"smoke", "paper-quick", "paper"} <= set(names)
     paper = {(r.env, r.method) for r in names["paper"].runs}
     assert {("hopper", "m1"), ("walker2d", "m2"), ("roundabout-two", "m3")} <= paper

@@ -65,7 +65,7 @@ pub enum StuckSignal {
     /// πi's whole extrinsic reward before scaling, w_env·r_env + w_gail·r_gail, so that M3's πi,
     /// which earns no env reward before its first success, is not stuck from the start. The
     /// GAIL logit's mean falls as the discriminator learns, whatever πi does, so on the one-car
-    /// roundabout this read stuck on 72 % of the iterations (docs/results/m2.md, round 9).
+    /// roundabout this read stuck on 72 % of the iterations (lab/m2-rounds.md, round 9).
     /// Without GAIL the same test as `env`.
     Extrinsic,
 }
@@ -91,7 +91,7 @@ pub struct SelectorConfig {
     pub stuck_signal: StuckSignal,
     /// Steps a choice holds once made (0 = the rest of the episode). 1 is the paper's per-step
     /// rule; there πe acts only on states where it agrees with πi within λ, so it can never
-    /// drive a route πi would not (docs/results/m2.md). Held for N steps, πe's choice runs its
+    /// drive a route πi would not (lab/m2-rounds.md). Held for N steps, πe's choice runs its
     /// own course, as an option does (temporally extended exploration: Dabney et al. 2021,
     /// ε z-greedy).
     pub segment: u32,
@@ -209,7 +209,7 @@ pub struct SilConfig {
     /// false: imitation moves πi's mean only, not its σ. The buffer holds πe's steps too, and
     /// −log π(a|s) of an action far from πi's mean widens σ toward πe's spread. Alone it did
     /// not narrow σ (PPO's clip on πe's steps widens it too: `selector.off_policy`); with both
-    /// closed σ fell from ~1 to ~0.5 on Hopper (docs/results/m2.md, round 7).
+    /// closed σ fell from ~1 to ~0.5 on Hopper (lab/m2-rounds.md, round 7).
     pub learn_std: bool,
 }
 
@@ -248,7 +248,7 @@ impl SilConfig {
 /// (w_env·r_env + w_gail·r_gail before scaling), each setting given here replaces its base value
 /// for the rest of the run. Why: on the sparse roundabouts M2 needs self-imitation and πe on
 /// curiosity alone, while M3, whose GAIL reward is dense, reached 90 % soonest with πe on the
-/// extrinsic advantage and no self-imitation (docs/results/m2.md, rounds 10–12); reading the
+/// extrinsic advantage and no self-imitation (lab/m2-rounds.md, rounds 10–12); reading the
 /// reward lets one preset serve both without naming the task.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
