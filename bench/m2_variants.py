@@ -4,6 +4,9 @@ and 95 % bootstrap CI over seeds, and the task's own measures.
 
     .venv/bin/python bench/m2_variants.py runs/experiments/m2-screen [--recommended NAME]
 
+With ``--recommended NAME`` naming a variant file (configs/variants/NAME.toml), its settings are
+recorded as ``figures.recommended_settings``. Each figure lists the seeds it covers (``seeds``).
+
 The figure of a run:
 - roundabout_*: the final success rate (eval.json: deterministic trials of πi); beside it
   `success_rate` (mean over seeds), and per seed the best training success rate (share of the
@@ -148,6 +151,7 @@ def summarise(task: str, runs: dict) -> dict:
         "iqm": iqm(values),
         "ci95": [lo, hi],
         "steps": min(r["steps"] for r in runs.values()),
+        "seeds": sorted(int(x) for x in runs),
         "runs": {str(s): r for s, r in sorted(runs.items())},
         "source": sorted({r["source"] for r in runs.values()}),
     }
@@ -180,6 +184,21 @@ def median_or_never(steps) -> float | None:
     """Median of first-reached steps, None (never) counted as later than any; None when half never did."""
     med = statistics.median(sorted(math.inf if s is None else s for s in steps))
     return None if math.isinf(med) else med
+
+
+def variant_settings(name: str | None) -> dict | None:
+    """The keys variant ``name`` sets (configs/variants/<name>.toml, flattened), if it is a file."""
+    path = ROOT / "configs" / "variants" / f"{name}.toml"
+    if name is None or not path.is_file():
+        return None
+    out = {}
+
+    def walk(prefix, table):
+        for k, v in table.items():
+            (walk(f"{prefix}{k}.", v) if isinstance(v, dict) else out.__setitem__(f"{prefix}{k}", v))
+
+    walk("", tomllib.loads(path.read_text()))
+    return out
 
 
 def main():
@@ -228,6 +247,9 @@ def main():
             kept.update(found.get(task, {}).get(method, {}))
             figures.setdefault(task, {})[method] = summarise(task, kept)
     figures["recommended"] = a.recommended or old.get("recommended")
+    settings = variant_settings(figures["recommended"])
+    if settings is not None:
+        figures["recommended_settings"] = settings
     figures["unfinished"] = unfinished
     write_result(
         "m2-variants",
