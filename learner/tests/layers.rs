@@ -305,3 +305,22 @@ fn no_function_over_80_lines_and_no_file_over_600_outside_tests() {
     let (lines, fns) = measure("fn a() {\n    1;\n}\n#[cfg(test)]\nmod tests {\n    fn b() {}\n}\nfn c() {}\n");
     assert_eq!((lines, fns), (4, vec![("a".to_string(), 1, 3), ("c".to_string(), 8, 1)]));
 }
+
+#[test]
+fn no_comment_names_a_research_round() {
+    // Comments give the reason; which round of the lab's log found it is history (lab/).
+    let mut files = Vec::new();
+    rust_files(&src(), &mut files);
+    let mut found = Vec::new();
+    for f in files {
+        for (i, line) in std::fs::read_to_string(&f).unwrap().lines().enumerate() {
+            let Some(at) = line.find("//") else { continue };
+            let words: Vec<&str> = line[at..].split(|c: char| !c.is_alphanumeric()).filter(|w| !w.is_empty()).collect();
+            if words.windows(2).any(|w| matches!(w[0], "round" | "rounds") && w[1].chars().all(|c| c.is_ascii_digit()))
+            {
+                found.push(format!("{}:{}", f.display(), i + 1));
+            }
+        }
+    }
+    assert!(found.is_empty(), "comments naming a round: {found:?}");
+}

@@ -65,7 +65,7 @@ pub enum StuckSignal {
     /// πi's whole extrinsic reward before scaling, w_env·r_env + w_gail·r_gail, so that M3's πi,
     /// which earns no env reward before its first success, is not stuck from the start. The
     /// GAIL logit's mean falls as the discriminator learns, whatever πi does, so on the one-car
-    /// roundabout this read stuck on 72 % of the iterations (lab/m2-rounds.md, round 9).
+    /// roundabout this read stuck on 72 % of the iterations (lab/m2-rounds.md).
     /// Without GAIL the same test as `env`.
     Extrinsic,
 }
@@ -209,7 +209,7 @@ pub struct SilConfig {
     /// false: imitation moves πi's mean only, not its σ. The buffer holds πe's steps too, and
     /// −log π(a|s) of an action far from πi's mean widens σ toward πe's spread. Alone it did
     /// not narrow σ (PPO's clip on πe's steps widens it too: `selector.off_policy`); with both
-    /// closed σ fell from ~1 to ~0.5 on Hopper (lab/m2-rounds.md, round 7).
+    /// closed σ fell from ~1 to ~0.5 on Hopper (lab/m2-rounds.md).
     pub learn_std: bool,
 }
 
@@ -248,7 +248,7 @@ impl SilConfig {
 /// (w_env·r_env + w_gail·r_gail before scaling), each setting given here replaces its base value
 /// for the rest of the run. Why: on the sparse roundabouts M2 needs self-imitation and πe on
 /// curiosity alone, while M3, whose GAIL reward is dense, reached 90 % soonest with πe on the
-/// extrinsic advantage and no self-imitation (lab/m2-rounds.md, rounds 10–12); reading the
+/// extrinsic advantage and no self-imitation (lab/m2-rounds.md); reading the
 /// reward lets one preset serve both without naming the task.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]

@@ -1,4 +1,4 @@
-//! "Explore when stuck" (`selector.stuck_share`, off when absent; issue 16): the exploit share the
+//! "Explore when stuck" (`selector.stuck_share`, off when absent): the exploit share the
 //! adaptive λ aims at follows πi's progress instead of staying fixed.
 //!
 //! ```text
@@ -8,20 +8,20 @@
 //!            selector.target_exploit_share   otherwise, and for the first 2P iterations
 //! ```
 //!
-//! No fixed share serves every task (lab/m2-rounds.md, round 7): a dense reward that πi keeps
+//! No fixed share serves every task (lab/m2-rounds.md): a dense reward that πi keeps
 //! improving on wants πe rarely, a sparse one where πi has settled on waiting wants πe often
 //! (0.5–0.75). The signal is the task's own reward on πi's steps, so a plateau at "never
 //! succeed" reads as stuck and a rising MuJoCo return as progress. With
 //! `selector.stuck_signal = "extrinsic"` it is πi's whole extrinsic reward before scaling
 //! (w_env·r_env + w_gail·r_gail): on M3, πi earns no env reward before its first success, so
 //! on the env reward alone it reads as stuck from the start while it is learning to imitate.
-//! The discriminator's reward drifts down as it learns, though (lab/m2-rounds.md, round 9).
+//! The discriminator's reward drifts down as it learns, though (lab/m2-rounds.md).
 //!
 //! The test compares two adjacent windows, not the window with its best so far. Even on πi's
 //! steps alone the reward depends on the share (πe's stretches leave πi in worse states), so
 //! against a best set at the higher share a run that once turned to exploring can never read
 //! as improving again: Walker2d stayed at the stuck share from 300k steps to the end
-//! (lab/m2-rounds.md, round 8). Adjacent windows judge each share by its own trend once P
+//! (lab/m2-rounds.md). Adjacent windows judge each share by its own trend once P
 //! iterations have passed since a switch, which also makes every switch hold for about P.
 //!
 //! The idea is Agent57's meta-controller choosing how much to explore from the returns it sees
