@@ -354,7 +354,7 @@ def main(argv=None) -> int:
             and (
                 bool(f["crashes"])
                 or (
-                    all(0 <= v["missing"] for v in ctr["by_counter"].values())
+                    all(v["missing"] >= 0 for v in ctr["by_counter"].values())
                     and (bool(f.get("link_losses")) or all(v["missing"] == 0 for v in ctr["by_counter"].values()))
                 )
             ),

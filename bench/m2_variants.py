@@ -40,10 +40,11 @@ import argparse
 import json
 import math
 import re
-import tomllib
 import statistics
 import sys
 from pathlib import Path
+
+import tomllib
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import ROOT, machine, write_result  # noqa: E402

@@ -25,7 +25,6 @@ import os
 import subprocess
 import sys
 from pathlib import Path
-from typing import Optional
 
 import numpy as np
 
@@ -61,7 +60,7 @@ print(json.dumps([float(np.percentile(rtt, 50)), float(np.percentile(rtt, 99))])
 ARMS = ("default", "server", "both")
 
 
-def round_trip(arm: str, steps: int, config: Optional[Path]) -> list:
+def round_trip(arm: str, steps: int, config: Path | None) -> list:
     """p50 and p99 of one client's round trips, ``arm`` saying which ends run ``SINGLE``."""
     env = dict(os.environ)
     env.pop("ZENOH_RUNTIME", None)

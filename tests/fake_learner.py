@@ -10,12 +10,11 @@ import sys
 
 import numpy as np
 import zenoh
+from conftest import ROOT
 
 from valex import protocol as p
 from valex.protocol import keys
 from valex.transport import recv_timeout, reliable_publisher
-
-from conftest import ROOT
 
 
 def router(port: int) -> zenoh.Session:

@@ -7,7 +7,6 @@ import time
 from pathlib import Path
 
 import gymnasium as gym
-
 from conftest import free_port
 
 VALEX = Path(sys.executable).parent / "valex"

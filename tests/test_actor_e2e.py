@@ -10,14 +10,13 @@ import time
 
 import numpy as np
 import pytest
+from conftest import free_port, run_name
+from fake_learner import FakeLearner, actor_env, make_weights, router, start_actor, wait_exit
 
 from valex import protocol as p
 from valex.envs import env_spec_summary, make_vector_env
 from valex.evaluation import Evaluator, eval_seed
 from valex.policy import Behaviour, Mlp, Normalizer, kl_divergence, log_prob
-
-from conftest import free_port, run_name
-from fake_learner import FakeLearner, actor_env, make_weights, router, start_actor, wait_exit
 
 ENV, K, SEED, T = "Pendulum-v1", 2, 11, 16
 LOW, HIGH = np.array([-2], np.float32), np.array([2], np.float32)

@@ -5,14 +5,13 @@ EpisodeStats per episode end with its return, length and exploit share."""
 
 import numpy as np
 import pytest
+from fake_learner import make_weights
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 from valex import protocol as p
 from valex.collector import Collector
 from valex.envs import env_spec_summary, make_env, make_vector_env
 from valex.policy import Behaviour, Mlp, Normalizer, kl_divergence, log_prob
-
-from fake_learner import make_weights
 
 FIELDS = ("obs", "actions", "behavior_logp", "selected", "kl", "rewards", "terminated", "truncated", "final_obs")
 

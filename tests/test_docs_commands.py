@@ -9,7 +9,6 @@ import subprocess
 import sys
 
 import pytest
-
 from conftest import LEARNER, ROOT
 
 PAGES = {"README.md": ("## Quick start", "## Read on"), "docs/usage.md": (None, None)}

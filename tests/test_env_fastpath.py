@@ -11,13 +11,12 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import sigstop
+from served_env import Server
 
 from valex import protocol as p
 from valex.envserver import EnvClient, RemoteEnvError, ServerGone
 from valex.envserver.server import EnvServer
-
-from conftest import sigstop
-from served_env import Server
 
 Code = p.EnvErrorCode
 NO_RESET = np.zeros(0, np.uint8)

@@ -14,18 +14,16 @@ from collections import Counter
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import ROOT, free_port
+from exported_policy import write_policy
 from gymnasium.utils.env_checker import check_env
+from served_env import VALEX, Server
 
 import valex  # noqa: F401 (registers valex/Remote-v0 with gymnasium)
 from valex import protocol as p
-from valex.envserver import EnvClient, RemoteEnvError
-from valex.envserver import batch, spaces
+from valex.envserver import EnvClient, RemoteEnvError, batch, spaces
 from valex.envserver.server import EnvServer
 from valex.exported import load_policy
-
-from conftest import ROOT, free_port
-from exported_policy import write_policy
-from served_env import VALEX, Server
 
 Code = p.EnvErrorCode
 

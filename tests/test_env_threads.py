@@ -7,12 +7,11 @@ import threading
 import gymnasium as gym
 import numpy as np
 import pytest
+from batch_compare import step_alike
 
 from valex.envserver.batch import EnvBatch, EnvFailure
 from valex.envserver.server import EnvServer
 from valex.envserver.threads import ThreadBatch
-
-from batch_compare import step_alike
 
 
 def _pair(env_id, k, threads, **kwargs):

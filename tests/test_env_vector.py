@@ -7,10 +7,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.vector import AutoresetMode
+from served_env import Server
 
 import valex
-
-from served_env import Server
 
 
 @pytest.fixture(

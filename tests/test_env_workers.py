@@ -10,13 +10,12 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+from batch_compare import step_alike
+from served_env import Server
 
 from valex.envserver.batch import EnvBatch, EnvFailure
 from valex.envserver.server import EnvServer
 from valex.envserver.workers import WorkerBatch
-
-from batch_compare import step_alike
-from served_env import Server
 
 
 def _pair(env_id, k, workers, **kwargs):

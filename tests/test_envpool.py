@@ -11,15 +11,14 @@ import sys
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import ROOT
+from fake_learner import make_weights
+from test_collector import FIELDS, check_decisions
 
 from valex import protocol as p
 from valex.collector import Collector
 from valex.envs import ENVPOOL_IDS, EnvPoolVectorEnv, env_spec_summary, import_envpool, make_vector_env
 from valex.policy import Behaviour
-
-from conftest import ROOT
-from fake_learner import make_weights
-from test_collector import FIELDS, check_decisions
 
 sys.path.insert(0, str(ROOT / "bench"))
 from envpool_equivalence import step_agreement  # noqa: E402

@@ -246,7 +246,7 @@ def test_plan_skips_finished_runs_and_resumes_interrupted_ones(tmp_path, presets
         "--overwrite" not in new
         and new[new.index("--seed") + 1] == "2"
         and new[new.index("--run-dir") + 1] == str(runs / "mcc-m2-s2")
-        and ["--set", "eval.episodes=2"] == new[new.index("--set") : new.index("--set") + 2]
+        and new[new.index("--set") : new.index("--set") + 2] == ["--set", "eval.episodes=2"]
     )
     # Killed after its final checkpoint but before eval.json: resumed to be evaluated, not retrained.
     _finish(runs / "mcc-m2-s2", 2048)

@@ -11,7 +11,6 @@ import sys
 import time
 
 import pytest
-
 from conftest import ROOT, run_name, sigstop
 
 sys.path.insert(0, str(ROOT / "deploy" / "multihost"))

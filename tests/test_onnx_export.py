@@ -6,12 +6,11 @@ import json
 import numpy as np
 import onnx
 import pytest
+from exported_policy import write_policy
 
 from valex.cli import main as valex
 from valex.exported import load_policy
 from valex.onnx_export import OnnxPolicy, export
-
-from exported_policy import write_policy
 
 
 def _obs(rng, pol, n=257):

@@ -4,11 +4,10 @@ import math
 
 import numpy as np
 import pytest
+from fake_learner import make_weights, random_policy
 
 from valex import protocol as p
 from valex.policy import Behaviour, Mlp, Normalizer, kl_divergence, log_prob
-
-from fake_learner import make_weights, random_policy
 
 
 def ref_forward(params: p.PolicyParams, x):

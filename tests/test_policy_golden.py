@@ -6,12 +6,11 @@ learner/src/wire.rs's tests."""
 import json
 
 import numpy as np
+from conftest import GOLDEN
 
 from valex import policy
 from valex import protocol as p
 from valex.protocol import golden
-
-from conftest import GOLDEN
 
 CASE = json.loads((GOLDEN / "numerics" / "actor_policy_case.json").read_text())
 

@@ -7,14 +7,13 @@ import json
 
 import numpy as np
 import pytest
+from conftest import GOLDEN
+from fake_learner import make_weights
+from test_policy import ref_logp, ref_norm
 
 from valex import protocol as p
 from valex.policy import Behaviour, Mlp, Normalizer, kl_divergence
 from valex.protocol import golden
-
-from conftest import GOLDEN
-from fake_learner import make_weights
-from test_policy import ref_logp, ref_norm
 
 D, A = 11, 3
 ACT = {p.Activation.TANH: np.tanh, p.Activation.RELU: lambda y: np.maximum(y, 0), p.Activation.IDENTITY: lambda y: y}

@@ -5,11 +5,10 @@ import json
 
 import numpy as np
 import pytest
+from conftest import GOLDEN
 
 from valex import protocol as p
 from valex.protocol import golden
-
-from conftest import GOLDEN
 
 RUST_NAMES = sorted(f.stem for f in (GOLDEN / "rust").glob("*.bin"))
 

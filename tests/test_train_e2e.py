@@ -7,10 +7,9 @@ import subprocess
 import time
 from pathlib import Path
 
+from conftest import ROOT, free_port, run_name, sigstop
 
 from valex.exported import load_policy
-
-from conftest import ROOT, free_port, run_name, sigstop
 
 CONFIGS = ROOT / "tests" / "configs"
 TIMING = ("wall_s", "time/", "ingest/mb", "ingest/queue_peak_mb")  # timing-dependent

@@ -4,10 +4,9 @@ local Python actors acting with the selector (MountainCarContinuous-v0)."""
 import json
 
 import numpy as np
+from test_train_e2e import CONFIGS, metrics, train, untimed
 
 from valex.exported import load_policy
-
-from test_train_e2e import CONFIGS, metrics, train, untimed
 
 CFG = CONFIGS / "mountaincar-m2-short.toml"
 

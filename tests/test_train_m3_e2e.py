@@ -3,10 +3,9 @@ Python wrote and Rust read (MountainCarContinuous-v0, a scripted energy-pumping 
 
 import gymnasium as gym
 import numpy as np
+from test_train_e2e import CONFIGS, metrics, train, untimed
 
 from valex.demos import DemoWriter
-
-from test_train_e2e import CONFIGS, metrics, train, untimed
 
 CFG = CONFIGS / "mountaincar-m3-short.toml"
 

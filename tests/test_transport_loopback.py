@@ -5,10 +5,9 @@ Weights message derived from them (every field checked here), by publication and
 import subprocess
 
 import pytest
+from conftest import free_port, run_name
 
 from valex import probe
-
-from conftest import free_port, run_name
 
 
 def test_rust_router_and_python_client_exchange_rollout_and_weights(learner_bin):

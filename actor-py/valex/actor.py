@@ -27,7 +27,6 @@ import signal
 import socket
 import sys
 import time
-from typing import Optional
 
 import gymnasium as gym
 import numpy as np
@@ -107,11 +106,11 @@ class Actor:
         self.episode_pub = reliable_publisher(session, keys.episode(self.run_name, self.actor_id))
         self.collector = Collector(envs, first_obs, self.spec, self.actor_id, args.seed, self._publish_episode)
         self.evaluator = Evaluator(args.env, self.spec)
-        self.weights: Optional[p.Weights] = None
-        self.behaviour: Optional[Behaviour] = None
+        self.weights: p.Weights | None = None
+        self.behaviour: Behaviour | None = None
         self.pending_evals: list = []
         # The newest version a Resync named, until a chunk or fetched weights answer it.
-        self.resync: Optional[int] = None
+        self.resync: int | None = None
         self._bad_logged: set = set()
         self.weights_log = WeightsLog(session, self.run_name, args.weights_log) if args.weights_log else None
 
@@ -126,7 +125,7 @@ class Actor:
                 self.warn(f"dropped a bad {cls.__name__} message: {e}")
             return None
 
-    def _offer_weights(self, w: Optional[p.Weights]) -> None:
+    def _offer_weights(self, w: p.Weights | None) -> None:
         """Keeps the highest version seen (queries and publications may arrive in any order)."""
         if w is None or (self.weights is not None and w.version <= self.weights.version):
             return

@@ -10,7 +10,7 @@ No networking here: finished episodes go to a callback, the chunk is returned to
 
 from __future__ import annotations
 
-from typing import Callable, Optional
+from collections.abc import Callable
 
 import numpy as np
 
@@ -82,11 +82,11 @@ class Collector:
         self._low, self._high = (np.tile(v, (self.k, 1)) for v in (spec.act_low, spec.act_high))
         self._raised = np.zeros((self.k, spec.act_dim), _F32)
         self._clipped = np.zeros((self.k, spec.act_dim), _F32)
-        self._buf: Optional[_Buffers] = None
+        self._buf: _Buffers | None = None
         # Held selector choices (Weights.segment ≠ 1), kept across chunks and weights updates.
         self.hold = SelectorHold(self.k)
 
-    def collect(self, behaviour: Behaviour, t: int, poll: Optional[Callable[[], None]] = None) -> Rollout:
+    def collect(self, behaviour: Behaviour, t: int, poll: Callable[[], None] | None = None) -> Rollout:
         """Steps ``t`` times; returns a Rollout whose arrays stay valid until the next call.
         ``poll`` (e.g. control handling, which may raise to abort) runs every POLL_EVERY steps."""
         if self._buf is None or (self._buf.t, self._buf.select) != (t, behaviour.select):
@@ -169,7 +169,7 @@ class Collector:
         self.start[k] = i + 1
 
 
-def final_success(info: dict, k: int) -> Optional[bool]:
+def final_success(info: dict, k: int) -> bool | None:
     """``info["is_success"]`` (or the mazes' ``info["success"]``, :data:`~valex.envs.SUCCESS_KEYS`)
     of env k's last step (SAME_STEP keeps it under ``final_info``), or None when the env does not
     report success."""

@@ -26,7 +26,6 @@ import json
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Optional
 
 import numpy as np
 
@@ -76,7 +75,7 @@ class DemoWriter:
     def transitions(self) -> int:
         return sum(len(o) for o in self._obs)
 
-    def save(self, path, *, env_id: str, source: str, episodes: int, success_rate: Optional[float], kept: str) -> Path:
+    def save(self, path, *, env_id: str, source: str, episodes: int, success_rate: float | None, kept: str) -> Path:
         if not self._obs:
             raise ValueError("no episode to save (with --keep success, did the expert never succeed?)")
         return save_demos(
@@ -120,7 +119,7 @@ def save_demos(path, demos: Demos) -> Path:
     return path
 
 
-def load_demos(path, env_id: Optional[str] = None) -> Demos:
+def load_demos(path, env_id: str | None = None) -> Demos:
     """Reads and checks a demonstrations file: every key present, dtypes and shapes consistent,
     values finite, episodes well delimited; with ``env_id``, that the file was made for it."""
     path = Path(path)

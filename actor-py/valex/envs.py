@@ -20,7 +20,6 @@ from __future__ import annotations
 import importlib
 import re
 from dataclasses import dataclass
-from typing import Optional
 
 import gymnasium as gym
 import numpy as np
@@ -80,7 +79,7 @@ def gym_make(env_id: str, **kwargs) -> gym.Env:
         raise ValueError(f"cannot make environment {env_id!r}: {e}") from None
 
 
-def success(info: dict) -> Optional[bool]:
+def success(info: dict) -> bool | None:
     """An episode's success from its last step's info, where the env reports it (``SUCCESS_KEYS``)."""
     for key in SUCCESS_KEYS:
         if key in info:

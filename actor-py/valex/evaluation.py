@@ -3,8 +3,6 @@ on a separate single environment so the training envs' episodes are not disturbe
 
 from __future__ import annotations
 
-from typing import Optional
-
 import gymnasium as gym
 import numpy as np
 
@@ -22,7 +20,7 @@ class Evaluator:
 
     def __init__(self, env_id: str, spec: EnvSpec):
         self.env_id, self.spec = env_id, spec
-        self.env: Optional[gym.Env] = None
+        self.env: gym.Env | None = None
 
     def run(self, behaviour: Behaviour, episodes: int, seed: int):
         """Yields ``(return, length, success or None)`` per episode (``valex.envs.success``); the

@@ -24,14 +24,13 @@ import os
 import shlex
 import shutil
 import signal
-import threading
 import socket
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional
 
 from .suite import RunSpec, Suite, SuiteError, find_suite, learner_binary, load_suite, repo_root
 
@@ -47,14 +46,14 @@ class Planned:
     note: str = ""
 
 
-def _json(path: Path) -> Optional[dict]:
+def _json(path: Path) -> dict | None:
     try:
         return json.loads(path.read_text())
     except (OSError, ValueError):
         return None
 
 
-def latest_checkpoint(run_dir: Path) -> Optional[tuple]:
+def latest_checkpoint(run_dir: Path) -> tuple | None:
     """``(folder, global_step)`` of the newest complete checkpoint: the learner renames a finished
     checkpoint into place (§5), so a folder with a readable state.json is complete."""
     ck = run_dir / "checkpoints"
@@ -67,7 +66,7 @@ def latest_checkpoint(run_dir: Path) -> Optional[tuple]:
     return None
 
 
-def _config_budget(run_dir: Path) -> Optional[int]:
+def _config_budget(run_dir: Path) -> int | None:
     from .suite import tomllib
 
     try:

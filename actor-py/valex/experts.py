@@ -13,7 +13,6 @@ from __future__ import annotations
 import sys
 import time
 from dataclasses import dataclass
-from typing import Optional
 
 import numpy as np
 
@@ -27,7 +26,7 @@ class RecordStats:
     env_id: str
     source: str
     episodes: int
-    successes: Optional[int]  # None: the env does not report success
+    successes: int | None  # None: the env does not report success
     kept: str
     kept_episodes: int
     transitions: int
@@ -35,11 +34,11 @@ class RecordStats:
     seconds: float
 
     @property
-    def success_rate(self) -> Optional[float]:
+    def success_rate(self) -> float | None:
         return None if self.successes is None else self.successes / self.episodes
 
 
-def make_expert(env_id: str, env, policy_dir: Optional[str] = None, yield_: bool = True):
+def make_expert(env_id: str, env, policy_dir: str | None = None, yield_: bool = True):
     """``(act, source)``: ``act(env, obs) -> action`` and a label for the metadata; ``env`` is the
     environment the expert will drive (a policy must fit its spaces)."""
     if policy_dir is None:
@@ -68,8 +67,8 @@ def record(
     out,
     *,
     seed: int = 0,
-    keep: Optional[str] = None,
-    policy_dir: Optional[str] = None,
+    keep: str | None = None,
+    policy_dir: str | None = None,
     yield_: bool = True,
     progress: bool = True,
 ) -> RecordStats:
@@ -154,7 +153,7 @@ class _Progress:
         self.t0 = self._last = time.perf_counter()
         self._next_pct = 10
 
-    def update(self, done: int, successes: Optional[int]) -> None:
+    def update(self, done: int, successes: int | None) -> None:
         now = time.perf_counter()
         pct = 100 * done // self.total
         if self.tty and now - self._last < 0.2 and done < self.total:

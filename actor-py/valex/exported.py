@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from .envs import EnvSpec
-from .policy import Normalizer, Gaussian
+from .policy import Gaussian, Normalizer
 from .protocol import Activation, Dense, ObsNorm, PolicyParams
 
 FORMAT = "valex-policy-v1"

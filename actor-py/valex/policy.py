@@ -18,6 +18,7 @@ the selector's KL terms at once.
 from __future__ import annotations
 
 import math
+
 import numpy as np
 
 from .protocol import Activation, Method, ObsNorm, PolicyParams, Weights
@@ -338,7 +339,7 @@ class Behaviour:
                 np.copyto(a, q.cand_e, where=q.selc)
                 sel[...] = q.selb
 
-    def decide_held(self, obs_raw: np.ndarray, z: np.ndarray, out, hold: "SelectorHold") -> None:
+    def decide_held(self, obs_raw: np.ndarray, z: np.ndarray, out, hold: SelectorHold) -> None:
         """:meth:`decide` where a choice, once made, holds for ``segment`` steps (0: to the
         episode's end): rows whose hold ran out choose by D ≤ λ, the others keep their choice.
         ``kl`` is still each step's own D."""

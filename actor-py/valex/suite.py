@@ -36,7 +36,6 @@ import re
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Optional
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -69,7 +68,7 @@ class RunSpec:
     sets: tuple = ()  # "KEY=VALUE" strings for --set
     variants: tuple = ()  # names for --variant, in order
     local_actors: int = 1
-    demos: Optional[str] = None  # M3: gail.demos, relative to the repository root unless absolute
+    demos: str | None = None  # M3: gail.demos, relative to the repository root unless absolute
     stop_early: bool = False  # selector.stop_exploit_share is set: the run may end before total_steps
 
 
@@ -200,7 +199,7 @@ def _apply_sets(preset: dict, sets: dict) -> dict:
     return flat
 
 
-def load_suite(path: Path, root: Path, local_actors: Optional[int] = None) -> Suite:
+def load_suite(path: Path, root: Path, local_actors: int | None = None) -> Suite:
     """Reads and checks a suite; every run's preset must exist and parse."""
     try:
         doc = tomllib.loads(Path(path).read_text())

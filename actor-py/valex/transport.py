@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from typing import Optional, Sequence
+from collections.abc import Sequence
 
 import zenoh
 
@@ -71,13 +71,13 @@ def check_tls_files(conf: zenoh.Config) -> None:
 
 # The process that started zenoh's runtime here. A child forked after that inherits the runtime
 # without its threads, and a session opened there hangs: refuse with an error instead.
-_runtime_pid: Optional[int] = None
+_runtime_pid: int | None = None
 
 
 def open_session(
     connect: Sequence[str] = (DEFAULT_CONNECT,),
     mode: str = "client",
-    config_file: Optional[str] = None,
+    config_file: str | None = None,
     listen: Sequence[str] = (),
     lowlatency: bool = False,
 ) -> zenoh.Session:
@@ -132,7 +132,7 @@ def reliable_publisher(session: zenoh.Session, key: str):
     return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
 
 
-def get_one(session: zenoh.Session, key: str, timeout_s: float) -> Optional[bytes]:
+def get_one(session: zenoh.Session, key: str, timeout_s: float) -> bytes | None:
     """The first successful reply of a query, or None if nothing answered in time."""
     for reply in session.get(key, timeout=timeout_s):
         if reply.ok is not None:

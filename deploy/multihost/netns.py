@@ -62,7 +62,7 @@ class Lab:
     def _port(self, host: str) -> str:
         return f"s{self.tag}{self.hosts.index(host)}"  # the switch side of the host's link (≤ 15 chars)
 
-    def __enter__(self) -> "Lab":
+    def __enter__(self) -> Lab:
         try:
             for ns in [self.switch] + [self.ns(h) for h in self.hosts]:
                 sh("ip", "netns", "add", ns)

@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import math
 import time
-from typing import Optional
 
 import gymnasium as gym
 import numpy as np
@@ -30,7 +29,7 @@ _float_repr = float.__repr__  # json.dumps's float text, for np.float64 too (a f
 class EnvFailure(Exception):
     """An env raised or produced a value the wire cannot carry; ``code`` for the error reply."""
 
-    def __init__(self, code: p.EnvErrorCode, message: str, env: Optional[int] = None):
+    def __init__(self, code: p.EnvErrorCode, message: str, env: int | None = None):
         super().__init__(message)
         self.code, self.env = code, env  # env: the batch's index of the env that failed, if one did
 
@@ -93,7 +92,7 @@ class EnvBatch:
         observation_space: gym.Space,
         action_space: gym.Space,
         *,
-        arrays: Optional[tuple] = None,
+        arrays: tuple | None = None,
         first: int = 0,
     ):
         self.envs, self.first = envs, first
@@ -186,7 +185,7 @@ class EnvBatch:
     # The two methods a batch of worker processes (workers.py) replaces; everything else
     # (checks, liveness, autoreset) is the same for both.
 
-    def _reset_rows(self, rows: list, seeds: Optional[list], options: Optional[dict]) -> list:
+    def _reset_rows(self, rows: list, seeds: list | None, options: dict | None) -> list:
         """Resets env ``rows[j]`` with ``seeds[j]`` (None: no seeds), writing their observations;
         returns their infos' JSON. Raises :class:`EnvFailure` naming the env that failed."""
         infos = []
@@ -205,7 +204,7 @@ class EnvBatch:
             infos.append(info_json(info))
         return infos
 
-    def _step_rows(self, acts: np.ndarray, reset: Optional[np.ndarray]) -> tuple[list, list]:
+    def _step_rows(self, acts: np.ndarray, reset: np.ndarray | None) -> tuple[list, list]:
         """Steps every env not in ``reset``, writing observations, rewards and flags; returns the
         K infos' JSON (``{}`` where the env gave none or was not stepped) and the envs that ended."""
         infos = ["{}"] * self.k
@@ -237,7 +236,7 @@ class EnvBatch:
 
     # ------------------------------------------------------------------ reset and step
 
-    def _reset_live(self, rows: list, seeds: Optional[list], options: Optional[dict]) -> list:
+    def _reset_live(self, rows: list, seeds: list | None, options: dict | None) -> list:
         try:
             infos = self._reset_rows(rows, seeds, options)
         except EnvFailure as e:
@@ -248,7 +247,7 @@ class EnvBatch:
             self.live[i] = True
         return infos
 
-    def reset(self, mask: np.ndarray, seed: Optional[int], options: Optional[dict]) -> list:
+    def reset(self, mask: np.ndarray, seed: int | None, options: dict | None) -> list:
         """Resets the masked envs (env i gets ``seed + i``); returns the K infos (``{}`` for the others)."""
         infos = ["{}"] * self.k
         rows = np.flatnonzero(mask)
@@ -259,7 +258,7 @@ class EnvBatch:
         self._check_finite(rows, rewards=False)
         return infos
 
-    def step(self, flat_actions: np.ndarray, reset: Optional[np.ndarray], autoreset: bool) -> tuple[list, np.ndarray]:
+    def step(self, flat_actions: np.ndarray, reset: np.ndarray | None, autoreset: bool) -> tuple[list, np.ndarray]:
         """Steps every env not in ``reset`` ((K,) bool, or None for none) and resets those instead
         (reward 0, flags 0); with ``autoreset``, also resets the envs that end now. Returns the K
         infos and the final observations of the envs autoreset, ``(ended, obs size)`` (empty

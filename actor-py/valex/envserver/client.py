@@ -10,7 +10,8 @@ import os
 import socket
 import threading
 import time
-from typing import Any, Optional, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -51,7 +52,7 @@ class _SharedSessions:
         self._lock = threading.Lock()
         self._open: dict = {}
 
-    def acquire(self, connect: tuple, config_file: Optional[str]) -> zenoh.Session:
+    def acquire(self, connect: tuple, config_file: str | None) -> zenoh.Session:
         key = (os.getpid(), connect, config_file)  # a forked child must not reuse its parent's
         with self._lock:
             session, users = self._open.get(key, (None, 0))
@@ -61,7 +62,7 @@ class _SharedSessions:
             self._open[key] = (session, users + 1)
             return session
 
-    def release(self, connect: tuple, config_file: Optional[str]) -> None:
+    def release(self, connect: tuple, config_file: str | None) -> None:
         key = (os.getpid(), connect, config_file)
         with self._lock:
             session, users = self._open.pop(key, (None, 0))
@@ -91,8 +92,8 @@ class EnvClient:
         run: str = DEFAULT_RUN,
         num_envs: int = 0,
         timeout: float = DEFAULT_TIMEOUT_S,
-        zenoh_config: Optional[str] = None,
-        client: Optional[str] = None,
+        zenoh_config: str | None = None,
+        client: str | None = None,
         fast: bool = True,
     ):
         keys.check_name("run", run)
@@ -101,7 +102,7 @@ class EnvClient:
         self.name, self.run, self.timeout = name, run, timeout
         self._connect, self._config = (connect,) if isinstance(connect, str) else tuple(connect), zenoh_config
         self._zenoh = _SESSIONS.acquire(self._connect, zenoh_config)
-        self._session_id: Optional[int] = None
+        self._session_id: int | None = None
         self._gone = False
         self._seen = threading.Event()  # the server's liveliness token is here
         self._declared: list = []  # undeclared on close
@@ -124,8 +125,8 @@ class EnvClient:
         self._act_pub = None
         self._obs_sub = None
         # The pending fast-path request's deadline (None: none pending), read by the watchdog.
-        self._deadline: Optional[float] = None
-        self._watchdog: Optional[threading.Thread] = None
+        self._deadline: float | None = None
+        self._watchdog: threading.Thread | None = None
         if fast:  # declared before the first step: reset's round trip carries the declaration
             obs_key = keys.env_session(run, name, "obs", spec.session)
             # A FIFO received on the caller's thread, not a callback handing each reply to a
@@ -244,7 +245,7 @@ class EnvClient:
             )
         return infos
 
-    def reset(self, seed: Optional[int] = None, mask=None, options: Optional[dict] = None):
+    def reset(self, seed: int | None = None, mask=None, options: dict | None = None):
         """``(obs (K, obs size) f64, infos)``; env i gets ``seed + i``; with ``mask`` only those envs reset."""
         mask = np.zeros(0, np.uint8) if mask is None else np.asarray(mask, np.uint8)
         msg = self._call(
@@ -350,7 +351,7 @@ class RemoteEnv(gym.Env):
         connect: Any = DEFAULT_LISTEN,
         run: str = DEFAULT_RUN,
         timeout: float = DEFAULT_TIMEOUT_S,
-        zenoh_config: Optional[str] = None,
+        zenoh_config: str | None = None,
     ):
         self._client = EnvClient(name, connect, run, num_envs=1, timeout=timeout, zenoh_config=zenoh_config)
         self.observation_space = self._client.observation_space
@@ -359,7 +360,7 @@ class RemoteEnv(gym.Env):
         # A Dict / Tuple observation arrives flattened: where each leaf is (valex.envs.obs_slices).
         self.obs_layout = self._client.spec.obs_layout
 
-    def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         obs, infos = self._client.reset(seed, options=options)
         return spaces.value_of(self.observation_space, obs[0]), infos[0]

@@ -6,7 +6,7 @@ server, in the same round trip). SB3 is not a valex dependency: importing this m
 
 from __future__ import annotations
 
-from typing import Any, Optional
+from typing import Any
 
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
@@ -24,10 +24,10 @@ class RemoteVecEnv(VecEnv):
         connect: Any = DEFAULT_LISTEN,
         run: str = DEFAULT_RUN,
         timeout: float = DEFAULT_TIMEOUT_S,
-        zenoh_config: Optional[str] = None,
+        zenoh_config: str | None = None,
     ):
         self._client = EnvClient(name, connect, run, num_envs=num_envs, timeout=timeout, zenoh_config=zenoh_config)
-        self._actions: Optional[np.ndarray] = None
+        self._actions: np.ndarray | None = None
         super().__init__(self._client.num_envs, self._client.observation_space, self._client.action_space)
 
     def reset(self):

@@ -20,7 +20,6 @@ import socket
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Optional
 
 import gymnasium as gym
 import numpy as np
@@ -65,7 +64,7 @@ class EnvServer:
         max_sessions: int = 8,
         session_timeout: float = 300.0,
         max_request_bytes: int = 16 << 20,
-        env_kwargs: Optional[dict] = None,
+        env_kwargs: dict | None = None,
         workers: int = 0,
         threads: int = 1,
     ):
@@ -115,7 +114,7 @@ class EnvServer:
 
     # ------------------------------------------------------------------ requests
 
-    def handle(self, op: str, payload, key_session: Optional[int] = None) -> tuple[bool, bytes]:
+    def handle(self, op: str, payload, key_session: int | None = None) -> tuple[bool, bytes]:
         """``(ok, reply bytes)`` for one request sent to ``…/env/<name>/<op>`` (or, for "act", to
         the session ``key_session``'s act key); never raises for anything a client sends.
         ``last_step_s`` is then the time spent in the envs' own calls."""
@@ -131,7 +130,7 @@ class EnvServer:
             self._refused(op, e)
             return False, p.encode(p.EnvError(e.code, str(e)))
 
-    def _usual_act(self, payload, sid: Optional[int]) -> Optional[bytes]:
+    def _usual_act(self, payload, sid: int | None) -> bytes | None:
         """Each step's case — a valid EnvAct on its own session's key, within the size limit,
         with the session's number of actions and no env reset — stepped without the message
         objects and the checks it passes; None for anything else, which ``_dispatch`` then
@@ -162,7 +161,7 @@ class EnvServer:
             self._overhead_s.append(handling_s - self.last_step_s)
             self._send_s.append(sending_s)
 
-    def handling_us(self) -> Optional[tuple[float, ...]]:
+    def handling_us(self) -> tuple[float, ...] | None:
         """p50 and p99 of the latest requests' handling time, of the steps' time beyond the envs'
         own calls, and of the steps' sending time, in µs (NaN without steps)."""
         if not self._handle_s:
@@ -181,7 +180,7 @@ class EnvServer:
             log.warning("refused a %s request: %s%s", op, e, more)
             self._warned[e.code] = (now, n)
 
-    def _dispatch(self, op: str, payload, key_session: Optional[int]):
+    def _dispatch(self, op: str, payload, key_session: int | None):
         if op not in OPS:
             raise RequestError(p.EnvErrorCode.BAD_REQUEST, f"unknown operation {op!r}: use one of {', '.join(OPS)}")
         size = len(memoryview(payload))
@@ -336,7 +335,7 @@ class EnvServer:
         s.batch.close()
         log.info("session %#x (%s) %s (%d open)", sid, s.client or "?", why, len(self.sessions))
 
-    def reap(self, now: Optional[float] = None) -> int:
+    def reap(self, now: float | None = None) -> int:
         """Closes sessions idle longer than the timeout; returns how many."""
         now = time.monotonic() if now is None else now
         idle = [sid for sid, s in self.sessions.items() if now - s.last_used > self.session_timeout]

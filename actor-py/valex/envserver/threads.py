@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import queue
 import threading
-from typing import Optional
 
 import gymnasium as gym
 import numpy as np
@@ -83,7 +82,7 @@ class ThreadBatch(EnvBatch):
             raise failure
         return [None if r is None else r[1] for r in results]
 
-    def _reset_rows(self, rows: list, seeds: Optional[list], options: Optional[dict]) -> list:
+    def _reset_rows(self, rows: list, seeds: list | None, options: dict | None) -> list:
         jobs, picks = [], []
         for lo, hi in self._bounds:
             mine = [j for j, i in enumerate(rows) if lo <= i < hi]
@@ -96,7 +95,7 @@ class ThreadBatch(EnvBatch):
                 infos[j] = info
         return infos
 
-    def _step_rows(self, acts: np.ndarray, reset: Optional[np.ndarray]) -> tuple[list, list]:
+    def _step_rows(self, acts: np.ndarray, reset: np.ndarray | None) -> tuple[list, list]:
         jobs = [("_step_rows", (acts[lo:hi], None if reset is None else reset[lo:hi])) for lo, hi in self._bounds]
         infos, ended = [], []
         for (lo, _), (share_infos, share_ended) in zip(self._bounds, self._run(jobs)):

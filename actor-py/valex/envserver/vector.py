@@ -4,7 +4,7 @@ server"). ``gymnasium.make_vec("valex/Remote-v0", num_envs=K, name=…)`` makes 
 
 from __future__ import annotations
 
-from typing import Any, Optional
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -22,7 +22,7 @@ def batch_obs(space: gym.Space, flat: np.ndarray) -> np.ndarray:
     return flat.reshape((flat.shape[0], *space.shape)).astype(space.dtype)
 
 
-def seed_groups(seed, k: int) -> list[tuple[Optional[int], np.ndarray]]:
+def seed_groups(seed, k: int) -> list[tuple[int | None, np.ndarray]]:
     """Gymnasium's ``seed`` (None, an int: env i gets seed + i, or a list of K) as resets the
     server can do, ``(base seed, mask)`` with env i of the mask getting base + i: one for None or
     an int, one per env for a list."""
@@ -37,7 +37,7 @@ def seed_groups(seed, k: int) -> list[tuple[Optional[int], np.ndarray]]:
 _SCALARS = (float, int, bool)
 
 
-def _same_scalar_infos(infos: list) -> Optional[dict]:
+def _same_scalar_infos(infos: list) -> dict | None:
     """Gymnasium's vector infos (``VectorEnv._add_info`` over every env) built a key at a time
     for each step's usual case, every env's info holding the same keys, each a float, int or bool
     of one type (MuJoCo's); None for anything else, which takes ``_add_info``."""
@@ -72,7 +72,7 @@ class RemoteVectorEnv(VectorEnv):
         connect: Any = DEFAULT_LISTEN,
         run: str = DEFAULT_RUN,
         timeout: float = DEFAULT_TIMEOUT_S,
-        zenoh_config: Optional[str] = None,
+        zenoh_config: str | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
     ):
         self.autoreset_mode = AutoresetMode(autoreset_mode)
@@ -86,7 +86,7 @@ class RemoteVectorEnv(VectorEnv):
         self.remote_env_id = self._client.spec.env_id
         self._autoreset = np.zeros(self.num_envs, bool)
 
-    def _vector_infos(self, infos: list, extra: Optional[dict] = None) -> dict:
+    def _vector_infos(self, infos: list, extra: dict | None = None) -> dict:
         if not extra:
             same = _same_scalar_infos(infos)
             if same is not None:
@@ -99,7 +99,7 @@ class RemoteVectorEnv(VectorEnv):
             out = self._add_info(out, info, i)
         return out
 
-    def reset(self, *, seed=None, options: Optional[dict] = None):
+    def reset(self, *, seed=None, options: dict | None = None):
         super().reset(seed=seed if isinstance(seed, (int, np.integer)) else None)  # this object's np_random
         options = dict(options or {})
         only = options.pop("reset_mask", None)

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import multiprocessing as mp
 from multiprocessing import shared_memory
-from typing import Optional
 
 import gymnasium as gym
 import numpy as np
@@ -47,7 +46,7 @@ class WorkerBatch(EnvBatch):
         super().__init__([None] * k, observation_space, action_space, arrays=batch_arrays(self._shm.buf, k, obs_size))
         bounds = np.linspace(0, k, min(workers, k) + 1).round().astype(int).tolist()
         self._workers: list = []  # (first env, end, process, connection)
-        self._broken: Optional[str] = None
+        self._broken: str | None = None
         try:
             for lo, hi in zip(bounds, bounds[1:]):
                 mine, theirs = _CTX.Pipe()
@@ -89,11 +88,11 @@ class WorkerBatch(EnvBatch):
         if self._broken is not None:
             raise EnvFailure(p.EnvErrorCode.ENV_FAILURE, f"{self._broken}: open a new session")
 
-    def reset(self, mask: np.ndarray, seed: Optional[int], options: Optional[dict]) -> list:
+    def reset(self, mask: np.ndarray, seed: int | None, options: dict | None) -> list:
         self._check()
         return super().reset(mask, seed, options)
 
-    def step(self, flat_actions: np.ndarray, reset: Optional[np.ndarray], autoreset: bool) -> tuple:
+    def step(self, flat_actions: np.ndarray, reset: np.ndarray | None, autoreset: bool) -> tuple:
         self._check()  # before the liveness check, which would only say the envs need a reset
         return super().step(flat_actions, reset, autoreset)
 
@@ -123,7 +122,7 @@ class WorkerBatch(EnvBatch):
             raise failure
         return replies
 
-    def _reset_rows(self, rows: list, seeds: Optional[list], options: Optional[dict]) -> list:
+    def _reset_rows(self, rows: list, seeds: list | None, options: dict | None) -> list:
         sent = []
         for w in self._workers:
             lo, hi = w[0], w[1]
@@ -145,7 +144,7 @@ class WorkerBatch(EnvBatch):
             by_env.update({lo + i: info for i, info in zip(local_rows, infos)})
         return [by_env[i] for i in rows]
 
-    def _step_rows(self, acts: np.ndarray, reset: Optional[np.ndarray]) -> tuple[list, list]:
+    def _step_rows(self, acts: np.ndarray, reset: np.ndarray | None) -> tuple[list, list]:
         for w in self._workers:
             lo, hi = w[0], w[1]
             self._send(w, ("step", acts[lo:hi], None if reset is None else reset[lo:hi]))

@@ -20,11 +20,18 @@ from .errors import (
     WrongKind,
 )
 from .types import (
+    DEFAULT_MAX_PAYLOAD,
+    F32,
+    F64,
+    HEADER_LEN,
+    KIND_NAME,
+    MAGIC,
+    PROTOCOL_VERSION,
     ROLLOUT_ARRAYS,
+    U8,
     Activation,
     BoxSpace,
     Control,
-    DEFAULT_MAX_PAYLOAD,
     Dense,
     DiscreteSpace,
     Dtype,
@@ -42,17 +49,11 @@ from .types import (
     EnvStepReply,
     EpisodeStats,
     Evaluate,
-    F32,
-    F64,
-    HEADER_LEN,
     Hello,
-    KIND_NAME,
     Kind,
-    MAGIC,
     Message,
     Method,
     ObsNorm,
-    PROTOCOL_VERSION,
     PolicyParams,
     Reject,
     Resync,
@@ -60,7 +61,6 @@ from .types import (
     RolloutPlan,
     Space,
     Stop,
-    U8,
     Weights,
 )
 from .validation import VALIDATE, reshape
@@ -68,7 +68,7 @@ from .validation import VALIDATE, reshape
 # ----------------------------------------------------------------------------- writer
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _struct(fmt: str) -> struct.Struct:
     """Compiled little-endian layouts, made once: a small request decodes in a few dozen reads."""
     return struct.Struct("<" + fmt)

@@ -22,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ProtocolError
 from .codec import decode_any, encode
+from .errors import ProtocolError
 from .types import HEADER_LEN
 
 MUTATORS = (

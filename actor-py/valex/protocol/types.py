@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
-from typing import Optional, Union
+from typing import Union
 
 import numpy as np
 
@@ -151,7 +151,7 @@ class Weights:
     obs_norm: ObsNorm
     plan: RolloutPlan
     exploit: PolicyParams
-    explore: Optional[PolicyParams]
+    explore: PolicyParams | None
     KIND = Kind.WEIGHTS
 
 
@@ -162,9 +162,9 @@ class EpisodeStats:
     env_index: int
     episode_return: float
     length: int
-    success: Optional[bool]
+    success: bool | None
     exploit_share: float
-    eval_request: Optional[int]
+    eval_request: int | None
     KIND = Kind.EPISODE_STATS
 
 
@@ -194,8 +194,8 @@ class Resync:
 
 @dataclass
 class Control:
-    target: Optional[str]
-    command: Union[Stop, Evaluate, Reject, Resync]
+    target: str | None
+    command: Stop | Evaluate | Reject | Resync
     KIND = Kind.CONTROL
 
 
@@ -255,7 +255,7 @@ class EnvOpen:
 @dataclass
 class EnvReset:
     session: int
-    seed: Optional[int]
+    seed: int | None
     mask: np.ndarray  # (K,) u8, or empty for every env
     options: str  # Gymnasium's options dict as JSON, "" for none
     KIND = Kind.ENV_REQUEST
@@ -297,7 +297,7 @@ class EnvSpec:
     num_envs: int
     observation_space: Space
     action_space: Space
-    max_episode_steps: Optional[int]
+    max_episode_steps: int | None
     server: str
     # Where each Dict / Tuple leaf lies in the flat observation served (as Hello's obs_layout); "" for a Box
     obs_layout: str = ""

@@ -16,7 +16,6 @@ import sys
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import Optional
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -86,7 +85,7 @@ def _read_jsonl(path: Path) -> list:
 class Run:
     path: Path
     config: dict  # flattened config.toml
-    eval: Optional[dict]  # eval.json, None while the run is unfinished
+    eval: dict | None  # eval.json, None while the run is unfinished
     variant: str = ""
 
     @property
@@ -114,7 +113,7 @@ class Run:
         return _read_jsonl(self.path / "metrics.jsonl")
 
     @property
-    def snapshots(self) -> Optional[Path]:
+    def snapshots(self) -> Path | None:
         p = self.path / "snapshots.jsonl"
         return p if p.is_file() and p.stat().st_size > 0 else None
 
@@ -147,11 +146,11 @@ class Run:
         return [s for s, _ in pts], [v for _, v in pts]
 
     @property
-    def final_return(self) -> Optional[float]:
+    def final_return(self) -> float | None:
         return self.eval.get("mean") if self.eval else None
 
     @property
-    def success_rate(self) -> Optional[float]:
+    def success_rate(self) -> float | None:
         return self.eval.get("success_rate") if self.eval else None
 
 

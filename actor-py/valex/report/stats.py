@@ -7,7 +7,6 @@ so a report of the same runs quotes the numbers of ``bench/results/*.json``.
 from __future__ import annotations
 
 import math
-from typing import Optional
 
 import numpy as np
 
@@ -30,7 +29,7 @@ def smooth(values, window: int) -> np.ndarray:
     return (c[idx] - c[lo]) / (idx - lo)
 
 
-def across_seeds(curves: list) -> Optional[tuple]:
+def across_seeds(curves: list) -> tuple | None:
     """``(steps, mean, std, n)`` of several ``(steps, values)`` curves on :func:`seed_curves`'
     grid; None when no curve has a point."""
     got = seed_curves(curves)
@@ -40,7 +39,7 @@ def across_seeds(curves: list) -> Optional[tuple]:
     return grid, ys.mean(0), ys.std(0), len(ys)
 
 
-def seed_curves(curves: list) -> Optional[tuple]:
+def seed_curves(curves: list) -> tuple | None:
     """``(steps, ys (seeds, points))``: several ``(steps, values)`` curves on the steps they
     share, the union of their steps between the latest first step and the earliest last one,
     each curve linearly interpolated there (seeds of one config evaluate at the same steps, so
@@ -70,7 +69,7 @@ def iqm_band(ys, reps: int = 2000, confidence: float = 0.95, seed: int = 0) -> t
     return trimmed(ys), lo, hi
 
 
-def first_reaching(steps, values, threshold: float) -> Optional[int]:
+def first_reaching(steps, values, threshold: float) -> int | None:
     """Env step of the first evaluation at or above ``threshold`` (None if never)."""
     for s, v in zip(steps, values):
         if v is not None and v >= threshold:
@@ -78,7 +77,7 @@ def first_reaching(steps, values, threshold: float) -> Optional[int]:
     return None
 
 
-def median_with_never(firsts: list) -> Optional[float]:
+def median_with_never(firsts: list) -> float | None:
     """Median steps-to-threshold over seeds, a seed that never reached it counting as later than
     any that did (bench/m1_vs_m2.py's rule); None when the median itself is "never"."""
     if not firsts:

@@ -9,7 +9,6 @@ comes with a 95 % stratified bootstrap CI over seeds (stats.py).
 from __future__ import annotations
 
 import math
-from typing import Optional
 
 from . import stats
 
@@ -27,7 +26,7 @@ DEFAULT_THRESHOLDS = {
 }
 
 
-def threshold_for(env_id: str, overrides: dict) -> Optional[float]:
+def threshold_for(env_id: str, overrides: dict) -> float | None:
     """``--threshold`` (by full id or id without version), the defaults above, else Gymnasium's."""
     base = env_id.split("-v")[0]
     for key in (env_id, base, base.split("/")[-1]):
@@ -129,7 +128,7 @@ def sample_efficiency(groups: list, thresholds: dict) -> tuple:
     return table, missing
 
 
-def table1(groups: list) -> Optional[str]:
+def table1(groups: list) -> str | None:
     """Success rate of πi per scenario (rows) × method (columns); None without success rates."""
     with_sr = [g for g in groups if any(r.success_rate is not None for r in g.runs)]
     if not with_sr:

@@ -52,7 +52,6 @@ from __future__ import annotations
 
 import math
 import types
-from typing import Optional
 
 import gymnasium as gym
 import numpy as np
@@ -286,7 +285,7 @@ class RoundaboutEnv(gym.Env):
 
     metadata = {"render_modes": []}
 
-    def __init__(self, cars: int = 1, render_mode: Optional[str] = None):
+    def __init__(self, cars: int = 1, render_mode: str | None = None):
         if cars < 1:
             raise ValueError(f"cars must be at least 1, got {cars}")
         if render_mode is not None:
@@ -302,8 +301,8 @@ class RoundaboutEnv(gym.Env):
         dim = 6 * (1 + cars) + 8
         self.observation_space = gym.spaces.Box(-OBS_CLIP, OBS_CLIP, (dim,), np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
-        self.road: Optional[Road] = None
-        self.ego: Optional[EgoCar] = None
+        self.road: Road | None = None
+        self.ego: EgoCar | None = None
         self.cars: list[RingCar] = []
         self.steps = 0
 
@@ -423,7 +422,7 @@ class RoundaboutEnv(gym.Env):
             self.ego.lane = self.network.get_lane(self.ego.lane_index)
         return on, aligned, long
 
-    def _outcome(self) -> Optional[str]:
+    def _outcome(self) -> str | None:
         if self.ego.crashed:
             return "crash"
         on, aligned, long = self._update_ego_lane()
