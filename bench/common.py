@@ -22,17 +22,18 @@ def machine() -> dict:
     "AMD EPYC" alone covers several generations."""
     cpu, family, model, flags = platform.processor() or "unknown", None, None, set()
     try:
-        for line in open("/proc/cpuinfo"):
-            key, _, value = (part.strip() for part in line.partition(":"))
-            if key == "model name":
-                cpu = value
-            elif key == "cpu family":
-                family = int(value)
-            elif key == "model":
-                model = int(value)
-            elif key == "flags":
-                flags = set(value.split())
-                break
+        with open("/proc/cpuinfo") as cpuinfo:
+            for line in cpuinfo:
+                key, _, value = (part.strip() for part in line.partition(":"))
+                if key == "model name":
+                    cpu = value
+                elif key == "cpu family":
+                    family = int(value)
+                elif key == "model":
+                    model = int(value)
+                elif key == "flags":
+                    flags = set(value.split())
+                    break
     except (OSError, ValueError):
         pass
     return {

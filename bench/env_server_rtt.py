@@ -41,6 +41,7 @@ and ``shm_floors`` are on zenoh's usual transport. Writes bench/results/env-serv
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import queue
@@ -495,7 +496,9 @@ def main() -> None:
                     env_id,
                     k,
                     config,
-                    lambda endpoint: measure_clients(row, prefix, endpoint, env_id, k, args.steps, config),
+                    functools.partial(
+                        measure_clients, row, prefix, env_id=env_id, k=k, steps=args.steps, config=config
+                    ),
                 )
                 for name, value in zip(("handling_p50", "handling_p99", "overhead_p50", "overhead_p99"), handling):
                     row[f"{prefix}server_k{k}_{name}_us"] = value
@@ -505,7 +508,10 @@ def main() -> None:
         # The two targets' ratios from one server's requests interleaved with the local steps.
         found = {}
         handling = serve(
-            env_id, 16, None, lambda e: found.update(interleaved_k16(e, "bench", env_id, args.steps, None))
+            env_id,
+            16,
+            None,
+            lambda e, found=found, env_id=env_id: found.update(interleaved_k16(e, "bench", env_id, args.steps, None)),
         )
         found["server_k16_handling_p50_us"] = handling[0]
         row["k16_interleaved"] = found
@@ -518,7 +524,9 @@ def main() -> None:
             env_id,
             16,
             None,
-            lambda e: threaded.update(interleaved_k16(e, "bench", env_id, args.steps, None)),
+            lambda e, threaded=threaded, env_id=env_id: threaded.update(
+                interleaved_k16(e, "bench", env_id, args.steps, None)
+            ),
             ("--threads", "2"),
         )
         threaded["server_k16_handling_p50_us"] = handling[0]

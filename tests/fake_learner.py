@@ -138,5 +138,5 @@ def wait_exit(proc: subprocess.Popen, timeout: float = 15.0):
     except subprocess.TimeoutExpired:
         proc.kill()
         out, err = proc.communicate()
-        raise AssertionError(f"actor did not exit within {timeout} s; stderr:\n{err}")
+        raise AssertionError(f"actor did not exit within {timeout} s; stderr:\n{err}") from None
     return proc.returncode, err

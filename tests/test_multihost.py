@@ -58,7 +58,9 @@ def finish(c, learner, timeout=180):
     try:
         code = learner.wait(timeout=timeout)
     except subprocess.TimeoutExpired:
-        raise AssertionError(f"learner still running after {timeout} s:\n{c.log('learner').read_text()[-3000:]}")
+        raise AssertionError(
+            f"learner still running after {timeout} s:\n{c.log('learner').read_text()[-3000:]}"
+        ) from None
     assert code == 0, c.log("learner").read_text()[-3000:]
 
 

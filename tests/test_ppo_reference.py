@@ -200,18 +200,18 @@ def test_reference_backprop_matches_finite_differences():
 
         assert fd(m) == pytest.approx(g["log_std"][j], rel=1e-5, abs=1e-8)
     for net in ("policy", "value"):
-        for li, (w, b, _) in enumerate(params[net]):
+        for li, (w, _, _) in enumerate(params[net]):
             for _ in range(6):
                 r, col = rng.integers(w.shape[0]), rng.integers(w.shape[1])
 
-                def m(s, li=li, r=r, col=col):
+                def m(s, net=net, li=li, r=r, col=col):
                     p = copy()
                     p[net][li][0][r, col] += s
                     return p
 
                 assert fd(m) == pytest.approx(g[net][li][0][r, col], rel=1e-5, abs=1e-8), (net, li, r, col)
 
-                def mb(s, li=li, r=r):
+                def mb(s, net=net, li=li, r=r):
                     p = copy()
                     p[net][li][1][r] += s
                     return p

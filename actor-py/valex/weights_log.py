@@ -16,7 +16,8 @@ _VERSION = struct.Struct("<Q")  # Weights body starts with its version (protocol
 
 class WeightsLog:
     def __init__(self, session, run: str, path: str):
-        self._out = open(path, "a", buffering=1)
+        # Open for the log's life: close() shuts it, after the subscriber that writes to it.
+        self._out = open(path, "a", buffering=1)  # noqa: SIM115
         self._sub = session.declare_subscriber(keys.weights(run), self._on_sample)
 
     def _on_sample(self, sample) -> None:

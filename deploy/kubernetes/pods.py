@@ -15,6 +15,7 @@ learner that found no router yet. Root only.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shlex
 import subprocess
@@ -57,7 +58,7 @@ def expand(text: str, env: dict) -> str:
                 end = text.find(")", i + 2)
                 if end != -1:
                     name = text[i + 2 : end]
-                    out.append(env[name] if name in env else f"$({name})")
+                    out.append(env.get(name, f"$({name})"))
                     i = end + 1
                     continue
         out.append(text[i])
@@ -230,10 +231,8 @@ class Layout:
 
     def cleanup(self) -> None:
         for d in reversed(self._made_dirs):
-            try:
+            with contextlib.suppress(OSError):
                 d.rmdir()
-            except OSError:
-                pass
 
 
 class PodFailed(AssertionError):

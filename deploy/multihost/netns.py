@@ -10,6 +10,7 @@ collide; `python3 netns.py clean` deletes those a SIGKILLed run left behind.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import secrets
 import shutil
@@ -101,15 +102,11 @@ class Lab:
         """Kills every process started here (its whole process group), then deletes the namespaces."""
         for p in self.procs:
             if p.poll() is None:
-                try:
+                with contextlib.suppress(ProcessLookupError):
                     os.killpg(p.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
         for p in self.procs:
-            try:
+            with contextlib.suppress(subprocess.TimeoutExpired):
                 p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                pass
         for ns in reversed(self._made):
             subprocess.run(["ip", "netns", "del", ns], capture_output=True)
             shutil.rmtree(ETC_NETNS / ns, ignore_errors=True)
@@ -182,10 +179,8 @@ def clean() -> int:
     ]
     for ns in names:
         for pid in subprocess.run(["ip", "netns", "pids", ns], capture_output=True, text=True).stdout.split():
-            try:
+            with contextlib.suppress(ProcessLookupError):
                 os.kill(int(pid), signal.SIGKILL)
-            except ProcessLookupError:
-                pass
         subprocess.run(["ip", "netns", "del", ns], capture_output=True)
     print(f"deleted {len(names)} namespaces")
     return 0

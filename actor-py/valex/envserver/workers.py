@@ -12,6 +12,7 @@ the failed env needs a reset either way.
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 from multiprocessing import shared_memory
 
@@ -100,9 +101,9 @@ class WorkerBatch(EnvBatch):
         self._check()
         try:
             worker[3].send(message)
-        except OSError:
+        except OSError as e:
             self._recv(worker)  # names the dead worker (raises)
-            raise EnvFailure(p.EnvErrorCode.ENV_FAILURE, f"could not reach the worker of envs {worker[0]}..")
+            raise EnvFailure(p.EnvErrorCode.ENV_FAILURE, f"could not reach the worker of envs {worker[0]}..") from e
 
     def _gather(self, sent: list) -> list:
         """The replies of the workers ``sent`` to; the first env failure (by env) raised after all
@@ -156,11 +157,9 @@ class WorkerBatch(EnvBatch):
         return infos, ended
 
     def close(self) -> None:
-        for _, _, proc, conn in self._workers:
-            try:
+        for _, _, _, conn in self._workers:
+            with contextlib.suppress(OSError):
                 conn.send(("close",))
-            except OSError:
-                pass
         for _, _, proc, conn in self._workers:
             proc.join(5.0)
             if proc.is_alive():
@@ -171,10 +170,8 @@ class WorkerBatch(EnvBatch):
         self.obs = self.rewards = self.terminated = self.truncated = None
         self._obs_rows = self._obs_flat = self._no_final = None
         self._shm.unlink()
-        try:
+        with contextlib.suppress(BufferError):  # a reply still holds a view; the mapping goes with it
             self._shm.close()
-        except BufferError:  # a reply still holds a view; the mapping goes with it
-            pass
 
 
 def _serve(conn, env_id: str, env_kwargs: dict, lo: int, hi: int, k: int, obs_size: int, shm_name: str) -> None:
@@ -226,7 +223,5 @@ def _serve(conn, env_id: str, env_kwargs: dict, lo: int, hi: int, k: int, obs_si
         for env in envs:
             env.close()
         batch = None
-        try:
+        with contextlib.suppress(BufferError):
             shm.close()
-        except BufferError:
-            pass

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
-from typing import Union
 
 import numpy as np
 
@@ -237,7 +236,7 @@ class DiscreteSpace:
     start: int
 
 
-Space = Union[BoxSpace, DiscreteSpace]
+Space = BoxSpace | DiscreteSpace
 
 
 def space_flat_size(space: Space) -> int:
@@ -359,7 +358,7 @@ class EnvActed:
     VARIANT = 5
 
 
-EnvRequest = Union[EnvOpen, EnvReset, EnvStep, EnvClose, EnvAct]
-EnvReply = Union[EnvSpec, EnvResetReply, EnvStepReply, EnvClosed, EnvError, EnvActed]
+EnvRequest = EnvOpen | EnvReset | EnvStep | EnvClose | EnvAct
+EnvReply = EnvSpec | EnvResetReply | EnvStepReply | EnvClosed | EnvError | EnvActed
 
-Message = Union[Hello, Rollout, Weights, EpisodeStats, Control, EnvRequest, EnvReply]
+Message = Hello | Rollout | Weights | EpisodeStats | Control | EnvRequest | EnvReply

@@ -346,7 +346,7 @@ def table1_success(groups: list, out: Path):
     fig, ax = plt.subplots(figsize=(max(5.0, 2.2 * len(envs) + 2), 4.2))
     methods = sorted({g.label for gs in envs.values() for g in gs})
     width = 0.8 / len(methods)
-    for i, (env, gs) in enumerate(envs.items()):
+    for i, gs in enumerate(envs.values()):
         for g in gs:
             m, sd, n = stats.mean_std(r.success_rate for r in g.runs)
             j = methods.index(g.label)
@@ -390,6 +390,14 @@ def _visit_axes(env_id: str, dims: list) -> tuple:
     return f"observation[{dims[0]}]", f"observation[{dims[1]}]", 1.0
 
 
+def _visit_cube(lines: list, bins: list, key: str) -> np.ndarray:
+    """Each window's ``key`` per cell, shaped (windows, *bins); NaN where a window has none (M1
+    logs no intrinsic reward) or a cell has none."""
+    return np.array(
+        [[np.nan if v is None else v for v in ln.get(key) or [np.nan] * len(ln["counts"])] for ln in lines], float
+    ).reshape(len(lines), *bins)
+
+
 def fig_visits(groups: list, out: Path, max_rows: int = 8):
     """Where training went (visits.jsonl, `[visits]`): per run, the steps' cells in the first and
     the last quarter of training (log counts), and over all of training the mean intrinsic reward
@@ -407,10 +415,7 @@ def fig_visits(groups: list, out: Path, max_rows: int = 8):
         bins, low, high = lines[0]["bins"], lines[0]["low"], lines[0]["high"]
         xname, yname, scale = _visit_axes(run.env_id, lines[0]["dims"])
         ext = [low[0] * scale, high[0] * scale, high[1] * scale, low[1] * scale]  # y down: the env's south
-        cube = lambda key: np.array(  # noqa: E731
-            [[np.nan if v is None else v for v in ln.get(key) or [np.nan] * len(ln["counts"])] for ln in lines], float
-        ).reshape(len(lines), *bins)
-        counts = cube("counts")
+        counts = _visit_cube(lines, bins, "counts")
         q = max(1, len(lines) // 4)
         panels = [
             (np.log10(1 + counts[:q].sum(0)), f"steps, first {q} windows (log10 1+n)", "magma"),
@@ -421,7 +426,7 @@ def fig_visits(groups: list, out: Path, max_rows: int = 8):
             ("intrinsic_mean", "mean raw intrinsic reward", "viridis"),
             ("explore_share", "share of steps πe took", "coolwarm"),
         ):
-            vals = cube(key)
+            vals = _visit_cube(lines, bins, key)
             if np.isnan(vals).all():
                 panels.append((None, f"{title}: M1 has none", None))
                 continue
