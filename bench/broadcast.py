@@ -193,7 +193,7 @@ def receivers_one(n: int, lab, c: Cluster, a, work: Path) -> dict:
         load.sample()
         time.sleep(0.5)
     logs = [work / f"publisher-{n}.log", *(work / f"receiver-{n}-{h}.log" for h in hosts)]
-    bad = {f.name: p.returncode for f, p in zip(logs, procs) if p.returncode != 0}
+    bad = {f.name: p.returncode for f, p in zip(logs, procs, strict=True) if p.returncode != 0}
     if bad:
         tails = "\n".join(f"--- {f.name}\n{f.read_text()[-1500:]}" for f in logs)
         raise RuntimeError(f"N={n}: exit codes {bad}\n{tails}")

@@ -500,7 +500,9 @@ def main() -> None:
                         measure_clients, row, prefix, env_id=env_id, k=k, steps=args.steps, config=config
                     ),
                 )
-                for name, value in zip(("handling_p50", "handling_p99", "overhead_p50", "overhead_p99"), handling):
+                for name, value in zip(
+                    ("handling_p50", "handling_p99", "overhead_p50", "overhead_p99"), handling, strict=True
+                ):
                     row[f"{prefix}server_k{k}_{name}_us"] = value
     for env_id, row in per_env.items():  # the K = 16 targets, as ratios to stepping 16 local envs
         local = row["local_k16_step_us"]

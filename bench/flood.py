@@ -331,7 +331,9 @@ def main(argv=None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 1
     same = base["comparable_rows"] == flood["comparable_rows"]
-    differ = [i + 1 for i, (x, y) in enumerate(zip(base["comparable_rows"], flood["comparable_rows"])) if x != y]
+    differ = [
+        i + 1 for i, (x, y) in enumerate(zip(base["comparable_rows"], flood["comparable_rows"], strict=False)) if x != y
+    ]
     ctr = counters(base, flood)
     ratio = round(flood["sps"] / base["sps"], 3)
     f = flood["flooder"]

@@ -70,11 +70,13 @@ def main():
     with ProcessPoolExecutor(max_workers=2) as pool:
         for name, fn in (("rust", rust_segment), ("python", python_segment)):
             t0 = time.time()
-            wall[name] = (list(pool.map(fn, *zip(*segments))), time.time() - t0)
+            wall[name] = (list(pool.map(fn, *zip(*segments, strict=True))), time.time() - t0)
             print(f"{name}: {a.cases} cases in {wall[name][1]:.0f} s", flush=True)
     (rust, rust_wall), (py, py_wall) = wall["rust"], wall["python"]
     disagree = [
-        r["start"] for r, p in zip(rust, py) if (r["digest"], r["by_outcome"]) != (p["digest"], p["by_outcome"])
+        r["start"]
+        for r, p in zip(rust, py, strict=True)
+        if (r["digest"], r["by_outcome"]) != (p["digest"], p["by_outcome"])
     ]
     corpus_files = [str(p.relative_to(ROOT)) for d in fuzz.golden_dirs() for p in sorted(d.glob("*.bin"))]
     r, p = merge(rust), merge(py)

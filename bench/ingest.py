@@ -82,7 +82,7 @@ def phase(name: str, seconds: float, stall: float = 0.0, env: dict | None = None
 def steady_rate(lines: list, key: str) -> float:
     """Median per-second increase of `key` over the seconds in which it grew, first and last
     (partial) ones left out."""
-    deltas = [b[key] - a[key] for a, b in zip(lines, lines[1:]) if b[key] > a[key]]
+    deltas = [b[key] - a[key] for a, b in zip(lines, lines[1:], strict=False) if b[key] > a[key]]
     inner = deltas[1:-1] or deltas
     return statistics.median(inner) / (lines[1]["t"] - lines[0]["t"]) if inner else 0.0
 
@@ -135,7 +135,7 @@ def main():
             s["learner_cpu_us_per_transition"] = round(1e6 * s["learner_cpu_s"] / s["received_transitions"], 4)
     mixed = runs["half_invalid"]
     invalid_msgs = [a["ingest/invalid"] + a["ingest/refused"] for a in mixed["lines"]]
-    per_s = [b - a for a, b in zip(invalid_msgs, invalid_msgs[1:]) if b > a]
+    per_s = [b - a for a, b in zip(invalid_msgs, invalid_msgs[1:], strict=False) if b > a]
     figs["half_invalid"]["invalid_msgs_per_s"] = round(statistics.median(per_s[1:-1] or per_s)) if per_s else 0
     for name in ("valid", "valid_small_chunks", "half_invalid"):
         s = figs[name]

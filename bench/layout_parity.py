@@ -125,7 +125,7 @@ def compare(base: Path, new: Path) -> list:
         if isinstance(x, list) and isinstance(y, list):
             if len(x) != len(y):
                 problems.append(f"{new.name}/{fname}: {len(x)} rows against {len(y)}")
-            for i, (rx, ry) in enumerate(zip(x, y)):
+            for i, (rx, ry) in enumerate(zip(x, y, strict=False)):
                 keys = sorted(k for k in set(rx) | set(ry) if rx.get(k) != ry.get(k))
                 if keys:
                     shown = ", ".join(f"{k}: {rx.get(k)!r} -> {ry.get(k)!r}" for k in keys[:4])

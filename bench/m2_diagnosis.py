@@ -122,7 +122,7 @@ def draw(sources: dict, path: Path) -> None:
     xs = [s["x"] for eps, _ in sources.values() for e in eps for s in e["steps"]]
     ys = [s["y"] for eps, _ in sources.values() for e in eps for s in e["steps"]]
     frame = (min(xs) - 5, max(xs) + 5, max(ys) + 5, min(ys) - 5)
-    for row, (name, (eps, lam)) in zip(axes, sources.items()):
+    for row, (name, (eps, lam)) in zip(axes, sources.items(), strict=True):
         ax = row[0]
         for e in eps:
             xs, ys = [s["x"] for s in e["steps"]], [s["y"] for s in e["steps"]]

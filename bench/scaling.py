@@ -109,7 +109,7 @@ def run_one(n: int, a, work: Path) -> dict:
         # the final iteration (after it the learner exports and evaluates).
         window = [s for s in samples if a.warmup <= s[0] < len(rows)]
         (_, t0, c0), (_, t1, c1) = window[0], window[-1]
-        share = [100.0 * (y - x) / (t1 - t0) for x, y in zip(c0, c1)]
+        share = [100.0 * (y - x) / (t1 - t0) for x, y in zip(c0, c1, strict=True)]
         steady = rows[a.warmup - 1 :]
         sps = (steady[-1]["global_step"] - steady[0]["global_step"]) / (steady[-1]["wall_s"] - steady[0]["wall_s"])
         lat = latencies(c.log("learner"), wlogs, a.warmup)

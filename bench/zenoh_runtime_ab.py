@@ -112,7 +112,7 @@ def main() -> None:
         figures[f"{arm}_k1_p50_us"] = med([p50 for p50, _ in rows])
         figures[f"{arm}_k1_p99_us"] = med([p99 for _, p99 in rows])
     for arm in ARMS[1:]:
-        ratios = [a[0] / d[0] for a, d in zip(got[arm], got["default"])]
+        ratios = [a[0] / d[0] for a, d in zip(got[arm], got["default"], strict=True)]
         figures[f"{arm}_over_default"] = round(float(np.median(ratios)), 3)
     figures |= {
         "per_round_p50_us": {arm: [round(p50, 1) for p50, _ in rows] for arm, rows in got.items()},

@@ -23,7 +23,7 @@ def write_safetensors(path: Path, tensors: dict) -> None:
 
 def _net(rng, sizes: list) -> dict:
     t = {}
-    for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:])):
+    for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
         t[f"policy.{i}.weight"] = rng.normal(0, 1 / np.sqrt(n_in), (n_out, n_in)).astype(np.float32)
         t[f"policy.{i}.bias"] = rng.normal(0, 0.1, n_out).astype(np.float32)
     t["policy.log_std"] = rng.normal(-0.5, 0.2, sizes[-1]).astype(np.float32)

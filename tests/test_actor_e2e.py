@@ -112,7 +112,7 @@ def test_sync_actor_streams_exact_chunks_evaluates_and_stops(learner):
         envs, obs0 = make_vector_env(ENV, K, SEED)
         np.testing.assert_array_equal(chunks[0].obs[0], obs0)
         done_total = 0
-        for prev, r in zip([None] + chunks, chunks):
+        for prev, r in zip([None] + chunks, chunks, strict=False):
             if prev is not None:
                 np.testing.assert_array_equal(r.obs[0], prev.obs[T])
             check_decisions(r, fake.sent[r.policy_version])

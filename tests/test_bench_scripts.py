@@ -120,7 +120,7 @@ def _run_folder(path: Path, success: float, train: list, episode_lengths: list, 
     (path / "eval.json").write_text(json.dumps({"global_step": 400_000, "mean": success, "success_rate": success}))
     rows = [
         {"global_step": s, "charts/success_rate": x, "charts/episodic_length": n, "exploit/std": 1.0 - s / 65536}
-        for (s, x), n in zip(train, episode_lengths)
+        for (s, x), n in zip(train, episode_lengths, strict=True)
     ]
     rows += [{"global_step": s, "eval/success_rate": x} for s, x in evals]
     (path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))

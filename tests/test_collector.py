@@ -62,7 +62,7 @@ def test_collected_chunks_replay_exactly_on_a_sync_vector_env(env_id, k, method)
     ref = SyncVectorEnv([lambda: make_env(env_id) for _ in range(k)], autoreset_mode=AutoresetMode.SAME_STEP)
     obs, _ = ref.reset(seed=[seed + i for i in range(k)])
     np.testing.assert_array_equal(rollouts[0]["obs"][0], obs.astype(np.float32))
-    for prev, r in zip([None] + rollouts, rollouts):
+    for prev, r in zip([None] + rollouts, rollouts, strict=False):
         if prev is not None:
             np.testing.assert_array_equal(r["obs"][0], prev["obs"][t])
         finals = []
@@ -80,11 +80,11 @@ def test_collected_chunks_replay_exactly_on_a_sync_vector_env(env_id, k, method)
     expected = []  # in the collector's order: by end step, then env index
     for j in range(k):
         starts = np.r_[0, np.flatnonzero(ends[:, j])[:-1] + 1]
-        for s, e in zip(starts, np.flatnonzero(ends[:, j])):
+        for s, e in zip(starts, np.flatnonzero(ends[:, j]), strict=True):
             expected.append((e, j, rewards[s : e + 1, j].sum(), e + 1 - s, float((selected[s : e + 1, j] == 0).mean())))
     expected.sort()
     assert len(episodes) == len(expected) >= (1 if env_id == "Pendulum-v1" else 5)
-    for got, (_, j, ret, length, share) in zip(episodes, expected):
+    for got, (_, j, ret, length, share) in zip(episodes, expected, strict=True):
         assert (got.env_index, got.length, got.success, got.policy_version, got.eval_request) == (
             j,
             length,

@@ -219,7 +219,7 @@ def test_the_usual_step_answers_byte_for_byte_as_the_general_path():
             mask = (reply.terminated | reply.truncated).astype(np.uint8)
             replies = [
                 server.handle("act", p.encode(p.EnvAct(sid, 10_000 + seq, mask, True, actions)), key_session=sid)
-                for server, sid in zip((usual, general), sids)
+                for server, sid in zip((usual, general), sids, strict=True)
             ]
             assert replies[0] == replies[1] and replies[0][0]
             resets += 1

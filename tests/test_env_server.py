@@ -296,7 +296,7 @@ def test_vector_envs_of_remote_envs(mcc, vector):
     for _ in range(20):
         action = np.full((2, 1), 0.7, np.float32)
         got, want = venv.step(action), twins.step(action)
-        assert all(np.array_equal(x, y) for x, y in zip(got[:4], want[:4]))
+        assert all(np.array_equal(x, y) for x, y in zip(got[:4], want[:4], strict=True))
     venv.close()
 
 

@@ -105,7 +105,7 @@ def test_the_sb3_adapter_steps_as_a_dummy_vec_env_and_trains_ppo(pendulum):
         (obs, rew, done, infos), (w_obs, w_rew, w_done, w_infos) = remote.step_wait(), local.step_wait()
         assert np.array_equal(obs, w_obs) and np.array_equal(rew, w_rew) and np.array_equal(done, w_done)
         assert rew.dtype == w_rew.dtype
-        for info, w_info in zip(infos, w_infos):
+        for info, w_info in zip(infos, w_infos, strict=True):
             assert info["TimeLimit.truncated"] == w_info["TimeLimit.truncated"]
             if "terminal_observation" in w_info:
                 assert np.array_equal(info["terminal_observation"], w_info["terminal_observation"])

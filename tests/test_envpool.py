@@ -86,7 +86,7 @@ def test_collected_chunks_replay_on_envpools_next_step_autoreset(env_id, k, meth
         assert (r.t, r.k) == (t, k) and r.obs.shape == (t + 1, k, spec.obs_dim) and r.rewards.shape == (t, k)
         rollouts.append({f: np.copy(getattr(r, f)) for f in FIELDS})
         check_decisions(rollouts[-1], w)
-    for prev, r in zip(rollouts, rollouts[1:]):
+    for prev, r in zip(rollouts, rollouts[1:], strict=False):
         np.testing.assert_array_equal(r["obs"][0], prev["obs"][t])  # chunks join up
 
     finals_by_env = {j: [] for j in range(k)}
@@ -113,7 +113,7 @@ def test_collected_chunks_replay_on_envpools_next_step_autoreset(env_id, k, meth
 
     # final_obs in (t, k) order across the chunks
     ends = np.concatenate([r["terminated"] | r["truncated"] for r in rollouts])
-    order = sorted((i, j) for i, j in zip(*np.nonzero(ends)))
+    order = sorted((i, j) for i, j in zip(*np.nonzero(ends), strict=True))
     seen = {j: 0 for j in range(k)}
     want = []
     for _, j in order:
@@ -126,11 +126,11 @@ def test_collected_chunks_replay_on_envpools_next_step_autoreset(env_id, k, meth
     expected = []
     for j in range(k):
         starts = np.r_[0, np.flatnonzero(ends[:, j])[:-1] + 1]
-        for s, e in zip(starts, np.flatnonzero(ends[:, j])):
+        for s, e in zip(starts, np.flatnonzero(ends[:, j]), strict=True):
             expected.append((e, j, rewards[s : e + 1, j].sum(), e + 1 - s))
     expected.sort()
     assert len(episodes) == len(expected) == reset_steps
-    for got_ep, (_, j, ret, length) in zip(episodes, expected):
+    for got_ep, (_, j, ret, length) in zip(episodes, expected, strict=True):
         assert (got_ep.env_index, got_ep.length, got_ep.success, got_ep.policy_version) == (j, length, None, 1)
         assert got_ep.episode_return == pytest.approx(ret, rel=1e-5)
 
@@ -154,15 +154,15 @@ def test_same_seed_gives_the_same_trajectory_and_another_seed_another():
     np.testing.assert_array_equal(a[1][1], c[1][0])  # env i is seeded with seed + i
     start = b[1].copy()  # the envs reuse their arrays
     ta, tb, tc = (run_steps(x[0]) for x in (a, b, c))
-    for x, y in zip(ta, tb):
-        for u, v in zip(x, y):
+    for x, y in zip(ta, tb, strict=True):
+        for u, v in zip(x, y, strict=True):
             np.testing.assert_array_equal(u, v)
     assert any(sum(s[2]) for s in ta), "no episode ended: the autoreset path went untested"
-    assert not all(np.array_equal(x[0], y[0]) for x, y in zip(ta, tc))
+    assert not all(np.array_equal(x[0], y[0]) for x, y in zip(ta, tc, strict=True))
     # Reset with the seeds anew replays the first episode from the start.
     first = a[0].reset(seed=[11, 12])[0].copy()
     np.testing.assert_array_equal(first, start)
-    for x, y in zip(run_steps(a[0], 40), ta[:40]):
+    for x, y in zip(run_steps(a[0], 40), ta[:40], strict=True):
         np.testing.assert_array_equal(x[0], y[0])
 
 

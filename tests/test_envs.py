@@ -82,7 +82,7 @@ def test_steps_exactly_like_a_same_step_sync_vector_env(env_id, kwargs, k):
     ends = 0
     for a in actions:
         got, want = ours.step(a), sync.step(a)
-        for x, y in zip(got[:4], want[:4]):
+        for x, y in zip(got[:4], want[:4], strict=True):
             assert x.dtype == y.dtype and x.shape == y.shape
             np.testing.assert_array_equal(x, y)
         done = got[2] | got[3]

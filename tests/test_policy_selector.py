@@ -43,7 +43,7 @@ def m2_weights(seed, hidden=(64, 64), hidden_e=None, out_act=p.Activation.IDENTI
                     rng.normal(0, 1 / np.sqrt(i), (o, i)).astype(np.float32),
                     rng.normal(0, 0.1, o).astype(np.float32),
                 )
-                for i, o, act in zip(dims, dims[1:], acts)
+                for i, o, act in zip(dims, dims[1:], acts, strict=False)
             ],
             (log_std + rng.normal(0, 0.2, A)).astype(np.float32),
         )
@@ -155,7 +155,7 @@ def test_act_is_decide_then_finish(obs):
     w.lambda_ = float(np.median(reference(w, obs)[2]))
     got = Behaviour(w).act(obs[:8], np.random.default_rng(3))
     want = run(w, obs[:8], 8, seed=3)[:4]
-    for x, y in zip(got, want):
+    for x, y in zip(got, want, strict=True):
         assert x.dtype == y.dtype
         np.testing.assert_array_equal(x, y)
 

@@ -165,7 +165,7 @@ def test_gradients_match_rust():
     exp = c["expected"]["grads"]
     close(g["log_std"], exp["log_std"], "log_std")
     for net in ("policy", "value"):
-        for i, ((dw, db), e) in enumerate(zip(g[net], exp[net])):
+        for i, ((dw, db), e) in enumerate(zip(g[net], exp[net], strict=True)):
             close(dw.ravel(), e["weight"], f"{net}.{i}.weight")
             close(db, e["bias"], f"{net}.{i}.bias")
 

@@ -71,7 +71,7 @@ def test_same_seed_same_episode_other_seed_other_episode(env_id):
                 return out
 
     a, b = episode(3), episode(3)
-    assert len(a) == len(b) and all(np.array_equal(x, y) for x, y in zip(a, b))
+    assert len(a) == len(b) and all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
     assert not np.array_equal(a[0], episode(4)[0])
 
 

@@ -165,7 +165,7 @@ class _Net:
 
     @staticmethod
     def stackable(a: list, b: list) -> bool:
-        return len(a) == len(b) and all(x.shape == y.shape and p == q for (x, p), (y, q) in zip(a, b))
+        return len(a) == len(b) and all(x.shape == y.shape and p == q for (x, p), (y, q) in zip(a, b, strict=True))
 
     def plan(self, k: int, act_dim: int):
         """``(x, hidden, (slot, matmul, last_in, last, out))``: the (K, D) input view to normalise

@@ -26,7 +26,7 @@ def audit(run_dir: Path, actors) -> tuple:
     if [b["policy_version"] for b in batches] != list(range(len(batches))):
         problems.append("versions: batches are not versions 0..n-1 in order")
     step, trained = 0, set()
-    for r, b in zip(rows, batches):
+    for r, b in zip(rows, batches, strict=False):
         step += sum(ch["steps"] for ch in b["chunks"])
         if r["global_step"] != step:
             problems.append(

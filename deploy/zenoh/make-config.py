@@ -161,7 +161,7 @@ def acl(
         subjects.append({"id": "routers", "cert_common_names": list(routers)})
         policies.append({"id": "routers", "rules": ["router-in", "router-out"], "subjects": ["routers"]})
     # A CN that is also an actor or the learner gets the env rules in its own policy (one subject per CN).
-    by_cn = {cn: pol for s_, pol in zip(subjects, policies) for cn in s_["cert_common_names"]}
+    by_cn = {cn: pol for s_, pol in zip(subjects, policies, strict=True) for cn in s_["cert_common_names"]}
     for cn, extra in env_rules(k, env_servers or {}, env_clients or {}).items():
         rules += extra
         if cn in by_cn:

@@ -253,7 +253,7 @@ class EnvBatch:
         rows = np.flatnonzero(mask)
         todo = rows.tolist()
         seeds = None if seed is None else [(seed + i) % 2**64 for i in todo]
-        for i, info in zip(todo, self._reset_live(todo, seeds, options)):
+        for i, info in zip(todo, self._reset_live(todo, seeds, options), strict=True):
             infos[i] = info
         self._check_finite(rows, rewards=False)
         return infos
@@ -268,7 +268,7 @@ class EnvBatch:
             if not all(self.live):
                 self._not_reset([i for i, up in enumerate(self.live) if not up])
         else:
-            waiting = [i for i, (up, r) in enumerate(zip(self.live, reset)) if not (up or r)]
+            waiting = [i for i, (up, r) in enumerate(zip(self.live, reset, strict=True)) if not (up or r)]
             if waiting:
                 self._not_reset(waiting)
         try:
@@ -289,7 +289,7 @@ class EnvBatch:
             again = np.flatnonzero(reset)
             for i in again:
                 rewards[i], term[i], trunc[i] = 0.0, 0, 0
-            for i, info in zip(again.tolist(), self._reset_live(again.tolist(), None, None)):
+            for i, info in zip(again.tolist(), self._reset_live(again.tolist(), None, None), strict=True):
                 infos[i] = info
             self._check_finite(again, rewards=False)
         if not autoreset or not ended:

@@ -39,7 +39,7 @@ class RemoteVecEnv(VecEnv):
         seed = first if consecutive or all(s is None for s in self._seeds) else self._seeds
         for base, mask in seed_groups(seed, self.num_envs):
             obs, infos = self._client.reset(base, mask=mask, options=options or None)
-            self.reset_infos = [g if m else i for i, g, m in zip(self.reset_infos, infos, mask)]
+            self.reset_infos = [g if m else i for i, g, m in zip(self.reset_infos, infos, mask, strict=True)]
         self._reset_seeds()
         self._reset_options()
         return batch_obs(self.observation_space, obs)

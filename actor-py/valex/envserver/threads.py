@@ -40,14 +40,14 @@ class ThreadBatch(EnvBatch):
                 arrays=(self.obs[lo:hi], self.rewards[lo:hi], self.terminated[lo:hi], self.truncated[lo:hi]),
                 first=lo,
             )
-            for lo, hi in zip(bounds, bounds[1:])
+            for lo, hi in zip(bounds, bounds[1:], strict=False)
         ]
-        self._bounds = list(zip(bounds, bounds[1:]))
+        self._bounds = list(zip(bounds, bounds[1:], strict=False))
         # One inbox and one outbox per extra share: SimpleQueue's get waits without the GIL.
         self._boxes = [(queue.SimpleQueue(), queue.SimpleQueue()) for _ in self._shares[1:]]
         self._threads = [
             threading.Thread(target=_serve, args=boxes, name=f"valex-env-share-{lo}-{hi - 1}", daemon=True)
-            for boxes, (lo, hi) in zip(self._boxes, self._bounds[1:])
+            for boxes, (lo, hi) in zip(self._boxes, self._bounds[1:], strict=True)
         ]
         for t in self._threads:
             t.start()
@@ -61,14 +61,14 @@ class ThreadBatch(EnvBatch):
         """``jobs[i]``: (method name, args) for share i, or None; runs them all, the first share's
         on this thread, and returns their results. The first env failure (by env) is raised once
         every share has answered, with its index in the session."""
-        for (inbox, _), share, job in zip(self._boxes, self._shares[1:], jobs[1:]):
+        for (inbox, _), share, job in zip(self._boxes, self._shares[1:], jobs[1:], strict=True):
             if job is not None:
                 inbox.put((share, *job))
         results = [_call(self._shares[0], *jobs[0]) if jobs[0] is not None else None]
-        for (_, outbox), job in zip(self._boxes, jobs[1:]):
+        for (_, outbox), job in zip(self._boxes, jobs[1:], strict=True):
             results.append(outbox.get() if job is not None else None)
         step_s, failure = 0.0, None
-        for (lo, _), result in zip(self._bounds, results):
+        for (lo, _), result in zip(self._bounds, results, strict=True):
             if result is None:
                 continue
             kind, value, secs = result
@@ -90,15 +90,15 @@ class ThreadBatch(EnvBatch):
             seeds_mine = None if seeds is None else [seeds[j] for j in mine]
             jobs.append(("_reset_rows", ([rows[j] - lo for j in mine], seeds_mine, options)) if mine else None)
         infos = [None] * len(rows)
-        for mine, got in zip(picks, self._run(jobs)):
-            for j, info in zip(mine, got or ()):
+        for mine, got in zip(picks, self._run(jobs), strict=True):
+            for j, info in zip(mine, got or (), strict=True):
                 infos[j] = info
         return infos
 
     def _step_rows(self, acts: np.ndarray, reset: np.ndarray | None) -> tuple[list, list]:
         jobs = [("_step_rows", (acts[lo:hi], None if reset is None else reset[lo:hi])) for lo, hi in self._bounds]
         infos, ended = [], []
-        for (lo, _), (share_infos, share_ended) in zip(self._bounds, self._run(jobs)):
+        for (lo, _), (share_infos, share_ended) in zip(self._bounds, self._run(jobs), strict=True):
             infos += share_infos
             ended += [lo + i for i in share_ended]
         return infos, ended

@@ -112,7 +112,7 @@ class RemoteVectorEnv(VectorEnv):
             if not mask.any():
                 continue
             obs, got = self._client.reset(base, mask=mask, options=options or None)
-            infos = [g if m else i for i, g, m in zip(infos, got, mask)]
+            infos = [g if m else i for i, g, m in zip(infos, got, mask, strict=True)]
         self._autoreset[only if only is not None else slice(None)] = False
         return batch_obs(self.single_observation_space, obs), self._vector_infos(infos)
 

@@ -49,7 +49,7 @@ class WorkerBatch(EnvBatch):
         self._workers: list = []  # (first env, end, process, connection)
         self._broken: str | None = None
         try:
-            for lo, hi in zip(bounds, bounds[1:]):
+            for lo, hi in zip(bounds, bounds[1:], strict=False):
                 mine, theirs = _CTX.Pipe()
                 proc = _CTX.Process(
                     target=_serve,
@@ -142,7 +142,7 @@ class WorkerBatch(EnvBatch):
         replies = self._gather(sent)
         by_env = {}
         for (lo, _, _, _), infos, local_rows in replies:
-            by_env.update({lo + i: info for i, info in zip(local_rows, infos)})
+            by_env.update({lo + i: info for i, info in zip(local_rows, infos, strict=True)})
         return [by_env[i] for i in rows]
 
     def _step_rows(self, acts: np.ndarray, reset: np.ndarray | None) -> tuple[list, list]:

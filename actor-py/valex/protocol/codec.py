@@ -712,7 +712,7 @@ def _d_acted(buf: memoryview, n: int):
         return None
     if n_final == 0:  # the usual step: no env autoreset
         final = _no_final(obs_size)
-    elif not obs_size or n_final != obs_size * sum(a | b for a, b in zip(term, trunc)):
+    elif not obs_size or n_final != obs_size * sum(a | b for a, b in zip(term, trunc, strict=True)):
         return None  # neither empty nor one row per ended env
     else:
         final = np.frombuffer(buf, F64, n_final, pos)

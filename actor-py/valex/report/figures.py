@@ -130,7 +130,7 @@ def _eval_figure(groups: list, path: Path, title: str):
     if not envs:
         return None
     plt, fig, axes = _panels(len(envs))
-    for ax, (env, gs) in zip(axes, envs.items()):
+    for ax, (env, gs) in zip(axes, envs.items(), strict=True):
         _curve_panel(ax, gs, lambda r: r.eval_curve())
         episodes = sorted({int(r.config.get("eval.episodes", 0)) for g in gs for r in g.runs})
         ax.set_title(env)
@@ -183,7 +183,7 @@ def fig1_exploit_share(groups: list, out: Path):
     rows = max(len(r.rows) for gs in envs.values() for g in gs for r in g.runs)
     window = max(1, rows // 50)
     plt, fig, axes = _panels(len(envs))
-    for ax, (env, gs) in zip(axes, envs.items()):
+    for ax, (env, gs) in zip(axes, envs.items(), strict=True):
         _curve_panel(ax, gs, lambda r: r.series("selector/exploit_share"), window, _with_lambda)
         ax.set_title(env)
         ax.set_ylim(-0.02, 1.02)
@@ -408,7 +408,7 @@ def fig_visits(groups: list, out: Path, max_rows: int = 8):
     runs = sorted(runs, key=lambda r: (r.env_id, r.method, r.variant, r.seed))[:max_rows]
     plt = _plt()
     fig, axes = plt.subplots(len(runs), 4, figsize=(15, 3.4 * len(runs) + 0.6), squeeze=False)
-    for row, run in zip(axes, runs):
+    for row, run in zip(axes, runs, strict=True):
         lines = [json.loads(x) for x in (run.path / "visits.jsonl").read_text().splitlines() if x.strip()]
         if not lines:
             continue
@@ -433,7 +433,7 @@ def fig_visits(groups: list, out: Path, max_rows: int = 8):
             w = np.where(np.isnan(vals), 0.0, vals * counts).sum(0)
             with np.errstate(invalid="ignore", divide="ignore"):
                 panels.append((np.where(total > 0, w / total, np.nan), f"{title}, all of training", cmap))
-        for c, (ax, (img, title, cmap)) in enumerate(zip(row, panels)):
+        for c, (ax, (img, title, cmap)) in enumerate(zip(row, panels, strict=True)):
             ax.set_title(title, fontsize=9)
             if img is None:
                 ax.axis("off")

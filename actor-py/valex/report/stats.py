@@ -71,7 +71,7 @@ def iqm_band(ys, reps: int = 2000, confidence: float = 0.95, seed: int = 0) -> t
 
 def first_reaching(steps, values, threshold: float) -> int | None:
     """Env step of the first evaluation at or above ``threshold`` (None if never)."""
-    for s, v in zip(steps, values):
+    for s, v in zip(steps, values, strict=True):
         if v is not None and v >= threshold:
             return int(s)
     return None

@@ -119,7 +119,7 @@ def sample_efficiency(groups: list, thresholds: dict) -> tuple:
                 g.label,
                 f"{reached}/{len(firsts)}",
                 _steps(med),
-                ", ".join(f"s{r.seed}: {_steps(f)}" for r, f in zip(g.runs, firsts)),
+                ", ".join(f"s{r.seed}: {_steps(f)}" for r, f in zip(g.runs, firsts, strict=True)),
             ]
         )
     table = (

@@ -366,7 +366,7 @@ class RoundaboutEnv(gym.Env):
                 points = [u - shift for u in points]
                 options = [hi]
             points.append(options[0])
-        return list(zip(points, speeds))
+        return list(zip(points, speeds, strict=True))
 
     def _ring_car(self, upstream: float, speed: float, destination: str) -> RingCar:
         """A car on the outer ring lane ``upstream`` metres before the merge point."""
