@@ -95,6 +95,47 @@ def merge_flooders(logs: list, crashes: list) -> dict:
     return total
 
 
+def reap_flooders(name: str, floods: list, crashes: list, rows: int, restart) -> None:
+    """Adds to ``crashes`` each flooder ([process, log, last CPU seconds read, handled]) that has
+    died with an error since the last look: its exit, why (from its log) and the iteration; then
+    calls ``restart`` for it, unless that is None (the flood is stopping)."""
+    for f in floods:
+        if f[3] or f[0].poll() is None or f[0].returncode == 0:
+            continue
+        f[3] = True
+        text = f[1].read_text(errors="replace")
+        why = next(
+            (ln.strip() for ln in text.splitlines() if "memory allocation" in ln or "panicked" in ln),
+            f"exit {f[0].returncode}",
+        )
+        crashes.append({"exit": f[0].returncode, "why": why[:200], "iteration": rows})
+        log(
+            f"{name}: the flooder died ({why[:120]}) at iteration {rows}"
+            + ("" if restart is None else "; starting it again")
+        )
+        if restart is not None:
+            restart()
+
+
+def cpu_shares(pids: dict, c0: dict, dt: float, floods: list) -> dict:
+    """Each process's CPU share over the ``dt`` seconds since its CPU seconds ``c0`` (100 = one
+    core), and the flooders' together as of their last reading."""
+    cpu = {k: round(100.0 * (cpu_s(p) - c0[k]) / dt, 1) for k, p in pids.items()}
+    if floods:
+        cpu["flooder"] = round(100.0 * sum(f[2] for f in floods) / dt, 1)
+    return cpu
+
+
+def flood_totals(name: str, floods: list, crashes: list, a) -> dict:
+    """What the flooders sent (merge_flooders), once the last one has stopped."""
+    if floods[-1][0].poll() is None:
+        raise RuntimeError(
+            f"{name}: the flooder was still running when the learner finished "
+            f"(--stop-before {a.stop_before} of {a.iterations} iterations?)"
+        )
+    return merge_flooders([f[1] for f in floods], crashes)
+
+
 def one_run(name: str, flood: bool, a, work: Path) -> dict:
     """One training run in a fresh lab; returns its summary (also written to work/summary.json)."""
     summary_file = work / "summary.json"
@@ -181,44 +222,20 @@ def one_run(name: str, flood: bool, a, work: Path) -> dict:
             for f in floods:
                 f[2] = max(f[2], cpu_s(f[0].pid)) if f[0].poll() is None else f[2]
             if cpu is None and rows >= stop_at:
-                dt = time.monotonic() - t0
-                cpu = {k: round(100.0 * (cpu_s(p) - c0[k]) / dt, 1) for k, p in pids.items()}
-                if floods:
-                    cpu["flooder"] = round(100.0 * sum(f[2] for f in floods) / dt, 1)
+                cpu = cpu_shares(pids, c0, time.monotonic() - t0, floods)
             if floods and not stopping and rows >= stop_at:
                 if floods[-1][0].poll() is None:
                     os.kill(floods[-1][0].pid, signal.SIGINT)  # it stops between two puts and prints what it sent
                 stopping = True
                 log(f"{name}: iteration {rows} of {a.iterations}: flooder stopped")
-            for f in floods:
-                if not f[3] and f[0].poll() is not None and f[0].returncode != 0:
-                    f[3] = True
-                    text = f[1].read_text(errors="replace")
-                    why = next(
-                        (ln.strip() for ln in text.splitlines() if "memory allocation" in ln or "panicked" in ln),
-                        f"exit {f[0].returncode}",
-                    )
-                    crashes.append({"exit": f[0].returncode, "why": why[:200], "iteration": rows})
-                    log(
-                        f"{name}: the flooder died ({why[:120]}) at iteration {rows}"
-                        + ("" if stopping else "; starting it again")
-                    )
-                    if not stopping:
-                        start_flooder()
+            reap_flooders(name, floods, crashes, rows, None if stopping else start_flooder)
             if rows >= last_print + 10:
                 last_print = rows
                 log(f"{name}: iteration {rows} of {a.iterations}, learner VmHWM {peak:.0f} MB")
             time.sleep(0.25)
         if learner.returncode != 0:
             raise RuntimeError(f"{name}: learner exited {learner.returncode}:\n{c.log('learner').read_text()[-3000:]}")
-        sent = None
-        if floods:
-            if floods[-1][0].poll() is None:
-                raise RuntimeError(
-                    f"{name}: the flooder was still running when the learner finished "
-                    f"(--stop-before {a.stop_before} of {a.iterations} iterations?)"
-                )
-            sent = merge_flooders([f[1] for f in floods], crashes)
+        sent = flood_totals(name, floods, crashes, a) if floods else None
     rows = jsonl(run_dir / "metrics.jsonl")
     _, _, problems = audit(run_dir, HONEST)
     lo, hi = rows[a.warmup - 1], rows[stop_at - 1]

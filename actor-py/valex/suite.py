@@ -199,6 +199,25 @@ def _apply_sets(preset: dict, sets: dict) -> dict:
     return flat
 
 
+def _preset(configs: Path, env: str, method: str, variants: list, sets: dict, where: str) -> tuple[Path, dict]:
+    """The preset of ``env`` and ``method`` and its values, flattened, with the variants merged over
+    it and then the sets applied, as the learner will read them."""
+    preset = configs / f"{env}-{method}.toml"
+    if not preset.is_file():
+        have = sorted(p.stem for p in configs.glob(f"{env}-m*.toml"))
+        raise SuiteError(
+            f"{where}: unknown preset {preset} (env {env!r}, method {method}); presets for "
+            f"{env!r}: {', '.join(have) or 'none'}; all presets are in {configs}"
+        )
+    try:
+        doc = tomllib.loads(preset.read_text())
+        for v in variants:
+            doc = _merge(doc, tomllib.loads((configs / "variants" / f"{v}.toml").read_text()))
+        return preset, _apply_sets(doc, sets)
+    except tomllib.TOMLDecodeError as e:
+        raise SuiteError(f"{preset} or its variants {variants}: not valid TOML: {e}") from None
+
+
 def load_suite(path: Path, root: Path, local_actors: int | None = None) -> Suite:
     """Reads and checks a suite; every run's preset must exist and parse."""
     try:
@@ -247,20 +266,7 @@ def load_suite(path: Path, root: Path, local_actors: int | None = None) -> Suite
         sets = {**base_sets, **_sets(ex.get("set"), where)}
         variants = base_variants + _variants(ex.get("variant", []), configs, where)
         for method in methods:
-            preset = configs / f"{env}-{method}.toml"
-            if not preset.is_file():
-                have = sorted(p.stem for p in configs.glob(f"{env}-m*.toml"))
-                raise SuiteError(
-                    f"{where}: unknown preset {preset} (env {env!r}, method {method}); presets for "
-                    f"{env!r}: {', '.join(have) or 'none'}; all presets are in {configs}"
-                )
-            try:
-                doc = tomllib.loads(preset.read_text())
-                for v in variants:
-                    doc = _merge(doc, tomllib.loads((configs / "variants" / f"{v}.toml").read_text()))
-                flat = _apply_sets(doc, sets)
-            except tomllib.TOMLDecodeError as e:
-                raise SuiteError(f"{preset} or its variants {variants}: not valid TOML: {e}") from None
+            preset, flat = _preset(configs, env, method, variants, sets, where)
             env_id = flat.get("env.id")
             if not isinstance(env_id, str):
                 raise SuiteError(f"{preset}: no [env] id")

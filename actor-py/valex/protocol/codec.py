@@ -670,21 +670,9 @@ def encode_acted(seq, num_envs, obs_size, obs, rewards, term, trunc, infos, fina
     return b"".join(parts)
 
 
-def _d_acted(buf: memoryview, n: int):
-    if n < 36:
-        return None
-    seq, k, obs_size, n_obs = _ACTED_HEAD.unpack_from(buf, 12)
-    pos = 36
-    if k == 0 or n_obs != k * obs_size or pos + 8 * n_obs + 8 > n:
-        return None
-    obs = np.frombuffer(buf, F64, n_obs, pos)
-    pos += 8 * n_obs
-    arrays = []
-    for itemsize in (8, 1, 1):  # rewards, terminated, truncated: K each
-        if pos + 8 > n or _U64.unpack_from(buf, pos)[0] != k or pos + 8 + itemsize * k > n:
-            return None
-        arrays.append(pos + 8)
-        pos += 8 + itemsize * k
+def _d_infos(buf: memoryview, pos: int, n: int, k: int) -> tuple[list, int] | None:
+    """An EnvActed's infos at ``pos`` (their count, then K length-prefixed UTF-8 strings) and the
+    position after them; None unless there are exactly K, each within the ``n`` bytes."""
     if pos + 8 > n or _U64.unpack_from(buf, pos)[0] != k:
         return None
     pos += 8
@@ -700,6 +688,28 @@ def _d_acted(buf: memoryview, n: int):
         except UnicodeDecodeError:
             return None
         pos = end
+    return infos, pos
+
+
+def _d_acted(buf: memoryview, n: int):
+    if n < 36:
+        return None
+    seq, k, obs_size, n_obs = _ACTED_HEAD.unpack_from(buf, 12)
+    pos = 36
+    if k == 0 or n_obs != k * obs_size or pos + 8 * n_obs + 8 > n:
+        return None
+    obs = np.frombuffer(buf, F64, n_obs, pos)
+    pos += 8 * n_obs
+    arrays = []
+    for itemsize in (8, 1, 1):  # rewards, terminated, truncated: K each
+        if pos + 8 > n or _U64.unpack_from(buf, pos)[0] != k or pos + 8 + itemsize * k > n:
+            return None
+        arrays.append(pos + 8)
+        pos += 8 + itemsize * k
+    got = _d_infos(buf, pos, n, k)
+    if got is None:
+        return None
+    infos, pos = got
     if pos + 8 > n:
         return None
     n_final = _U64.unpack_from(buf, pos)[0]

@@ -113,38 +113,67 @@ def case(corpus: list, seed: int, i: int):
 
 
 def _mutate(m: int, b: bytearray, corpus: list, rng: Rng) -> bytearray:
+    return _MUTATE[m](b, corpus, rng)
+
+
+# One function per mutator, MUTATORS' names: each draws from ``rng`` in the order fuzz.rs does, and
+# one that does not apply to ``b`` (too short) returns it as it is, drawing nothing.
+
+
+def _bit_flip(b: bytearray, corpus: list, rng: Rng) -> bytearray:
+    for _ in range(1 + rng.below(8)):
+        if b:
+            i = rng.below(len(b))
+            b[i] ^= 1 << rng.below(8)
+    return b
+
+
+def _byte_set(b: bytearray, corpus: list, rng: Rng) -> bytearray:
+    for _ in range(1 + rng.below(4)):
+        if b:
+            i = rng.below(len(b))
+            c = rng.below(6)
+            b[i] = rng.byte() if c == 5 else (0x00, 0x01, 0x7F, 0x80, 0xFF)[c]
+    return b
+
+
+def _truncate(b: bytearray, corpus: list, rng: Rng) -> bytearray:
+    if b:
+        del b[rng.below(len(b)) :]
+    return b
+
+
+def _extend(b: bytearray, corpus: list, rng: Rng) -> bytearray:
+    b += rng.bytes(1 + rng.below(32))
+    return b
+
+
+def _length_field(b: bytearray, corpus: list, rng: Rng) -> bytearray:
+    spots = _length_spots(b)
+    if spots.size:
+        i = int(spots[rng.below(spots.size)])
+        v = _u64(b, i)
+        c = rng.below(8)
+        new = (0, v + 1, v - 1, v * 2, _M64, 1 << 32, None, len(b) - i)[c]
+        if c == 6:
+            new = (1 << 62) | (rng.next() >> 2)
+        b[i : i + 8] = (new & _M64).to_bytes(8, "little")
+    return b
+
+
+def _u32_field(b: bytearray, corpus: list, rng: Rng) -> bytearray:
     n = len(b)
-    if m == 0:
-        for _ in range(1 + rng.below(8)):
-            if b:
-                i = rng.below(len(b))
-                b[i] ^= 1 << rng.below(8)
-    elif m == 1:
-        for _ in range(1 + rng.below(4)):
-            if b:
-                i = rng.below(len(b))
-                c = rng.below(6)
-                b[i] = rng.byte() if c == 5 else (0x00, 0x01, 0x7F, 0x80, 0xFF)[c]
-    elif m == 2 and n > 0:
-        del b[rng.below(n) :]
-    elif m == 3:
-        b += rng.bytes(1 + rng.below(32))
-    elif m == 4:
-        spots = _length_spots(b)
-        if spots.size:
-            i = int(spots[rng.below(spots.size)])
-            v = _u64(b, i)
-            c = rng.below(8)
-            new = (0, v + 1, v - 1, v * 2, _M64, 1 << 32, None, n - i)[c]
-            if c == 6:
-                new = (1 << 62) | (rng.next() >> 2)
-            b[i : i + 8] = (new & _M64).to_bytes(8, "little")
-    elif m == 5 and n >= 4:
+    if n >= 4:
         i = rng.below(n - 3)
         c = rng.below(7)
         v = rng.next() & 0xFFFFFFFF if c == 6 else (0, 1, 2, 0xFFFFFFFF, 0x80000000, 0x10000)[c]
         b[i : i + 4] = v.to_bytes(4, "little")
-    elif m == 6 and n >= 4:
+    return b
+
+
+def _float_poison(b: bytearray, corpus: list, rng: Rng) -> bytearray:
+    n = len(b)
+    if n >= 4:
         c = rng.below(7)
         if c == 6 and n >= 8:
             i = rng.below(n - 7)
@@ -153,21 +182,37 @@ def _mutate(m: int, b: bytearray, corpus: list, rng: Rng) -> bytearray:
             i = rng.below(n - 3)
             bits = (0x7FC00000, 0x7F800000, 0xFF800000, 0x80000000, 0x00000001, 0x7F7FFFFF)[c]
             b[i : i + 4] = bits.to_bytes(4, "little")
-    elif m == 7:
-        other = corpus[rng.below(len(corpus))]
-        cut = rng.below(n + 1)
-        frm = rng.below(len(other) + 1)
-        b = b[:cut] + other[frm:]
-    elif m == 8 and n > 0:
+    return b
+
+
+def _splice(b: bytearray, corpus: list, rng: Rng) -> bytearray:
+    other = corpus[rng.below(len(corpus))]
+    cut = rng.below(len(b) + 1)
+    frm = rng.below(len(other) + 1)
+    return b[:cut] + other[frm:]
+
+
+def _delete_range(b: bytearray, corpus: list, rng: Rng) -> bytearray:
+    n = len(b)
+    if n > 0:
         a = rng.below(n)
         k = 1 + rng.below(min(n - a, 64))
         del b[a : a + k]
-    elif m == 9 and n > 0:
+    return b
+
+
+def _duplicate_range(b: bytearray, corpus: list, rng: Rng) -> bytearray:
+    n = len(b)
+    if n > 0:
         a = rng.below(n)
         k = 1 + rng.below(min(n - a, 64))
         at = rng.below(n + 1)
         b[at:at] = b[a : a + k]
-    elif m == 10 and n >= HEADER_LEN:
+    return b
+
+
+def _header(b: bytearray, corpus: list, rng: Rng) -> bytearray:
+    if len(b) >= HEADER_LEN:
         c = rng.below(3)
         if c == 0:
             b[4:6] = rng.below(4).to_bytes(2, "little")
@@ -176,11 +221,29 @@ def _mutate(m: int, b: bytearray, corpus: list, rng: Rng) -> bytearray:
         else:
             i = rng.below(4)
             b[i] = rng.byte()
-    elif m == 11:
-        keep = rng.below(2) == 0 and n >= HEADER_LEN
-        k = rng.below(512)
-        b = (bytearray(b[:HEADER_LEN]) if keep else bytearray()) + rng.bytes(k)
     return b
+
+
+def _random(b: bytearray, corpus: list, rng: Rng) -> bytearray:
+    keep = rng.below(2) == 0 and len(b) >= HEADER_LEN
+    k = rng.below(512)
+    return (bytearray(b[:HEADER_LEN]) if keep else bytearray()) + rng.bytes(k)
+
+
+_MUTATE = (
+    _bit_flip,
+    _byte_set,
+    _truncate,
+    _extend,
+    _length_field,
+    _u32_field,
+    _float_poison,
+    _splice,
+    _delete_range,
+    _duplicate_range,
+    _header,
+    _random,
+)
 
 
 def outcome(raw: bytes) -> str:
