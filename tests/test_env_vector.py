@@ -70,6 +70,8 @@ def test_make_vec_matches_a_local_sync_vector_env_through_episode_ends(cart, mod
 def test_reset_seeds_lists_and_masks_like_a_sync_vector_env(cart):
     venv = valex.RemoteVectorEnv(3, name="cart", connect=cart.endpoint)
     local = gym.vector.SyncVectorEnv([lambda: gym.make("CartPole-v1") for _ in range(3)])
+    # A numpy integer seeds as the same Python int (Gymnasium's own np_random takes only the latter).
+    assert np.array_equal(venv.reset(seed=np.int64(5))[0], local.reset(seed=5)[0])
     assert np.array_equal(venv.reset(seed=[5, 6, 9])[0], local.reset(seed=[5, 6, 9])[0])
     for _ in range(3):
         _same(venv.step(np.ones(3, np.int64)), local.step(np.ones(3, np.int64)))

@@ -100,7 +100,8 @@ class RemoteVectorEnv(VectorEnv):
         return out
 
     def reset(self, *, seed=None, options: dict | None = None):
-        super().reset(seed=seed if isinstance(seed, (int, np.integer)) else None)  # this object's np_random
+        # This object's np_random; Gymnasium takes a Python int only.
+        super().reset(seed=int(seed) if isinstance(seed, (int, np.integer)) else None)
         options = dict(options or {})
         only = options.pop("reset_mask", None)
         if only is not None and (np.asarray(only).shape != (self.num_envs,) or not np.asarray(only).any()):
