@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Idempotent set-up for a fresh machine (Rust toolchain, Python 3.11 + pip, gcc): release build
 # of the learner, the project's .venv with the valex package (editable), its test extras (pytest,
-# ruff, kubernetes-validate for the manifests), the envpool extra (the envpool backend's tests
+# ruff, mypy, kubernetes-validate for the manifests), the envpool extra (the envpool backend's tests
 # need it) and the dmc and robotics extras (dm_control tasks through Shimmy, Gymnasium-Robotics'
 # mazes: their presets and tests need them).
 set -euo pipefail

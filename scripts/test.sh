@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Every check: formatting and lints (rustfmt, clippy -D warnings, ruff), the docs build, then
+# Every check: formatting and lints (rustfmt, clippy -D warnings, ruff, mypy), the docs build, then
 # every test — Rust (unit, property, golden, layers, integration) and Python (golden,
 # robustness, loopback transport, numerics references, documented commands). Builds and
 # installs what it needs first.
@@ -18,6 +18,9 @@ cargo fmt --all --check
 echo "==> ruff check, ruff format --check (${py_dirs[*]})"
 .venv/bin/ruff check "${py_dirs[@]}"
 .venv/bin/ruff format --check "${py_dirs[@]}"
+# From actor-py/: its pyproject.toml holds mypy's settings, and valex is found there as source.
+echo "==> mypy -p valex.protocol -p valex.envserver"
+(cd actor-py && ../.venv/bin/mypy -p valex.protocol -p valex.envserver)
 echo "==> cargo clippy --workspace --all-targets -- -D warnings"
 cargo clippy --workspace --all-targets -- -D warnings
 echo "==> cargo doc --no-deps (warnings are errors)"

@@ -174,7 +174,7 @@ def make_env(env_id: str, **kwargs) -> gym.Env:
         env.close()
         raise
     env = flatten_structured(env)
-    if len(env.observation_space.shape) != 1:
+    if not (isinstance(env.observation_space, gym.spaces.Box) and len(env.observation_space.shape) == 1):
         env = FlattenObservation(env)
     return env
 
@@ -212,7 +212,7 @@ class SameStepVectorEnv:
         """``out``: ``(obs, reward, terminated, truncated)`` arrays to write into instead of the env's
         own (e.g. rows of a rollout's arrays: one copy fewer per array and step)."""
         obs_out, reward, terminated, truncated = out or (self._obs, self._reward, self._terminated, self._truncated)
-        infos = {}
+        infos: dict = {}
         for i, env in enumerate(self.envs):
             obs, reward[i], terminated[i], truncated[i], info = step = env.step(actions[i])
             if step[2] or step[3]:
@@ -352,6 +352,7 @@ def make_vector_env(env_id: str, num_envs: int, seed: int, backend: str = "gymna
     if num_envs < 1:
         raise ValueError(f"num_envs must be at least 1, got {num_envs}")
     seeds = [seed + i for i in range(num_envs)]
+    envs: EnvPoolVectorEnv | SameStepVectorEnv
     if backend == "envpool":
         envs = EnvPoolVectorEnv(env_id, seeds)
     elif backend == "gymnasium":

@@ -98,9 +98,10 @@ class EnvBatch:
         self.envs, self.first = envs, first
         self.k = k = len(envs)
         self.obs_space, self.act_space = observation_space, action_space
-        self.obs_shape = () if isinstance(observation_space, gym.spaces.Discrete) else observation_space.shape
+        # A Box or a Discrete space, as spaces.to_wire has checked: a Discrete's elements are scalars.
+        self.obs_shape = observation_space.shape if isinstance(observation_space, gym.spaces.Box) else ()
         self.obs_size = int(np.prod(self.obs_shape, dtype=np.int64))
-        self.act_size = 1 if isinstance(action_space, gym.spaces.Discrete) else int(np.prod(action_space.shape))
+        self.act_size = int(np.prod(action_space.shape)) if isinstance(action_space, gym.spaces.Box) else 1
         # Wire dtypes: replies are encoded from these as they are.
         self.obs, self.rewards, self.terminated, self.truncated = arrays or batch_arrays(None, k, self.obs_size)
         self._obs_rows = [self.obs[i].reshape(self.obs_shape) for i in range(k)]  # views, written in place
@@ -109,12 +110,14 @@ class EnvBatch:
         self._all = np.arange(k)
         self._obs_flat = self.obs.reshape(-1)  # a view
         self._no_final = self.obs[:0]
-        # A float Box's actions need only the cast: the other kinds' values are checked first.
-        self._float_box = isinstance(action_space, gym.spaces.Box) and not np.issubdtype(action_space.dtype, np.integer)
-        self._act_shape = (k, *action_space.shape) if isinstance(action_space, gym.spaces.Box) else None
-        if self._float_box:
-            self._act_low = np.broadcast_to(action_space.low, self._act_shape)
-            self._act_high = np.broadcast_to(action_space.high, self._act_shape)
+        self._float_box, self._act_shape = False, None
+        if isinstance(action_space, gym.spaces.Box):
+            self._act_shape = (k, *action_space.shape)
+            # A float Box's actions need only the cast: the other kinds' values are checked first.
+            self._float_box = not np.issubdtype(action_space.dtype, np.integer)
+            if self._float_box:
+                self._act_low = np.broadcast_to(action_space.low, self._act_shape)
+                self._act_high = np.broadcast_to(action_space.high, self._act_shape)
 
     def close(self) -> None:
         for env in self.envs:

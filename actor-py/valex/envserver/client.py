@@ -177,8 +177,7 @@ class EnvClient:
             if d is not None and d != fired and (self._gone or time.monotonic() >= d):
                 fired = d
                 self._wake.put(_WAKE)
-            pending = d is not None and d != fired
-            self._alarm.wait(max(0.0, d - time.monotonic()) if pending else self.timeout)
+            self._alarm.wait(self.timeout if d is None or d == fired else max(0.0, d - time.monotonic()))
             self._alarm.clear()
 
     def _no_reply(self, key: str, state: str) -> TimeoutError:
@@ -208,8 +207,7 @@ class EnvClient:
             if self._gone:
                 self._raise_gone()
             raise self._no_reply(key, "running and reachable") from None
-        ok = reply.ok is not None
-        return self._reply((reply.ok if ok else reply.err).payload.to_bytes(), key, expect)
+        return self._reply(reply.result.payload.to_bytes(), key, expect)
 
     def _reply(self, raw: bytes, key: str, expect):
         try:
@@ -275,7 +273,7 @@ class EnvClient:
         """One fast-path step (:class:`valex.protocol.EnvActed`): envs where ``reset`` is true are
         reset instead of stepped (gymnasium's next-step autoreset); with ``autoreset``, envs that
         end now are reset at once, their final observations in ``final_obs`` (SB3's same-step)."""
-        if self._act_pub is None:
+        if self._act_pub is None or self._obs_sub is None:
             raise RuntimeError("this EnvClient was opened with fast=False: act needs the fast path")
         sid = self._sid()  # a closed client's subscriber is gone too
         a = self._flat_actions(actions)

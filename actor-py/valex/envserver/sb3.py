@@ -39,7 +39,9 @@ class RemoteVecEnv(VecEnv):
         seed = first if consecutive or all(s is None for s in self._seeds) else self._seeds
         for base, mask in seed_groups(seed, self.num_envs):
             obs, infos = self._client.reset(base, mask=mask, options=options or None)
-            self.reset_infos = [g if m else i for i, g, m in zip(self.reset_infos, infos, mask, strict=True)]
+            self.reset_infos: list[dict] = [
+                g if m else i for i, g, m in zip(self.reset_infos, infos, mask, strict=True)
+            ]
         self._reset_seeds()
         self._reset_options()
         return batch_obs(self.observation_space, obs)
@@ -48,15 +50,17 @@ class RemoteVecEnv(VecEnv):
         self._actions = np.asarray(actions)
 
     def step_wait(self):
+        if self._actions is None:
+            raise RuntimeError("step_wait without a step_async before it")
         msg = self._client.act(self._actions.reshape(self.num_envs, -1), autoreset=True)
         term, trunc = msg.terminated.astype(bool), msg.truncated.astype(bool)
         infos = self._client.decode_infos(msg)
         done = term | trunc
         for i, info in enumerate(infos):
             info["TimeLimit.truncated"] = bool(trunc[i] and not term[i])
-        for row, i in enumerate(np.flatnonzero(done)):
-            infos[i]["terminal_observation"] = batch_obs(self.observation_space, msg.final_obs[row : row + 1])[0]
-            self.reset_infos[i] = {}  # the server keeps the reset's info to itself
+        for row, j in enumerate(np.flatnonzero(done)):
+            infos[j]["terminal_observation"] = batch_obs(self.observation_space, msg.final_obs[row : row + 1])[0]
+            self.reset_infos[j] = {}  # the server keeps the reset's info to itself
         return batch_obs(self.observation_space, msg.obs), msg.rewards.astype(np.float32), done, infos
 
     def close(self) -> None:

@@ -14,6 +14,7 @@ import signal
 import sys
 import threading
 import time
+from typing import Any
 
 import zenoh
 
@@ -212,7 +213,7 @@ def serve(session: zenoh.Session, server: EnvServer, run: str, stop: threading.E
 
 # The fast path's publications go at once, not batched (express), and are never dropped (Block):
 # a lost step would stall its client until the timeout.
-FAST = dict(congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+FAST: dict[str, Any] = dict(congestion_control=zenoh.CongestionControl.BLOCK, express=True)
 
 
 def fast_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
@@ -262,12 +263,12 @@ def run(args) -> int:
         where = f"connected to {args.connect}"
     else:
         listen = args.listen or [DEFAULT_LISTEN]
-        for e in unprotected(listen):
+        for endpoint in unprotected(listen):
             log.warning(
                 "listening on %s without TLS: whoever reaches it can open sessions, step the envs and read "
                 "what they return; use a tls/ endpoint with a --zenoh-config from deploy/zenoh/make-config.py, "
                 "or a loopback address (docs/usage.md, Serving environments)",
-                e,
+                endpoint,
             )
         session = open_session(
             (), mode="router", config_file=args.zenoh_config, listen=listen, lowlatency=args.lowlatency

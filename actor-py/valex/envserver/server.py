@@ -36,7 +36,13 @@ log = logging.getLogger("valex.serve-env")
 WARN_EVERY_S = 60.0  # a refused request is logged once a minute per error code, then counted
 
 # The query keys and what each takes; "act" is the fast path's (a publication on the session's key).
-OPS = {"spec": p.EnvOpen, "reset": p.EnvReset, "step": p.EnvStep, "close": p.EnvClose, "act": p.EnvAct}
+OPS: dict[str, type[p.EnvRequest]] = {
+    "spec": p.EnvOpen,
+    "reset": p.EnvReset,
+    "step": p.EnvStep,
+    "close": p.EnvClose,
+    "act": p.EnvAct,
+}
 
 
 class RequestError(Exception):

@@ -12,7 +12,7 @@ import numpy as np
 
 from .. import protocol as p
 
-_DTYPES = {
+_DTYPES: dict[np.dtype, p.Dtype] = {
     np.dtype(np.float32): p.Dtype.FLOAT32,
     np.dtype(np.float64): p.Dtype.FLOAT64,
     np.dtype(np.uint8): p.Dtype.UINT8,

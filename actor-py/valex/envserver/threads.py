@@ -44,7 +44,9 @@ class ThreadBatch(EnvBatch):
         ]
         self._bounds = list(zip(bounds, bounds[1:], strict=False))
         # One inbox and one outbox per extra share: SimpleQueue's get waits without the GIL.
-        self._boxes = [(queue.SimpleQueue(), queue.SimpleQueue()) for _ in self._shares[1:]]
+        self._boxes: list[tuple[queue.SimpleQueue, queue.SimpleQueue]] = [
+            (queue.SimpleQueue(), queue.SimpleQueue()) for _ in self._shares[1:]
+        ]
         self._threads = [
             threading.Thread(target=_serve, args=boxes, name=f"valex-env-share-{lo}-{hi - 1}", daemon=True)
             for boxes, (lo, hi) in zip(self._boxes, self._bounds[1:], strict=True)

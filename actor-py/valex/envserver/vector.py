@@ -17,9 +17,9 @@ from .serve import DEFAULT_LISTEN, DEFAULT_RUN
 
 def batch_obs(space: gym.Space, flat: np.ndarray) -> np.ndarray:
     """``(K, obs size)`` wire rows as the batched observation space's array (its dtype and shape)."""
-    if isinstance(space, gym.spaces.Discrete):
-        return flat[:, 0].astype(np.int64)
-    return flat.reshape((flat.shape[0], *space.shape)).astype(space.dtype)
+    if isinstance(space, gym.spaces.Box):
+        return flat.reshape((flat.shape[0], *space.shape)).astype(space.dtype)
+    return flat[:, 0].astype(np.int64)  # a Discrete space's: the server serves these two
 
 
 def seed_groups(seed, k: int) -> list[tuple[int | None, np.ndarray]]:
@@ -106,7 +106,7 @@ class RemoteVectorEnv(VectorEnv):
         only = options.pop("reset_mask", None)
         if only is not None and (np.asarray(only).shape != (self.num_envs,) or not np.asarray(only).any()):
             raise ValueError(f"options['reset_mask'] must be a ({self.num_envs},) bool array with a True value")
-        infos = [{}] * self.num_envs
+        infos: list[dict] = [{}] * self.num_envs
         for base, mask in seed_groups(seed, self.num_envs):
             if only is not None:
                 mask = mask & np.asarray(only, bool)

@@ -26,7 +26,7 @@ _CTX = mp.get_context("spawn")  # the server runs zenoh's threads: a fork would 
 
 
 def _flat_size(space: gym.Space) -> int:
-    return 1 if isinstance(space, gym.spaces.Discrete) else int(np.prod(space.shape, dtype=np.int64))
+    return int(np.prod(space.shape, dtype=np.int64)) if isinstance(space, gym.spaces.Box) else 1
 
 
 class WorkerBatch(EnvBatch):
@@ -168,7 +168,7 @@ class WorkerBatch(EnvBatch):
             conn.close()
         self._workers = []
         self.obs = self.rewards = self.terminated = self.truncated = None
-        self._obs_rows = self._obs_flat = self._no_final = None
+        self._obs_rows, self._obs_flat, self._no_final = [], None, None
         self._shm.unlink()
         with contextlib.suppress(BufferError):  # a reply still holds a view; the mapping goes with it
             self._shm.close()
@@ -186,6 +186,7 @@ def _serve(conn, env_id: str, env_kwargs: dict, lo: int, hi: int, k: int, obs_si
 
     shm = shared_memory.SharedMemory(name=shm_name)
     envs = []
+    batch: EnvBatch | None = None
     try:
         try:
             envs = [flatten_structured(gym_make(env_id, **env_kwargs)) for _ in range(lo, hi)]

@@ -7,6 +7,8 @@ from __future__ import annotations
 import functools
 import math
 import struct
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -533,7 +535,8 @@ def _r_env_reply(r: _Reader):
     return EnvError(code=EnvErrorCode(r.variant(6)), message=r.str())
 
 
-_CODECS = {
+# Per kind, its writer and reader: each writer takes its kind's messages.
+_CODECS: dict[Kind, tuple[Callable[[_Writer, Any], None], Callable[[_Reader], Message]]] = {
     Kind.HELLO: (_w_hello, _r_hello),
     Kind.ROLLOUT: (_w_rollout, _r_rollout),
     Kind.WEIGHTS: (_w_weights, _r_weights),
@@ -586,8 +589,9 @@ def _flags(raw) -> bool:
 def _e_act(m: EnvAct) -> bytes:
     reset = np.ascontiguousarray(m.reset, dtype=U8)
     actions = np.ascontiguousarray(m.actions, dtype=F64)
+    # numpy's stubs give arrays the buffer protocol (__buffer__) only on Python 3.12 and later.
     return b"".join(
-        (
+        (  # type: ignore[arg-type]
             _ACT_PREFIX,
             _ACT_HEAD.pack(m.session, m.seq, reset.size),
             reset,
@@ -753,8 +757,11 @@ def _no_final(obs_size: int) -> np.ndarray:
     return a
 
 
-_FAST_ENCODE = {EnvAct: _e_act, EnvActed: _e_acted}
-_FAST_DECODE = {_ACT_PREFIX: _d_act, _ACTED_PREFIX: _d_acted}  # by their first 12 bytes
+_FAST_ENCODE: dict[type, Callable[[Any], bytes]] = {EnvAct: _e_act, EnvActed: _e_acted}
+_FAST_DECODE: dict[bytes, Callable[[memoryview, int], Message | None]] = {  # by their first 12 bytes
+    _ACT_PREFIX: _d_act,
+    _ACTED_PREFIX: _d_acted,
+}
 
 
 # ----------------------------------------------------------------------------- entry points

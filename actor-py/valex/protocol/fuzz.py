@@ -154,9 +154,12 @@ def _length_field(b: bytearray, corpus: list, rng: Rng) -> bytearray:
         i = int(spots[rng.below(spots.size)])
         v = _u64(b, i)
         c = rng.below(8)
-        new = (0, v + 1, v - 1, v * 2, _M64, 1 << 32, None, len(b) - i)[c]
-        if c == 6:
+        if c < 6:
+            new = (0, v + 1, v - 1, v * 2, _M64, 1 << 32)[c]
+        elif c == 6:  # a huge length
             new = (1 << 62) | (rng.next() >> 2)
+        else:  # what is left of the message from here
+            new = len(b) - i
         b[i : i + 8] = (new & _M64).to_bytes(8, "little")
     return b
 
@@ -266,8 +269,11 @@ def _fnv(s: str) -> int:
 
 def run(corpus: list, seed: int, start: int, cases: int, hang_s: float = 10.0) -> dict:
     """Cases ``start .. start + cases``; the report of ``protocol/examples/fuzz.rs``."""
-    by_outcome, by_mutator = collections.Counter(), collections.Counter()
-    findings, digest, hashes = [], 0, {}
+    by_outcome: collections.Counter[str] = collections.Counter()
+    by_mutator: collections.Counter[str] = collections.Counter()
+    findings: list[dict] = []
+    hashes: dict[str, int] = {}
+    digest = 0
     slowest = (0.0, start)
     t0 = time.perf_counter()
     for i in range(start, start + cases):

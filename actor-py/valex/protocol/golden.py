@@ -189,6 +189,7 @@ def to_json(msg) -> dict:
         }
     elif isinstance(msg, m.Control):
         c = msg.command
+        cmd: str | dict
         if isinstance(c, m.Stop):
             cmd = "Stop"
         elif isinstance(c, m.Evaluate):

@@ -4,6 +4,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import numpy as np
 
 from . import layout
@@ -239,7 +242,7 @@ def _v_final_obs(m):
     _finite("final_obs", m.final_obs)
 
 
-VALIDATE = {
+VALIDATE: dict[Kind, Callable[[Any], None]] = {  # each takes its kind's messages
     Kind.HELLO: _v_hello,
     Kind.ROLLOUT: _v_rollout,
     Kind.WEIGHTS: _v_weights,
