@@ -17,6 +17,8 @@ from .vector import batch_obs, seed_groups
 
 
 class RemoteVecEnv(VecEnv):
+    reset_infos: list[dict]  # VecEnv's, declared for the type checker: SB3 may not be installed
+
     def __init__(
         self,
         name: str,
@@ -39,9 +41,7 @@ class RemoteVecEnv(VecEnv):
         seed = first if consecutive or all(s is None for s in self._seeds) else self._seeds
         for base, mask in seed_groups(seed, self.num_envs):
             obs, infos = self._client.reset(base, mask=mask, options=options or None)
-            self.reset_infos: list[dict] = [
-                g if m else i for i, g, m in zip(self.reset_infos, infos, mask, strict=True)
-            ]
+            self.reset_infos = [g if m else i for i, g, m in zip(self.reset_infos, infos, mask, strict=True)]
         self._reset_seeds()
         self._reset_options()
         return batch_obs(self.observation_space, obs)
