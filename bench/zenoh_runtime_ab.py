@@ -25,7 +25,6 @@ import os
 import subprocess
 import sys
 from pathlib import Path
-from typing import Optional
 
 import numpy as np
 
@@ -61,7 +60,7 @@ print(json.dumps([float(np.percentile(rtt, 50)), float(np.percentile(rtt, 99))])
 ARMS = ("default", "server", "both")
 
 
-def round_trip(arm: str, steps: int, config: Optional[Path]) -> list:
+def round_trip(arm: str, steps: int, config: Path | None) -> list:
     """p50 and p99 of one client's round trips, ``arm`` saying which ends run ``SINGLE``."""
     env = dict(os.environ)
     env.pop("ZENOH_RUNTIME", None)
@@ -113,7 +112,7 @@ def main() -> None:
         figures[f"{arm}_k1_p50_us"] = med([p50 for p50, _ in rows])
         figures[f"{arm}_k1_p99_us"] = med([p99 for _, p99 in rows])
     for arm in ARMS[1:]:
-        ratios = [a[0] / d[0] for a, d in zip(got[arm], got["default"])]
+        ratios = [a[0] / d[0] for a, d in zip(got[arm], got["default"], strict=True)]
         figures[f"{arm}_over_default"] = round(float(np.median(ratios)), 3)
     figures |= {
         "per_round_p50_us": {arm: [round(p50, 1) for p50, _ in rows] for arm, rows in got.items()},

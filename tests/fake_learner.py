@@ -10,12 +10,11 @@ import sys
 
 import numpy as np
 import zenoh
+from conftest import ROOT
 
 from valex import protocol as p
 from valex.protocol import keys
 from valex.transport import recv_timeout, reliable_publisher
-
-from conftest import ROOT
 
 
 def router(port: int) -> zenoh.Session:
@@ -139,5 +138,5 @@ def wait_exit(proc: subprocess.Popen, timeout: float = 15.0):
     except subprocess.TimeoutExpired:
         proc.kill()
         out, err = proc.communicate()
-        raise AssertionError(f"actor did not exit within {timeout} s; stderr:\n{err}")
+        raise AssertionError(f"actor did not exit within {timeout} s; stderr:\n{err}") from None
     return proc.returncode, err

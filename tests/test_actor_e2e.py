@@ -10,14 +10,13 @@ import time
 
 import numpy as np
 import pytest
+from conftest import free_port, run_name
+from fake_learner import FakeLearner, actor_env, make_weights, router, start_actor, wait_exit
 
 from valex import protocol as p
 from valex.envs import env_spec_summary, make_vector_env
 from valex.evaluation import Evaluator, eval_seed
 from valex.policy import Behaviour, Mlp, Normalizer, kl_divergence, log_prob
-
-from conftest import free_port, run_name
-from fake_learner import FakeLearner, actor_env, make_weights, router, start_actor, wait_exit
 
 ENV, K, SEED, T = "Pendulum-v1", 2, 11, 16
 LOW, HIGH = np.array([-2], np.float32), np.array([2], np.float32)
@@ -113,7 +112,7 @@ def test_sync_actor_streams_exact_chunks_evaluates_and_stops(learner):
         envs, obs0 = make_vector_env(ENV, K, SEED)
         np.testing.assert_array_equal(chunks[0].obs[0], obs0)
         done_total = 0
-        for prev, r in zip([None] + chunks, chunks):
+        for prev, r in zip([None] + chunks, chunks, strict=False):
             if prev is not None:
                 np.testing.assert_array_equal(r.obs[0], prev.obs[T])
             check_decisions(r, fake.sent[r.policy_version])

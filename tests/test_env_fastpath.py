@@ -11,13 +11,12 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import sigstop
+from served_env import Server
 
 from valex import protocol as p
 from valex.envserver import EnvClient, RemoteEnvError, ServerGone
 from valex.envserver.server import EnvServer
-
-from conftest import sigstop
-from served_env import Server
 
 Code = p.EnvErrorCode
 NO_RESET = np.zeros(0, np.uint8)
@@ -220,7 +219,7 @@ def test_the_usual_step_answers_byte_for_byte_as_the_general_path():
             mask = (reply.terminated | reply.truncated).astype(np.uint8)
             replies = [
                 server.handle("act", p.encode(p.EnvAct(sid, 10_000 + seq, mask, True, actions)), key_session=sid)
-                for server, sid in zip((usual, general), sids)
+                for server, sid in zip((usual, general), sids, strict=True)
             ]
             assert replies[0] == replies[1] and replies[0][0]
             resets += 1

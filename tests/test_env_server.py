@@ -14,18 +14,16 @@ from collections import Counter
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import ROOT, free_port
+from exported_policy import write_policy
 from gymnasium.utils.env_checker import check_env
+from served_env import VALEX, Server
 
 import valex  # noqa: F401 (registers valex/Remote-v0 with gymnasium)
 from valex import protocol as p
-from valex.envserver import EnvClient, RemoteEnvError
-from valex.envserver import batch, spaces
+from valex.envserver import EnvClient, RemoteEnvError, batch, spaces
 from valex.envserver.server import EnvServer
 from valex.exported import load_policy
-
-from conftest import ROOT, free_port
-from exported_policy import write_policy
-from served_env import VALEX, Server
 
 Code = p.EnvErrorCode
 
@@ -298,7 +296,7 @@ def test_vector_envs_of_remote_envs(mcc, vector):
     for _ in range(20):
         action = np.full((2, 1), 0.7, np.float32)
         got, want = venv.step(action), twins.step(action)
-        assert all(np.array_equal(x, y) for x, y in zip(got[:4], want[:4]))
+        assert all(np.array_equal(x, y) for x, y in zip(got[:4], want[:4], strict=True))
     venv.close()
 
 

@@ -7,10 +7,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.vector import AutoresetMode
+from served_env import Server
 
 import valex
-
-from served_env import Server
 
 
 @pytest.fixture(
@@ -71,6 +70,8 @@ def test_make_vec_matches_a_local_sync_vector_env_through_episode_ends(cart, mod
 def test_reset_seeds_lists_and_masks_like_a_sync_vector_env(cart):
     venv = valex.RemoteVectorEnv(3, name="cart", connect=cart.endpoint)
     local = gym.vector.SyncVectorEnv([lambda: gym.make("CartPole-v1") for _ in range(3)])
+    # A numpy integer seeds as the same Python int (Gymnasium's own np_random takes only the latter).
+    assert np.array_equal(venv.reset(seed=np.int64(5))[0], local.reset(seed=5)[0])
     assert np.array_equal(venv.reset(seed=[5, 6, 9])[0], local.reset(seed=[5, 6, 9])[0])
     for _ in range(3):
         _same(venv.step(np.ones(3, np.int64)), local.step(np.ones(3, np.int64)))
@@ -106,7 +107,7 @@ def test_the_sb3_adapter_steps_as_a_dummy_vec_env_and_trains_ppo(pendulum):
         (obs, rew, done, infos), (w_obs, w_rew, w_done, w_infos) = remote.step_wait(), local.step_wait()
         assert np.array_equal(obs, w_obs) and np.array_equal(rew, w_rew) and np.array_equal(done, w_done)
         assert rew.dtype == w_rew.dtype
-        for info, w_info in zip(infos, w_infos):
+        for info, w_info in zip(infos, w_infos, strict=True):
             assert info["TimeLimit.truncated"] == w_info["TimeLimit.truncated"]
             if "terminal_observation" in w_info:
                 assert np.array_equal(info["terminal_observation"], w_info["terminal_observation"])

@@ -20,7 +20,6 @@ from __future__ import annotations
 import importlib
 import re
 from dataclasses import dataclass
-from typing import Optional
 
 import gymnasium as gym
 import numpy as np
@@ -80,7 +79,7 @@ def gym_make(env_id: str, **kwargs) -> gym.Env:
         raise ValueError(f"cannot make environment {env_id!r}: {e}") from None
 
 
-def success(info: dict) -> Optional[bool]:
+def success(info: dict) -> bool | None:
     """An episode's success from its last step's info, where the env reports it (``SUCCESS_KEYS``)."""
     for key in SUCCESS_KEYS:
         if key in info:
@@ -175,7 +174,7 @@ def make_env(env_id: str, **kwargs) -> gym.Env:
         env.close()
         raise
     env = flatten_structured(env)
-    if len(env.observation_space.shape) != 1:
+    if not (isinstance(env.observation_space, gym.spaces.Box) and len(env.observation_space.shape) == 1):
         env = FlattenObservation(env)
     return env
 
@@ -213,7 +212,7 @@ class SameStepVectorEnv:
         """``out``: ``(obs, reward, terminated, truncated)`` arrays to write into instead of the env's
         own (e.g. rows of a rollout's arrays: one copy fewer per array and step)."""
         obs_out, reward, terminated, truncated = out or (self._obs, self._reward, self._terminated, self._truncated)
-        infos = {}
+        infos: dict = {}
         for i, env in enumerate(self.envs):
             obs, reward[i], terminated[i], truncated[i], info = step = env.step(actions[i])
             if step[2] or step[3]:
@@ -353,6 +352,7 @@ def make_vector_env(env_id: str, num_envs: int, seed: int, backend: str = "gymna
     if num_envs < 1:
         raise ValueError(f"num_envs must be at least 1, got {num_envs}")
     seeds = [seed + i for i in range(num_envs)]
+    envs: EnvPoolVectorEnv | SameStepVectorEnv
     if backend == "envpool":
         envs = EnvPoolVectorEnv(env_id, seeds)
     elif backend == "gymnasium":

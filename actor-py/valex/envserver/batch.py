@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import math
 import time
-from typing import Optional
 
 import gymnasium as gym
 import numpy as np
@@ -30,7 +29,7 @@ _float_repr = float.__repr__  # json.dumps's float text, for np.float64 too (a f
 class EnvFailure(Exception):
     """An env raised or produced a value the wire cannot carry; ``code`` for the error reply."""
 
-    def __init__(self, code: p.EnvErrorCode, message: str, env: Optional[int] = None):
+    def __init__(self, code: p.EnvErrorCode, message: str, env: int | None = None):
         super().__init__(message)
         self.code, self.env = code, env  # env: the batch's index of the env that failed, if one did
 
@@ -93,15 +92,16 @@ class EnvBatch:
         observation_space: gym.Space,
         action_space: gym.Space,
         *,
-        arrays: Optional[tuple] = None,
+        arrays: tuple | None = None,
         first: int = 0,
     ):
         self.envs, self.first = envs, first
         self.k = k = len(envs)
         self.obs_space, self.act_space = observation_space, action_space
-        self.obs_shape = () if isinstance(observation_space, gym.spaces.Discrete) else observation_space.shape
+        # A Box or a Discrete space, as spaces.to_wire has checked: a Discrete's elements are scalars.
+        self.obs_shape = observation_space.shape if isinstance(observation_space, gym.spaces.Box) else ()
         self.obs_size = int(np.prod(self.obs_shape, dtype=np.int64))
-        self.act_size = 1 if isinstance(action_space, gym.spaces.Discrete) else int(np.prod(action_space.shape))
+        self.act_size = int(np.prod(action_space.shape)) if isinstance(action_space, gym.spaces.Box) else 1
         # Wire dtypes: replies are encoded from these as they are.
         self.obs, self.rewards, self.terminated, self.truncated = arrays or batch_arrays(None, k, self.obs_size)
         self._obs_rows = [self.obs[i].reshape(self.obs_shape) for i in range(k)]  # views, written in place
@@ -110,12 +110,14 @@ class EnvBatch:
         self._all = np.arange(k)
         self._obs_flat = self.obs.reshape(-1)  # a view
         self._no_final = self.obs[:0]
-        # A float Box's actions need only the cast: the other kinds' values are checked first.
-        self._float_box = isinstance(action_space, gym.spaces.Box) and not np.issubdtype(action_space.dtype, np.integer)
-        self._act_shape = (k, *action_space.shape) if isinstance(action_space, gym.spaces.Box) else None
-        if self._float_box:
-            self._act_low = np.broadcast_to(action_space.low, self._act_shape)
-            self._act_high = np.broadcast_to(action_space.high, self._act_shape)
+        self._float_box, self._act_shape = False, None
+        if isinstance(action_space, gym.spaces.Box):
+            self._act_shape = (k, *action_space.shape)
+            # A float Box's actions need only the cast: the other kinds' values are checked first.
+            self._float_box = not np.issubdtype(action_space.dtype, np.integer)
+            if self._float_box:
+                self._act_low = np.broadcast_to(action_space.low, self._act_shape)
+                self._act_high = np.broadcast_to(action_space.high, self._act_shape)
 
     def close(self) -> None:
         for env in self.envs:
@@ -186,7 +188,7 @@ class EnvBatch:
     # The two methods a batch of worker processes (workers.py) replaces; everything else
     # (checks, liveness, autoreset) is the same for both.
 
-    def _reset_rows(self, rows: list, seeds: Optional[list], options: Optional[dict]) -> list:
+    def _reset_rows(self, rows: list, seeds: list | None, options: dict | None) -> list:
         """Resets env ``rows[j]`` with ``seeds[j]`` (None: no seeds), writing their observations;
         returns their infos' JSON. Raises :class:`EnvFailure` naming the env that failed."""
         infos = []
@@ -205,7 +207,7 @@ class EnvBatch:
             infos.append(info_json(info))
         return infos
 
-    def _step_rows(self, acts: np.ndarray, reset: Optional[np.ndarray]) -> tuple[list, list]:
+    def _step_rows(self, acts: np.ndarray, reset: np.ndarray | None) -> tuple[list, list]:
         """Steps every env not in ``reset``, writing observations, rewards and flags; returns the
         K infos' JSON (``{}`` where the env gave none or was not stepped) and the envs that ended."""
         infos = ["{}"] * self.k
@@ -237,7 +239,7 @@ class EnvBatch:
 
     # ------------------------------------------------------------------ reset and step
 
-    def _reset_live(self, rows: list, seeds: Optional[list], options: Optional[dict]) -> list:
+    def _reset_live(self, rows: list, seeds: list | None, options: dict | None) -> list:
         try:
             infos = self._reset_rows(rows, seeds, options)
         except EnvFailure as e:
@@ -248,18 +250,18 @@ class EnvBatch:
             self.live[i] = True
         return infos
 
-    def reset(self, mask: np.ndarray, seed: Optional[int], options: Optional[dict]) -> list:
+    def reset(self, mask: np.ndarray, seed: int | None, options: dict | None) -> list:
         """Resets the masked envs (env i gets ``seed + i``); returns the K infos (``{}`` for the others)."""
         infos = ["{}"] * self.k
         rows = np.flatnonzero(mask)
         todo = rows.tolist()
         seeds = None if seed is None else [(seed + i) % 2**64 for i in todo]
-        for i, info in zip(todo, self._reset_live(todo, seeds, options)):
+        for i, info in zip(todo, self._reset_live(todo, seeds, options), strict=True):
             infos[i] = info
         self._check_finite(rows, rewards=False)
         return infos
 
-    def step(self, flat_actions: np.ndarray, reset: Optional[np.ndarray], autoreset: bool) -> tuple[list, np.ndarray]:
+    def step(self, flat_actions: np.ndarray, reset: np.ndarray | None, autoreset: bool) -> tuple[list, np.ndarray]:
         """Steps every env not in ``reset`` ((K,) bool, or None for none) and resets those instead
         (reward 0, flags 0); with ``autoreset``, also resets the envs that end now. Returns the K
         infos and the final observations of the envs autoreset, ``(ended, obs size)`` (empty
@@ -269,7 +271,7 @@ class EnvBatch:
             if not all(self.live):
                 self._not_reset([i for i, up in enumerate(self.live) if not up])
         else:
-            waiting = [i for i, (up, r) in enumerate(zip(self.live, reset)) if not (up or r)]
+            waiting = [i for i, (up, r) in enumerate(zip(self.live, reset, strict=True)) if not (up or r)]
             if waiting:
                 self._not_reset(waiting)
         try:
@@ -290,7 +292,7 @@ class EnvBatch:
             again = np.flatnonzero(reset)
             for i in again:
                 rewards[i], term[i], trunc[i] = 0.0, 0, 0
-            for i, info in zip(again.tolist(), self._reset_live(again.tolist(), None, None)):
+            for i, info in zip(again.tolist(), self._reset_live(again.tolist(), None, None), strict=True):
                 infos[i] = info
             self._check_finite(again, rewards=False)
         if not autoreset or not ended:

@@ -10,7 +10,8 @@ import os
 import socket
 import threading
 import time
-from typing import Any, Optional, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -51,7 +52,7 @@ class _SharedSessions:
         self._lock = threading.Lock()
         self._open: dict = {}
 
-    def acquire(self, connect: tuple, config_file: Optional[str]) -> zenoh.Session:
+    def acquire(self, connect: tuple, config_file: str | None) -> zenoh.Session:
         key = (os.getpid(), connect, config_file)  # a forked child must not reuse its parent's
         with self._lock:
             session, users = self._open.get(key, (None, 0))
@@ -61,7 +62,7 @@ class _SharedSessions:
             self._open[key] = (session, users + 1)
             return session
 
-    def release(self, connect: tuple, config_file: Optional[str]) -> None:
+    def release(self, connect: tuple, config_file: str | None) -> None:
         key = (os.getpid(), connect, config_file)
         with self._lock:
             session, users = self._open.pop(key, (None, 0))
@@ -91,8 +92,8 @@ class EnvClient:
         run: str = DEFAULT_RUN,
         num_envs: int = 0,
         timeout: float = DEFAULT_TIMEOUT_S,
-        zenoh_config: Optional[str] = None,
-        client: Optional[str] = None,
+        zenoh_config: str | None = None,
+        client: str | None = None,
         fast: bool = True,
     ):
         keys.check_name("run", run)
@@ -101,7 +102,7 @@ class EnvClient:
         self.name, self.run, self.timeout = name, run, timeout
         self._connect, self._config = (connect,) if isinstance(connect, str) else tuple(connect), zenoh_config
         self._zenoh = _SESSIONS.acquire(self._connect, zenoh_config)
-        self._session_id: Optional[int] = None
+        self._session_id: int | None = None
         self._gone = False
         self._seen = threading.Event()  # the server's liveliness token is here
         self._declared: list = []  # undeclared on close
@@ -124,8 +125,8 @@ class EnvClient:
         self._act_pub = None
         self._obs_sub = None
         # The pending fast-path request's deadline (None: none pending), read by the watchdog.
-        self._deadline: Optional[float] = None
-        self._watchdog: Optional[threading.Thread] = None
+        self._deadline: float | None = None
+        self._watchdog: threading.Thread | None = None
         if fast:  # declared before the first step: reset's round trip carries the declaration
             obs_key = keys.env_session(run, name, "obs", spec.session)
             # A FIFO received on the caller's thread, not a callback handing each reply to a
@@ -176,8 +177,7 @@ class EnvClient:
             if d is not None and d != fired and (self._gone or time.monotonic() >= d):
                 fired = d
                 self._wake.put(_WAKE)
-            pending = d is not None and d != fired
-            self._alarm.wait(max(0.0, d - time.monotonic()) if pending else self.timeout)
+            self._alarm.wait(self.timeout if d is None or d == fired else max(0.0, d - time.monotonic()))
             self._alarm.clear()
 
     def _no_reply(self, key: str, state: str) -> TimeoutError:
@@ -207,8 +207,7 @@ class EnvClient:
             if self._gone:
                 self._raise_gone()
             raise self._no_reply(key, "running and reachable") from None
-        ok = reply.ok is not None
-        return self._reply((reply.ok if ok else reply.err).payload.to_bytes(), key, expect)
+        return self._reply(reply.result.payload.to_bytes(), key, expect)
 
     def _reply(self, raw: bytes, key: str, expect):
         try:
@@ -244,7 +243,7 @@ class EnvClient:
             )
         return infos
 
-    def reset(self, seed: Optional[int] = None, mask=None, options: Optional[dict] = None):
+    def reset(self, seed: int | None = None, mask=None, options: dict | None = None):
         """``(obs (K, obs size) f64, infos)``; env i gets ``seed + i``; with ``mask`` only those envs reset."""
         mask = np.zeros(0, np.uint8) if mask is None else np.asarray(mask, np.uint8)
         msg = self._call(
@@ -274,7 +273,7 @@ class EnvClient:
         """One fast-path step (:class:`valex.protocol.EnvActed`): envs where ``reset`` is true are
         reset instead of stepped (gymnasium's next-step autoreset); with ``autoreset``, envs that
         end now are reset at once, their final observations in ``final_obs`` (SB3's same-step)."""
-        if self._act_pub is None:
+        if self._act_pub is None or self._obs_sub is None:
             raise RuntimeError("this EnvClient was opened with fast=False: act needs the fast path")
         sid = self._sid()  # a closed client's subscriber is gone too
         a = self._flat_actions(actions)
@@ -350,7 +349,7 @@ class RemoteEnv(gym.Env):
         connect: Any = DEFAULT_LISTEN,
         run: str = DEFAULT_RUN,
         timeout: float = DEFAULT_TIMEOUT_S,
-        zenoh_config: Optional[str] = None,
+        zenoh_config: str | None = None,
     ):
         self._client = EnvClient(name, connect, run, num_envs=1, timeout=timeout, zenoh_config=zenoh_config)
         self.observation_space = self._client.observation_space
@@ -359,7 +358,7 @@ class RemoteEnv(gym.Env):
         # A Dict / Tuple observation arrives flattened: where each leaf is (valex.envs.obs_slices).
         self.obs_layout = self._client.spec.obs_layout
 
-    def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         obs, infos = self._client.reset(seed, options=options)
         return spaces.value_of(self.observation_space, obs[0]), infos[0]

@@ -4,7 +4,7 @@ server"). ``gymnasium.make_vec("valex/Remote-v0", num_envs=K, name=…)`` makes 
 
 from __future__ import annotations
 
-from typing import Any, Optional
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -17,12 +17,12 @@ from .serve import DEFAULT_LISTEN, DEFAULT_RUN
 
 def batch_obs(space: gym.Space, flat: np.ndarray) -> np.ndarray:
     """``(K, obs size)`` wire rows as the batched observation space's array (its dtype and shape)."""
-    if isinstance(space, gym.spaces.Discrete):
-        return flat[:, 0].astype(np.int64)
-    return flat.reshape((flat.shape[0], *space.shape)).astype(space.dtype)
+    if isinstance(space, gym.spaces.Box):
+        return flat.reshape((flat.shape[0], *space.shape)).astype(space.dtype)
+    return flat[:, 0].astype(np.int64)  # a Discrete space's: the server serves these two
 
 
-def seed_groups(seed, k: int) -> list[tuple[Optional[int], np.ndarray]]:
+def seed_groups(seed, k: int) -> list[tuple[int | None, np.ndarray]]:
     """Gymnasium's ``seed`` (None, an int: env i gets seed + i, or a list of K) as resets the
     server can do, ``(base seed, mask)`` with env i of the mask getting base + i: one for None or
     an int, one per env for a list."""
@@ -37,7 +37,7 @@ def seed_groups(seed, k: int) -> list[tuple[Optional[int], np.ndarray]]:
 _SCALARS = (float, int, bool)
 
 
-def _same_scalar_infos(infos: list) -> Optional[dict]:
+def _same_scalar_infos(infos: list) -> dict | None:
     """Gymnasium's vector infos (``VectorEnv._add_info`` over every env) built a key at a time
     for each step's usual case, every env's info holding the same keys, each a float, int or bool
     of one type (MuJoCo's); None for anything else, which takes ``_add_info``."""
@@ -72,7 +72,7 @@ class RemoteVectorEnv(VectorEnv):
         connect: Any = DEFAULT_LISTEN,
         run: str = DEFAULT_RUN,
         timeout: float = DEFAULT_TIMEOUT_S,
-        zenoh_config: Optional[str] = None,
+        zenoh_config: str | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
     ):
         self.autoreset_mode = AutoresetMode(autoreset_mode)
@@ -86,7 +86,7 @@ class RemoteVectorEnv(VectorEnv):
         self.remote_env_id = self._client.spec.env_id
         self._autoreset = np.zeros(self.num_envs, bool)
 
-    def _vector_infos(self, infos: list, extra: Optional[dict] = None) -> dict:
+    def _vector_infos(self, infos: list, extra: dict | None = None) -> dict:
         if not extra:
             same = _same_scalar_infos(infos)
             if same is not None:
@@ -99,20 +99,21 @@ class RemoteVectorEnv(VectorEnv):
             out = self._add_info(out, info, i)
         return out
 
-    def reset(self, *, seed=None, options: Optional[dict] = None):
-        super().reset(seed=seed if isinstance(seed, (int, np.integer)) else None)  # this object's np_random
+    def reset(self, *, seed=None, options: dict | None = None):
+        # This object's np_random; Gymnasium takes a Python int only.
+        super().reset(seed=int(seed) if isinstance(seed, (int, np.integer)) else None)
         options = dict(options or {})
         only = options.pop("reset_mask", None)
         if only is not None and (np.asarray(only).shape != (self.num_envs,) or not np.asarray(only).any()):
             raise ValueError(f"options['reset_mask'] must be a ({self.num_envs},) bool array with a True value")
-        infos = [{}] * self.num_envs
+        infos: list[dict] = [{}] * self.num_envs
         for base, mask in seed_groups(seed, self.num_envs):
             if only is not None:
                 mask = mask & np.asarray(only, bool)
             if not mask.any():
                 continue
             obs, got = self._client.reset(base, mask=mask, options=options or None)
-            infos = [g if m else i for i, g, m in zip(infos, got, mask)]
+            infos = [g if m else i for i, g, m in zip(infos, got, mask, strict=True)]
         self._autoreset[only if only is not None else slice(None)] = False
         return batch_obs(self.single_observation_space, obs), self._vector_infos(infos)
 

@@ -12,9 +12,9 @@ the failed env needs a reset either way.
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 from multiprocessing import shared_memory
-from typing import Optional
 
 import gymnasium as gym
 import numpy as np
@@ -26,7 +26,7 @@ _CTX = mp.get_context("spawn")  # the server runs zenoh's threads: a fork would 
 
 
 def _flat_size(space: gym.Space) -> int:
-    return 1 if isinstance(space, gym.spaces.Discrete) else int(np.prod(space.shape, dtype=np.int64))
+    return int(np.prod(space.shape, dtype=np.int64)) if isinstance(space, gym.spaces.Box) else 1
 
 
 class WorkerBatch(EnvBatch):
@@ -47,9 +47,9 @@ class WorkerBatch(EnvBatch):
         super().__init__([None] * k, observation_space, action_space, arrays=batch_arrays(self._shm.buf, k, obs_size))
         bounds = np.linspace(0, k, min(workers, k) + 1).round().astype(int).tolist()
         self._workers: list = []  # (first env, end, process, connection)
-        self._broken: Optional[str] = None
+        self._broken: str | None = None
         try:
-            for lo, hi in zip(bounds, bounds[1:]):
+            for lo, hi in zip(bounds, bounds[1:], strict=False):
                 mine, theirs = _CTX.Pipe()
                 proc = _CTX.Process(
                     target=_serve,
@@ -89,11 +89,11 @@ class WorkerBatch(EnvBatch):
         if self._broken is not None:
             raise EnvFailure(p.EnvErrorCode.ENV_FAILURE, f"{self._broken}: open a new session")
 
-    def reset(self, mask: np.ndarray, seed: Optional[int], options: Optional[dict]) -> list:
+    def reset(self, mask: np.ndarray, seed: int | None, options: dict | None) -> list:
         self._check()
         return super().reset(mask, seed, options)
 
-    def step(self, flat_actions: np.ndarray, reset: Optional[np.ndarray], autoreset: bool) -> tuple:
+    def step(self, flat_actions: np.ndarray, reset: np.ndarray | None, autoreset: bool) -> tuple:
         self._check()  # before the liveness check, which would only say the envs need a reset
         return super().step(flat_actions, reset, autoreset)
 
@@ -101,9 +101,9 @@ class WorkerBatch(EnvBatch):
         self._check()
         try:
             worker[3].send(message)
-        except OSError:
+        except OSError as e:
             self._recv(worker)  # names the dead worker (raises)
-            raise EnvFailure(p.EnvErrorCode.ENV_FAILURE, f"could not reach the worker of envs {worker[0]}..")
+            raise EnvFailure(p.EnvErrorCode.ENV_FAILURE, f"could not reach the worker of envs {worker[0]}..") from e
 
     def _gather(self, sent: list) -> list:
         """The replies of the workers ``sent`` to; the first env failure (by env) raised after all
@@ -123,7 +123,7 @@ class WorkerBatch(EnvBatch):
             raise failure
         return replies
 
-    def _reset_rows(self, rows: list, seeds: Optional[list], options: Optional[dict]) -> list:
+    def _reset_rows(self, rows: list, seeds: list | None, options: dict | None) -> list:
         sent = []
         for w in self._workers:
             lo, hi = w[0], w[1]
@@ -142,10 +142,10 @@ class WorkerBatch(EnvBatch):
         replies = self._gather(sent)
         by_env = {}
         for (lo, _, _, _), infos, local_rows in replies:
-            by_env.update({lo + i: info for i, info in zip(local_rows, infos)})
+            by_env.update({lo + i: info for i, info in zip(local_rows, infos, strict=True)})
         return [by_env[i] for i in rows]
 
-    def _step_rows(self, acts: np.ndarray, reset: Optional[np.ndarray]) -> tuple[list, list]:
+    def _step_rows(self, acts: np.ndarray, reset: np.ndarray | None) -> tuple[list, list]:
         for w in self._workers:
             lo, hi = w[0], w[1]
             self._send(w, ("step", acts[lo:hi], None if reset is None else reset[lo:hi]))
@@ -157,11 +157,9 @@ class WorkerBatch(EnvBatch):
         return infos, ended
 
     def close(self) -> None:
-        for _, _, proc, conn in self._workers:
-            try:
+        for _, _, _, conn in self._workers:
+            with contextlib.suppress(OSError):
                 conn.send(("close",))
-            except OSError:
-                pass
         for _, _, proc, conn in self._workers:
             proc.join(5.0)
             if proc.is_alive():
@@ -170,12 +168,10 @@ class WorkerBatch(EnvBatch):
             conn.close()
         self._workers = []
         self.obs = self.rewards = self.terminated = self.truncated = None
-        self._obs_rows = self._obs_flat = self._no_final = None
+        self._obs_rows, self._obs_flat, self._no_final = [], None, None
         self._shm.unlink()
-        try:
+        with contextlib.suppress(BufferError):  # a reply still holds a view; the mapping goes with it
             self._shm.close()
-        except BufferError:  # a reply still holds a view; the mapping goes with it
-            pass
 
 
 def _serve(conn, env_id: str, env_kwargs: dict, lo: int, hi: int, k: int, obs_size: int, shm_name: str) -> None:
@@ -190,6 +186,7 @@ def _serve(conn, env_id: str, env_kwargs: dict, lo: int, hi: int, k: int, obs_si
 
     shm = shared_memory.SharedMemory(name=shm_name)
     envs = []
+    batch: EnvBatch | None = None
     try:
         try:
             envs = [flatten_structured(gym_make(env_id, **env_kwargs)) for _ in range(lo, hi)]
@@ -227,7 +224,5 @@ def _serve(conn, env_id: str, env_kwargs: dict, lo: int, hi: int, k: int, obs_si
         for env in envs:
             env.close()
         batch = None
-        try:
+        with contextlib.suppress(BufferError):
             shm.close()
-        except BufferError:
-            pass

@@ -7,6 +7,8 @@ from __future__ import annotations
 import functools
 import math
 import struct
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -20,11 +22,18 @@ from .errors import (
     WrongKind,
 )
 from .types import (
+    DEFAULT_MAX_PAYLOAD,
+    F32,
+    F64,
+    HEADER_LEN,
+    KIND_NAME,
+    MAGIC,
+    PROTOCOL_VERSION,
     ROLLOUT_ARRAYS,
+    U8,
     Activation,
     BoxSpace,
     Control,
-    DEFAULT_MAX_PAYLOAD,
     Dense,
     DiscreteSpace,
     Dtype,
@@ -42,17 +51,11 @@ from .types import (
     EnvStepReply,
     EpisodeStats,
     Evaluate,
-    F32,
-    F64,
-    HEADER_LEN,
     Hello,
-    KIND_NAME,
     Kind,
-    MAGIC,
     Message,
     Method,
     ObsNorm,
-    PROTOCOL_VERSION,
     PolicyParams,
     Reject,
     Resync,
@@ -60,7 +63,6 @@ from .types import (
     RolloutPlan,
     Space,
     Stop,
-    U8,
     Weights,
 )
 from .validation import VALIDATE, reshape
@@ -68,7 +70,7 @@ from .validation import VALIDATE, reshape
 # ----------------------------------------------------------------------------- writer
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _struct(fmt: str) -> struct.Struct:
     """Compiled little-endian layouts, made once: a small request decodes in a few dozen reads."""
     return struct.Struct("<" + fmt)
@@ -533,7 +535,8 @@ def _r_env_reply(r: _Reader):
     return EnvError(code=EnvErrorCode(r.variant(6)), message=r.str())
 
 
-_CODECS = {
+# Per kind, its writer and reader: each writer takes its kind's messages.
+_CODECS: dict[Kind, tuple[Callable[[_Writer, Any], None], Callable[[_Reader], Message]]] = {
     Kind.HELLO: (_w_hello, _r_hello),
     Kind.ROLLOUT: (_w_rollout, _r_rollout),
     Kind.WEIGHTS: (_w_weights, _r_weights),
@@ -586,8 +589,9 @@ def _flags(raw) -> bool:
 def _e_act(m: EnvAct) -> bytes:
     reset = np.ascontiguousarray(m.reset, dtype=U8)
     actions = np.ascontiguousarray(m.actions, dtype=F64)
+    # numpy's stubs give arrays the buffer protocol (__buffer__) only on Python 3.12 and later.
     return b"".join(
-        (
+        (  # type: ignore[arg-type]
             _ACT_PREFIX,
             _ACT_HEAD.pack(m.session, m.seq, reset.size),
             reset,
@@ -670,21 +674,9 @@ def encode_acted(seq, num_envs, obs_size, obs, rewards, term, trunc, infos, fina
     return b"".join(parts)
 
 
-def _d_acted(buf: memoryview, n: int):
-    if n < 36:
-        return None
-    seq, k, obs_size, n_obs = _ACTED_HEAD.unpack_from(buf, 12)
-    pos = 36
-    if k == 0 or n_obs != k * obs_size or pos + 8 * n_obs + 8 > n:
-        return None
-    obs = np.frombuffer(buf, F64, n_obs, pos)
-    pos += 8 * n_obs
-    arrays = []
-    for itemsize in (8, 1, 1):  # rewards, terminated, truncated: K each
-        if pos + 8 > n or _U64.unpack_from(buf, pos)[0] != k or pos + 8 + itemsize * k > n:
-            return None
-        arrays.append(pos + 8)
-        pos += 8 + itemsize * k
+def _d_infos(buf: memoryview, pos: int, n: int, k: int) -> tuple[list, int] | None:
+    """An EnvActed's infos at ``pos`` (their count, then K length-prefixed UTF-8 strings) and the
+    position after them; None unless there are exactly K, each within the ``n`` bytes."""
     if pos + 8 > n or _U64.unpack_from(buf, pos)[0] != k:
         return None
     pos += 8
@@ -700,6 +692,28 @@ def _d_acted(buf: memoryview, n: int):
         except UnicodeDecodeError:
             return None
         pos = end
+    return infos, pos
+
+
+def _d_acted(buf: memoryview, n: int):
+    if n < 36:
+        return None
+    seq, k, obs_size, n_obs = _ACTED_HEAD.unpack_from(buf, 12)
+    pos = 36
+    if k == 0 or n_obs != k * obs_size or pos + 8 * n_obs + 8 > n:
+        return None
+    obs = np.frombuffer(buf, F64, n_obs, pos)
+    pos += 8 * n_obs
+    arrays = []
+    for itemsize in (8, 1, 1):  # rewards, terminated, truncated: K each
+        if pos + 8 > n or _U64.unpack_from(buf, pos)[0] != k or pos + 8 + itemsize * k > n:
+            return None
+        arrays.append(pos + 8)
+        pos += 8 + itemsize * k
+    got = _d_infos(buf, pos, n, k)
+    if got is None:
+        return None
+    infos, pos = got
     if pos + 8 > n:
         return None
     n_final = _U64.unpack_from(buf, pos)[0]
@@ -712,7 +726,7 @@ def _d_acted(buf: memoryview, n: int):
         return None
     if n_final == 0:  # the usual step: no env autoreset
         final = _no_final(obs_size)
-    elif not obs_size or n_final != obs_size * sum(a | b for a, b in zip(term, trunc)):
+    elif not obs_size or n_final != obs_size * sum(a | b for a, b in zip(term, trunc, strict=True)):
         return None  # neither empty nor one row per ended env
     else:
         final = np.frombuffer(buf, F64, n_final, pos)
@@ -743,8 +757,11 @@ def _no_final(obs_size: int) -> np.ndarray:
     return a
 
 
-_FAST_ENCODE = {EnvAct: _e_act, EnvActed: _e_acted}
-_FAST_DECODE = {_ACT_PREFIX: _d_act, _ACTED_PREFIX: _d_acted}  # by their first 12 bytes
+_FAST_ENCODE: dict[type, Callable[[Any], bytes]] = {EnvAct: _e_act, EnvActed: _e_acted}
+_FAST_DECODE: dict[bytes, Callable[[memoryview, int], Message | None]] = {  # by their first 12 bytes
+    _ACT_PREFIX: _d_act,
+    _ACTED_PREFIX: _d_acted,
+}
 
 
 # ----------------------------------------------------------------------------- entry points
