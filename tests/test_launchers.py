@@ -87,9 +87,7 @@ def test_every_pod_runs_unprivileged_with_limits_behind_a_network_policy():
             p
             for p in policies
             if all(labels.get(k) == v for k, v in p["spec"]["podSelector"].get("matchLabels", {}).items())
-            and all(
-                labels.get(e["key"]) in e["values"] for e in p["spec"]["podSelector"].get("matchExpressions", [])
-            )
+            and all(labels.get(e["key"]) in e["values"] for e in p["spec"]["podSelector"].get("matchExpressions", []))
         ]
         assert selected and all({"Ingress", "Egress"} <= set(p["spec"]["policyTypes"]) for p in selected), name
     dockerfile = (ROOT / "deploy/kubernetes/Dockerfile").read_text()
