@@ -9,6 +9,36 @@ ROOT = Path(__file__).resolve().parent.parent
 GOLDEN = ROOT / "tests" / "golden"
 
 
+# Markers, so the inner loop can leave out what takes longest (`scripts/test.sh --quick`:
+# -m "not slow and not multihost"); CI runs everything. Set here by file, so a new test in one of
+# these files is marked without anyone remembering to.
+SLOW = {
+    "test_train_e2e.py",
+    "test_train_m2_e2e.py",
+    "test_train_m3_e2e.py",
+    "test_train_poison.py",
+    "test_envpool.py",
+    "test_protocol_fuzz.py",
+    "test_actor_e2e.py",
+}
+MULTIHOST = {"test_multihost.py"}
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "slow: trains or fuzzes end to end (seconds each)")
+    config.addinivalue_line("markers", "multihost: network namespaces and routers (root only)")
+
+
+def pytest_collection_modifyitems(items):
+    for item in items:
+        name = item.path.name
+        if name in SLOW:
+            item.add_marker(pytest.mark.slow)
+        # The launchers' pod layout runs in network namespaces, as the multi-host harness does.
+        if name in MULTIHOST or (name == "test_launchers.py" and "layout" in item.name):
+            item.add_marker(pytest.mark.multihost)
+
+
 @pytest.fixture
 def golden_dir() -> Path:
     return GOLDEN
