@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from valex import protocol as p
-from valex.protocol import codec, fuzz, golden
+from valex.protocol import codec, fastpath, fuzz, golden
 
 
 def _outcome(decode, raw):
@@ -49,7 +49,7 @@ def corpus():
 
 
 def test_mutated_env_steps_decode_or_fail_as_with_the_generic_codec(corpus):
-    prefixes = set(codec._FAST_DECODE)
+    prefixes = set(fastpath.FAST_DECODE)
     checked = 0
     for i in range(60_000):
         raw = bytes(fuzz.case(corpus, 0xFA57, i)[0])
@@ -57,7 +57,7 @@ def test_mutated_env_steps_decode_or_fail_as_with_the_generic_codec(corpus):
             continue
         checked += 1
         assert _outcome(p.decode_any, raw) == _outcome(_generic, raw), i
-        fields = codec.act_fields(raw)  # the server's usual step: an EnvAct's fields or None
+        fields = fastpath.act_fields(raw)  # the server's usual step: an EnvAct's fields or None
         try:
             msg = _generic(raw)
         except p.ProtocolError:

@@ -205,10 +205,10 @@ class _Plan:
         "lam",
         "kl_i",
         "kl_e",
-        "dk",
-        "d",
-        "selb",
-        "selc",
+        "d_kl",  # the first A columns of d (a view), written per step
+        "d",  # (K, A + 1): the two heads' KL columns minus each other, then a constant: D = ‖d‖²
+        "explore_rows",  # (K,) bool: D ≤ λ, the rows that take πe's action
+        "explore_cols",  # the same as a (K, 1) view, to broadcast over the action columns
         "cand_i",
         "cand_e",
         "cands",
@@ -285,10 +285,10 @@ class Behaviour:
         q.cands = (q.cand_i, q.cand_e) if k == 1 else None
         q.kl_i, q.kl_e = o_i[:, a:], o_e[:, a:]
         q.d = np.full((k, a + 1), self._r, _F32)
-        q.dk = q.d[:, :a]
+        q.d_kl = q.d[:, :a]
         q.lam = np.full(k, self.lam, _F32)
-        q.selb = np.empty(k, np.bool_)
-        q.selc = q.selb[:, None]
+        q.explore_rows = np.empty(k, np.bool_)
+        q.explore_cols = q.explore_rows[:, None]
         return q
 
     def _hidden(self, obs_raw: np.ndarray) -> _Plan:
@@ -319,7 +319,7 @@ class Behaviour:
             slot[...] = z
             mm(last_in, last, o if self.select else a)
         if self.select:
-            np.subtract(q.kl_i, q.kl_e, q.dk)
+            np.subtract(q.kl_i, q.kl_e, q.d_kl)
             np.vecdot(q.d, q.d, kl)
         return q
 
@@ -334,10 +334,10 @@ class Behaviour:
                 sel[0] = explore = int(kl[0] <= self.lam)
                 a[...] = q.cands[explore]
             else:
-                np.less_equal(kl, q.lam, q.selb)
+                np.less_equal(kl, q.lam, q.explore_rows)
                 a[...] = q.cand_i
-                np.copyto(a, q.cand_e, where=q.selc)
-                sel[...] = q.selb
+                np.copyto(a, q.cand_e, where=q.explore_cols)
+                sel[...] = q.explore_rows
 
     def decide_held(self, obs_raw: np.ndarray, z: np.ndarray, out, hold: SelectorHold) -> None:
         """:meth:`decide` where a choice, once made, holds for ``segment`` steps (0: to the

@@ -15,7 +15,7 @@ import gymnasium as gym
 import numpy as np
 
 from .. import protocol as p
-from ..protocol.codec import all_finite
+from ..protocol.fastpath import all_finite
 from ..protocol.types import F64, U8
 from . import spaces
 

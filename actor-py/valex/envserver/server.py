@@ -26,7 +26,7 @@ import numpy as np
 
 from .. import protocol as p
 from ..envs import flatten_structured, gym_make, layout_of
-from ..protocol.codec import act_fields, encode_acted
+from ..protocol.fastpath import act_fields, encode_acted
 from . import spaces
 from .batch import EnvBatch, EnvFailure
 from .threads import ThreadBatch
