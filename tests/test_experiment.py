@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 
 from valex.cli import main as valex
-from valex.experiment import command, inspect, plan
-from valex.suite import SuiteError, load_suite
+from valex.tools.experiment import command, inspect, plan
+from valex.tools.suite import SuiteError, load_suite
 
 PRESET = """\
 [run]

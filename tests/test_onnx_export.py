@@ -10,7 +10,7 @@ from exported_policy import write_policy
 
 from valex.cli import main as valex
 from valex.exported import load_policy
-from valex.onnx_export import OnnxPolicy, export
+from valex.tools.onnx_export import OnnxPolicy, export
 
 
 def _obs(rng, pol, n=257):

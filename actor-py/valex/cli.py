@@ -12,8 +12,9 @@ from .transport import DEFAULT_CONNECT
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="valex", description="valex actor-side tools")
     sub = ap.add_subparsers(dest="command", required=True)
-    from . import experiment, onnx_export, report  # each adds its subcommand and runs it (args.func)
+    from . import report
     from .envserver import serve
+    from .tools import experiment, onnx_export  # each adds its subcommand and runs it (args.func)
 
     for tool in (experiment, report, onnx_export, serve):
         tool.add_parser(sub)
@@ -99,7 +100,7 @@ def _eval(args) -> None:
     from .exported import load_policy
 
     if args.onnx or args.policy.endswith(".onnx"):
-        from .onnx_export import OnnxPolicy
+        from .tools.onnx_export import OnnxPolicy
 
         pol = OnnxPolicy(args.policy)
     else:
@@ -125,7 +126,7 @@ def _record_expert(args) -> None:
 
     import numpy as np
 
-    from .experts import record
+    from .tools.experts import record
 
     env_id = args.env
     if env_id is None:

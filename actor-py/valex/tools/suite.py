@@ -87,7 +87,7 @@ def repo_root() -> Path:
     for d in (here, *here.parents):
         if (d / "configs").is_dir() and (d / "actor-py").is_dir():
             return d
-    src = Path(__file__).resolve().parents[2]
+    src = Path(__file__).resolve().parents[3]  # actor-py/valex/tools/suite.py
     if (src / "configs").is_dir():
         return src
     raise SuiteError("cannot find the valex repository (a folder with configs/ and actor-py/): run from inside it")

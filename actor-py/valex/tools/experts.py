@@ -16,9 +16,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import ROUNDABOUT_IDS
-from .demos import DemoWriter
-from .envs import make_env, success
+from .. import ROUNDABOUT_IDS
+from ..demos import DemoWriter
+from ..envs import make_env, success
 
 
 @dataclass
@@ -43,13 +43,13 @@ def make_expert(env_id: str, env, policy_dir: str | None = None, yield_: bool = 
     environment the expert will drive (a policy must fit its spaces)."""
     if policy_dir is None:
         _check_autopilot(env_id)
-        from .scenarios.autopilot import Autopilot
+        from ..scenarios.autopilot import Autopilot
 
         autopilot = Autopilot(yield_=yield_)
         return (lambda env, obs: autopilot(env)), ("autopilot" if yield_ else "autopilot-no-yield")
     if not yield_:
         raise ValueError("--no-yield applies to the autopilot, not to --policy")
-    from .exported import load_policy
+    from ..exported import load_policy
 
     pol = load_policy(policy_dir)
     obs_dim, act_dim = int(np.prod(env.observation_space.shape)), int(np.prod(env.action_space.shape))

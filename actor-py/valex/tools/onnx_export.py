@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .envs import EnvSpec
-from .exported import POLICIES, load_policy
+from ..envs import EnvSpec
+from ..exported import POLICIES, load_policy
 
 OPSET = 17
 IR_VERSION = 8  # the IR of opset 17: runtimes of that generation accept the file
