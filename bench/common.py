@@ -15,6 +15,12 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+# The scripts live by kind (bench/perf, bench/repro, bench/ops; developer A/B tools in tools/dev,
+# the lab's probes in lab/probes) and some import another's helpers: every kind is importable
+# once a script has imported this module.
+for _kind in ("bench/perf", "bench/repro", "bench/ops", "tools/dev", "lab/probes"):
+    if str(ROOT / _kind) not in sys.path:
+        sys.path.append(str(ROOT / _kind))
 
 
 def machine() -> dict:

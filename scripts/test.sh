@@ -22,7 +22,7 @@ if ! command -v systemd-analyze >/dev/null && [ "$(id -u)" = 0 ] && command -v a
   echo "==> apt-get install systemd (systemd-analyze, for the unit checks)"
   apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends systemd >/dev/null
 fi
-py_dirs=(actor-py bench deploy tests)
+py_dirs=(actor-py bench deploy tests tools lab)
 echo "==> cargo fmt --all --check"
 cargo fmt --all --check
 echo "==> ruff check, ruff format --check (${py_dirs[*]})"

@@ -1,4 +1,4 @@
-"""bench/broadcast.py and bench/flood.py (issue 18, items 6 and 7) and the env-server benches (issue 19): their options, flood.py's
+"""bench/perf/broadcast.py and bench/ops/flood.py (issue 18, items 6 and 7) and the env-server benches (issue 19): their options, flood.py's
 bookkeeping, and broadcast.py end to end at a tiny size on the multi-host harness (root and
 network namespaces, else skipped). The full-size runs are the lead's, on a quiet machine."""
 
@@ -13,6 +13,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "bench"))
+import common  # noqa: E402, F401 -- puts every kind of bench script on the path
+
 sys.path.insert(0, str(ROOT / "deploy" / "multihost"))
 import netns  # noqa: E402
 
@@ -23,20 +25,18 @@ RESULT = ROOT / "bench" / "results" / "broadcast-latency.json"
 @pytest.mark.parametrize(
     "script",
     [
-        "broadcast.py",
-        "flood.py",
-        "env_server_rtt.py",
-        "env_server_vector.py",
-        "env_server_ab.py",
-        "env_workers.py",
-        "zenoh_runtime_ab.py",
-        "poison.py",
+        "bench/perf/broadcast.py",
+        "bench/ops/flood.py",
+        "bench/perf/env_server_rtt.py",
+        "bench/perf/env_server_vector.py",
+        "tools/dev/env_server_ab.py",
+        "bench/perf/env_workers.py",
+        "tools/dev/zenoh_runtime_ab.py",
+        "bench/ops/poison.py",
     ],
 )
 def test_help(script):
-    r = subprocess.run(
-        [sys.executable, str(ROOT / "bench" / script), "--help"], capture_output=True, text=True, timeout=60
-    )
+    r = subprocess.run([sys.executable, str(ROOT / script), "--help"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     assert "--out" in r.stdout
 
@@ -85,7 +85,7 @@ def test_broadcast_receivers_only_tiny(tmp_path):
     r = subprocess.run(
         [
             sys.executable,
-            str(ROOT / "bench" / "broadcast.py"),
+            str(ROOT / "bench" / "perf" / "broadcast.py"),
             "--parts",
             "receivers",
             "--receivers",
@@ -115,7 +115,7 @@ def test_broadcast_receivers_only_tiny(tmp_path):
 
 
 def _run_folder(path: Path, success: float, train: list, episode_lengths: list, evals: tuple = ()) -> None:
-    """A finished roundabout run as bench/m2_variants.py reads it: eval.json and metrics.jsonl."""
+    """A finished roundabout run as bench/repro/m2_variants.py reads it: eval.json and metrics.jsonl."""
     path.mkdir(parents=True)
     (path / "eval.json").write_text(json.dumps({"global_step": 400_000, "mean": success, "success_rate": success}))
     rows = [
@@ -146,7 +146,7 @@ def test_m2_variants_figures_for_m3_against_gail_alone(tmp_path):
     out = tmp_path / "m2-variants.json"
     out.write_text(json.dumps({"figures": {"mcc_standard": {"m1": {"iqm": 93.9}}, "recommended": "x"}}))
     r = subprocess.run(
-        [sys.executable, str(ROOT / "bench" / "m2_variants.py"), str(runs), "--out", str(out)],
+        [sys.executable, str(ROOT / "bench" / "repro" / "m2_variants.py"), str(runs), "--out", str(out)],
         capture_output=True,
         text=True,
         timeout=60,
@@ -180,7 +180,7 @@ def test_m2_variants_merges_seed_by_seed_and_takes_table1s_seeds_the_folders_lac
 
     def run(folder, *extra):
         r = subprocess.run(
-            [sys.executable, str(ROOT / "bench" / "m2_variants.py"), str(folder), "--out", str(out), *extra],
+            [sys.executable, str(ROOT / "bench" / "repro" / "m2_variants.py"), str(folder), "--out", str(out), *extra],
             capture_output=True,
             text=True,
             timeout=60,

@@ -49,7 +49,7 @@ def program(words: list):
         return [str(LEARNER)], words[1:2]
     if exe in (".venv/bin/valex", ".venv/bin/valex-actor"):
         return [str(ROOT / exe)], words[1:2] if exe.endswith("valex") else []
-    if exe == ".venv/bin/python" and words[1].startswith("bench/"):
+    if exe == ".venv/bin/python" and words[1].startswith(("bench/", "tools/dev/")):
         return [str(PYTHON), words[1]], []
     return None, None
 

@@ -20,6 +20,7 @@ from valex.collector import Collector
 from valex.envs import ENVPOOL_IDS, EnvPoolVectorEnv, env_spec_summary, import_envpool, make_vector_env
 from valex.policy import Behaviour
 
+sys.path.insert(0, str(ROOT / "bench" / "repro"))
 sys.path.insert(0, str(ROOT / "bench"))
 from envpool_equivalence import step_agreement  # noqa: E402
 

@@ -1,6 +1,6 @@
 """The deterministic fuzzer (valex.protocol.fuzz, the mirror of protocol/src/fuzz.rs) on the
 Python decoder: a short run with no finding, and the two decoders agreeing case by case on the
-same inputs. The recorded 10M-input campaign is bench/results/fuzz.json (bench/fuzz.py)."""
+same inputs. The recorded 10M-input campaign is bench/results/fuzz.json (bench/ops/fuzz.py)."""
 
 import json
 import os

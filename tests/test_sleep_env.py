@@ -1,4 +1,4 @@
-"""valex/Sleep-v0 (bench/scaling.py's simulated actor host): a valid Gymnasium env whose step
+"""valex/Sleep-v0 (bench/perf/scaling.py's simulated actor host): a valid Gymnasium env whose step
 costs its set wall time and next to no CPU, with the step cost taken from the argument or
 $VALEX_SLEEP_STEP_MS."""
 

@@ -1,5 +1,5 @@
 """Issue 35: numbers that pass the decoder but would poison training, end to end with M1 on
-Hopper-v5 through bench/poison.py's env wrapper. One observation of 1e25 (or NaN) per actor costs
+Hopper-v5 through bench/ops/poison.py's env wrapper. One observation of 1e25 (or NaN) per actor costs
 a chunk and the run goes on, finite; an env that keeps returning 1e25 stops the run within 60 s
 with an error naming the actor, the field and the value (before: a silent resync loop)."""
 
@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "bench" / "ops"))
 sys.path.insert(0, str(ROOT / "bench"))
 import poison  # noqa: E402
 

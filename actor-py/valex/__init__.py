@@ -28,7 +28,7 @@ def register_envs() -> None:
             entry_point="valex.envserver.client:RemoteEnv",
             vector_entry_point="valex.envserver.vector:RemoteVectorEnv",  # gymnasium.make_vec: one session of K
         )
-    if SLEEP_ID not in registry:  # a step costing wall time, not CPU: simulated actor hosts (bench/scaling.py)
+    if SLEEP_ID not in registry:  # a step costing wall time, not CPU: simulated actor hosts (bench/perf/scaling.py)
         register(id=SLEEP_ID, entry_point="valex.sleep_env:SleepEnv")
 
 

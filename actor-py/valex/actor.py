@@ -397,7 +397,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument(
         "--weights-log",
         metavar="FILE",
-        help="append '<version> <unix time>' per Weights arrival (broadcast latency, bench/scaling.py)",
+        help="append '<version> <unix time>' per Weights arrival (broadcast latency, bench/perf/scaling.py)",
     )
     args = ap.parse_args(argv)
     args.connect = args.connect or [DEFAULT_CONNECT]

@@ -243,7 +243,7 @@ class SameStepVectorEnv:
 
 BACKENDS = ("gymnasium", "envpool")
 # The ids the envpool backend accepts: EnvPool's MuJoCo tasks under their Gymnasium v5 names, with
-# Gymnasium's dynamics, rewards and terminations (bench/envpool_equivalence.py measures them).
+# Gymnasium's dynamics, rewards and terminations (bench/repro/envpool_equivalence.py measures them).
 # Must equal ENVPOOL_IDS in learner/src/config.rs (tests/test_envpool.py checks it).
 ENVPOOL_IDS = ("Hopper-v5", "HalfCheetah-v5", "Walker2d-v5")
 _INT32 = 2**31

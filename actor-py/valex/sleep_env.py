@@ -1,5 +1,5 @@
 """``valex/Sleep-v0``: an environment whose step costs a set wall time and almost no CPU, to
-simulate many actor hosts on a machine with few cores (bench/scaling.py, docs/design.md §3
+simulate many actor hosts on a machine with few cores (bench/perf/scaling.py, docs/design.md §3
 "Scaling, simulated").
 
 A step sleeps ``step_ms`` milliseconds (default 5, or ``$VALEX_SLEEP_STEP_MS``: the actor program

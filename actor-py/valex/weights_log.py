@@ -1,7 +1,7 @@
 """``valex-actor --weights-log FILE``: one line ``<version> <unix seconds>`` per Weights publication,
 stamped in zenoh's callback as the sample arrives — before the actor's own poll, decode and policy
 build — so that against the learner's publication stamp (`RUST_LOG=valex_learner::broadcast=debug`)
-it measures the network's broadcast latency (bench/scaling.py). Off by default; costs one extra
+it measures the network's broadcast latency (bench/perf/scaling.py). Off by default; costs one extra
 local subscription. Wall clocks must agree: hosts on one machine (deploy/multihost) share one."""
 
 from __future__ import annotations

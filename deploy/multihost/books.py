@@ -1,4 +1,4 @@
-"""The audit of a run's books after faults (tests/test_multihost.py, bench/chaos.py): what
+"""The audit of a run's books after faults (tests/test_multihost.py, bench/ops/chaos.py): what
 `runs/<name>/metrics.jsonl`, `batches.jsonl` and the checkpoints must agree on however often
 actors, links and the learner failed."""
 

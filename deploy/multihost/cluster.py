@@ -179,8 +179,8 @@ def wait_for(what: str, cond, timeout: float, procs=(), poll: float = 0.1) -> No
 
 
 def add_program_args(ap: argparse.ArgumentParser) -> None:
-    """--learner-bin and --python, for every program that drives a lab (this one, bench/chaos.py,
-    bench/scaling.py)."""
+    """--learner-bin and --python, for every program that drives a lab (this one, bench/ops/chaos.py,
+    bench/perf/scaling.py)."""
     ap.add_argument(
         "--learner-bin",
         type=Path,

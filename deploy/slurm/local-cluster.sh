@@ -7,7 +7,7 @@
 #   deploy/slurm/local-cluster.sh up DIR         # then: export SLURM_CONF=DIR/slurm.conf
 #   deploy/slurm/local-cluster.sh down DIR       # stops the daemons started by `up DIR`
 # Ports (SLURM_PORT_BASE, default 16817): slurmctld +0, slurmd +1, slurmdbd +2, MariaDB +3, all
-# on this host only. bench/slurm.py brings a cluster up, runs the job and takes it down.
+# on this host only. bench/ops/slurm.py brings a cluster up, runs the job and takes it down.
 # SLURM_NETNS="NS:ADDR ..." makes one node per network namespace instead (nodes n0, n1, ...;
 # deploy/multihost/netns.py makes them): the controller, its database and n0's slurmd in the
 # first, one slurmd in each other; munge's socket is a file, so one munged serves them all. Run

@@ -1,6 +1,6 @@
 //! Throughput of one PPO minibatch update (policy + value MLPs 17→64→64→{6,1} tanh, loss,
 //! backward, global-norm clip, Adam) at given minibatch sizes. Prints one JSON object on
-//! stdout; `bench/ppo_update.py` runs it beside the identical PyTorch update.
+//! stdout; `bench/perf/ppo_update.py` runs it beside the identical PyTorch update.
 //!
 //! Usage: bench_ppo_update [--mb 64,2048] [--seconds 1.0] [--repeats 5] [--zeroupper on|off|both]
 

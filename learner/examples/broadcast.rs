@@ -1,11 +1,11 @@
-//! Weights-broadcast latency through a router (bench/broadcast.py, issue 18 item 6).
+//! Weights-broadcast latency through a router (bench/perf/broadcast.py, issue 18 item 6).
 //!
 //! `publish` puts the real `Weights` message of a preset (Hopper-v5 M2 by default: obs 11, act 3,
 //! hidden [64, 64], πi and πe, as `configs/hopper-m2.toml` gives) as the learner does — a client
 //! session with a reliable (blocking) publisher on `valex/<run>/weights` — and logs
 //! `<version> <unix time>` per publication, stamped with the wall clock just before the put, as
 //! the learner's `valex_learner::broadcast` debug line is. Version 0 is a warm-up, repeated until
-//! `--go-file` exists (bench/broadcast.py creates it once every receiver has logged one); then
+//! `--go-file` exists (bench/perf/broadcast.py creates it once every receiver has logged one); then
 //! versions 1..=N, one every `--interval-ms`.
 //!
 //! `receive` opens one zenoh session per `--name` (each with `<config-dir>/<name>.json5`, an actor
@@ -284,7 +284,7 @@ async fn receive(
             while let Ok(a) = rx.try_recv() {
                 write(a, &mut w);
             }
-            let _ = w.flush(); // idle: bench/broadcast.py reads the warm-up arrivals as they come
+            let _ = w.flush(); // idle: bench/perf/broadcast.py reads the warm-up arrivals as they come
         }
         let _ = w.flush();
         (received, undecodable)

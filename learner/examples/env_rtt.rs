@@ -1,4 +1,4 @@
-//! Step round trips of a served env from the Rust client, for bench/env_server_rtt.py:
+//! Step round trips of a served env from the Rust client, for bench/perf/env_server_rtt.py:
 //! `env_rtt ENDPOINT RUN NAME K STEPS [ZENOH_CONFIG]` prints one JSON line of per-step round trips in µs
 //! (after a warm-up of 200 steps; envs that end are reset between steps, outside the timing). Each
 //! action is computed from the observation the step before returned, as a policy's would be.

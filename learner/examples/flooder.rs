@@ -1,4 +1,4 @@
-//! An authenticated flooder (bench/flood.py, issue 18 item 7): an insider with a valid actor
+//! An authenticated flooder (bench/ops/flood.py, issue 18 item 7): an insider with a valid actor
 //! certificate, allowed by the ACL to put on its own rollout key only, publishes on that key as
 //! fast as one client can — junk, oversized payloads (`DEFAULT_MAX_PAYLOAD` + 1) and well-formed
 //! but wrong Rollouts — and never a chunk the learner could train on. It sends no Hello, so it
@@ -239,7 +239,7 @@ async fn main() -> Result<()> {
         }
         if elapsed >= next_progress {
             // The totals so far on stdout too: if the process dies (zenoh-link-tls corrupting its
-            // TLS state under load, eclipse-zenoh/zenoh#2557), bench/flood.py keeps the last ones.
+            // TLS state under load, eclipse-zenoh/zenoh#2557), bench/ops/flood.py keeps the last ones.
             eprintln!("flooder: {n} messages, {:.1} MB in {:.1} s", bytes as f64 / 1e6, elapsed.as_secs_f64());
             println!("{}", totals!(None::<&str>));
             next_progress += Duration::from_secs_f64(a.progress_every);

@@ -1,4 +1,4 @@
-//! Load generator for `valex-learner ingest` (bench/ingest.py): `--actors` actors each send a
+//! Load generator for `valex-learner ingest` (bench/perf/ingest.py): `--actors` actors each send a
 //! Hello (again every second), and valid Rollout chunks of T × K steps as fast as zenoh takes them; with
 //! `--invalid-share`, that share of the messages are invalid ones from a separate sender
 //! `bad-0`, cycling through every kind of fault. Messages are encoded once and re-sent (the

@@ -1,4 +1,4 @@
-//! zenoh's bare publication round trip with Rust at both ends, for bench/env_server_rtt.py: what
+//! zenoh's bare publication round trip with Rust at both ends, for bench/perf/env_server_rtt.py: what
 //! the env server's fast path would cost with no Python anywhere (`rust_zenoh_pubsub_floor_p50_us`).
 //!
 //! `zenoh_floor echo ENDPOINT` listens and answers each 64-byte publication on `bench/ping` with

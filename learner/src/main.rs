@@ -129,7 +129,7 @@ enum Cmd {
         timeout: u64,
     },
     /// Ingest only, to measure a host: the run's receive path (decode, validate, bounded queue,
-    /// chunk checks) without training; one JSON line of counters per second (bench/ingest.py).
+    /// chunk checks) without training; one JSON line of counters per second (bench/perf/ingest.py).
     Ingest {
         #[command(flatten)]
         net: Net,

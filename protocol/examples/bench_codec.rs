@@ -1,5 +1,5 @@
 //! Encode/decode throughput of a ≈64 KB Rollout (Hopper-like: obs 17, act 6, T 150, K 4).
-//! Prints one JSON object; `bench/protocol_codec.py` runs it beside the Python codec.
+//! Prints one JSON object; `bench/perf/protocol_codec.py` runs it beside the Python codec.
 
 use std::time::Instant;
 

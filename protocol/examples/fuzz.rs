@@ -1,7 +1,7 @@
 //! Runs the deterministic fuzzer (`valex_protocol::fuzz`) over `decode_any` and prints one JSON
 //! report: outcomes by reason, mutators used, findings, the digest to compare with the Python
 //! decoder's run (`python -m valex.protocol.fuzz`), the slowest case and the largest heap peak of
-//! one case. bench/fuzz.py runs both for the recorded campaign.
+//! one case. bench/ops/fuzz.py runs both for the recorded campaign.
 //!
 //!     cargo run --release -p valex-protocol --example fuzz -- --cases 10000000 [--seed 1] [--start 0]
 //!     cargo run --release -p valex-protocol --example fuzz -- --show 123   # one case: mutators, outcome, bytes

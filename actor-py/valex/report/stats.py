@@ -1,6 +1,6 @@
 """Across-seed statistics shared by the figures and the tables.
 
-Standard deviations are population ones (``ddof = 0``), as ``bench/m1_vs_m2.py`` reports them,
+Standard deviations are population ones (``ddof = 0``), as ``bench/repro/m1_vs_m2.py`` reports them,
 so a report of the same runs quotes the numbers of ``bench/results/*.json``.
 """
 
@@ -79,7 +79,7 @@ def first_reaching(steps, values, threshold: float) -> int | None:
 
 def median_with_never(firsts: list) -> float | None:
     """Median steps-to-threshold over seeds, a seed that never reached it counting as later than
-    any that did (bench/m1_vs_m2.py's rule); None when the median itself is "never"."""
+    any that did (bench/repro/m1_vs_m2.py's rule); None when the median itself is "never"."""
     if not firsts:
         return None
     med = float(np.median([f if f is not None else math.inf for f in firsts]))

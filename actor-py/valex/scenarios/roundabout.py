@@ -45,7 +45,7 @@ Episode (5 Hz policy on a 15 Hz simulation, 25 s = 125 steps, then truncated):
   else one of :data:`OUTCOMES`).
 
 Speed: no rendering, numpy-free inner loops where numpy's per-call cost dominates, one vectorised
-lane query per step for the ego; see bench/roundabout_env.py for the figures.
+lane query per step for the ego; see bench/perf/roundabout_env.py for the figures.
 """
 
 from __future__ import annotations

@@ -82,7 +82,7 @@ impl Outbox {
     pub(super) async fn publish_weights(&self, version: u64, bytes: Vec<u8>) -> Result<()> {
         let bytes = Arc::new(bytes);
         *self.current.write().expect("weights lock") = bytes.clone();
-        // Off unless RUST_LOG enables this target: the wall-clock stamp bench/scaling.py pairs with
+        // Off unless RUST_LOG enables this target: the wall-clock stamp bench/perf/scaling.py pairs with
         // each actor's receipt time (`--weights-log`) to measure broadcast latency.
         tracing::debug!(target: "valex_learner::broadcast", "weights v{version} published at unix {:.6}",
                         std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default().as_secs_f64());

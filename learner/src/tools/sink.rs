@@ -2,7 +2,7 @@
 //! host can take in. The same subscribers, `accept`, bounded queue and chunk checks as a run
 //! (the spaces come from the first Hello, chunks must be of version 0, i.e. of the weights a
 //! fresh run publishes first); admitted chunks are counted and dropped instead of batched.
-//! Prints one JSON line of counters per second on stdout (bench/ingest.py reads them).
+//! Prints one JSON line of counters per second on stdout (bench/perf/ingest.py reads them).
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
