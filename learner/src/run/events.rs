@@ -191,6 +191,8 @@ pub(super) struct Loop {
     pub(super) recent_lengths: VecDeque<u32>,
     pub(super) episodes_total: u64,
     pub(super) evals: BTreeMap<u64, PendingEval>,
+    /// Async: chunks beyond their actor's share of the last batch, offered to the next one first.
+    pub(super) deferred: Vec<Rollout>,
     /// The newest policy version published: no actor can have played a later one.
     pub(super) published: u64,
     /// Evaluations whose episodes are all in, oldest first, not yet in `metrics.jsonl`: one goes

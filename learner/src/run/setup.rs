@@ -167,6 +167,7 @@ pub(super) async fn start(cfg: &Config, run_dir: &Path) -> Result<(Loop, Service
         recent_lengths: VecDeque::new(),
         episodes_total: 0,
         evals: BTreeMap::new(),
+        deferred: Vec::new(),
         published: 0,
         evaluated: VecDeque::new(),
         next_eval_id: 0,
