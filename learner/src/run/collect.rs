@@ -145,8 +145,7 @@ fn offer(lp: &mut Loop, spaces: &Spaces, v: u64, plan: &RolloutPlan, b: &mut Fil
     if !plan.sync && !b.lifted && over_share(taken, chunk, lp.cfg.rollout.batch_steps, live) {
         // One actor (fast, or flooding) fills no more than its share; the rest waits, at most a
         // share of it, for the next batch, where the lag rule judges it again.
-        let waiting: u64 =
-            lp.deferred.iter().filter(|c| c.actor_id == r.actor_id).map(|c| (c.t * c.k) as u64).sum();
+        let waiting: u64 = lp.deferred.iter().filter(|c| c.actor_id == r.actor_id).map(|c| (c.t * c.k) as u64).sum();
         if waiting + chunk <= lp.cfg.rollout.batch_steps.div_ceil(live.max(1) as u64) {
             lp.deferred.push(r);
         } else {
