@@ -210,7 +210,7 @@ def test_the_usual_step_answers_byte_for_byte_as_the_general_path():
         actions = rng.uniform(-1, 1, (3, 3))
         requests = [p.encode(p.EnvAct(sid, seq, NO_RESET, seq % 2 == 0, actions)) for sid in sids]
         ok, got = usual.handle("act", requests[0], key_session=sids[0])
-        want = p.encode(general._dispatch("act", requests[1], sids[1]))
+        want = p.encode(general._dispatch("act", requests[1], sids[1], ""))
         assert ok and got == want, seq
         assert usual.last_step_s > 0
         reply = p.decode_any(got)

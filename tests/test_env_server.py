@@ -379,6 +379,7 @@ def test_behind_a_secured_router_a_client_reaches_only_the_envs_it_is_allowed(tm
             "router=router,IP:127.0.0.1",
             "env-server=mcc-server",
             "env-client=allowed",
+            "env-client=other",
             "env-client=stranger",
         ],
         check=True,
@@ -393,7 +394,16 @@ def test_behind_a_secured_router_a_client_reaches_only_the_envs_it_is_allowed(tm
         return str(out)
 
     router_cfg = config(
-        "router", "router", "--run", "envs", "--env-server", "mcc-server=mcc", "--env-client", "allowed=mcc"
+        "router",
+        "router",
+        "--run",
+        "envs",
+        "--env-server",
+        "mcc-server=mcc",
+        "--env-client",
+        "allowed=mcc",
+        "--env-client",
+        "other=mcc",
     )
     endpoint = f"tls/127.0.0.1:{free_port()}"
     router = subprocess.Popen(
@@ -420,9 +430,20 @@ def test_behind_a_secured_router_a_client_reaches_only_the_envs_it_is_allowed(tm
         )
         assert "serving" in server.stderr.readline()
         time.sleep(0.5)  # the queryable's declaration reaches the router
-        allowed = EnvClient("mcc", [endpoint], zenoh_config=config("client", "allowed"))
+        allowed = EnvClient("mcc", [endpoint], zenoh_config=config("client", "allowed"), client="allowed")
         assert allowed.reset(seed=0)[0].shape == (1, 2)
         allowed.step(np.zeros((1, 1)))
+        # Another listed client cannot use the first one's keys (the ACL) ...
+        with pytest.raises(TimeoutError):
+            EnvClient("mcc", [endpoint], timeout=1.0, zenoh_config=config("client", "other"), client="allowed")
+        # ... and on its own keys, the first one's session is unknown to it (the server).
+        other = EnvClient("mcc", [endpoint], zenoh_config=config("client", "other"), client="other")
+        other._session_id = allowed._session_id
+        with pytest.raises(RemoteEnvError, match="not open .* for client 'other'"):
+            other.reset(seed=0)
+        other._session_id = None  # it never held a session of its own to close
+        other._undeclare()
+        allowed.step(np.zeros((1, 1)))  # untouched
         allowed.close()
         with pytest.raises(TimeoutError, match="'mcc'"):  # a valid certificate the ACL does not list
             EnvClient("mcc", [endpoint], timeout=1.0, zenoh_config=config("client", "stranger"))
@@ -432,6 +453,26 @@ def test_behind_a_secured_router_a_client_reaches_only_the_envs_it_is_allowed(tm
         for proc in filter(None, (server, router)):
             proc.terminate()
             proc.wait(10)
+
+
+def test_a_session_answers_only_the_client_whose_keys_opened_it():
+    server = EnvServer("MountainCarContinuous-v0", "mcc", num_envs=1, max_sessions=4, max_sessions_per_client=2)
+    ok, raw = server.handle("spec", p.encode(p.EnvOpen("a", 0)), owner="a")
+    sid = p.decode_any(raw).session
+    reset = p.encode(p.EnvReset(sid, 0, np.zeros(0, np.uint8), ""))
+    assert server.handle("reset", reset, owner="a")[0]
+    act = p.encode(p.EnvAct(sid, 1, np.zeros(0, np.uint8), False, np.zeros(1)))
+    # Before: any client that knew (or guessed) the id could step, read or close the session.
+    for op, msg in (("reset", reset), ("act", act), ("close", p.encode(p.EnvClose(sid)))):
+        ok, raw = server.handle(op, msg, key_session=sid if op == "act" else None, owner="b")
+        err = p.decode_any(raw)
+        assert not ok and err.code == Code.UNKNOWN_SESSION and "for client 'b'" in err.message, (op, err)
+    assert server.handle("act", act, key_session=sid, owner="a")[0] and sid in server.sessions
+    # One client holds at most --max-sessions-per-client sessions; others still get theirs.
+    assert server.handle("spec", p.encode(p.EnvOpen("a", 0)), owner="a")[0]
+    ok, raw = server.handle("spec", p.encode(p.EnvOpen("a", 0)), owner="a")
+    assert not ok and "--max-sessions-per-client 2" in p.decode_any(raw).message
+    assert server.handle("spec", p.encode(p.EnvOpen("b", 0)), owner="b")[0]
 
 
 def test_plain_endpoints_beyond_loopback_are_the_ones_serve_env_warns_about():

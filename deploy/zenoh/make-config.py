@@ -51,9 +51,10 @@ def rule(rule_id: str, flow: str, messages: list, key_exprs: list) -> dict:
 
 def env_rules(k: str, servers: dict, clients: dict) -> dict:
     """Rules per CN for the environment server (`valex serve-env --run RUN --name ENV`): a server CN
-    may serve only its env's keys, a client CN may use only the envs it is listed for: queries
-    (open, reset, close), the sessions' fast-path publications (`act/*` and `obs/*`) and the
-    server's liveliness token (`alive`)."""
+    may serve only its env's keys; a client CN may use, of the envs it is listed for, only its own
+    subtree `env/ENV/client/CN/**` (open, reset, step, close queries and its sessions' fast-path
+    `act/*` and `obs/*`) and the server's liveliness token (`alive`). The server ties each session
+    to the subtree that opened it, so no client can step, read or answer for another's."""
     per_cn: dict = {}
     for cn, env in servers.items():
         keys = [f"{k}/env/{env}/**"]
@@ -69,7 +70,7 @@ def env_rules(k: str, servers: dict, clients: dict) -> dict:
             ]
         )
     for cn, envs in clients.items():
-        keys = [f"{k}/env/{env}/**" for env in envs]
+        keys = [key for env in envs for key in (f"{k}/env/{env}/client/{cn}/**", f"{k}/env/{env}/alive")]
         per_cn.setdefault(cn, []).extend(
             [
                 rule(
@@ -78,11 +79,15 @@ def env_rules(k: str, servers: dict, clients: dict) -> dict:
                     ["query", "put", "declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"],
                     keys,
                 ),
+                rule(f"env-client-{cn}-out", "egress", ["reply", "put", "liveliness_token"], keys),
+                # The server's declarations span every client's subtree (`client/*/...`): a client
+                # must see them to route its queries and puts, and learns from them nothing but
+                # that the server is there (the data it may send or receive stays its own subtree's).
                 rule(
-                    f"env-client-{cn}-out",
+                    f"env-client-{cn}-declarations",
                     "egress",
-                    ["reply", "declare_queryable", "put", "declare_subscriber", "liveliness_token"],
-                    keys,
+                    ["declare_queryable", "declare_subscriber"],
+                    [key for env in envs for key in (f"{k}/env/{env}/client/*/*", f"{k}/env/{env}/client/*/act/*")],
                 ),
             ]
         )
@@ -248,6 +253,7 @@ def parse(argv):
             p.add_argument(
                 "--env-server",
                 nargs="*",
+                action="extend",  # repeatable as well as a list
                 default=[],
                 type=pair,
                 metavar="CN=ENV",
@@ -256,6 +262,7 @@ def parse(argv):
             p.add_argument(
                 "--env-client",
                 nargs="*",
+                action="extend",
                 default=[],
                 type=lambda v: (pair(v)[0], pair(v)[1].split("+")),
                 metavar="CN=ENV[+ENV]",

@@ -24,7 +24,8 @@ async fn main() -> Result<()> {
         zenoh_config: config,
     };
     let session = transport::open(&net).await?;
-    let mut env = RemoteEnv::open(session, run, name, k, Duration::from_secs(10)).await?;
+    let me = format!("env-rtt-{}", std::process::id());
+    let mut env = RemoteEnv::open(session, run, name, &me, k, Duration::from_secs(10)).await?;
     let (obs_size, act_size) = (env.obs_size(), env.action_size());
     let mut actions = vec![0.0; env.num_envs() * act_size];
     let mut obs = env.reset(Some(0), &[]).await?;

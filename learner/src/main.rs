@@ -187,6 +187,10 @@ struct EvalArgs {
     /// A zenoh JSON5 config file (TLS, ...).
     #[arg(long)]
     zenoh_config: Option<PathBuf>,
+    /// This client's name on the server (its key subtree; behind the ACL of
+    /// deploy/zenoh/make-config.py, the client certificate's CN). Default: valex-learner-<pid>.
+    #[arg(long)]
+    client: Option<String>,
 }
 
 async fn eval(a: EvalArgs) -> Result<()> {
@@ -200,8 +204,9 @@ async fn eval(a: EvalArgs) -> Result<()> {
     let net =
         TransportConfig { mode: "client".into(), listen: vec![], connect: a.connect, zenoh_config: a.zenoh_config };
     let session = transport::open(&net).await?;
-    let mut env =
-        remote_env::RemoteEnv::open(session, &a.run, &a.remote_env, 1, Duration::from_secs_f64(a.timeout)).await?;
+    let me = a.client.clone().unwrap_or_else(|| format!("valex-learner-{}", std::process::id()));
+    let timeout = Duration::from_secs_f64(a.timeout);
+    let mut env = remote_env::RemoteEnv::open(session, &a.run, &a.remote_env, &me, 1, timeout).await?;
     eprintln!(
         "valex: evaluating {} ({}) on {} served by {}",
         a.policy.display(),

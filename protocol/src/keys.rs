@@ -52,13 +52,17 @@ pub fn all(run: &str, stream: &str) -> String {
 pub fn actor_of(key: &str) -> Option<&str> {
     key.rsplit('/').next().filter(|s| !s.is_empty())
 }
-/// Environment-server endpoints: `valex/<run>/env/<name>/{spec,reset,step,close}`.
-pub fn env(run: &str, name: &str, op: &str) -> String {
-    format!("valex/{run}/env/{name}/{op}")
+/// Environment-server endpoints of one client:
+/// `valex/<run>/env/<name>/client/<client>/{spec,reset,step,close}`. Each client has a subtree of
+/// its own, so the ACL can give a certificate only its own (`deploy/zenoh/make-config.py`) and the
+/// server ties a session to the client whose keys opened it.
+pub fn env(run: &str, name: &str, client: &str, op: &str) -> String {
+    format!("valex/{run}/env/{name}/client/{client}/{op}")
 }
-/// A session's fast-path keys: `valex/<run>/env/<name>/{act,obs}/<session as 16 hex digits>`.
-pub fn env_session(run: &str, name: &str, way: &str, session: u64) -> String {
-    format!("valex/{run}/env/{name}/{way}/{session:016x}")
+/// A session's fast-path keys, in its client's subtree:
+/// `valex/<run>/env/<name>/client/<client>/{act,obs}/<session as 16 hex digits>`.
+pub fn env_session(run: &str, name: &str, client: &str, way: &str, session: u64) -> String {
+    format!("valex/{run}/env/{name}/client/{client}/{way}/{session:016x}")
 }
 /// The env server's liveliness token: a client sees it go when the server stops or dies.
 pub fn env_alive(run: &str, name: &str) -> String {
@@ -86,8 +90,8 @@ mod tests {
         assert_eq!(learner("r"), "valex/r/learner");
         assert_eq!(all("r", "hello"), "valex/r/hello/*");
         assert_eq!(actor_of("valex/r/rollout/a0"), Some("a0"));
-        assert_eq!(env("r", "hopper", "step"), "valex/r/env/hopper/step");
-        assert_eq!(env_session("r", "hopper", "act", 0xab), "valex/r/env/hopper/act/00000000000000ab");
+        assert_eq!(env("r", "hopper", "me", "step"), "valex/r/env/hopper/client/me/step");
+        assert_eq!(env_session("r", "hopper", "me", "act", 0xab), "valex/r/env/hopper/client/me/act/00000000000000ab");
         assert_eq!(env_alive("r", "hopper"), "valex/r/env/hopper/alive");
     }
 }

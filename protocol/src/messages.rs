@@ -194,7 +194,7 @@ pub struct Control {
 // Gymnasium semantics over queries on `valex/<run>/env/<name>/{spec,reset,step,close}`: the
 // request goes in the query payload, the reply (or an `EnvReply::Error`) comes back as its answer.
 // The fast path (`Act` / `Acted`) is a publication each way instead, on the session's own keys
-// `valex/<run>/env/<name>/act/<session>` and `…/obs/<session>` (`keys::env_session`).
+// `valex/<run>/env/<name>/client/<client>/act/<session>` and `…/obs/<session>` (`keys::env_session`).
 
 /// Element type of a Box space. Values travel as f64, which holds every f32, u8 and i32 exactly
 /// (and i64 up to 2^53), so a client rebuilds the server's arrays bit for bit.

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import socket
 import threading
 import time
@@ -75,6 +76,12 @@ class _SharedSessions:
 _SESSIONS = _SharedSessions()
 
 
+def default_client() -> str:
+    """``<host>-<pid>``, made a key chunk: the name of this client's key subtree when none is given.
+    Under the ACL it must be the client's certificate CN instead (``client=``)."""
+    return re.sub(r"[^A-Za-z0-9_.-]", "-", f"{socket.gethostname()}-{os.getpid()}")[:128]
+
+
 class EnvClient:
     """One session on a served env: ``reset`` and ``step`` take and return ``(K, …)`` arrays.
 
@@ -83,7 +90,11 @@ class EnvClient:
     receive on the caller's thread. Every call waits at most
     ``timeout`` seconds for the reply and then raises ``TimeoutError`` naming the server; a server
     that goes away (its liveliness token vanishes) fails the waiting call and every later one at
-    once with :class:`ServerGone`; a refused request raises :class:`RemoteEnvError`."""
+    once with :class:`ServerGone`; a refused request raises :class:`RemoteEnvError`.
+
+    ``client`` names this client's key subtree (default ``<host>-<pid>``); the server answers a
+    session only on the subtree that opened it. Behind a router with the ACL of
+    deploy/zenoh/make-config.py it must be the client certificate's CN."""
 
     def __init__(
         self,
@@ -98,6 +109,7 @@ class EnvClient:
     ):
         keys.check_name("run", run)
         keys.check_name("name", name)
+        self.client = keys.check_name("client", client or default_client())
         self._alarm = threading.Event()  # wakes the watchdog: the server went, a new timeout, or close
         self.name, self.run, self.timeout = name, run, timeout
         self._connect, self._config = (connect,) if isinstance(connect, str) else tuple(connect), zenoh_config
@@ -113,8 +125,8 @@ class EnvClient:
             # A server still starting (or restarting) is waited for, up to the timeout; its token
             # comes after its queryable, so the Open finds the queryable declared.
             if not self._seen.wait(self.timeout):
-                raise self._no_reply(keys.env(run, name, "spec"), "running and reachable")
-            spec = self._call("spec", p.EnvOpen(client or f"{socket.gethostname()}-{os.getpid()}", num_envs), p.EnvSpec)
+                raise self._no_reply(keys.env(run, name, self.client, "spec"), "running and reachable")
+            spec = self._call("spec", p.EnvOpen(self.client, num_envs), p.EnvSpec)
         except BaseException:
             self._undeclare()
             _SESSIONS.release(self._connect, self._config)
@@ -128,7 +140,7 @@ class EnvClient:
         self._deadline: float | None = None
         self._watchdog: threading.Thread | None = None
         if fast:  # declared before the first step: reset's round trip carries the declaration
-            obs_key = keys.env_session(run, name, "obs", spec.session)
+            obs_key = keys.env_session(run, name, self.client, "obs", spec.session)
             # A FIFO received on the caller's thread, not a callback handing each reply to a
             # queue: that hand-over is a thread wake-up per step (MountainCar's round trip
             # 339 → 298 µs, bench/results/env-server-ab-fifo.json).
@@ -138,7 +150,7 @@ class EnvClient:
             # server gone, with an empty sample on the same key that never leaves this session.
             self._wake = self._zenoh.declare_publisher(obs_key, allowed_destination=zenoh.Locality.SESSION_LOCAL)
             self._declared.append(self._wake)
-            self._act_pub = fast_publisher(self._zenoh, keys.env_session(run, name, "act", spec.session))
+            self._act_pub = fast_publisher(self._zenoh, keys.env_session(run, name, self.client, "act", spec.session))
             self._declared.append(self._act_pub)
             self._watchdog = threading.Thread(target=self._watch, name=f"valex-env-{name}-watchdog", daemon=True)
             self._watchdog.start()
@@ -147,7 +159,7 @@ class EnvClient:
         self.action_space = spaces.from_wire(spec.action_space)
         self._act_size = p.space_flat_size(spec.action_space)
         self._obs_size = p.space_flat_size(spec.observation_space)
-        self._obs_key = keys.env_session(run, name, "obs", spec.session)
+        self._obs_key = keys.env_session(run, name, self.client, "obs", spec.session)
 
     @property
     def timeout(self) -> float:
@@ -200,7 +212,7 @@ class EnvClient:
     def _call(self, op: str, request, expect):
         if self._gone:
             self._raise_gone()
-        key = keys.env(self.run, self.name, op)
+        key = keys.env(self.run, self.name, self.client, op)
         try:
             reply = self._zenoh.get(key, payload=p.encode(request), timeout=self.timeout).recv()
         except zenoh.ZError:  # the reply channel closed empty: no server answered in time
@@ -350,8 +362,11 @@ class RemoteEnv(gym.Env):
         run: str = DEFAULT_RUN,
         timeout: float = DEFAULT_TIMEOUT_S,
         zenoh_config: str | None = None,
+        client: str | None = None,
     ):
-        self._client = EnvClient(name, connect, run, num_envs=1, timeout=timeout, zenoh_config=zenoh_config)
+        self._client = EnvClient(
+            name, connect, run, num_envs=1, timeout=timeout, zenoh_config=zenoh_config, client=client
+        )
         self.observation_space = self._client.observation_space
         self.action_space = self._client.action_space
         self.remote_env_id = self._client.spec.env_id

@@ -27,8 +27,11 @@ class RemoteVecEnv(VecEnv):
         run: str = DEFAULT_RUN,
         timeout: float = DEFAULT_TIMEOUT_S,
         zenoh_config: str | None = None,
+        client: str | None = None,
     ):
-        self._client = EnvClient(name, connect, run, num_envs=num_envs, timeout=timeout, zenoh_config=zenoh_config)
+        self._client = EnvClient(
+            name, connect, run, num_envs=num_envs, timeout=timeout, zenoh_config=zenoh_config, client=client
+        )
         self._actions: np.ndarray | None = None
         super().__init__(self._client.num_envs, self._client.observation_space, self._client.action_space)
 

@@ -1,6 +1,7 @@
 """``valex serve-env``: an :class:`EnvServer` behind zenoh queryables on
-``valex/<run>/env/<name>/{spec,reset,step,close}`` and, for the fast path, a subscriber on each
-session's ``…/act/<session>`` that publishes the answer on ``…/obs/<session>``; a liveliness token
+``valex/<run>/env/<name>/client/<client>/{spec,reset,step,close}`` and, for the fast path, a
+subscriber on each session's ``…/client/<client>/act/<session>`` that publishes the answer on
+``…/client/<client>/obs/<session>``; a session answers only its own client's keys; a liveliness token
 on ``…/alive`` lets clients see the server go. The transport side only: bytes to
 :meth:`EnvServer.handle` and its bytes back, one request at a time."""
 
@@ -33,8 +34,8 @@ def add_parser(sub) -> None:
         "serve-env",
         help="serve a Gymnasium environment over zenoh (clients: valex.RemoteEnv, valex-learner eval --remote-env)",
         description="Serves a Gymnasium environment over zenoh queryables on "
-        "valex/<run>/env/<name>/{spec,reset,step,close}: each client opens a session "
-        "with its own env instances, then resets and steps them.",
+        "valex/<run>/env/<name>/client/<client>/{spec,reset,step,close}: each client opens sessions "
+        "with their own env instances on its own keys, then resets and steps them.",
     )
     sp.add_argument(
         "--env", required=True, metavar="ID", help="Gymnasium id, e.g. Hopper-v5 or valex/RoundaboutOneCar-v0"
@@ -64,6 +65,11 @@ def add_parser(sub) -> None:
     )
     sp.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 config file (TLS, access control, ...)")
     sp.add_argument("--max-sessions", type=int, default=8, help="sessions open at once; more are refused (default 8)")
+    sp.add_argument(
+        "--max-sessions-per-client",
+        type=int,
+        help="sessions one client (its key subtree; under the ACL, its certificate) may hold (default: --max-sessions)",
+    )
     sp.add_argument(
         "--session-timeout",
         type=float,
@@ -117,23 +123,23 @@ def serve(session: zenoh.Session, server: EnvServer, run: str, stop: threading.E
     """Answers queries and the sessions' fast-path publications until ``stop`` is set; idle
     sessions are reaped about 4× per timeout."""
     lock = threading.Lock()
-    prefix = keys.env(run, server.name, "")
-    act_prefix = keys.env(run, server.name, "act/")
-    routes: dict = {}  # an open session's act key -> (its id, the publisher of its replies)
+    prefix = keys.env_clients(run, server.name) + "/"  # then <client>/<op> or <client>/act/<session>
+    routes: dict = {}  # an open session's act key -> (its id, its owner, the publisher of its replies)
 
     def prune() -> None:
         """Undeclares the publishers of sessions closed or reaped since (under ``lock``)."""
-        for key, (sid, publisher) in list(routes.items()):
+        for key, (sid, _, publisher) in list(routes.items()):
             if sid not in server.sessions:
                 publisher.undeclare()
                 del routes[key]
 
     def on_query(query) -> None:
         start = time.perf_counter()
-        op = str(query.key_expr)[len(prefix) :]
+        # The client is the key's: under the ACL only its certificate may query its subtree.
+        owner, _, op = str(query.key_expr)[len(prefix) :].partition("/")
         payload = query.payload.to_bytes() if query.payload is not None else b""
         with lock:
-            ok, reply = server.handle(op, payload)
+            ok, reply = server.handle(op, payload, owner=owner)
             sending = time.perf_counter()
             # Errors go back as error replies, so a generic zenoh client also sees them as such.
             if ok:
@@ -152,36 +158,40 @@ def serve(session: zenoh.Session, server: EnvServer, run: str, stop: threading.E
         with lock:
             route = routes.get(key)
             if route is None:
-                chunk = key[len(act_prefix) :]
-                if not FAST_SID.fullmatch(chunk):
+                owner, _, rest = key[len(prefix) :].partition("/")
+                way, _, chunk = rest.partition("/")
+                if way != "act" or not FAST_SID.fullmatch(chunk):
                     log.warning("ignored a publication on %s: not a session's act key", key)
                     return
                 sid = int(chunk, 16)
-                reply_key = keys.env_session(run, server.name, "obs", sid)
-                if sid in server.sessions:  # declared once: no key to parse and route per reply
-                    route = routes[key] = (sid, fast_publisher(session, reply_key))
+                # The reply goes to the publisher's own subtree: never to another client's keys.
+                reply_key = keys.env_session(run, server.name, owner, "obs", sid)
+                s = server.sessions.get(sid)
+                if s is not None and s.owner == owner:  # declared once: no key to parse and route per reply
+                    route = routes[key] = (sid, owner, fast_publisher(session, reply_key))
                 else:
-                    # A session this server does not know (closed, reaped, or opened on the server
-                    # before a restart): its client learns why instead of timing out.
-                    _, reply = server.handle("act", sample.payload.to_bytes(), key_session=sid)
+                    # A session this server does not know (closed, reaped, opened on the server
+                    # before a restart, or another client's): its client learns why instead of
+                    # timing out.
+                    _, reply = server.handle("act", sample.payload.to_bytes(), key_session=sid, owner=owner)
                     sending = time.perf_counter()
                     fast_put(session, reply_key, reply)
                     end = time.perf_counter()
                     server.record("act", end - start, end - sending)
                     return
-            sid, publisher = route
-            _, reply = server.handle("act", sample.payload.to_bytes(), key_session=sid)
+            sid, owner, publisher = route
+            _, reply = server.handle("act", sample.payload.to_bytes(), key_session=sid, owner=owner)
             sending = time.perf_counter()
             publisher.put(reply)
             end = time.perf_counter()
             server.record("act", end - start, end - sending)
 
     # Direct callbacks, on zenoh's own thread: not handed to a Python thread first (one wake-up less).
-    queryable = session.declare_queryable(prefix + "*", zenoh.handlers.Callback(on_query, indirect=False))
-    subscriber = session.declare_subscriber(act_prefix + "*", zenoh.handlers.Callback(on_act, indirect=False))
+    queryable = session.declare_queryable(prefix + "*/*", zenoh.handlers.Callback(on_query, indirect=False))
+    subscriber = session.declare_subscriber(prefix + "*/act/*", zenoh.handlers.Callback(on_act, indirect=False))
     token = session.liveliness().declare_token(keys.env_alive(run, server.name))
     log.info(
-        "serving %s as %r (%d env(s) per session, at most %d sessions) on %s{spec,reset,step,close,act/*}%s",
+        "serving %s as %r (%d env(s) per session, at most %d sessions) on %s<client>/{spec,reset,step,close,act/*}%s",
         server.env_id,
         server.name,
         server.num_envs,
@@ -256,6 +266,7 @@ def run(args) -> int:
         env_kwargs,
         args.workers,
         args.threads,
+        args.max_sessions_per_client,
     )
     runtime = use_zenoh_runtime(args.zenoh_runtime)
     if args.connect:

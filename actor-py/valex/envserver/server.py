@@ -56,7 +56,10 @@ class RequestError(Exception):
 @dataclass
 class Session:
     id: int
-    client: str
+    # The client whose keys opened it (``…/client/<owner>/…``): only requests on those keys reach
+    # it. Under the ACL a certificate has only its own keys, so no other client can step it.
+    owner: str
+    client: str  # what the client called itself in EnvOpen, for the log
     batch: EnvBatch
     last_used: float = field(default_factory=time.monotonic)
 
@@ -73,6 +76,7 @@ class EnvServer:
         env_kwargs: dict | None = None,
         workers: int = 0,
         threads: int = 1,
+        max_sessions_per_client: int | None = None,
     ):
         if num_envs < 1 or max_sessions < 1 or session_timeout <= 0 or max_request_bytes < p.HEADER_LEN:
             raise ValueError(
@@ -93,6 +97,10 @@ class EnvServer:
             session_timeout,
             max_request_bytes,
         )
+        # One client (one certificate under the ACL) cannot take every session: default, all of them.
+        self.max_sessions_per_client = max_sessions if max_sessions_per_client is None else max_sessions_per_client
+        if self.max_sessions_per_client < 1:
+            raise ValueError(f"--max-sessions-per-client {max_sessions_per_client}: at least 1")
         self.env_kwargs = dict(env_kwargs or {})
         self.sessions: dict[int, Session] = {}
         self.refused: dict[p.EnvErrorCode, int] = {}  # per code, since the server started
@@ -120,23 +128,24 @@ class EnvServer:
 
     # ------------------------------------------------------------------ requests
 
-    def handle(self, op: str, payload, key_session: int | None = None) -> tuple[bool, bytes]:
-        """``(ok, reply bytes)`` for one request sent to ``…/env/<name>/<op>`` (or, for "act", to
-        the session ``key_session``'s act key); never raises for anything a client sends.
-        ``last_step_s`` is then the time spent in the envs' own calls."""
+    def handle(self, op: str, payload, key_session: int | None = None, owner: str = "") -> tuple[bool, bytes]:
+        """``(ok, reply bytes)`` for one request sent to ``…/env/<name>/client/<owner>/<op>`` (or,
+        for "act", to the session ``key_session``'s act key); never raises for anything a client
+        sends. A session answers only requests on its owner's keys. ``last_step_s`` is then the time
+        spent in the envs' own calls."""
         self.requests += 1
         self.last_step_s = 0.0
         try:
             if op == "act":
-                reply = self._usual_act(payload, key_session)
+                reply = self._usual_act(payload, key_session, owner)
                 if reply is not None:
                     return True, reply
-            return True, p.encode(self._dispatch(op, payload, key_session))
+            return True, p.encode(self._dispatch(op, payload, key_session, owner))
         except RequestError as e:
             self._refused(op, e)
             return False, p.encode(p.EnvError(e.code, str(e)))
 
-    def _usual_act(self, payload, sid: int | None) -> bytes | None:
+    def _usual_act(self, payload, sid: int | None, owner: str) -> bytes | None:
         """Each step's case — a valid EnvAct on its own session's key, within the size limit,
         with the session's number of actions and no env reset — stepped without the message
         objects and the checks it passes; None for anything else, which ``_dispatch`` then
@@ -146,7 +155,7 @@ class EnvServer:
             return None
         session, seq, n_reset, autoreset, actions = fields
         s = self.sessions.get(session)
-        if n_reset or session != sid or s is None or actions.size != s.batch.k * self.act_size:
+        if n_reset or session != sid or s is None or s.owner != owner or actions.size != s.batch.k * self.act_size:
             return None
         s.last_used = time.monotonic()
         b = s.batch
@@ -186,7 +195,7 @@ class EnvServer:
             log.warning("refused a %s request: %s%s", op, e, more)
             self._warned[e.code] = (now, n)
 
-    def _dispatch(self, op: str, payload, key_session: int | None):
+    def _dispatch(self, op: str, payload, key_session: int | None, owner: str):
         if op not in OPS:
             raise RequestError(p.EnvErrorCode.BAD_REQUEST, f"unknown operation {op!r}: use one of {', '.join(OPS)}")
         size = len(memoryview(payload))
@@ -205,12 +214,12 @@ class EnvServer:
                 f"{type(req).__name__} sent to the {op!r} key, which takes {OPS[op].__name__}",
             )
         if isinstance(req, p.EnvOpen):
-            return self._open(req)
+            return self._open(req, owner)
         if key_session is not None and req.session != key_session:
             raise RequestError(
                 p.EnvErrorCode.BAD_REQUEST, f"a request for session {req.session:#x} on session {key_session:#x}'s key"
             )
-        s = self._session(req.session)
+        s = self._session(req.session, owner)
         s.last_used = time.monotonic()
         try:
             if isinstance(req, p.EnvAct):
@@ -226,23 +235,31 @@ class EnvServer:
         self._close(s.id, "closed by its client")
         return p.EnvClosed()
 
-    def _session(self, sid: int) -> Session:
+    def _session(self, sid: int, owner: str) -> Session:
         s = self.sessions.get(sid)
-        if s is None:
+        # Another client's session reads as unknown: the reply tells nobody that it exists.
+        if s is None or s.owner != owner:
             raise RequestError(
                 p.EnvErrorCode.UNKNOWN_SESSION,
-                f"session {sid:#x} is not open on {self.server} (closed, timed out after "
-                f"{self.session_timeout:g} s idle, or never opened)",
+                f"session {sid:#x} is not open on {self.server} for client {owner!r} (closed, timed out "
+                f"after {self.session_timeout:g} s idle, never opened, or another client's)",
             )
         return s
 
-    def _open(self, req: p.EnvOpen) -> p.EnvSpec:
+    def _open(self, req: p.EnvOpen, owner: str) -> p.EnvSpec:
         self.reap()
         if len(self.sessions) >= self.max_sessions:
             raise RequestError(
                 p.EnvErrorCode.SESSION_LIMIT,
                 f"{self.server} has {len(self.sessions)} sessions open, its limit "
                 f"(--max-sessions {self.max_sessions}); close one or wait for an idle one to time out",
+            )
+        mine = sum(s.owner == owner for s in self.sessions.values())
+        if mine >= self.max_sessions_per_client:
+            raise RequestError(
+                p.EnvErrorCode.SESSION_LIMIT,
+                f"client {owner!r} has {mine} sessions open on {self.server}, its limit "
+                f"(--max-sessions-per-client {self.max_sessions_per_client}); close one first",
             )
         k = req.num_envs or self.num_envs
         if k > self.num_envs:
@@ -251,10 +268,11 @@ class EnvServer:
                 f"{k} envs asked for; this server opens at most {self.num_envs} per session (--num-envs)",
             )
         sid = secrets.randbits(63) | 1
-        self.sessions[sid] = Session(sid, req.client, self._batch(k))
+        self.sessions[sid] = Session(sid, owner, req.client, self._batch(k))
         log.info(
-            "session %#x opened for %s: %d x %s%s (%d open)",
+            "session %#x opened for client %r (%s): %d x %s%s (%d open)",
             sid,
+            owner,
             req.client or "?",
             k,
             self.env_id,

@@ -74,9 +74,12 @@ class RemoteVectorEnv(VectorEnv):
         timeout: float = DEFAULT_TIMEOUT_S,
         zenoh_config: str | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        client: str | None = None,
     ):
         self.autoreset_mode = AutoresetMode(autoreset_mode)
-        self._client = EnvClient(name, connect, run, num_envs=num_envs, timeout=timeout, zenoh_config=zenoh_config)
+        self._client = EnvClient(
+            name, connect, run, num_envs=num_envs, timeout=timeout, zenoh_config=zenoh_config, client=client
+        )
         self.num_envs = self._client.num_envs
         self.single_observation_space = self._client.observation_space
         self.single_action_space = self._client.action_space

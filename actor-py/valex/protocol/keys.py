@@ -45,13 +45,22 @@ def control(run: str) -> str:
     return f"valex/{run}/control"
 
 
-def env(run: str, name: str, op: str) -> str:
-    return f"valex/{run}/env/{name}/{op}"
+def env(run: str, name: str, client: str, op: str) -> str:
+    """One client's endpoints: ``valex/<run>/env/<name>/client/<client>/{spec,reset,step,close}``
+    (a subtree per client: the ACL gives a certificate only its own, the server ties a session to
+    the client whose keys opened it)."""
+    return f"valex/{run}/env/{name}/client/{client}/{op}"
 
 
-def env_session(run: str, name: str, way: str, session: int) -> str:
-    """A session's fast-path keys: ``valex/<run>/env/<name>/{act,obs}/<session as 16 hex digits>``."""
-    return f"valex/{run}/env/{name}/{way}/{session:016x}"
+def env_session(run: str, name: str, client: str, way: str, session: int) -> str:
+    """A session's fast-path keys, in its client's subtree:
+    ``valex/<run>/env/<name>/client/<client>/{act,obs}/<session as 16 hex digits>``."""
+    return f"valex/{run}/env/{name}/client/{client}/{way}/{session:016x}"
+
+
+def env_clients(run: str, name: str) -> str:
+    """Every client's subtree, as the server declares it: ``valex/<run>/env/<name>/client``."""
+    return f"valex/{run}/env/{name}/client"
 
 
 def env_alive(run: str, name: str) -> str:

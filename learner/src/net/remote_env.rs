@@ -31,6 +31,8 @@ struct Client {
     session: Session,
     run: String,
     name: String,
+    /// This client's key subtree (`keys::env`): the server answers a session only there.
+    me: String,
     timeout: Duration,
 }
 
@@ -57,10 +59,19 @@ fn zerr(what: String) -> impl FnOnce(zenoh::Error) -> anyhow::Error {
 }
 
 impl RemoteEnv {
-    /// Opens a session of `num_envs` envs (0: the server's default) on the env served as `name`.
-    pub async fn open(session: Session, run: &str, name: &str, num_envs: u32, timeout: Duration) -> Result<Self> {
+    /// Opens a session of `num_envs` envs (0: the server's default) on the env served as `name`,
+    /// as client `me` (its key subtree; behind the ACL, its certificate's CN).
+    pub async fn open(
+        session: Session,
+        run: &str,
+        name: &str,
+        me: &str,
+        num_envs: u32,
+        timeout: Duration,
+    ) -> Result<Self> {
         keys::check_name("run", run)?;
         keys::check_name("name", name)?;
+        keys::check_name("client", me)?;
         let alive_key = keys::env_alive(run, name);
         let alive = session
             .liveliness()
@@ -68,9 +79,8 @@ impl RemoteEnv {
             .history(true)
             .await
             .map_err(zerr(format!("watching {alive_key}")))?;
-        let client = Client { session, run: run.into(), name: name.into(), timeout };
-        let me = format!("valex-learner (pid {})", std::process::id());
-        let spec = match client.call("spec", &EnvRequest::Open { client: me, num_envs }).await? {
+        let client = Client { session, run: run.into(), name: name.into(), me: me.into(), timeout };
+        let spec = match client.call("spec", &EnvRequest::Open { client: me.into(), num_envs }).await? {
             EnvReply::Spec(spec) => spec,
             other => bail!("{} answered {other:?} to Open", client.key("spec")),
         };
@@ -114,11 +124,11 @@ impl RemoteEnv {
 
 impl Client {
     fn key(&self, op: &str) -> String {
-        keys::env(&self.run, &self.name, op)
+        keys::env(&self.run, &self.name, &self.me, op)
     }
 
     fn session_key(&self, way: &str, session: u64) -> String {
-        keys::env_session(&self.run, &self.name, way, session)
+        keys::env_session(&self.run, &self.name, &self.me, way, session)
     }
 
     fn gone(&self) -> anyhow::Error {
