@@ -1,5 +1,6 @@
 """End to end on loopback: the Rust learner with local Python actors (`--local-actors`)."""
 
+import dataclasses
 import json
 import os
 import signal
@@ -329,6 +330,12 @@ def test_hostile_messages_during_training_are_dropped_and_counted(learner_bin, t
         newer = bytearray(p.encode(spoof))
         newer[4] = p.PROTOCOL_VERSION + 1
         pub(keys.hello(name, "mallory"), bytes(newer))
+        # A Hello the learner accepts, then a chunk of another T than the plan's (128): before, a
+        # registered actor's chunk of any T·K could fill a batch up to the payload limit.
+        f64 = lambda *x: np.array(x, np.float64)  # noqa: E731
+        hello = p.Hello("mallory", "Pendulum-v1", 1, d, "", a, f64(-2.0), f64(2.0), 0, "h", 1, "test")
+        pub(keys.hello(name, "mallory"), p.encode(hello))
+        pub(keys.rollout(name, "mallory"), p.encode(dataclasses.replace(spoof, actor_id="mallory")))
         # A round trip to the learner's queryable travels behind the puts: they have all arrived.
         assert get_one(session, keys.weights(name), 60) is not None
         session.close()
@@ -348,3 +355,5 @@ def test_hostile_messages_during_training_are_dropped_and_counted(learner_bin, t
     assert "dropped a message on valex/" in err and any(r in err for r in reasons), err[-3000:]
     assert "further ones from mallory are counted" in err
     assert err.count("dropped a message") == 1
+    assert "refused a chunk of mallory of T = 4, K = 1: the plan's T is 128" in err, err[-3000:]
+    assert last["ingest/refused"] >= 1, last
