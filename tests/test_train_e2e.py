@@ -355,5 +355,5 @@ def test_hostile_messages_during_training_are_dropped_and_counted(learner_bin, t
     assert "dropped a message on valex/" in err and any(r in err for r in reasons), err[-3000:]
     assert "further ones from mallory are counted" in err
     assert err.count("dropped a message") == 1
-    assert "refused a chunk of mallory of T = 4, K = 1: the plan's T is 128" in err, err[-3000:]
+    assert "actor mallory: chunk refused, T = 4, K = 1: the plan's T is 128" in err, err[-3000:]
     assert last["ingest/refused"] >= 1, last

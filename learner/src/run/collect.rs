@@ -111,18 +111,13 @@ fn offer(lp: &mut Loop, spaces: &Spaces, v: u64, plan: &RolloutPlan, b: &mut Fil
         return Ok(());
     };
     if (r.t, r.k) != (plan.steps_per_chunk, num_envs) {
-        // T·K beyond the plan and its Hello would let one actor fill the batch alone.
+        // T·K beyond the plan and its Hello would let one actor fill the batch alone. Refused as
+        // a bad chunk: asked for again, and an actor that keeps sending them stops the run with
+        // this reason rather than leaving a sync batch waiting for it.
         Counters::bump(&lp.counters.refused, 1);
-        lp.progress.suspend(|| {
-            tracing::warn!(
-                "refused a chunk of {} of T = {}, K = {}: the plan's T is {}, its Hello's K {num_envs}",
-                r.actor_id,
-                r.t,
-                r.k,
-                plan.steps_per_chunk
-            )
-        });
-        return Ok(());
+        let what =
+            format!("T = {}, K = {}: the plan's T is {}, its Hello's K {num_envs}", r.t, r.k, plan.steps_per_chunk);
+        return lp.refuse_chunk(&r.actor_id, &guard::Refusal { field: "t_k", what });
     }
     let dims = (spaces.obs_dim, spaces.act_dim);
     let (mode, lag) = (cfg.rollout.mode, cfg.rollout.max_policy_lag);
