@@ -485,3 +485,15 @@ def test_plain_endpoints_beyond_loopback_are_the_ones_serve_env_warns_about():
         "udp/10.1.2.3:9",
         "tcp/[::]:7450",
     ]
+
+
+@pytest.mark.parametrize("size", [3, 70])  # the small-batch check in Python and numpy's beyond it
+def test_both_action_bound_checks_refuse_what_is_outside_and_pass_the_bounds(size):
+    space = gym.spaces.Box(-1.0, 1.0, (size,), np.float32)
+    b = batch.EnvBatch([None], gym.spaces.Box(-1.0, 1.0, (2,), np.float32), space)
+    assert np.array_equal(b.actions(np.ones(size)), np.ones((1, size), np.float32))  # the bound itself
+    for value in (1.5, np.inf, np.nan, 1e300):
+        bad = np.zeros(size)
+        bad[-1] = value
+        with pytest.raises(batch.EnvFailure, match=f"action\\[{size - 1}\\]"):
+            b.actions(bad)

@@ -82,6 +82,10 @@ def batch_nbytes(k: int, obs_size: int) -> int:
     return k * (8 * obs_size + 8 + 2)
 
 
+# Values up to which a Python loop is cheaper than numpy's calls (as in protocol/fastpath.py).
+_SMALL = 64
+
+
 class EnvBatch:
     """``envs`` stepped into ``arrays`` (:func:`batch_arrays`; None: its own); ``first``: the
     index of ``envs[0]`` in the session, for messages (a worker's share of a batch)."""
@@ -113,11 +117,16 @@ class EnvBatch:
         self._float_box, self._act_shape = False, None
         if isinstance(action_space, gym.spaces.Box):
             self._act_shape = (k, *action_space.shape)
-            # A float Box's actions need only the cast: the other kinds' values are checked first.
+            # A float Box's actions are cast, then bounded: the other kinds' values are checked first.
             self._float_box = not np.issubdtype(action_space.dtype, np.integer)
             if self._float_box:
                 self._act_low = np.broadcast_to(action_space.low, self._act_shape)
                 self._act_high = np.broadcast_to(action_space.high, self._act_shape)
+                # Up to _SMALL values Python's comparisons beat numpy's per-call overhead (1.4
+                # against 4.9 µs a Hopper step, measured here): the bounds as pairs for that check.
+                n = self._act_low.size
+                bounds = zip(self._act_low.ravel().tolist(), self._act_high.ravel().tolist(), strict=True)
+                self._act_bounds = list(bounds) if n <= _SMALL else None
 
     def close(self) -> None:
         for env in self.envs:
@@ -133,7 +142,7 @@ class EnvBatch:
             acts = flat.reshape(self._act_shape).astype(space.dtype)
             # An env may index with or integrate any action it is given: one beyond the space (or
             # beyond float32, inf after the cast) is a client's bug, refused before any env steps.
-            if not (np.isfinite(acts).all() and (acts >= self._act_low).all() and (acts <= self._act_high).all()):
+            if not self._actions_in_bounds(acts):
                 rows = acts.reshape(self.k, -1)
                 low, high = self._act_low.reshape(self.k, -1), self._act_high.reshape(self.k, -1)
                 bad = ~(np.isfinite(rows) & (rows >= low) & (rows <= high))
@@ -160,6 +169,15 @@ class EnvBatch:
         if isinstance(space, gym.spaces.Discrete):
             return rows[:, 0].astype(np.int64)
         return rows.reshape(self._act_shape).astype(space.dtype)
+
+    def _actions_in_bounds(self, acts: np.ndarray) -> bool:
+        """Every action finite and inside the space (NaN fails every comparison; inf - inf is NaN)."""
+        if self._act_bounds is not None:
+            return all(
+                lo <= x <= hi and x - x == 0
+                for x, (lo, hi) in zip(acts.ravel().tolist(), self._act_bounds, strict=True)
+            )
+        return bool(np.isfinite(acts).all() and (acts >= self._act_low).all() and (acts <= self._act_high).all())
 
     def _put_obs(self, i: int, obs) -> None:
         if getattr(obs, "shape", None) == self.obs_shape:
