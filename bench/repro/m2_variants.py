@@ -255,7 +255,7 @@ def main():
     write_result(
         "m2-variants",
         figures,
-        "Merged seed by seed over suite folders (each run's `source`: the suite, configs/suites/<source>.toml, "
+        "Merged seed by seed over suite folders (each run's `source`: the suite, configs/suites/ or lab/suites/<source>.toml, "
         "or roundabout-table1.json; `machine`, where recorded: the CPU the suite ran on), the last "
         f"one {a.folder}: experiments named <task>.<method>. per_seed = final "
         "success rate (roundabouts, deterministic πi) or final mean eval return (others); iqm = interquartile mean "
