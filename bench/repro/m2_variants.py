@@ -28,7 +28,8 @@ The figure of a run:
 Every run also records `exploit_std_final` (πi's σ in the last metrics row, mean over action
 dimensions) and, for M2 and M3, `exploit_share_mean`; with `selector.stuck_share`,
 `stuck_fraction` (the share of iterations the schedule aimed at the lower share); with
-`[dense_reward]`, `reward_dense` and `reward_nonzero_share` (the first update's decision).
+`[improving]`, `improving_fraction` (the share of updates after which its replacements were in
+force) and `steps_to_first_improving` (when the progress test first read progress).
 A folder without eval.json is an unfinished run: listed, left out of the figures. The results
 file is merged seed by seed: a run in the folder replaces the same task, method and seed, and the
 seeds, methods and tasks the folder lacks are kept (each run names its `source` suite), so seeds
@@ -108,14 +109,14 @@ def one_run(run: Path, task: str) -> dict | None:
     shares = [r["selector/exploit_share"] for r in metrics if "selector/exploit_share" in r]
     if shares and any("icm/forward_loss" in r for r in metrics):
         out["exploit_share_mean"] = round(statistics.mean(shares), 3)
-    # [dense_reward]: what the first update decided, and on what share of non-zero rewards.
-    decided = next((r for r in metrics if "charts/reward_nonzero_share" in r), None)
-    if decided is not None:
-        out["reward_dense"] = bool(decided["charts/reward_dense"])
-        out["reward_nonzero_share"] = round(decided["charts/reward_nonzero_share"], 4)
+    # [improving]: how much of the run the progress test read as progress, and from when.
+    readings = [(r["global_step"], r["selector/improving"]) for r in metrics if "selector/improving" in r]
+    if readings:
+        out["improving_fraction"] = round(sum(on for _, on in readings) / len(readings), 3)
+        out["steps_to_first_improving"] = next((step for step, on in readings if on), None)
     # Explore when stuck (selector.stuck_share): the share of iterations the schedule read as stuck.
     targets = [r["selector/target_share"] for r in metrics if "selector/target_share" in r]
-    if targets:
+    if targets and not readings:
         stuck = tomllib.loads((run / "config.toml").read_text())["selector"]["stuck_share"]
         out["stuck_fraction"] = round(sum(t == stuck for t in targets) / len(targets), 3)
     return out
@@ -230,7 +231,7 @@ def main():
             mine = found.setdefault(task, {}).setdefault(method, {})
             mine.update({s: r for s, r in runs.items() if s not in mine})
     old = json.loads(a.out.read_text()).get("figures", {}) if a.out.exists() else {}
-    figures = {k: v for k, v in old.items() if k not in ("recommended", "unfinished")}
+    figures = {k: v for k, v in old.items() if k not in ("recommended", "recommended_settings", "unfinished")}
     # Every method with recorded runs is summarised again (the folder's runs replacing their seeds),
     # so all figures follow this script's definitions.
     for task in sorted(set(found) | set(figures)):

@@ -35,9 +35,9 @@ pub struct Config {
     /// Self-imitation learning for πi.
     #[serde(default)]
     pub sil: SilConfig,
-    /// Replacements for the above when the extrinsic reward turns out dense.
+    /// Replacements for the above while πi's return improves (M2, M3).
     #[serde(default)]
-    pub dense_reward: DenseRewardConfig,
+    pub improving: ImprovingConfig,
     /// A curiosity bonus on πi's own objective (M1: PPO + ICM, PPO + RND).
     #[serde(default)]
     pub bonus: BonusConfig,
@@ -308,7 +308,7 @@ impl Config {
         self.bonus.validate(self.run.method == Method::M1)?;
         self.rnd.validate()?;
         self.sil.validate()?;
-        self.dense_reward.validate(&self.selector, &self.explore, &self.sil)?;
+        self.improving.validate(self.run.method, &self.selector, &self.explore, &self.sil)?;
         let (w_env, w_gail) = (self.reward.env_weight, self.reward.gail_weight);
         if !(w_env.is_finite() && w_gail.is_finite() && w_env >= 0.0 && w_gail >= 0.0) {
             bail!("reward.env_weight and reward.gail_weight must be non-negative numbers");
@@ -535,13 +535,13 @@ mod tests {
             "sil.weight=1.0",
             "selector.segment=32",
             "selector.target_exploit_share=0.5",
-            "dense_reward.min_nonzero=0.5",
-            "dense_reward.extrinsic_weight=1.0",
-            "dense_reward.episodic=false",
-            "dense_reward.sil_weight=0.0",
-            "dense_reward.target_exploit_share=0.9",
-            "dense_reward.segment=1",
-            "dense_reward.explore_update_epochs=4",
+            "improving.patience=10",
+            "improving.extrinsic_weight=1.0",
+            "improving.episodic=false",
+            "improving.sil_weight=0.0",
+            "improving.target_exploit_share=0.9",
+            "improving.segment=1",
+            "improving.explore_update_epochs=4",
         ]
         .map(String::from);
         let by_sets = Config::load_with(&preset, &[], &sets, &[]).unwrap();
@@ -620,9 +620,37 @@ mod tests {
     fn m2_variant_knobs_are_checked() {
         let with = |extra: &str| Config::parse(&format!("{MINIMAL}{extra}")).unwrap().validate();
         with("[selector]\ntarget_exploit_share = 0.5\n[explore]\nextrinsic_weight = 0.3\nepisodic = false\n").unwrap();
-        with("[sil]\nweight = 1.0\n[dense_reward]\nmin_nonzero = 0.5\nextrinsic_weight = 1.0\nepisodic = false\nsil_weight = 0.0\nsegment = 1\n")
+        let m2 = |extra: &str| {
+            Config::parse(&format!("{}{extra}", MINIMAL.replace("[run]\n", "[run]\nmethod = \"m2\"\n")))
+                .unwrap()
+                .validate()
+        };
+        m2("[sil]\nweight = 1.0\n[improving]\npatience = 10\nextrinsic_weight = 1.0\nepisodic = false\nsil_weight = 0.0\nsegment = 1\n")
             .unwrap();
-        with("[explore]\nupdate_epochs = 4\n[dense_reward]\nmin_nonzero = 0.5\nexplore_update_epochs = 2\n").unwrap();
+        m2("[explore]\nupdate_epochs = 4\n[improving]\npatience = 10\nexplore_update_epochs = 2\n").unwrap();
+        m2("[selector]\ntarget_exploit_share = 0.5\n[improving]\npatience = 10\ntarget_exploit_share = 0.9\n").unwrap();
+        for (extra, key) in [
+            ("[improving]\nexplore_update_epochs = 2\n", "need improving.patience"),
+            ("[improving]\npatience = 10\nexplore_update_epochs = 0\n", "explore.update_epochs must be at least 1"),
+            ("[improving]\nsil_weight = 0.0\n", "need improving.patience"),
+            ("[improving]\npatience = 0\n", "improving.patience must lie"),
+            ("[improving]\npatience = 10\ntolerance = 1.0\n", "improving.tolerance must lie"),
+            ("[improving]\npatience = 10\ntolerance = nan\n", "improving.tolerance must lie"),
+            ("[improving]\npatience = 10\nextrinsic_weight = -1.0\n", "extrinsic_weight must be"),
+            ("[improving]\npatience = 10\nsil_weight = nan\n", "sil.weight"),
+            ("[improving]\npatience = 10\nsegment = 0\n", "improving.segment"),
+            ("[improving]\npatience = 10\ntarget_exploit_share = 0.9\n", "needs selector.target_exploit_share"),
+            (
+                "[selector]\ntarget_exploit_share = 0.5\n[improving]\npatience = 10\ntarget_exploit_share = 1.0\n",
+                "improving.target_exploit_share",
+            ),
+            ("[selector]\ntarget_exploit_share = 0.9\nstuck_share = 0.5\n[improving]\npatience = 10\n", "choose one"),
+        ] {
+            let e = m2(extra).unwrap_err();
+            assert!(format!("{e:#}").contains(key), "{extra}: {e:#}");
+        }
+        let e = with("[improving]\npatience = 10\n").unwrap_err();
+        assert!(format!("{e:#}").contains("needs method M2 or M3"), "{e:#}");
         for (extra, key) in [
             ("[selector]\ntarget_exploit_share = 1.0\n", "target_exploit_share"),
             ("[selector]\ntarget_exploit_share = 0.0\n", "target_exploit_share"),
@@ -637,18 +665,6 @@ mod tests {
             ("[explore]\nextrinsic_weight = -1.0\n", "extrinsic_weight"),
             ("[explore]\nextrinsic_weight = nan\n", "extrinsic_weight"),
             ("[explore]\nupdate_epochs = 0\n", "explore.update_epochs must be at least 1"),
-            ("[dense_reward]\nexplore_update_epochs = 2\n", "need dense_reward.min_nonzero"),
-            ("[dense_reward]\nmin_nonzero = 0.5\nexplore_update_epochs = 0\n", "explore.update_epochs must be at least 1"),
-            ("[dense_reward]\nsil_weight = 0.0\n", "need dense_reward.min_nonzero"),
-            ("[dense_reward]\nsegment = 1\n", "need dense_reward.min_nonzero"),
-            ("[dense_reward]\nmin_nonzero = 0.0\n", "min_nonzero must lie"),
-            ("[dense_reward]\nmin_nonzero = 0.5\nextrinsic_weight = -1.0\n", "extrinsic_weight must be"),
-            ("[dense_reward]\nmin_nonzero = 0.5\nsil_weight = nan\n", "sil.weight"),
-            ("[dense_reward]\nmin_nonzero = 0.5\ntarget_exploit_share = 1.0\n", "dense_reward.target_exploit_share"),
-            (
-                "[selector]\ntarget_exploit_share = 0.9\nstuck_share = 0.5\n[dense_reward]\nmin_nonzero = 0.5\ntarget_exploit_share = 0.8\n",
-                "choose one",
-            ),
         ] {
             let e = with(extra).unwrap_err();
             assert!(format!("{e:#}").contains(key), "{extra}: {e:#}");

@@ -2,9 +2,9 @@
 
 `record OUT` runs six short trainings (4 to 10 iterations each, seconds on 2 cores) with the current learner binary and keeps what they wrote
 in OUT (outside the repo): M1 on Hopper-v5, M2 on MountainCarContinuous-v0, M3 on the one-car
-roundabout (on demonstrations it records first), issue 16's recommended M2 variant on Hopper
-without and with its `[dense_reward]` side (self-imitation, held choices, adaptive λ; πe on
-r_i + A_x, non-episodic, per-step choices), and an M1 run that checkpoints, whose first
+roundabout (on demonstrations it records first), the recommended M2 variant's base settings on
+Hopper (self-imitation, held choices, adaptive λ), the whole variant with its `[improving]` side
+(πe on r_i + A_x, non-episodic, per-step choices while πi improves), and an M1 run that checkpoints, whose first
 half is kept so that a later binary can resume the very same checkpoint. `check OUT` re-runs
 them with the binary built now (the resume from OUT's first half, written by the old binary) and
 compares metrics.jsonl, eval.json and snapshots.jsonl row by row, timing keys dropped: same seed
@@ -55,14 +55,11 @@ def runs(demos: Path) -> dict:
             "--set", "sil.weight=1.0", "--set", "selector.segment=32", "--set", "selector.target_exploit_share=0.5",
             *short_eval,
         ],
-        # The same with its [dense_reward] side, which Hopper takes: πe on r_i + A_x, non-episodic,
-        # per-step choices from the second batch on.
-        "m2-dense-hopper": [
+        # The whole variant, at a patience short enough for the progress test to switch within the
+        # run: πe on r_i + A_x, non-episodic, per-step choices while πi improves.
+        "m2-improving-hopper": [
             "--config", "configs/hopper-m2.toml", "--total-steps", "20480", "--local-actors", "1",
-            "--set", "sil.weight=1.0", "--set", "selector.segment=32", "--set", "selector.target_exploit_share=0.5",
-            "--set", "dense_reward.min_nonzero=0.5", "--set", "dense_reward.extrinsic_weight=1.0",
-            "--set", "dense_reward.episodic=false", "--set", "dense_reward.sil_weight=0.0",
-            "--set", "dense_reward.target_exploit_share=0.9", "--set", "dense_reward.segment=1", *short_eval,
+            "--variant", "recommended", "--set", "improving.patience=2", *short_eval,
         ],
         "resume-first": [
             "--config", "configs/hopper-m1.toml", "--total-steps", "8192", "--local-actors", "1",

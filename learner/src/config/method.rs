@@ -1,13 +1,14 @@
 //! The algorithm's hyperparameters: PPO, the reward streams, the selector, πe's objective, the
 //! ICM and the discriminator (`[ppo]`, `[reward]`, `[selector]`, `[explore]`, `[sil]`,
-//! `[dense_reward]`, `[icm]`, `[gail]`). The range checks of the selector, πe's objective,
-//! self-imitation and the dense-reward replacements are here, the others in
+//! `[improving]`, `[icm]`, `[gail]`). The range checks of the selector, πe's objective,
+//! self-imitation and `[improving]`'s replacements are here, the others in
 //! [`super::Config::validate`].
 
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 
 use super::Intrinsic;
+use valex_protocol::Method;
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -243,18 +244,23 @@ impl SilConfig {
     }
 }
 
-/// Settings for a dense extrinsic reward (`[dense_reward]`; off by default). On a run's first
-/// update, when at least `min_nonzero` of the batch's steps carry a non-zero extrinsic reward
-/// (w_env·r_env + w_gail·r_gail before scaling), each setting given here replaces its base value
-/// for the rest of the run. Why: on the sparse roundabouts M2 needs self-imitation and πe on
-/// curiosity alone, while M3, whose GAIL reward is dense, reached 90 % soonest with πe on the
-/// extrinsic advantage and no self-imitation (lab/m2-rounds.md); reading the
-/// reward lets one preset serve both without naming the task.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+/// "Explore until πi shows progress" (`[improving]`; off by default): the run starts on the base
+/// settings (`selector`, `explore`, `sil`) and, whenever the progress test of `method/share.rs`
+/// reads that πi's reward per own step is rising by more than `tolerance` of the range it has
+/// covered, each setting given here replaces its base value; when the rise stalls, the base
+/// ones are back. Why: a task where πi has settled on a local optimum (the roundabouts before
+/// the first exit, MountainCar before the flag) wants πe often, in held stretches, on curiosity
+/// alone, while a reward πi keeps improving on (MuJoCo, GAIL's) wants πe rarely and pulling the
+/// same way (lab/m2-rounds.md). What decides is what training shows, not the kind of task.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct DenseRewardConfig {
-    /// The share of non-zero rewards from which the first batch counts as dense; absent: off.
-    pub min_nonzero: Option<f64>,
+pub struct ImprovingConfig {
+    /// P, the iterations in each of the test's two windows; absent: off.
+    pub patience: Option<u64>,
+    /// A rise of at most this share of the range the window means have covered reads as stuck.
+    pub tolerance: f64,
+    /// What the test reads on πi's steps.
+    pub signal: StuckSignal,
     /// Replaces `explore.extrinsic_weight`.
     pub extrinsic_weight: Option<f32>,
     /// Replaces `explore.episodic`.
@@ -263,14 +269,29 @@ pub struct DenseRewardConfig {
     pub sil_weight: Option<f32>,
     /// Replaces `selector.target_exploit_share`.
     pub target_exploit_share: Option<f64>,
-    /// Replaces `selector.segment`, from the second batch on (the first was collected with the
-    /// base segment before the reward was read).
+    /// Replaces `selector.segment`.
     pub segment: Option<u32>,
     /// Replaces `explore.update_epochs`.
     pub explore_update_epochs: Option<usize>,
 }
 
-impl DenseRewardConfig {
+impl Default for ImprovingConfig {
+    fn default() -> Self {
+        ImprovingConfig {
+            patience: None,
+            tolerance: 0.1,
+            signal: StuckSignal::Env,
+            extrinsic_weight: None,
+            episodic: None,
+            sil_weight: None,
+            target_exploit_share: None,
+            segment: None,
+            explore_update_epochs: None,
+        }
+    }
+}
+
+impl ImprovingConfig {
     /// `explore` and `sil` with this section's replacements.
     pub fn applied(&self, explore: &ExploreConfig, sil: &SilConfig) -> (ExploreConfig, SilConfig) {
         let mut e = explore.clone();
@@ -282,27 +303,48 @@ impl DenseRewardConfig {
         (e, s)
     }
 
-    pub fn validate(&self, selector: &SelectorConfig, explore: &ExploreConfig, sil: &SilConfig) -> Result<()> {
-        let Some(m) = self.min_nonzero else {
-            if *self != DenseRewardConfig::default() {
-                bail!("the [dense_reward] settings need dense_reward.min_nonzero (the share of non-zero rewards that counts as dense)");
+    pub fn validate(
+        &self,
+        method: Method,
+        selector: &SelectorConfig,
+        explore: &ExploreConfig,
+        sil: &SilConfig,
+    ) -> Result<()> {
+        let Some(p) = self.patience else {
+            if *self != ImprovingConfig::default() {
+                bail!("the [improving] settings need improving.patience (the iterations in each window of the progress test)");
             }
             return Ok(());
         };
-        if !(m > 0.0 && m <= 1.0) {
-            bail!("dense_reward.min_nonzero must lie in (0, 1], not {m}");
+        if method == Method::M1 {
+            bail!("[improving] switches πe's and the selector's settings: it needs method M2 or M3");
+        }
+        if !(1..=MAX_PATIENCE).contains(&p) {
+            bail!("improving.patience must lie in 1..={MAX_PATIENCE} iterations, not {p}");
+        }
+        let t = self.tolerance;
+        if !(t.is_finite() && (0.0..1.0).contains(&t)) {
+            bail!("improving.tolerance must lie in [0, 1), not {t}");
+        }
+        if selector.stuck_share.is_some() {
+            bail!("[improving] and selector.stuck_share both follow πi's progress: choose one");
         }
         if let Some(x) = self.target_exploit_share {
             if !(x > 0.0 && x < 1.0) {
-                bail!("dense_reward.target_exploit_share must lie strictly between 0 and 1, not {x}");
+                bail!("improving.target_exploit_share must lie strictly between 0 and 1, not {x}");
             }
-            if selector.stuck_share.is_some() {
-                bail!("dense_reward.target_exploit_share and selector.stuck_share both set the share λ aims at: choose one");
+            if selector.target_exploit_share.is_none() {
+                bail!(
+                    "improving.target_exploit_share needs selector.target_exploit_share (the share while πi is stuck)"
+                );
             }
         }
+        if self.segment == Some(0) {
+            bail!("improving.segment must be at least 1");
+        }
         let (e, s) = self.applied(explore, sil);
-        e.validate().context("with the [dense_reward] settings")?;
-        s.validate().context("with the [dense_reward] settings")?;
+        e.validate().context("with the [improving] settings")?;
+        s.validate().context("with the [improving] settings")?;
         Ok(())
     }
 }

@@ -8,8 +8,7 @@
 //! 2. `gail` (M3): train the discriminator on the batch against as many demonstration pairs,
 //!    then r_gail from the trained model (−log(1 − D), or its logit: `gail.reward`);
 //! 3. `rewards`: r_x = w_env · r_env (+ w_gail · r_gail for M3), each stream scaled by its own
-//!    per-actor return scaler before the weighted sum; on the first update `[dense_reward]`
-//!    decides whether that reward is dense and applies its replacements (`algo/dense.rs`);
+//!    per-actor return scaler before the weighted sum;
 //! 4. `selector` (M2, M3): D and the choices the actors recorded, checked against the learner's
 //!    own D on chunks of version v;
 //! 5. `exploit` (M1) or `policies` (M2, M3): Vi, GAE, PPO on πi from r_x, then self-imitation
@@ -17,7 +16,9 @@
 //!    (`icm`), r_i = η/2‖φ̂(s') − φ(s')‖² from the trained model, scaled by its own return
 //!    scaler, then Ve, GAE, PPO on πe from r_i. `policies` is the wall time of both threads;
 //!    `icm` and `sil` are their time inside it;
-//! 6. `obs_stats`: fold the batch's raw observations into the statistics shipped with v + 1.
+//! 6. `obs_stats`: fold the batch's raw observations into the statistics shipped with v + 1;
+//!    then the progress test reads πi's steps and `[improving]` puts the settings it chooses in
+//!    force for the next update and weights (`algo/improving.rs`), and λ adapts to the share.
 //!
 //! The two threads touch disjoint state (πi, the extrinsic scalers and the SIL buffer; πe, the
 //! ICM and the intrinsic scalers), each with its own random stream, so the numbers do not depend
@@ -35,9 +36,7 @@ use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 use valex_protocol::Method;
 
-use crate::config::{
-    Config, DenseRewardConfig, ExploreConfig, OffPolicy, PolicyData, PpoConfig, SilConfig, StuckSignal,
-};
+use crate::config::{Config, ExploreConfig, OffPolicy, PolicyData, PpoConfig, StuckSignal};
 use crate::method::curiosity::Curiosity;
 use crate::method::demos::Demos;
 use crate::method::gail::{Gail, Pairs};
@@ -90,12 +89,8 @@ pub struct Algo {
     pub(super) gail: Option<Imitation>,
     /// Self-imitation of πi's best steps: present when `sil.weight` > 0.
     pub(super) sil: Option<Sil>,
-    /// `[dense_reward]` with the base `[sil]` it may replace, and what the first update found:
-    /// `None` until then (or when the section is off), then whether the reward is dense.
-    dense: DenseRewardConfig,
-    sil_cfg: SilConfig,
-    pub(super) dense_reward: Option<bool>,
-    run_seed: u64,
+    /// `[improving]`: the progress test and the settings it switches between.
+    pub(super) improving: Option<Improving>,
     pub(super) obs_norm: ObsNormalizer,
     pub(super) extrinsic_scalers: Scalers,
     pub(super) intrinsic_scalers: Scalers,
@@ -181,8 +176,11 @@ impl Algo {
         } else {
             None
         };
-        let sil = cfg.sil.enabled().then(|| Sil::new(&cfg.sil, d, a, component_seed(seed, "sil")));
-        Ok(Algo {
+        let improving = Improving::new(cfg);
+        // Built when either setting of `[improving]` imitates: its buffer outlives the switches.
+        let imitates = cfg.sil.enabled() || cfg.improving.sil_weight.is_some_and(|w| w > 0.0);
+        let sil = imitates.then(|| Sil::new(&cfg.sil, d, a, component_seed(seed, "sil")));
+        let mut algo = Algo {
             method: cfg.run.method,
             obs_norm: ObsNormalizer::new(d),
             spaces,
@@ -192,10 +190,7 @@ impl Algo {
             bonus,
             gail,
             sil,
-            dense: cfg.dense_reward.clone(),
-            sil_cfg: cfg.sil.clone(),
-            dense_reward: None,
-            run_seed: seed,
+            improving,
             extrinsic_scalers: Scalers::new(),
             intrinsic_scalers: Scalers::new(),
             gail_scalers: Scalers::new(),
@@ -216,7 +211,9 @@ impl Algo {
             policy_data: cfg.selector.policy_data,
             off_policy: if cfg.run.method == Method::M1 { OffPolicy::Gae } else { cfg.selector.off_policy },
             last_intrinsic: None,
-        })
+        };
+        algo.apply_progress();
+        Ok(algo)
     }
 
     pub fn method(&self) -> Method {
@@ -278,7 +275,6 @@ impl Algo {
         let actions = unit_actions(&batch.actions, &self.spaces);
         let imitation = self.train_gail(&obs, &actions, &mut stats, &mut stages)?;
         let stuck_rewards = self.stuck_rewards(batch, imitation.as_deref());
-        self.classify_reward(batch, imitation.as_deref(), &mut stats);
         let extrinsic = self.extrinsic_stream(batch, imitation, &mut stats)?;
         stages.done("rewards");
 
@@ -293,6 +289,9 @@ impl Algo {
         if let Some(schedule) = self.share_schedule.as_mut() {
             stats.own_reward = schedule.observe(&batch.selected, stuck_rewards.as_deref().unwrap_or(&batch.rewards));
             self.target_exploit_share = Some(schedule.share());
+        }
+        self.follow_progress(batch, stuck_rewards.as_deref(), &mut stats);
+        if self.share_schedule.is_some() || self.improving.is_some() {
             stats.target_share = self.target_exploit_share;
         }
         if let Some(share) = self.target_exploit_share {
@@ -326,12 +325,15 @@ impl Algo {
         Ok(Some(r))
     }
 
-    /// The explore-when-stuck test's reward per step when it is not the env's (`None`):
-    /// w_env·r_env + w_gail·r_gail before either is scaled, since the scalers move over time.
+    /// The progress test's reward per step when it is not the env's (`None`): w_env·r_env +
+    /// w_gail·r_gail before either is scaled, since the scalers move over time.
     fn stuck_rewards(&self, batch: &Batch, gail: Option<&[f32]>) -> Option<Vec<f32>> {
-        let (Some(_), StuckSignal::Extrinsic, Some(g)) = (&self.share_schedule, self.stuck_signal, gail) else {
-            return None;
+        let signal = match (&self.share_schedule, &self.improving) {
+            (Some(_), _) => self.stuck_signal,
+            (_, Some(rule)) => rule.signal(),
+            _ => return None,
         };
+        let (StuckSignal::Extrinsic, Some(g)) = (signal, gail) else { return None };
         Some(batch.rewards.iter().zip(g).map(|(r, g)| self.env_weight * r + self.gail_weight * g).collect())
     }
 
@@ -392,7 +394,7 @@ impl Algo {
         } = self;
         let mut exploit_side = || -> Result<(PolicyStats, Option<(SilStats, f64)>)> {
             let pi = train_policy(exploit, s.obs, &x, batch, own.then_some(EXPLOIT), lr).context("PPO update of πi")?;
-            let Some(sil) = sil.as_mut() else { return Ok((pi, None)) };
+            let Some(sil) = sil.as_mut().filter(|s| s.active()) else { return Ok((pi, None)) };
             let start = Instant::now();
             sil.add(batch, s.extrinsic, gamma);
             let st = sil.train(exploit, obs_norm).context("self-imitation of πi")?;
@@ -569,10 +571,11 @@ fn train_policy(
 }
 
 mod bonus;
-mod dense;
+mod improving;
 mod intrinsic;
 mod targets;
 use bonus::{Bonus, IntrinsicTargets};
+use improving::Improving;
 use intrinsic::{intrinsic_stream, Explorer, IntrinsicSide};
 use targets::{targets, Targets};
 

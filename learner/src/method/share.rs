@@ -1,28 +1,25 @@
-//! "Explore when stuck" (`selector.stuck_share`, off when absent): the exploit share the
-//! adaptive λ aims at follows πi's progress instead of staying fixed.
+//! Whether πi is making progress, and what follows from it: the share λ aims at under "explore
+//! when stuck" (`selector.stuck_share`), and the whole `[improving]` settings (`algo/improving.rs`).
 //!
 //! ```text
-//! r̄_now    = Σ r_env / #steps over the steps πi chose in the last P iterations   (P = patience)
+//! r̄_now    = Σ r / #steps over the steps πi chose in the last P iterations   (P = patience)
 //! r̄_before = the same over the P iterations before those
-//! share    = selector.stuck_share            if r̄_now ≤ r̄_before   (stuck: explore)
-//!            selector.target_exploit_share   otherwise, and for the first 2P iterations
+//! stuck    = r̄_now − r̄_before ≤ tolerance · (the range of the window means compared so far)
 //! ```
 //!
-//! No fixed share serves every task (lab/m2-rounds.md): a dense reward that πi keeps
-//! improving on wants πe rarely, a sparse one where πi has settled on waiting wants πe often
-//! (0.5–0.75). The signal is the task's own reward on πi's steps, so a plateau at "never
-//! succeed" reads as stuck and a rising MuJoCo return as progress. With
-//! `selector.stuck_signal = "extrinsic"` it is πi's whole extrinsic reward before scaling
-//! (w_env·r_env + w_gail·r_gail): on M3, πi earns no env reward before its first success, so
-//! on the env reward alone it reads as stuck from the start while it is learning to imitate.
-//! The discriminator's reward drifts down as it learns, though (lab/m2-rounds.md).
+//! The signal is the task's own reward on πi's steps, so a plateau at "never succeed" reads as
+//! stuck and a rising MuJoCo return as progress. The tolerance (0 under `selector.stuck_share`)
+//! is what keeps a deceptive reward from reading as progress for ever: on MountainCar, before
+//! the flag, πi earns more of the action cost −0.1·a² every time its actions shrink, so at no
+//! tolerance it reads as improving until the run ends while the car stands still. Measured
+//! against the range the run has covered, that creep falls below the tolerance within a few
+//! windows of the climb flattening.
 //!
 //! The test compares two adjacent windows, not the window with its best so far. Even on πi's
 //! steps alone the reward depends on the share (πe's stretches leave πi in worse states), so
 //! against a best set at the higher share a run that once turned to exploring can never read
-//! as improving again: Walker2d stayed at the stuck share from 300k steps to the end
-//! (lab/m2-rounds.md). Adjacent windows judge each share by its own trend once P
-//! iterations have passed since a switch, which also makes every switch hold for about P.
+//! as improving again. Adjacent windows judge each share by its own trend once P iterations
+//! have passed since a switch, which also makes every switch hold for about P.
 //!
 //! The idea is Agent57's meta-controller choosing how much to explore from the returns it sees
 //! (Badia et al. 2020) and the switching between explore and exploit modes of Pîslar et al.
@@ -35,29 +32,38 @@ use serde::{Deserialize, Serialize};
 
 use crate::method::selector::EXPLOIT;
 
-/// The schedule's position: what a checkpoint keeps so a resumed run picks the same shares.
+/// The test's position: what a checkpoint keeps so a resumed run reads the same.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-pub struct ShareState {
-    /// (Σ r_env, steps) of πi's steps, one entry per iteration, the last 2P, newest last.
+pub struct ProgressState {
+    /// (Σ r, steps) of πi's steps, one entry per iteration, the last 2P, newest last.
     pub window: VecDeque<(f64, u64)>,
     pub stuck: bool,
+    /// The lowest and highest window mean compared so far, whose gap scales the tolerance
+    /// (absent in checkpoints from before it, which start it over).
+    #[serde(default)]
+    pub range: Option<(f64, f64)>,
 }
 
+/// Whether πi's reward per own step still rises: r̄_now against r̄_before over adjacent windows
+/// of P iterations. A rise of at most `tolerance` × (the range of r̄_now seen so far) reads as
+/// stuck, so a return that creeps toward a ceiling it has nearly reached (MountainCar's action
+/// cost shrinking toward 0 while the flag is never found) stops counting as progress once the
+/// creep is small against how far it has come.
 #[derive(Debug, Clone)]
-pub struct ShareSchedule {
-    improving: f64,
-    stuck: f64,
+pub struct Progress {
     patience: usize,
-    pub(super) state: ShareState,
+    tolerance: f64,
+    pub(super) state: ProgressState,
 }
 
-impl ShareSchedule {
-    pub fn new(improving: f64, stuck: f64, patience: u64) -> ShareSchedule {
-        ShareSchedule { improving, stuck, patience: patience as usize, state: ShareState::default() }
+impl Progress {
+    /// `stuck`: what the test reads until it has 2P iterations to compare.
+    pub fn new(patience: u64, tolerance: f64, stuck: bool) -> Progress {
+        Progress { patience: patience as usize, tolerance, state: ProgressState { stuck, ..ProgressState::default() } }
     }
 
-    /// Folds one batch in, `rewards` being the signal per step (`selector.stuck_signal`);
-    /// returns r̄_now (`None` while πi has not acted in the window).
+    /// Folds one batch in, `rewards` being the signal per step; returns r̄_now (`None` while πi
+    /// has not acted in the window).
     pub fn observe(&mut self, selected: &[u8], rewards: &[f32]) -> Option<f64> {
         let own = selected.iter().zip(rewards).filter(|(&c, _)| c == EXPLOIT);
         let (sum, steps) = own.fold((0.0, 0u64), |(s, n), (_, &r)| (s + r as f64, n + 1));
@@ -73,17 +79,43 @@ impl ShareSchedule {
         let now = mean(&mut s.window.iter().rev().take(p));
         if s.window.len() == 2 * p {
             let before = mean(&mut s.window.iter().take(p));
-            // A window where πi never acted tells nothing: the choice stands.
+            // A window where πi never acted tells nothing: the reading stands.
             if let (Some(now), Some(before)) = (now, before) {
-                s.stuck = now <= before;
+                let (lo, hi) = s.range.map_or((before, before), |r| r);
+                let (lo, hi) = (lo.min(now).min(before), hi.max(now).max(before));
+                s.range = Some((lo, hi));
+                s.stuck = now - before <= self.tolerance * (hi - lo);
             }
         }
         now
     }
 
+    pub fn stuck(&self) -> bool {
+        self.state.stuck
+    }
+}
+
+/// The explore-when-stuck share: `improving` while the test reads progress, `stuck` otherwise.
+#[derive(Debug, Clone)]
+pub struct ShareSchedule {
+    improving: f64,
+    stuck: f64,
+    pub(super) progress: Progress,
+}
+
+impl ShareSchedule {
+    /// The test at no tolerance, reading progress until it can compare.
+    pub fn new(improving: f64, stuck: f64, patience: u64) -> ShareSchedule {
+        ShareSchedule { improving, stuck, progress: Progress::new(patience, 0.0, false) }
+    }
+
+    pub fn observe(&mut self, selected: &[u8], rewards: &[f32]) -> Option<f64> {
+        self.progress.observe(selected, rewards)
+    }
+
     /// The exploit share the next λ aims at.
     pub fn share(&self) -> f64 {
-        if self.state.stuck {
+        if self.progress.stuck() {
             self.stuck
         } else {
             self.improving
@@ -119,7 +151,7 @@ mod tests {
             s.observe_batch(&batch(8, 6, 0.2, -5.0));
             assert_eq!(s.share(), 0.9);
         }
-        assert!(!s.state.stuck);
+        assert!(!s.progress.stuck());
         // The fourth at the same reward: the last two equal the two before, so stuck.
         s.observe_batch(&batch(8, 6, 0.2, -5.0));
         assert_eq!(s.share(), 0.5, "flat: stuck");
@@ -149,5 +181,31 @@ mod tests {
         s.observe_batch(&batch(4, 0, 0.0, 9.0));
         assert_eq!(s.observe_batch(&batch(4, 0, 0.0, 9.0)), None);
         assert_eq!(s.share(), 0.5);
+    }
+
+    #[test]
+    fn a_rise_within_the_tolerance_of_the_range_reads_as_stuck() {
+        // Starts stuck, as `[improving]` does, and stays so until two windows can be compared.
+        let mut p = Progress::new(1, 0.1, true);
+        assert_eq!(p.observe(&[EXPLOIT; 4], &[-10.0; 4]), Some(-10.0));
+        assert!(p.stuck());
+        // −10 → −5: the range is 5 wide, the rise 5 > 0.5.
+        p.observe(&[EXPLOIT; 4], &[-5.0; 4]);
+        assert!(!p.stuck());
+        // −5 → −0.5: the range is now 9.5; 4.5 > 0.95.
+        p.observe(&[EXPLOIT; 4], &[-0.5; 4]);
+        assert!(!p.stuck());
+        // −0.5 → −0.1: a rise, but 0.4 ≤ 0.1 · 9.9: stuck, where no tolerance reads progress.
+        p.observe(&[EXPLOIT; 4], &[-0.1; 4]);
+        assert!(p.stuck());
+        let mut strict = Progress::new(1, 0.0, false);
+        for r in [-10.0, -5.0, -0.5, -0.1] {
+            strict.observe(&[EXPLOIT; 4], &[r; 4]);
+        }
+        assert!(!strict.stuck());
+        // A jump (the flag found) is progress again: 5.1 > 0.1 · 15.
+        p.observe(&[EXPLOIT; 4], &[5.0; 4]);
+        assert!(!p.stuck());
+        assert_eq!(p.state.range, Some((-10.0, 5.0)));
     }
 }

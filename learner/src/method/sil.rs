@@ -81,6 +81,15 @@ impl Sil {
         }
     }
 
+    /// `[improving]` turns self-imitation off and on by its weight; the buffer stays.
+    pub fn set_weight(&mut self, weight: f32) {
+        self.cfg.weight = weight;
+    }
+
+    pub fn active(&self) -> bool {
+        self.cfg.enabled()
+    }
+
     pub fn len(&self) -> usize {
         self.returns.len()
     }

@@ -11,7 +11,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::Algo;
-use crate::method::share::ShareState;
+use crate::method::share::ProgressState;
 use crate::rl::normalize::{ObsNormalizer, RewardScaler};
 
 /// A ChaCha8 generator's exact position.
@@ -68,10 +68,10 @@ pub struct AlgoState {
     pub lambda: Option<f32>,
     /// Where the explore-when-stuck schedule stands (`selector.stuck_share`).
     #[serde(default)]
-    pub share_schedule: Option<ShareState>,
-    /// What `[dense_reward]` found on the first update (absent: not decided yet, or off).
+    pub share_schedule: Option<ProgressState>,
+    /// Where `[improving]`'s progress test stands.
     #[serde(default)]
-    pub dense_reward: Option<bool>,
+    pub progress: Option<ProgressState>,
 }
 
 /// An [`Algo`] as files: `(file name, bytes)` per component, and its non-tensor state.
@@ -119,8 +119,8 @@ impl Algo {
                 .map(|v| RngState::of(v.shuffle_rng())),
             gail_shuffle: self.gail.as_ref().map(|im| RngState::of(im.gail.rng())),
             lambda: self.target_exploit_share.map(|_| self.lambda),
-            share_schedule: self.share_schedule.as_ref().map(|s| s.state.clone()),
-            dense_reward: self.dense_reward,
+            share_schedule: self.share_schedule.as_ref().map(|s| s.progress.state.clone()),
+            progress: self.improving.as_ref().map(|r| r.progress.state.clone()),
         };
         Ok(Saved { files, state })
     }
@@ -162,16 +162,16 @@ impl Algo {
         self.extrinsic_scalers = state.reward_scalers.clone();
         self.intrinsic_scalers = state.intrinsic_scalers.clone();
         self.gail_scalers = state.gail_scalers.clone();
-        // Before λ: the replacements may turn the adaptive λ on.
-        if self.dense_reward.is_none() && state.dense_reward == Some(true) {
-            self.apply_dense();
+        // Before λ: the settings chosen may turn the adaptive λ on.
+        if let (Some(saved), Some(rule)) = (&state.progress, self.improving.as_mut()) {
+            rule.progress.state = saved.clone();
+            self.apply_progress();
         }
-        self.dense_reward = state.dense_reward;
         if let (Some(lambda), Some(_)) = (state.lambda, self.target_exploit_share) {
             self.lambda = lambda;
         }
         if let (Some(saved), Some(schedule)) = (&state.share_schedule, self.share_schedule.as_mut()) {
-            schedule.state = saved.clone();
+            schedule.progress.state = saved.clone();
             self.target_exploit_share = Some(schedule.share());
         }
         Ok(())

@@ -50,16 +50,14 @@ pub struct UpdateStats {
     pub selector_mismatch: Option<f64>,
     /// The adapted λ the next weights ship (`selector.target_exploit_share`).
     pub lambda_next: Option<f64>,
-    /// Explore when stuck (`selector.stuck_share`): the share the next λ aims at, and πi's
-    /// own-step reward over the schedule's window.
+    /// Explore when stuck (`selector.stuck_share`) and `[improving]`: the share the next λ aims
+    /// at, and πi's own-step reward over the progress test's window.
     pub target_share: Option<f64>,
     pub own_reward: Option<f64>,
     /// Self-imitation of πi (`[sil]`).
     pub sil: Option<SilStats>,
-    /// `[dense_reward]`: whether the run's reward counts as dense (every update once decided),
-    /// and the share of non-zero rewards it was decided on (the first update only).
-    pub dense_reward: Option<bool>,
-    pub reward_nonzero: Option<f64>,
+    /// `[improving]`: whether its replacements are in force for the next update.
+    pub improving: Option<bool>,
     /// Seconds per stage, in order.
     pub timings: Vec<(&'static str, f64)>,
 }
@@ -87,11 +85,8 @@ impl UpdateStats {
             ("charts/reward_scaled_mean".into(), self.reward_scaled_mean),
             ("selector/exploit_share".into(), self.selector.exploit_share),
         ];
-        if let Some(dense) = self.dense_reward {
-            out.push(("charts/reward_dense".into(), dense as u8 as f64));
-        }
-        if let Some(x) = self.reward_nonzero {
-            out.push(("charts/reward_nonzero_share".into(), x));
+        if let Some(on) = self.improving {
+            out.push(("selector/improving".into(), on as u8 as f64));
         }
         self.policy_scalars(&mut out);
         self.curiosity_scalars(&mut out);

@@ -2,6 +2,7 @@
 //! fixed batch after the round trip equals the same update without it, to the bit. Also the
 //! components' seeds and `policy_data`.
 use super::*;
+use crate::config::ImprovingConfig;
 use crate::method::AlgoState;
 use anyhow::Context;
 use rand::{Rng, SeedableRng};
@@ -431,94 +432,91 @@ fn held_choices_skip_the_per_step_check() {
     assert!(per_step.update(&batch(0, 3), 0, 0.0).unwrap().selector_mismatch.is_some());
 }
 
-/// The base of a `[dense_reward]` preset: self-imitation on, πe on curiosity alone, choices held
-/// 32 steps; dense, πe on the extrinsic advantage with non-episodic returns, no self-imitation, a
-/// 0.9 share, per-step choices.
+/// The base of an `[improving]` preset: self-imitation on, πe on curiosity alone, choices held
+/// 32 steps, a 0.5 share; improving, πe on the extrinsic advantage with non-episodic returns and
+/// one epoch, no self-imitation, a 0.9 share, per-step choices.
 fn gated() -> Config {
     let mut c = config();
     c.sil.weight = 1.0;
     c.sil.minibatch_size = 8;
     c.selector.target_exploit_share = Some(0.5);
     c.selector.segment = 32;
-    c.dense_reward = DenseRewardConfig {
-        min_nonzero: Some(0.5),
+    c.improving = ImprovingConfig {
+        patience: Some(1),
         extrinsic_weight: Some(1.0),
         episodic: Some(false),
         sil_weight: Some(0.0),
         target_exploit_share: Some(0.9),
         segment: Some(1),
         explore_update_epochs: Some(1),
+        ..ImprovingConfig::default()
     };
     c.validate().unwrap();
     c
 }
 
-/// `batch` with a reward on the termination and the truncation steps only.
-fn sparse_batch(v: u64, seed: u64) -> Batch {
+/// `batch(v, seed)` with every reward `r`.
+fn paid(v: u64, seed: u64, r: f32) -> Batch {
     let mut b = batch(v, seed);
-    for i in 0..b.len() {
-        if b.terminated[i] == 0 && b.truncated[i] == 0 {
-            b.rewards[i] = 0.0;
-        }
-    }
+    b.rewards.iter_mut().for_each(|x| *x = r);
     b
 }
 
-#[test]
-fn a_dense_first_batch_takes_the_dense_reward_settings_as_if_set_from_the_start() {
-    let run = |cfg: &Config, b: &dyn Fn(u64) -> Batch| {
-        let mut a = Algo::new(cfg, spaces()).unwrap();
-        let stats: Vec<UpdateStats> = (0..2).map(|v| a.update(&b(v), v, 0.0).unwrap()).collect();
-        (a, stats)
-    };
-    let (dense, s) = run(&gated(), &|v| batch(v, 3 + v));
-    assert_eq!((s[0].dense_reward, s[1].dense_reward), (Some(true), Some(true)));
-    assert_eq!(s[0].reward_nonzero, Some(1.0));
-    assert_eq!(s[1].reward_nonzero, None, "decided once");
-    assert!(dense.sil.is_none() && s[0].sil.is_none());
-    assert_eq!(dense.segment(), 1);
-    let mut explicit = config();
-    explicit.selector.target_exploit_share = Some(0.9);
-    explicit.explore.extrinsic_weight = 1.0;
-    explicit.explore.episodic = false;
-    explicit.explore.update_epochs = Some(1);
-    let (same, _) = run(&explicit, &|v| batch(v, 3 + v));
-    assert_eq!(dense.explore.as_ref().unwrap().cfg.update_epochs, 1);
-    assert_eq!(dense.exploit.cfg.update_epochs, 2, "πi keeps ppo.update_epochs");
-    assert_eq!(dense.exploit.ac, same.exploit.ac);
-    assert_eq!(dense.explore.as_ref().unwrap().ac, same.explore.as_ref().unwrap().ac);
-    assert_eq!(dense.lambda, same.lambda);
-
-    let (sparse, s) = run(&gated(), &|v| sparse_batch(v, 3 + v));
-    assert_eq!(s[0].dense_reward, Some(false));
-    assert!(sparse.sil.is_some() && s[1].sil.is_some(), "the base settings stay");
-    assert_eq!(sparse.segment(), 32);
-    assert_eq!(sparse.explore.as_ref().unwrap().cfg.update_epochs, 2);
-    let mut base = gated();
-    base.dense_reward = DenseRewardConfig::default();
-    let (same, _) = run(&base, &|v| sparse_batch(v, 3 + v));
-    assert_eq!(sparse.exploit.ac, same.exploit.ac);
-    assert_eq!(sparse.explore.as_ref().unwrap().ac, same.explore.as_ref().unwrap().ac);
-    assert_eq!(sparse.lambda, same.lambda);
+/// Which of the two settings is in force: (improving, segment, πe's epochs, share, episodic).
+fn settings(a: &Algo) -> (bool, u32, usize, Option<f64>, bool) {
+    let on = a.sil.as_ref().is_some_and(|s| !s.active());
+    (on, a.segment(), a.explore.as_ref().unwrap().cfg.update_epochs, a.target_exploit_share, a.explore_cfg.episodic)
 }
 
 #[test]
-fn the_dense_reward_decision_survives_a_checkpoint() {
+fn improving_starts_on_the_base_settings_and_follows_progress_both_ways() {
     let cfg = gated();
-    for (b, dense) in [(batch(0, 4), true), (sparse_batch(0, 4), false)] {
-        let mut a = Algo::new(&cfg, spaces()).unwrap();
-        a.update(&b, 0, 0.0).unwrap();
-        let mut r = round_trip(&a, &cfg).unwrap();
-        assert_eq!(r.dense_reward, Some(dense));
-        assert_eq!(
-            (r.sil.is_some(), r.explore_cfg.episodic, r.target_exploit_share, r.segment()),
-            (!dense, !dense, a.target_exploit_share, if dense { 1 } else { 32 })
-        );
-        assert_eq!(r.explore.as_ref().unwrap().cfg.update_epochs, if dense { 1 } else { 2 });
-        // Decided once: a later batch of the other kind changes nothing.
-        let next = if dense { sparse_batch(1, 5) } else { batch(1, 5) };
-        assert_eq!(r.update(&next, 1, 0.0).unwrap().dense_reward, Some(dense));
+    let mut a = Algo::new(&cfg, spaces()).unwrap();
+    let base = (false, 32, 2, Some(0.5), true);
+    assert_eq!(settings(&a), base, "nothing shown yet: explore");
+    let s = a.update(&paid(0, 3, -1.0), 0, 0.0).unwrap();
+    assert_eq!((s.improving, settings(&a)), (Some(false), base), "one window: nothing to compare");
+    assert!(s.sil.is_some(), "the base settings imitate");
+    let s = a.update(&paid(1, 4, 1.0), 1, 0.1).unwrap();
+    assert_eq!((s.improving, settings(&a)), (Some(true), (true, 1, 1, Some(0.9), false)), "−1 → 1: progress");
+    assert_eq!(s.target_share, Some(0.9));
+    let s = a.update(&paid(2, 5, 1.0), 2, 0.2).unwrap();
+    assert!(s.sil.is_none(), "trained under the improving settings: no self-imitation");
+    assert_eq!((s.improving, settings(&a)), (Some(false), base), "1 → 1: stuck, the base settings are back");
+    let names: Vec<String> = s.scalars().into_iter().map(|(k, _)| k).collect();
+    assert!(names.iter().any(|n| n == "selector/improving") && names.iter().any(|n| n == "selector/own_reward"));
+}
+
+#[test]
+fn a_run_that_never_shows_progress_is_the_base_run_to_the_bit() {
+    let mut base = gated();
+    base.improving = ImprovingConfig::default();
+    let (mut gated, mut plain) = (Algo::new(&gated(), spaces()).unwrap(), Algo::new(&base, spaces()).unwrap());
+    for v in 0..3 {
+        let b = paid(v, 3 + v, 0.25);
+        let (g, p) = (gated.update(&b, v, 0.0).unwrap(), plain.update(&b, v, 0.0).unwrap());
+        assert_eq!(g.improving, Some(false));
+        let json = |s: &UpdateStats| serde_json::to_string(&(&s.exploit, &s.explore, &s.sil, s.lambda_next)).unwrap();
+        assert_eq!(json(&g), json(&p));
     }
+    assert_eq!(gated.exploit.ac, plain.exploit.ac);
+    assert_eq!(gated.explore.as_ref().unwrap().ac, plain.explore.as_ref().unwrap().ac);
+    assert_eq!(gated.lambda, plain.lambda);
+}
+
+#[test]
+fn the_progress_reading_survives_a_checkpoint() {
+    let cfg = gated();
+    let mut a = Algo::new(&cfg, spaces()).unwrap();
+    a.update(&paid(0, 3, -1.0), 0, 0.0).unwrap();
+    a.update(&paid(1, 4, 1.0), 1, 0.1).unwrap();
+    let mut r = round_trip(&a, &cfg).unwrap();
+    assert_eq!(settings(&r), settings(&a));
+    assert_eq!(settings(&r).0, true);
+    // The windows came along too: the same next batch reads the same.
+    let next = paid(2, 5, 1.0);
+    assert_eq!(untimed(a.update(&next, 2, 0.2).unwrap()), untimed(r.update(&next, 2, 0.2).unwrap()));
+    assert_eq!(settings(&r), settings(&a));
 }
 
 /// A model whose gradients stay non-finite no longer learns: its steps are skipped, counted, and
