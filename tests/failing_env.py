@@ -1,6 +1,9 @@
-"""An env that raises in ``step`` when it was reset with seed ``fail_seed``, for the env server's
-worker tests: ``gym.make("failing_env:FailOnSeed-v0", fail_seed=13)`` (gymnasium imports this
-module by name, in a worker process too)."""
+"""Envs that go wrong when reset with a given seed, for the env server's tests: ``FailOnSeed``
+raises in ``step``, ``HangOnSeed`` never returns from it.
+``gym.make("failing_env:FailOnSeed-v0", fail_seed=13)`` (gymnasium imports this module by name, in
+a worker process too)."""
+
+import time
 
 import gymnasium as gym
 import numpy as np
@@ -24,4 +27,12 @@ class FailOnSeed(gym.Env):
         return np.full(2, float(action[0])), 1.0, False, False, {}
 
 
+class HangOnSeed(FailOnSeed):
+    def step(self, action):
+        if self.seed == self.fail_seed:
+            time.sleep(3600)  # a deadlocked simulator: the server must not wait for it
+        return super().step(action)
+
+
 gym.register("FailOnSeed-v0", entry_point=FailOnSeed)
+gym.register("HangOnSeed-v0", entry_point=HangOnSeed)

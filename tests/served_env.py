@@ -15,7 +15,7 @@ VALEX = Path(sys.executable).parent / "valex"
 class Server:
     """`valex serve-env` in its own process on a free loopback port."""
 
-    def __init__(self, env_id, name, *extra, endpoint=None):
+    def __init__(self, env_id, name, *extra, endpoint=None, env=None):
         self.endpoint = endpoint or f"tcp/127.0.0.1:{free_port()}"
         self.name = name
         self.proc = subprocess.Popen(
@@ -34,6 +34,7 @@ class Server:
             ],
             stderr=subprocess.PIPE,
             text=True,
+            env=env,
         )
         self.log = []
         end = time.monotonic() + 60

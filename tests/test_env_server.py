@@ -334,6 +334,29 @@ time.sleep(60)
     assert "timed out after 1 s idle" in server.stop()
 
 
+def test_a_client_dropped_without_close_closes_its_session():
+    """A client collected without close() (a script that forgets it, an exception) closes its
+    session through its finaliser, instead of holding it until the server's idle timeout (300 s):
+    with room for one session, the next client opens at once."""
+    import gc
+
+    server = Server("MountainCarContinuous-v0", "one", "--max-sessions", "1")
+    try:
+        for fast in (True, False):
+            env = gym.make("valex/Remote-v0", name="one", connect=server.endpoint)
+            env.reset(seed=0)
+            env.step(env.action_space.sample())
+            del env
+            gc.collect()
+            client = EnvClient("one", [server.endpoint], fast=fast)  # refused with session_limit before
+            client.reset(seed=1)
+            del client
+            gc.collect()
+    finally:
+        log = server.stop()
+    assert "session_limit" not in log
+
+
 def test_a_forked_child_is_refused_instead_of_hanging(mcc):
     EnvClient("mcc", [mcc.endpoint]).close()  # zenoh runs in this process now
     pid = os.fork()

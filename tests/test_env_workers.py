@@ -130,3 +130,51 @@ def test_a_served_session_on_workers_steps_and_a_stopped_server_takes_its_worker
     while not all(_gone(pid) for pid in workers):
         assert time.monotonic() < deadline, "a worker outlived its server"
         time.sleep(0.05)
+
+
+def test_a_hung_env_on_a_worker_fails_its_session_at_the_step_timeout():
+    """The worker of a step that never returns is stopped at --step-timeout: the request fails
+    naming the envs, the session stays refused, and a new session steps."""
+    probe = gym.make("failing_env:HangOnSeed-v0")
+    spaces = probe.observation_space, probe.action_space
+    b = WorkerBatch("failing_env:HangOnSeed-v0", {"fail_seed": 13}, 2, 2, *spaces, step_timeout=0.5)
+    try:
+        b.reset(np.ones(2, bool), 12, None)  # env 1 gets seed 13
+        hung = b._workers[1][2]
+        with pytest.raises(EnvFailure, match=r"envs 1\.\.1 did not answer within 0\.5 s \(--step-timeout\)"):
+            b.step(np.zeros(2), None, False)
+        assert not hung.is_alive() and b.live[1] is False
+        with pytest.raises(EnvFailure, match="open a new session"):
+            b.step(np.zeros(2), None, False)
+    finally:
+        b.close()
+    fresh = WorkerBatch("failing_env:HangOnSeed-v0", {"fail_seed": 13}, 2, 2, *spaces, step_timeout=0.5)
+    try:
+        fresh.reset(np.ones(2, bool), 0, None)
+        fresh.step(np.full(2, 0.5), None, False)
+        assert np.array_equal(fresh.obs, np.full((2, 2), 0.5))
+    finally:
+        fresh.close()
+
+
+def test_a_hung_env_in_the_servers_own_process_ends_the_server_naming_it():
+    """In process the hung step holds zenoh's thread and cannot be stopped: the server exits with
+    its code and reason instead of leaving every client waiting, and the client sees it gone."""
+    from valex.envserver import ServerGone
+    from valex.envserver.serve import EXIT_HUNG
+
+    tests = str(Path(__file__).resolve().parent)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([tests, os.environ.get("PYTHONPATH", "")])}
+    server = Server(
+        "failing_env:HangOnSeed-v0", "hang", "--step-timeout", "1", "--env-kwargs", '{"fail_seed": 13}', env=env
+    )
+    try:
+        remote = server.env(timeout=120)
+        remote.reset(seed=13)
+        with pytest.raises((ServerGone, TimeoutError)):
+            remote.step(np.zeros(1, np.float32))
+        assert server.proc.wait(60) == EXIT_HUNG
+        remote.close()
+    finally:
+        log = server.stop()
+    assert "act of client" in log and "more than 1 s (--step-timeout)" in log, log

@@ -11,6 +11,7 @@ import re
 import socket
 import threading
 import time
+import weakref
 from collections.abc import Sequence
 from typing import Any
 
@@ -82,6 +83,63 @@ def default_client() -> str:
     return re.sub(r"[^A-Za-z0-9_.-]", "-", f"{socket.gethostname()}-{os.getpid()}")[:128]
 
 
+class _Link:
+    """What zenoh's liveliness callback and the fast path's watchdog thread share with an
+    :class:`EnvClient`, kept apart from it: holding no reference to the client, they let a client
+    dropped without ``close()`` be collected, and its finaliser close the session."""
+
+    def __init__(self, timeout: float):
+        self.alarm = threading.Event()  # wakes the watchdog: the server went, a new timeout, or close
+        self.seen = threading.Event()  # the server's liveliness token is here
+        self.timeout = timeout
+        self.open = False  # a session is open
+        self.gone = False  # its server went
+        # The pending fast-path request's deadline (None: none pending), read by the watchdog.
+        self.deadline: float | None = None
+        self.wake: zenoh.Publisher | None = None
+
+    def on_alive(self, sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            self.seen.set()
+        elif self.open:  # the server of this session went
+            self.gone = True
+            self.alarm.set()
+        else:
+            self.seen.clear()
+
+    def watch(self) -> None:
+        """Wakes a fast-path receive that has waited past its deadline, or whose server went.
+        Idle, it sleeps a whole timeout: a request only writes its deadline, never signals."""
+        fired = None  # the deadline already woken for
+        while self.open:
+            d = self.deadline
+            if d is not None and d != fired and (self.gone or time.monotonic() >= d) and self.wake is not None:
+                fired = d
+                self.wake.put(_WAKE)
+            self.alarm.wait(self.timeout if d is None or d == fired else max(0.0, d - time.monotonic()))
+            self.alarm.clear()
+
+
+def _finish(link: _Link, zenoh_session, close_key: str, sid: int, declared: list, watchdog, where: tuple, wait: float):
+    """Closes a session (its envs on the server) and releases what its client held: ``close()``,
+    or the finaliser of a client collected without it (then waiting at most ``wait`` seconds for
+    the server, as at interpreter exit). A server that is already gone is fine."""
+    link.open = False
+    try:
+        if not link.gone:
+            zenoh_session.get(close_key, payload=p.encode(p.EnvClose(sid)), timeout=wait).recv()
+    except Exception:  # no reply in time, or zenoh already closing: the server's idle timeout reaps it
+        pass
+    finally:
+        link.alarm.set()
+        if watchdog is not None and watchdog is not threading.current_thread():
+            watchdog.join()
+        for d in reversed(declared):
+            d.undeclare()
+        declared.clear()
+        _SESSIONS.release(*where)
+
+
 class EnvClient:
     """One session on a served env: ``reset`` and ``step`` take and return ``(K, …)`` arrays.
 
@@ -110,21 +168,21 @@ class EnvClient:
         keys.check_name("run", run)
         keys.check_name("name", name)
         self.client = keys.check_name("client", client or default_client())
-        self._alarm = threading.Event()  # wakes the watchdog: the server went, a new timeout, or close
-        self.name, self.run, self.timeout = name, run, timeout
+        self._link = _Link(float(timeout))
+        self.name, self.run = name, run
         self._connect, self._config = (connect,) if isinstance(connect, str) else tuple(connect), zenoh_config
         self._zenoh = _SESSIONS.acquire(self._connect, zenoh_config)
         self._session_id: int | None = None
-        self._gone = False
-        self._seen = threading.Event()  # the server's liveliness token is here
         self._declared: list = []  # undeclared on close
         try:
             self._declared.append(
-                self._zenoh.liveliness().declare_subscriber(keys.env_alive(run, name), self._on_alive, history=True)
+                self._zenoh.liveliness().declare_subscriber(
+                    keys.env_alive(run, name), self._link.on_alive, history=True
+                )
             )
             # A server still starting (or restarting) is waited for, up to the timeout; its token
             # comes after its queryable, so the Open finds the queryable declared.
-            if not self._seen.wait(self.timeout):
+            if not self._link.seen.wait(self.timeout):
                 raise self._no_reply(keys.env(run, name, self.client, "spec"), "running and reachable")
             spec = self._call("spec", p.EnvOpen(self.client, num_envs), p.EnvSpec)
         except BaseException:
@@ -133,11 +191,10 @@ class EnvClient:
             raise
         self.spec = spec
         self._session_id = spec.session
+        self._link.open = True
         self._seq = 0
         self._act_pub = None
         self._obs_sub = None
-        # The pending fast-path request's deadline (None: none pending), read by the watchdog.
-        self._deadline: float | None = None
         self._watchdog: threading.Thread | None = None
         if fast:  # declared before the first step: reset's round trip carries the declaration
             obs_key = keys.env_session(run, name, self.client, "obs", spec.session)
@@ -148,11 +205,11 @@ class EnvClient:
             self._declared.append(self._obs_sub)
             # The receive has no timeout: the watchdog ends a wait past its deadline, or on a
             # server gone, with an empty sample on the same key that never leaves this session.
-            self._wake = self._zenoh.declare_publisher(obs_key, allowed_destination=zenoh.Locality.SESSION_LOCAL)
-            self._declared.append(self._wake)
+            self._link.wake = self._zenoh.declare_publisher(obs_key, allowed_destination=zenoh.Locality.SESSION_LOCAL)
+            self._declared.append(self._link.wake)
             self._act_pub = fast_publisher(self._zenoh, keys.env_session(run, name, self.client, "act", spec.session))
             self._declared.append(self._act_pub)
-            self._watchdog = threading.Thread(target=self._watch, name=f"valex-env-{name}-watchdog", daemon=True)
+            self._watchdog = threading.Thread(target=self._link.watch, name=f"valex-env-{name}-watchdog", daemon=True)
             self._watchdog.start()
         self.num_envs = spec.num_envs
         self.observation_space = spaces.from_wire(spec.observation_space)
@@ -160,37 +217,21 @@ class EnvClient:
         self._act_size = p.space_flat_size(spec.action_space)
         self._obs_size = p.space_flat_size(spec.observation_space)
         self._obs_key = keys.env_session(run, name, self.client, "obs", spec.session)
+        close_key = keys.env(run, name, self.client, "close")
+        where = (self._connect, self._config)
+        # What closing takes, none of it the client itself: the finaliser must not keep it alive.
+        self._held = (self._link, self._zenoh, close_key, spec.session, self._declared, self._watchdog, where)
+        self._finalizer = weakref.finalize(self, _finish, *self._held, 2.0)
 
     @property
     def timeout(self) -> float:
         """Seconds any call waits for its reply."""
-        return self._timeout
+        return self._link.timeout
 
     @timeout.setter
     def timeout(self, seconds: float) -> None:
-        self._timeout = float(seconds)
-        self._alarm.set()  # the watchdog's idle wait is one (old) timeout long
-
-    def _on_alive(self, sample) -> None:
-        if sample.kind == zenoh.SampleKind.PUT:
-            self._seen.set()
-        elif self._session_id is not None:  # the server of this session went
-            self._gone = True
-            self._alarm.set()
-        else:
-            self._seen.clear()
-
-    def _watch(self) -> None:
-        """Wakes a fast-path receive that has waited past its deadline, or whose server went.
-        Idle, it sleeps a whole timeout: a request only writes its deadline, never signals."""
-        fired = None  # the deadline already woken for
-        while self._session_id is not None:
-            d = self._deadline
-            if d is not None and d != fired and (self._gone or time.monotonic() >= d):
-                fired = d
-                self._wake.put(_WAKE)
-            self._alarm.wait(self.timeout if d is None or d == fired else max(0.0, d - time.monotonic()))
-            self._alarm.clear()
+        self._link.timeout = float(seconds)
+        self._link.alarm.set()  # the watchdog's idle wait is one (old) timeout long
 
     def _no_reply(self, key: str, state: str) -> TimeoutError:
         return TimeoutError(
@@ -210,13 +251,13 @@ class EnvClient:
         self._declared.clear()
 
     def _call(self, op: str, request, expect):
-        if self._gone:
+        if self._link.gone:
             self._raise_gone()
         key = keys.env(self.run, self.name, self.client, op)
         try:
             reply = self._zenoh.get(key, payload=p.encode(request), timeout=self.timeout).recv()
         except zenoh.ZError:  # the reply channel closed empty: no server answered in time
-            if self._gone:
+            if self._link.gone:
                 self._raise_gone()
             raise self._no_reply(key, "running and reachable") from None
         return self._reply(reply.result.payload.to_bytes(), key, expect)
@@ -297,16 +338,16 @@ class EnvClient:
             pass
         key = self._obs_key
         deadline = time.monotonic() + self.timeout
-        self._deadline = deadline  # before the check: a server gone after it still wakes the receive
+        self._link.deadline = deadline  # before the check: a server gone after it still wakes the receive
         try:
-            if self._gone:
+            if self._link.gone:
                 self._raise_gone()
             self._seq += 1
             self._act_pub.put(p.encode(p.EnvAct(sid, self._seq, mask, autoreset, a)))
             while True:
                 raw = sub.recv().payload.to_bytes()
                 if raw == _WAKE:
-                    if self._gone:
+                    if self._link.gone:
                         self._raise_gone()
                     if time.monotonic() >= deadline:
                         raise self._no_reply(key, "still running and reachable")
@@ -315,7 +356,7 @@ class EnvClient:
                 if msg.seq == self._seq:
                     break
         finally:
-            self._deadline = None
+            self._link.deadline = None
         self._check(msg)
         if autoreset:
             ended = int(np.count_nonzero(msg.terminated | msg.truncated))
@@ -332,21 +373,13 @@ class EnvClient:
         return self._session_id
 
     def close(self) -> None:
-        """Closes the session (its envs on the server); a server that is already gone is fine."""
+        """Closes the session (its envs on the server); a server that is already gone is fine.
+        A client collected without it closes its session too, waiting at most 2 s for the server."""
         if self._session_id is None:
             return
-        try:
-            if not self._gone:
-                self._call("close", p.EnvClose(self._session_id), p.EnvClosed)
-        except (TimeoutError, RemoteEnvError, ServerGone):
-            pass
-        finally:
-            self._session_id = None
-            self._alarm.set()
-            if self._watchdog is not None:
-                self._watchdog.join()
-            self._undeclare()
-            _SESSIONS.release(self._connect, self._config)
+        self._session_id = None
+        if self._finalizer.detach() is not None:
+            _finish(*self._held, self.timeout)
 
 
 class RemoteEnv(gym.Env):

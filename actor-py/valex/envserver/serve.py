@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import re
 import signal
 import sys
@@ -25,6 +26,7 @@ from .server import EnvServer
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7450"
 DEFAULT_RUN = "envs"
+EXIT_HUNG = 3  # serve-env's exit code when an env in its own process outran --step-timeout
 FAST_SID = re.compile(r"[0-9a-f]{16}")  # the last chunk of a session's act key
 log = logging.getLogger("valex.serve-env")
 
@@ -76,6 +78,16 @@ def add_parser(sub) -> None:
         default=300.0,
         metavar="SECONDS",
         help="close a session idle this long: its client is gone (default 300)",
+    )
+    sp.add_argument(
+        "--step-timeout",
+        type=float,
+        default=60.0,
+        metavar="SECONDS",
+        help="a step or reset of a session's envs may take this long; a hung env blocks every session and "
+        "zenoh's keep-alive. With --workers its worker is stopped and only its session fails; in the server's "
+        f"own process it cannot be stopped, so the server exits (code {EXIT_HUNG}) naming it, and its clients "
+        "see it gone (default 60; 0: no limit)",
     )
     sp.add_argument(
         "--max-request-bytes", type=int, default=16 << 20, help="larger requests are refused (default 16 MiB)"
@@ -186,6 +198,7 @@ def serve(session: zenoh.Session, server: EnvServer, run: str, stop: threading.E
             end = time.perf_counter()
             server.record("act", end - start, end - sending)
 
+    hung = watch_steps(server, stop)
     # Direct callbacks, on zenoh's own thread: not handed to a Python thread first (one wake-up less).
     queryable = session.declare_queryable(prefix + "*/*", zenoh.handlers.Callback(on_query, indirect=False))
     subscriber = session.declare_subscriber(prefix + "*/act/*", zenoh.handlers.Callback(on_act, indirect=False))
@@ -205,6 +218,8 @@ def serve(session: zenoh.Session, server: EnvServer, run: str, stop: threading.E
                 server.reap()
                 prune()
     finally:
+        if hung is not None:
+            hung.join()
         token.undeclare()
         subscriber.undeclare()
         queryable.undeclare()
@@ -219,6 +234,35 @@ def serve(session: zenoh.Session, server: EnvServer, run: str, stop: threading.E
                 server.requests,
                 *handling,
             )
+
+
+def watch_steps(server: EnvServer, stop: threading.Event) -> threading.Thread | None:
+    """Ends the process when a request to envs in the server's own process outruns
+    ``server.step_timeout``: the env holds zenoh's thread, so no session is answered and no
+    keep-alive sent until it returns, and a thread cannot be stopped from outside. Exiting lets the
+    clients see the server gone at once instead of each waiting out its own timeout. Reads
+    ``server.busy`` without the lock the hung request holds. None when there is nothing to watch
+    (no limit, or worker processes, which :class:`WorkerBatch` stops itself)."""
+    if server.step_timeout is None or server.workers:
+        return None
+    limit = server.step_timeout
+
+    def watch() -> None:
+        while not stop.wait(min(1.0, limit / 4)):
+            busy = server.busy
+            if busy is not None and time.monotonic() - busy[0] > limit:
+                log.error(
+                    "the %s has been in the envs for more than %g s (--step-timeout): the env is hung and "
+                    "holds every session and zenoh's keep-alive; exiting (serve with --workers to lose only "
+                    "the hung session)",
+                    busy[1],
+                    limit,
+                )
+                os._exit(EXIT_HUNG)
+
+    thread = threading.Thread(target=watch, name="valex-serve-env-watchdog", daemon=True)
+    thread.start()
+    return thread
 
 
 # The fast path's publications go at once, not batched (express), and are never dropped (Block):
@@ -267,6 +311,7 @@ def run(args) -> int:
         args.workers,
         args.threads,
         args.max_sessions_per_client,
+        args.step_timeout or None,
     )
     runtime = use_zenoh_runtime(args.zenoh_runtime)
     if args.connect:

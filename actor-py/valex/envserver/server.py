@@ -7,7 +7,9 @@ K env instances (an :class:`~valex.envserver.batch.EnvBatch`; with ``threads`` a
 :class:`~valex.envserver.threads.ThreadBatch` stepping shares of them on threads, with ``workers``
 a :class:`~valex.envserver.workers.WorkerBatch` in worker processes); a
 session idle for ``session_timeout`` seconds is closed, so a client that vanished does not keep
-its envs forever.
+its envs forever. A step or reset that outruns ``step_timeout`` stops its worker process and fails
+its session (workers), or, in the server's own process where it cannot be stopped, ends the server
+(``busy`` is what :func:`valex.envserver.serve.watch_steps` reads).
 """
 
 from __future__ import annotations
@@ -45,6 +47,10 @@ OPS: dict[str, type[p.EnvRequest]] = {
 }
 
 
+# The requests that call the envs' step or reset, which --step-timeout bounds.
+STEPPING = frozenset(("act", "step", "reset"))
+
+
 class RequestError(Exception):
     """A refused request: becomes an ``EnvError`` reply."""
 
@@ -77,6 +83,7 @@ class EnvServer:
         workers: int = 0,
         threads: int = 1,
         max_sessions_per_client: int | None = None,
+        step_timeout: float | None = None,
     ):
         if num_envs < 1 or max_sessions < 1 or session_timeout <= 0 or max_request_bytes < p.HEADER_LEN:
             raise ValueError(
@@ -91,7 +98,12 @@ class EnvServer:
                 f"--threads {threads}: 1 (the serving thread) or more threads of the server's process, "
                 f"and not with --workers ({workers})"
             )
+        if step_timeout is not None and not step_timeout > 0:
+            raise ValueError(f"--step-timeout {step_timeout}: a positive number of seconds (or 0: no limit)")
         self.env_id, self.name, self.num_envs, self.workers, self.threads = env_id, name, num_envs, workers, threads
+        self.step_timeout = step_timeout
+        # (since, what) of the request being handled, read without the lock by serve()'s watchdog.
+        self.busy: tuple[float, str] | None = None
         self.max_sessions, self.session_timeout, self.max_request_bytes = (
             max_sessions,
             session_timeout,
@@ -135,6 +147,8 @@ class EnvServer:
         spent in the envs' own calls."""
         self.requests += 1
         self.last_step_s = 0.0
+        if op in STEPPING:
+            self.busy = (time.monotonic(), f"{op} of client {owner!r}")
         try:
             if op == "act":
                 reply = self._usual_act(payload, key_session, owner)
@@ -144,6 +158,8 @@ class EnvServer:
         except RequestError as e:
             self._refused(op, e)
             return False, p.encode(p.EnvError(e.code, str(e)))
+        finally:
+            self.busy = None
 
     def _usual_act(self, payload, sid: int | None, owner: str) -> bytes | None:
         """Each step's case — a valid EnvAct on its own session's key, within the size limit,
@@ -291,7 +307,13 @@ class EnvServer:
         if self.workers:
             try:
                 return WorkerBatch(
-                    self.env_id, self.env_kwargs, k, self.workers, self.observation_space, self.action_space
+                    self.env_id,
+                    self.env_kwargs,
+                    k,
+                    self.workers,
+                    self.observation_space,
+                    self.action_space,
+                    self.step_timeout,
                 )
             except EnvFailure as e:
                 raise RequestError(e.code, str(e)) from None

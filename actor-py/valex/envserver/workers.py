@@ -41,6 +41,7 @@ class WorkerBatch(EnvBatch):
         workers: int,
         observation_space: gym.Space,
         action_space: gym.Space,
+        step_timeout: float | None = None,
     ):
         obs_size = _flat_size(observation_space)
         self._shm = shared_memory.SharedMemory(create=True, size=max(1, batch_nbytes(k, obs_size)))
@@ -48,6 +49,8 @@ class WorkerBatch(EnvBatch):
         bounds = np.linspace(0, k, min(workers, k) + 1).round().astype(int).tolist()
         self._workers: list = []  # (first env, end, process, connection)
         self._broken: str | None = None
+        # Seconds a worker may take over a step or reset once its envs are made (None: no limit).
+        self._timeout: float | None = None
         try:
             for lo, hi in zip(bounds, bounds[1:], strict=False):
                 mine, theirs = _CTX.Pipe()
@@ -65,6 +68,7 @@ class WorkerBatch(EnvBatch):
         except BaseException:
             self.close()
             raise
+        self._timeout = step_timeout
 
     @property
     def processes(self) -> list:
@@ -73,6 +77,18 @@ class WorkerBatch(EnvBatch):
     def _recv(self, worker) -> tuple:
         lo, hi, proc, conn = worker
         try:
+            if self._timeout is not None and not conn.poll(self._timeout):
+                # A hung env holds the serving thread, and with it every session and zenoh's
+                # keep-alive: its worker is stopped and only this session fails.
+                proc.kill()
+                proc.join()
+                self._broken = (
+                    f"envs {lo}..{hi - 1} did not answer within {self._timeout:g} s (--step-timeout): "
+                    "their worker process was stopped"
+                )
+                for i in range(lo, hi):
+                    self.live[i] = False
+                raise EnvFailure(p.EnvErrorCode.ENV_FAILURE, self._broken)
             reply = conn.recv()
         except (EOFError, OSError):
             proc.join(1.0)
