@@ -7,6 +7,7 @@ installs the tools) a missing tool is a failure instead."""
 
 import copy
 import os
+import subprocess
 import sys
 
 import pytest
@@ -71,7 +72,12 @@ def test_every_pod_runs_unprivileged_with_limits_behind_a_network_policy():
     docs = pods.load()
     workloads = [d for d in docs if d["kind"] in ("Deployment", "StatefulSet")]
     policies = [d for d in docs if d["kind"] == "NetworkPolicy"]
-    assert {w["metadata"]["name"] for w in workloads} == {"valex-router", "valex-learner", "valex-actor"}
+    assert {w["metadata"]["name"] for w in workloads} == {
+        "valex-router",
+        "valex-learner",
+        "valex-actor-0",
+        "valex-actor-1",
+    }
     for w in workloads:
         name, spec = w["metadata"]["name"], w["spec"]["template"]["spec"]
         for c in spec["containers"]:
@@ -93,6 +99,27 @@ def test_every_pod_runs_unprivileged_with_limits_behind_a_network_policy():
     dockerfile = (ROOT / "deploy/kubernetes/Dockerfile").read_text()
     (user,) = [line.split()[1] for line in dockerfile.splitlines() if line.startswith("USER ")]
     assert user.split(":")[0] not in ("0", "root"), user
+
+
+def test_every_pod_holds_its_own_key_only(tmp_path):
+    """An actor pod sees ca.pem and its own key pair, never another actor's, the learner's or the
+    router's (one StatefulSet per actor, each with its Secret); actors.yaml is actors.py's output."""
+    pods = pods_module()
+    sys.path.insert(0, str(ROOT / "deploy" / "kubernetes"))
+    import actors
+
+    assert (ROOT / "deploy/kubernetes/actors.yaml").read_text() == actors.render(2), "re-run actors.py 2"
+    secrets = tmp_path / "secrets"
+    cmd = ["bash", str(ROOT / "deploy/kubernetes/make-secrets.sh"), "--files-only", "r", "2", str(secrets)]
+    subprocess.run(cmd, check=True, capture_output=True)
+    seen = {}
+    for pod in pods.pods(pods.load()):
+        mounted = pods.volume_source(pod, "certs", secrets, tmp_path / "claims", tmp_path / "stage")
+        seen[pod.env().get("ID", pod.name.rsplit("-", 2)[0])] = sorted(f.name for f in mounted.iterdir())
+    for i in range(2):
+        assert seen[f"valex-actor-{i}"] == ["ca.pem", f"valex-actor-{i}.key", f"valex-actor-{i}.pem"], seen
+    assert seen["valex-learner"] == ["ca.pem", "learner.key", "learner.pem"], seen
+    assert seen["valex-router"] == ["ca.pem", "router.key", "router.pem"], seen
 
 
 def test_every_unit_has_memory_and_task_limits():
@@ -128,9 +155,9 @@ def image_bin(tmp_path, learner_bin):
 def test_the_manifests_pod_layout_trains_with_every_actor_in_every_batch(image_bin, tmp_path):
     pods = pods_module()
     layout, learner, run_dir = pods.run_layout(tmp_path / "cluster", image_bin, overrides=SHORT)
-    actors = [p.name for p in layout.pod("valex-actor-")]
+    actors = [p.env()["ID"] for p in layout.pod("valex-actor-")]
     assert actors == ["valex-actor-0", "valex-actor-1"]
-    assert learner.env()["ACTORS"] == str(len(actors)), "learner.yaml's ACTORS must equal the StatefulSet's replicas"
+    assert learner.env()["ACTORS"] == str(len(actors)), "learner.yaml's ACTORS must equal the actors of actors.yaml"
     rows, batches, problems = books.audit(run_dir, actors)
     assert not problems, problems
     assert rows[-1]["global_step"] == STEPS

@@ -1,6 +1,6 @@
 # The learner, a client of valex-router. Its run folder is on a volume, so a restarted pod
 # continues the run: the command resumes when a checkpoint exists. RUN and CONFIG are set here;
-# ACTORS must equal the actor StatefulSet's replicas (each batch waits for that many actors);
+# ACTORS must equal the number of actors in actors.yaml (each batch waits for that many actors);
 # TRAIN_ARGS adds `valex-learner train` flags (e.g. --total-steps 4096).
 apiVersion: v1
 kind: PersistentVolumeClaim

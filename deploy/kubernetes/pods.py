@@ -5,8 +5,9 @@ ports are read from the YAML, and a Service name resolves to its pod's address. 
 argument, path, port or name in a manifest makes the layout fail as it would on a cluster.
 
 What stands in for the cluster: the image is this checkout (valex-learner and valex-actor on
-PATH, configs/ at /opt/valex/configs, as the Dockerfile lays them out); the Secret and ConfigMap
-hold what `make-secrets.sh --files-only` writes; a volume is bind-mounted at its mountPath in the
+PATH, configs/ at /opt/valex/configs, as the Dockerfile lays them out); the Secrets and the
+ConfigMap hold what `make-secrets.sh --files-only` writes (a Secret: its own folder's files only);
+a volume is bind-mounted at its mountPath in the
 pod's own mount namespace (a missing mount point is made, and removed afterwards); Services map
 to pod addresses with no port translation, so a Service must use its pod's containerPort; an
 emptyDir at /tmp is the host's /tmp; securityContext, resources and NetworkPolicies are checked
@@ -150,8 +151,8 @@ def volume_source(pod: Pod, name: str, secrets: Path, claims: Path, stage: Path)
         d.mkdir(parents=True, exist_ok=True)
         return d
     if "secret" in v:
-        src, items = secrets, v["secret"].get("items")
-        if v["secret"]["secretName"] != "valex-certs":
+        src, items = secrets / "secret" / v["secret"]["secretName"], v["secret"].get("items")
+        if not src.is_dir():
             raise ValueError(f"pod {pod.name}: secret {v['secret']['secretName']!r} is not made by make-secrets.sh")
     elif "configMap" in v:
         src, items = secrets / "zenoh", v["configMap"].get("items")
