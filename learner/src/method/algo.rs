@@ -42,14 +42,13 @@ use crate::method::demos::Demos;
 use crate::method::gail::{Gail, Pairs};
 use crate::method::ppo::{ActorCritic, PpoBatch, PpoLearner};
 use crate::method::selector::{self, SelectorStats, EXPLOIT, EXPLORE};
-use crate::method::share::ShareSchedule;
 use crate::method::sil::{Sil, SilStats};
 use crate::method::{PolicyStats, UpdateStats};
 use crate::nn::MlpWork;
 use crate::rl::batch::Batch;
 use crate::rl::dist;
 use crate::rl::normalize::ObsNormalizer;
-use crate::rl::returns::{self, mean, Scalers};
+use crate::rl::returns::{self, mean};
 
 /// The run's spaces, fixed by the first accepted Hello (or a checkpoint).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -91,28 +90,17 @@ pub struct Algo {
     pub(super) sil: Option<Sil>,
     /// `[improving]`: the progress test and the settings it switches between.
     pub(super) improving: Option<Improving>,
-    pub(super) obs_norm: ObsNormalizer,
-    pub(super) extrinsic_scalers: Scalers,
-    pub(super) intrinsic_scalers: Scalers,
-    pub(super) gail_scalers: Scalers,
-    /// λ the next weights ship: fixed, or adapted after every update (`target_exploit_share`).
-    pub(super) lambda: f32,
-    pub(super) target_exploit_share: Option<f64>,
-    /// The share that target follows when `selector.stuck_share` is set (M2, M3).
-    pub(super) share_schedule: Option<ShareSchedule>,
-    /// What that schedule reads on πi's steps (`selector.stuck_signal`).
-    stuck_signal: StuckSignal,
-    /// Steps a selector choice holds (`selector.segment`), shipped with the weights.
-    pub(super) segment: u32,
+    pub(super) norm: Normalisers,
+    /// How πi's extrinsic reward is made from the env's and the discriminator's.
+    pub(super) reward: RewardMix,
+    /// λ and the choices' hold the next weights ship, and how λ adapts.
+    pub(super) choices: Choices,
     pub(super) explore_cfg: ExploreConfig,
     pub(super) policy_data: PolicyData,
     /// GAE, or V-trace targets for both policies (`selector.off_policy`; GAE for M1).
     pub(super) off_policy: OffPolicy,
     /// r_i of the last update's steps, before scaling (for `[visits]`).
     pub(super) last_intrinsic: Option<Vec<f32>>,
-    pub(super) env_weight: f32,
-    pub(super) gail_weight: f32,
-    pub(super) normalize_reward: bool,
 }
 
 /// M3's discriminator with the demonstrations it learns from.
@@ -182,7 +170,8 @@ impl Algo {
         let sil = imitates.then(|| Sil::new(&cfg.sil, d, a, component_seed(seed, "sil")));
         let mut algo = Algo {
             method: cfg.run.method,
-            obs_norm: ObsNormalizer::new(d),
+            norm: Normalisers::new(d),
+            reward: RewardMix::new(cfg),
             spaces,
             exploit,
             explore,
@@ -191,22 +180,7 @@ impl Algo {
             gail,
             sil,
             improving,
-            extrinsic_scalers: Scalers::new(),
-            intrinsic_scalers: Scalers::new(),
-            gail_scalers: Scalers::new(),
-            env_weight: cfg.reward.env_weight,
-            gail_weight: cfg.reward.gail_weight,
-            normalize_reward: cfg.reward.normalize,
-            lambda: cfg.selector.lambda,
-            target_exploit_share: cfg.selector.target_exploit_share,
-            share_schedule: match (cfg.run.method, cfg.selector.target_exploit_share, cfg.selector.stuck_share) {
-                (Method::M2 | Method::M3, Some(improving), Some(stuck)) => {
-                    Some(ShareSchedule::new(improving, stuck, cfg.selector.patience))
-                }
-                _ => None,
-            },
-            stuck_signal: cfg.selector.stuck_signal,
-            segment: cfg.selector.segment,
+            choices: Choices::new(cfg),
             explore_cfg: cfg.explore.clone(),
             policy_data: cfg.selector.policy_data,
             off_policy: if cfg.run.method == Method::M1 { OffPolicy::Gae } else { cfg.selector.off_policy },
@@ -226,12 +200,12 @@ impl Algo {
 
     /// λ of the Policy Selector.
     pub fn lambda(&self) -> f32 {
-        self.lambda
+        self.choices.lambda
     }
 
     /// Steps a selector choice holds on the actors (1: every step decides).
     pub fn segment(&self) -> u32 {
-        self.segment
+        self.choices.segment
     }
 
     /// r_i of the last update's steps, before scaling (M2, M3).
@@ -241,7 +215,7 @@ impl Algo {
 
     /// The observation statistics the actors normalise with.
     pub fn obs_norm(&self) -> &ObsNormalizer {
-        &self.obs_norm
+        &self.norm.obs
     }
 
     pub fn exploit_policy(&self) -> &ActorCritic {
@@ -261,8 +235,8 @@ impl Algo {
         let mut stages = Stages(Vec::new(), Instant::now());
         let mut obs = vec![0f32; n * d];
         let mut next_obs = vec![0f32; n * d];
-        self.obs_norm.normalize(&batch.obs, &mut obs)?;
-        self.obs_norm.normalize(&batch.next_obs, &mut next_obs)?;
+        self.norm.obs.normalize(&batch.obs, &mut obs)?;
+        self.norm.obs.normalize(&batch.next_obs, &mut next_obs)?;
         stages.done("normalise");
 
         let mut stats = UpdateStats {
@@ -284,19 +258,19 @@ impl Algo {
         }
         let streams = Streams { obs: &obs, next_obs: &next_obs, unit_actions: &actions, extrinsic: &extrinsic };
         self.train_policies(batch, &streams, progress, &mut stats, &mut stages)?;
-        self.obs_norm.update(&batch.obs)?;
+        self.norm.obs.update(&batch.obs)?;
         stages.done("obs_stats");
-        if let Some(schedule) = self.share_schedule.as_mut() {
+        if let Some(schedule) = self.choices.schedule.as_mut() {
             stats.own_reward = schedule.observe(&batch.selected, stuck_rewards.as_deref().unwrap_or(&batch.rewards));
-            self.target_exploit_share = Some(schedule.share());
+            self.choices.target = Some(schedule.share());
         }
         self.follow_progress(batch, stuck_rewards.as_deref(), &mut stats);
-        if self.share_schedule.is_some() || self.improving.is_some() {
-            stats.target_share = self.target_exploit_share;
+        if self.choices.schedule.is_some() || self.improving.is_some() {
+            stats.target_share = self.choices.target;
         }
-        if let Some(share) = self.target_exploit_share {
+        if let Some(share) = self.choices.target {
             if let Some(lambda) = self.adapt_lambda(batch, share)? {
-                self.lambda = lambda;
+                self.choices.lambda = lambda;
                 stats.lambda_next = Some(lambda as f64);
             }
             stages.done("lambda");
@@ -316,7 +290,7 @@ impl Algo {
     ) -> Result<Option<Vec<f32>>> {
         let Some(Imitation { gail, demos, expert_actions }) = self.gail.as_mut() else { return Ok(None) };
         let pairs = Pairs { obs, actions };
-        let norm = &self.obs_norm;
+        let norm = &self.norm.obs;
         let normalize = |raw: &[f32], out: &mut [f32]| -> Result<()> { Ok(norm.normalize(raw, out)?) };
         stats.gail = Some(gail.train(&pairs, &demos.obs, expert_actions, &normalize).context("GAIL update")?);
         let r = gail.rewards(&pairs).context("GAIL rewards")?;
@@ -328,13 +302,20 @@ impl Algo {
     /// The progress test's reward per step when it is not the env's (`None`): w_env·r_env +
     /// w_gail·r_gail before either is scaled, since the scalers move over time.
     fn stuck_rewards(&self, batch: &Batch, gail: Option<&[f32]>) -> Option<Vec<f32>> {
-        let signal = match (&self.share_schedule, &self.improving) {
-            (Some(_), _) => self.stuck_signal,
+        let signal = match (&self.choices.schedule, &self.improving) {
+            (Some(_), _) => self.choices.stuck_signal,
             (_, Some(rule)) => rule.signal(),
             _ => return None,
         };
         let (StuckSignal::Extrinsic, Some(g)) = (signal, gail) else { return None };
-        Some(batch.rewards.iter().zip(g).map(|(r, g)| self.env_weight * r + self.gail_weight * g).collect())
+        Some(
+            batch
+                .rewards
+                .iter()
+                .zip(g)
+                .map(|(r, g)| self.reward.env_weight * r + self.reward.gail_weight * g)
+                .collect(),
+        )
     }
 
     /// r_x = w_env · r̃_env (+ w_gail · r̃_gail) for πi, each stream scaled by its own per-actor
@@ -346,17 +327,16 @@ impl Algo {
         stats: &mut UpdateStats,
     ) -> Result<Vec<f32>> {
         let gamma = self.exploit.cfg.gamma as f64;
-        let mut extrinsic: Vec<f32> = batch.rewards.iter().map(|r| r * self.env_weight).collect();
-        if self.normalize_reward {
-            returns::scale(&mut self.extrinsic_scalers, &mut extrinsic, batch, gamma)
-                .context("scaling the env reward")?;
+        let mut extrinsic: Vec<f32> = batch.rewards.iter().map(|r| r * self.reward.env_weight).collect();
+        if self.reward.normalize {
+            returns::scale(&mut self.norm.extrinsic, &mut extrinsic, batch, gamma).context("scaling the env reward")?;
         }
         if let (Some(mut g), Some(im)) = (imitation, self.gail.as_ref()) {
             if im.gail.cfg.normalize_reward {
-                returns::scale(&mut self.gail_scalers, &mut g, batch, gamma).context("scaling the GAIL reward")?;
+                returns::scale(&mut self.norm.gail, &mut g, batch, gamma).context("scaling the GAIL reward")?;
             }
             stats.gail_scaled_mean = mean(&g);
-            extrinsic.iter_mut().zip(&g).for_each(|(x, g)| *x += self.gail_weight * g);
+            extrinsic.iter_mut().zip(&g).for_each(|(x, g)| *x += self.reward.gail_weight * g);
         }
         stats.reward_scaled_mean = mean(&extrinsic);
         Ok(extrinsic)
@@ -379,31 +359,19 @@ impl Algo {
         stats.learning_rate = lr;
         let own = self.policy_data == PolicyData::Own;
         let (x, bonus_side, intrinsic_targets) = self.exploit_targets(s, batch, gamma)?;
-        let Algo {
-            exploit,
-            explore,
-            curiosity,
-            bonus,
-            sil,
-            obs_norm,
-            intrinsic_scalers,
-            explore_cfg,
-            off_policy,
-            last_intrinsic,
-            ..
-        } = self;
+        let Algo { exploit, explore, curiosity, bonus, sil, norm, explore_cfg, off_policy, last_intrinsic, .. } = self;
         let mut exploit_side = || -> Result<(PolicyStats, Option<(SilStats, f64)>)> {
             let pi = train_policy(exploit, s.obs, &x, batch, own.then_some(EXPLOIT), lr).context("PPO update of πi")?;
             let Some(sil) = sil.as_mut().filter(|s| s.active()) else { return Ok((pi, None)) };
             let start = Instant::now();
             sil.add(batch, s.extrinsic, gamma);
-            let st = sil.train(exploit, obs_norm).context("self-imitation of πi")?;
+            let st = sil.train(exploit, &norm.obs).context("self-imitation of πi")?;
             Ok((pi, Some((st, start.elapsed().as_secs_f64()))))
         };
         let (pi, si) = match (explore.as_mut(), curiosity.as_mut()) {
             (Some(pe), Some(curiosity)) => {
                 let explorer =
-                    Explorer { pe, curiosity, scalers: intrinsic_scalers, cfg: explore_cfg, off_policy: *off_policy };
+                    Explorer { pe, curiosity, scalers: &mut norm.intrinsic, cfg: explore_cfg, off_policy: *off_policy };
                 let explore_side = || explorer.train(s, batch, &x.advantages, own.then_some(EXPLORE), lr, gamma);
                 // The two sides read the same batch and write disjoint state: one thread each. In
                 // sync mode the actors wait for the weights, so both cores are free.
@@ -453,7 +421,7 @@ impl Algo {
     ) -> Result<(Targets, Option<IntrinsicSide>, Option<IntrinsicTargets>)> {
         match (self.bonus.as_mut(), self.curiosity.as_mut()) {
             (Some(bonus), Some(curiosity)) => {
-                let side = intrinsic_stream(curiosity, &mut self.intrinsic_scalers, s, batch, gamma)?;
+                let side = intrinsic_stream(curiosity, &mut self.norm.intrinsic, s, batch, gamma)?;
                 let (x, t) = bonus.targets(&mut self.exploit, s, &side.scaled, batch)?;
                 Ok((x, Some(side), t))
             }
@@ -471,7 +439,7 @@ impl Algo {
         let Some(pe) = &self.explore else { return Ok(None) };
         let n = batch.len();
         let mut obs = vec![0f32; n * self.spaces.obs_dim];
-        self.obs_norm.normalize(&batch.obs, &mut obs)?;
+        self.norm.obs.normalize(&batch.obs, &mut obs)?;
         let mut d = selector::divergences(&self.exploit.ac, &pe.ac, &obs, n, &mut MlpWork::default())?;
         d.sort_by(f64::total_cmp);
         let lambda = d[((n - 1) as f64 * (1.0 - share)).round() as usize] as f32;
@@ -486,7 +454,7 @@ impl Algo {
     /// are held (`segment` ≠ 1): a held step's choice was made at its segment's first step, which
     /// may lie in an earlier chunk.
     fn selector_mismatch(&self, pe: &ActorCritic, batch: &Batch, obs: &[f32], version: u64) -> Result<Option<f64>> {
-        if self.segment != 1 {
+        if self.choices.segment != 1 {
             return Ok(None);
         }
         let d = self.spaces.obs_dim;
@@ -499,7 +467,7 @@ impl Algo {
             differ += kl
                 .iter()
                 .zip(&batch.selected[rows.clone()])
-                .filter(|(&k, &sel)| selector::choose(k, self.lambda) != sel)
+                .filter(|(&k, &sel)| selector::choose(k, self.choices.lambda) != sel)
                 .count();
             checked += rows.len();
         }
@@ -573,10 +541,12 @@ fn train_policy(
 mod bonus;
 mod improving;
 mod intrinsic;
+mod parts;
 mod targets;
 use bonus::{Bonus, IntrinsicTargets};
 use improving::Improving;
 use intrinsic::{intrinsic_stream, Explorer, IntrinsicSide};
+pub use parts::{Choices, Normalisers, RewardMix};
 use targets::{targets, Targets};
 
 #[cfg(test)]

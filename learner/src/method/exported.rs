@@ -55,12 +55,12 @@ impl Algo {
     /// The exported policy's files: `exploit.safetensors` (πi and its value net), for M2/M3
     /// also `explore.safetensors` (πe and its value net), and `policy.json` ([`ExportMeta`]).
     pub fn export(&self, version: u64, global_step: u64) -> Result<Vec<(&'static str, Vec<u8>)>> {
-        let rms = &self.obs_norm.rms;
+        let rms = &self.norm.obs.rms;
         let meta = ExportMeta {
             format: EXPORT_FORMAT.into(),
             env_id: self.spaces.env_id.clone(),
             method: self.method,
-            lambda: self.lambda,
+            lambda: self.choices.lambda,
             version,
             global_step,
             obs_dim: self.spaces.obs_dim,
@@ -70,8 +70,8 @@ impl Algo {
             act_high: self.spaces.act_high.clone(),
             obs_mean: rms.mean.clone(),
             obs_var: rms.var.clone(),
-            obs_eps: self.obs_norm.eps,
-            obs_clip: self.obs_norm.clip,
+            obs_eps: self.norm.obs.eps,
+            obs_clip: self.norm.obs.clip,
             activations: activation_names(&self.exploit.ac),
             explore_activations: self.explore.as_ref().map(|pe| activation_names(&pe.ac)),
         };

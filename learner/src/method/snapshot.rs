@@ -43,7 +43,7 @@ impl Algo {
         let d = self.spaces.obs_dim;
         let n = states.len() / d;
         let mut obs = vec![0f32; states.len()];
-        self.obs_norm.normalize(states, &mut obs)?;
+        self.norm.obs.normalize(states, &mut obs)?;
         let mut work = MlpWork::default();
         let rows = |flat: &[f32], w: usize| -> Vec<Vec<f32>> { flat.chunks(w).map(<[f32]>::to_vec).collect() };
         let sigma = |ls: &[f32]| -> Vec<f32> { ls.iter().map(|l| l.exp()).collect() };
@@ -58,7 +58,7 @@ impl Algo {
             let kl = selector::divergences(pi, &pe.ac, &obs, n, &mut work)?;
             v["mu_e"] = json!(rows(pe.ac.policy_mean(&obs, n, &mut work)?, a));
             v["sigma_e"] = json!(sigma(&pe.ac.log_std));
-            v["selected"] = json!(kl.iter().map(|&k| selector::choose(k, self.lambda)).collect::<Vec<_>>());
+            v["selected"] = json!(kl.iter().map(|&k| selector::choose(k, self.choices.lambda)).collect::<Vec<_>>());
             v["kl"] = json!(kl);
         }
         Ok(v)

@@ -105,10 +105,10 @@ impl Algo {
             files.push((GAIL, im.gail.to_safetensors().context("serialising the discriminator")?));
         }
         let state = AlgoState {
-            obs_norm: self.obs_norm.clone(),
-            reward_scalers: self.extrinsic_scalers.clone(),
-            intrinsic_scalers: self.intrinsic_scalers.clone(),
-            gail_scalers: self.gail_scalers.clone(),
+            obs_norm: self.norm.obs.clone(),
+            reward_scalers: self.norm.extrinsic.clone(),
+            intrinsic_scalers: self.norm.intrinsic.clone(),
+            gail_scalers: self.norm.gail.clone(),
             exploit_shuffle: Some(RngState::of(self.exploit.shuffle_rng())),
             explore_shuffle: self.explore.as_ref().map(|pe| RngState::of(pe.shuffle_rng())),
             icm_shuffle: self.curiosity.as_ref().map(|c| RngState::of(c.shuffle_rng())),
@@ -118,8 +118,8 @@ impl Algo {
                 .and_then(|b| b.critic())
                 .map(|v| RngState::of(v.shuffle_rng())),
             gail_shuffle: self.gail.as_ref().map(|im| RngState::of(im.gail.rng())),
-            lambda: self.target_exploit_share.map(|_| self.lambda),
-            share_schedule: self.share_schedule.as_ref().map(|s| s.progress.state.clone()),
+            lambda: self.choices.target.map(|_| self.choices.lambda),
+            share_schedule: self.choices.schedule.as_ref().map(|s| s.progress.state.clone()),
             progress: self.improving.as_ref().map(|r| r.progress.state.clone()),
         };
         Ok(Saved { files, state })
@@ -158,21 +158,21 @@ impl Algo {
                 im.gail.set_rng(rng.restore()?);
             }
         }
-        self.obs_norm = state.obs_norm.clone();
-        self.extrinsic_scalers = state.reward_scalers.clone();
-        self.intrinsic_scalers = state.intrinsic_scalers.clone();
-        self.gail_scalers = state.gail_scalers.clone();
+        self.norm.obs = state.obs_norm.clone();
+        self.norm.extrinsic = state.reward_scalers.clone();
+        self.norm.intrinsic = state.intrinsic_scalers.clone();
+        self.norm.gail = state.gail_scalers.clone();
         // Before λ: the settings chosen may turn the adaptive λ on.
         if let (Some(saved), Some(rule)) = (&state.progress, self.improving.as_mut()) {
             rule.progress.state = saved.clone();
             self.apply_progress();
         }
-        if let (Some(lambda), Some(_)) = (state.lambda, self.target_exploit_share) {
-            self.lambda = lambda;
+        if let (Some(lambda), Some(_)) = (state.lambda, self.choices.target) {
+            self.choices.lambda = lambda;
         }
-        if let (Some(saved), Some(schedule)) = (&state.share_schedule, self.share_schedule.as_mut()) {
+        if let (Some(saved), Some(schedule)) = (&state.share_schedule, self.choices.schedule.as_mut()) {
             schedule.progress.state = saved.clone();
-            self.target_exploit_share = Some(schedule.share());
+            self.choices.target = Some(schedule.share());
         }
         Ok(())
     }

@@ -74,7 +74,7 @@ impl Algo {
             sil.set_weight(s.sil_weight);
         }
         self.explore_cfg = s.explore.clone();
-        self.target_exploit_share = s.target_exploit_share;
-        self.segment = s.segment;
+        self.choices.target = s.target_exploit_share;
+        self.choices.segment = s.segment;
     }
 }

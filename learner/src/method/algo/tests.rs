@@ -120,7 +120,7 @@ fn checkpoint_round_trip_restores_every_m3_component() {
     let next = batch(1, 2);
     assert_eq!(untimed(a.update(&next, 1, 0.5).unwrap()), untimed(b.update(&next, 1, 0.5).unwrap()));
     assert_eq!(a.gail.as_ref().unwrap().gail.disc, b.gail.as_ref().unwrap().gail.disc);
-    assert_eq!(a.gail_scalers, b.gail_scalers);
+    assert_eq!(a.norm.gail, b.norm.gail);
     assert_eq!(a.exploit.ac, b.exploit.ac);
     // An M2 state cannot be restored as M3: the error names the missing file.
     let e = round_trip(&Algo::new(&config(), spaces()).unwrap(), &cfg).err().expect("M2 state restored as M3");
@@ -160,9 +160,9 @@ fn checkpoint_round_trip_restores_every_m2_component() {
     assert_eq!(a.exploit.ac, b.exploit.ac);
     assert_eq!(a.explore.as_ref().unwrap().ac, b.explore.as_ref().unwrap().ac);
     assert_eq!(icm(&a).model, icm(&b).model);
-    assert_eq!(a.obs_norm, b.obs_norm);
-    assert_eq!(a.extrinsic_scalers, b.extrinsic_scalers);
-    assert_eq!(a.intrinsic_scalers, b.intrinsic_scalers);
+    assert_eq!(a.norm.obs, b.norm.obs);
+    assert_eq!(a.norm.extrinsic, b.norm.extrinsic);
+    assert_eq!(a.norm.intrinsic, b.norm.intrinsic);
     // Parameters alone (fresh optimisers and shuffles) give another update: the check has teeth.
     let mut c = round_trip(&a, &cfg).unwrap();
     let fresh = Algo::new(&cfg, spaces()).unwrap();
@@ -228,7 +228,7 @@ fn adaptive_lambda_targets_the_exploit_share_and_survives_a_checkpoint() {
     // Under the updated policies and the statistics the next weights ship, D > λ on ~30 % of
     // the batch's states (the quantile's index rounds, λ rounds to f32).
     let mut obs = vec![0f32; b.len() * D];
-    a.obs_norm.normalize(&b.obs, &mut obs).unwrap();
+    a.norm.obs.normalize(&b.obs, &mut obs).unwrap();
     let pe = &a.explore.as_ref().unwrap().ac;
     let d = divergences(&a.exploit.ac, pe, &obs, b.len(), &mut MlpWork::default()).unwrap();
     let share = d.iter().filter(|&&x| choose(x, lambda) == EXPLOIT).count() as f64 / b.len() as f64;
@@ -465,7 +465,7 @@ fn paid(v: u64, seed: u64, r: f32) -> Batch {
 /// Which of the two settings is in force: (improving, segment, πe's epochs, share, episodic).
 fn settings(a: &Algo) -> (bool, u32, usize, Option<f64>, bool) {
     let on = a.sil.as_ref().is_some_and(|s| !s.active());
-    (on, a.segment(), a.explore.as_ref().unwrap().cfg.update_epochs, a.target_exploit_share, a.explore_cfg.episodic)
+    (on, a.segment(), a.explore.as_ref().unwrap().cfg.update_epochs, a.choices.target, a.explore_cfg.episodic)
 }
 
 #[test]
@@ -501,7 +501,7 @@ fn a_run_that_never_shows_progress_is_the_base_run_to_the_bit() {
     }
     assert_eq!(gated.exploit.ac, plain.exploit.ac);
     assert_eq!(gated.explore.as_ref().unwrap().ac, plain.explore.as_ref().unwrap().ac);
-    assert_eq!(gated.lambda, plain.lambda);
+    assert_eq!(gated.choices.lambda, plain.choices.lambda);
 }
 
 #[test]

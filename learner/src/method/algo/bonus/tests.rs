@@ -63,7 +63,7 @@ fn each_bonus_trains_its_model_reports_it_and_survives_a_checkpoint() {
         let next = batch(1, 2);
         assert_eq!(untimed(a.update(&next, 1, 0.5).unwrap()), untimed(b.update(&next, 1, 0.5).unwrap()), "{kind:?}");
         assert_eq!(a.exploit.ac, b.exploit.ac);
-        assert_eq!(a.intrinsic_scalers, b.intrinsic_scalers);
+        assert_eq!(a.norm.intrinsic, b.norm.intrinsic);
         if let (Some(Curiosity::Rnd(x)), Some(Curiosity::Rnd(y))) = (&a.curiosity, &b.curiosity) {
             assert_eq!(x.model, y.model);
         }
