@@ -122,6 +122,12 @@ def one_run(run: Path, task: str) -> dict | None:
     return out
 
 
+def task_key(name: str) -> str:
+    """The figure's key for an experiment's task: its own name, or for a dm_control task the
+    Gymnasium id its folder name spells with "-" for the "/" (``dm_control-cartpole-swingup_sparse-v0``)."""
+    return name.replace("dm_control-", "dm_control/", 1) if name.startswith("dm_control-") else name
+
+
 def table1_runs(path: Path) -> dict:
     """{(task, method): {seed: run figures}} from roundabout-table1.json's M1 and M2 runs."""
     found = {}
@@ -225,7 +231,7 @@ def main():
             continue
         r["source"] = a.folder.name
         r["machine"] = here  # recorded where the suite ran: the runs of one suite share a machine
-        found.setdefault(m["task"], {}).setdefault(m["method"], {})[int(m["seed"])] = r
+        found.setdefault(task_key(m["task"]), {}).setdefault(m["method"], {})[int(m["seed"])] = r
     if a.table1:
         for (task, method), runs in table1_runs(a.table1).items():
             mine = found.setdefault(task, {}).setdefault(method, {})
