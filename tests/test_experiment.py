@@ -196,6 +196,15 @@ def _finish(d: Path, step: int, eval_step=None):
         (d / "eval.json").write_text(json.dumps({"global_step": eval_step, "mean": 1.0}))
 
 
+def test_a_variant_unsets_keys_as_the_learner_does(tmp_path, presets):
+    (presets / "variants").mkdir()
+    (presets / "variants" / "stop.toml").write_text("[selector]\nstop_exploit_share = 0.9\n")
+    (presets / "variants" / "nostop.toml").write_text('unset = ["selector.stop_exploit_share"]\n')
+    body = '[[experiment]]\nenv = "mcc"\nmethods = ["m2"]\nvariant = ["stop", "nostop"]\n'
+    (r,) = load(tmp_path, presets, body).runs
+    assert r.variants == ("stop", "nostop") and not r.stop_early, "the early stop was unset again"
+
+
 def test_variants_ride_between_the_preset_and_the_sets(tmp_path, presets):
     (presets / "variants").mkdir()
     (presets / "variants" / "short.toml").write_text(

@@ -561,14 +561,33 @@ mod tests {
             let name = v.unwrap().path().file_stem().unwrap().to_str().unwrap().to_string();
             // The bonus baselines run on the M1 path; valex's variants on M2 and M3.
             let methods: &[&str] = if name.ends_with("_bonus") { &["m1"] } else { &["m2", "m3"] };
+            // `paper` removes what `recommended` adds: it applies over it.
+            let stack: Vec<String> =
+                if name == "paper" { vec!["recommended".into(), name.clone()] } else { vec![name.clone()] };
             for p in std::fs::read_dir(configs()).unwrap().map(|e| e.unwrap().path()) {
                 let stem = p.file_stem().unwrap().to_str().unwrap().to_string();
                 if p.extension().is_some_and(|e| e == "toml") && methods.iter().any(|m| stem.ends_with(m)) {
-                    let c = Config::load_with(&p, std::slice::from_ref(&name), &[], &[])
+                    let c = Config::load_with(&p, &stack, &[], &[])
                         .unwrap_or_else(|e| panic!("{name} over {}: {e:#}", p.display()));
                     c.validate().unwrap_or_else(|e| panic!("{name} over {}: {e:#}", p.display()));
                 }
             }
+        }
+    }
+
+    #[test]
+    fn the_paper_variant_over_the_recommended_one_is_the_plain_preset_to_the_bit() {
+        for p in std::fs::read_dir(configs()).unwrap().map(|e| e.unwrap().path()) {
+            let stem = p.file_stem().unwrap().to_str().unwrap().to_string();
+            if p.extension().is_none_or(|e| e != "toml") || !(stem.ends_with("m2") || stem.ends_with("m3")) {
+                continue;
+            }
+            let plain = Config::load_with(&p, &[], &[], &[]).unwrap();
+            let stacked = ["recommended".to_string(), "paper".to_string()];
+            let mut paper = Config::load_with(&p, &stacked, &[], &[]).unwrap();
+            assert_eq!(paper.run.variants, stacked);
+            paper.run.variants.clear();
+            assert_eq!(toml::to_string(&paper).unwrap(), toml::to_string(&plain).unwrap(), "{}", p.display());
         }
     }
 

@@ -180,10 +180,23 @@ def _variants(raw, configs: Path, where: str) -> list:
 
 
 def _merge(base: dict, over: dict) -> dict:
-    """A variant over a preset as the learner merges it: tables key by key, other values replaced."""
+    """A variant over a preset as the learner merges it: its ``unset`` keys removed first (the
+    learner refuses one that is not set), then tables key by key, other values replaced."""
+    out = dict(base)
+    for key in over.get("unset", []):
+        *parents, leaf = key.split(".")
+        table = out
+        for p in parents:
+            table[p] = dict(table.get(p, {}))
+            table = table[p]
+        table.pop(leaf, None)
+    return _merge_tables(out, {k: v for k, v in over.items() if k != "unset"})
+
+
+def _merge_tables(base: dict, over: dict) -> dict:
     out = dict(base)
     for k, v in over.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+        out[k] = _merge_tables(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
     return out
 
 

@@ -1,7 +1,10 @@
 //! Variants: TOML overlays (`configs/variants/<name>.toml`) merged over a preset before the
 //! `--set` overrides, so that a method's variant is one file and one flag (`--variant NAME`)
 //! rather than a row of `--set`s. An overlay holds only the keys it changes; its unknown keys are
-//! refused by the same schema as the preset's.
+//! refused by the same schema as the preset's. Its top-level `unset = ["selector.target_exploit_share",
+//! "improving"]` first removes keys (or whole sections) that the preset or an earlier variant set,
+//! back to the defaults in code: a TOML file cannot write "absent" for an optional key, and the
+//! paper's M2 is the recommended preset without its additions.
 
 use std::path::{Path, PathBuf};
 
@@ -40,7 +43,14 @@ pub fn find(name: &str, preset: &Path) -> Result<PathBuf> {
 /// variant's name is appended to `run.variants`, which labels the run in reports.
 pub fn apply(doc: &mut toml::Table, name: &str, path: &Path) -> Result<()> {
     let text = std::fs::read_to_string(path).with_context(|| format!("reading variant {}", path.display()))?;
-    let over: toml::Table = toml::from_str(&text).with_context(|| format!("in variant {}", path.display()))?;
+    let mut over: toml::Table = toml::from_str(&text).with_context(|| format!("in variant {}", path.display()))?;
+    if let Some(keys) = over.remove("unset") {
+        let toml::Value::Array(keys) = keys else { bail!("unset must be a list of keys, e.g. [\"improving\"]") };
+        for key in keys {
+            let toml::Value::String(key) = key else { bail!("unset must be a list of keys, not {key}") };
+            unset(doc, &key)?;
+        }
+    }
     merge(doc, over);
     let label = Path::new(name).file_stem().and_then(|s| s.to_str()).unwrap_or(name).to_string();
     let run = doc.entry("run").or_insert_with(|| toml::Value::Table(toml::Table::new()));
@@ -48,6 +58,26 @@ pub fn apply(doc: &mut toml::Table, name: &str, path: &Path) -> Result<()> {
     match run.entry("variants").or_insert_with(|| toml::Value::Array(Vec::new())) {
         toml::Value::Array(list) => list.push(toml::Value::String(label)),
         _ => bail!("run.variants must be a list of variant names"),
+    }
+    Ok(())
+}
+
+/// Removes `key` (dotted) from `doc`; a key that is not set is an error, as a misspelt one would
+/// otherwise change nothing.
+fn unset(doc: &mut toml::Table, key: &str) -> Result<()> {
+    let (parents, leaf) = match key.rsplit_once('.') {
+        Some((p, l)) => (p.split('.').collect::<Vec<_>>(), l),
+        None => (Vec::new(), key),
+    };
+    let mut table = doc;
+    for p in parents {
+        match table.get_mut(p) {
+            Some(toml::Value::Table(t)) => table = t,
+            _ => bail!("unset {key}: the config sets no [{p}] (only keys that are set can be unset)"),
+        }
+    }
+    if table.remove(leaf).is_none() {
+        bail!("unset {key}: the config does not set it (only keys that are set can be unset)");
     }
     Ok(())
 }
@@ -92,6 +122,29 @@ mod tests {
         apply(&mut doc, "fast", &dir.join("variants/fast.toml")).unwrap();
         apply(&mut doc, "fast", &dir.join("variants/fast.toml")).unwrap();
         assert_eq!(doc["run"]["variants"].as_array().map(Vec::len), Some(2));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn unset_removes_keys_and_sections_before_the_merge_and_refuses_what_is_not_set() {
+        let dir = std::env::temp_dir().join(format!("valex-unset-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let v = dir.join("plain.toml");
+        std::fs::write(&v, "unset = [\"selector.target_exploit_share\", \"improving\"]\n[selector]\nsegment = 1\n")
+            .unwrap();
+        let mut doc: toml::Table = toml::from_str(
+            "[selector]\nsegment = 32\ntarget_exploit_share = 0.5\n[improving]\npatience = 10\n[sil]\nweight = 1.0\n",
+        )
+        .unwrap();
+        apply(&mut doc, "plain", &v).unwrap();
+        let want: toml::Table =
+            toml::from_str("[run]\nvariants = [\"plain\"]\n[selector]\nsegment = 1\n[sil]\nweight = 1.0\n").unwrap();
+        assert_eq!(doc, want);
+        // Again: neither key is set now, and a typo must not pass for a change.
+        let e = apply(&mut doc, "plain", &v).unwrap_err().to_string();
+        assert!(e.contains("unset selector.target_exploit_share: the config does not set it"), "{e}");
+        std::fs::write(&v, "unset = \"improving\"\n").unwrap();
+        assert!(apply(&mut doc, "plain", &v).unwrap_err().to_string().contains("must be a list"));
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }
