@@ -59,8 +59,8 @@ impl Algo {
     pub(super) fn follow_progress(&mut self, batch: &Batch, signal: Option<&[f32]>, stats: &mut UpdateStats) {
         let Some(rule) = self.improving.as_mut() else { return };
         stats.own_reward = rule.progress.observe(&batch.selected, signal.unwrap_or(&batch.rewards));
+        stats.improving = Some(!rule.progress.stuck());
         self.apply_progress();
-        stats.improving = Some(!self.improving.as_ref().is_some_and(|r| r.progress.stuck()));
     }
 
     /// The settings the progress test's reading chooses (also on restoring a run).

@@ -512,7 +512,7 @@ fn the_progress_reading_survives_a_checkpoint() {
     a.update(&paid(1, 4, 1.0), 1, 0.1).unwrap();
     let mut r = round_trip(&a, &cfg).unwrap();
     assert_eq!(settings(&r), settings(&a));
-    assert_eq!(settings(&r).0, true);
+    assert!(settings(&r).0, "restored with the improving settings in force");
     // The windows came along too: the same next batch reads the same.
     let next = paid(2, 5, 1.0);
     assert_eq!(untimed(a.update(&next, 2, 0.2).unwrap()), untimed(r.update(&next, 2, 0.2).unwrap()));
