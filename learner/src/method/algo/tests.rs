@@ -3,6 +3,7 @@
 //! components' seeds and `policy_data`.
 use super::*;
 use crate::config::ImprovingConfig;
+use crate::rl::dist;
 use crate::method::AlgoState;
 use anyhow::Context;
 use rand::{Rng, SeedableRng};
