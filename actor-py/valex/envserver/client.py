@@ -5,6 +5,7 @@ back bit for bit as the server's env produced them."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -135,7 +136,8 @@ def _finish(link: _Link, zenoh_session, close_key: str, sid: int, declared: list
         if watchdog is not None and watchdog is not threading.current_thread():
             watchdog.join()
         for d in reversed(declared):
-            d.undeclare()
+            with contextlib.suppress(zenoh.ZError):  # the zenoh session already closed (at exit)
+                d.undeclare()
         declared.clear()
         _SESSIONS.release(*where)
 
