@@ -33,7 +33,7 @@ pub struct ImprovingConfig {
     pub sil_weight: Option<f32>,
     /// Replaces `selector.target_exploit_share`.
     pub target_exploit_share: Option<f64>,
-    /// Replaces `selector.segment`.
+    /// Replaces `selector.segment` (0: a choice holds for the whole episode, as there).
     pub segment: Option<u32>,
     /// Replaces `explore.update_epochs`.
     pub explore_update_epochs: Option<usize>,
@@ -102,9 +102,6 @@ impl ImprovingConfig {
                     "improving.target_exploit_share needs selector.target_exploit_share (the share while πi is stuck)"
                 );
             }
-        }
-        if self.segment == Some(0) {
-            bail!("improving.segment must be at least 1");
         }
         let (e, s) = self.applied(explore, sil);
         e.validate().context("with the [improving] settings")?;

@@ -160,7 +160,6 @@ fn m2_variant_knobs_are_checked() {
         ("[improving]\npatience = 10\ntolerance = nan\n", "improving.tolerance must lie"),
         ("[improving]\npatience = 10\nextrinsic_weight = -1.0\n", "extrinsic_weight must be"),
         ("[improving]\npatience = 10\nsil_weight = nan\n", "sil.weight"),
-        ("[improving]\npatience = 10\nsegment = 0\n", "improving.segment"),
         ("[improving]\npatience = 10\ntarget_exploit_share = 0.9\n", "needs selector.target_exploit_share"),
         (
             "[selector]\ntarget_exploit_share = 0.5\n[improving]\npatience = 10\ntarget_exploit_share = 1.0\n",
