@@ -89,10 +89,11 @@ pub struct Algo {
     pub(super) sil: Option<Sil>,
     /// `[improving]`: the progress test and the settings it switches between.
     pub(super) improving: Option<Improving>,
+    /// The observation statistics and the streams' return scalers.
     pub(super) norm: Normalisers,
     /// How πi's extrinsic reward is made from the env's and the discriminator's.
     pub(super) reward: RewardMix,
-    /// λ and the choices' hold the next weights ship, and how λ adapts.
+    /// λ and how long a choice holds, as the next weights ship them, and how λ adapts.
     pub(super) choices: Choices,
     pub(super) explore_cfg: ExploreConfig,
     pub(super) policy_data: PolicyData,
