@@ -3,8 +3,8 @@
 //! components' seeds and `policy_data`.
 use super::*;
 use crate::config::ImprovingConfig;
-use crate::rl::dist;
 use crate::method::AlgoState;
+use crate::rl::dist;
 use anyhow::Context;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
