@@ -198,7 +198,8 @@ def serve(session: zenoh.Session, server: EnvServer, run: str, stop: threading.E
             end = time.perf_counter()
             server.record("act", end - start, end - sending)
 
-    hung = watch_steps(server, stop)
+    served = threading.Event()  # set on the way out, however serving ends: the watchdog goes too
+    hung = watch_steps(server, served)
     # Direct callbacks, on zenoh's own thread: not handed to a Python thread first (one wake-up less).
     queryable = session.declare_queryable(prefix + "*/*", zenoh.handlers.Callback(on_query, indirect=False))
     subscriber = session.declare_subscriber(prefix + "*/act/*", zenoh.handlers.Callback(on_act, indirect=False))
@@ -218,6 +219,7 @@ def serve(session: zenoh.Session, server: EnvServer, run: str, stop: threading.E
                 server.reap()
                 prune()
     finally:
+        served.set()
         if hung is not None:
             hung.join()
         token.undeclare()
@@ -252,10 +254,11 @@ def watch_steps(server: EnvServer, stop: threading.Event) -> threading.Thread | 
             busy = server.busy
             if busy is not None and time.monotonic() - busy[0] > limit:
                 log.error(
-                    "the %s has been in the envs for more than %g s (--step-timeout): the env is hung and "
-                    "holds every session and zenoh's keep-alive; exiting (serve with --workers to lose only "
-                    "the hung session)",
+                    "the %s of client %r has been in the envs for more than %g s (--step-timeout): the env "
+                    "is hung and holds every session and zenoh's keep-alive; exiting (serve with --workers "
+                    "to lose only the hung session)",
                     busy[1],
+                    busy[2],
                     limit,
                 )
                 os._exit(EXIT_HUNG)

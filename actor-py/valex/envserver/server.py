@@ -102,8 +102,9 @@ class EnvServer:
             raise ValueError(f"--step-timeout {step_timeout}: a positive number of seconds (or 0: no limit)")
         self.env_id, self.name, self.num_envs, self.workers, self.threads = env_id, name, num_envs, workers, threads
         self.step_timeout = step_timeout
-        # (since, what) of the request being handled, read without the lock by serve()'s watchdog.
-        self.busy: tuple[float, str] | None = None
+        # (since, op, client) of the step or reset being handled, read without the lock by serve()'s
+        # watchdog; formatted only if it fires, as this is set on every step.
+        self.busy: tuple[float, str, str] | None = None
         self.max_sessions, self.session_timeout, self.max_request_bytes = (
             max_sessions,
             session_timeout,
@@ -148,7 +149,7 @@ class EnvServer:
         self.requests += 1
         self.last_step_s = 0.0
         if op in STEPPING:
-            self.busy = (time.monotonic(), f"{op} of client {owner!r}")
+            self.busy = (time.monotonic(), op, owner)
         try:
             if op == "act":
                 reply = self._usual_act(payload, key_session, owner)
