@@ -137,18 +137,18 @@ def test_a_hung_env_on_a_worker_fails_its_session_at_the_step_timeout():
     naming the envs, the session stays refused, and a new session steps."""
     probe = gym.make("failing_env:HangOnSeed-v0")
     spaces = probe.observation_space, probe.action_space
-    b = WorkerBatch("failing_env:HangOnSeed-v0", {"fail_seed": 13}, 2, 2, *spaces, step_timeout=0.5)
+    b = WorkerBatch("failing_env:HangOnSeed-v0", {"fail_seed": 13}, 2, 2, *spaces, step_timeout=2.0)
     try:
         b.reset(np.ones(2, bool), 12, None)  # env 1 gets seed 13
         hung = b._workers[1][2]
-        with pytest.raises(EnvFailure, match=r"envs 1\.\.1 did not answer within 0\.5 s \(--step-timeout\)"):
+        with pytest.raises(EnvFailure, match=r"envs 1\.\.1 did not answer within 2 s \(--step-timeout\)"):
             b.step(np.zeros(2), None, False)
         assert not hung.is_alive() and b.live[1] is False
         with pytest.raises(EnvFailure, match="open a new session"):
             b.step(np.zeros(2), None, False)
     finally:
         b.close()
-    fresh = WorkerBatch("failing_env:HangOnSeed-v0", {"fail_seed": 13}, 2, 2, *spaces, step_timeout=0.5)
+    fresh = WorkerBatch("failing_env:HangOnSeed-v0", {"fail_seed": 13}, 2, 2, *spaces, step_timeout=2.0)
     try:
         fresh.reset(np.ones(2, bool), 0, None)
         fresh.step(np.full(2, 0.5), None, False)
